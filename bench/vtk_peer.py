@@ -1,0 +1,274 @@
+"""VTK reference peer for the volume-rendering benchmark.
+
+Runs in its own process (VTK and bpy must not share one) and prints a single
+JSON line with per-mapper frame timings:
+
+    python bench/vtk_peer.py --volume phantom.npy --json params.json \
+        [--frames 20] [--warmup 3] [--mappers gpu,fixed] [--save-png DIR]
+
+params.json (see bench/vtk_params_example.json):
+    width, height            render size in pixels
+    spacing [sx, sy, sz]     world units per voxel; voxel (0,0,0) centre at origin
+    sample_distance          ray step in world units (auto adjustment disabled)
+    range [lo, hi]           opacity 0 at lo -> 1 at hi, 0 above hi; grey ramp
+    epsilon (optional)       width of the drop above hi, default 1e-3*(hi-lo)
+    clipping_range [n, f]    camera near/far
+    camera [ {eye, center, up, view_angle_deg (vertical)}, ... ]  one per frame
+                             (other keys, e.g. azimuth_deg, are ignored)
+
+Timed frame i uses camera[i % len(camera)]; a frame is Render() followed by
+WaitForCompletion(), so the GPU work is inside the measurement.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+# Must be set before vtk is imported: the window class is chosen at import.
+os.environ["VTK_DEFAULT_OPENGL_WINDOW"] = "vtkEGLRenderWindow"
+
+_t_import = time.perf_counter()
+import numpy as np  # noqa: E402
+
+# The OpenGL2 modules register the factory overrides (render window, GPU
+# mapper, ray-cast display helper); without them the mappers crash.
+import vtkmodules.vtkRenderingOpenGL2  # noqa: E402,F401
+import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: E402,F401
+from vtkmodules.util import numpy_support  # noqa: E402
+from vtkmodules.vtkCommonCore import VTK_UNSIGNED_SHORT, vtkOutputWindow, vtkVersion  # noqa: E402
+from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction  # noqa: E402
+from vtkmodules.vtkIOImage import vtkPNGWriter  # noqa: E402
+from vtkmodules.vtkRenderingCore import (  # noqa: E402
+    vtkCamera,
+    vtkColorTransferFunction,
+    vtkRenderer,
+    vtkRenderWindow,
+    vtkVolume,
+    vtkVolumeProperty,
+    vtkWindowToImageFilter,
+)
+from vtkmodules.vtkRenderingVolume import (  # noqa: E402
+    vtkFixedPointVolumeRayCastMapper,
+    vtkGPUVolumeRayCastMapper,
+)
+
+_t_import = time.perf_counter() - _t_import
+
+MAPPERS = {
+    "gpu": "vtkGPUVolumeRayCastMapper",
+    "fixed": "vtkFixedPointVolumeRayCastMapper",
+}
+
+
+def load_image(path: str, spacing) -> vtkImageData:
+    vol = np.load(path)
+    if vol.ndim != 3:
+        raise SystemExit(f"{path}: expected a 3-D array, got shape {vol.shape}")
+    vol = vol.astype(np.uint16, copy=False)
+    nx, ny, nz = vol.shape
+    # VTK's x varies fastest; our array is [x, y, z] in C order, so hand VTK the
+    # [z, y, x] C-order view (i.e. Fortran order of the original).
+    flat = np.ascontiguousarray(vol.transpose(2, 1, 0)).ravel()
+    img = vtkImageData()
+    img.SetDimensions(nx, ny, nz)
+    img.SetSpacing(*map(float, spacing))
+    img.SetOrigin(0.0, 0.0, 0.0)
+    arr = numpy_support.numpy_to_vtk(flat, deep=False, array_type=VTK_UNSIGNED_SHORT)
+    arr.SetName("density")
+    # deep=False is safe: numpy_support pins `flat` on the VTK buffer.
+    img.GetPointData().SetScalars(arr)
+    return img
+
+
+def make_property(params: dict) -> vtkVolumeProperty:
+    lo, hi = map(float, params["range"])
+    eps = float(params.get("epsilon", 1e-3 * (hi - lo)))
+    opacity = vtkPiecewiseFunction()
+    opacity.AddPoint(lo, 0.0)
+    opacity.AddPoint(hi, 1.0)
+    opacity.AddPoint(hi + eps, 0.0)
+    color = vtkColorTransferFunction()
+    color.AddRGBPoint(lo, 0.0, 0.0, 0.0)
+    color.AddRGBPoint(hi, 1.0, 1.0, 1.0)
+    prop = vtkVolumeProperty()
+    prop.SetScalarOpacity(opacity)
+    prop.SetColor(color)
+    prop.SetScalarOpacityUnitDistance(float(min(params["spacing"])))
+    prop.SetInterpolationTypeToLinear()
+    prop.ShadeOff()
+    return prop
+
+
+def make_mapper(kind: str, sample_distance: float):
+    if kind == "gpu":
+        m = vtkGPUVolumeRayCastMapper()
+        m.UseJitteringOff()
+    else:
+        m = vtkFixedPointVolumeRayCastMapper()
+        # Without these the mapper renders at a coarser image/ray resolution.
+        m.SetImageSampleDistance(1.0)
+        m.SetInteractiveSampleDistance(sample_distance)
+    m.SetBlendModeToComposite()
+    m.SetAutoAdjustSampleDistances(0)
+    m.SetLockSampleDistanceToInputSpacing(0)
+    m.SetSampleDistance(sample_distance)
+    return m
+
+
+def apply_camera(cam: vtkCamera, frame: dict, clip) -> None:
+    cam.SetPosition(*frame["eye"])
+    cam.SetFocalPoint(*frame["center"])
+    cam.SetViewUp(*frame["up"])
+    cam.OrthogonalizeViewUp()
+    cam.SetViewAngle(float(frame["view_angle_deg"]))
+    cam.SetClippingRange(*clip)
+
+
+def parse_capabilities(text: str) -> dict:
+    out = {}
+    for line in text.splitlines():
+        for key, name in (
+            ("OpenGL renderer string:", "renderer"),
+            ("OpenGL version string:", "gl_version"),
+            ("OpenGL vendor string:", "gl_vendor"),
+        ):
+            if line.startswith(key):
+                out[name] = line[len(key):].strip()
+    return out
+
+
+def grab(rw: vtkRenderWindow, png_path: str | None) -> dict:
+    w2i = vtkWindowToImageFilter()
+    w2i.SetInput(rw)
+    w2i.SetInputBufferTypeToRGB()
+    w2i.ReadFrontBufferOff()
+    w2i.Update()
+    img = w2i.GetOutput()
+    px = numpy_support.vtk_to_numpy(img.GetPointData().GetScalars())
+    if png_path:
+        writer = vtkPNGWriter()
+        writer.SetFileName(png_path)
+        writer.SetInputConnection(w2i.GetOutputPort())
+        writer.Write()
+    # Cheap sanity numbers so a black or blown-out image shows up in the JSON.
+    return {
+        "mean": round(float(px.mean()), 3),
+        "nonblack_frac": round(float((px.max(axis=1) > 0).mean()), 4),
+        "saturated_frac": round(float((px.min(axis=1) >= 255).mean()), 4),
+    }
+
+
+def bench_mapper(kind, img, params, frames, warmup, png_dir) -> dict:
+    rw = vtkRenderWindow()
+    rw.SetOffScreenRendering(1)
+    rw.SetMultiSamples(0)
+    rw.SetSize(int(params["width"]), int(params["height"]))
+    ren = vtkRenderer()
+    ren.SetBackground(0.0, 0.0, 0.0)
+    # An explicit camera stops the renderer from resetting it on first render.
+    cam = vtkCamera()
+    ren.SetActiveCamera(cam)
+    rw.AddRenderer(ren)
+
+    mapper = make_mapper(kind, float(params["sample_distance"]))
+    mapper.SetInputData(img)
+    volume = vtkVolume()
+    volume.SetMapper(mapper)
+    volume.SetProperty(make_property(params))
+    ren.AddVolume(volume)
+
+    cams = params["camera"]
+    clip = params["clipping_range"]
+
+    def frame(i: int) -> float:
+        apply_camera(cam, cams[i % len(cams)], clip)
+        t0 = time.perf_counter()
+        rw.Render()
+        rw.WaitForCompletion()
+        return time.perf_counter() - t0
+
+    # The first frame includes shader compilation and the volume upload.
+    warm = [frame(i) for i in range(warmup)]
+    times = [frame(i) for i in range(frames)]
+
+    info = parse_capabilities(rw.ReportCapabilities())
+    res = {
+        "mapper": mapper.GetClassName(),
+        "frames": frames,
+        "median_s": statistics.median(times),
+        "min_s": min(times),
+        "max_s": max(times),
+        "first_frame_s": warm[0] if warm else None,
+        "frame_times_s": [round(t, 6) for t in times],
+        "window": rw.GetClassName(),
+        **info,
+    }
+    if kind == "gpu":
+        res["render_supported"] = bool(mapper.IsRenderSupported(rw, volume.GetProperty()))
+    else:
+        res["threads"] = mapper.GetNumberOfThreads()
+
+    # Outside the timed loop: one check frame from the first camera.
+    apply_camera(cam, cams[0], clip)
+    png = os.path.join(png_dir, f"vtk_{kind}.png") if png_dir else None
+    res["image"] = grab(rw, png)
+    if png:
+        res["image"]["png"] = png
+
+    ren.RemoveAllViewProps()
+    rw.Finalize()
+    return res
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--volume", required=True, help=".npy uint16 volume indexed [x, y, z]")
+    ap.add_argument("--json", required=True, help="params JSON")
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--mappers", default="gpu,fixed", help="comma list of: " + ",".join(MAPPERS))
+    ap.add_argument("--save-png", metavar="DIR", help="write vtk_<mapper>.png of the first camera frame")
+    args = ap.parse_args(argv)
+
+    # Keep stdout for the single JSON result line.
+    vtkOutputWindow.GetInstance().SetDisplayModeToAlwaysStdErr()
+
+    with open(args.json) as f:
+        params = json.load(f)
+    kinds = [k.strip() for k in args.mappers.split(",") if k.strip()]
+    for k in kinds:
+        if k not in MAPPERS:
+            ap.error(f"unknown mapper {k!r}")
+    if args.save_png:
+        os.makedirs(args.save_png, exist_ok=True)
+
+    t0 = time.perf_counter()
+    img = load_image(args.volume, params["spacing"])
+    load_s = time.perf_counter() - t0
+
+    results = {k: bench_mapper(k, img, params, args.frames, args.warmup, args.save_png) for k in kinds}
+    first = next(iter(results.values()), {})
+    out = {
+        "peer": "vtk",
+        "vtk_version": vtkVersion.GetVTKVersionFull(),
+        "renderer": first.get("renderer"),
+        "gl_version": first.get("gl_version"),
+        "width": int(params["width"]),
+        "height": int(params["height"]),
+        "volume_shape": list(img.GetDimensions()),
+        "sample_distance": float(params["sample_distance"]),
+        "import_s": round(_t_import, 4),
+        "load_s": round(load_s, 4),
+        "results": results,
+    }
+    print(json.dumps(out), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

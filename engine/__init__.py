@@ -1,0 +1,1 @@
+"""The MIDA render engine: scene snapshot, GPU resource cache, one frame renderer."""

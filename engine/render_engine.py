@@ -1,0 +1,144 @@
+"""MIDA RenderEngine: render() for F12 and background renders, view_draw() for the Rendered viewport.
+
+Both call FrameRenderer.draw with a FrameView; nothing here may raise into
+Blender's render loop, so failures become reports and the frame still renders.
+"""
+
+import traceback
+
+import bpy
+import numpy as np
+
+from . import snapshot as snapshots
+from . import status
+from .frame import FrameRenderer, FrameView, read_texture
+from ..reference.mida import FAR_DEPTH
+
+BAND_ROWS = 256
+
+# Callables given (color, depth) float arrays of each finished final render;
+# tests use them to read the exact pass values.
+CAPTURE_HOOKS = []   # final renders are drawn in bands: progress, cancelling, no GPU timeouts
+
+
+def render_rect(render):
+    """Full image size and the (x, y, w, h) rect to render: resolution %, border and crop."""
+    scale = render.resolution_percentage / 100.0
+    width = max(1, int(render.resolution_x * scale))
+    height = max(1, int(render.resolution_y * scale))
+    if not render.use_border:
+        return (width, height), (0, 0, width, height)
+    x0, x1 = int(render.border_min_x * width), int(render.border_max_x * width)
+    y0, y1 = int(render.border_min_y * height), int(render.border_max_y * height)
+    x1, y1 = max(x1, x0 + 1), max(y1, y0 + 1)
+    return (width, height), (x0, y0, x1 - x0, y1 - y0)
+
+
+class MIDA_RenderEngine(bpy.types.RenderEngine):
+    bl_idname = "MIDA"
+    bl_label = "MIDA"
+    bl_use_gpu_context = True
+    bl_use_preview = False
+    bl_use_postprocess = True
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.frame_renderer = FrameRenderer()
+
+    # -- final render -----------------------------------------------------
+    def render(self, depsgraph):
+        scene = depsgraph.scene
+        full_size, (x, y, w, h) = render_rect(scene.render)
+        color = np.zeros((h, w, 4), np.float32)
+        depth = np.full((h, w, 1), FAR_DEPTH, np.float32)
+        try:
+            camera = scene.camera
+            if camera is None:
+                self.report({'ERROR'}, "MIDA: the scene has no active camera")
+            else:
+                view, proj = snapshots.camera_matrices(depsgraph, camera, *full_size)
+                snap = snapshots.take(depsgraph)
+                status.begin_frame()
+                rows = list(range(0, h, BAND_ROWS))
+                for done, row in enumerate(rows):
+                    if self.test_break():
+                        break
+                    band_h = min(BAND_ROWS, h - row)
+                    frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h))
+                    color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
+                    color[row:row + band_h] = read_texture(color_tex, 4)
+                    depth[row:row + band_h] = read_texture(depth_tex, 1)
+                    self.update_progress((done + 1) / len(rows))
+        except Exception as exc:   # never raise into the render loop
+            traceback.print_exc()
+            self.report({'ERROR'}, f"MIDA render failed: {exc}")
+        result = self.begin_result(x, y, w, h)
+        passes = result.layers[0].passes
+        passes["Combined"].rect = color.reshape(-1, 4)
+        depth_pass = passes.get("Depth")
+        if depth_pass is not None:
+            depth_pass.rect = depth.reshape(-1, 1)
+        self.end_result(result)
+        for hook in CAPTURE_HOOKS:
+            hook(color, depth[..., 0])
+
+    def update_render_passes(self, scene=None, renderlayer=None):
+        self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')
+        if renderlayer.use_pass_z:
+            self.register_pass(scene, renderlayer, "Depth", 1, "Z", 'VALUE')
+
+    def _report_volume(self, name, message):
+        if status.set_error(name, message):
+            self.report({'WARNING'}, f"MIDA: {name}: {message}")
+
+    # -- viewport ---------------------------------------------------------
+    def view_update(self, context, depsgraph):
+        self.tag_redraw()
+
+    def view_draw(self, context, depsgraph):
+        import gpu
+        from gpu_extras.presets import draw_texture_2d
+        try:
+            region, rv3d = context.region, context.region_data
+            size = (region.width, region.height)
+            view = FrameView(np.array(rv3d.view_matrix, dtype=np.float64),
+                             np.array(rv3d.window_matrix, dtype=np.float64), size, (0, 0, *size))
+            snap = snapshots.take(depsgraph, context.space_data)
+            status.begin_frame()
+            color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
+            gpu.state.blend_set('ALPHA_PREMULT')
+            self.bind_display_space_shader(depsgraph.scene)
+            draw_texture_2d(color_tex, (0, 0), size[0], size[1])
+            self.unbind_display_space_shader()
+            gpu.state.blend_set('NONE')
+        except Exception:
+            traceback.print_exc()
+
+
+classes = (MIDA_RenderEngine,)
+
+
+def _compatible_panels():
+    # Blender's own panels that make sense with this engine (output, format, colour management ...)
+    wanted = {"RENDER_PT_format", "RENDER_PT_frame_range", "RENDER_PT_output",
+              "RENDER_PT_color_management", "RENDER_PT_color_management_display_settings",
+              "DATA_PT_context_volume", "DATA_PT_volume_file", "DATA_PT_volume_grids",
+              "DATA_PT_camera", "DATA_PT_lens", "DATA_PT_camera_display", "WORLD_PT_context_world",
+              "VIEWLAYER_PT_layer", "VIEWLAYER_PT_layer_passes", "RENDER_PT_format_presets",
+              "RENDER_PT_film", "OBJECT_PT_context_object"}
+    return [p for p in bpy.types.Panel.__subclasses__()
+            if getattr(p, "COMPAT_ENGINES", None) is not None and p.__name__ in wanted]
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    for panel in _compatible_panels():
+        panel.COMPAT_ENGINES.add(MIDA_RenderEngine.bl_idname)
+
+
+def unregister():
+    for panel in _compatible_panels():
+        panel.COMPAT_ENGINES.discard(MIDA_RenderEngine.bl_idname)
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,15 @@
+"""Thin Blender operators; the work is in bpy-free modules and in execute()."""
+
+from . import volume_ops, cli
+
+_modules = (volume_ops, cli)
+
+
+def register():
+    for module in _modules:
+        module.register()
+
+
+def unregister():
+    for module in reversed(_modules):
+        module.unregister()

@@ -1,0 +1,3 @@
+"""Placeholder replaced below."""
+def register(): pass
+def unregister(): pass

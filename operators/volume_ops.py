@@ -1,0 +1,80 @@
+"""Operators on the active volume's MIDA settings."""
+
+import bpy
+from bpy.props import EnumProperty
+
+from ..engine import snapshot, volume_cache
+
+
+def active_volume(context):
+    obj = context.object
+    return obj if obj is not None and obj.type == 'VOLUME' else None
+
+
+def set_ranges_from_histogram(volume):
+    """Set both regions' visible range from the data's histogram; returns an error message or ''."""
+    entry = volume_cache.get(snapshot.volume_file(volume), volume.mida.grid_name)
+    if entry.error:
+        return entry.error
+    lo, hi = entry.default_range
+    for style in (volume.mida.outside, volume.mida.inside):
+        style.range_low, style.range_high = lo, hi
+    volume.mida.ranges_initialized = True
+    return ""
+
+
+class MIDA_OT_range_from_histogram(bpy.types.Operator):
+    """Set the visible range of both regions from the data's histogram (2nd to 99.5th percentile)"""
+    bl_idname = "mida.range_from_histogram"
+    bl_label = "Range from Histogram"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None
+
+    def execute(self, context):
+        error = set_ranges_from_histogram(active_volume(context).data)
+        if error:
+            self.report({'ERROR'}, error)
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class MIDA_OT_copy_style(bpy.types.Operator):
+    """Copy one region's style to the other, or swap them"""
+    bl_idname = "mida.copy_style"
+    bl_label = "Copy Style"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    action: EnumProperty(items=[
+        ('OUTSIDE_TO_INSIDE', "Outside to Inside", "Copy the outside style to the inside"),
+        ('INSIDE_TO_OUTSIDE', "Inside to Outside", "Copy the inside style to the outside"),
+        ('SWAP', "Swap", "Exchange the two styles"),
+    ])
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None
+
+    def execute(self, context):
+        settings = active_volume(context).data.mida
+        outside, inside = settings.outside.values(), settings.inside.values()
+        if self.action in {'OUTSIDE_TO_INSIDE', 'SWAP'}:
+            settings.inside.set_values(outside)
+        if self.action in {'INSIDE_TO_OUTSIDE', 'SWAP'}:
+            settings.outside.set_values(inside)
+        return {'FINISHED'}
+
+
+classes = (MIDA_OT_range_from_histogram, MIDA_OT_copy_style)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

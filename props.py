@@ -1,0 +1,102 @@
+"""All user data is Blender data: property groups on Volume and Scene datablocks.
+
+Property paths (for scripts and keyframes):
+  volume.mida.grid_name, volume.mida.sample_rate
+  volume.mida.outside.<style>, volume.mida.inside.<style>
+      style = range_low, range_high, base_color, gamma, opacity,
+              brightness, brightness_floor
+  scene.mida.texture_format, scene.mida.use_jitter
+"""
+
+import bpy
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       PointerProperty, StringProperty)
+
+from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
+
+
+
+
+class MIDA_RegionStyle(bpy.types.PropertyGroup):
+    """How the samples of one region (inside or outside the envelope) are drawn."""
+
+    range_low: FloatProperty(
+        name="Low", description="Lowest visible value, in data units (HU for CT)",
+        default=0.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1)
+    range_high: FloatProperty(
+        name="High", description="Highest visible value, in data units; values outside "
+        "the range are invisible, an empty range hides the region",
+        default=1.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1)
+    base_color: FloatVectorProperty(
+        name="Base Color", subtype='COLOR', size=3, min=0.0, soft_max=1.0,
+        default=(1.0, 0.93, 0.85))
+    gamma: FloatProperty(
+        name="Gamma", description="-1: direct volume rendering, 0: MIDA, +1: maximum intensity projection",
+        default=0.0, min=-1.0, max=1.0)
+    opacity: FloatProperty(
+        name="Opacity", description="Opacity of a sample at the top of the range, per voxel of travel",
+        default=1.0, min=0.0, max=1.0, subtype='FACTOR')
+    brightness: FloatProperty(
+        name="Brightness Compensation",
+        description="Brightens wide ranges, which MIDA draws dimmer (factor k in base * (k * range / data range + floor))",
+        default=DEFAULT_COMPENSATION, min=0.0, soft_max=4.0)
+    brightness_floor: FloatProperty(
+        name="Brightness Floor", description="Colour gain for very narrow ranges",
+        default=DEFAULT_FLOOR, min=0.0, soft_max=4.0)
+
+    def to_style(self):
+        return RegionStyle(self.range_low, self.range_high, tuple(self.base_color), self.gamma,
+                           self.opacity, self.brightness, self.brightness_floor)
+
+    FIELDS = ("range_low", "range_high", "base_color", "gamma", "opacity", "brightness", "brightness_floor")
+
+    def values(self):
+        return {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)
+                for name in self.FIELDS}
+
+    def set_values(self, values):
+        for name, value in values.items():
+            setattr(self, name, value)
+
+
+class MIDA_VolumeSettings(bpy.types.PropertyGroup):
+    grid_name: StringProperty(
+        name="Grid", description="Grid to render; empty picks the first scalar grid")
+    sample_rate: FloatProperty(
+        name="Samples per Voxel", description="Ray samples per voxel edge; the look stays the same, "
+        "higher is smoother and slower", default=1.0, min=0.1, soft_max=4.0, max=16.0)
+    ranges_initialized: BoolProperty(
+        name="Ranges Initialized", description="The visible ranges were set from the histogram or by the user",
+        default=False, options={'HIDDEN'})
+    outside: PointerProperty(type=MIDA_RegionStyle, name="Outside",
+                             description="Style of everything outside the envelope")
+    inside: PointerProperty(type=MIDA_RegionStyle, name="Inside",
+                            description="Style of everything inside the envelope")
+
+
+class MIDA_SceneSettings(bpy.types.PropertyGroup):
+    texture_format: EnumProperty(
+        name="Volume Precision",
+        items=[('R16F', "Half Float", "16-bit float textures: half the memory, about 3 significant digits"),
+               ('R32F', "Float", "32-bit float textures: exact values, twice the memory")],
+        default='R32F')
+    use_jitter: BoolProperty(
+        name="Jitter", description="Offset each ray's start per pixel and frame to avoid wood-grain rings",
+        default=True)
+
+
+classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_SceneSettings)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+    bpy.types.Volume.mida = PointerProperty(type=MIDA_VolumeSettings)
+    bpy.types.Scene.mida = PointerProperty(type=MIDA_SceneSettings)
+
+
+def unregister():
+    del bpy.types.Scene.mida
+    del bpy.types.Volume.mida
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,1 @@
+"""bpy-free numpy reference renderer: the executable specification of the shaders."""

@@ -1,0 +1,116 @@
+"""Scene building and frame capture shared by the tests."""
+
+import math
+import os
+
+import numpy as np
+
+
+def openvdb():
+    import bpy
+    bpy.utils.expose_bundled_modules()
+    import openvdb as vdb_module
+    return vdb_module
+
+
+def write_vdb(path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), **kwargs):
+    from mida_paint.volume import vdb
+    return vdb.write_dense(openvdb(), str(path), values, voxel_size, origin, **kwargs)
+
+
+def add_volume(path, name="Volume", low=None, high=None, **style):
+    import bpy
+    volume = bpy.data.volumes.new(name)
+    volume.filepath = str(path)
+    obj = bpy.data.objects.new(name, volume)
+    bpy.context.scene.collection.objects.link(obj)
+    settings = volume.mida
+    if low is not None:
+        for region in (settings.outside, settings.inside):
+            region.range_low, region.range_high = low, high
+        settings.ranges_initialized = True
+    for key, value in style.items():
+        setattr(settings.outside, key, value)
+    return obj
+
+
+def setup_render(width, height, transparent=True, jitter=False, fmt='R32F'):
+    import bpy
+    scene = bpy.context.scene
+    scene.render.engine = 'MIDA'
+    scene.render.resolution_x, scene.render.resolution_y = width, height
+    scene.render.resolution_percentage = 100
+    scene.render.film_transparent = transparent
+    scene.mida.use_jitter = jitter
+    scene.mida.texture_format = fmt
+    scene.view_settings.view_transform = 'Standard'
+    return scene
+
+
+def add_camera(location, target=(0, 0, 0), ortho_scale=None, lens=50.0, clip=(0.01, 1000.0)):
+    import bpy
+    from mathutils import Vector
+    cam_data = bpy.data.cameras.new("Camera")
+    cam_data.lens = lens
+    cam_data.clip_start, cam_data.clip_end = clip
+    cam_data.sensor_fit = 'AUTO'
+    if ortho_scale is not None:
+        cam_data.type = 'ORTHO'
+        cam_data.ortho_scale = ortho_scale
+    cam = bpy.data.objects.new("Camera", cam_data)
+    bpy.context.scene.collection.objects.link(cam)
+    cam.location = location
+    direction = Vector(target) - Vector(location)
+    cam.rotation_euler = direction.to_track_quat('-Z', 'Y').to_euler()
+    bpy.context.scene.camera = cam
+    return cam
+
+
+class FrameCapture:
+    """Collects the (color, depth) arrays the engine writes to the render result."""
+
+    def __init__(self):
+        self.frames = []
+
+    def __enter__(self):
+        from mida_paint.engine import render_engine
+        render_engine.CAPTURE_HOOKS.append(self._hook)
+        return self
+
+    def __exit__(self, *exc):
+        from mida_paint.engine import render_engine
+        render_engine.CAPTURE_HOOKS.remove(self._hook)
+
+    def _hook(self, color, depth):
+        self.frames.append((color.copy(), depth.copy()))
+
+
+def render_frame():
+    import bpy
+    with FrameCapture() as cap:
+        bpy.ops.render.render()
+    assert cap.frames, "the engine wrote no frame"
+    return cap.frames[-1]
+
+
+def reference_frame(obj, scene, frame=None):
+    """The numpy reference render of one volume object through the scene camera."""
+    import bpy
+    from mida_paint.engine import snapshot, volume_cache, render_engine
+    from mida_paint.reference import mida
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    full, rect = render_engine.render_rect(scene.render)
+    view, proj = snapshot.camera_matrices(depsgraph, scene.camera, *full)
+    entry = volume_cache.get(snapshot.volume_file(obj.data), obj.data.mida.grid_name)
+    assert not entry.error, entry.error
+    values = entry.grid.values
+    if scene.mida.texture_format == 'R16F':
+        values = values.astype(np.float16).astype(np.float32)
+    style = obj.evaluated_get(depsgraph).data.mida.outside.to_style()
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    rgba, depth = mida.render_volume(values, index_to_world, style,
+                                     (entry.grid.value_min, entry.grid.value_max), view, proj, full, rect,
+                                     sample_rate=obj.data.mida.sample_rate,
+                                     use_jitter=scene.mida.use_jitter,
+                                     frame=scene.frame_current if frame is None else frame)
+    return rgba, depth

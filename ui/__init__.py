@@ -1,0 +1,9 @@
+from . import panels
+
+
+def register():
+    panels.register()
+
+
+def unregister():
+    panels.unregister()

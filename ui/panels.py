@@ -1,0 +1,118 @@
+"""View3D > Sidebar > MIDA: the active volume, its grid, sampling and the two region styles."""
+
+import bpy
+
+from ..engine import status
+
+
+def _active_volume(context):
+    obj = context.object
+    return obj if obj is not None and obj.type == 'VOLUME' else None
+
+
+class MIDA_PT_volume(bpy.types.Panel):
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "MIDA"
+    bl_label = "MIDA Volume"
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = True
+        if context.scene.render.engine != 'MIDA':
+            layout.label(text="Render engine is not MIDA", icon='INFO')
+        obj = _active_volume(context)
+        if obj is None:
+            layout.label(text="Select a volume object", icon='OUTLINER_DATA_VOLUME')
+            return
+        volume = obj.data
+        settings = volume.mida
+        layout.prop(volume, "filepath", text="File")
+        layout.prop_search(settings, "grid_name", volume, "grids", text="Grid")
+        layout.prop(settings, "sample_rate")
+        layout.prop(context.scene.mida, "texture_format")
+        layout.prop(context.scene.mida, "use_jitter")
+        error = status.error_for(obj.name)
+        if error:
+            box = layout.box()
+            box.alert = True
+            for line in _wrap(error, 48):
+                box.label(text=line, icon='ERROR' if line is error[:48] else 'BLANK1')
+        if not settings.ranges_initialized:
+            layout.label(text="Ranges: automatic (histogram)", icon='INFO')
+        layout.operator("mida.range_from_histogram", icon='SEQ_HISTOGRAM')
+
+
+def _wrap(text, width):
+    words, lines, line = text.split(), [], ""
+    for word in words:
+        if line and len(line) + 1 + len(word) > width:
+            lines.append(line)
+            line = word
+        else:
+            line = f"{line} {word}".strip()
+    return lines + ([line] if line else [])
+
+
+def _draw_style(layout, style):
+    layout.use_property_split = True
+    layout.use_property_decorate = True
+    col = layout.column(align=True)
+    col.prop(style, "range_low", text="Range Low")
+    col.prop(style, "range_high", text="High")
+    layout.prop(style, "base_color")
+    layout.prop(style, "gamma", slider=True)
+    layout.prop(style, "opacity", slider=True)
+    col = layout.column(align=True)
+    col.prop(style, "brightness", text="Brightness")
+    col.prop(style, "brightness_floor", text="Floor")
+
+
+class _StylePanel:
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "MIDA"
+    bl_parent_id = "MIDA_PT_volume"
+    region = ""
+
+    @classmethod
+    def poll(cls, context):
+        return _active_volume(context) is not None
+
+    def draw(self, context):
+        settings = context.object.data.mida
+        _draw_style(self.layout, getattr(settings, self.region))
+
+
+class MIDA_PT_outside(_StylePanel, bpy.types.Panel):
+    bl_label = "Outside Style"
+    region = "outside"
+
+    def draw_header_preset(self, context):
+        self.layout.operator("mida.copy_style", text="", icon='UV_SYNC_SELECT').action = 'SWAP'
+
+
+class MIDA_PT_inside(_StylePanel, bpy.types.Panel):
+    bl_label = "Inside Style"
+    bl_options = {'DEFAULT_CLOSED'}
+    region = "inside"
+
+    def draw(self, context):
+        row = self.layout.row(align=True)
+        row.operator("mida.copy_style", text="From Outside").action = 'OUTSIDE_TO_INSIDE'
+        row.operator("mida.copy_style", text="To Outside").action = 'INSIDE_TO_OUTSIDE'
+        super().draw(context)
+
+
+classes = (MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

@@ -1,0 +1,1 @@
+"""bpy-free volume data: VDB reading and writing, value statistics."""

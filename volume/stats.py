@@ -1,0 +1,20 @@
+"""Value statistics of dense volumes."""
+
+import numpy as np
+
+DEFAULT_PERCENTILES = (2.0, 99.5)
+_SAMPLE_TARGET = 1 << 22   # enough voxels for stable percentiles at any volume size
+
+
+def default_range(values, percentiles=DEFAULT_PERCENTILES):
+    """Visible range from the histogram: the 2nd to 99.5th percentile of the voxels."""
+    flat = values.reshape(-1)
+    stride = max(1, flat.size // _SAMPLE_TARGET)
+    sample = flat[::stride]
+    lo, hi = np.percentile(sample, percentiles)
+    lo, hi = float(lo), float(hi)
+    if not hi > lo:
+        lo, hi = float(flat.min()), float(flat.max())
+        if not hi > lo:
+            hi = lo + 1.0
+    return lo, hi

@@ -1,0 +1,159 @@
+"""Read and write scalar VDB grids as dense numpy arrays, in physical units.
+
+The openvdb module is Blender's bundled one; callers pass it in (see
+`bundled_openvdb` in the Blender-facing code) so this module stays importable
+without Blender.
+"""
+
+from dataclasses import dataclass
+import os
+
+import numpy as np
+
+SCALAR_GRID_TYPES = ("float", "double", "half")
+
+
+class VolumeLoadError(Exception):
+    """A volume that cannot be rendered; the message is shown to the user."""
+
+
+@dataclass
+class DenseGrid:
+    name: str
+    values: np.ndarray          # float32, shape (ni, nj, nk), indexed [i, j, k]
+    index_to_object: np.ndarray  # 4x4: voxel index (centre of voxel ijk at ijk) -> object space
+    value_min: float
+    value_max: float
+    owner: object = None        # keeps alive the buffer `values` may be a view of
+
+    @property
+    def shape(self):
+        return self.values.shape
+
+    @property
+    def voxel_size(self):
+        """Length of the index axes in object space (before matrix_world)."""
+        return np.linalg.norm(self.index_to_object[:3, :3], axis=0)
+
+
+def grid_names(openvdb, path):
+    """(name, value type) of each grid in the file, without loading voxels."""
+    try:
+        metas = openvdb.readAllGridMetadata(path)
+    except Exception as exc:  # openvdb raises plain RuntimeError/IOError
+        raise VolumeLoadError(f"cannot read VDB file {path!r}: {exc}") from None
+    return [(m.name, _value_type(m)) for m in metas]
+
+
+def _value_type(grid):
+    vt = getattr(grid, "valueTypeName", "")
+    return vt() if callable(vt) else vt
+
+
+def choose_grid(names, wanted=""):
+    """The grid to render: `wanted` by name, else the first scalar grid."""
+    if not names:
+        raise VolumeLoadError("the file contains no grids")
+    if wanted:
+        for name, vtype in names:
+            if name == wanted:
+                if vtype not in SCALAR_GRID_TYPES:
+                    raise VolumeLoadError(f"grid {wanted!r} holds {vtype} values; MIDA renders scalar grids only")
+                return name
+        raise VolumeLoadError(f"no grid named {wanted!r} (the file has {', '.join(n for n, _ in names)})")
+    for name, vtype in names:
+        if vtype in SCALAR_GRID_TYPES:
+            return name
+    listed = ", ".join(f"{n} ({t})" for n, t in names)
+    raise VolumeLoadError(f"no scalar grid in the file: {listed}")
+
+
+def index_to_object_matrix(transform):
+    """4x4 matrix of a linear openvdb Transform (index space -> VDB world = Blender object space)."""
+    if not transform.isLinear:
+        raise VolumeLoadError("grid has a non-linear (frustum) transform, which is not supported")
+    origin = np.asarray(transform.indexToWorld((0.0, 0.0, 0.0)), dtype=np.float64)
+    m = np.eye(4)
+    for axis in range(3):
+        unit = [0.0, 0.0, 0.0]
+        unit[axis] = 1.0
+        m[:3, axis] = np.asarray(transform.indexToWorld(unit), dtype=np.float64) - origin
+    m[:3, 3] = origin
+    return m
+
+
+def read_dense(openvdb, path, wanted_grid="", allocate=None):
+    """Load one scalar grid as a dense float32 array.
+
+    The dense box is the grid's leaf-node bounding box, the same box Blender
+    draws for a Volume object, so the render and the bounds agree.
+    `allocate(count)` returns (1-D float32 array, owner) to fill; by default
+    a numpy array. The engine passes a GPU buffer so the voxels are held once.
+    """
+    if not os.path.isfile(path):
+        raise VolumeLoadError(f"volume file not found: {path!r}")
+    name = choose_grid(grid_names(openvdb, path), wanted_grid)
+    try:
+        grid = openvdb.read(path, name)
+    except Exception as exc:
+        raise VolumeLoadError(f"cannot read grid {name!r} from {path!r}: {exc}") from None
+    vtype = _value_type(grid)
+    if vtype not in SCALAR_GRID_TYPES:
+        raise VolumeLoadError(f"grid {name!r} holds {vtype} values; MIDA renders scalar grids only")
+    if grid.empty():
+        raise VolumeLoadError(f"grid {name!r} is empty")
+    index_to_object = index_to_object_matrix(grid.transform)
+    lo, hi = grid.evalLeafBoundingBox()
+    shape = tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi))
+    count = shape[0] * shape[1] * shape[2]
+    if allocate is None:
+        flat, owner = np.empty(count, dtype=np.float32), None
+    else:
+        flat, owner = allocate(count)
+    values = flat.reshape(shape)
+    if vtype == "double":
+        # openvdb copies into an array of the grid's own type only
+        tmp = np.empty(shape, dtype=np.float64)
+        grid.copyToArray(tmp, ijk=tuple(int(a) for a in lo))
+        values[...] = tmp
+        del tmp
+    else:
+        grid.copyToArray(values, ijk=tuple(int(a) for a in lo))
+    del grid
+    offset = np.eye(4)
+    offset[:3, 3] = lo
+    vmin, vmax = float(values.min()), float(values.max())
+    if not (np.isfinite(vmin) and np.isfinite(vmax)):
+        finite = values[np.isfinite(values)]
+        if finite.size == 0:
+            raise VolumeLoadError(f"grid {name!r} holds no finite values")
+        np.nan_to_num(values, copy=False, nan=float(finite.min()),
+                      posinf=float(finite.max()), neginf=float(finite.min()))
+        vmin, vmax = float(values.min()), float(values.max())
+    return DenseGrid(name, values, index_to_object @ offset, vmin, vmax, owner)
+
+
+def write_dense(openvdb, path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0),
+                name="density", metadata=None, save_as_half=False, background=None):
+    """Write a dense [i, j, k] array as a FloatGrid with an axis-aligned linear transform.
+
+    The file is written to a temporary name and renamed, so a failure leaves no partial file.
+    """
+    values = np.ascontiguousarray(values, dtype=np.float32)
+    grid = openvdb.FloatGrid(float(values.min()) if background is None else background)
+    grid.copyFromArray(values, tolerance=0.0)
+    grid.name = name
+    m = np.diag([*voxel_size, 1.0]).astype(float)
+    m[3, :3] = origin
+    grid.transform = openvdb.createLinearTransform(m.tolist())
+    grid.saveFloatAsHalf = bool(save_as_half)
+    for key, value in (metadata or {}).items():
+        grid[key] = value
+    tmp = f"{path}.part"
+    try:
+        openvdb.write(tmp, grids=[grid])
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
