@@ -72,7 +72,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         except Exception as exc:   # never raise into the render loop
             traceback.print_exc()
             self.report({'ERROR'}, f"MIDA render failed: {exc}")
-        result = self.begin_result(x, y, w, h)
+        # With a border, Blender's result covers only the border rect, addressed from (0, 0)
+        result = self.begin_result(0, 0, w, h)
         passes = result.layers[0].passes
         passes["Combined"].rect = color.reshape(-1, 4)
         depth_pass = passes.get("Depth")

@@ -74,7 +74,7 @@ CHILD = textwrap.dedent(r'''
         module = "bl_ext.user_default.mida_paint"
         result["enabled"] = module in {a.module for a in bpy.context.preferences.addons}
         result["loaded"] = bool(addon_utils.check(module)[1])
-        result["engine"] = "MIDA" in {c.bl_idname for c in bpy.types.RenderEngine.__subclasses__()}
+        result["engine"] = "MIDA" in {getattr(c, "bl_idname", None) for c in bpy.types.RenderEngine.__subclasses__()}
         result["file"] = getattr(sys.modules.get(module), "__file__", None)
 
         bpy.ops.wm.read_homefile(use_empty=True)
@@ -148,7 +148,9 @@ def test_install_and_render(package, tmp_path):
     for var in ("BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS", "BLENDER_USER_EXTENSIONS",
                 "BLENDER_USER_DATAFILES", "PYTHONPATH"):
         env.pop(var, None)
-    code, out = _run([sys.executable, "-c", CHILD, package, str(tmp_path)], timeout=180, env=env)
+    script = tmp_path / "install_and_render.py"
+    script.write_text(CHILD)
+    code, out = _run([sys.executable, str(script), package, str(tmp_path)], timeout=180, env=env)
     lines = [line for line in out.splitlines() if line.startswith("RESULT ")]
     assert code == 0 and lines, out
     result = json.loads(lines[-1][len("RESULT "):])

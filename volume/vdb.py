@@ -134,13 +134,15 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None):
 
 
 def write_dense(openvdb, path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0),
-                name="density", metadata=None, save_as_half=False, background=None):
+                name="density", metadata=None, save_as_half=False, background=0.0):
     """Write a dense [i, j, k] array as a FloatGrid with an axis-aligned linear transform.
 
+    Voxels equal to `background` are stored as inactive (sparse), as VDB does;
+    they read back with the same value inside the grid's leaf bounding box.
     The file is written to a temporary name and renamed, so a failure leaves no partial file.
     """
     values = np.ascontiguousarray(values, dtype=np.float32)
-    grid = openvdb.FloatGrid(float(values.min()) if background is None else background)
+    grid = openvdb.FloatGrid(float(background))
     grid.copyFromArray(values, tolerance=0.0)
     grid.name = name
     m = np.diag([*voxel_size, 1.0]).astype(float)

@@ -1,0 +1,210 @@
+"""Engine behaviour through real renders: geometry, passes, background, border, several volumes, bad input."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+import helpers
+from test_gpu_vs_reference import smooth_random
+
+from mida_paint.reference import mida
+
+W, H = 48, 40
+
+
+def box_hit_mask(obj, scene):
+    """Pixels whose centre ray hits the box Blender itself reports for the object (obj.bound_box)."""
+    import bpy
+    from mida_paint.engine import snapshot, render_engine
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    full, rect = render_engine.render_rect(scene.render)
+    view, proj = snapshot.camera_matrices(depsgraph, scene.camera, *full)
+    corners = np.array([tuple(c) for c in obj.bound_box])          # object space
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    origin, direction, length, _, _ = mida.pixel_rays(np.linalg.inv(proj @ view), full, rect)
+    to_object = np.linalg.inv(np.array(obj.matrix_world))
+    o = origin @ to_object[:3, :3].T + to_object[:3, 3]
+    d = direction @ to_object[:3, :3].T
+    t0, t1 = mida.box_interval(o, d, lo, hi)
+    return np.maximum(t0, 0) < np.minimum(t1, length)
+
+
+def test_volume_renders_where_blender_draws_its_bounding_box(empty_scene, tmp_path):
+    """0.7 x 0.7 x 2.5 mm voxels, rotated and translated: the footprint is Blender's bounding box."""
+    values = np.full((16, 16, 8), 0.8, np.float32)
+    path = helpers.write_vdb(tmp_path / "aniso.vdb", values, voxel_size=(0.7, 0.7, 2.5), origin=(3.0, -2.0, 1.0))
+    obj = helpers.add_volume(path, low=0.0, high=1.0, opacity=1.0)
+    obj.scale = (0.05, 0.05, 0.05)
+    obj.rotation_euler = (math.radians(30), math.radians(10), math.radians(-40))
+    obj.location = (0.2, -0.3, 0.1)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.0, -2.2, 1.5), target=(0.3, -0.2, 0.6))
+    rgba, _ = helpers.render_frame()
+    expected = box_hit_mask(obj, scene)
+    assert 0.1 < expected.mean() < 0.9
+    rendered = rgba[..., 3] > 0.01
+    assert np.array_equal(rendered, expected)
+
+
+def test_background_world_colour_and_transparency(empty_scene, tmp_path):
+    import bpy
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 2), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H, transparent=False)
+    scene.world = bpy.data.worlds.new("W")
+    scene.world.color = (0.2, 0.3, 0.4)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    opaque, _ = helpers.render_frame()
+    scene.render.film_transparent = True
+    clear, _ = helpers.render_frame()
+    assert np.allclose(opaque[..., 3], 1.0)
+    assert np.allclose(opaque[0, 0], (0.2, 0.3, 0.4, 1.0))
+    assert np.allclose(clear[0, 0], 0.0)
+    bg = np.array([0.2, 0.3, 0.4])
+    assert np.allclose(opaque[..., :3], clear[..., :3] + (1 - clear[..., 3:4]) * bg, atol=1e-5)
+
+
+def test_resolution_percentage_and_border(empty_scene, tmp_path):
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 4), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(80, 64)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    full, _ = helpers.render_frame()
+    scene.render.resolution_percentage = 50
+    half, _ = helpers.render_frame()
+    assert full.shape == (64, 80, 4) and half.shape == (32, 40, 4)
+    scene.render.resolution_percentage = 100
+    scene.render.use_border = True
+    scene.render.border_min_x, scene.render.border_max_x = 0.25, 0.75
+    scene.render.border_min_y, scene.render.border_max_y = 0.5, 1.0
+    part, _ = helpers.render_frame()
+    assert part.shape == (32, 40, 4)
+    # the border rect is exactly the same pixels as the full frame (same rays, same jitter)
+    assert np.allclose(part, full[32:64, 20:60], atol=1e-6)
+
+
+def test_depth_pass_is_view_depth_of_first_visible_sample(empty_scene, tmp_path):
+    import bpy
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 5), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.4, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H)
+    bpy.context.view_layer.use_pass_z = True
+    helpers.add_camera((2.2, -1.8, 1.3))
+    _, depth = helpers.render_frame()
+    _, ref_depth = helpers.reference_frame(obj, scene)
+    hit = ref_depth < 1e9
+    assert hit.mean() > 0.2
+    assert np.quantile(np.abs(depth[hit] - ref_depth[hit]), 0.99) < 1e-3
+    assert np.all(depth[~hit & (depth > 1e9)] == pytest.approx(mida.FAR_DEPTH))
+
+
+def test_several_volumes_composite_back_to_front(empty_scene, tmp_path):
+    near_path = helpers.write_vdb(tmp_path / "a.vdb", smooth_random((16, 16, 8), 6), voxel_size=(0.1,) * 3)
+    far_path = helpers.write_vdb(tmp_path / "b.vdb", smooth_random((16, 16, 8), 7), voxel_size=(0.1,) * 3)
+    near = helpers.add_volume(near_path, name="Near", low=0.5, high=0.9, base_color=(1.0, 0.2, 0.2), opacity=0.5)
+    far = helpers.add_volume(far_path, name="Far", low=0.3, high=0.9, base_color=(0.2, 0.4, 1.0))
+    near.location = (-0.8, -1.2, -0.4)
+    far.location = (-0.6, 0.4, -0.3)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((0.3, -4.0, 0.6), target=(0.0, 0.5, 0.0))
+    rgba, _ = helpers.render_frame()
+    ref_near, _ = helpers.reference_frame(near, scene)
+    ref_far, _ = helpers.reference_frame(far, scene)
+    expected = mida.over(ref_near, ref_far)
+    overlap = (ref_near[..., 3] > 0.05) & (ref_far[..., 3] > 0.05)
+    assert overlap.mean() > 0.05
+    assert np.quantile(np.abs(rgba - expected), 0.995) < 2 / 255
+
+
+def test_hidden_and_excluded_volumes_are_not_rendered(empty_scene, tmp_path):
+    import bpy
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 8), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    shown, _ = helpers.render_frame()
+    assert shown[..., 3].max() > 0.5
+    obj.hide_render = True
+    hidden, _ = helpers.render_frame()
+    assert not hidden.any()
+    obj.hide_render = False
+    collection = bpy.data.collections.new("Excluded")
+    scene.collection.children.link(collection)
+    scene.collection.objects.unlink(obj)
+    collection.objects.link(obj)
+    bpy.context.view_layer.layer_collection.children["Excluded"].exclude = True
+    excluded, _ = helpers.render_frame()
+    assert not excluded.any()
+
+
+def test_keyframed_range_renders_three_different_frames(empty_scene, tmp_path):
+    import bpy
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 9), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.2, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H, transparent=False)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    style = obj.data.mida.outside
+    for frame, low in ((1, 0.2), (3, 0.7)):
+        style.range_low = low
+        style.keyframe_insert("range_low", frame=frame)
+    scene.frame_start, scene.frame_end = 1, 3
+    scene.render.image_settings.file_format = 'PNG'
+    scene.render.filepath = str(tmp_path / "frame_")
+    with helpers.FrameCapture() as cap:
+        bpy.ops.render.render(animation=True)
+    files = sorted(p for p in os.listdir(tmp_path) if p.startswith("frame_"))
+    assert files == ["frame_0001.png", "frame_0002.png", "frame_0003.png"]
+    blobs = [open(tmp_path / f, "rb").read() for f in files]
+    assert len(set(blobs)) == 3
+    assert len(cap.frames) == 3
+    # the middle frame uses the interpolated range, as the reference does at frame 2
+    scene.frame_set(2)
+    assert obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).data.mida.outside.range_low == pytest.approx(0.45)
+    ref, _ = helpers.reference_frame(obj, scene)
+    bg = (1 - ref[..., 3:4]) * np.array(scene.world.color if scene.world else (0, 0, 0))
+    assert np.quantile(np.abs(cap.frames[1][0][..., :3] - (ref[..., :3] + bg)), 0.995) < 2 / 255
+
+
+@pytest.mark.parametrize("case", ["missing", "vector", "empty", "garbage", "wrong_grid"])
+def test_bad_volume_is_reported_and_the_rest_still_renders(empty_scene, tmp_path, case):
+    import bpy
+    from mida_paint.engine import status
+    ovdb = helpers.openvdb()
+    bad = tmp_path / f"{case}.vdb"
+    grid_name = ""
+    if case == "vector":
+        grid = ovdb.Vec3SGrid()
+        grid.copyFromArray(np.ones((4, 4, 4, 3), np.float32))
+        grid.name = "velocity"
+        ovdb.write(str(bad), grids=[grid])
+    elif case == "empty":
+        grid = ovdb.FloatGrid()
+        grid.name = "density"
+        ovdb.write(str(bad), grids=[grid])
+    elif case == "garbage":
+        bad.write_bytes(b"not a vdb file at all" * 10)
+    elif case == "wrong_grid":
+        helpers.write_vdb(bad, np.ones((4, 4, 4), np.float32))
+        grid_name = "temperature"
+    good_path = helpers.write_vdb(tmp_path / "good.vdb", smooth_random((16, 16, 8), 10), voxel_size=(0.1,) * 3)
+    good = helpers.add_volume(good_path, name="Good", low=0.3, high=0.9)
+    good.location = (-0.8, -0.8, -0.4)
+    broken = helpers.add_volume(bad, name="Broken", low=0.0, high=1.0)
+    broken.data.mida.grid_name = grid_name
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    rgba, _ = helpers.render_frame()
+    ref, _ = helpers.reference_frame(good, scene)
+    assert np.quantile(np.abs(rgba - ref), 0.995) < 2 / 255
+    message = status.error_for("Broken")
+    expected_words = {"missing": "not found", "vector": "scalar", "empty": "empty",
+                      "garbage": "cannot read", "wrong_grid": "temperature"}[case]
+    assert expected_words in message
+    assert status.error_for("Good") == ""
