@@ -1,0 +1,94 @@
+"""VDB reading against files written by the openvdb library itself."""
+
+import numpy as np
+import pytest
+
+import helpers
+from mida_paint.volume import vdb, stats
+
+
+@pytest.fixture
+def ovdb(addon):
+    return helpers.openvdb()
+
+
+def test_float_grid_roundtrip_with_transform(ovdb, tmp_path):
+    values = np.random.default_rng(0).random((16, 24, 8)).astype(np.float32) + 0.5
+    path = helpers.write_vdb(tmp_path / "a.vdb", values, voxel_size=(0.7, 0.7, 2.5), origin=(1.0, 2.0, 3.0))
+    dense = vdb.read_dense(ovdb, str(path))
+    assert dense.name == "density"
+    assert dense.shape == values.shape
+    assert np.array_equal(dense.values, values)
+    assert np.allclose(dense.index_to_object[:3, :3], np.diag([0.7, 0.7, 2.5]))
+    assert np.allclose(dense.index_to_object[:3, 3], (1.0, 2.0, 3.0))
+    assert dense.value_min == pytest.approx(values.min()) and dense.value_max == pytest.approx(values.max())
+
+
+def test_grid_written_by_openvdb_directly_with_offset_and_rotation(ovdb, tmp_path):
+    """A grid whose active voxels start at a negative index, with a rotated transform."""
+    grid = ovdb.FloatGrid()
+    grid.name = "ct"
+    values = np.arange(8 * 8 * 8, dtype=np.float32).reshape(8, 8, 8) + 1.0
+    grid.copyFromArray(values, ijk=(-8, 0, 16))
+    m = np.eye(4)
+    c, s = np.cos(0.5), np.sin(0.5)
+    m[:3, :3] = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]]) * 0.5   # openvdb row-vector convention
+    m[3, :3] = (10.0, 0.0, -1.0)
+    grid.transform = ovdb.createLinearTransform(m.tolist())
+    path = str(tmp_path / "rot.vdb")
+    ovdb.write(path, grids=[grid])
+    dense = vdb.read_dense(ovdb, path)
+    assert dense.shape == (8, 8, 8)
+    assert np.array_equal(dense.values, values)
+    # voxel (i, j, k) of the dense array is index (-8 + i, j, 16 + k) of the grid
+    for ijk in [(0, 0, 0), (3, 5, 7)]:
+        index = np.array(ijk) + (-8, 0, 16)
+        world = np.array(grid.transform.indexToWorld(tuple(float(x) for x in index)))
+        assert np.allclose((dense.index_to_object @ np.append(ijk, 1.0))[:3], world)
+
+
+def test_half_and_double_grids(ovdb, tmp_path):
+    values = (np.random.default_rng(1).random((8, 8, 8)) * 3000 - 1000).astype(np.float32)
+    half = helpers.write_vdb(tmp_path / "h.vdb", values, save_as_half=True)
+    dense = vdb.read_dense(ovdb, str(half))
+    assert np.allclose(dense.values, values.astype(np.float16), atol=1e-6)
+    grid = ovdb.DoubleGrid()
+    grid.copyFromArray(values.astype(np.float64) + 0.25)
+    grid.name = "dbl"
+    ovdb.write(str(tmp_path / "d.vdb"), grids=[grid])
+    dense = vdb.read_dense(ovdb, str(tmp_path / "d.vdb"))
+    assert dense.values.dtype == np.float32
+    assert np.allclose(dense.values, values + 0.25, atol=1e-3)
+
+
+def test_grid_choice_by_name_and_first_scalar(ovdb, tmp_path):
+    vec = ovdb.Vec3SGrid()
+    vec.copyFromArray(np.ones((4, 4, 4, 3), np.float32))
+    vec.name = "velocity"
+    a, b = ovdb.FloatGrid(), ovdb.FloatGrid()
+    a.copyFromArray(np.full((4, 4, 4), 1.0, np.float32))
+    b.copyFromArray(np.full((4, 4, 4), 2.0, np.float32))
+    a.name, b.name = "density", "temperature"
+    path = str(tmp_path / "multi.vdb")
+    ovdb.write(path, grids=[vec, a, b])
+    assert vdb.read_dense(ovdb, path).name == "density"
+    assert vdb.read_dense(ovdb, path, "temperature").values.max() == 2.0
+    with pytest.raises(vdb.VolumeLoadError, match="scalar"):
+        vdb.read_dense(ovdb, path, "velocity")
+    with pytest.raises(vdb.VolumeLoadError, match="no grid named 'pressure'"):
+        vdb.read_dense(ovdb, path, "pressure")
+
+
+def test_failed_write_leaves_no_file(ovdb, tmp_path):
+    target = tmp_path / "missing_dir" / "out.vdb"
+    with pytest.raises(Exception):
+        vdb.write_dense(ovdb, str(target), np.ones((4, 4, 4), np.float32))
+    assert not target.exists() and not (tmp_path / "missing_dir").exists()
+
+
+def test_default_range_percentiles():
+    values = np.concatenate([np.full(900, -1000.0), np.linspace(0, 1000, 100)]).astype(np.float32)
+    lo, hi = stats.default_range(values)
+    assert lo == -1000.0
+    assert hi == pytest.approx(np.percentile(values, 99.5))
+    assert stats.default_range(np.zeros(10, np.float32)) == (0.0, 1.0)
