@@ -105,6 +105,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             view = FrameView(np.array(rv3d.view_matrix, dtype=np.float64),
                              np.array(rv3d.window_matrix, dtype=np.float64), size, (0, 0, *size))
             snap = snapshots.take(depsgraph, context.space_data)
+            if any(not vol.ranges_initialized for vol in snap.volumes):
+                _schedule_histogram_ranges()
             status.begin_frame()
             viewport = gpu.state.viewport_get()
             color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
@@ -116,6 +118,23 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             gpu.state.blend_set('NONE')
         except Exception:
             traceback.print_exc()
+
+
+def _apply_histogram_ranges():
+    from ..operators.volume_ops import set_ranges_from_histogram
+    for volume in bpy.data.volumes:
+        if not volume.mida.ranges_initialized and volume.users:
+            set_ranges_from_histogram(volume)
+    return None     # run once
+
+
+def _schedule_histogram_ranges():
+    """Store the histogram ranges in the volumes once the viewport showed them.
+
+    Drawing code may not write to datablocks, so a timer does it on the main loop.
+    """
+    if not bpy.app.timers.is_registered(_apply_histogram_ranges):
+        bpy.app.timers.register(_apply_histogram_ranges, first_interval=0.0)
 
 
 classes = (MIDA_RenderEngine,)

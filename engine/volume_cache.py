@@ -75,6 +75,7 @@ def texture(entry, fmt):
     """The entry's 3D texture in format fmt (R16F or R32F); needs a GPU context."""
     tex = entry.textures.get(fmt)
     if tex is None:
+        entry.textures.clear()      # one precision at a time: switching frees the other
         import gpu
         values = entry.grid.values
         owner = entry.grid.owner
@@ -95,6 +96,11 @@ def retain(keys):
     with _lock:
         for key in [k for k in _entries if k not in keys]:
             del _entries[key]
+
+
+def cached_keys():
+    with _lock:
+        return set(_entries)
 
 
 def clear():

@@ -208,3 +208,60 @@ def test_bad_volume_is_reported_and_the_rest_still_renders(empty_scene, tmp_path
                       "garbage": "cannot read", "wrong_grid": "temperature"}[case]
     assert expected_words in message
     assert status.error_for("Good") == ""
+
+
+def test_cache_frees_volumes_that_left_the_scene(empty_scene, tmp_path):
+    import bpy
+    from mida_paint.engine import volume_cache
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 12), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    helpers.setup_render(16, 16)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    helpers.render_frame()
+    key = volume_cache.cache_key(str(path), "")
+    assert key in volume_cache.cached_keys()
+    entry = volume_cache.get(str(path))
+    assert set(entry.textures) == {'R32F'}
+    bpy.context.scene.mida.texture_format = 'R16F'
+    helpers.render_frame()
+    assert set(entry.textures) == {'R16F'}
+    bpy.data.objects.remove(obj)
+    helpers.render_frame()
+    assert key not in volume_cache.cached_keys()
+
+
+def test_edited_file_is_reloaded(empty_scene, tmp_path):
+    """The cache key holds the file's modification time: rewriting the file shows the new voxels."""
+    import os
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 13), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    before, _ = helpers.render_frame()
+    helpers.write_vdb(path, smooth_random((16, 16, 8), 14), voxel_size=(0.1,) * 3)
+    stat = os.stat(path)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    after, _ = helpers.render_frame()
+    assert np.abs(after - before).max() > 0.1
+
+
+def test_ranges_default_to_the_histogram(empty_scene, tmp_path):
+    """An uninitialised volume renders with the 2nd..99.5th percentile range, and the operator stores it."""
+    import bpy
+    values = smooth_random((16, 16, 8), 15) * 2000.0 - 500.0
+    path = helpers.write_vdb(tmp_path / "v.vdb", values, voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    auto, _ = helpers.render_frame()
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.mida.range_from_histogram() == {'FINISHED'}
+    style = obj.data.mida.outside
+    lo, hi = np.percentile(values, [2.0, 99.5])
+    assert style.range_low == pytest.approx(lo, rel=1e-4) and style.range_high == pytest.approx(hi, rel=1e-4)
+    stored, _ = helpers.render_frame()
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert np.allclose(auto, stored, atol=1e-4)   # the property stores the range as float32
+    assert np.quantile(np.abs(stored - ref), 0.995) < 2 / 255

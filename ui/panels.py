@@ -37,8 +37,8 @@ class MIDA_PT_volume(bpy.types.Panel):
         if error:
             box = layout.box()
             box.alert = True
-            for line in _wrap(error, 48):
-                box.label(text=line, icon='ERROR' if line is error[:48] else 'BLANK1')
+            for number, line in enumerate(_wrap(error, 48)):
+                box.label(text=line, icon='ERROR' if number == 0 else 'BLANK1')
         if not settings.ranges_initialized:
             layout.label(text="Ranges: automatic (histogram)", icon='INFO')
         layout.operator("mida.range_from_histogram", icon='SEQ_HISTOGRAM')
