@@ -17,32 +17,38 @@ from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
 
 
 
+def _tag_owner(self, context):
+    # Script edits of add-on properties do not reach the evaluated copies that
+    # the engine reads unless the datablock is tagged.
+    self.id_data.update_tag()
+
+
 class MIDA_RegionStyle(bpy.types.PropertyGroup):
     """How the samples of one region (inside or outside the envelope) are drawn."""
 
     range_low: FloatProperty(
         name="Low", description="Lowest visible value, in data units (HU for CT)",
-        default=0.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1)
+        default=0.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_tag_owner)
     range_high: FloatProperty(
         name="High", description="Highest visible value, in data units; values outside "
         "the range are invisible, an empty range hides the region",
-        default=1.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1)
+        default=1.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_tag_owner)
     base_color: FloatVectorProperty(
         name="Base Color", subtype='COLOR', size=3, min=0.0, soft_max=1.0,
-        default=(1.0, 0.93, 0.85))
+        default=(1.0, 0.93, 0.85), update=_tag_owner)
     gamma: FloatProperty(
         name="Gamma", description="-1: direct volume rendering, 0: MIDA, +1: maximum intensity projection",
-        default=0.0, min=-1.0, max=1.0)
+        default=0.0, min=-1.0, max=1.0, update=_tag_owner)
     opacity: FloatProperty(
         name="Opacity", description="Opacity of a sample at the top of the range, per voxel of travel",
-        default=1.0, min=0.0, max=1.0, subtype='FACTOR')
+        default=1.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
     brightness: FloatProperty(
         name="Brightness Compensation",
         description="Brightens wide ranges, which MIDA draws dimmer (factor k in base * (k * range / data range + floor))",
-        default=DEFAULT_COMPENSATION, min=0.0, soft_max=4.0)
+        default=DEFAULT_COMPENSATION, min=0.0, soft_max=4.0, update=_tag_owner)
     brightness_floor: FloatProperty(
         name="Brightness Floor", description="Colour gain for very narrow ranges",
-        default=DEFAULT_FLOOR, min=0.0, soft_max=4.0)
+        default=DEFAULT_FLOOR, min=0.0, soft_max=4.0, update=_tag_owner)
 
     def to_style(self):
         return RegionStyle(self.range_low, self.range_high, tuple(self.base_color), self.gamma,
@@ -61,13 +67,13 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
 
 class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     grid_name: StringProperty(
-        name="Grid", description="Grid to render; empty picks the first scalar grid")
+        name="Grid", description="Grid to render; empty picks the first scalar grid", update=_tag_owner)
     sample_rate: FloatProperty(
         name="Samples per Voxel", description="Ray samples per voxel edge; the look stays the same, "
-        "higher is smoother and slower", default=1.0, min=0.1, soft_max=4.0, max=16.0)
+        "higher is smoother and slower", default=1.0, min=0.1, soft_max=4.0, max=16.0, update=_tag_owner)
     ranges_initialized: BoolProperty(
         name="Ranges Initialized", description="The visible ranges were set from the histogram or by the user",
-        default=False, options={'HIDDEN'})
+        default=False, options={'HIDDEN'}, update=_tag_owner)
     outside: PointerProperty(type=MIDA_RegionStyle, name="Outside",
                              description="Style of everything outside the envelope")
     inside: PointerProperty(type=MIDA_RegionStyle, name="Inside",
@@ -79,10 +85,10 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
         name="Volume Precision",
         items=[('R16F', "Half Float", "16-bit float textures: half the memory, about 3 significant digits"),
                ('R32F', "Float", "32-bit float textures: exact values, twice the memory")],
-        default='R32F')
+        default='R32F', update=_tag_owner)
     use_jitter: BoolProperty(
         name="Jitter", description="Offset each ray's start per pixel and frame to avoid wood-grain rings",
-        default=True)
+        default=True, update=_tag_owner)
 
 
 classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_SceneSettings)

@@ -265,3 +265,19 @@ def test_ranges_default_to_the_histogram(empty_scene, tmp_path):
     ref, _ = helpers.reference_frame(obj, scene)
     assert np.allclose(auto, stored, atol=1e-4)   # the property stores the range as float32
     assert np.quantile(np.abs(stored - ref), 0.995) < 2 / 255
+
+
+def test_script_edits_reach_the_next_render(empty_scene, tmp_path):
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 16), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    helpers.render_frame()
+    obj.data.mida.outside.base_color = (0.1, 0.9, 0.2)
+    scene.mida.use_jitter = True
+    green, _ = helpers.render_frame()
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert np.quantile(np.abs(green - ref), 0.995) < 2 / 255
+    lit = green[..., 3] > 0.2
+    assert green[lit][:, 1].mean() > 3 * green[lit][:, 0].mean()
