@@ -97,10 +97,9 @@ CHILD = textwrap.dedent(r'''
         scene.collection.objects.link(obj)
         obj.location = (-0.5, -0.5, -0.5)     # the grid spans 0..1: center it on the origin
 
-        from mathutils import Vector
         cam = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
         scene.collection.objects.link(cam)
-        cam.location = (2.0, -3.0, 1.5)
+        cam.location = (1.2, -1.8, 0.9)
         cam.rotation_euler = (-cam.location).to_track_quat('-Z', 'Y').to_euler()
         scene.camera = cam
 

@@ -39,6 +39,7 @@ APT_PACKAGES=(
   libsm6           # libSM.so.6          (bpy/lib/libusd_ms.so)
   libice6          # libICE.so.6
   libxt6           # libXt.so.6          (bpy/lib/libMaterialXRenderHw.so.1)
+  make             # the optional Makefile shortcuts
 )
 
 is_installed() {
