@@ -82,6 +82,7 @@ def pack_uniforms(vol, view, use_jitter, frame_number):
         [*dims, max_steps],
         [step, exponent, 1.0 if use_jitter else 0.0, float(frame_number)],
         [x, y, view.full_size[0], view.full_size[1]],
+        [vol.entry.cell_size, *vol.entry.cells.shape[:3]],
         out_range, out_color, in_range, in_color,
     ]).astype(np.float32)
     return values
@@ -120,6 +121,7 @@ class FrameRenderer:
         src = 0
         for vol in _depth_order(resolved, view):
             texture = volume_cache.texture(vol.entry, snapshot.texture_format)
+            cells = volume_cache.cells_texture(vol.entry)
             values = pack_uniforms(vol, view, snapshot.use_jitter, snapshot.frame)
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
             dst = 1 - src
@@ -131,6 +133,7 @@ class FrameRenderer:
                 shader.bind()
                 shader.uniform_block("frame", ubo)
                 shader.uniform_sampler("volume_tex", texture)
+                shader.uniform_sampler("cells_tex", cells)
                 shader.uniform_sampler("prev_color", targets[src][0])
                 shader.uniform_sampler("prev_depth", targets[src][1])
                 batch.draw(shader)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..volume import stats, vdb
+from ..volume import macro, stats, vdb
 
 
 def bundled_openvdb():
@@ -27,7 +27,10 @@ class CachedVolume:
     grid: vdb.DenseGrid = None
     error: str = ""
     default_range: tuple = (0.0, 1.0)
+    cells: np.ndarray = None                        # macro-cell [min, max] (volume/macro.py)
+    cell_size: int = macro.CELL_SIZE
     textures: dict = field(default_factory=dict)   # format -> GPUTexture
+    cells_texture: object = None
 
 
 _entries = {}
@@ -63,6 +66,7 @@ def get(path, grid_name="", with_gpu_buffer=False):
                 allocate = _gpu_buffer_allocator if with_gpu_buffer else None
                 entry.grid = vdb.read_dense(bundled_openvdb(), path, grid_name, allocate)
                 entry.default_range = stats.default_range(entry.grid.values)
+                entry.cells = macro.min_max_cells(entry.grid.values, entry.cell_size)
             except vdb.VolumeLoadError as exc:
                 entry.error = str(exc)
             except MemoryError:
@@ -89,6 +93,16 @@ def texture(entry, fmt):
         ni, nj, nk = entry.grid.shape
         tex = entry.textures[fmt] = gpu.types.GPUTexture((nk, nj, ni), format=fmt, data=owner)
     return tex
+
+
+def cells_texture(entry):
+    """The entry's macro-cell min/max grid as an RG32F 3D texture; needs a GPU context."""
+    if entry.cells_texture is None:
+        import gpu
+        ci, cj, ck, _ = entry.cells.shape
+        data = gpu.types.Buffer('FLOAT', entry.cells.size, entry.cells.ravel())
+        entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F', data=data)
+    return entry.cells_texture
 
 
 def retain(keys):

@@ -6,6 +6,7 @@ struct MidaFrame {
   vec4 dims;          /* voxel counts ni, nj, nk; w: maximum number of steps */
   vec4 march;         /* step (world units), opacity exponent, jitter on, frame */
   vec4 pixels;        /* rect offset x, y in the full frame; full width, height */
+  vec4 cells;         /* macro-cell edge in voxels; cell counts along i, j, k */
   vec4 outside_range; /* low, high, 1 / (high - low) or 0 when invisible, gamma */
   vec4 outside_color; /* compensated base colour, opacity scale */
   vec4 inside_range;

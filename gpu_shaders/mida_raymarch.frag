@@ -26,6 +26,30 @@ float sample_volume(vec3 p)
   return texture(volume_tex, uvw.zyx).r;
 }
 
+/* Macro cell of a sample position (volume/macro.py): cells cover clamped positions
+ * [c B, (c + 1) B); the outermost cells reach to the box faces. */
+ivec3 cell_of(vec3 p)
+{
+  vec3 pc = clamp(p, vec3(0.0), frame.dims.xyz - 1.0);
+  return min(ivec3(pc / frame.cells.x), ivec3(frame.cells.yzw) - 1);
+}
+
+/* Ray parameter where the ray leaves the cell (cells are entered front to back). */
+float cell_exit(ivec3 cell, vec3 o_i, vec3 inv_d)
+{
+  vec3 lo = vec3(cell) * frame.cells.x;
+  vec3 hi = lo + frame.cells.x;
+  lo = mix(lo, vec3(-1.0e30), lessThanEqual(cell, ivec3(0)));
+  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(frame.cells.yzw) - 1));
+  vec3 t_far = max((lo - o_i) * inv_d, (hi - o_i) * inv_d);
+  return min(min(t_far.x, t_far.y), t_far.z);
+}
+
+bool style_sees(vec4 range, vec2 min_max)
+{
+  return range.z != 0.0 && min_max.y >= range.x && min_max.x <= range.y;
+}
+
 void main()
 {
   ivec2 texel = ivec2(gl_FragCoord.xy);
@@ -75,13 +99,32 @@ void main()
   vec3 mip_c = vec3(0.0);
   float depth = FAR_DEPTH;
   int max_steps = int(frame.dims.w);
+  /* Only pure DVR (gamma = -1, beta always 1) may stop on opacity alone. */
+  bool stop_on_opacity = gamma <= -1.0;
 
-  for (int k = 0; k < max_steps; k++) {
+  ivec3 current_cell = ivec3(-1);
+  bool cell_empty = false;
+  int k = 0;
+  for (int iteration = 0; iteration < max_steps; iteration++) {
     float t = t_enter + (float(k) + jit) * step_len;
     if (t > t_exit) {
       break;
     }
-    float v = sample_volume(o_i + t * d_i);
+    vec3 p = o_i + t * d_i;
+    ivec3 cell = cell_of(p);
+    if (cell != current_cell) {
+      current_cell = cell;
+      vec2 min_max = texelFetch(cells_tex, cell.zyx, 0).rg;
+      cell_empty = !style_sees(frame.outside_range, min_max) && !style_sees(frame.inside_range, min_max);
+    }
+    if (cell_empty) {
+      /* every sample left in this cell is invisible: jump to the first sample past it */
+      float t_leave = cell_exit(cell, o_i, inv_d);
+      k = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
+      continue;
+    }
+    k++;
+    float v = sample_volume(p);
     if (v < low || v > high || inv_width == 0.0) {
       continue;
     }
@@ -99,7 +142,7 @@ void main()
     if (depth == FAR_DEPTH) {
       depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
     }
-    if (fmax >= 1.0 && A >= OPAQUE_ENOUGH) {
+    if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {
       break;
     }
   }

@@ -140,7 +140,7 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         world = origin[idx] + t[idx][:, None] * direction[idx]
         d = -(world @ view_z[:3] + view_z[3])
         depth[idx] = np.where(first, d, depth[idx])
-        done = (fmax[idx] >= 1.0) & (A[idx] >= OPAQUE_ENOUGH)
+        done = ((fmax[idx] >= 1.0) | (gamma <= -1.0)) & (A[idx] >= OPAQUE_ENOUGH)
         alive[idx[0][done], idx[1][done]] = False
         k += 1
     if gamma > 0:

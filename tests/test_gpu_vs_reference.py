@@ -109,3 +109,36 @@ def test_half_float_texture(empty_scene, tmp_path):
     scene = helpers.setup_render(W, H, fmt='R16F')
     helpers.add_camera((2.2, -1.8, 1.3))
     compare(obj, scene)
+
+
+def test_empty_space_skipping_is_exact_on_a_sparse_volume(empty_scene, tmp_path):
+    """Bright blobs in air: most macro cells are skipped, the image must not change."""
+    n = 40
+    i, j, k = np.meshgrid(*[np.arange(n)] * 3, indexing="ij")
+    vol = np.zeros((n, n, n), np.float32)
+    for centre, radius, value in (((10, 12, 20), 4.0, 900.0), ((28, 25, 12), 6.0, 1500.0), ((30, 8, 33), 3.0, 2500.0)):
+        r = np.sqrt((i - centre[0]) ** 2 + (j - centre[1]) ** 2 + (k - centre[2]) ** 2)
+        vol = np.maximum(vol, value * np.clip(1.2 - r / radius, 0, 1))
+    path = helpers.write_vdb(tmp_path / "sparse.vdb", vol, voxel_size=(0.05,) * 3)
+    obj = helpers.add_volume(path, low=300.0, high=2600.0, opacity=0.8)
+    obj.location = (-1.0, -1.0, -1.0)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.6, -2.2, 1.5))
+    from mida_paint.engine import volume_cache
+    compare(obj, scene)
+    cells = volume_cache.get(str(path)).cells
+    assert np.mean((cells[..., 1] < 300.0)) > 0.5     # most cells are empty for this range
+
+
+def test_macro_cells_bound_every_trilinear_sample():
+    from mida_paint.volume import macro
+    rng = np.random.default_rng(3)
+    vol = rng.random((19, 9, 26)).astype(np.float32)
+    cells = macro.min_max_cells(vol, 8)
+    assert cells.shape == (3, 1, 4, 2)
+    from mida_paint.reference import mida
+    p = rng.random((5000, 3)) * (np.array(vol.shape) - 1)
+    v = mida.trilinear(vol.astype(np.float64), p)
+    c = np.minimum((p // 8).astype(int), np.array(cells.shape[:3]) - 1)
+    lo, hi = cells[c[:, 0], c[:, 1], c[:, 2], 0], cells[c[:, 0], c[:, 1], c[:, 2], 1]
+    assert np.all(v >= lo - 1e-6) and np.all(v <= hi + 1e-6)
