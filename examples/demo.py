@@ -37,25 +37,27 @@ STILL_AZIMUTH = 35.0           # 0 = Blender's front view (-Y), 90 = from +X (th
 
 # The style, in data units of this scan (uint8 MR intensity 0..255, not HU).
 # Tissue classes in the histogram of the nonzero voxels: CSF 30..90,
-# grey matter 90..170 (peak ~165), white matter 190..235 (peak ~215).
+# grey matter 90..170 (peak ~165), white matter 190..235 (peak ~215);
+# the histogram default range (2nd..99.5th percentile of the box) is 0..228.
 CORTEX_STYLE = dict(
-    range_low=70.0,            # just under grey matter: cortex and deeper tissue visible, CSF not
-    range_high=235.0,          # top of white matter (99.5th percentile 228 of the box, max 255)
-    base_color=(1.0, 0.80, 0.68),   # warm pinkish tissue
-    gamma=-0.25,               # slightly toward DVR: the outer cortex occludes more, folds read as depth
-    opacity=0.35,
-    brightness=1.0,
+    range_low=90.0,            # above CSF and its partial volume: sulci stay dark, gyri stand out
+    range_high=220.0,          # at the white-matter peak: cortex f ~ 0.6, white matter saturates
+    base_color=(0.95, 0.62, 0.52),  # warm pink-beige; x1.25 after compensation = (1.19, 0.78, 0.65)
+    gamma=-0.6,                # mostly DVR: the outer surface occludes, gyri and sulci read as relief
+    opacity=0.5,               # 1.0 shows the voxel terraces of the template's brain-mask edge
+    brightness=0.5,            # k = 1 (x1.51) clips red on 7% of the cortex and bleaches it; 0.5: x1.25
     brightness_floor=1.0,
 )
 WHITE_MATTER_STYLE = dict(
     range_low=185.0,           # above grey matter: only white matter is visible
-    range_high=235.0,
-    base_color=(1.0, 0.93, 0.82),   # ivory
-    gamma=0.0,
-    opacity=0.5,
-    brightness=1.0,
+    range_high=235.0,          # top of white matter (99.5th percentile of the brain)
+    base_color=(1.0, 0.93, 0.82),   # ivory; x1.10 after compensation
+    gamma=-0.6,
+    opacity=1.0,               # the white-matter surface is inside the data, smooth: no terraces
+    brightness=0.5,
     brightness_floor=1.0,
 )
+SAMPLE_RATE = 2.0              # 1 shows jitter grain on this smooth template; 4 looks the same as 2
 
 
 class Timer:
@@ -79,8 +81,8 @@ class Timer:
         total = sum(dt for _, dt in self.rows)
         print("demo: timings")
         for label, dt in self.rows:
-            print(f"  {label:<40s} {dt:7.2f} s")
-        print(f"  {'total':<40s} {total:7.2f} s")
+            print(f"  {label:<46s} {dt:7.2f} s")
+        print(f"  {'total':<46s} {total:7.2f} s")
 
 
 # -- data ------------------------------------------------------------------
@@ -135,17 +137,39 @@ def build_scene(cli, vdb_path):
     scene.render.image_settings.color_mode = 'RGB'
     scene.render.resolution_percentage = 100
     scene.world.color = (0.0, 0.0, 0.0)
-    obj.data.mida.sample_rate = 1.0
+    obj.data.mida.sample_rate = SAMPLE_RATE
     apply_style(obj.data, CORTEX_STYLE)
     return obj
 
 
 def box_centre(obj):
-    from mida_paint.operators import cli
     from mida_paint.engine import framing
+    from mida_paint.operators import cli
     entry = cli.loaded_volume(obj)
     corners = framing.box_corners(np.array(obj.matrix_world) @ entry.grid.index_to_object, entry.grid.shape)
     return (corners.min(axis=0) + corners.max(axis=0)) / 2
+
+
+def visible_sphere(obj, threshold):
+    """World bounding sphere, centred on the box centre, of the voxel centres above threshold."""
+    from mida_paint.operators import cli
+    entry = cli.loaded_volume(obj)
+    ijk = np.argwhere(entry.grid.values > threshold)[::7].astype(np.float64)   # a sample is plenty
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    world = ijk @ index_to_world[:3, :3].T + index_to_world[:3, 3]
+    centre = box_centre(obj)
+    half_voxel = 0.5 * float(np.linalg.norm(index_to_world[:3, :3], axis=0).max())
+    return centre, float(np.linalg.norm(world - centre, axis=1).max()) + half_voxel
+
+
+def fit_fov(cam, obj, threshold, margin=1.04):
+    """Narrow the orbit camera's field of view to the visible tissue; place_orbit_camera frames
+    the whole grid box (here mostly empty air around a skull-stripped brain).
+    The sphere is centred on the orbit centre, so one angle fits every azimuth."""
+    centre, radius = visible_sphere(obj, threshold)
+    distance = float(np.linalg.norm(np.array(cam.matrix_world.translation) - centre))
+    cam.data.angle = 2.0 * math.asin(min(radius * margin / distance, 0.99))
+    return math.degrees(cam.data.angle)
 
 
 def add_turntable(obj, cli, frames=TURNTABLE_FRAMES):
@@ -160,16 +184,17 @@ def add_turntable(obj, cli, frames=TURNTABLE_FRAMES):
     bpy.context.view_layer.update()
     cam.parent = pivot
     cam.matrix_parent_inverse = pivot.matrix_world.inverted()
-    prefs = bpy.context.preferences.edit
-    old = prefs.keyframe_new_interpolation_type
-    prefs.keyframe_new_interpolation_type = 'LINEAR'
-    try:
-        # frame frames + 1 would repeat frame 1: a seamless loop of `frames` frames
-        for frame, angle in ((1, 0.0), (frames + 1, 2.0 * math.pi)):
-            pivot.rotation_euler = (0.0, 0.0, angle)
-            pivot.keyframe_insert("rotation_euler", index=2, frame=frame)
-    finally:
-        prefs.keyframe_new_interpolation_type = old
+    # the key at frames + 1 equals frame 1, so frames 1..frames loop without a repeated frame
+    for frame, angle in ((1, 0.0), (frames + 1, 2.0 * math.pi)):
+        pivot.rotation_euler = (0.0, 0.0, angle)
+        pivot.keyframe_insert("rotation_euler", index=2, frame=frame)
+    # keyframe_insert makes Bezier keys (ease in and out); a turntable turns at a constant rate
+    from bpy_extras import anim_utils
+    anim = pivot.animation_data
+    for fcurve in anim_utils.action_get_channelbag_for_slot(anim.action, anim.action_slot).fcurves:
+        for key in fcurve.keyframe_points:
+            key.interpolation = 'LINEAR'
+        fcurve.modifiers.new('CYCLES')           # keeps turning when played past the end
     scene.frame_start, scene.frame_end = 1, frames
     scene.frame_set(1)
     return cam
@@ -178,20 +203,21 @@ def add_turntable(obj, cli, frames=TURNTABLE_FRAMES):
 # -- rendering -------------------------------------------------------------
 
 class Capture:
-    """Float colour and depth of each final render (engine CAPTURE_HOOKS), for brightness numbers."""
+    """Float colour of the last final render (engine CAPTURE_HOOKS), for brightness numbers."""
 
     def __init__(self):
-        self.last = None
+        self.color = None
 
     def __call__(self, color, depth):
-        self.last = (color.copy(), depth.copy())
+        self.color = color[..., :3].copy()
 
     def brightness(self):
-        from mida_paint.reference.mida import FAR_DEPTH
-        color, depth = self.last
-        luma = color[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
-        hit = depth < FAR_DEPTH * 0.5
-        return float(luma.mean()), float(luma[hit].mean()) if hit.any() else 0.0, float(hit.mean())
+        """(mean luminance of the image, of the pixels showing tissue, % of those pixels clipping)."""
+        luma = self.color @ np.array([0.2126, 0.7152, 0.0722])
+        tissue = luma > 1.0 / 255.0       # the depth pass also marks f = 0 samples, so use colour
+        clipped = (self.color.max(axis=-1) > 1.0) & tissue
+        n = max(int(tissue.sum()), 1)
+        return float(luma.mean()), float(luma[tissue].mean()), 100.0 * float(clipped.sum()) / n
 
 
 def render_still(path, size):
@@ -213,9 +239,67 @@ def render_turntable(directory, size):
     bpy.ops.render.render(animation=True)
 
 
+def compensation_table(obj, capture, size=200):
+    """Mean brightness of wide and narrow ranges with the default compensation (k=1, floor=1)
+    and without it (k=0, floor=1), white base colour, same view: the numbers behind the defaults."""
+    path = os.path.join(OUT, ".compensation_probe.png")
+    rows = []
+    for label, lo, hi in (("histogram default 0..228", 0.0, 228.0), ("wide 30..235", 30.0, 235.0),
+                          ("cortex 90..220", 90.0, 220.0), ("white matter 185..235", 185.0, 235.0),
+                          ("very narrow 205..225", 205.0, 225.0)):
+        row = [label]
+        for k in (1.0, 0.0):
+            style = dict(CORTEX_STYLE, range_low=lo, range_high=hi, base_color=(1.0, 1.0, 1.0),
+                         gamma=0.0, opacity=1.0, brightness=k, brightness_floor=1.0)
+            apply_style(obj.data, style)
+            render_still(path, size)
+            row.append(capture.brightness())
+        rows.append(row)
+    os.remove(path)
+    print("demo: brightness compensation on this scan (MIDA gamma 0, opacity 1, white base, "
+          f"{size}x{size}); luminance: image mean / tissue mean / % tissue pixels clipped")
+    print(f"  {'range':<26s} {'gain':>5s}   {'k=1 floor=1 (default)':<24s} {'k=0 floor=1 (none)':<24s}")
+    for label, with_k, without in rows:
+        lo, hi = (float(x) for x in label.split()[-1].split(".."))
+        gain = 1.0 + (hi - lo) / 255.0
+        fmt = lambda b: f"{b[0]:.3f} / {b[1]:.3f} / {b[2]:3.0f}%"   # noqa: E731
+        print(f"  {label:<26s} {gain:5.2f}   {fmt(with_k):<24s} {fmt(without):<24s}")
+
+
+def check_saved_blend(blend_path, frame):
+    """Open the saved file as a user would and render one small frame from it."""
+    import bpy
+    from mida_paint.engine import render_engine
+    bpy.ops.wm.open_mainfile(filepath=blend_path, load_ui=False)
+    scene = bpy.context.scene
+    volumes = [o for o in scene.objects if o.type == 'VOLUME']
+    if scene.render.engine != 'MIDA' or len(volumes) != 1 or volumes[0].data.filepath != "//mni_t1.vdb":
+        raise SystemExit(f"demo: {blend_path} does not hold the expected scene")
+    pivot = bpy.data.objects["Turntable Pivot"]
+    scene.frame_set(frame)
+    expected = 2.0 * math.pi * (frame - 1) / (scene.frame_end - scene.frame_start + 1)
+    if abs(pivot.rotation_euler.z - expected) > 1e-4:
+        raise SystemExit(f"demo: turntable angle at frame {frame} is {pivot.rotation_euler.z:.4f}, "
+                         f"expected {expected:.4f}")
+    capture = Capture()
+    render_engine.CAPTURE_HOOKS.append(capture)
+    try:
+        scene.render.resolution_percentage = 25
+        path = os.path.join(OUT, ".reopen_check.png")
+        render_still(path, scene.render.resolution_x)
+        os.remove(path)
+    finally:
+        render_engine.CAPTURE_HOOKS.remove(capture)
+    if capture.color is None or capture.brightness()[1] < 0.1:
+        raise SystemExit(f"demo: rendering {blend_path} showed no tissue")
+    print(f"demo: reopened {os.path.relpath(blend_path)}: volume '//mni_t1.vdb' renders, "
+          f"turntable at frame {frame} = {math.degrees(expected):.0f} deg")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description="MIDA Paint demo on the MNI152 T1 template")
     parser.add_argument("--quick", action="store_true", help="smaller images, 8 turntable frames")
+    parser.add_argument("--no-table", action="store_true", help="skip the brightness compensation table")
     args = parser.parse_args(argv)
     still_size, turn_size, frames = (400, 200, 8) if args.quick else (800, 400, TURNTABLE_FRAMES)
 
@@ -230,8 +314,9 @@ def main(argv=None):
         import mida_cli
         addon = mida_cli.load_addon()
         addon.register()
-        from mida_paint.operators import cli
         from mida_paint.engine import render_engine, volume_cache
+        from mida_paint.operators import cli
+        bpy.context.preferences.filepaths.save_version = 0     # no demo.blend1 backups
 
     vdb_path = os.path.join(OUT, "mni_t1.vdb")
     with timer("NIfTI -> out/mni_t1.vdb"):
@@ -241,29 +326,36 @@ def main(argv=None):
     blend_path = os.path.join(OUT, "demo.blend")
     with timer("build scene"):
         obj = build_scene(cli, vdb_path)
-        # Save once first so the volume can read '//mni_t1.vdb' for every render below.
+        # Save once first so that every render below reads the volume through '//mni_t1.vdb'.
         bpy.ops.wm.save_as_mainfile(filepath=blend_path, relative_remap=True)
         obj.data.filepath = bpy.path.relpath(vdb_path)
         scene = bpy.context.scene
         still_cam = cli.place_orbit_camera(obj, STILL_AZIMUTH, ELEVATION, name="Still Camera")
+        fov = fit_fov(still_cam, obj, CORTEX_STYLE["range_low"])
+    print(f"demo: still camera at azimuth {STILL_AZIMUTH}, elevation {ELEVATION}, field of view {fov:.1f} deg")
 
     capture = Capture()
     render_engine.CAPTURE_HOOKS.append(capture)
     numbers = {}
     try:
+        scene.camera = still_cam
         with timer(f"render demo_still.png {still_size}x{still_size}"):
-            scene.camera = still_cam
             render_still(os.path.join(OUT, "demo_still.png"), still_size)
-        numbers["cortex"] = capture.brightness()
+        numbers["demo_still.png (cortex)"] = capture.brightness()
 
         with timer(f"render demo_brain.png {still_size}x{still_size}"):
             apply_style(obj.data, WHITE_MATTER_STYLE)
             render_still(os.path.join(OUT, "demo_brain.png"), still_size)
-        numbers["white matter"] = capture.brightness()
+        numbers["demo_brain.png (white matter)"] = capture.brightness()
+
+        if not args.no_table:
+            with timer("brightness compensation table (10 x 200x200)"):
+                compensation_table(obj, capture)
         apply_style(obj.data, CORTEX_STYLE)
 
         with timer(f"render turntable {frames} x {turn_size}x{turn_size}"):
             turn_cam = add_turntable(obj, cli, frames)
+            fit_fov(turn_cam, obj, CORTEX_STYLE["range_low"])
             scene.camera = turn_cam
             render_turntable(os.path.join(OUT, "turntable"), turn_size)
     finally:
@@ -271,13 +363,17 @@ def main(argv=None):
 
     with timer("save out/demo.blend"):
         scene.frame_set(1)
+        scene.render.resolution_x = scene.render.resolution_y = turn_size
         scene.render.filepath = "//turntable/frame_####"
         bpy.ops.wm.save_as_mainfile(filepath=blend_path, relative_remap=True)
     print(f"demo: volume filepath in the .blend: {obj.data.filepath!r}")
 
-    for name, (mean, mean_hit, cover) in numbers.items():
-        print(f"demo: {name}: mean luminance {mean:.3f} (image), {mean_hit:.3f} (on the volume, "
-              f"{100 * cover:.0f}% of pixels)")
+    with timer("reopen out/demo.blend and render frame 7"):
+        check_saved_blend(blend_path, frame=7)
+
+    for name, (mean, tissue, clipped) in numbers.items():
+        print(f"demo: {name}: mean luminance {mean:.3f} (image), {tissue:.3f} (tissue), "
+              f"{clipped:.0f}% of tissue pixels clip")
     timer.report()
     print(f"demo: wall time {time.perf_counter() - t_start:.1f} s; images in {os.path.relpath(OUT)}/")
     sys.stdout.flush()

@@ -139,7 +139,7 @@ void main()
       fmax = f;
       mip_c = c;
     }
-    if (depth == FAR_DEPTH) {
+    if (depth == FAR_DEPTH && a > 0.0) {
       depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
     }
     if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {

@@ -136,7 +136,7 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         rises = visible & (f > fm)
         fmax[idx] = np.where(rises, f, fm)
         mip_c[idx] = np.where(rises[:, None], c, mip_c[idx])
-        first = visible & (depth[idx] == FAR_DEPTH)
+        first = visible & (a > 0) & (depth[idx] == FAR_DEPTH)
         world = origin[idx] + t[idx][:, None] * direction[idx]
         d = -(world @ view_z[:3] + view_z[3])
         depth[idx] = np.where(first, d, depth[idx])

@@ -5,11 +5,12 @@ from dataclasses import dataclass
 import numpy as np
 
 # Brightness compensation defaults (DESIGN.md, thesis eq. 3.4):
-# base' = base * (k * r / R + floor). Chosen by looking at CT and MR renders:
-# with k = 1 and floor = 1 a window of a tenth of the data range keeps its
-# base colour (x1.1) and the full range is lifted to x2, which evens out the
-# dimming that wide MIDA ranges show.
-DEFAULT_COMPENSATION = 1.0
+# base' = base * (k * r / R + floor). Measured on the MNI T1 demo scan (mean
+# brightness of the brain's pixels, MIDA, white base): without compensation a
+# wide range (30-235) gives 0.59 and a narrow one (185-235) 0.49; k = 1 lifts
+# the wide range to 1.06 with 76% of the pixels clipped. k = 0.5 keeps the
+# thesis's correction for wide ranges without blowing them out.
+DEFAULT_COMPENSATION = 0.5
 DEFAULT_FLOOR = 1.0
 
 # Early ray termination threshold: once the running maximum reached the top

@@ -87,8 +87,14 @@ def test_failed_write_leaves_no_file(ovdb, tmp_path):
 
 
 def test_default_range_percentiles():
-    values = np.concatenate([np.full(900, -1000.0), np.linspace(0, 1000, 100)]).astype(np.float32)
-    lo, hi = stats.default_range(values)
-    assert lo == -1000.0
-    assert hi == pytest.approx(np.percentile(values, 99.5))
+    rng = np.random.default_rng(4)
+    ct = np.concatenate([rng.normal(-1000, 20, 9000), rng.normal(40, 10, 800), rng.normal(1200, 80, 200)])
+    lo, hi = stats.default_range(ct.astype(np.float32))
+    assert lo == pytest.approx(np.percentile(ct, 2.0), abs=1.0)
+    assert hi == pytest.approx(np.percentile(ct, 99.5), abs=1.0)
+    # a background of one exact value over most of the grid (masked MR) is left out
+    masked = np.concatenate([np.zeros(9000), np.linspace(50, 250, 1000)]).astype(np.float32)
+    lo, hi = stats.default_range(masked)
+    assert lo == pytest.approx(np.percentile(np.linspace(50, 250, 1000), 2.0), rel=1e-3)
+    assert hi == pytest.approx(np.percentile(np.linspace(50, 250, 1000), 99.5), rel=1e-3)
     assert stats.default_range(np.zeros(10, np.float32)) == (0.0, 1.0)

@@ -7,10 +7,16 @@ _SAMPLE_TARGET = 1 << 22   # enough voxels for stable percentiles at any volume 
 
 
 def default_range(values, percentiles=DEFAULT_PERCENTILES):
-    """Visible range from the histogram: the 2nd to 99.5th percentile of the voxels."""
+    """Visible range from the histogram: the 2nd to 99.5th percentile of the voxels
+    (of the voxels above the minimum when the minimum fills more than a fifth of the grid)."""
     flat = values.reshape(-1)
     stride = max(1, flat.size // _SAMPLE_TARGET)
     sample = flat[::stride]
+    # Padding or masked-out background (one value over much of the grid, as in
+    # skull-stripped MR templates) would set the low end; leave it out.
+    floor = sample.min()
+    if (sample == floor).mean() > 0.2 and (sample > floor).sum() >= 0.05 * sample.size:
+        sample = sample[sample > floor]
     lo, hi = np.percentile(sample, percentiles)
     lo, hi = float(lo), float(hi)
     if not hi > lo:
