@@ -92,3 +92,16 @@ def test_registered_cli_command_renders(empty_scene, tmp_path, volume_file):
     assert cli._cli_handler(["render", str(volume_file), "-o", str(out_png), "--size", "24", "24"]) == 0
     assert png_pixels(out_png).shape[:2] == (24, 24)
     assert cli._cli_handler(["render", str(tmp_path / "missing.vdb"), "-o", str(out_png)]) == 1
+
+
+def test_readme_api_example_runs(tmp_path, volume_file):
+    """examples/api_example.py, the README's scripting example, on a small volume: 3 frames, 24 px."""
+    proc = subprocess.run([os.path.join(ROOT, ".venv", "bin", "python"),
+                           os.path.join(ROOT, "examples", "api_example.py"),
+                           str(volume_file), str(tmp_path / "api"), "3", "24"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    frames = sorted(os.listdir(tmp_path / "api"))
+    assert frames == ["peel_0001.png", "peel_0002.png", "peel_0003.png"]
+    blobs = {open(tmp_path / "api" / f, "rb").read() for f in frames}
+    assert len(blobs) == 3
