@@ -5,12 +5,15 @@ Property paths (for scripts and keyframes):
   volume.mida.outside.<style>, volume.mida.inside.<style>
       style = range_low, range_high, base_color, gamma, opacity,
               brightness, brightness_floor
+  volume.mida.envelope (a MetaBall object), envelope_resolution, envelope_color, envelope_opacity
   scene.mida.texture_format, scene.mida.use_jitter
+  scene.mida.screen_strokes[i].location / radius / use_negative, scene.mida.screen_threshold,
+  scene.mida.show_envelope_edges, scene.mida.screen_color, scene.mida.screen_opacity
 """
 
 import bpy
-from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty,
-                       PointerProperty, StringProperty)
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, PointerProperty, StringProperty)
 
 from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
 
@@ -74,10 +77,35 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     ranges_initialized: BoolProperty(
         name="Ranges Initialized", description="The visible ranges were set from the histogram or by the user",
         default=False, options={'HIDDEN'}, update=_tag_owner)
+    envelope: PointerProperty(
+        type=bpy.types.Object, name="Envelope",
+        description="MetaBall object whose field decides what is inside (painted strokes are its elements)",
+        poll=lambda self, obj: obj.type == 'META', update=_tag_owner)
+    envelope_resolution: IntProperty(
+        name="Field Resolution", description="Texels of the baked envelope field along the volume's longest axis",
+        default=128, min=8, max=512, update=_tag_owner)
+    envelope_color: FloatVectorProperty(
+        name="Envelope Color", subtype='COLOR', size=3, min=0.0, max=1.0, default=(0.35, 0.7, 1.0),
+        update=_tag_owner)
+    envelope_opacity: FloatProperty(
+        name="Envelope Opacity", description="Opacity of the envelope surface: 0 invisible, 1 opaque",
+        default=0.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
     outside: PointerProperty(type=MIDA_RegionStyle, name="Outside",
                              description="Style of everything outside the envelope")
     inside: PointerProperty(type=MIDA_RegionStyle, name="Inside",
                             description="Style of everything inside the envelope")
+
+
+class MIDA_ScreenStroke(bpy.types.PropertyGroup):
+    """One circle of the 2D screen-space envelope, in normalised camera-frame coordinates."""
+    location: FloatVectorProperty(
+        name="Location", size=2, description="Centre in the camera frame: (0, 0) bottom left, (1, 1) top right",
+        default=(0.5, 0.5), update=_tag_owner)
+    radius: FloatProperty(
+        name="Radius", description="Radius in frame heights", default=0.1, min=0.0, soft_max=1.0, update=_tag_owner)
+    strength: FloatProperty(name="Strength", default=2.0, min=0.0, max=10.0, update=_tag_owner)
+    use_negative: BoolProperty(name="Negative", description="Erase instead of add", default=False,
+                               update=_tag_owner)
 
 
 class MIDA_SceneSettings(bpy.types.PropertyGroup):
@@ -89,9 +117,21 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
     use_jitter: BoolProperty(
         name="Jitter", description="Offset each ray's start per pixel and frame to avoid wood-grain rings",
         default=True, update=_tag_owner)
+    screen_strokes: CollectionProperty(type=MIDA_ScreenStroke, name="Screen Envelope")
+    screen_threshold: FloatProperty(
+        name="Screen Threshold", description="The 2D envelope holds the pixels whose summed falloff exceeds this",
+        default=0.6, min=0.01, max=10.0, update=_tag_owner)
+    show_envelope_edges: BoolProperty(
+        name="Show Envelope Edges", description="Draw the 2D envelope as an outline instead of a fill",
+        default=False, update=_tag_owner)
+    screen_color: FloatVectorProperty(
+        name="Screen Envelope Color", subtype='COLOR', size=3, min=0.0, max=1.0, default=(0.35, 0.7, 1.0),
+        update=_tag_owner)
+    screen_opacity: FloatProperty(
+        name="Screen Envelope Opacity", default=0.25, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
 
 
-classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_SceneSettings)
+classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_SceneSettings)
 
 
 def register():

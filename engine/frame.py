@@ -11,8 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import gpu_shaders
+from ..envelope import field
 from ..reference.mida import FAR_DEPTH
-from . import volume_cache
+from . import envelope_gpu, volume_cache
 
 
 @dataclass
@@ -21,6 +22,7 @@ class FrameView:
     proj: np.ndarray          # view -> clip
     full_size: tuple          # (width, height) of the whole image
     rect: tuple               # (x, y, width, height) of the part drawn now
+    camera_view_proj: np.ndarray = None   # scene camera, for the 2D envelope; None: no 2D envelope
 
 
 @dataclass
@@ -63,7 +65,59 @@ def _pack_style(style, data_range):
             [color[0], color[1], color[2], style.opacity])
 
 
-def pack_uniforms(vol, view, use_jitter, frame_number):
+def visible_box(entry, dims, styles):
+    """Index-space box [lo, hi] of the macro cells some style can see; lo > hi when none.
+
+    Cell lookups clamp positions into [0, n - 1], so the outermost cells reach
+    to the box faces, as in the shader's cell_of.
+    """
+    cells = entry.cells
+    mask = np.zeros(cells.shape[:3], bool)
+    for style in styles:
+        if style.visible:
+            mask |= (cells[..., 1] >= style.low) & (cells[..., 0] <= style.high)
+    if not mask.any():
+        return [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
+    size = entry.cell_size
+    lo, hi = [], []
+    for axis in range(3):
+        used = np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != axis)))
+        first, last = int(used[0]), int(used[-1])
+        # a 1e-3 voxel margin keeps boundary samples that rounding could push out
+        lo.append(-0.5 if first == 0 else first * size - 1e-3)
+        hi.append(dims[axis] - 0.5 if last == cells.shape[axis] - 1 else (last + 1) * size + 1e-3)
+    return [*lo, 0.0], [*hi, 0.0]
+
+
+def whole_box(dims):
+    return [-0.5, -0.5, -0.5, 0.0], [dims[0] - 0.5, dims[1] - 0.5, dims[2] - 0.5, 0.0]
+
+
+def preview_uniforms(preview_elements, index_to_world):
+    """index -> element matrix, (radius^2, strength, type, 0), size, and the index-space reach box."""
+    if preview_elements is None or len(preview_elements) == 0:
+        return np.eye(4), [0.0] * 4, [1.0, 1.0, 1.0, 0.0], [0.0] * 4, [0.0] * 4
+    els = preview_elements
+    index_to_local = els.world_to_local[0] @ index_to_world
+    lo, hi = field.world_bounds(els, 0)
+    world_to_index = np.linalg.inv(index_to_world)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    idx = corners @ world_to_index[:3, :3].T + world_to_index[:3, 3]
+    return (index_to_local, [els.radius[0] ** 2, els.strength[0], float(els.kind[0]), 0.0],
+            [*els.size[0], 0.0], [*idx.min(axis=0), 0.0], [*idx.max(axis=0), 0.0])
+
+
+def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
+    strokes = np.zeros((gpu_shaders.MAX_SCREEN_STROKES, 4))
+    if screen is None or camera_view_proj is None:
+        return np.eye(4), [0.0, 0.0, aspect, 0.0], [0.0] * 4, [0.0] * 4, strokes
+    n = min(len(screen.strokes), gpu_shaders.MAX_SCREEN_STROKES)
+    strokes[:n] = screen.strokes[:n]
+    return (camera_view_proj, [float(n), screen.threshold, aspect, 1.0 if last_pass else 0.0],
+            [*screen.color, screen.opacity], [1.0 if screen.show_edges else 0.0, 0.0, 0.0, 0.0], strokes)
+
+
+def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None):
     """The MidaFrame uniform block (gpu_shaders/mida_frame.glsl) as float32."""
     grid = vol.entry.grid
     step, exponent = march_parameters(vol.index_to_world, vol.draw.sample_rate)
@@ -75,15 +129,35 @@ def pack_uniforms(vol, view, use_jitter, frame_number):
     data_range = (grid.value_min, grid.value_max)
     out_range, out_color = _pack_style(vol.outside, data_range)
     in_range, in_color = _pack_style(vol.inside, data_range)
+    env = vol.draw.envelope
+    if env is not None and field_shape is not None:
+        envelope = [*field_shape, env.threshold]
+        envelope_color = [*env.color, env.opacity]
+        preview = preview_uniforms(env.preview, vol.index_to_world)
+    else:
+        envelope, envelope_color = [1.0, 1.0, 1.0, 0.0], [0.0] * 4
+        preview = preview_uniforms(None, vol.index_to_world)
+    index_to_preview, preview_params, preview_size, preview_lo, preview_hi = preview
+    if envelope_color[3] > 0.0:
+        box = whole_box(dims)      # the envelope surface may lie where no style sees anything
+    else:
+        box = visible_box(vol.entry, dims, (vol.outside, vol.inside))
+    world_to_camera, screen, screen_color, screen_flags, strokes = screen_uniforms(
+        snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
     values = np.concatenate([
-        ndc_to_world.T.ravel(), world_to_index.T.ravel(),   # std140 mat4 is column-major
+        # std140 mat4 is column-major
+        ndc_to_world.T.ravel(), world_to_index.T.ravel(), index_to_preview.T.ravel(),
+        np.asarray(world_to_camera).T.ravel(),
         view.view[2],
         [*dims, max_steps],
-        [step, exponent, 1.0 if use_jitter else 0.0, float(frame_number)],
+        [step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
         [x, y, view.full_size[0], view.full_size[1]],
         [vol.entry.cell_size, *vol.entry.cells.shape[:3]],
+        *box,
         out_range, out_color, in_range, in_color,
+        envelope, envelope_color, preview_params, preview_size, preview_lo, preview_hi,
+        screen, screen_color, screen_flags, strokes.ravel(),
     ]).astype(np.float32)
     return values
 
@@ -94,6 +168,29 @@ def _depth_order(resolved, view):
         centre = vol.index_to_world @ np.append((np.array(vol.entry.grid.shape) - 1) / 2.0, 1.0)
         return float(view.view[2] @ centre)     # view z is negative in front of the camera
     return sorted(resolved, key=centre_depth)
+
+
+def envelope_field(vol):
+    """The volume's baked envelope field (GPU), or None when it has no envelope with elements."""
+    env = vol.draw.envelope
+    if env is None:
+        return None
+    key = (vol.entry.key, env.name)
+    return envelope_gpu.baked_field(key, vol.entry.grid.shape, vol.index_to_world, env.elements,
+                                    env.resolution, vol.entry.cell_size, vol.entry.cells.shape[:3])
+
+
+_placeholders = {}
+
+
+def _placeholder(fmt, value):
+    """1x1x1 texture bound where a volume has no envelope (samplers must be bound)."""
+    import gpu
+    tex = _placeholders.get(fmt)
+    if tex is None:
+        tex = _placeholders[fmt] = gpu.types.GPUTexture((1, 1, 1), format=fmt)
+        tex.clear(format='FLOAT', value=value)
+    return tex
 
 
 class FrameRenderer:
@@ -107,6 +204,7 @@ class FrameRenderer:
         resolved = resolve(snapshot, report_error)
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
+        envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})
         _, _, width, height = view.rect
         targets = [(gpu.types.GPUTexture((width, height), format='RGBA32F'),
                     gpu.types.GPUTexture((width, height), format='R32F')) for _ in range(2)]
@@ -118,11 +216,16 @@ class FrameRenderer:
 
         shader = gpu_shaders.get("mida_raymarch")
         batch = batch_for_shader(shader, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
+        ordered = _depth_order(resolved, view)
         src = 0
-        for vol in _depth_order(resolved, view):
+        for number, vol in enumerate(ordered):
             texture = volume_cache.texture(vol.entry, snapshot.texture_format)
             cells = volume_cache.cells_texture(vol.entry)
-            values = pack_uniforms(vol, view, snapshot.use_jitter, snapshot.frame)
+            baked = envelope_field(vol)
+            field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
+            field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
+            values = pack_uniforms(vol, view, snapshot, last_pass=number == len(ordered) - 1,
+                                   field_shape=baked.grid.shape if baked else None)
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
             dst = 1 - src
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=targets[dst])
@@ -134,6 +237,8 @@ class FrameRenderer:
                 shader.uniform_block("frame", ubo)
                 shader.uniform_sampler("volume_tex", texture)
                 shader.uniform_sampler("cells_tex", cells)
+                shader.uniform_sampler("field_tex", field_tex)
+                shader.uniform_sampler("field_cells_tex", field_cells)
                 shader.uniform_sampler("prev_color", targets[src][0])
                 shader.uniform_sampler("prev_depth", targets[src][1])
                 batch.draw(shader)

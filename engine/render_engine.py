@@ -64,7 +64,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     if self.test_break():
                         break
                     band_h = min(BAND_ROWS, h - row)
-                    frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h))
+                    frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h), proj @ view)
                     color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
                     color[row:row + band_h] = read_texture(color_tex, 4)
                     depth[row:row + band_h] = read_texture(depth_tex, 1)
@@ -75,10 +75,10 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         # With a border, Blender's result covers only the border rect, addressed from (0, 0)
         result = self.begin_result(0, 0, w, h)
         passes = result.layers[0].passes
-        passes["Combined"].rect = color.reshape(-1, 4)
+        passes["Combined"].rect.foreach_set(color.ravel())     # 300x faster than assigning the array
         depth_pass = passes.get("Depth")
         if depth_pass is not None:
-            depth_pass.rect = depth.reshape(-1, 1)
+            depth_pass.rect.foreach_set(depth.ravel())
         self.end_result(result)
         for hook in CAPTURE_HOOKS:
             hook(color, depth[..., 0])
@@ -102,8 +102,16 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         try:
             region, rv3d = context.region, context.region_data
             size = (region.width, region.height)
+            camera_view_proj = None
+            scene = depsgraph.scene
+            if rv3d.view_perspective == 'CAMERA' and scene.camera is not None:
+                # the 2D envelope lives in the camera frame: only the camera view shows it
+                full, _ = render_rect(scene.render)
+                cam_view, cam_proj = snapshots.camera_matrices(depsgraph, scene.camera, *full)
+                camera_view_proj = cam_proj @ cam_view
             view = FrameView(np.array(rv3d.view_matrix, dtype=np.float64),
-                             np.array(rv3d.window_matrix, dtype=np.float64), size, (0, 0, *size))
+                             np.array(rv3d.window_matrix, dtype=np.float64), size, (0, 0, *size),
+                             camera_view_proj)
             snap = snapshots.take(depsgraph, context.space_data)
             if any(not vol.ranges_initialized for vol in snap.volumes):
                 _schedule_histogram_ranges()

@@ -10,6 +10,9 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
+from ..envelope import field as metaball_field
+from . import envelope_data, preview
+
 
 @dataclass
 class VolumeDraw:
@@ -21,6 +24,27 @@ class VolumeDraw:
     outside: object       # RegionStyle
     inside: object        # RegionStyle
     ranges_initialized: bool
+    envelope: object = None            # Envelope or None
+
+
+@dataclass
+class Envelope:
+    name: str                           # the envelope object's name (cache key part)
+    elements: object                    # envelope.field.Elements, world space (painted + preview)
+    threshold: float
+    resolution: int
+    color: tuple
+    opacity: float
+    preview: object = None              # envelope.field.Elements of the brush preview, or None
+
+
+@dataclass
+class ScreenEnvelope:
+    strokes: np.ndarray                 # (n, 4): u, v, radius, signed strength
+    threshold: float
+    show_edges: bool
+    color: tuple
+    opacity: float
 
 
 @dataclass
@@ -31,6 +55,38 @@ class Snapshot:
     use_jitter: bool = True
     texture_format: str = 'R32F'
     frame: int = 0
+    screen: object = None               # ScreenEnvelope or None
+    frame_aspect: float = 1.0           # camera frame width / height
+
+
+def envelope_of(settings, volume_name, depsgraph):
+    """The volume's envelope, read from the evaluated MetaBall (and its family); None without one."""
+    obj = settings.envelope
+    element_preview = preview.element_for(volume_name)
+    if obj is None and element_preview is None:
+        return None
+    elements, threshold, name = metaball_field.Elements.empty(), 0.6, ""
+    if obj is not None and obj.type == 'META':
+        obj = obj.evaluated_get(depsgraph)
+        metas = [o for o in depsgraph.objects if o.type == 'META']
+        elements = envelope_data.family_elements(obj, metas)
+        threshold = max(float(obj.data.threshold), 1e-6)
+        name = obj.original.name
+    return Envelope(name, elements, threshold, settings.envelope_resolution,
+                    tuple(settings.envelope_color), settings.envelope_opacity, element_preview)
+
+
+def screen_envelope(scene):
+    settings = scene.mida
+    strokes = [(*s.location, s.radius, -s.strength if s.use_negative else s.strength)
+               for s in settings.screen_strokes if s.radius > 0]
+    circle = preview.circle()
+    if circle is not None:
+        strokes.append((*circle.location, circle.radius, -circle.strength if circle.negative else circle.strength))
+    if not strokes:
+        return None
+    return ScreenEnvelope(np.array(strokes, np.float64), settings.screen_threshold, settings.show_envelope_edges,
+                          tuple(settings.screen_color), settings.screen_opacity)
 
 
 def volume_file(volume):
@@ -53,6 +109,9 @@ def take(depsgraph, space_view3d=None):
     snap.use_jitter = scene.mida.use_jitter
     snap.texture_format = scene.mida.texture_format
     snap.frame = scene.frame_current
+    snap.screen = screen_envelope(scene)
+    render = scene.render
+    snap.frame_aspect = (render.resolution_x * render.pixel_aspect_x) / max(render.resolution_y * render.pixel_aspect_y, 1e-9)
     for inst in depsgraph.object_instances:
         obj = inst.object
         if obj.type != 'VOLUME':
@@ -70,6 +129,7 @@ def take(depsgraph, space_view3d=None):
             outside=settings.outside.to_style(),
             inside=settings.inside.to_style(),
             ranges_initialized=settings.ranges_initialized,
+            envelope=envelope_of(settings, obj.original.name, depsgraph),
         ))
     return snap
 

@@ -9,10 +9,16 @@ import os
 _DIR = os.path.dirname(__file__)
 _compiled = {}
 
+MAX_SCREEN_STROKES = 64        # size of MidaFrame.strokes in mida_frame.glsl
+FIELD_GROUP = 4                # local size of the field compute shaders
 
-def source(name):
-    with open(os.path.join(_DIR, name), encoding="utf-8") as fh:
-        return fh.read()
+
+def source(*names):
+    parts = []
+    for name in names:
+        with open(os.path.join(_DIR, name), encoding="utf-8") as fh:
+            parts.append(fh.read())
+    return "\n".join(parts)
 
 
 def _mida_raymarch():
@@ -22,17 +28,47 @@ def _mida_raymarch():
     info.uniform_buf(0, "MidaFrame", "frame")
     info.sampler(0, "FLOAT_3D", "volume_tex")
     info.sampler(1, "FLOAT_3D", "cells_tex")
-    info.sampler(2, "FLOAT_2D", "prev_color")
-    info.sampler(3, "FLOAT_2D", "prev_depth")
+    info.sampler(2, "FLOAT_3D", "field_tex")
+    info.sampler(3, "FLOAT_3D", "field_cells_tex")
+    info.sampler(4, "FLOAT_2D", "prev_color")
+    info.sampler(5, "FLOAT_2D", "prev_depth")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
     info.vertex_source(source("fullscreen.vert"))
-    info.fragment_source(source("mida_raymarch.frag"))
+    info.fragment_source(source("metaball.glsl", "mida_raymarch.frag"))
     return gpu.shader.create_from_info(info)
 
 
-_BUILDERS = {"mida_raymarch": _mida_raymarch}
+def _field_add():
+    import gpu
+    info = gpu.types.GPUShaderCreateInfo()
+    info.image(0, "R32F", "FLOAT_3D", "field_img", qualifiers={"READ", "WRITE"})
+    info.push_constant("MAT4", "texel_to_local")
+    info.push_constant("VEC4", "params")       # radius^2, strength, type code
+    info.push_constant("VEC4", "size")
+    info.push_constant("IVEC4", "box_lo")
+    info.push_constant("IVEC4", "box_hi")
+    info.local_group_size(FIELD_GROUP, FIELD_GROUP, FIELD_GROUP)
+    info.compute_source(source("metaball.glsl", "field_add.comp"))
+    return gpu.shader.create_from_info(info)
+
+
+def _field_cells():
+    import gpu
+    info = gpu.types.GPUShaderCreateInfo()
+    info.image(0, "R32F", "FLOAT_3D", "field_img", qualifiers={"READ"})
+    info.image(1, "RG32F", "FLOAT_3D", "cells_img", qualifiers={"WRITE"})
+    info.push_constant("IVEC4", "cell_count")
+    info.push_constant("IVEC4", "field_size")
+    info.push_constant("VEC4", "cell_size")
+    info.push_constant("VEC4", "scale")        # field texels per voxel along i, j, k
+    info.local_group_size(FIELD_GROUP, FIELD_GROUP, FIELD_GROUP)
+    info.compute_source(source("field_cells.comp"))
+    return gpu.shader.create_from_info(info)
+
+
+_BUILDERS = {"mida_raymarch": _mida_raymarch, "field_add": _field_add, "field_cells": _field_cells}
 
 
 def get(name):

@@ -1,14 +1,28 @@
-/* Per volume pass uniforms (std140: vec4 and mat4 only). Packed by engine/frame.py. */
+/* Per volume pass uniforms (std140: vec4 and mat4 only). Packed by engine/frame.py pack_uniforms. */
 struct MidaFrame {
   mat4 ndc_to_world;
   mat4 world_to_index;
-  vec4 view_z_row;    /* view-space z of a world point is dot(view_z_row, vec4(p, 1)) */
-  vec4 dims;          /* voxel counts ni, nj, nk; w: maximum number of steps */
-  vec4 march;         /* step (world units), opacity exponent, jitter on, frame */
-  vec4 pixels;        /* rect offset x, y in the full frame; full width, height */
-  vec4 cells;         /* macro-cell edge in voxels; cell counts along i, j, k */
-  vec4 outside_range; /* low, high, 1 / (high - low) or 0 when invisible, gamma */
-  vec4 outside_color; /* compensated base colour, opacity scale */
+  mat4 index_to_preview;  /* index space -> the preview element's local space */
+  mat4 world_to_camera;   /* scene camera's view-projection, for 2D envelope frame coordinates */
+  vec4 view_z_row;        /* view-space z of a world point is dot(view_z_row, vec4(p, 1)) */
+  vec4 dims;              /* voxel counts ni, nj, nk; w: maximum number of steps */
+  vec4 march;             /* step (world units), opacity exponent, jitter on, frame */
+  vec4 pixels;            /* rect offset x, y in the full frame; full width, height */
+  vec4 cells;             /* macro-cell edge in voxels; cell counts along i, j, k */
+  vec4 visible_lo;        /* index-space box of the cells some style can see (xyz) */
+  vec4 visible_hi;
+  vec4 outside_range;     /* low, high, 1 / (high - low) or 0 when invisible, gamma */
+  vec4 outside_color;     /* compensated base colour, opacity scale */
   vec4 inside_range;
   vec4 inside_color;
+  vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
+  vec4 envelope_color;    /* surface colour, surface opacity */
+  vec4 preview;           /* radius^2, strength (0: no preview), type code, 0 */
+  vec4 preview_size;      /* element size x, y, z */
+  vec4 preview_lo;        /* index-space box of the preview's reach */
+  vec4 preview_hi;
+  vec4 screen;            /* stroke count, threshold, frame aspect (w / h), 1 on the last pass */
+  vec4 screen_color;      /* 2D envelope colour, opacity */
+  vec4 screen_flags;      /* show edges (1/0) */
+  vec4 strokes[64];         /* frame u, v, radius (frame heights), signed strength */
 };

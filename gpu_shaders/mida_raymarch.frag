@@ -1,8 +1,15 @@
 /* MIDA ray march of one volume, composited over the layers behind it (prev_*).
+ * Samples are classified inside or outside the envelope (the baked metaball
+ * field, plus the brush preview element and the 2D screen envelope) and drawn
+ * with that region's style; the running maximum is carried across regions.
  * Equations: DESIGN.md "MIDA"; the numpy twin is reference/mida.py. */
 
 #define FAR_DEPTH 1.0e10
 #define OPAQUE_ENOUGH (1.0 - 1.0 / 1024.0)
+#define BISECTION_STEPS 6
+#define OUTSIDE 0
+#define INSIDE 1
+#define STRADDLE 2
 
 uint pcg_hash(uint v)
 {
@@ -24,6 +31,39 @@ float sample_volume(vec3 p)
   vec3 uvw = (p + 0.5) / n;
   /* numpy [i, j, k] is C-ordered, so k is the texture's fastest (x) axis */
   return texture(volume_tex, uvw.zyx).r;
+}
+
+float field_at(vec3 p)
+{
+  vec3 f = frame.envelope.xyz;
+  vec3 uvw = clamp((p + 0.5) / frame.dims.xyz, 0.5 / f, 1.0 - 0.5 / f);
+  float value = texture(field_tex, uvw.zyx).r;
+  if (frame.preview.y != 0.0) {
+    vec3 q = (frame.index_to_preview * vec4(p, 1.0)).xyz;
+    value += element_term(q, frame.preview.x, frame.preview.y, int(frame.preview.z), frame.preview_size.xyz);
+  }
+  return value;
+}
+
+vec3 field_gradient(vec3 p)
+{
+  vec3 h = frame.dims.xyz / frame.envelope.xyz; /* one field texel, in voxels */
+  return vec3(field_at(p + vec3(h.x, 0, 0)) - field_at(p - vec3(h.x, 0, 0)),
+              field_at(p + vec3(0, h.y, 0)) - field_at(p - vec3(0, h.y, 0)),
+              field_at(p + vec3(0, 0, h.z)) - field_at(p - vec3(0, 0, h.z))) / (2.0 * h);
+}
+
+float screen_field(vec2 uv)
+{
+  float value = 0.0;
+  int count = int(frame.screen.x);
+  for (int i = 0; i < count; i++) {
+    vec4 s = frame.strokes[i];
+    vec2 d2 = (uv - s.xy) * vec2(frame.screen.z, 1.0);
+    float d = 1.0 - dot(d2, d2) / (s.z * s.z);
+    value += d > 0.0 ? s.w * d * d * d : 0.0;
+  }
+  return value;
 }
 
 /* Macro cell of a sample position (volume/macro.py): cells cover clamped positions
@@ -50,6 +90,16 @@ bool style_sees(vec4 range, vec2 min_max)
   return range.z != 0.0 && min_max.y >= range.x && min_max.x <= range.y;
 }
 
+bool cell_touches_preview(ivec3 cell)
+{
+  if (frame.preview.y == 0.0) {
+    return false;
+  }
+  vec3 lo = vec3(cell) * frame.cells.x;
+  vec3 hi = lo + frame.cells.x;
+  return all(lessThanEqual(lo, frame.preview_hi.xyz)) && all(greaterThanEqual(hi, frame.preview_lo.xyz));
+}
+
 void main()
 {
   ivec2 texel = ivec2(gl_FragCoord.xy);
@@ -65,6 +115,17 @@ void main()
   float seg_len = length(segment);
   vec3 dir = segment / seg_len;
 
+  /* 2D envelope, in uniform control flow for the derivative that draws its edges */
+  float screen_value = 0.0;
+  bool in_screen_envelope = false;
+  if (frame.screen.x > 0.0) {
+    vec4 cam = frame.world_to_camera * vec4(origin + dir, 1.0);
+    vec2 uv = cam.xy / cam.w * 0.5 + 0.5;
+    screen_value = screen_field(uv) - frame.screen.y;
+    in_screen_envelope = screen_value > 0.0;
+  }
+  float screen_edge = fwidth(screen_value);
+
   vec3 o_i = (frame.world_to_index * vec4(origin, 1.0)).xyz;
   vec3 d_i = (frame.world_to_index * vec4(dir, 0.0)).xyz;
   vec3 inv_d = 1.0 / d_i;
@@ -75,82 +136,144 @@ void main()
   float t_enter = max(max(max(t_lo.x, t_lo.y), t_lo.z), 0.0);
   float t_exit = min(min(min(t_hi.x, t_hi.y), t_hi.z), seg_len);
 
-  out_color = behind;
-  out_depth = vec4(behind_depth, 0.0, 0.0, 0.0);
-  if (!(t_enter < t_exit)) {
-    return;
-  }
-
-  float step_len = frame.march.x;
-  float exponent = frame.march.y;
-  float jit = frame.march.z > 0.5 ? pixel_jitter(uvec2(full_px), uint(frame.march.w)) : 0.0;
-
-  float low = frame.outside_range.x;
-  float high = frame.outside_range.y;
-  float inv_width = frame.outside_range.z;
-  float gamma = frame.outside_range.w;
-  vec3 base = frame.outside_color.rgb;
-  float opacity = frame.outside_color.a;
-  float beta_gain = 1.0 + min(gamma, 0.0);
-
   vec3 C = vec3(0.0);
   float A = 0.0;
   float fmax = 0.0;
   vec3 mip_c = vec3(0.0);
+  float mip_gamma = 0.0;
   float depth = FAR_DEPTH;
-  int max_steps = int(frame.dims.w);
-  /* Only pure DVR (gamma = -1, beta always 1) may stop on opacity alone. */
-  bool stop_on_opacity = gamma <= -1.0;
 
-  ivec3 current_cell = ivec3(-1);
-  bool cell_empty = false;
-  int k = 0;
-  for (int iteration = 0; iteration < max_steps; iteration++) {
-    float t = t_enter + (float(k) + jit) * step_len;
-    if (t > t_exit) {
-      break;
-    }
-    vec3 p = o_i + t * d_i;
-    ivec3 cell = cell_of(p);
-    if (cell != current_cell) {
-      current_cell = cell;
-      vec2 min_max = texelFetch(cells_tex, cell.zyx, 0).rg;
-      cell_empty = !style_sees(frame.outside_range, min_max) && !style_sees(frame.inside_range, min_max);
-    }
-    if (cell_empty) {
-      /* every sample left in this cell is invisible: jump to the first sample past it */
-      float t_leave = cell_exit(cell, o_i, inv_d);
-      k = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
-      continue;
-    }
-    k++;
-    float v = sample_volume(p);
-    if (v < low || v > high || inv_width == 0.0) {
-      continue;
-    }
-    float f = (v - low) * inv_width;
-    vec3 c = f * base;
-    float a = 1.0 - pow(max(1.0 - opacity * f, 0.0), exponent);
-    float delta = f > fmax ? f - fmax : 0.0;
-    float beta = 1.0 - delta * beta_gain;
-    C = beta * C + (1.0 - beta * A) * a * c;
-    A = beta * A + (1.0 - beta * A) * a;
-    if (f > fmax) {
-      fmax = f;
-      mip_c = c;
-    }
-    if (depth == FAR_DEPTH && a > 0.0) {
-      depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
-    }
-    if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {
-      break;
+  /* Clip to the box of the cells some style can see; samples stay on the grid anchored at t_enter. */
+  vec3 v_a = (frame.visible_lo.xyz - o_i) * inv_d;
+  vec3 v_b = (frame.visible_hi.xyz - o_i) * inv_d;
+  vec3 v_lo = min(v_a, v_b);
+  vec3 v_hi = max(v_a, v_b);
+  float t_visible = max(max(max(v_lo.x, v_lo.y), v_lo.z), t_enter);
+  t_exit = min(t_exit, min(min(v_hi.x, v_hi.y), v_hi.z));
+
+  if (t_visible < t_exit) {
+    float step_len = frame.march.x;
+    float exponent = frame.march.y;
+    float jit = frame.march.z > 0.5 ? pixel_jitter(uvec2(full_px), uint(frame.march.w)) : 0.0;
+    int max_steps = int(frame.dims.w);
+    float threshold = frame.envelope.w;
+    bool has_field = threshold > 0.0 && !in_screen_envelope;
+    float surface_alpha = has_field ? frame.envelope_color.a : 0.0;
+    /* Only pure DVR (gamma = -1 in both regions, beta always 1) may stop on opacity alone. */
+    bool stop_on_opacity = frame.outside_range.w <= -1.0 && frame.inside_range.w <= -1.0;
+
+    ivec3 current_cell = ivec3(-1);
+    int cell_region = OUTSIDE;
+    bool cell_empty = false;
+    bool have_prev = false;
+    bool prev_inside = false;
+    float prev_t = 0.0;
+    int k = max(0, int(ceil((t_visible - t_enter) / step_len - jit - 1.0e-4)));
+    for (int iteration = 0; iteration < max_steps; iteration++) {
+      float t = t_enter + (float(k) + jit) * step_len;
+      if (t > t_exit) {
+        break;
+      }
+      vec3 p = o_i + t * d_i;
+      ivec3 cell = cell_of(p);
+      if (cell != current_cell) {
+        current_cell = cell;
+        vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
+        if (!has_field) {
+          cell_region = in_screen_envelope ? INSIDE : OUTSIDE;
+        }
+        else if (cell_touches_preview(cell)) {
+          cell_region = STRADDLE;
+        }
+        else {
+          vec2 field_range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
+          cell_region = field_range.x > threshold ? INSIDE : (field_range.y <= threshold ? OUTSIDE : STRADDLE);
+        }
+        bool sees_out = style_sees(frame.outside_range, values);
+        bool sees_in = style_sees(frame.inside_range, values);
+        cell_empty = cell_region == OUTSIDE ? !sees_out :
+                     cell_region == INSIDE ? !sees_in : (!sees_out && !sees_in && surface_alpha == 0.0);
+      }
+      if (cell_empty) {
+        /* every sample left in this cell is invisible: jump to the first sample past it */
+        float t_leave = cell_exit(cell, o_i, inv_d);
+        int next = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
+        if (cell_region != STRADDLE) {
+          have_prev = true;
+          prev_inside = cell_region == INSIDE;
+          prev_t = t_enter + (float(next - 1) + jit) * step_len;
+        }
+        k = next;
+        continue;
+      }
+      k++;
+      bool inside = cell_region == INSIDE || (cell_region == STRADDLE && field_at(p) > threshold);
+      if (surface_alpha > 0.0 && have_prev && inside != prev_inside) {
+        /* the envelope surface lies between the previous sample and this one */
+        float ta = prev_t, tb = t;
+        for (int b = 0; b < BISECTION_STEPS; b++) {
+          float tm = 0.5 * (ta + tb);
+          bool mid_inside = field_at(o_i + tm * d_i) > threshold;
+          if (mid_inside == prev_inside) {
+            ta = tm;
+          }
+          else {
+            tb = tm;
+          }
+        }
+        float ts = 0.5 * (ta + tb);
+        vec3 normal = normalize(transpose(mat3(frame.world_to_index)) * field_gradient(o_i + ts * d_i));
+        float shade = 0.25 + 0.75 * abs(dot(normal, dir));
+        vec3 c_s = frame.envelope_color.rgb * shade;
+        C += (1.0 - A) * surface_alpha * c_s;
+        A += (1.0 - A) * surface_alpha;
+        if (depth == FAR_DEPTH) {
+          depth = -dot(frame.view_z_row, vec4(origin + ts * dir, 1.0));
+        }
+      }
+      have_prev = true;
+      prev_inside = inside;
+      prev_t = t;
+
+      vec4 range = inside ? frame.inside_range : frame.outside_range;
+      vec4 style = inside ? frame.inside_color : frame.outside_color;
+      float v = sample_volume(p);
+      if (v < range.x || v > range.y || range.z == 0.0) {
+        continue;
+      }
+      float f = (v - range.x) * range.z;
+      vec3 c = f * style.rgb;
+      float a = 1.0 - pow(max(1.0 - style.a * f, 0.0), exponent);
+      float delta = f > fmax ? f - fmax : 0.0;
+      float beta = 1.0 - delta * (1.0 + min(range.w, 0.0));
+      C = beta * C + (1.0 - beta * A) * a * c;
+      A = beta * A + (1.0 - beta * A) * a;
+      if (f > fmax) {
+        fmax = f;
+        mip_c = c;
+        mip_gamma = max(range.w, 0.0);
+      }
+      if (depth == FAR_DEPTH && a > 0.0) {
+        depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
+      }
+      if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {
+        break;
+      }
     }
   }
-  if (gamma > 0.0) {
-    C = mix(C, mip_c, gamma);
-    A = mix(A, fmax, gamma);
+  /* gamma > 0: blend the MIP of the ray once, with the gamma of the region that set the maximum */
+  C = mix(C, mip_c, mip_gamma);
+  A = mix(A, fmax, mip_gamma);
+  vec4 result = vec4(C, A) + (1.0 - A) * behind;
+
+  if (frame.screen.w > 0.5 && frame.screen.x > 0.0) {
+    /* the 2D envelope is drawn over the frame once, on the nearest volume's pass */
+    bool draw = frame.screen_flags.x > 0.5 ? abs(screen_value) < screen_edge : in_screen_envelope;
+    if (draw) {
+      float alpha = frame.screen_color.a;
+      result = vec4(frame.screen_color.rgb * alpha, alpha) + (1.0 - alpha) * result;
+    }
   }
-  vec4 mine = vec4(C, A);
-  out_color = mine + (1.0 - A) * behind;
+  out_color = result;
   out_depth = vec4(min(depth, behind_depth), 0.0, 0.0, 0.0);
 }

@@ -173,6 +173,11 @@ def render(args):
     os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
     if args.save_blend:
         bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.save_blend), relative_remap=True)
+    if bpy.app.background:
+        # Nobody sees a viewport here: keeping the volumes out of the viewport depsgraph
+        # stops Blender loading its own copy of every grid (render visibility is unchanged).
+        for obj in volumes:
+            obj.hide_viewport = True
     if args.frames:
         start, end = args.frames
         if end < start:

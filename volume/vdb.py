@@ -82,6 +82,39 @@ def index_to_object_matrix(transform):
     return m
 
 
+SLAB = 32     # i-planes per copy; a multiple of the leaf size (8) so whole leaves are freed
+
+
+def _release_freed_memory():
+    """Return freed heap pages to the OS (glibc); a no-op elsewhere."""
+    try:
+        import ctypes
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _copy_slabs(grid, values, lo, hi, is_double):
+    """Copy the grid into values slab by slab, freeing each slab's leaves once copied,
+    so the grid and the dense array never coexist in full."""
+    ni = values.shape[0]
+    background = grid.background
+    for i0 in range(0, ni, SLAB):
+        i1 = min(ni, i0 + SLAB)
+        ijk = (int(lo[0]) + i0, int(lo[1]), int(lo[2]))
+        if is_double:
+            # openvdb copies into an array of the grid's own type only
+            tmp = np.empty((i1 - i0,) + values.shape[1:], dtype=np.float64)
+            grid.copyToArray(tmp, ijk=ijk)
+            values[i0:i1] = tmp
+            del tmp
+        else:
+            grid.copyToArray(values[i0:i1], ijk=ijk)
+        # an inactive constant fill replaces the copied leaves by tiles, which frees them
+        grid.fill(ijk, (int(lo[0]) + i1 - 1, int(hi[1]), int(hi[2])), background, False)
+        _release_freed_memory()
+
+
 def read_dense(openvdb, path, wanted_grid="", allocate=None):
     """Load one scalar grid as a dense float32 array.
 
@@ -111,14 +144,7 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None):
     else:
         flat, owner = allocate(count)
     values = flat.reshape(shape)
-    if vtype == "double":
-        # openvdb copies into an array of the grid's own type only
-        tmp = np.empty(shape, dtype=np.float64)
-        grid.copyToArray(tmp, ijk=tuple(int(a) for a in lo))
-        values[...] = tmp
-        del tmp
-    else:
-        grid.copyToArray(values, ijk=tuple(int(a) for a in lo))
+    _copy_slabs(grid, values, lo, hi, vtype == "double")
     del grid
     offset = np.eye(4)
     offset[:3, 3] = lo

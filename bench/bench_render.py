@@ -1,0 +1,736 @@
+"""MIDA vs VTK frame-time benchmark on the 256^3 CT-like phantom.
+
+    .venv/bin/python bench/bench_render.py [--frames 24] [--warmup 3] [--size 400]
+        [--range 1150 3100] [--formats R32F,R16F] [--styles dvr,mida] [--no-doc]
+
+One run:
+ 1. builds the uint16 phantom (bench/phantom.py), saves it as .npy (for VTK)
+    and as a float32 .vdb with voxel size 1 and voxel (0,0,0) centred on the
+    world origin, i.e. the same world box as VTK image data (spacing 1, origin 0);
+ 2. renders it with the MIDA engine through bpy.ops.render.render() at
+    SIZE x SIZE, sample_rate 1 (1 voxel step = VTK sample distance 1), default
+    jitter, for each texture format and style, on an orbit of cameras placed by
+    operators.cli.place_orbit_camera (one azimuth per frame, warm-up frames
+    first). Each frame is timed twice: the whole render() operator call, and the
+    engine's own work (FrameRenderer.draw + read_texture of every band, which
+    includes the GPU wait because the read synchronises);
+ 3. converts the same Blender cameras to vtk_peer.py params (eye, focal point =
+    box centre, view up, vertical view angle from the projection matrix, clip
+    range) and runs bench/vtk_peer.py in a subprocess (VTK and bpy must not
+    share a process);
+ 4. prints medians and ratios, writes out/bench/*.png (MIDA and VTK views of
+    the first camera) and results.json, and replaces the <!-- bench_render -->
+    section of docs/benchmarks.md.
+
+Styles: "dvr" is the MIDA engine with gamma -1 (direct volume rendering),
+white base colour, no brightness compensation and opacity 1, which is exactly
+VTK's transfer function of the peer (opacity and grey ramp 0 -> 1 over
+[lo, hi], nothing above hi), so both images should match; "mida" is the
+add-on's default style (gamma 0, MIDA accumulation) on the same range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+BENCH = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(BENCH)
+DOC = os.path.join(ROOT, "docs", "benchmarks.md")
+DEFAULT_OUT = os.path.join(ROOT, "out", "bench")
+MARK = "bench_render"
+
+sys.path.insert(0, BENCH)
+
+
+# ---------------------------------------------------------------------------
+# helpers shared with memory_load.py (bpy-free)
+
+def load_addon():
+    """Import the source tree as the package `mida_paint` (tools/mida_cli.py) and register it."""
+    import bpy  # noqa: F401
+    if "mida_paint" in sys.modules:
+        return sys.modules["mida_paint"]
+    sys.path.insert(0, os.path.join(ROOT, "tools"))
+    import mida_cli
+    module = mida_cli.load_addon()
+    module.register()
+    return module
+
+
+def cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def total_ram_gib() -> float:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) / 2**20
+    except OSError:
+        pass
+    return float("nan")
+
+
+def machine_line() -> str:
+    return (f"{cpu_model()}, {os.cpu_count()} logical CPUs, {total_ram_gib():.1f} GiB RAM, "
+            f"{platform.system()} {platform.release()}, Python {platform.python_version()}")
+
+
+def source_state() -> str:
+    """Commit of the tree the engine was loaded from, and uncommitted engine files, if any."""
+    try:
+        head = subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "-C", ROOT, "status", "--porcelain", "--", "engine", "gpu_shaders",
+                                "volume", "reference", "props.py", "operators"],
+                               capture_output=True, text=True, timeout=10).stdout.split("\n")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown (no git)"
+    if not head:
+        return "unknown (not a git checkout)"
+    files = [ln[3:] for ln in dirty if ln.strip()]
+    return f"commit {head}" + (f" + uncommitted changes in {', '.join(files)}" if files else " (clean)")
+
+
+def update_doc_section(path: str, marker: str, body: str, title: str = "# Benchmarks") -> None:
+    """Replace (or append) the text between <!-- marker --> and <!-- /marker -->; keep the rest."""
+    start, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
+    block = f"{start}\n{body.rstrip()}\n{end}\n"
+    text = ""
+    if os.path.exists(path):
+        with open(path, encoding="utf-8") as f:
+            text = f.read()
+    if not text.strip():
+        text = f"{title}\n\nSections between `<!-- name -->` markers are rewritten by the script that owns them.\n\n"
+    pattern = re.compile(re.escape(start) + r".*?" + re.escape(end) + r"\n?", re.S)
+    if pattern.search(text):
+        text = pattern.sub(lambda _m: block, text, count=1)
+    else:
+        text = text.rstrip() + "\n\n" + block
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(text)
+
+
+def write_vdb(path: str, values: np.ndarray) -> None:
+    """Float32 grid, voxel size 1, voxel (0,0,0) centred at the origin; every voxel active.
+
+    The background is below every value so that no voxel is pruned and the
+    leaf bounding box (what the engine loads) is exactly the array.
+    """
+    from mida_paint.engine import volume_cache
+    from mida_paint.volume import vdb
+    background = float(values.min()) - 1.0
+    vdb.write_dense(volume_cache.bundled_openvdb(), path, values, background=background)
+
+
+# ---------------------------------------------------------------------------
+# MIDA side (inside the bpy process)
+
+class EngineTimer:
+    """Times FrameRenderer.draw + read_texture inside MIDA_RenderEngine.render (this process only)."""
+
+    def __init__(self):
+        from mida_paint.engine import frame, render_engine
+        self.frame_mod, self.engine_mod = frame, render_engine
+        self.orig_draw = frame.FrameRenderer.draw
+        self.orig_read = render_engine.read_texture
+        self.seconds = 0.0
+        self.bands = 0
+        self.gl = None
+        self.probe_readback = False
+        self.readback_s = 0.0
+        timer = self
+
+        def draw(renderer, snap, view, report_error):
+            if timer.gl is None:
+                import gpu
+                timer.gl = {
+                    "renderer": gpu.platform.renderer_get(),
+                    "vendor": gpu.platform.vendor_get(),
+                    "version": gpu.platform.version_get(),
+                    "backend": gpu.platform.backend_type_get(),
+                }
+            t0 = time.perf_counter()
+            out = timer.orig_draw(renderer, snap, view, report_error)
+            timer.seconds += time.perf_counter() - t0
+            timer.bands += 1
+            return out
+
+        def read(texture, channels):
+            t0 = time.perf_counter()
+            out = timer.orig_read(texture, channels)
+            timer.seconds += time.perf_counter() - t0
+            if timer.probe_readback:
+                # Second read of an already finished texture: the copy cost alone.
+                t1 = time.perf_counter()
+                timer.orig_read(texture, channels)
+                timer.readback_s += time.perf_counter() - t1
+            return out
+
+        frame.FrameRenderer.draw = draw
+        render_engine.read_texture = read
+        self.last_color = None
+        render_engine.CAPTURE_HOOKS.append(self._capture)
+
+    def _capture(self, color, depth):
+        self.last_color = color
+
+    def reset(self):
+        self.seconds, self.bands, self.readback_s = 0.0, 0, 0.0
+
+    def restore(self):
+        self.frame_mod.FrameRenderer.draw = self.orig_draw
+        self.engine_mod.read_texture = self.orig_read
+        self.engine_mod.CAPTURE_HOOKS.remove(self._capture)
+
+
+def set_style(volume, style: str, lo: float, hi: float) -> None:
+    m = volume.mida
+    for region in (m.outside, m.inside):
+        region.range_low, region.range_high = lo, hi
+        if style == "dvr":   # VTK's transfer function: a = f, colour = f (grey)
+            region.gamma = -1.0
+            region.base_color = (1.0, 1.0, 1.0)
+            region.opacity = 1.0
+            region.brightness = 0.0
+            region.brightness_floor = 1.0
+        else:                # the add-on's defaults
+            for name in ("gamma", "base_color", "opacity", "brightness", "brightness_floor"):
+                region.property_unset(name)
+    m.ranges_initialized = True
+    m.sample_rate = 1.0
+
+
+def camera_params(scene, cam, centre) -> dict:
+    """vtk_peer.py camera entry for a Blender camera (view angle from the projection matrix)."""
+    depsgraph = __import__("bpy").context.evaluated_depsgraph_get()
+    from mida_paint.engine import snapshot
+    w, h = scene.render.resolution_x, scene.render.resolution_y
+    _, proj = snapshot.camera_matrices(depsgraph, cam, w, h)
+    m = np.array(cam.matrix_world, dtype=np.float64)
+    return {
+        "eye": [round(float(v), 6) for v in m[:3, 3]],
+        "center": [float(v) for v in centre],
+        "up": [round(float(v), 9) for v in m[:3, 1]],
+        "view_angle_deg": round(math.degrees(2.0 * math.atan(1.0 / proj[1, 1])), 6),
+        "horizontal_angle_deg": round(math.degrees(2.0 * math.atan(1.0 / proj[0, 0])), 6),
+    }
+
+
+def save_png(path: str, color: np.ndarray) -> None:
+    """Raw (no view transform) 8-bit RGB of a premultiplied colour array, row 0 at the bottom.
+
+    Same encoding as VTK's framebuffer grab, so the two PNGs compare directly.
+    """
+    from PIL import Image
+    rgb = np.clip(color[::-1, :, :3], 0.0, 1.0)
+    Image.fromarray(np.rint(rgb * 255.0).astype(np.uint8), "RGB").save(path)
+
+
+class MidaBench:
+    """The MIDA side: one scene, the orbit cameras, and timed blocks of frames per configuration."""
+
+    def __init__(self, args, vdb_path: str, out_dir: str):
+        import bpy
+        load_addon()
+        from mida_paint.operators import cli
+        from mida_paint.engine import framing
+        self.bpy, self.cli, self.args, self.out_dir = bpy, cli, args, out_dir
+
+        self.obj = obj = cli.new_volume_scene(vdb_path)
+        self.scene = scene = bpy.context.scene
+        scene.render.resolution_x = scene.render.resolution_y = args.size
+        scene.render.resolution_percentage = 100
+        scene.render.film_transparent = False
+        scene.frame_current = 1
+        grid = cli.loaded_volume(obj).grid
+        assert grid.shape == (args.n,) * 3, grid.shape
+        assert np.allclose(grid.index_to_object, np.eye(4)), grid.index_to_object
+        self.grid_range = [grid.value_min, grid.value_max]
+
+        # One azimuth per timed frame; warm-up frames reuse the first cameras, as vtk_peer does.
+        corners = framing.box_corners(np.array(obj.matrix_world) @ grid.index_to_object, grid.shape)
+        centre = (corners.min(axis=0) + corners.max(axis=0)) / 2
+        self.azimuths = [i * 360.0 / args.frames for i in range(args.frames)]
+        cams, clips = [], []
+        for az in self.azimuths:
+            cam = cli.place_orbit_camera(obj, az, args.elevation)
+            p = camera_params(scene, cam, centre)
+            p.update(azimuth_deg=round(az, 4), elevation_deg=args.elevation)
+            cams.append(p)
+            clips.append((cam.data.clip_start, cam.data.clip_end))
+        # orbit_camera keeps the distance (hence the clip range) for every azimuth.
+        assert all(np.allclose(c, clips[0]) for c in clips), clips
+        self.params = {
+            "width": args.size, "height": args.size,
+            "spacing": [1.0, 1.0, 1.0], "sample_distance": 1.0,
+            "range": list(args.range),
+            "clipping_range": [float(c) for c in clips[0]],
+            "camera": cams,
+        }
+        self.timer = EngineTimer()
+        self.runs = {}
+
+    def use_camera(self, i):
+        self.cli.place_orbit_camera(self.obj, self.azimuths[i % len(self.azimuths)], self.args.elevation)
+
+    def render(self):
+        self.timer.reset()
+        t0 = time.perf_counter()
+        self.bpy.ops.render.render()
+        return time.perf_counter() - t0, self.timer.seconds
+
+    def block(self, style: str, fmt: str) -> None:
+        """Warm-up, then one timed frame per camera, for one configuration; results are pooled per key."""
+        args, timer = self.args, self.timer
+        set_style(self.obj.data, style, *args.range)
+        self.scene.mida.texture_format = fmt
+        key = f"{style}/{fmt}"
+        run = self.runs.get(key)
+        fresh = run is None
+        if fresh:
+            run = self.runs[key] = {"style": style, "format": fmt, "engine_frame_times_s": [],
+                                    "call_frame_times_s": [], "warmup": []}
+        for i in range(args.warmup):
+            self.use_camera(i)
+            run["warmup"].append(self.render())
+        for i in range(args.frames):
+            self.use_camera(i)
+            call, engine = self.render()
+            run["call_frame_times_s"].append(call)
+            run["engine_frame_times_s"].append(engine)
+        run["bands_per_frame"] = timer.bands
+        if fresh:
+            # Outside the timed frames: the copy cost of the readback alone, and the check image.
+            self.use_camera(0)
+            readback = []
+            for _ in range(3):
+                timer.probe_readback = True
+                self.render()
+                timer.probe_readback = False
+                readback.append(timer.readback_s)
+            run["readback_s"] = statistics.median(readback)
+            png = os.path.join(self.out_dir, f"mida_{fmt}_{style}.png")
+            save_png(png, timer.last_color)
+            run["image"] = {"png": png,
+                            "mean": round(float(np.clip(timer.last_color[..., :3], 0, 1).mean() * 255), 3)}
+        e, c = run["engine_frame_times_s"][-args.frames:], run["call_frame_times_s"][-args.frames:]
+        print(f"  MIDA {key}: engine median {statistics.median(e) * 1e3:.1f} ms, "
+              f"render() median {statistics.median(c) * 1e3:.1f} ms", flush=True)
+
+    def probe_result_copy(self, repeats: int = 5) -> dict:
+        """Time the render-result copy the engine does (rect = array) against rect.foreach_set."""
+        from mida_paint.engine import render_engine
+        size = self.args.size
+        color = np.random.default_rng(0).random((size, size, 4), dtype=np.float32)
+        times = {"assign": [], "foreach_set": []}
+        same = []
+        saved = render_engine.MIDA_RenderEngine.render
+        mode = {}
+
+        def render(engine, depsgraph):
+            result = engine.begin_result(0, 0, size, size)
+            rect_pass = result.layers[0].passes["Combined"]
+            t0 = time.perf_counter()
+            if mode["m"] == "assign":
+                rect_pass.rect = color.reshape(-1, 4)
+            else:
+                rect_pass.rect.foreach_set(color.ravel())
+            times[mode["m"]].append(time.perf_counter() - t0)
+            back = np.empty(color.size, np.float32)
+            rect_pass.rect.foreach_get(back)
+            same.append(bool(np.array_equal(back, color.ravel())))
+            engine.end_result(result)
+
+        render_engine.MIDA_RenderEngine.render = render
+        try:
+            for _ in range(repeats):
+                for m in times:
+                    mode["m"] = m
+                    self.bpy.ops.render.render()
+        finally:
+            render_engine.MIDA_RenderEngine.render = saved
+        return {"size": size, "assign_s": statistics.median(times["assign"]),
+                "foreach_set_s": statistics.median(times["foreach_set"]), "identical": all(same)}
+
+    def results(self) -> dict:
+        runs = {}
+        for key, run in self.runs.items():
+            e, c = run["engine_frame_times_s"], run["call_frame_times_s"]
+            warm = run["warmup"]
+            runs[key] = {
+                "style": run["style"], "format": run["format"], "frames": len(e),
+                "engine_median_s": statistics.median(e), "engine_min_s": min(e), "engine_max_s": max(e),
+                "call_median_s": statistics.median(c), "call_min_s": min(c), "call_max_s": max(c),
+                "first_call_s": warm[0][0] if warm else None,
+                "first_engine_s": warm[0][1] if warm else None,
+                "bands_per_frame": run["bands_per_frame"],
+                "readback_s": run.get("readback_s"),
+                "image": run.get("image"),
+                "engine_frame_times_s": [round(t, 6) for t in e],
+                "call_frame_times_s": [round(t, 6) for t in c],
+            }
+        from mida_paint.engine import volume_cache
+        return {"gl": self.timer.gl, "runs": runs, "params": self.params,
+                "blender": self.bpy.app.version_string, "grid_range": self.grid_range,
+                "empty_space_skipping": hasattr(volume_cache, "cells_texture")}
+
+
+class CpuMeter:
+    """CPU time used by other processes while a phase runs (this machine may be shared)."""
+
+    def __init__(self):
+        self.wall = self.busy = self.own = self.steal = 0.0
+        self.tick = os.sysconf("SC_CLK_TCK")
+
+    @staticmethod
+    def _stat():
+        with open("/proc/stat") as f:
+            v = [int(x) for x in f.readline().split()[1:]]
+        idle = v[3] + (v[4] if len(v) > 4 else 0)
+        steal = v[7] if len(v) > 7 else 0
+        return sum(v[:8]) - idle - steal, steal
+
+    def __enter__(self):
+        self._t0, (self._b0, self._s0), self._o0 = time.perf_counter(), self._stat(), os.times()
+        return self
+
+    def __exit__(self, *exc):
+        b1, s1 = self._stat()
+        o1 = os.times()
+        self.wall += time.perf_counter() - self._t0
+        self.busy += (b1 - self._b0) / self.tick
+        self.steal += (s1 - self._s0) / self.tick
+        self.own += sum(o1[:4]) - sum(self._o0[:4])
+
+    def summary(self) -> dict:
+        cap = max(self.wall * (os.cpu_count() or 1), 1e-9)
+        return {"wall_s": round(self.wall, 2), "own_cpu_frac": round(self.own / cap, 3),
+                "other_cpu_frac": round(max(self.busy - self.own, 0.0) / cap, 3),
+                "steal_frac": round(self.steal / cap, 3)}
+
+
+# ---------------------------------------------------------------------------
+# comparison and report
+
+def compare_images(mida_png: str, vtk_png: str, threshold: int = 8) -> dict:
+    """Silhouette overlap, centroid and bounding box of the non-black pixels of two PNGs."""
+    from PIL import Image
+    a = np.asarray(Image.open(mida_png).convert("RGB"), dtype=np.float32)
+    b = np.asarray(Image.open(vtk_png).convert("RGB"), dtype=np.float32)
+    if a.shape != b.shape:
+        return {"error": f"size differs: {a.shape} vs {b.shape}"}
+    ma, mb = a.max(-1) > threshold, b.max(-1) > threshold
+
+    def geom(m):
+        ys, xs = np.nonzero(m)
+        if xs.size == 0:
+            return None, None
+        return [float(xs.mean()), float(ys.mean())], [int(xs.min()), int(ys.min()), int(xs.max()), int(ys.max())]
+
+    ca, ba = geom(ma)
+    cb, bb = geom(mb)
+    union = (ma | mb).sum()
+    return {
+        "iou": round(float((ma & mb).sum() / union), 4) if union else None,
+        "centroid_mida": ca and [round(v, 2) for v in ca], "centroid_vtk": cb and [round(v, 2) for v in cb],
+        "bbox_mida": ba, "bbox_vtk": bb,
+        "mean_abs_diff": round(float(np.abs(a - b).mean()), 3),
+        "mean_mida": round(float(a.mean()), 3), "mean_vtk": round(float(b.mean()), 3),
+    }
+
+
+def run_vtk(args, npy_path: str, params_path: str, png_dir: str | None) -> dict:
+    cmd = [sys.executable, os.path.join(BENCH, "vtk_peer.py"), "--volume", npy_path, "--json", params_path,
+           "--frames", str(args.frames), "--warmup", str(args.warmup), "--mappers", args.vtk_mappers]
+    if png_dir:
+        cmd += ["--save-png", png_dir]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        sys.stderr.write(proc.stderr[-4000:])
+        raise SystemExit(f"vtk_peer.py failed with exit code {proc.returncode}: {' '.join(cmd)}")
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    out = json.loads(lines[-1])
+    out["command"] = " ".join(os.path.relpath(c, ROOT) if c.startswith(ROOT) else c for c in cmd)
+    for name, r in out["results"].items():
+        print(f"  VTK {name}: median {r['median_s'] * 1e3:.1f} ms", flush=True)
+    return out
+
+
+def merge_vtk(rounds: list) -> dict:
+    """Pool the frame times of several vtk_peer runs; first-frame time and image from the first run."""
+    out = json.loads(json.dumps(rounds[0]))
+    for name, r in out["results"].items():
+        times = [t for rnd in rounds for t in rnd["results"][name]["frame_times_s"]]
+        r.update(frames=len(times), frame_times_s=times, median_s=statistics.median(times),
+                 min_s=min(times), max_s=max(times),
+                 round_medians_s=[rnd["results"][name]["median_s"] for rnd in rounds])
+    return out
+
+
+def ms(s):
+    return f"{s * 1e3:.0f}" if s is not None else "-"
+
+
+def round_medians(times: list, frames: int) -> list:
+    return [statistics.median(times[i:i + frames]) for i in range(0, len(times), frames)]
+
+
+def ratio(a, b):
+    return f"{a / b:.2f}" if a is not None and b else "-"
+
+
+def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
+    gpu_r = vtk["results"].get("gpu")
+    fix_r = vtk["results"].get("fixed")
+    gpu_m = gpu_r and gpu_r["median_s"]
+    fix_m = fix_r and fix_r["median_s"]
+    gl = mida["gl"] or {}
+    runs = mida["runs"]
+    first = next(iter(runs.values()))
+    L = []
+    L.append("## Frame time: MIDA engine vs VTK (`bench/bench_render.py`)")
+    L.append("")
+    L.append(f"- Date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}")
+    L.append(f"- Machine: {machine_line()}")
+    L.append(f"- Engine source: {source_state()}")
+    L.append(f"- Blender (bpy) {mida['blender']}; OpenGL renderer `{gl.get('renderer')}`, "
+             f"`{gl.get('version')}` ({gl.get('vendor')}, backend {gl.get('backend')})")
+    L.append(f"- VTK {vtk['vtk_version']}; OpenGL renderer `{vtk.get('renderer')}`, `{vtk.get('gl_version')}`"
+             + (f"; fixed-point mapper threads: {fix_r.get('threads')}" if fix_r else ""))
+    L.append(f"- Command: `{command}` (VTK peer, per round: `{vtk.get('command')}`)")
+    L.append(f"- Workload: {args.n}^3 uint16 phantom (float32 .vdb for MIDA, uint16 image data for VTK; same world "
+             f"box), {args.size}x{args.size} px, range [{args.range[0]:g}, {args.range[1]:g}], step 1 voxel "
+             f"(sample_rate 1 / sample distance 1). Orbit at elevation {args.elevation:g} deg, one azimuth per "
+             f"frame ({360 / args.frames:g} deg apart), vertical FOV "
+             f"{mida['params']['camera'][0]['view_angle_deg']:.1f} deg, the same cameras for both peers. "
+             f"{args.rounds} rounds x {args.frames} timed frames (each after {args.warmup} warm-up frames) per "
+             "configuration, MIDA and VTK rounds alternating, frames pooled. MIDA jitter on (default), VTK "
+             "jitter off.")
+    mc, vc = mida.get("cpu_meter", {}), vtk.get("cpu_meter", {})
+    L.append(f"- Other processes on the machine used {100 * mc.get('other_cpu_frac', 0):.0f}% of the CPUs "
+             f"during the MIDA rounds and {100 * vc.get('other_cpu_frac', 0):.0f}% during the VTK rounds "
+             f"(steal {100 * mc.get('steal_frac', 0):.0f}% / {100 * vc.get('steal_frac', 0):.0f}%).")
+    L.append("")
+    L.append("| renderer | texture | style | frame median ms | min | max | per-round medians ms "
+             "| `render.render()` median ms | frame / VTK GPU | frame / VTK fixed |")
+    L.append("|---|---|---|---:|---:|---:|---|---:|---:|---:|")
+    for key, r in runs.items():
+        rm = "/".join(ms(t) for t in round_medians(r["engine_frame_times_s"], args.frames))
+        L.append(f"| MIDA | {r['format']} | {r['style']} | {ms(r['engine_median_s'])} | {ms(r['engine_min_s'])} "
+                 f"| {ms(r['engine_max_s'])} | {rm} | {ms(r['call_median_s'])} "
+                 f"| {ratio(r['engine_median_s'], gpu_m)} | {ratio(r['engine_median_s'], fix_m)} |")
+    for name, r in (("VTK GPU ray cast", gpu_r), ("VTK fixed point (CPU)", fix_r)):
+        if r:
+            rm = "/".join(ms(t) for t in r.get("round_medians_s", []))
+            L.append(f"| {name} | uint16 | dvr | {ms(r['median_s'])} | {ms(r['min_s'])} | {ms(r['max_s'])} "
+                     f"| {rm} | - | {ratio(r['median_s'], gpu_m)} | {ratio(r['median_s'], fix_m)} |")
+    L.append("")
+    L.append(f"*Frame*: for MIDA the engine's own work, FrameRenderer.draw + read_texture of each of the "
+             f"{first['bands_per_frame']} bands of a frame (the read waits for the GPU; the readback copy alone "
+             f"is {statistics.median(r['readback_s'] for r in runs.values()) * 1e3:.1f} ms), for VTK "
+             "Render() + WaitForCompletion(). `render.render()` is the whole Blender operator call (depsgraph, "
+             "snapshot, render result, colour management). Style *dvr* = MIDA engine with gamma -1, white, no "
+             "brightness compensation: VTK's transfer function exactly; *mida* = the add-on's default style "
+             "(gamma 0) on the same range.")
+    if gpu_r:
+        L.append("")
+        L.append(f"First frame (texture upload + shader compile; MIDA read the VDB before, for the camera framing, "
+                 f"VTK gets its image data before the first frame): MIDA `render.render()` "
+                 f"{first['first_call_s']:.2f} s (engine {first['first_engine_s']:.2f} s); VTK GPU "
+                 f"{gpu_r['first_frame_s']:.2f} s, VTK fixed {fix_r['first_frame_s']:.2f} s." if fix_r else "")
+    if images:
+        L.append("")
+        L.append("Same-view check (first camera; `out/bench/mida_*_dvr.png` vs `out/bench/vtk_*.png`, "
+                 "non-black silhouettes):")
+        L.append("")
+        for k, v in images.items():
+            L.append(f"- {k}: IoU {v.get('iou')}, bbox {v.get('bbox_mida')} vs {v.get('bbox_vtk')}, "
+                     f"mean |diff| {v.get('mean_abs_diff')}/255")
+    L.append("")
+    L.append("Interpretation:")
+    L.append("")
+    for line in interpretation(mida, vtk):
+        L.append(f"- {line}")
+    return "\n".join(L) + "\n"
+
+
+def interpretation(mida: dict, vtk: dict) -> list:
+    out = []
+    gpu_r = vtk["results"].get("gpu")
+    fix_r = vtk["results"].get("fixed")
+    runs = mida["runs"]
+    by = {(r["style"], r["format"]): r["engine_median_s"] for r in runs.values()}
+    if gpu_r and ("dvr", "R32F") in by:
+        q = by[("dvr", "R32F")] / gpu_r["median_s"]
+        word = "faster than" if q < 0.9 else "slower than" if q > 1.1 else "on par with"
+        how = ("MIDA skips the macro cells the range cannot see, VTK's GPU mapper samples every step through "
+               "the box" if mida.get("empty_space_skipping") else
+               "both march every ray through the whole box at 1 sample per voxel")
+        out.append(f"With the same transfer function (dvr, R32F) the MIDA engine is {word} VTK's GPU ray caster "
+                   f"on this renderer ({q:.2f}x its frame time); {how}.")
+    if fix_r and by:
+        q = min(by.values()) / fix_r["median_s"]
+        out.append(f"VTK's CPU fixed-point mapper is the fastest here (best MIDA configuration {q:.1f}x its time): "
+                   "it skips empty space with its min/max volume and uses both cores directly, while the GPU "
+                   "peers pay for llvmpipe's emulated texture sampling at every step.")
+    mins = {(r["style"], r["format"]): r["engine_min_s"] for r in runs.values()}
+    if gpu_r and fix_r and mins:
+        out.append("On the fastest frames (least disturbed by other work; llvmpipe splits a frame over both cores, "
+                   "so a busy core can double a frame's time): "
+                   + ", ".join(f"{s}/{f} {ms(t)} ms = {t / gpu_r['min_s']:.2f}x VTK GPU, {t / fix_r['min_s']:.2f}x "
+                               "VTK fixed" for (s, f), t in mins.items())
+                   + f" (VTK minima {ms(gpu_r['min_s'])} / {ms(fix_r['min_s'])} ms).")
+    # Format and style comparisons on the minima: the medians move by tens of percent between runs here.
+    per_round = len(mida["params"]["camera"])
+    spread = [max(m) / min(m) for r in runs.values()
+              for m in [round_medians(r["engine_frame_times_s"], per_round)] if len(m) > 1 and min(m) > 0]
+    for style in dict.fromkeys(s for s, _ in mins):
+        if (style, "R16F") in mins and (style, "R32F") in mins:
+            q = mins[(style, "R16F")] / mins[(style, "R32F")]
+            out.append(f"{style}: R16F / R32F fastest-frame time {q:.2f}"
+                       + (" (no real difference; R16F halves the texture memory)." if 0.85 <= q <= 1.15 else "."))
+    if ("mida", "R32F") in mins and ("dvr", "R32F") in mins:
+        out.append(f"The MIDA style costs {mins[('mida', 'R32F')] / mins[('dvr', 'R32F')]:.2f}x the dvr style "
+                   "(R32F, fastest frames)"
+                   + (f"; per-round medians of one configuration differ by up to {max(spread):.2f}x, so compare "
+                      "medians across configurations with care." if spread else "."))
+    over = [r["call_median_s"] - r["engine_median_s"] for r in runs.values()]
+    line = (f"`render.render()` adds about {ms(statistics.median(over))} ms per frame around the engine's work; "
+            "VTK's timing has no such layer.")
+    probe = mida.get("result_copy")
+    if probe:
+        line += (f" Most of it is the copy into the render result: `passes['Combined'].rect = array` takes "
+                 f"{probe['assign_s'] * 1e3:.0f} ms for {probe['size']}x{probe['size']} RGBA, "
+                 f"`rect.foreach_set(array.ravel())` {probe['foreach_set_s'] * 1e3:.1f} ms (same values).")
+    out.append(line)
+    out.append("Both peers run on the same Mesa llvmpipe software rasteriser (no GPU on this machine), so the "
+               "'GPU' numbers are CPU numbers; the ratios carry over to real GPUs only roughly.")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=256, help="phantom edge in voxels")
+    ap.add_argument("--size", type=int, default=400, help="square image size in pixels")
+    ap.add_argument("--frames", type=int, default=24, help="timed frames (one azimuth each)")
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--elevation", type=float, default=20.0)
+    ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0), metavar=("LO", "HI"))
+    ap.add_argument("--formats", default="R32F,R16F")
+    ap.add_argument("--styles", default="dvr,mida", help="comma list of: dvr (VTK's transfer function), mida")
+    ap.add_argument("--rounds", type=int, default=3, help="alternating MIDA / VTK rounds, frames pooled")
+    ap.add_argument("--vtk-mappers", default="gpu,fixed")
+    ap.add_argument("--out", default=DEFAULT_OUT)
+    ap.add_argument("--doc", default=DOC)
+    ap.add_argument("--no-doc", action="store_true", help="do not touch docs/benchmarks.md")
+    args = ap.parse_args(argv)
+    args.formats = [f.strip() for f in args.formats.split(",") if f.strip()]
+    args.styles = [s.strip() for s in args.styles.split(",") if s.strip()]
+    args.range = tuple(args.range)
+    command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
+    os.makedirs(args.out, exist_ok=True)
+
+    import phantom
+    t0 = time.perf_counter()
+    vol = phantom.make_phantom(args.n)
+    print(f"phantom {vol.shape} {vol.dtype} [{vol.min()}, {vol.max()}] in {time.perf_counter() - t0:.2f}s", flush=True)
+    npy_path = os.path.join(args.out, f"phantom{args.n}.npy")
+    vdb_path = os.path.join(args.out, f"phantom{args.n}.vdb")
+    np.save(npy_path, vol)
+    load_addon()
+    write_vdb(vdb_path, vol.astype(np.float32))
+    del vol
+
+    bench = MidaBench(args, vdb_path, args.out)
+    params_path = os.path.join(args.out, "vtk_params.json")
+    with open(params_path, "w") as f:
+        json.dump(bench.params, f, indent=1)
+    configs = [(style, fmt) for style in args.styles for fmt in args.formats]
+    mida_cpu, vtk_cpu, vtk_rounds = CpuMeter(), CpuMeter(), []
+    for rnd in range(args.rounds):
+        # Alternate MIDA and VTK and rotate the configuration order, so that a slow
+        # spell on a shared machine does not land on one configuration only.
+        print(f"round {rnd + 1}/{args.rounds}", flush=True)
+        order = configs[rnd % len(configs):] + configs[:rnd % len(configs)]
+        with mida_cpu:
+            for style, fmt in order:
+                bench.block(style, fmt)
+        with vtk_cpu:
+            vtk_rounds.append(run_vtk(args, npy_path, params_path, args.out if rnd == 0 else None))
+    mida = bench.results()
+    try:
+        mida["result_copy"] = bench.probe_result_copy()
+    except Exception as exc:      # a probe only; the benchmark stands without it
+        print(f"result copy probe failed: {exc}", file=sys.stderr)
+    vtk = merge_vtk(vtk_rounds)
+    mida["cpu_meter"], vtk["cpu_meter"] = mida_cpu.summary(), vtk_cpu.summary()
+    bench.timer.restore()
+
+    images = {}
+    for key, r in mida["runs"].items():
+        if r["style"] != "dvr":
+            continue
+        for mapper in vtk["results"]:
+            png = vtk["results"][mapper].get("image", {}).get("png")
+            if png and os.path.exists(png):
+                images[f"{key} vs VTK {mapper}"] = compare_images(r["image"]["png"], png)
+
+    gl = mida["gl"] or {}
+    print()
+    print(f"CPU: {cpu_model()} ({os.cpu_count()} logical CPUs)")
+    print(f"Blender OpenGL renderer: {gl.get('renderer')} | {gl.get('version')} | {gl.get('vendor')}")
+    print(f"VTK OpenGL renderer:     {vtk.get('renderer')} | {vtk.get('gl_version')}")
+    for name, r in vtk["results"].items():
+        print(f"VTK {name:5s} ({r['mapper']}): median {r['median_s'] * 1e3:.1f} ms "
+              f"[{r['min_s'] * 1e3:.1f}, {r['max_s'] * 1e3:.1f}] first {r['first_frame_s']:.2f} s image {r['image']}")
+    gpu_m = vtk["results"].get("gpu", {}).get("median_s")
+    fix_m = vtk["results"].get("fixed", {}).get("median_s")
+    for key, r in mida["runs"].items():
+        print(f"MIDA {key:10s}: engine median {r['engine_median_s'] * 1e3:.1f} ms "
+              f"[{r['engine_min_s'] * 1e3:.1f}, {r['engine_max_s'] * 1e3:.1f}], render() median "
+              f"{r['call_median_s'] * 1e3:.1f} ms, readback {r['readback_s'] * 1e3:.1f} ms | "
+              f"MIDA/VTK-GPU {r['engine_median_s'] / gpu_m if gpu_m else float('nan'):.2f} "
+              f"(render(): {r['call_median_s'] / gpu_m if gpu_m else float('nan'):.2f}), "
+              f"MIDA/VTK-fixed {r['engine_median_s'] / fix_m if fix_m else float('nan'):.2f} "
+              f"(render(): {r['call_median_s'] / fix_m if fix_m else float('nan'):.2f})")
+    for k, v in images.items():
+        print(f"image check {k}: {v}")
+    print(f"CPU share of other processes: MIDA rounds {mida['cpu_meter']}, VTK rounds {vtk['cpu_meter']}")
+    if mida.get("result_copy"):
+        print(f"render result copy: {mida['result_copy']}")
+
+    with open(os.path.join(args.out, "results.json"), "w") as f:
+        json.dump({"mida": mida, "vtk": vtk, "images": images, "cpu": cpu_model()}, f, indent=1)
+    if not args.no_doc:
+        update_doc_section(args.doc, MARK, report(args, mida, vtk, images, command))
+        print(f"updated {os.path.relpath(args.doc, ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)   # skip bpy's slow interpreter teardown

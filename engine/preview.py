@@ -1,0 +1,52 @@
+"""Brush-tip preview: a temporary element (3D) or circle (2D) classified with the envelope
+on the next frames but never stored in the .blend. The paint tool sets and clears it."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..envelope import field
+
+
+@dataclass
+class PreviewElement:
+    volume_name: str           # the volume object whose envelope it joins
+    elements: field.Elements   # exactly one element, world space
+
+
+@dataclass
+class PreviewCircle:
+    location: tuple            # normalised camera-frame coordinates
+    radius: float              # in frame heights
+    strength: float = 2.0
+    negative: bool = False
+
+
+_element = None
+_circle = None
+
+
+def set_element(volume_name, location, radius, stiffness=2.0, kind=field.BALL, rotation=(1, 0, 0, 0),
+                size=(1.0, 1.0, 1.0), negative=False):
+    """Preview one metaball element (world-space location, radius) in volume_name's envelope."""
+    global _element
+    els = field.make_elements(np.eye(4), [location], [rotation], [radius], [stiffness], [kind], [size], [negative])
+    _element = PreviewElement(volume_name, els) if len(els) else None
+
+
+def set_circle(location, radius, strength=2.0, negative=False):
+    global _circle
+    _circle = PreviewCircle(tuple(location), float(radius), float(strength), bool(negative))
+
+
+def clear():
+    global _element, _circle
+    _element = _circle = None
+
+
+def element_for(volume_name):
+    return _element.elements if _element is not None and _element.volume_name == volume_name else None
+
+
+def circle():
+    return _circle

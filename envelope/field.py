@@ -1,0 +1,206 @@
+"""Blender's metaball field in numpy (source/blender/blenkernel/intern/mball_tessellate.cc).
+
+For an element with transform T (element space -> world), radius R and
+stiffness s: q = T^-1 p, shaped by type, d = 1 - |q|^2 / R^2, f = s d^3 where
+d >= 0; negative elements subtract; inside is where the sum exceeds the
+metaball's threshold. Working in world space makes the basis object of a
+metaball family irrelevant: its transform cancels out.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+# Blender's MetaElem type codes, as foreach_get returns them
+BALL, CAPSULE, PLANE, ELLIPSOID, CUBE = 0, 4, 5, 6, 7
+TYPE_CODES = {"BALL": BALL, "CAPSULE": CAPSULE, "PLANE": PLANE, "ELLIPSOID": ELLIPSOID, "CUBE": CUBE}
+MAX_STIFFNESS = 10.0   # Blender clamps stiffness: larger values only look worse
+
+
+@dataclass
+class Elements:
+    """A metaball's elements as arrays, in world space; n elements."""
+    world_to_local: np.ndarray   # (n, 4, 4)
+    radius: np.ndarray           # (n,)
+    strength: np.ndarray         # (n,) signed, clamped stiffness
+    kind: np.ndarray             # (n,) int type codes
+    size: np.ndarray             # (n, 3)
+
+    def __len__(self):
+        return len(self.radius)
+
+    @classmethod
+    def empty(cls):
+        return cls(np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros((0, 3)))
+
+    def subset(self, index):
+        return Elements(self.world_to_local[index], self.radius[index], self.strength[index],
+                        self.kind[index], self.size[index])
+
+
+def quaternion_matrix(q):
+    """3x3 rotation of unit quaternions (..., 4) given as (w, x, y, z)."""
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def make_elements(object_matrix, co, rotation, radius, stiffness, kind, size, negative, hidden=None):
+    """Elements of one metaball object from its per-element arrays (as foreach_get gives them).
+
+    Hidden elements and elements with a radius <= 0 are dropped (they add nothing).
+    """
+    co = np.asarray(co, np.float64).reshape(-1, 3)
+    n = len(co)
+    keep = np.asarray(radius, np.float64).reshape(n) > 0
+    if hidden is not None:
+        keep &= ~np.asarray(hidden, bool).reshape(n)
+    local_to_object = np.tile(np.eye(4), (n, 1, 1))
+    local_to_object[:, :3, :3] = quaternion_matrix(np.asarray(rotation, np.float64).reshape(n, 4))
+    local_to_object[:, :3, 3] = co
+    local_to_world = np.asarray(object_matrix, np.float64) @ local_to_object
+    strength = np.minimum(np.asarray(stiffness, np.float64).reshape(n), MAX_STIFFNESS)
+    strength = np.where(np.asarray(negative, bool).reshape(n), -strength, strength)
+    elements = Elements(np.linalg.inv(local_to_world), np.asarray(radius, np.float64).reshape(n),
+                        strength, np.asarray(kind, int).reshape(n), np.asarray(size, np.float64).reshape(n, 3))
+    return elements.subset(keep)
+
+
+def concatenate(parts):
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return Elements.empty()
+    return Elements(*(np.concatenate([getattr(p, f) for p in parts]) for f in
+                      ("world_to_local", "radius", "strength", "kind", "size")))
+
+
+def shape(q, kind, size):
+    """Apply the type-dependent shaping to element-space points q (m, 3)."""
+    q = q.copy()
+    def flatten(axis):
+        q[:, axis] = np.sign(q[:, axis]) * np.maximum(np.abs(q[:, axis]) - size[axis], 0.0)
+    if kind == CAPSULE:
+        flatten(0)
+    elif kind == PLANE:
+        flatten(0), flatten(1)
+    elif kind == CUBE:
+        flatten(0), flatten(1), flatten(2)
+    elif kind == ELLIPSOID:
+        q /= np.where(np.asarray(size) != 0, size, 1e-12)
+    return q
+
+
+def element_field(elements, i, points):
+    """Contribution of element i at world points (m, 3)."""
+    m = elements.world_to_local[i]
+    q = points @ m[:3, :3].T + m[:3, 3]
+    q = shape(q, elements.kind[i], elements.size[i])
+    d = 1.0 - np.einsum("ij,ij->i", q, q) / elements.radius[i] ** 2
+    return np.where(d > 0.0, elements.strength[i] * d ** 3, 0.0)
+
+
+def field(elements, points):
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    total = np.zeros(len(points))
+    for i in range(len(elements)):
+        total += element_field(elements, i, points)
+    return total
+
+
+def local_reach(kind, radius, size):
+    """Half extents, in element space, of the region where the element's field is nonzero."""
+    r = np.full(3, float(radius))
+    size = np.asarray(size, np.float64)
+    if kind == CAPSULE:
+        r[0] += size[0]
+    elif kind == PLANE:
+        r[:2] += size[:2]
+    elif kind == CUBE:
+        r += size
+    elif kind == ELLIPSOID:
+        r = r * np.abs(size)
+    return r
+
+
+def world_bounds(elements, i):
+    """World-space axis-aligned box around element i's reach."""
+    half = local_reach(elements.kind[i], elements.radius[i], elements.size[i])
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    local_to_world = np.linalg.inv(elements.world_to_local[i])
+    world = corners @ local_to_world[:3, :3].T + local_to_world[:3, 3]
+    return world.min(axis=0), world.max(axis=0)
+
+
+class FieldGrid:
+    """A grid of field samples covering a volume's cell box [-0.5, n - 0.5] in index space.
+
+    Texel t of a grid with f texels along an axis sits at index position (t + 0.5) n / f - 0.5.
+    """
+
+    def __init__(self, volume_shape, index_to_world, resolution=128):
+        n = np.asarray(volume_shape, np.float64)
+        self.volume_shape = tuple(int(x) for x in volume_shape)
+        self.shape = tuple(int(x) for x in np.maximum(np.round(n * resolution / n.max()), 2))
+        f = np.asarray(self.shape, np.float64)
+        texel_to_index = np.eye(4)
+        texel_to_index[:3, :3] = np.diag(n / f)
+        texel_to_index[:3, 3] = 0.5 * n / f - 0.5
+        self.texel_to_world = np.asarray(index_to_world, np.float64) @ texel_to_index
+        self.world_to_texel = np.linalg.inv(self.texel_to_world)
+
+    def texel_box(self, lo_world, hi_world):
+        """Inclusive texel index ranges that a world box can touch; None when outside the grid."""
+        corners = np.array([[x, y, z] for x in (lo_world[0], hi_world[0]) for y in (lo_world[1], hi_world[1])
+                            for z in (lo_world[2], hi_world[2])])
+        t = corners @ self.world_to_texel[:3, :3].T + self.world_to_texel[:3, 3]
+        lo = np.maximum(np.floor(t.min(axis=0)).astype(int), 0)
+        hi = np.minimum(np.ceil(t.max(axis=0)).astype(int), np.array(self.shape) - 1)
+        if np.any(lo > hi):
+            return None
+        return lo, hi
+
+    def world_points(self, lo, hi):
+        axes = [np.arange(a, b + 1) for a, b in zip(lo, hi)]
+        t = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float64)
+        return t @ self.texel_to_world[:3, :3].T + self.texel_to_world[:3, 3]
+
+    def bake(self, elements, out=None):
+        """Field at every texel (reference bake): each element only touches its own reach."""
+        out = np.zeros(self.shape, np.float32) if out is None else out
+        for i in range(len(elements)):
+            self.add(elements, i, out)
+        return out
+
+    def add(self, elements, i, out):
+        box = self.texel_box(*world_bounds(elements, i))
+        if box is None:
+            return
+        lo, hi = box
+        values = element_field(elements, i, self.world_points(lo, hi))
+        out[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] += values.reshape(tuple(hi - lo + 1))
+
+    def element_rows(self, elements):
+        """Per-element float rows in texel space, the GPU bake's input and the cache's diff key:
+        texel_to_local (16, column-major), radius^2, strength, type, size (3), box lo (3), box hi (3).
+        Elements that cannot reach the grid are left out."""
+        rows = []
+        for i in range(len(elements)):
+            box = self.texel_box(*world_bounds(elements, i))
+            if box is None:
+                continue
+            texel_to_local = elements.world_to_local[i] @ self.texel_to_world
+            rows.append(np.concatenate([texel_to_local.T.ravel(),
+                                        [elements.radius[i] ** 2, elements.strength[i], elements.kind[i]],
+                                        elements.size[i], box[0], box[1]]))
+        return np.array(rows, np.float32).reshape(-1, 28)
+
+    def index_to_texel_position(self, p):
+        """Continuous texel coordinates of index-space positions (for trilinear lookups)."""
+        n = np.asarray(self.volume_shape, np.float64)
+        f = np.asarray(self.shape, np.float64)
+        return (np.asarray(p) + 0.5) * f / n - 0.5
