@@ -19,6 +19,7 @@ class BakedField:
     grid: field.FieldGrid
     texture: object           # R32F 3D, the summed field
     cells: object             # RG32F 3D, per macro cell field min/max
+    planes: object            # RG32F 3D scratch: per field plane and cell column min/max
     rows: np.ndarray          # texel-space element rows baked so far
     full_bakes: int = 0
     element_adds: int = 0
@@ -38,7 +39,7 @@ def _add_rows(baked, rows):
     shader.image("field_img", baked.texture)
     for row in rows:
         lo, hi = row[22:25].astype(int), row[25:28].astype(int)
-        shader.uniform_float("texel_to_local", row[0:16].reshape(4, 4).tolist())
+        shader.uniform_float("texel_to_local", row[0:16].tolist())    # column-major
         shader.uniform_float("params", (float(row[16]), float(row[17]), float(row[18]), 0.0))
         shader.uniform_float("size", (float(row[19]), float(row[20]), float(row[21]), 0.0))
         shader.uniform_int("box_lo", (int(lo[0]), int(lo[1]), int(lo[2]), 0))
@@ -49,18 +50,22 @@ def _add_rows(baked, rows):
 
 
 def _update_cells(baked, volume_shape, cell_size, cell_counts):
+    """Per macro cell min/max of the field, in two passes (gpu_shaders/field_planes.comp)."""
     import gpu
-    shader = gpu_shaders.get("field_cells")
-    shader.bind()
-    shader.image("field_img", baked.texture)
-    shader.image("cells_img", baked.cells)
-    f = np.array(baked.grid.shape, np.float64)
-    scale = f / np.array(volume_shape, np.float64)
-    shader.uniform_int("cell_count", (*map(int, cell_counts), 0))
-    shader.uniform_int("field_size", (*map(int, baked.grid.shape), 0))
-    shader.uniform_float("cell_size", (float(cell_size), 0.0, 0.0, 0.0))
-    shader.uniform_float("scale", (*map(float, scale), 0.0))
-    gpu.compute.dispatch(shader, *(_groups(c) for c in cell_counts))
+    scale = np.array(baked.grid.shape, np.float64) / np.array(volume_shape, np.float64)
+    for name, images, groups in (
+            ("field_planes", (("field_img", baked.texture), ("planes_img", baked.planes)),
+             (baked.grid.shape[0], cell_counts[1], cell_counts[2])),
+            ("field_cells", (("planes_img", baked.planes), ("cells_img", baked.cells)), cell_counts)):
+        shader = gpu_shaders.get(name)
+        shader.bind()
+        for image_name, texture in images:
+            shader.image(image_name, texture)
+        shader.uniform_int("cell_count", (*map(int, cell_counts), 0))
+        shader.uniform_int("field_size", (*map(int, baked.grid.shape), 0))
+        shader.uniform_float("cell_edge", (float(cell_size), 0.0, 0.0, 0.0))
+        shader.uniform_float("texels_per_voxel", (*map(float, scale), 0.0))
+        gpu.compute.dispatch(shader, *(_groups(g) for g in groups))
 
 
 def baked_field(key, volume_shape, index_to_world, elements, resolution, cell_size, cell_counts):
@@ -74,7 +79,8 @@ def baked_field(key, volume_shape, index_to_world, elements, resolution, cell_si
         ci, cj, ck = cell_counts
         baked = _fields[key] = BakedField(
             grid, gpu.types.GPUTexture((fk, fj, fi), format='R32F'),
-            gpu.types.GPUTexture((ck, cj, ci), format='RG32F'), np.zeros((0, 28), np.float32))
+            gpu.types.GPUTexture((ck, cj, ci), format='RG32F'),
+            gpu.types.GPUTexture((ck, cj, fi), format='RG32F'), np.zeros((0, 28), np.float32))
         baked.texture.clear(format='FLOAT', value=(0.0,))
         _update_cells(baked, volume_shape, cell_size, cell_counts)
     baked.grid = grid

@@ -66,10 +66,11 @@ def envelope_of(settings, volume_name, depsgraph):
     if obj is None and element_preview is None:
         return None
     elements, threshold, name = metaball_field.Elements.empty(), 0.6, ""
-    if obj is not None and obj.type == 'META':
-        obj = obj.evaluated_get(depsgraph)
-        metas = [o for o in depsgraph.objects if o.type == 'META']
-        elements = envelope_data.family_elements(obj, metas)
+    metas = {o.original.name: o for o in depsgraph.objects if o.type == 'META'}
+    # an envelope deleted from the scene (kept alive only by this pointer) is empty
+    obj = metas.get(obj.original.name) if obj is not None else None
+    if obj is not None:
+        elements = envelope_data.family_elements(obj, metas.values())
         threshold = max(float(obj.data.threshold), 1e-6)
         name = obj.original.name
     return Envelope(name, elements, threshold, settings.envelope_resolution,

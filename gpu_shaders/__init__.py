@@ -54,21 +54,32 @@ def _field_add():
     return gpu.shader.create_from_info(info)
 
 
-def _field_cells():
+def _cells_info(images, main):
     import gpu
     info = gpu.types.GPUShaderCreateInfo()
-    info.image(0, "R32F", "FLOAT_3D", "field_img", qualifiers={"READ"})
-    info.image(1, "RG32F", "FLOAT_3D", "cells_img", qualifiers={"WRITE"})
+    for slot, (fmt, name, qualifiers) in enumerate(images):
+        info.image(slot, fmt, "FLOAT_3D", name, qualifiers=qualifiers)
     info.push_constant("IVEC4", "cell_count")
     info.push_constant("IVEC4", "field_size")
-    info.push_constant("VEC4", "cell_size")
-    info.push_constant("VEC4", "scale")        # field texels per voxel along i, j, k
+    info.push_constant("VEC4", "cell_edge")
+    info.push_constant("VEC4", "texels_per_voxel")   # along i, j, k
     info.local_group_size(FIELD_GROUP, FIELD_GROUP, FIELD_GROUP)
-    info.compute_source(source("field_cells.comp"))
+    info.compute_source(source("field_cells_common.glsl", main))
     return gpu.shader.create_from_info(info)
 
 
-_BUILDERS = {"mida_raymarch": _mida_raymarch, "field_add": _field_add, "field_cells": _field_cells}
+def _field_planes():
+    return _cells_info([("R32F", "field_img", {"READ"}), ("RG32F", "planes_img", {"WRITE"})],
+                       "field_planes.comp")
+
+
+def _field_cells():
+    return _cells_info([("RG32F", "planes_img", {"READ"}), ("RG32F", "cells_img", {"WRITE"})],
+                       "field_cells.comp")
+
+
+_BUILDERS = {"mida_raymarch": _mida_raymarch, "field_add": _field_add, "field_planes": _field_planes,
+             "field_cells": _field_cells}
 
 
 def get(name):

@@ -8,6 +8,8 @@ Conventions shared with gpu_shaders/mida_raymarch.frag:
 - trilinear interpolation with clamp-to-edge.
 """
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from .style import OPAQUE_ENOUGH
@@ -79,14 +81,76 @@ def trilinear(values, p):
     return out
 
 
+BISECTION_STEPS = 6
+
+
+@dataclass
+class EnvelopeInput:
+    """The 3D envelope as the reference sees it: the baked field plus an optional preview element."""
+    field: np.ndarray                 # (fi, fj, fk) field texels covering the volume box
+    threshold: float
+    color: tuple = (0.35, 0.7, 1.0)
+    opacity: float = 0.0              # surface opacity
+    preview: object = None            # envelope.field.Elements (one element, world space) or None
+
+
+@dataclass
+class ScreenInput:
+    """The 2D screen envelope: strokes (u, v, radius, signed strength) in the camera frame."""
+    strokes: np.ndarray
+    threshold: float
+    camera_view_proj: np.ndarray
+    aspect: float
+    color: tuple = (0.35, 0.7, 1.0)
+    opacity: float = 0.25
+
+
+def screen_field(strokes, uv, aspect):
+    value = np.zeros(uv.shape[:-1])
+    for u, v, radius, strength in strokes:
+        d2 = (uv - (u, v)) * (aspect, 1.0)
+        d = 1.0 - np.sum(d2 * d2, axis=-1) / (radius * radius)
+        value += np.where(d > 0, strength * d ** 3, 0.0)
+    return value
+
+
+def screen_values(screen, origin, direction):
+    """Screen field minus threshold per pixel (positive inside the 2D envelope)."""
+    point = origin + direction
+    clip = np.concatenate([point, np.ones(point.shape[:-1] + (1,))], -1) @ np.asarray(screen.camera_view_proj).T
+    uv = clip[..., :2] / clip[..., 3:] * 0.5 + 0.5
+    return screen_field(screen.strokes, uv, screen.aspect) - screen.threshold
+
+
+def _field_lookup(envelope, index_to_world, n):
+    """field(p) for index-space positions p (m, 3): trilinear texels plus the analytic preview element."""
+    f = np.array(envelope.field.shape, np.float64)
+    grid = envelope.field.astype(np.float64)
+
+    def field_at(p):
+        value = trilinear(grid, (p + 0.5) * f / n - 0.5)
+        if envelope.preview is not None and len(envelope.preview):
+            from ..envelope import field as metaball
+            world = p @ np.asarray(index_to_world)[:3, :3].T + np.asarray(index_to_world)[:3, 3]
+            value = value + metaball.element_field(envelope.preview, 0, world)
+        return value
+    return field_at
+
+
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
-                  step=None, sample_rate=1.0, use_jitter=False, frame=0):
+                  step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
+                  screen=None):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
+    style is the outside style, inside the inside style (default: the same). With an
+    envelope, each sample uses the style of the region it lies in, and the envelope
+    surface (where the field crosses the threshold between two samples, refined by
+    bisection) is composited with its colour, shaded by the field gradient.
     step defaults to the smallest world-space voxel edge divided by sample_rate;
     the opacity exponent step / voxel_edge then equals 1 / sample_rate.
     """
     rect = rect or (0, 0, full_size[0], full_size[1])
+    inside = inside or style
     values = np.asarray(values, dtype=np.float64)
     voxel_edge = float(np.linalg.norm(np.asarray(index_to_world)[:3, :3], axis=0).min())
     if step is None:
@@ -104,16 +168,30 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     jit = jitter(px, py, frame) if use_jitter else np.zeros(px.shape)
 
     shape = px.shape
+    in_screen = np.zeros(shape, bool)
+    if screen is not None and len(screen.strokes):
+        in_screen = screen_values(screen, origin, direction) > 0
+    field_at = None
+    if envelope is not None:
+        field_at = _field_lookup(envelope, index_to_world, n)
+    surface_alpha = envelope.opacity if envelope is not None else 0.0
+
     C = np.zeros(shape + (3,))
     A = np.zeros(shape)
     fmax = np.zeros(shape)
     mip_c = np.zeros(shape + (3,))
+    mip_gamma = np.zeros(shape)
     depth = np.full(shape, FAR_DEPTH)
+    have_prev = np.zeros(shape, bool)
+    prev_inside = np.zeros(shape, bool)
+    prev_t = np.zeros(shape)
     alive = t_enter < t_exit
-    color = style.compensated_color(*data_range)
-    inv_w = style.inverse_width()
-    gamma = style.gamma
+    regions = []
+    for s in (style, inside):
+        regions.append((s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity))
+    stop_on_opacity = style.gamma <= -1.0 and inside.gamma <= -1.0
     view_z = np.asarray(view)[2]
+    to_world_normal = world_to_index[:3, :3].T
     k = 0
     while alive.any():
         t = t_enter + (k + jit) * step
@@ -121,32 +199,84 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         if not alive.any():
             break
         idx = np.nonzero(alive)
-        p = o_i[idx] + t[idx][:, None] * d_i[idx]
+        ti = t[idx]
+        p = o_i[idx] + ti[:, None] * d_i[idx]
+        if field_at is not None:
+            is_in = in_screen[idx] | ((field_at(p) > envelope.threshold) & ~in_screen[idx])
+        else:
+            is_in = in_screen[idx].copy()
+        if field_at is not None and surface_alpha > 0:
+            cross = have_prev[idx] & (is_in != prev_inside[idx]) & ~in_screen[idx]
+            if cross.any():
+                rows = tuple(i[cross] for i in idx)
+                ta, tb = prev_t[rows].copy(), ti[cross].copy()
+                start_in = prev_inside[rows]
+                o_c, d_c = o_i[rows], d_i[rows]
+                for _ in range(BISECTION_STEPS):
+                    tm = 0.5 * (ta + tb)
+                    mid_in = field_at(o_c + tm[:, None] * d_c) > envelope.threshold
+                    same = mid_in == start_in
+                    ta = np.where(same, tm, ta)
+                    tb = np.where(same, tb, tm)
+                ts = 0.5 * (ta + tb)
+                ps = o_c + ts[:, None] * d_c
+                h = n / np.array(envelope.field.shape, np.float64)
+                grad = np.stack([(field_at(ps + e * h[a]) - field_at(ps - e * h[a])) / (2 * h[a])
+                                 for a, e in enumerate(np.eye(3))], -1)
+                normal = grad @ to_world_normal.T
+                normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
+                shade = 0.25 + 0.75 * np.abs(np.sum(normal * direction[rows], axis=-1))
+                c_s = np.asarray(envelope.color)[None, :] * shade[:, None]
+                A_r = A[rows]
+                C[rows] = C[rows] + ((1 - A_r) * surface_alpha)[:, None] * c_s
+                A[rows] = A_r + (1 - A_r) * surface_alpha
+                world = origin[rows] + ts[:, None] * direction[rows]
+                d = -(world @ view_z[:3] + view_z[3])
+                depth[rows] = np.where(depth[rows] == FAR_DEPTH, d, depth[rows])
+        have_prev[idx] = True
+        prev_inside[idx] = is_in
+        prev_t[idx] = ti
+
         v = trilinear(values, p)
-        visible = (v >= style.low) & (v <= style.high) & style.visible
-        f = np.where(visible, (v - style.low) * inv_w, 0.0)
-        a = np.where(visible, 1.0 - np.power(np.maximum(1.0 - style.opacity * f, 0.0), exponent), 0.0)
+        low = np.where(is_in, regions[1][0], regions[0][0])
+        high = np.where(is_in, regions[1][1], regions[0][1])
+        inv_w = np.where(is_in, regions[1][2], regions[0][2])
+        gamma = np.where(is_in, regions[1][3], regions[0][3])
+        color = np.where(is_in[:, None], regions[1][4], regions[0][4])
+        opacity = np.where(is_in, regions[1][5], regions[0][5])
+        visible = (v >= low) & (v <= high) & (inv_w != 0.0)
+        f = np.where(visible, (v - low) * inv_w, 0.0)
+        a = np.where(visible, 1.0 - np.power(np.maximum(1.0 - opacity * f, 0.0), exponent), 0.0)
         c = f[:, None] * color
         fm = fmax[idx]
         delta = np.where(visible & (f > fm), f - fm, 0.0)
-        beta = 1.0 - delta * (1.0 + min(gamma, 0.0))
+        beta = 1.0 - delta * (1.0 + np.minimum(gamma, 0.0))
         Ai, Ci = A[idx], C[idx]
         C[idx] = np.where(visible[:, None], beta[:, None] * Ci + ((1 - beta * Ai) * a)[:, None] * c, Ci)
         A[idx] = np.where(visible, beta * Ai + (1 - beta * Ai) * a, Ai)
         rises = visible & (f > fm)
         fmax[idx] = np.where(rises, f, fm)
         mip_c[idx] = np.where(rises[:, None], c, mip_c[idx])
+        mip_gamma[idx] = np.where(rises, np.maximum(gamma, 0.0), mip_gamma[idx])
         first = visible & (a > 0) & (depth[idx] == FAR_DEPTH)
-        world = origin[idx] + t[idx][:, None] * direction[idx]
+        world = origin[idx] + ti[:, None] * direction[idx]
         d = -(world @ view_z[:3] + view_z[3])
         depth[idx] = np.where(first, d, depth[idx])
-        done = ((fmax[idx] >= 1.0) | (gamma <= -1.0)) & (A[idx] >= OPAQUE_ENOUGH)
+        done = ((fmax[idx] >= 1.0) | stop_on_opacity) & (A[idx] >= OPAQUE_ENOUGH)
         alive[idx[0][done], idx[1][done]] = False
         k += 1
-    if gamma > 0:
-        C = gamma * mip_c + (1 - gamma) * C
-        A = gamma * fmax + (1 - gamma) * A
+    C = mip_gamma[..., None] * mip_c + (1 - mip_gamma[..., None]) * C
+    A = mip_gamma * fmax + (1 - mip_gamma) * A
     return np.concatenate([C, A[..., None]], axis=-1), depth
+
+
+def screen_overlay(rgba, screen, full_size, rect, view, proj):
+    """The 2D envelope's fill drawn over a finished frame (premultiplied)."""
+    ndc_to_world = np.linalg.inv(np.asarray(proj) @ np.asarray(view))
+    origin, direction, _, _, _ = pixel_rays(ndc_to_world, full_size, rect or (0, 0, *full_size))
+    inside = screen_values(screen, origin, direction) > 0
+    fill = np.array([*np.asarray(screen.color) * screen.opacity, screen.opacity])
+    return np.where(inside[..., None], fill + (1 - screen.opacity) * rgba, rgba)
 
 
 def over(front_rgba, back_rgba):

@@ -93,10 +93,12 @@ def render_frame():
     return cap.frames[-1]
 
 
-def reference_frame(obj, scene, frame=None):
-    """The numpy reference render of one volume object through the scene camera."""
+def reference_frame(obj, scene, frame=None, with_overlay=True):
+    """The numpy reference render of one volume object through the scene camera,
+    with its envelope (numpy bake), the scene's 2D envelope and the brush preview."""
     import bpy
     from mida_paint.engine import snapshot, volume_cache, render_engine
+    from mida_paint.envelope import field
     from mida_paint.reference import mida
     depsgraph = bpy.context.evaluated_depsgraph_get()
     full, rect = render_engine.render_rect(scene.render)
@@ -106,11 +108,46 @@ def reference_frame(obj, scene, frame=None):
     values = entry.grid.values
     if scene.mida.texture_format == 'R16F':
         values = values.astype(np.float16).astype(np.float32)
-    style = obj.evaluated_get(depsgraph).data.mida.outside.to_style()
+    settings = obj.evaluated_get(depsgraph).data.mida
+    outside, inside = settings.outside.to_style(), settings.inside.to_style()
+    if not settings.ranges_initialized:
+        outside.low = inside.low = entry.default_range[0]
+        outside.high = inside.high = entry.default_range[1]
     index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
-    rgba, depth = mida.render_volume(values, index_to_world, style,
+    env = snapshot.envelope_of(settings, obj.name, depsgraph)
+    envelope = None
+    if env is not None:
+        grid = field.FieldGrid(entry.grid.shape, index_to_world, env.resolution)
+        envelope = mida.EnvelopeInput(grid.bake(env.elements), env.threshold, env.color, env.opacity, env.preview)
+    screen_env = snapshot.screen_envelope(scene)
+    screen = None
+    if screen_env is not None:
+        aspect = scene.render.resolution_x / scene.render.resolution_y
+        screen = mida.ScreenInput(screen_env.strokes, screen_env.threshold, proj @ view, aspect,
+                                  screen_env.color, screen_env.opacity)
+    rgba, depth = mida.render_volume(values, index_to_world, outside,
                                      (entry.grid.value_min, entry.grid.value_max), view, proj, full, rect,
                                      sample_rate=obj.data.mida.sample_rate,
                                      use_jitter=scene.mida.use_jitter,
-                                     frame=scene.frame_current if frame is None else frame)
+                                     frame=scene.frame_current if frame is None else frame,
+                                     inside=inside, envelope=envelope, screen=screen)
+    if screen is not None and with_overlay and not scene.mida.show_envelope_edges:
+        rgba = mida.screen_overlay(rgba, screen, full, rect, view, proj)
     return rgba, depth
+
+
+def add_envelope(volume_obj, balls, opacity=0.0):
+    """Create the volume's envelope with BALL elements given as (world location, radius[, negative])."""
+    import bpy
+    from mida_paint.operators import envelope_ops
+    env = envelope_ops.ensure_envelope(volume_obj)
+    bpy.context.view_layer.update()
+    to_local = env.matrix_world.inverted()
+    for ball in balls:
+        location, radius = ball[0], ball[1]
+        e = env.data.elements.new(type='BALL')
+        e.co = to_local @ __import__("mathutils").Vector(location)
+        e.radius = radius / env.matrix_world.to_scale()[0]
+        e.use_negative = bool(ball[2]) if len(ball) > 2 else False
+    volume_obj.data.mida.envelope_opacity = opacity
+    return env

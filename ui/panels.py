@@ -105,7 +105,56 @@ class MIDA_PT_inside(_StylePanel, bpy.types.Panel):
         super().draw(context)
 
 
-classes = (MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside)
+class MIDA_PT_envelope(bpy.types.Panel):
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "MIDA"
+    bl_parent_id = "MIDA_PT_volume"
+    bl_label = "Envelope"
+
+    @classmethod
+    def poll(cls, context):
+        return _active_volume(context) is not None
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        settings = context.object.data.mida
+        row = layout.row(align=True)
+        row.prop(settings, "envelope", text="MetaBall")
+        if settings.envelope is None:
+            row.operator("mida.envelope_add", text="", icon='ADD')
+            return
+        env = settings.envelope
+        layout.label(text=f"{len(env.data.elements)} elements, threshold {env.data.threshold:.2f}",
+                     icon='META_BALL')
+        layout.prop(settings, "envelope_color", text="Surface Color")
+        layout.prop(settings, "envelope_opacity", text="Surface Opacity", slider=True)
+        layout.prop(settings, "envelope_resolution")
+        layout.operator("mida.envelope_clear", icon='TRASH')
+
+
+class MIDA_PT_screen_envelope(bpy.types.Panel):
+    bl_space_type = 'VIEW_3D'
+    bl_region_type = 'UI'
+    bl_category = "MIDA"
+    bl_parent_id = "MIDA_PT_volume"
+    bl_label = "2D Envelope"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        settings = context.scene.mida
+        layout.label(text=f"{len(settings.screen_strokes)} strokes (camera view and renders)")
+        layout.prop(settings, "show_envelope_edges")
+        layout.prop(settings, "screen_color", text="Color")
+        layout.prop(settings, "screen_opacity", text="Opacity", slider=True)
+        layout.prop(settings, "screen_threshold", text="Threshold")
+        layout.operator("mida.screen_envelope_clear", icon='TRASH')
+
+
+classes = (MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside, MIDA_PT_envelope, MIDA_PT_screen_envelope)
 
 
 def register():

@@ -1,0 +1,101 @@
+"""Envelope operators: create the volume's MetaBall envelope, clear it, clear the 2D envelope."""
+
+import bpy
+
+from ..engine import envelope_data
+from .volume_ops import active_volume
+
+
+def unique_family_name(base):
+    """An object name without dots whose family (the part before the dot) no metaball uses yet."""
+    base = base.replace(".", "_") or "Envelope"
+    taken = {envelope_data.family_name(o.name) for o in bpy.data.objects if o.type == 'META'}
+    taken |= {o.name for o in bpy.data.objects}
+    name, number = base, 1
+    while name in taken:
+        number += 1
+        name = f"{base}_{number}"
+    return name
+
+
+def ensure_envelope(volume_obj):
+    """The volume's envelope MetaBall object, created (parented to the volume) when missing."""
+    settings = volume_obj.data.mida
+    env = settings.envelope
+    if env is not None and env.type == 'META':
+        return env
+    name = unique_family_name(f"{volume_obj.name}Envelope")
+    mb = bpy.data.metaballs.new(name)
+    mb.threshold = 0.6
+    dims = max(volume_obj.dimensions) if max(volume_obj.dimensions) > 0 else 1.0
+    mb.resolution = dims / 48.0        # Solid-mode preview fine enough to judge the shape
+    mb.render_resolution = dims / 96.0
+    env = bpy.data.objects.new(name, mb)
+    env.display_type = 'WIRE'           # see the volume through it in Solid mode
+    for collection in volume_obj.users_collection:
+        collection.objects.link(env)
+    env.parent = volume_obj
+    env.matrix_parent_inverse.identity()
+    settings.envelope = env
+    return env
+
+
+class MIDA_OT_envelope_add(bpy.types.Operator):
+    """Create the active volume's envelope: a MetaBall whose elements are the painted strokes"""
+    bl_idname = "mida.envelope_add"
+    bl_label = "Add Envelope"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None
+
+    def execute(self, context):
+        ensure_envelope(active_volume(context))
+        return {'FINISHED'}
+
+
+class MIDA_OT_envelope_clear(bpy.types.Operator):
+    """Remove every element of the active volume's envelope"""
+    bl_idname = "mida.envelope_clear"
+    bl_label = "Clear Envelope"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        obj = active_volume(context)
+        return obj is not None and obj.data.mida.envelope is not None
+
+    def execute(self, context):
+        env = active_volume(context).data.mida.envelope
+        if env.library is not None or env.data.library is not None:
+            self.report({'ERROR'}, "the envelope is linked from a library and cannot be edited here")
+            return {'CANCELLED'}
+        env.data.elements.clear()
+        env.data.update_tag()
+        return {'FINISHED'}
+
+
+class MIDA_OT_screen_envelope_clear(bpy.types.Operator):
+    """Remove every stroke of the scene's 2D screen envelope"""
+    bl_idname = "mida.screen_envelope_clear"
+    bl_label = "Clear 2D Envelope"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        context.scene.mida.screen_strokes.clear()
+        context.scene.update_tag()
+        return {'FINISHED'}
+
+
+classes = (MIDA_OT_envelope_add, MIDA_OT_envelope_clear, MIDA_OT_screen_envelope_clear)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
