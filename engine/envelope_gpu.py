@@ -23,9 +23,20 @@ class BakedField:
     rows: np.ndarray          # texel-space element rows baked so far
     full_bakes: int = 0
     element_adds: int = 0
+    increments: int = 0       # incremental adds and subtractions since the last full bake
 
 
 _fields = {}
+MAX_INCREMENTAL_REMOVALS = 2     # more removed elements than this: rebake from scratch
+MAX_INCREMENTS = 2000            # bound the float round-off that add/subtract cycles accumulate
+
+
+def _common_prefix(a, b):
+    n = min(len(a), len(b))
+    if n == 0:
+        return 0
+    same = np.all(a[:n] == b[:n], axis=1)
+    return n if same.all() else int(np.argmin(same))
 
 
 def _groups(count):
@@ -87,12 +98,21 @@ def baked_field(key, volume_shape, index_to_world, elements, resolution, cell_si
     old = baked.rows
     if len(rows) == len(old) and np.array_equal(rows, old):
         return baked
-    if len(rows) > len(old) and np.array_equal(rows[:len(old)], old):
-        _add_rows(baked, rows[len(old):])           # strokes were added: only their texels change
+    common = _common_prefix(old, rows)
+    removed, added = old[common:], rows[common:]
+    if len(removed) <= MAX_INCREMENTAL_REMOVALS and baked.increments < MAX_INCREMENTS:
+        # strokes added (or the brush preview, always last, replaced): only their texels change
+        if len(removed):
+            undo = removed.copy()
+            undo[:, 17] *= -1.0                     # subtract: add the same term with negated strength
+            _add_rows(baked, undo)
+        _add_rows(baked, added)
+        baked.increments += len(removed) + len(added)
     else:
         baked.texture.clear(format='FLOAT', value=(0.0,))
         _add_rows(baked, rows)
         baked.full_bakes += 1
+        baked.increments = 0
     baked.rows = rows
     _update_cells(baked, volume_shape, cell_size, cell_counts)
     return baked

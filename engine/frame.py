@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import gpu_shaders
-from ..envelope import field
 from ..reference.mida import FAR_DEPTH
 from . import envelope_gpu, volume_cache
 
@@ -93,20 +92,6 @@ def whole_box(dims):
     return [-0.5, -0.5, -0.5, 0.0], [dims[0] - 0.5, dims[1] - 0.5, dims[2] - 0.5, 0.0]
 
 
-def preview_uniforms(preview_elements, index_to_world):
-    """index -> element matrix, (radius^2, strength, type, 0), size, and the index-space reach box."""
-    if preview_elements is None or len(preview_elements) == 0:
-        return np.eye(4), [0.0] * 4, [1.0, 1.0, 1.0, 0.0], [0.0] * 4, [0.0] * 4
-    els = preview_elements
-    index_to_local = els.world_to_local[0] @ index_to_world
-    lo, hi = field.world_bounds(els, 0)
-    world_to_index = np.linalg.inv(index_to_world)
-    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    idx = corners @ world_to_index[:3, :3].T + world_to_index[:3, 3]
-    return (index_to_local, [els.radius[0] ** 2, els.strength[0], float(els.kind[0]), 0.0],
-            [*els.size[0], 0.0], [*idx.min(axis=0), 0.0], [*idx.max(axis=0), 0.0])
-
-
 def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
     strokes = np.zeros((gpu_shaders.MAX_SCREEN_STROKES, 4))
     if screen is None or camera_view_proj is None:
@@ -133,11 +118,8 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None):
     if env is not None and field_shape is not None:
         envelope = [*field_shape, env.threshold]
         envelope_color = [*env.color, env.opacity]
-        preview = preview_uniforms(env.preview, vol.index_to_world)
     else:
         envelope, envelope_color = [1.0, 1.0, 1.0, 0.0], [0.0] * 4
-        preview = preview_uniforms(None, vol.index_to_world)
-    index_to_preview, preview_params, preview_size, preview_lo, preview_hi = preview
     if envelope_color[3] > 0.0:
         box = whole_box(dims)      # the envelope surface may lie where no style sees anything
     else:
@@ -147,8 +129,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None):
     x, y, _, _ = view.rect
     values = np.concatenate([
         # std140 mat4 is column-major
-        ndc_to_world.T.ravel(), world_to_index.T.ravel(), index_to_preview.T.ravel(),
-        np.asarray(world_to_camera).T.ravel(),
+        ndc_to_world.T.ravel(), world_to_index.T.ravel(), np.asarray(world_to_camera).T.ravel(),
         view.view[2],
         [*dims, max_steps],
         [step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
@@ -156,7 +137,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None):
         [vol.entry.cell_size, *vol.entry.cells.shape[:3]],
         *box,
         out_range, out_color, in_range, in_color,
-        envelope, envelope_color, preview_params, preview_size, preview_lo, preview_hi,
+        envelope, envelope_color,
         screen, screen_color, screen_flags, strokes.ravel(),
     ]).astype(np.float32)
     return values
@@ -171,7 +152,7 @@ def _depth_order(resolved, view):
 
 
 def envelope_field(vol):
-    """The volume's baked envelope field (GPU), or None when it has no envelope with elements."""
+    """The volume's baked envelope field (GPU), or None when it has no envelope."""
     env = vol.draw.envelope
     if env is None:
         return None
@@ -214,14 +195,15 @@ class FrameRenderer:
         if not resolved:
             return targets[0]
 
-        shader = gpu_shaders.get("mida_raymarch")
-        batch = batch_for_shader(shader, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
+        plain = gpu_shaders.get("mida_raymarch")
+        batch = batch_for_shader(plain, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
         ordered = _depth_order(resolved, view)
         src = 0
         for number, vol in enumerate(ordered):
             texture = volume_cache.texture(vol.entry, snapshot.texture_format)
             cells = volume_cache.cells_texture(vol.entry)
             baked = envelope_field(vol)
+            shader = gpu_shaders.get("mida_raymarch_envelope") if baked else plain
             field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
             field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
             values = pack_uniforms(vol, view, snapshot, last_pass=number == len(ordered) - 1,

@@ -30,12 +30,11 @@ class VolumeDraw:
 @dataclass
 class Envelope:
     name: str                           # the envelope object's name (cache key part)
-    elements: object                    # envelope.field.Elements, world space (painted + preview)
+    elements: object                    # envelope.field.Elements, world space: painted, then the preview
     threshold: float
     resolution: int
     color: tuple
     opacity: float
-    preview: object = None              # envelope.field.Elements of the brush preview, or None
 
 
 @dataclass
@@ -73,8 +72,11 @@ def envelope_of(settings, volume_name, depsgraph):
         elements = envelope_data.family_elements(obj, metas.values())
         threshold = max(float(obj.data.threshold), 1e-6)
         name = obj.original.name
+    if element_preview is not None:
+        # last, so that moving the brush only replaces the last element of the bake
+        elements = metaball_field.concatenate([elements, element_preview])
     return Envelope(name, elements, threshold, settings.envelope_resolution,
-                    tuple(settings.envelope_color), settings.envelope_opacity, element_preview)
+                    tuple(settings.envelope_color), settings.envelope_opacity)
 
 
 def screen_envelope(scene):

@@ -220,6 +220,31 @@ class Capture:
         return float(luma.mean()), float(luma[tissue].mean()), 100.0 * float(clipped.sum()) / n
 
 
+def add_window_envelope(obj, cam):
+    """A context-preserving window: an envelope of three balls on the side facing the camera;
+    outside stays cortex, inside shows the white matter, the envelope's surface faintly drawn."""
+    import bpy
+    from mathutils import Vector
+    from mida_paint.operators import envelope_ops
+    apply_style(obj.data, CORTEX_STYLE, "outside")
+    apply_style(obj.data, WHITE_MATTER_STYLE, "inside")
+    env = envelope_ops.ensure_envelope(obj)
+    bpy.context.view_layer.update()
+    centre = Vector(box_centre(obj))
+    towards_camera = (cam.matrix_world.translation - centre).normalized()
+    up = Vector((0.0, 0.0, 1.0))
+    side = towards_camera.cross(up).normalized()
+    to_local = env.matrix_world.inverted()
+    scale = env.matrix_world.to_scale()[0]
+    for offset, radius in ((Vector((0, 0, 0)), 0.42), (0.25 * up + 0.12 * side, 0.32), (-0.2 * side, 0.3)):
+        element = env.data.elements.new(type='BALL')
+        element.co = to_local @ (centre + 0.55 * towards_camera + offset)
+        element.radius = radius / scale
+    obj.data.mida.envelope_color = (1.0, 0.85, 0.6)
+    obj.data.mida.envelope_opacity = 0.12
+    return env
+
+
 def render_still(path, size):
     import bpy
     scene = bpy.context.scene
@@ -347,6 +372,14 @@ def main(argv=None):
             apply_style(obj.data, WHITE_MATTER_STYLE)
             render_still(os.path.join(OUT, "demo_brain.png"), still_size)
         numbers["demo_brain.png (white matter)"] = capture.brightness()
+
+        with timer(f"render demo_envelope.png {still_size}x{still_size}"):
+            add_window_envelope(obj, still_cam)
+            render_still(os.path.join(OUT, "demo_envelope.png"), still_size)
+            obj.data.mida.envelope_opacity = 0.0
+            obj.data.mida.envelope.hide_viewport = True
+            obj.data.mida.envelope.data.elements.clear()
+        numbers["demo_envelope.png (window)"] = capture.brightness()
 
         if not args.no_table:
             with timer("brightness compensation table (10 x 200x200)"):

@@ -21,9 +21,11 @@ def source(*names):
     return "\n".join(parts)
 
 
-def _mida_raymarch():
+def _mida_raymarch(with_envelope):
     import gpu
     info = gpu.types.GPUShaderCreateInfo()
+    if with_envelope:
+        info.define("WITH_ENVELOPE")
     info.typedef_source(source("mida_frame.glsl"))
     info.uniform_buf(0, "MidaFrame", "frame")
     info.sampler(0, "FLOAT_3D", "volume_tex")
@@ -36,7 +38,7 @@ def _mida_raymarch():
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
     info.vertex_source(source("fullscreen.vert"))
-    info.fragment_source(source("metaball.glsl", "mida_raymarch.frag"))
+    info.fragment_source(source("mida_raymarch.frag"))
     return gpu.shader.create_from_info(info)
 
 
@@ -78,7 +80,8 @@ def _field_cells():
                        "field_cells.comp")
 
 
-_BUILDERS = {"mida_raymarch": _mida_raymarch, "field_add": _field_add, "field_planes": _field_planes,
+_BUILDERS = {"mida_raymarch": lambda: _mida_raymarch(False),
+             "mida_raymarch_envelope": lambda: _mida_raymarch(True), "field_add": _field_add, "field_planes": _field_planes,
              "field_cells": _field_cells}
 
 

@@ -2,7 +2,6 @@
 struct MidaFrame {
   mat4 ndc_to_world;
   mat4 world_to_index;
-  mat4 index_to_preview;  /* index space -> the preview element's local space */
   mat4 world_to_camera;   /* scene camera's view-projection, for 2D envelope frame coordinates */
   vec4 view_z_row;        /* view-space z of a world point is dot(view_z_row, vec4(p, 1)) */
   vec4 dims;              /* voxel counts ni, nj, nk; w: maximum number of steps */
@@ -17,10 +16,6 @@ struct MidaFrame {
   vec4 inside_color;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */
-  vec4 preview;           /* radius^2, strength (0: no preview), type code, 0 */
-  vec4 preview_size;      /* element size x, y, z */
-  vec4 preview_lo;        /* index-space box of the preview's reach */
-  vec4 preview_hi;
   vec4 screen;            /* stroke count, threshold, frame aspect (w / h), 1 on the last pass */
   vec4 screen_color;      /* 2D envelope colour, opacity */
   vec4 screen_flags;      /* show edges (1/0) */

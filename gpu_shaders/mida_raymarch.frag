@@ -1,7 +1,9 @@
 /* MIDA ray march of one volume, composited over the layers behind it (prev_*).
  * Samples are classified inside or outside the envelope (the baked metaball
- * field, plus the brush preview element and the 2D screen envelope) and drawn
- * with that region's style; the running maximum is carried across regions.
+ * field, brush preview included, and the 2D screen envelope) and drawn with
+ * that region's style; the running maximum is carried across regions.
+ * WITH_ENVELOPE compiles the 3D envelope in; without it the shader is the
+ * plain MIDA march (llvmpipe pays for code in the loop even where it is skipped).
  * Equations: DESIGN.md "MIDA"; the numpy twin is reference/mida.py. */
 
 #define FAR_DEPTH 1.0e10
@@ -37,12 +39,7 @@ float field_at(vec3 p)
 {
   vec3 f = frame.envelope.xyz;
   vec3 uvw = clamp((p + 0.5) / frame.dims.xyz, 0.5 / f, 1.0 - 0.5 / f);
-  float value = texture(field_tex, uvw.zyx).r;
-  if (frame.preview.y != 0.0) {
-    vec3 q = (frame.index_to_preview * vec4(p, 1.0)).xyz;
-    value += element_term(q, frame.preview.x, frame.preview.y, int(frame.preview.z), frame.preview_size.xyz);
-  }
-  return value;
+  return texture(field_tex, uvw.zyx).r;
 }
 
 vec3 field_gradient(vec3 p)
@@ -88,16 +85,6 @@ float cell_exit(ivec3 cell, vec3 o_i, vec3 inv_d)
 bool style_sees(vec4 range, vec2 min_max)
 {
   return range.z != 0.0 && min_max.y >= range.x && min_max.x <= range.y;
-}
-
-bool cell_touches_preview(ivec3 cell)
-{
-  if (frame.preview.y == 0.0) {
-    return false;
-  }
-  vec3 lo = vec3(cell) * frame.cells.x;
-  vec3 hi = lo + frame.cells.x;
-  return all(lessThanEqual(lo, frame.preview_hi.xyz)) && all(greaterThanEqual(hi, frame.preview_lo.xyz));
 }
 
 void main()
@@ -168,53 +155,102 @@ void main()
     bool have_prev = false;
     bool prev_inside = false;
     float prev_t = 0.0;
+    bool pending_done = false;
     int k = max(0, int(ceil((t_visible - t_enter) / step_len - jit - 1.0e-4)));
-    for (int iteration = 0; iteration < max_steps; iteration++) {
-      float t = t_enter + (float(k) + jit) * step_len;
-      if (t > t_exit) {
-        break;
-      }
-      vec3 p = o_i + t * d_i;
-      ivec3 cell = cell_of(p);
-      if (cell != current_cell) {
-        current_cell = cell;
-        vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
-        if (!has_field) {
+    int iteration = 0;
+    /* The march stops at each envelope surface crossing (found between two samples),
+     * which is refined and composited outside the hot loop, then resumes. */
+    bool crossing = true;
+    float cross_a = 0.0, cross_b = 0.0;
+    bool cross_from_inside = false;
+    for (int surfaces = 0; crossing && surfaces < max_steps; surfaces++) {
+      crossing = false;
+      for (; iteration < max_steps; iteration++) {
+        float t = t_enter + (float(k) + jit) * step_len;
+        if (t > t_exit) {
+          break;
+        }
+        vec3 p = o_i + t * d_i;
+        ivec3 cell = cell_of(p);
+        if (cell != current_cell) {
+          current_cell = cell;
+          vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
           cell_region = in_screen_envelope ? INSIDE : OUTSIDE;
+#ifdef WITH_ENVELOPE
+          if (has_field) {
+            vec2 field_range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
+            cell_region = field_range.x > threshold ? INSIDE : (field_range.y <= threshold ? OUTSIDE : STRADDLE);
+          }
+#endif
+          bool sees_out = style_sees(frame.outside_range, values);
+          bool sees_in = style_sees(frame.inside_range, values);
+          cell_empty = cell_region == OUTSIDE ? !sees_out :
+                       cell_region == INSIDE ? !sees_in : (!sees_out && !sees_in && surface_alpha == 0.0);
         }
-        else if (cell_touches_preview(cell)) {
-          cell_region = STRADDLE;
+        if (cell_empty) {
+          /* every sample left in this cell is invisible: jump to the first sample past it */
+          float t_leave = cell_exit(cell, o_i, inv_d);
+          int next = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
+          if (cell_region != STRADDLE) {
+            have_prev = true;
+            prev_inside = cell_region == INSIDE;
+            prev_t = t_enter + (float(next - 1) + jit) * step_len;
+          }
+          k = next;
+          continue;
         }
-        else {
-          vec2 field_range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
-          cell_region = field_range.x > threshold ? INSIDE : (field_range.y <= threshold ? OUTSIDE : STRADDLE);
+        bool inside = cell_region == INSIDE;
+#ifdef WITH_ENVELOPE
+        inside = inside || (cell_region == STRADDLE && field_at(p) > threshold);
+        if (surface_alpha > 0.0 && have_prev && inside != prev_inside && !pending_done) {
+          /* leave the loop to draw the surface, then come back to this same sample */
+          crossing = true;
+          cross_a = prev_t;
+          cross_b = t;
+          cross_from_inside = prev_inside;
+          pending_done = true;
+          break;
         }
-        bool sees_out = style_sees(frame.outside_range, values);
-        bool sees_in = style_sees(frame.inside_range, values);
-        cell_empty = cell_region == OUTSIDE ? !sees_out :
-                     cell_region == INSIDE ? !sees_in : (!sees_out && !sees_in && surface_alpha == 0.0);
+#endif
+        pending_done = false;
+        k++;
+        have_prev = true;
+        prev_inside = inside;
+        prev_t = t;
+
+        vec4 range = inside ? frame.inside_range : frame.outside_range;
+        vec4 style = inside ? frame.inside_color : frame.outside_color;
+        float v = sample_volume(p);
+        if (v < range.x || v > range.y || range.z == 0.0) {
+          continue;
+        }
+        float f = (v - range.x) * range.z;
+        vec3 c = f * style.rgb;
+        float a = 1.0 - pow(max(1.0 - style.a * f, 0.0), exponent);
+        float delta = f > fmax ? f - fmax : 0.0;
+        float beta = 1.0 - delta * (1.0 + min(range.w, 0.0));
+        C = beta * C + (1.0 - beta * A) * a * c;
+        A = beta * A + (1.0 - beta * A) * a;
+        if (f > fmax) {
+          fmax = f;
+          mip_c = c;
+          mip_gamma = max(range.w, 0.0);
+        }
+        if (depth == FAR_DEPTH && a > 0.0) {
+          depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
+        }
+        if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {
+          break;
+        }
       }
-      if (cell_empty) {
-        /* every sample left in this cell is invisible: jump to the first sample past it */
-        float t_leave = cell_exit(cell, o_i, inv_d);
-        int next = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
-        if (cell_region != STRADDLE) {
-          have_prev = true;
-          prev_inside = cell_region == INSIDE;
-          prev_t = t_enter + (float(next - 1) + jit) * step_len;
-        }
-        k = next;
-        continue;
-      }
-      k++;
-      bool inside = cell_region == INSIDE || (cell_region == STRADDLE && field_at(p) > threshold);
-      if (surface_alpha > 0.0 && have_prev && inside != prev_inside) {
-        /* the envelope surface lies between the previous sample and this one */
-        float ta = prev_t, tb = t;
+#ifdef WITH_ENVELOPE
+      if (crossing) {
+        /* the envelope surface lies between cross_a and cross_b */
+        float ta = cross_a, tb = cross_b;
         for (int b = 0; b < BISECTION_STEPS; b++) {
           float tm = 0.5 * (ta + tb);
           bool mid_inside = field_at(o_i + tm * d_i) > threshold;
-          if (mid_inside == prev_inside) {
+          if (mid_inside == cross_from_inside) {
             ta = tm;
           }
           else {
@@ -231,34 +267,7 @@ void main()
           depth = -dot(frame.view_z_row, vec4(origin + ts * dir, 1.0));
         }
       }
-      have_prev = true;
-      prev_inside = inside;
-      prev_t = t;
-
-      vec4 range = inside ? frame.inside_range : frame.outside_range;
-      vec4 style = inside ? frame.inside_color : frame.outside_color;
-      float v = sample_volume(p);
-      if (v < range.x || v > range.y || range.z == 0.0) {
-        continue;
-      }
-      float f = (v - range.x) * range.z;
-      vec3 c = f * style.rgb;
-      float a = 1.0 - pow(max(1.0 - style.a * f, 0.0), exponent);
-      float delta = f > fmax ? f - fmax : 0.0;
-      float beta = 1.0 - delta * (1.0 + min(range.w, 0.0));
-      C = beta * C + (1.0 - beta * A) * a * c;
-      A = beta * A + (1.0 - beta * A) * a;
-      if (f > fmax) {
-        fmax = f;
-        mip_c = c;
-        mip_gamma = max(range.w, 0.0);
-      }
-      if (depth == FAR_DEPTH && a > 0.0) {
-        depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
-      }
-      if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {
-        break;
-      }
+#endif
     }
   }
   /* gamma > 0: blend the MIP of the ray once, with the gamma of the region that set the maximum */

@@ -27,9 +27,13 @@ def ensure_envelope(volume_obj):
     name = unique_family_name(f"{volume_obj.name}Envelope")
     mb = bpy.data.metaballs.new(name)
     mb.threshold = 0.6
-    dims = max(volume_obj.dimensions) if max(volume_obj.dimensions) > 0 else 1.0
-    mb.resolution = dims / 48.0        # Solid-mode preview fine enough to judge the shape
-    mb.render_resolution = dims / 96.0
+    # The envelope lives in the volume's object space (it is parented with an identity
+    # inverse), so its polygonisation step is set in those units: a 48th of the box.
+    corners = [tuple(c) for c in volume_obj.bound_box]
+    extent = max(max(c[a] for c in corners) - min(c[a] for c in corners) for a in range(3))
+    extent = extent if extent > 0 else 1.0
+    mb.resolution = extent / 48.0       # Solid-mode preview fine enough to judge the shape
+    mb.render_resolution = extent / 96.0
     env = bpy.data.objects.new(name, mb)
     env.display_type = 'WIRE'           # see the volume through it in Solid mode
     for collection in volume_obj.users_collection:

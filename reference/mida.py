@@ -86,12 +86,11 @@ BISECTION_STEPS = 6
 
 @dataclass
 class EnvelopeInput:
-    """The 3D envelope as the reference sees it: the baked field plus an optional preview element."""
+    """The 3D envelope as the reference sees it: the baked field (brush preview included)."""
     field: np.ndarray                 # (fi, fj, fk) field texels covering the volume box
     threshold: float
     color: tuple = (0.35, 0.7, 1.0)
     opacity: float = 0.0              # surface opacity
-    preview: object = None            # envelope.field.Elements (one element, world space) or None
 
 
 @dataclass
@@ -122,19 +121,11 @@ def screen_values(screen, origin, direction):
     return screen_field(screen.strokes, uv, screen.aspect) - screen.threshold
 
 
-def _field_lookup(envelope, index_to_world, n):
-    """field(p) for index-space positions p (m, 3): trilinear texels plus the analytic preview element."""
+def _field_lookup(envelope, n):
+    """field(p) for index-space positions p (m, 3): trilinear on the field texels."""
     f = np.array(envelope.field.shape, np.float64)
     grid = envelope.field.astype(np.float64)
-
-    def field_at(p):
-        value = trilinear(grid, (p + 0.5) * f / n - 0.5)
-        if envelope.preview is not None and len(envelope.preview):
-            from ..envelope import field as metaball
-            world = p @ np.asarray(index_to_world)[:3, :3].T + np.asarray(index_to_world)[:3, 3]
-            value = value + metaball.element_field(envelope.preview, 0, world)
-        return value
-    return field_at
+    return lambda p: trilinear(grid, (p + 0.5) * f / n - 0.5)
 
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
@@ -173,7 +164,7 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         in_screen = screen_values(screen, origin, direction) > 0
     field_at = None
     if envelope is not None:
-        field_at = _field_lookup(envelope, index_to_world, n)
+        field_at = _field_lookup(envelope, n)
     surface_alpha = envelope.opacity if envelope is not None else 0.0
 
     C = np.zeros(shape + (3,))

@@ -118,7 +118,7 @@ def reference_frame(obj, scene, frame=None, with_overlay=True):
     envelope = None
     if env is not None:
         grid = field.FieldGrid(entry.grid.shape, index_to_world, env.resolution)
-        envelope = mida.EnvelopeInput(grid.bake(env.elements), env.threshold, env.color, env.opacity, env.preview)
+        envelope = mida.EnvelopeInput(grid.bake(env.elements), env.threshold, env.color, env.opacity)
     screen_env = snapshot.screen_envelope(scene)
     screen = None
     if screen_env is not None:
