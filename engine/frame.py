@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import gpu_shaders
 from ..reference.mida import FAR_DEPTH
-from . import envelope_gpu, volume_cache
+from . import envelope_gpu, meshes, volume_cache
 
 
 @dataclass
@@ -102,8 +102,12 @@ def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
             [*screen.color, screen.opacity], [1.0 if screen.show_edges else 0.0, 0.0, 0.0, 0.0], strokes)
 
 
-def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None):
-    """The MidaFrame uniform block (gpu_shaders/mida_frame.glsl) as float32."""
+def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_layers=0, has_meshes=False):
+    """The MidaFrame uniform block (gpu_shaders/mida_frame.glsl) as float32.
+
+    vol None: a pass without a volume, which only composites the meshes."""
+    if vol is None:
+        return _mesh_only_uniforms(view, snapshot, mesh_layers)
     grid = vol.entry.grid
     step, exponent = march_parameters(vol.index_to_world, vol.draw.sample_rate)
     world_to_index = np.linalg.inv(vol.index_to_world)
@@ -127,20 +131,33 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None):
     world_to_camera, screen, screen_color, screen_flags, strokes = screen_uniforms(
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
-    values = np.concatenate([
-        # std140 mat4 is column-major
-        ndc_to_world.T.ravel(), world_to_index.T.ravel(), np.asarray(world_to_camera).T.ravel(),
-        view.view[2],
-        [*dims, max_steps],
-        [step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
-        [x, y, view.full_size[0], view.full_size[1]],
-        [vol.entry.cell_size, *vol.entry.cells.shape[:3]],
-        *box,
-        out_range, out_color, in_range, in_color,
-        envelope, envelope_color,
-        screen, screen_color, screen_flags, strokes.ravel(),
-    ]).astype(np.float32)
-    return values
+    return gpu_shaders.pack_block(_LAYOUT, dict(
+        ndc_to_world=ndc_to_world, world_to_index=world_to_index, world_to_camera=world_to_camera,
+        view_z_row=view.view[2], dims=[*dims, max_steps],
+        march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
+        pixels=[x, y, view.full_size[0], view.full_size[1]],
+        cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
+        visible_lo=box[0], visible_hi=box[1],
+        outside_range=out_range, outside_color=out_color, inside_range=in_range, inside_color=in_color,
+        envelope=envelope, envelope_color=envelope_color,
+        screen=screen, screen_color=screen_color, screen_flags=screen_flags,
+        meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
+        strokes=strokes))
+
+
+_LAYOUT = gpu_shaders.frame_layout()
+
+
+def _mesh_only_uniforms(view, snapshot, mesh_layers):
+    """A pass with no volume: an empty march that composites the meshes over the background."""
+    values = {name: np.zeros(size) for name, size in _LAYOUT}
+    x, y, _, _ = view.rect
+    values.update(ndc_to_world=np.linalg.inv(view.proj @ view.view), world_to_index=np.eye(4),
+                  world_to_camera=np.eye(4), view_z_row=view.view[2], dims=[1.0, 1.0, 1.0, 1.0],
+                  march=[1.0, 1.0, 0.0, 0.0], pixels=[x, y, view.full_size[0], view.full_size[1]],
+                  cells=[8.0, 1.0, 1.0, 1.0], visible_lo=[1.0, 1.0, 1.0, 0.0], envelope=[1.0, 1.0, 1.0, 0.0],
+                  meshes=[mesh_layers, 1.0, 0.0, 1.0])
+    return gpu_shaders.pack_block(_LAYOUT, values)
 
 
 def _depth_order(resolved, view):
@@ -192,22 +209,29 @@ class FrameRenderer:
         bg = (0.0, 0.0, 0.0, 0.0) if snapshot.transparent else (*snapshot.background[:3], 1.0)
         targets[0][0].clear(format='FLOAT', value=bg)
         targets[0][1].clear(format='FLOAT', value=(FAR_DEPTH,))
-        if not resolved:
+        is_ortho = abs(view.proj[3, 3] - 1.0) < 1e-9
+        layers = meshes.rasterize(snapshot.meshes, view.view, view.proj, is_ortho, view.full_size, view.rect)
+        if not resolved and layers is None:
             return targets[0]
+        mesh_textures = self._mesh_samplers(layers, width, height)
 
         plain = gpu_shaders.get("mida_raymarch")
         batch = batch_for_shader(plain, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
-        ordered = _depth_order(resolved, view)
+        ordered = _depth_order(resolved, view) or [None]      # None: a pass for the meshes alone
         src = 0
         for number, vol in enumerate(ordered):
-            texture = volume_cache.texture(vol.entry, snapshot.texture_format)
-            cells = volume_cache.cells_texture(vol.entry)
-            baked = envelope_field(vol)
+            baked = envelope_field(vol) if vol is not None else None
             shader = gpu_shaders.get("mida_raymarch_envelope") if baked else plain
+            if vol is not None:
+                texture = volume_cache.texture(vol.entry, snapshot.texture_format)
+                cells = volume_cache.cells_texture(vol.entry)
+            else:
+                texture = cells = _placeholder('RG32F', (0.0, 0.0))
             field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
             field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
             values = pack_uniforms(vol, view, snapshot, last_pass=number == len(ordered) - 1,
-                                   field_shape=baked.grid.shape if baked else None)
+                                   field_shape=baked.grid.shape if baked else None,
+                                   mesh_layers=layers.count if layers else 0, has_meshes=layers is not None)
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
             dst = 1 - src
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=targets[dst])
@@ -223,9 +247,41 @@ class FrameRenderer:
                 shader.uniform_sampler("field_cells_tex", field_cells)
                 shader.uniform_sampler("prev_color", targets[src][0])
                 shader.uniform_sampler("prev_depth", targets[src][1])
+                for name, tex in mesh_textures:
+                    shader.uniform_sampler(name, tex)
                 batch.draw(shader)
             src = dst
         return targets[src]
+
+    @staticmethod
+    def _mesh_samplers(layers, width, height):
+        """(sampler name, texture) for the mesh inputs of the march; empty ones without meshes."""
+        import gpu
+        if layers is None:
+            color = _placeholder_2d('RGBA32F', (0.0, 0.0, 0.0, 0.0))
+            depth = _placeholder_2d('R32F', (1.0,))
+            colors, depths, opaque = [], [], (color, depth)
+        else:
+            colors, depths, opaque = layers.layer_colors, layers.layer_depths, (layers.opaque_color,
+                                                                                 layers.opaque_depth)
+        out = [("opaque_color", opaque[0]), ("opaque_depth", opaque[1])]
+        for i in range(meshes.PEEL_LAYERS):
+            out.append((f"layer_color{i}", colors[i] if i < len(colors) else
+                        _placeholder_2d('RGBA32F', (0.0, 0.0, 0.0, 0.0))))
+            out.append((f"layer_depth{i}", depths[i] if i < len(depths) else _placeholder_2d('R32F', (1.0,))))
+        return out
+
+
+def _placeholder_2d(fmt, value):
+    """A 1x1 2D texture bound where there are no meshes or fewer layers; the march never
+    reads it (the meshes uniform says which textures are valid)."""
+    import gpu
+    key = ("2d", fmt, value)
+    tex = _placeholders.get(key)
+    if tex is None:
+        tex = _placeholders[key] = gpu.types.GPUTexture((1, 1), format=fmt)
+        tex.clear(format='FLOAT', value=value)
+    return tex
 
 
 def read_texture(texture, channels):

@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 from ..envelope import field as metaball_field
-from . import envelope_data, preview
+from . import envelope_data, meshes, preview
 
 
 @dataclass
@@ -55,6 +55,7 @@ class Snapshot:
     texture_format: str = 'R32F'
     frame: int = 0
     screen: object = None               # ScreenEnvelope or None
+    meshes: list = field(default_factory=list)   # meshes.MeshDraw of the scene's visible meshes
     frame_aspect: float = 1.0           # camera frame width / height
 
 
@@ -113,6 +114,7 @@ def take(depsgraph, space_view3d=None):
     snap.texture_format = scene.mida.texture_format
     snap.frame = scene.frame_current
     snap.screen = screen_envelope(scene)
+    snap.meshes = meshes.collect(depsgraph, space_view3d)
     render = scene.render
     snap.frame_aspect = (render.resolution_x * render.pixel_aspect_x) / max(render.resolution_y * render.pixel_aspect_y, 1e-9)
     for inst in depsgraph.object_instances:

@@ -11,6 +11,7 @@ _compiled = {}
 
 MAX_SCREEN_STROKES = 64        # size of MidaFrame.strokes in mida_frame.glsl
 FIELD_GROUP = 4                # local size of the field compute shaders
+PEEL_LAYERS = 3                # transparent mesh layers the ray march reads (engine/meshes.py)
 
 
 def source(*names):
@@ -19,6 +20,34 @@ def source(*names):
         with open(os.path.join(_DIR, name), encoding="utf-8") as fh:
             parts.append(fh.read())
     return "\n".join(parts)
+
+
+def frame_layout():
+    """(name, float count) of each MidaFrame member, in order, read from mida_frame.glsl."""
+    import re
+    body = source("mida_frame.glsl")
+    sizes = {"mat4": 16, "vec4": 4}
+    fields = []
+    for kind, name, count in re.findall(r"^\s*(mat4|vec4)\s+(\w+)(?:\[(\d+)\])?;", body, re.M):
+        fields.append((name, sizes[kind] * (int(count) if count else 1)))
+    return fields
+
+
+def pack_block(layout, values):
+    """float32 std140 data of a block whose members are all vec4/mat4 (mat4 given row-major)."""
+    import numpy as np
+    parts = []
+    for name, size in layout:
+        value = np.asarray(values.pop(name), dtype=np.float64)
+        if value.shape == (4, 4):
+            value = value.T          # std140 mat4 is column-major
+        value = value.ravel()
+        if value.size != size:
+            raise ValueError(f"{name}: {value.size} floats for a member of {size}")
+        parts.append(value)
+    if values:
+        raise ValueError(f"not in the block: {sorted(values)}")
+    return np.concatenate(parts).astype(np.float32)
 
 
 def _mida_raymarch(with_envelope):
@@ -34,6 +63,11 @@ def _mida_raymarch(with_envelope):
     info.sampler(3, "FLOAT_3D", "field_cells_tex")
     info.sampler(4, "FLOAT_2D", "prev_color")
     info.sampler(5, "FLOAT_2D", "prev_depth")
+    info.sampler(6, "FLOAT_2D", "opaque_color")
+    info.sampler(7, "FLOAT_2D", "opaque_depth")
+    for layer in range(PEEL_LAYERS):
+        info.sampler(8 + 2 * layer, "FLOAT_2D", f"layer_color{layer}")
+        info.sampler(9 + 2 * layer, "FLOAT_2D", f"layer_depth{layer}")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
@@ -80,7 +114,31 @@ def _field_cells():
                        "field_cells.comp")
 
 
-_BUILDERS = {"mida_raymarch": lambda: _mida_raymarch(False),
+def _mesh(peel):
+    import gpu
+    iface = gpu.types.GPUStageInterfaceInfo("mida_mesh_iface")
+    iface.smooth("VEC3", "world_pos")
+    iface.smooth("VEC3", "world_nor")
+    info = gpu.types.GPUShaderCreateInfo()
+    if peel:
+        info.define("PEEL")
+        info.sampler(0, "FLOAT_2D", "prev_layer_depth")
+        info.sampler(1, "FLOAT_2D", "opaque_depth")
+    info.vertex_in(0, "VEC3", "pos")
+    info.vertex_in(1, "VEC3", "nor")
+    info.vertex_out(iface)
+    info.push_constant("MAT4", "view_proj")
+    info.push_constant("VEC4", "color")        # viewport display colour, alpha
+    info.push_constant("VEC4", "eye")          # camera position (w = 1) or view direction (w = 0)
+    info.fragment_out(0, "VEC4", "out_color")
+    info.fragment_out(1, "VEC4", "out_depth")
+    info.vertex_source(source("mesh.vert"))
+    info.fragment_source(source("mesh.frag"))
+    return gpu.shader.create_from_info(info)
+
+
+_BUILDERS = {"mesh_opaque": lambda: _mesh(False), "mesh_peel": lambda: _mesh(True),
+             "mida_raymarch": lambda: _mida_raymarch(False),
              "mida_raymarch_envelope": lambda: _mida_raymarch(True), "field_add": _field_add, "field_planes": _field_planes,
              "field_cells": _field_cells}
 

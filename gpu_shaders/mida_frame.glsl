@@ -19,5 +19,7 @@ struct MidaFrame {
   vec4 screen;            /* stroke count, threshold, frame aspect (w / h), 1 on the last pass */
   vec4 screen_color;      /* 2D envelope colour, opacity */
   vec4 screen_flags;      /* show edges (1/0) */
+  vec4 meshes;            /* transparent layers; 1 when this pass composites the meshes; 1 with a volume;
+                             1 when the scene has meshes (the mesh textures are valid) */
   vec4 strokes[64];         /* frame u, v, radius (frame heights), signed strength */
 };

@@ -87,6 +87,28 @@ bool style_sees(vec4 range, vec2 min_max)
   return range.z != 0.0 && min_max.y >= range.x && min_max.x <= range.y;
 }
 
+/* Ray parameter of a window depth in the rect (1 = nothing there). */
+float depth_to_t(float window_depth, vec2 ndc, vec3 origin, vec3 dir)
+{
+  if (window_depth >= 1.0) {
+    return 1.0e30;
+  }
+  vec4 h = frame.ndc_to_world * vec4(ndc, window_depth * 2.0 - 1.0, 1.0);
+  return dot(h.xyz / h.w - origin, dir);
+}
+
+vec4 layer_color(int i, ivec2 texel)
+{
+  return i == 0 ? texelFetch(layer_color0, texel, 0) :
+         i == 1 ? texelFetch(layer_color1, texel, 0) : texelFetch(layer_color2, texel, 0);
+}
+
+float layer_depth(int i, ivec2 texel)
+{
+  return i == 0 ? texelFetch(layer_depth0, texel, 0).r :
+         i == 1 ? texelFetch(layer_depth1, texel, 0).r : texelFetch(layer_depth2, texel, 0).r;
+}
+
 void main()
 {
   ivec2 texel = ivec2(gl_FragCoord.xy);
@@ -122,6 +144,18 @@ void main()
   vec3 t_hi = max(t_a, t_b);
   float t_enter = max(max(max(t_lo.x, t_lo.y), t_lo.z), 0.0);
   float t_exit = min(min(min(t_hi.x, t_hi.y), t_hi.z), seg_len);
+
+  /* Meshes: opaque ones end the ray; transparent layers are blended where the ray passes them. */
+  bool has_meshes = frame.meshes.w > 0.5;
+  float t_opaque = has_meshes ? depth_to_t(texelFetch(opaque_depth, texel, 0).r, ndc, origin, dir) : 1.0e30;
+  t_exit = min(t_exit, t_opaque);
+  bool composite_meshes = frame.meshes.y > 0.5;
+  int layers = composite_meshes ? int(frame.meshes.x) : 0;
+  int layer = 0;
+  float t_layer = layers > 0 ? depth_to_t(layer_depth(0, texel), ndc, origin, dir) : 1.0e30;
+  if (frame.meshes.z < 0.5) {
+    t_exit = -1.0;     /* no volume: this pass only composites the meshes */
+  }
 
   vec3 C = vec3(0.0);
   float A = 0.0;
@@ -160,14 +194,18 @@ void main()
     int iteration = 0;
     /* The march stops at each envelope surface crossing (found between two samples),
      * which is refined and composited outside the hot loop, then resumes. */
-    bool crossing = true;
+    bool crossing = true;   /* (re)enter the march */
     float cross_a = 0.0, cross_b = 0.0;
     bool cross_from_inside = false;
-    for (int surfaces = 0; crossing && surfaces < max_steps; surfaces++) {
+    bool at_layer = false;
+    for (int events = 0; (crossing || at_layer) && events < max_steps; events++) {
       crossing = false;
+      at_layer = false;
+      float t_stop = min(t_exit, t_layer);
       for (; iteration < max_steps; iteration++) {
         float t = t_enter + (float(k) + jit) * step_len;
-        if (t > t_exit) {
+        if (t > t_stop) {
+          at_layer = t_layer < t_exit;
           break;
         }
         vec3 p = o_i + t * d_i;
@@ -243,6 +281,18 @@ void main()
           break;
         }
       }
+      if (at_layer) {
+        /* blend the transparent mesh layer the march just reached, then march on behind it */
+        vec4 lc = layer_color(layer, texel);
+        C += (1.0 - A) * lc.rgb;
+        A += (1.0 - A) * lc.a;
+        if (depth == FAR_DEPTH && lc.a > 0.0) {
+          depth = -dot(frame.view_z_row, vec4(origin + t_layer * dir, 1.0));
+        }
+        layer++;
+        t_layer = layer < layers ? depth_to_t(layer_depth(layer, texel), ndc, origin, dir) : 1.0e30;
+        continue;
+      }
 #ifdef WITH_ENVELOPE
       if (crossing) {
         /* the envelope surface lies between cross_a and cross_b */
@@ -273,7 +323,32 @@ void main()
   /* gamma > 0: blend the MIP of the ray once, with the gamma of the region that set the maximum */
   C = mix(C, mip_c, mip_gamma);
   A = mix(A, fmax, mip_gamma);
-  vec4 result = vec4(C, A) + (1.0 - A) * behind;
+  /* layers behind the volume (or all of them when the ray missed it) */
+  for (; layer < layers; layer++) {
+    vec4 lc = layer_color(layer, texel);
+    float tl = depth_to_t(layer_depth(layer, texel), ndc, origin, dir);
+    if (tl >= 1.0e29) {
+      break;
+    }
+    C += (1.0 - A) * lc.rgb;
+    A += (1.0 - A) * lc.a;
+    if (depth == FAR_DEPTH && lc.a > 0.0) {
+      depth = -dot(frame.view_z_row, vec4(origin + tl * dir, 1.0));
+    }
+  }
+  vec4 result;
+  if (composite_meshes && has_meshes) {
+    /* nearest pass: the other volumes (clipped at the opaque meshes) lie in front of them */
+    vec4 opaque = texelFetch(opaque_color, texel, 0);
+    vec4 back = behind + (1.0 - behind.a) * opaque;
+    result = vec4(C, A) + (1.0 - A) * back;
+    if (depth == FAR_DEPTH && t_opaque < 1.0e29) {
+      depth = -dot(frame.view_z_row, vec4(origin + t_opaque * dir, 1.0));
+    }
+  }
+  else {
+    result = vec4(C, A) + (1.0 - A) * behind;
+  }
 
   if (frame.screen.w > 0.5 && frame.screen.x > 0.0) {
     /* the 2D envelope is drawn over the frame once, on the nearest volume's pass */

@@ -104,6 +104,14 @@ class ScreenInput:
     opacity: float = 0.25
 
 
+@dataclass
+class MeshInput:
+    """Scene meshes as the march sees them, per pixel: the opaque hit and transparent layers."""
+    opaque_t: np.ndarray              # (h, w) ray parameter of the opaque hit, inf where none
+    opaque_rgba: np.ndarray           # (h, w, 4) premultiplied, alpha 1 where hit
+    layers: list                      # [(t (h, w) inf where none, rgba (h, w, 4) premultiplied)], front first
+
+
 def screen_field(strokes, uv, aspect):
     value = np.zeros(uv.shape[:-1])
     for u, v, radius, strength in strokes:
@@ -130,7 +138,7 @@ def _field_lookup(envelope, n):
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None):
+                  screen=None, meshes=None):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same). With an
@@ -156,9 +164,14 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     t_enter, t_exit = box_interval(o_i, d_i, -0.5, n - 0.5)
     t_enter = np.maximum(t_enter, 0.0)
     t_exit = np.minimum(t_exit, seg_len)
+    if meshes is not None:
+        t_exit = np.minimum(t_exit, meshes.opaque_t)
     jit = jitter(px, py, frame) if use_jitter else np.zeros(px.shape)
 
     shape = px.shape
+    layer_t = [l[0] for l in meshes.layers] if meshes is not None else []
+    layer_rgba = [l[1] for l in meshes.layers] if meshes is not None else []
+    next_layer = np.zeros(shape, int)
     in_screen = np.zeros(shape, bool)
     if screen is not None and len(screen.strokes):
         in_screen = screen_values(screen, origin, direction) > 0
@@ -183,12 +196,29 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     stop_on_opacity = style.gamma <= -1.0 and inside.gamma <= -1.0
     view_z = np.asarray(view)[2]
     to_world_normal = world_to_index[:3, :3].T
+
+    def blend_layers(before_t, mask):
+        """Blend, in order, the layers in front of before_t on the rays of mask."""
+        for i in range(len(layer_t)):
+            take = mask & (next_layer == i) & (layer_t[i] < before_t)
+            if not take.any():
+                continue
+            lc = layer_rgba[i][take]
+            A_t = A[take]
+            C[take] = C[take] + (1 - A_t)[:, None] * lc[:, :3]
+            A[take] = A_t + (1 - A_t) * lc[:, 3]
+            d = -(np.sum((origin[take] + layer_t[i][take][:, None] * direction[take]) * view_z[:3], -1) + view_z[3])
+            depth[take] = np.where((depth[take] == FAR_DEPTH) & (lc[:, 3] > 0), d, depth[take])
+            next_layer[take] = i + 1
+
     k = 0
     while alive.any():
         t = t_enter + (k + jit) * step
         alive &= t <= t_exit
         if not alive.any():
             break
+        if layer_t:
+            blend_layers(np.minimum(t, t_exit), alive)
         idx = np.nonzero(alive)
         ti = t[idx]
         p = o_i[idx] + ti[:, None] * d_i[idx]
@@ -258,6 +288,14 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         k += 1
     C = mip_gamma[..., None] * mip_c + (1 - mip_gamma[..., None]) * C
     A = mip_gamma * fmax + (1 - mip_gamma) * A
+    if meshes is not None:
+        blend_layers(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
+        opaque = np.isfinite(meshes.opaque_t)
+        C = C + (1 - A)[..., None] * meshes.opaque_rgba[..., :3]
+        A = A + (1 - A) * meshes.opaque_rgba[..., 3]
+        d = -(np.sum((origin + np.where(opaque, meshes.opaque_t, 0)[..., None] * direction) * view_z[:3], -1)
+              + view_z[3])
+        depth = np.where(opaque & (depth == FAR_DEPTH), d, depth)
     return np.concatenate([C, A[..., None]], axis=-1), depth
 
 

@@ -1,0 +1,630 @@
+"""Cost of a 3D envelope: frame time with and without one, and GPU field bake times.
+
+    .venv/bin/python bench/bench_envelope.py [--frames 24] [--warmup 3] [--rounds 3] [--size 400]
+        [--elements 200] [--coverage 0.5] [--bake-elements 500] [--bake-reps 9] [--no-doc]
+
+One run, on the 256^3 phantom of bench/phantom.py (same .vdb, cameras, orbit and
+'mida' style as bench/bench_render.py; range [1150, 3100]):
+
+ 1. creates the volume's envelope with operators.envelope_ops.ensure_envelope and
+    ELEMENTS seeded random BALL elements with centres inside the volume box; one
+    radius scale (radii = scale x U(0.75, 1.25)) is found by bisection so that the
+    envelope holds COVERAGE of the box, measured with envelope.field (numpy bake on
+    the engine's field grid, fraction of texels above the threshold). The inside
+    style differs from the outside one (range [1800, 3100], red base colour), so
+    each sample's classification matters;
+ 2. times frames (the engine's own work, FrameRenderer.draw + read_texture of every
+    band, as bench_render.py) in three configurations, alternated in rounds with a
+    rotating order: no envelope (volume.mida.envelope unset; the MetaBall object
+    stays in the scene), the envelope with its surface at 50% opacity, and the
+    envelope with the surface off (opacity 0). The envelope_field call of each band
+    (element rows + the cache's diff, CPU) is timed on its own as well;
+ 3. times the GPU field bake inside the engine's render(): envelope_gpu.baked_field
+    is wrapped in this process; the wrapper reads back the field's macro-cell
+    texture (GPUTexture.read(), one 32 x 32 RG32F layer, written by the bake's last
+    dispatch) before starting and before stopping the clock, so queued GPU work is
+    finished on both sides. Cases: a full rebake of BAKE_ELEMENTS elements (element 0
+    moved, which invalidates the cache), the incremental update when one element is
+    appended to BAKE_ELEMENTS, and its removal; the per-band check when nothing
+    changed. A breakdown (element rows, the add dispatches, the cell min/max passes)
+    comes from timing those functions, each followed by a read-back;
+ 4. saves out/bench/envelope_*.png (first camera) and envelope_results.json, and
+    replaces the <!-- bench_envelope --> section of docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+BENCH = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(BENCH)
+sys.path.insert(0, BENCH)
+
+import bench_render as br  # noqa: E402  (bpy-free at import)
+
+MARK = "bench_envelope"
+CONFIGS = ("none", "surface50", "surface0")
+LABEL = {"none": "no envelope", "surface50": "envelope, surface 50%", "surface0": "envelope, surface off"}
+INSIDE_COLOR = (1.0, 0.3, 0.2)
+
+
+# ---------------------------------------------------------------------------
+# envelope elements (numpy, before Blender data)
+
+def ball_elements(centres, radii):
+    """envelope.field.Elements of BALL elements in world space (Blender's defaults: stiffness 2)."""
+    from mida_paint.envelope import field
+    n = len(radii)
+    return field.make_elements(np.eye(4), centres, np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), radii,
+                               np.full(n, 2.0), np.full(n, field.BALL), np.ones((n, 3)), np.zeros(n, bool))
+
+
+def covered_fraction(grid, centres, radii, threshold):
+    return float((grid.bake(ball_elements(centres, radii)) > threshold).mean())
+
+
+def calibrate_scale(shape, index_to_world, centres, unit_radii, threshold, target, resolution=64, iterations=12):
+    """Radius scale whose envelope covers `target` of the box, by bisection on a coarse field grid."""
+    from mida_paint.envelope import field
+    grid = field.FieldGrid(shape, index_to_world, resolution)
+    lo, hi = 0.0, float(max(shape))
+    for _ in range(iterations):
+        mid = 0.5 * (lo + hi)
+        if covered_fraction(grid, centres, unit_radii * mid, threshold) < target:
+            lo = mid
+        else:
+            hi = mid
+    return 0.5 * (lo + hi)
+
+
+# ---------------------------------------------------------------------------
+# timing hooks (inside the bpy process)
+
+class FieldTimer:
+    """Wraps frame.envelope_field (per band, always) and, when armed, envelope_gpu.baked_field
+    (synchronised, with a breakdown)."""
+
+    def __init__(self):
+        from mida_paint.engine import envelope_gpu, frame
+        from mida_paint.envelope import field
+        self.frame, self.gpu_mod, self.field = frame, envelope_gpu, field
+        self.orig_envelope_field = frame.envelope_field
+        self.orig = {name: getattr(envelope_gpu, name) for name in ("baked_field", "_add_rows", "_update_cells")}
+        self.orig_rows = field.FieldGrid.element_rows
+        self.band_s = 0.0           # envelope_field time of the current frame
+        self.calls = []             # armed: one dict per baked_field call
+        self.parts = None
+        timer = self
+
+        def envelope_field(vol):
+            t0 = time.perf_counter()
+            out = timer.orig_envelope_field(vol)
+            timer.band_s += time.perf_counter() - t0
+            return out
+
+        frame.envelope_field = envelope_field
+
+    @staticmethod
+    def _sync(texture):
+        t0 = time.perf_counter()
+        texture.read()
+        return time.perf_counter() - t0
+
+    def arm(self):
+        gpu_mod, timer = self.gpu_mod, self
+
+        def part(name, fn):
+            def wrapped(baked, *a, **kw):
+                t0 = time.perf_counter()
+                out = fn(baked, *a, **kw)
+                timer._sync(baked.cells if name == "_update_cells" else baked.texture)
+                timer.parts[name] = timer.parts.get(name, 0.0) + time.perf_counter() - t0
+                return out
+            return wrapped
+
+        def element_rows(grid, elements):
+            t0 = time.perf_counter()
+            out = timer.orig_rows(grid, elements)
+            timer.parts["element_rows"] = timer.parts.get("element_rows", 0.0) + time.perf_counter() - t0
+            return out
+
+        def baked_field(key, *a, **kw):
+            before = gpu_mod.cached().get(key)
+            sync_before = self._sync(before.cells) if before is not None else 0.0
+            counts = (before.full_bakes, before.element_adds, len(before.rows)) if before is not None else None
+            timer.parts = {}
+            t0 = time.perf_counter()
+            baked = timer.orig["baked_field"](key, *a, **kw)
+            t1 = time.perf_counter()
+            sync_after = timer._sync(baked.cells)
+            t2 = time.perf_counter()
+            if counts is None:
+                kind = "first"
+            elif baked.full_bakes > counts[0]:
+                kind = "full"
+            elif baked.element_adds > counts[1]:
+                kind = "incremental"
+            else:
+                kind = "unchanged"
+            timer.calls.append({"kind": kind, "rows": int(len(baked.rows)), "rows_before": counts and counts[2],
+                                "added": int(baked.element_adds - counts[1]) if counts else None,
+                                "seconds": t2 - t0, "call_s": t1 - t0, "sync_after_s": sync_after,
+                                "sync_before_s": sync_before, "parts": dict(timer.parts)})
+            return baked
+
+        gpu_mod.baked_field = baked_field
+        gpu_mod._add_rows = part("_add_rows", self.orig["_add_rows"])
+        gpu_mod._update_cells = part("_update_cells", self.orig["_update_cells"])
+        self.field.FieldGrid.element_rows = element_rows
+
+    def disarm(self):
+        for name, fn in self.orig.items():
+            setattr(self.gpu_mod, name, fn)
+        self.field.FieldGrid.element_rows = self.orig_rows
+
+    def restore(self):
+        self.disarm()
+        self.frame.envelope_field = self.orig_envelope_field
+
+
+# ---------------------------------------------------------------------------
+# the benchmark
+
+class EnvelopeBench:
+    def __init__(self, args, vdb_path):
+        import bpy
+        self.bpy, self.args = bpy, args
+        self.mb = br.MidaBench(args, vdb_path, args.out)      # scene, orbit cameras, EngineTimer
+        self.obj, self.scene = self.mb.obj, self.mb.scene
+        br.set_style(self.obj.data, "mida", *args.range)
+        inside = self.obj.data.mida.inside
+        inside.range_low, inside.range_high = args.inside_range
+        inside.base_color = INSIDE_COLOR
+        self.scene.mida.texture_format = args.format
+        self.field_timer = FieldTimer()
+        self.runs = {c: {"engine": [], "call": [], "envelope_field": [], "warmup": []} for c in CONFIGS}
+        self.images = {}
+
+        from mida_paint.engine import volume_cache
+        from mida_paint.envelope import field
+        from mida_paint.operators import cli
+        entry = cli.loaded_volume(self.obj)
+        self.shape = entry.grid.shape
+        self.index_to_world = np.array(self.obj.matrix_world) @ entry.grid.index_to_object
+        self.cell_size = entry.cell_size
+        self.cell_counts = entry.cells.shape[:3]
+        self.volume_cache = volume_cache
+
+        # elements: centres uniform in the box, radii = scale x U(0.75, 1.25); one stream for all
+        rng = np.random.default_rng(args.seed)
+        total = max(args.elements, args.bake_elements) + args.bake_reps + 1
+        lo, hi = -0.5, np.array(self.shape, np.float64) - 0.5
+        self.centres = rng.uniform(lo, hi, (total, 3))          # index space = world space here
+        self.unit_radii = rng.uniform(0.75, 1.25, total)
+        self.centres = self.centres @ self.index_to_world[:3, :3].T + self.index_to_world[:3, 3]
+        self.threshold = 0.6                                    # ensure_envelope's threshold
+        n = args.elements
+        t0 = time.perf_counter()
+        self.scale = args.radius_scale or calibrate_scale(self.shape, self.index_to_world, self.centres[:n],
+                                                          self.unit_radii[:n], self.threshold, args.coverage)
+        self.calibrate_s = time.perf_counter() - t0
+        self.radii = self.unit_radii * self.scale
+
+        from mida_paint.operators import envelope_ops
+        self.env = envelope_ops.ensure_envelope(self.obj)
+        self.env_name = self.env.name
+        self.set_elements(n)
+        # the envelope's coverage, measured on the engine's field grid from the Blender data
+        grid = field.FieldGrid(self.shape, self.index_to_world, self.obj.data.mida.envelope_resolution)
+        t0 = time.perf_counter()
+        values = grid.bake(self.envelope_elements())
+        self.coverage = {"fraction": float((values > self.threshold).mean()), "field_shape": list(grid.shape),
+                         "numpy_bake_s": time.perf_counter() - t0, "field_max": float(values.max()),
+                         "radius_scale": self.scale, "radius_min": float(self.radii[:n].min()),
+                         "radius_max": float(self.radii[:n].max()), "calibration_s": self.calibrate_s}
+        print(f"envelope: {n} balls, radius scale {self.scale:.2f} voxels "
+              f"[{self.radii[:n].min():.1f}, {self.radii[:n].max():.1f}], covers "
+              f"{100 * self.coverage['fraction']:.1f}% of the box (field {grid.shape})", flush=True)
+
+    # -- Blender data ---------------------------------------------------------
+    def set_elements(self, count):
+        """The envelope's elements: the first `count` of the seeded stream."""
+        mb = self.env.data
+        self.bpy.context.view_layer.update()
+        to_local = np.linalg.inv(np.array(self.env.matrix_world))
+        scale = float(np.linalg.norm(np.array(self.env.matrix_world)[:3, 0]))
+        while len(mb.elements) > count:
+            mb.elements.remove(mb.elements[-1])
+        for i in range(len(mb.elements), count):
+            e = mb.elements.new(type='BALL')
+            e.co = tuple(to_local[:3, :3] @ self.centres[i] + to_local[:3, 3])
+            e.radius = float(self.radii[i] / scale)
+        mb.update_tag()
+
+    def envelope_elements(self):
+        from mida_paint.engine import snapshot
+        depsgraph = self.bpy.context.evaluated_depsgraph_get()
+        settings = self.obj.evaluated_get(depsgraph).data.mida
+        return snapshot.envelope_of(settings, self.obj.name, depsgraph).elements
+
+    def configure(self, config):
+        m = self.obj.data.mida
+        if config == "none":
+            m.envelope = None
+        else:
+            m.envelope = self.env
+            m.envelope_opacity = 0.5 if config == "surface50" else 0.0
+
+    # -- frames -----------------------------------------------------------------
+    def render(self):
+        self.field_timer.band_s = 0.0
+        call, engine = self.mb.render()
+        return call, engine, self.field_timer.band_s
+
+    def block(self, config):
+        args, run = self.args, self.runs[config]
+        self.configure(config)
+        for i in range(args.warmup):
+            self.mb.use_camera(i)
+            run["warmup"].append(self.render())
+        for i in range(args.frames):
+            self.mb.use_camera(i)
+            call, engine, env_s = self.render()
+            run["call"].append(call)
+            run["engine"].append(engine)
+            run["envelope_field"].append(env_s)
+        run["bands"] = self.mb.timer.bands
+        if config not in self.images:
+            self.mb.use_camera(0)
+            self.render()
+            color = self.mb.timer.last_color
+            png = os.path.join(args.out, f"envelope_{config}.png")
+            br.save_png(png, color)
+            self.images[config] = {"png": png, "color": color.copy()}
+        e = run["engine"][-args.frames:]
+        print(f"  {config:10s}: engine median {statistics.median(e) * 1e3:.1f} ms "
+              f"(envelope_field {statistics.median(run['envelope_field'][-args.frames:]) * 1e3:.1f} ms)", flush=True)
+
+    def frame_results(self):
+        out = {}
+        base = statistics.median(self.runs["none"]["engine"])
+        base_min = min(self.runs["none"]["engine"])
+        for config, run in self.runs.items():
+            e, c = run["engine"], run["call"]
+            med = statistics.median(e)
+            out[config] = {
+                "frames": len(e), "bands_per_frame": run.get("bands"),
+                "engine_median_s": med, "engine_min_s": min(e), "engine_max_s": max(e),
+                "round_medians_s": br.round_medians(e, self.args.frames),
+                "call_median_s": statistics.median(c),
+                "envelope_field_median_s": statistics.median(run["envelope_field"]),
+                "ratio_median": med / base, "ratio_min": min(e) / base_min,
+                "engine_frame_times_s": [round(t, 6) for t in e],
+                "call_frame_times_s": [round(t, 6) for t in c],
+                "first_warmup": run["warmup"][0] if run["warmup"] else None,
+            }
+        return out
+
+    def image_check(self):
+        """What the envelope changes in the first camera's image."""
+        out = {}
+        none = self.images["none"]["color"]
+        for config, im in self.images.items():
+            c = im["color"]
+            rgb = np.clip(c[..., :3], 0, 1)
+            d = {"png": os.path.relpath(im["png"], ROOT), "mean_255": round(float(rgb.mean() * 255), 2),
+                 "lit_fraction": round(float((c[..., 3] > 0.02).mean()), 4),
+                 # "red" pixels: the inside style's colour (red >> blue)
+                 "red_fraction": round(float(((rgb[..., 0] - rgb[..., 2]) > 0.1).mean()), 4),
+                 # "blue" pixels: the envelope surface's default colour (0.35, 0.7, 1.0)
+                 "blue_fraction": round(float(((rgb[..., 2] - rgb[..., 0]) > 0.1).mean()), 4)}
+            if config != "none":
+                diff = np.abs(np.clip(c, 0, 1) - np.clip(none, 0, 1)).max(-1)
+                d["changed_fraction_vs_none"] = round(float((diff > 2 / 255).mean()), 4)
+                d["mean_abs_diff_vs_none_255"] = round(float(diff.mean() * 255), 2)
+            out[config] = d
+        return out
+
+    # -- bakes -------------------------------------------------------------------
+    def bake_phase(self):
+        """Bake timings at a small image size (the bake does not depend on it; one band per frame)."""
+        args, ft = self.args, self.field_timer
+        render = self.scene.render
+        render.resolution_x = render.resolution_y = args.bake_size
+        self.configure("surface0")
+        self.obj.data.mida.envelope_resolution = args.bake_resolution
+        ft.calls = []
+        ft.arm()
+        try:
+            def frame(tag):
+                start = len(ft.calls)
+                self.bpy.ops.render.render()
+                for c in ft.calls[start:]:
+                    c["case"] = tag
+                return ft.calls[start:]
+
+            self.set_elements(args.elements)
+            frame("setup")
+            # grow to BAKE_ELEMENTS (one incremental add of the difference), then check the cache
+            self.set_elements(args.bake_elements)
+            frame("grow")
+            frame("unchanged")
+            mb = self.env.data
+            for rep in range(args.bake_reps):
+                # full rebake: element 0 moved (not an append), alternately there and back
+                mb.elements[0].co.x += 0.5 if rep % 2 == 0 else -0.5
+                mb.update_tag()
+                frame("full")
+                # incremental: one element appended, then removed again
+                self.set_elements(args.bake_elements + 1)
+                frame("append")
+                self.set_elements(args.bake_elements)
+                frame("remove")
+            frame("unchanged")
+            # sync cost alone: two reads of the finished cell texture
+            key = next(iter(self.field_timer.gpu_mod.cached()))
+            baked = self.field_timer.gpu_mod.cached()[key]
+            sync_probe = {}
+
+            def probe(engine, depsgraph):
+                times = [FieldTimer._sync(baked.cells) for _ in range(7)]
+                sync_probe["cells_read_s"] = statistics.median(times)
+                engine.end_result(engine.begin_result(0, 0, 1, 1))
+
+            from mida_paint.engine import render_engine
+            saved = render_engine.MIDA_RenderEngine.render
+            render_engine.MIDA_RenderEngine.render = lambda engine, dg: probe(engine, dg)
+            try:
+                self.bpy.ops.render.render()
+            except Exception as exc:      # a probe only
+                print(f"sync probe failed: {exc}", file=sys.stderr)
+            finally:
+                render_engine.MIDA_RenderEngine.render = saved
+        finally:
+            ft.disarm()
+            render.resolution_x = render.resolution_y = args.size
+        return self.bake_results(ft.calls, sync_probe)
+
+    def bake_results(self, calls, sync_probe):
+        by = {}
+        for c in calls:
+            by.setdefault(c["case"], []).append(c)
+        out = {"calls": calls, "sync_probe": sync_probe, "cases": {}}
+        expect = {"full": "full", "append": "incremental", "remove": "incremental", "grow": "incremental"}
+        for case, cs in by.items():
+            if case == "setup":
+                continue
+            first = [c for c in cs if c["kind"] != "unchanged"] or cs[:1]
+            if case == "unchanged":
+                first = cs
+            secs = [c["seconds"] for c in first]
+            parts = {}
+            for name in ("element_rows", "_add_rows", "_update_cells"):
+                vals = [c["parts"].get(name, 0.0) for c in first]
+                parts[name] = statistics.median(vals)
+            out["cases"][case] = {
+                "n": len(secs), "median_s": statistics.median(secs), "min_s": min(secs), "max_s": max(secs),
+                "kinds": sorted({c["kind"] for c in first}), "rows": first[-1]["rows"],
+                "expected_kind": expect.get(case, "unchanged"),
+                "as_expected": all(c["kind"] == expect.get(case, "unchanged") for c in first),
+                "parts_median_s": parts,
+                "sync_after_median_s": statistics.median(c["sync_after_s"] for c in first),
+            }
+        return out
+
+
+# ---------------------------------------------------------------------------
+# report
+
+def ms(s, digits=0):
+    return "-" if s is None else f"{s * 1e3:.{digits}f}"
+
+
+def report(args, bench, frames, bakes, images, cpu, gl, command):
+    cov = bench.coverage
+    L = ["## Envelope cost: frame time and field bakes (`bench/bench_envelope.py`)", ""]
+    L.append(f"- Date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}")
+    L.append(f"- Machine: {br.machine_line()}")
+    L.append(f"- Engine source: {br.source_state()}")
+    L.append(f"- Blender (bpy) {bench.bpy.app.version_string}; OpenGL renderer `{gl.get('renderer')}`, "
+             f"`{gl.get('version')}` ({gl.get('vendor')}, backend {gl.get('backend')})")
+    L.append(f"- Command: `{command}`")
+    L.append(f"- Workload: the {args.n}^3 phantom of bench_render.py, {args.size}x{args.size} px, {args.format}, "
+             f"the same orbit cameras (elevation {args.elevation:g} deg, {args.frames} azimuths), outside style = "
+             f"the add-on's default ('mida', gamma 0) on [{args.range[0]:g}, {args.range[1]:g}], inside style the "
+             f"same with range [{args.inside_range[0]:g}, {args.inside_range[1]:g}] and base colour "
+             f"{INSIDE_COLOR}. Envelope: {args.elements} BALL elements (stiffness 2, threshold 0.6), centres "
+             f"uniform in the box (seed {args.seed}), radii {cov['radius_min']:.1f}-{cov['radius_max']:.1f} voxels "
+             f"(scale {cov['radius_scale']:.2f} x U(0.75, 1.25), bisected for {100 * args.coverage:.0f}% cover); "
+             f"it holds **{100 * cov['fraction']:.1f}%** of the box (envelope.field on the engine's "
+             f"{'x'.join(map(str, cov['field_shape']))} field grid). Field resolution "
+             f"{bench.obj.data.mida.envelope_resolution}. {args.rounds} rounds x {args.frames} timed frames "
+             f"(after {args.warmup} warm-up frames) per configuration, configurations alternated with a rotating "
+             f"order, frames pooled.")
+    L.append(f"- Other processes used {100 * cpu.get('other_cpu_frac', 0):.0f}% of the CPUs during the frame rounds "
+             f"(steal {100 * cpu.get('steal_frac', 0):.0f}%).")
+    L.append("")
+    L.append("| configuration | frame median ms | min | max | per-round medians ms | of which envelope_field ms "
+             "| `render.render()` median ms | **median / no envelope** | min / no envelope |")
+    L.append("|---|---:|---:|---:|---|---:|---:|---:|---:|")
+    for config in CONFIGS:
+        r = frames[config]
+        L.append(f"| {LABEL[config]} | {ms(r['engine_median_s'])} | {ms(r['engine_min_s'])} "
+                 f"| {ms(r['engine_max_s'])} | {'/'.join(ms(t) for t in r['round_medians_s'])} "
+                 f"| {ms(r['envelope_field_median_s'], 1)} | {ms(r['call_median_s'])} "
+                 f"| **{r['ratio_median']:.2f}** | {r['ratio_min']:.2f} |")
+    L.append("")
+    L.append(f"*Frame*: FrameRenderer.draw + read_texture of the {frames['none']['bands_per_frame']} bands of a "
+             "frame (as bench_render.py; the read waits for the GPU). *envelope_field*: the engine's per-band "
+             "call that builds the elements' texel-space rows and compares them with the cached bake "
+             "(CPU; no GPU work when nothing changed), summed over the bands. Target: envelope / no envelope "
+             "<= 1.15.")
+    L.append("")
+    L.append(f"Field bakes, {args.bake_elements} elements (the first {args.elements} above plus more from the "
+             f"same distribution), field resolution {args.bake_resolution}, inside render() "
+             f"(`envelope_gpu.baked_field` wrapped; the clock starts and stops after a read-back of the field's "
+             f"cell texture, {ms(bakes['sync_probe'].get('cells_read_s'), 2)} ms alone):")
+    L.append("")
+    L.append("| case | calls | median ms | min | max | element rows ms | add dispatches ms | cell min/max ms "
+             "| target |")
+    L.append("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    names = {"full": f"full rebake ({args.bake_elements} elements)",
+             "append": f"incremental: 1 element appended to {args.bake_elements}",
+             "remove": "incremental: that element removed",
+             "grow": f"incremental: {args.bake_elements - args.elements} appended to {args.elements} (once)",
+             "unchanged": f"unchanged ({args.bake_elements} elements, every band)"}
+    targets = {"full": 0.100, "append": 0.010}
+    for case in ("full", "append", "remove", "grow", "unchanged"):
+        r = bakes["cases"].get(case)
+        if not r:
+            continue
+        p = r["parts_median_s"]
+        t = targets.get(case)
+        verdict = "-" if t is None else (f"< {t * 1e3:.0f} ms: " + ("met" if r["median_s"] < t else "**missed**"))
+        if not r["as_expected"]:
+            verdict += f" (kinds {r['kinds']}!)"
+        L.append(f"| {names[case]} | {r['n']} | {ms(r['median_s'], 1)} | {ms(r['min_s'], 1)} | {ms(r['max_s'], 1)} "
+                 f"| {ms(p['element_rows'], 1)} | {ms(p['_add_rows'], 1)} | {ms(p['_update_cells'], 1)} | {verdict} |")
+    L.append("")
+    L.append("The breakdown columns time envelope.field.FieldGrid.element_rows (CPU), envelope_gpu._add_rows "
+             "(uniforms + one compute dispatch per element) and envelope_gpu._update_cells (the two cell min/max "
+             "passes), each followed by a read-back.")
+    L.append("")
+    L.append("Image check (first camera, `out/bench/envelope_*.png`):")
+    L.append("")
+    for config, d in images.items():
+        extra = (f", {100 * d['changed_fraction_vs_none']:.0f}% of the pixels differ from no envelope "
+                 f"(mean |diff| {d['mean_abs_diff_vs_none_255']}/255)" if "changed_fraction_vs_none" in d else "")
+        L.append(f"- {LABEL[config]}: mean {d['mean_255']}/255, lit {100 * d['lit_fraction']:.0f}%, "
+                 f"red (inside style) {100 * d['red_fraction']:.0f}%, blue (surface) "
+                 f"{100 * d['blue_fraction']:.0f}%{extra}")
+    L.append("")
+    L.append("Interpretation:")
+    L.append("")
+    for line in interpretation(args, frames, bakes):
+        L.append(f"- {line}")
+    return "\n".join(L) + "\n"
+
+
+def interpretation(args, frames, bakes):
+    out = []
+    for config in ("surface50", "surface0"):
+        r = frames[config]
+        ok = r["ratio_median"] <= 1.15
+        out.append(f"{LABEL[config]}: {r['ratio_median']:.2f}x the frame time without envelope "
+                   f"({ms(r['engine_median_s'])} vs {ms(frames['none']['engine_median_s'])} ms median), target "
+                   f"1.15x {'met' if ok else 'missed'}; {ms(r['envelope_field_median_s'], 1)} ms of each frame is "
+                   f"the CPU rows/diff of envelope_field ({r['bands_per_frame']} calls).")
+    full, app = bakes["cases"].get("full"), bakes["cases"].get("append")
+    if full:
+        p = full["parts_median_s"]
+        out.append(f"Full rebake of {args.bake_elements} elements: {ms(full['median_s'])} ms "
+                   f"({'met' if full['median_s'] < 0.1 else 'missed'} < 100 ms); element rows "
+                   f"{ms(p['element_rows'])} ms, add dispatches {ms(p['_add_rows'])} ms, cell ranges "
+                   f"{ms(p['_update_cells'], 1)} ms.")
+    if app:
+        p = app["parts_median_s"]
+        out.append(f"Appending one element: {ms(app['median_s'], 1)} ms "
+                   f"({'met' if app['median_s'] < 0.01 else 'missed'} < 10 ms); element rows "
+                   f"{ms(p['element_rows'], 1)} ms (all {args.bake_elements + 1} rows are rebuilt to diff them "
+                   f"with the cache), dispatch {ms(p['_add_rows'], 1)} ms, cell ranges {ms(p['_update_cells'], 1)} ms.")
+    out.append("llvmpipe runs the shaders on the 2 CPU cores, so all of this is CPU time; on a real GPU the shader "
+               "parts shrink, the Python parts (element rows, per-dispatch uniforms) do not.")
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=256)
+    ap.add_argument("--size", type=int, default=400)
+    ap.add_argument("--frames", type=int, default=24)
+    ap.add_argument("--warmup", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--elevation", type=float, default=20.0)
+    ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0), metavar=("LO", "HI"))
+    ap.add_argument("--inside-range", nargs=2, type=float, default=(1800.0, 3100.0), metavar=("LO", "HI"))
+    ap.add_argument("--format", default="R32F")
+    ap.add_argument("--elements", type=int, default=200)
+    ap.add_argument("--coverage", type=float, default=0.5)
+    ap.add_argument("--radius-scale", type=float, default=None, help="skip the coverage bisection")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--bake-elements", type=int, default=500)
+    ap.add_argument("--bake-resolution", type=int, default=128)
+    ap.add_argument("--bake-reps", type=int, default=9)
+    ap.add_argument("--bake-size", type=int, default=64, help="image size of the bake frames")
+    ap.add_argument("--skip-frames", action="store_true", help="bake timings only (no doc update)")
+    ap.add_argument("--out", default=br.DEFAULT_OUT)
+    ap.add_argument("--doc", default=br.DOC)
+    ap.add_argument("--no-doc", action="store_true")
+    args = ap.parse_args(argv)
+    args.range, args.inside_range = tuple(args.range), tuple(args.inside_range)
+    command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
+    os.makedirs(args.out, exist_ok=True)
+
+    import phantom
+    t0 = time.perf_counter()
+    vol = phantom.make_phantom(args.n)
+    print(f"phantom {vol.shape} in {time.perf_counter() - t0:.1f}s", flush=True)
+    br.load_addon()
+    vdb_path = os.path.join(args.out, f"phantom{args.n}.vdb")
+    br.write_vdb(vdb_path, vol.astype(np.float32))
+    del vol
+
+    bench = EnvelopeBench(args, vdb_path)
+    cpu = br.CpuMeter()
+    frames = images = None
+    if not args.skip_frames:
+        for rnd in range(args.rounds):
+            print(f"round {rnd + 1}/{args.rounds}", flush=True)
+            order = CONFIGS[rnd % len(CONFIGS):] + CONFIGS[:rnd % len(CONFIGS)]
+            with cpu:
+                for config in order:
+                    bench.block(config)
+        frames = bench.frame_results()
+        images = bench.image_check()
+    bakes = bench.bake_phase()
+    gl = bench.mb.timer.gl or {}
+    bench.mb.timer.restore()
+    bench.field_timer.restore()
+
+    print()
+    print(f"coverage {bench.coverage}")
+    if frames:
+        for config in CONFIGS:
+            r = frames[config]
+            print(f"{config:10s}: median {ms(r['engine_median_s'], 1)} ms [{ms(r['engine_min_s'], 1)}, "
+                  f"{ms(r['engine_max_s'], 1)}] rounds {[round(t * 1e3, 1) for t in r['round_medians_s']]} "
+                  f"envelope_field {ms(r['envelope_field_median_s'], 2)} ms, render() {ms(r['call_median_s'])} ms, "
+                  f"ratio median {r['ratio_median']:.3f} min {r['ratio_min']:.3f}")
+        for config, d in images.items():
+            print(f"image {config}: {d}")
+    print(f"sync probe: {bakes['sync_probe']}")
+    for case, r in bakes["cases"].items():
+        print(f"bake {case:9s}: median {ms(r['median_s'], 2)} ms [{ms(r['min_s'], 2)}, {ms(r['max_s'], 2)}] "
+              f"n={r['n']} rows={r['rows']} kinds={r['kinds']} ok={r['as_expected']} "
+              f"parts {{{', '.join(f'{k}: {v * 1e3:.2f}' for k, v in r['parts_median_s'].items())}}} ms")
+    print(f"CPU share of other processes during the frame rounds: {cpu.summary()}")
+
+    results = {"args": vars(args), "coverage": bench.coverage, "frames": frames, "images": images,
+               "bakes": bakes, "gl": gl, "cpu_meter": cpu.summary(), "machine": br.machine_line()}
+    with open(os.path.join(args.out, "envelope_results.json"), "w") as f:
+        json.dump(results, f, indent=1, default=str)
+    if not args.no_doc and not args.skip_frames:
+        br.update_doc_section(args.doc, MARK, report(args, bench, frames, bakes, images, cpu.summary(), gl, command))
+        print(f"updated {os.path.relpath(args.doc, ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    code = main()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)   # skip bpy's slow interpreter teardown
