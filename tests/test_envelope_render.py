@@ -222,3 +222,28 @@ def test_degenerate_envelopes_render_as_empty(empty_scene, tmp_path, case):
         assert bpy.ops.object.delete() == {'FINISHED'}
     out, _ = helpers.render_frame()
     assert np.allclose(out, plain, atol=1e-6)
+
+
+def test_envelopes_get_their_own_family_and_a_resolution_in_volume_units(empty_scene, tmp_path):
+    import bpy
+    from mida_paint.engine import envelope_data
+    from mida_paint.operators import envelope_ops
+    obj, scene = volume_scene(tmp_path)
+    obj.scale = (0.01, 0.01, 0.01)                 # a scan in millimetres shown in metres
+    other = helpers.add_volume(obj.data.filepath, name="Volume.001")
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.mida.envelope_add() == {'FINISHED'}
+    bpy.context.view_layer.objects.active = other
+    assert bpy.ops.mida.envelope_add() == {'FINISHED'}
+    first, second = obj.data.mida.envelope, other.data.mida.envelope
+    assert first.type == second.type == 'META' and first.parent == obj
+    assert "." not in first.name and "." not in second.name
+    assert envelope_data.family_name(first.name) != envelope_data.family_name(second.name)
+    # the polygonisation step is in the envelope's (the volume's) units: a 48th of the box
+    box = 24 * 0.08
+    assert first.data.resolution == pytest.approx(box / 48, rel=1e-3)
+    # adding again keeps the existing envelope; clear removes every element in one step
+    bpy.context.view_layer.objects.active = obj
+    helpers.add_envelope(obj, [((0, 0, 0), 0.005)])
+    assert bpy.ops.mida.envelope_add() == {'FINISHED'} and obj.data.mida.envelope == first
+    assert bpy.ops.mida.envelope_clear() == {'FINISHED'} and len(first.data.elements) == 0
