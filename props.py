@@ -108,6 +108,37 @@ class MIDA_ScreenStroke(bpy.types.PropertyGroup):
                                update=_tag_owner)
 
 
+class MIDA_BrushSettings(bpy.types.PropertyGroup):
+    """The Envelope Brush tool's settings (shown in the tool header and the N-panel)."""
+    mode: EnumProperty(
+        name="Mode",
+        items=[('FREEHAND', "Free-hand 3D", "Paint on a plane parallel to the screen at the brush depth"),
+               ('SURFACE', "Surface 3D", "Paint on the visible surface under the cursor"),
+               ('SCREEN', "Screen 2D", "Paint the 2D screen-space envelope")],
+        default='SURFACE')
+    radius: IntProperty(name="Radius", description="Brush radius in pixels", default=40, min=1, soft_max=500,
+                        subtype='PIXEL')
+    use_scene_radius: BoolProperty(
+        name="Lock Radius", description="Keep the radius in scene units instead of pixels (like sculpt's radius unit)",
+        default=False)
+    scene_radius: FloatProperty(name="Radius", description="Brush radius in scene units", default=0.1, min=1e-5,
+                                soft_max=10.0, subtype='DISTANCE')
+    negative: BoolProperty(name="Erase", description="Paint negative elements that remove from the envelope",
+                           default=False)
+    flat: BoolProperty(name="Flat Brush", description="Flattened elements that follow the surface (surface mode)",
+                       default=False)
+    height: FloatProperty(name="Height", description="Thickness of the flat brush, as a fraction of its radius",
+                          default=0.3, min=0.01, max=1.0, subtype='FACTOR')
+    penetration: FloatProperty(name="Penetration", description="How far below the surface the tip goes",
+                               default=0.0, min=0.0, soft_max=1.0, subtype='DISTANCE')
+    depth: FloatProperty(name="Depth", description="View depth of the free-hand painting plane (0: just in front "
+                         "of the volume)", default=0.0, min=0.0, subtype='DISTANCE')
+    spacing: FloatProperty(name="Spacing", description="Distance between the elements of a drag, as a fraction of "
+                           "the radius", default=0.25, min=0.05, max=2.0, subtype='FACTOR')
+    color: FloatVectorProperty(name="Brush Color", subtype='COLOR', size=3, min=0.0, max=1.0,
+                               default=(1.0, 0.75, 0.2))
+
+
 class MIDA_SceneSettings(bpy.types.PropertyGroup):
     texture_format: EnumProperty(
         name="Volume Precision",
@@ -117,6 +148,7 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
     use_jitter: BoolProperty(
         name="Jitter", description="Offset each ray's start per pixel and frame to avoid wood-grain rings",
         default=True, update=_tag_owner)
+    brush: PointerProperty(type=MIDA_BrushSettings, name="Envelope Brush")
     screen_strokes: CollectionProperty(type=MIDA_ScreenStroke, name="Screen Envelope")
     screen_threshold: FloatProperty(
         name="Screen Threshold", description="The 2D envelope holds the pixels whose summed falloff exceeds this",
@@ -131,7 +163,7 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
         name="Screen Envelope Opacity", default=0.25, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
 
 
-classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_SceneSettings)
+classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
 
 
 def register():

@@ -40,6 +40,7 @@ def ensure_envelope(volume_obj):
         collection.objects.link(env)
     env.parent = volume_obj
     env.matrix_parent_inverse.identity()
+    env.matrix_world = volume_obj.matrix_world.copy()   # valid now, before any depsgraph update
     settings.envelope = env
     return env
 

@@ -1,9 +1,11 @@
-from . import panels
+from . import panels, tool
 
 
 def register():
     panels.register()
+    tool.register()
 
 
 def unregister():
+    tool.unregister()
     panels.unregister()

@@ -1,0 +1,366 @@
+"""Painting the envelope: the stroke operator (explicit arguments, one undo step), the modal
+tool operator that gathers mouse input, conversion to a mesh and the range eyedropper.
+Geometry lives in envelope/painting.py."""
+
+import bpy
+import numpy as np
+from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty
+
+from ..engine import framing, preview, snapshot, volume_cache
+from ..envelope import field, painting
+from .envelope_ops import ensure_envelope
+from .volume_ops import active_volume
+
+MODES = [('FREEHAND', "Free-hand 3D", ""), ('SURFACE', "Surface 3D", ""), ('SCREEN', "Screen 2D", "")]
+
+
+class MIDA_StrokePoint(bpy.types.PropertyGroup):
+    """One sample of a stroke: where the brush tip was (world), its surface normal and radius;
+    for the 2D envelope, the position in the camera frame."""
+    location: FloatVectorProperty(name="Location", size=3, subtype='XYZ')
+    normal: FloatVectorProperty(name="Normal", size=3, default=(0.0, 0.0, 1.0))
+    radius: FloatProperty(name="Radius", default=0.1, min=0.0)
+    frame: FloatVectorProperty(name="Frame Position", size=2, description="Camera-frame position (2D mode)")
+
+
+def stroke_entry(location=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), radius=0.1, frame=(0.0, 0.0)):
+    """One item of MIDA_OT_paint_stroke's `stroke` argument (Blender wants every key)."""
+    return {"name": "", "location": tuple(location), "normal": tuple(normal), "radius": float(radius),
+            "frame": tuple(frame)}
+
+
+def _volume_geometry(volume_obj):
+    entry = volume_cache.get(snapshot.volume_file(volume_obj.data), volume_obj.data.mida.grid_name)
+    if entry.error:
+        return None, None
+    return entry, np.array(volume_obj.matrix_world) @ entry.grid.index_to_object
+
+
+def region_view(context):
+    """World->view, projection and size of the 3D view region in context."""
+    rv3d, region = context.region_data, context.region
+    return (np.array(rv3d.view_matrix, np.float64), np.array(rv3d.window_matrix, np.float64),
+            region.width, region.height)
+
+
+def visibility_with_envelope(volume_obj, depsgraph=None):
+    """visible(values, index_positions) under the style of the region each position lies in."""
+    settings = volume_obj.data.mida
+    outside, inside = settings.outside.to_style(), settings.inside.to_style()
+    entry, index_to_world = _volume_geometry(volume_obj)
+    elements = field.Elements.empty()
+    threshold = 0.6
+    env = settings.envelope
+    if env is not None and env.type == 'META':
+        from ..engine import envelope_data
+        elements = envelope_data.elements_of(env)
+        threshold = env.data.threshold
+    from ..reference.mida import trilinear
+
+    def visible(values, p):
+        v = trilinear(values, p)
+        is_in = np.zeros(len(p), bool)
+        if len(elements):
+            world = p @ index_to_world[:3, :3].T + index_to_world[:3, 3]
+            is_in = field.field(elements, world) > threshold
+        low = np.where(is_in, inside.low, outside.low)
+        high = np.where(is_in, inside.high, outside.high)
+        return (v >= low) & (v <= high) & (high > low)
+    return visible, outside
+
+
+def brush_tip(context, volume_obj, mouse, brush=None):
+    """(world location, world radius, normal) of the brush tip under the mouse, or None."""
+    brush = brush or context.scene.mida.brush
+    view, proj, width, height = region_view(context)
+    return tip_for_view(volume_obj, mouse, brush, view, proj, width, height)
+
+
+def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
+    entry, index_to_world = _volume_geometry(volume_obj)
+    if entry is None:
+        return None
+    px, py = mouse
+    origin, direction, length = painting.mouse_ray(px, py, view, proj, width, height)
+    corners = framing.box_corners(index_to_world, entry.grid.shape)
+
+    def radius_at(depth):
+        if brush.use_scene_radius:
+            return brush.scene_radius
+        return painting.world_radius(px, py, brush.radius, depth, view, proj, width, height)
+
+    if brush.mode == 'SURFACE':
+        visible, outside = visibility_with_envelope(volume_obj)
+        hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
+        if hit is not None:
+            point, _ = hit
+            normal = painting.surface_normal(entry.grid.values, index_to_world, point,
+                                             lambda block: block >= outside.low)
+            location = point + brush.penetration * direction
+            radius = radius_at(painting.view_depth(location, view))
+            return location, radius, normal if normal is not None else -direction
+    # free-hand (and surface mode off the volume): the painting plane
+    if brush.depth > 0:
+        depth = brush.depth
+    else:
+        nearest = min(painting.view_depth(c, view) for c in corners)
+        depth = painting.default_depth(corners, view, proj, margin=radius_at(max(nearest, 1e-6)))
+    location = painting.on_painting_plane(px, py, depth, view, proj, width, height)
+    return location, radius_at(depth), -direction
+
+
+def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spacing=0.25, stiffness=2.0):
+    """Add metaball elements along a stroke (points: world location, normal, radius) to the
+    volume's envelope; returns the number of elements added."""
+    env = ensure_envelope(volume_obj)
+    if env.library is not None or env.data.library is not None:
+        raise ValueError("the envelope is linked from a library and cannot be painted")
+    if not points:
+        return 0
+    locations = np.array([p[0] for p in points], np.float64)
+    radius = float(np.mean([p[2] for p in points]))
+    placed = painting.spaced_points(locations, max(spacing * radius, 1e-9)) if len(points) > 1 else locations
+    to_local = np.linalg.inv(np.array(env.matrix_world))
+    scale = float(np.cbrt(abs(np.linalg.det(np.array(env.matrix_world)[:3, :3])))) or 1.0
+    rotation_to_local = np.linalg.inv(np.array(env.matrix_world)[:3, :3] / scale)
+    count = 0
+    for location in placed:
+        nearest = int(np.argmin(np.linalg.norm(locations - location, axis=1)))
+        _, normal, r = points[nearest]
+        element = env.data.elements.new(type='ELLIPSOID' if flat else 'BALL')
+        element.co = tuple(to_local[:3, :3] @ location + to_local[:3, 3])
+        element.radius = r / scale
+        element.stiffness = stiffness
+        element.use_negative = negative
+        if flat:
+            local_normal = rotation_to_local @ np.asarray(normal, np.float64)
+            element.rotation = painting.rotation_to(local_normal)
+            element.size_x = element.size_y = 1.0
+            element.size_z = height
+        count += 1
+    env.data.update_tag()
+    return count
+
+
+def add_screen_stroke(scene, frames, radius, negative=False, spacing=0.25):
+    """Add 2D envelope circles along a path of camera-frame positions."""
+    path = np.array([[u, v, 0.0] for u, v in frames], np.float64)
+    placed = painting.spaced_points(path, max(spacing * radius, 1e-9)) if len(path) > 1 else path
+    for u, v, _ in placed:
+        stroke = scene.mida.screen_strokes.add()
+        stroke.location, stroke.radius, stroke.use_negative = (u, v), radius, negative
+    scene.update_tag()
+    return len(placed)
+
+
+class MIDA_OT_paint_stroke(bpy.types.Operator):
+    """Add a brush stroke to the active volume's envelope (one undo step)"""
+    bl_idname = "mida.paint_stroke"
+    bl_label = "Envelope Stroke"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    mode: EnumProperty(name="Mode", items=MODES, default='SURFACE')
+    stroke: CollectionProperty(type=MIDA_StrokePoint, name="Stroke")
+    negative: BoolProperty(name="Erase", default=False)
+    flat: BoolProperty(name="Flat Brush", default=False)
+    height: FloatProperty(name="Height", default=0.3, min=0.01, max=1.0)
+    spacing: FloatProperty(name="Spacing", default=0.25, min=0.05, max=2.0)
+    stiffness: FloatProperty(name="Stiffness", default=2.0, min=0.1, max=10.0)
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None
+
+    def execute(self, context):
+        if len(self.stroke) == 0:
+            self.report({'ERROR'}, "the stroke has no points")
+            return {'CANCELLED'}
+        if self.mode == 'SCREEN':
+            add_screen_stroke(context.scene, [tuple(p.frame) for p in self.stroke],
+                              float(np.mean([p.radius for p in self.stroke])), self.negative, self.spacing)
+            return {'FINISHED'}
+        points = [(tuple(p.location), tuple(p.normal), p.radius) for p in self.stroke]
+        try:
+            add_stroke(active_volume(context), points, self.negative, self.flat and self.mode == 'SURFACE',
+                       self.height, self.spacing, self.stiffness)
+        except ValueError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+def camera_frame_position(context, mouse):
+    """Normalised camera-frame coordinates of a mouse position in the camera view."""
+    scene = context.scene
+    view, proj, width, height = region_view(context)
+    origin, direction, _ = painting.mouse_ray(*mouse, view, proj, width, height)
+    depsgraph = context.evaluated_depsgraph_get()
+    from ..engine.render_engine import render_rect
+    full, _ = render_rect(scene.render)
+    cam_view, cam_proj = snapshot.camera_matrices(depsgraph, scene.camera, *full)
+    clip = cam_proj @ cam_view @ np.append(origin + direction, 1.0)
+    return (clip[0] / clip[3] * 0.5 + 0.5, clip[1] / clip[3] * 0.5 + 0.5)
+
+
+class MIDA_OT_paint(bpy.types.Operator):
+    """Paint the envelope: click for one element, drag for a stroke; Ctrl erases"""
+    bl_idname = "mida.paint"
+    bl_label = "Paint Envelope"
+    bl_options = {'REGISTER'}
+
+    negative: BoolProperty(name="Erase", default=False, options={'SKIP_SAVE'})
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None and context.region_data is not None
+
+    def _sample(self, context, event):
+        mouse = (event.mouse_region_x, event.mouse_region_y)
+        brush = context.scene.mida.brush
+        if brush.mode == 'SCREEN':
+            if context.scene.camera is None:
+                return
+            frame = camera_frame_position(context, mouse)
+            view, proj, width, height = region_view(context)
+            radius = brush.radius / max(height, 1)
+            self.points.append(((0, 0, 0), (0, 0, 1), radius, frame))
+            preview.set_circle(frame, radius, negative=self.negative)
+            return
+        tip = brush_tip(context, self.volume, mouse, brush)
+        if tip is None:
+            return
+        location, radius, normal = tip
+        self.points.append((tuple(location), tuple(normal), radius, (0.0, 0.0)))
+        kind = field.ELLIPSOID if brush.flat and brush.mode == 'SURFACE' else field.BALL
+        preview.set_element(self.volume.name, location, radius, kind=kind, negative=self.negative,
+                            size=(1.0, 1.0, brush.height),
+                            rotation=painting.rotation_to(normal) if kind == field.ELLIPSOID else (1, 0, 0, 0))
+
+    def invoke(self, context, event):
+        self.volume = active_volume(context)
+        self.points = []
+        self._sample(context, event)
+        context.window_manager.modal_handler_add(self)
+        context.area.tag_redraw()
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type == 'MOUSEMOVE':
+            self._sample(context, event)
+            context.area.tag_redraw()
+        elif event.type == 'LEFTMOUSE' and event.value == 'RELEASE':
+            preview.clear()
+            self._commit(context)
+            context.area.tag_redraw()
+            return {'FINISHED'}
+        elif event.type in {'ESC', 'RIGHTMOUSE'}:
+            preview.clear()
+            context.area.tag_redraw()
+            return {'CANCELLED'}
+        return {'RUNNING_MODAL'}
+
+    def _commit(self, context):
+        if not self.points:
+            return
+        brush = context.scene.mida.brush
+        stroke = [stroke_entry(*p) for p in self.points]
+        bpy.ops.mida.paint_stroke(mode=brush.mode, stroke=stroke, negative=self.negative, flat=brush.flat,
+                                  height=brush.height, spacing=brush.spacing)
+
+
+class MIDA_OT_envelope_to_mesh(bpy.types.Operator):
+    """Convert the active volume's envelope to a mesh object (for other renders or 3D printing)"""
+    bl_idname = "mida.envelope_to_mesh"
+    bl_label = "Convert Envelope to Mesh"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        obj = active_volume(context)
+        return obj is not None and obj.data.mida.envelope is not None
+
+    def execute(self, context):
+        env = active_volume(context).data.mida.envelope
+        depsgraph = context.evaluated_depsgraph_get()
+        mesh = bpy.data.meshes.new_from_object(env.evaluated_get(depsgraph))
+        if len(mesh.vertices) == 0:
+            bpy.data.meshes.remove(mesh)
+            self.report({'ERROR'}, "the envelope is empty")
+            return {'CANCELLED'}
+        obj = bpy.data.objects.new(f"{env.name}Mesh", mesh)
+        obj.matrix_world = env.matrix_world
+        context.collection.objects.link(obj)
+        return {'FINISHED'}
+
+
+def range_around(values, index_to_world, point, data_range, radius_voxels=2):
+    """Visible range centred on the value at point, as wide as four local standard deviations
+    (at least 2% of the data range)."""
+    from ..reference.mida import trilinear
+    world_to_index = np.linalg.inv(index_to_world)
+    p = world_to_index[:3, :3] @ np.asarray(point) + world_to_index[:3, 3]
+    centre = float(trilinear(values, p[None])[0])
+    lo = np.maximum(np.round(p).astype(int) - radius_voxels, 0)
+    hi = np.minimum(np.round(p).astype(int) + radius_voxels, np.array(values.shape) - 1)
+    spread = float(values[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].std())
+    width = max(4.0 * spread, 0.02 * (data_range[1] - data_range[0]))
+    return centre - width / 2, centre + width / 2
+
+
+class MIDA_OT_pick_range(bpy.types.Operator):
+    """Click a structure to set the visible range of a region around its value"""
+    bl_idname = "mida.pick_range"
+    bl_label = "Pick Range"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    location: FloatVectorProperty(name="Location", size=3, subtype='XYZ',
+                                  description="World point to sample (set by clicking)")
+    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")],
+                         default='OUTSIDE')
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None
+
+    def invoke(self, context, event):
+        obj = active_volume(context)
+        entry, index_to_world = _volume_geometry(obj)
+        if entry is None:
+            self.report({'ERROR'}, "the volume could not be loaded")
+            return {'CANCELLED'}
+        view, proj, width, height = region_view(context)
+        origin, direction, length = painting.mouse_ray(event.mouse_region_x, event.mouse_region_y,
+                                                       view, proj, width, height)
+        visible, _ = visibility_with_envelope(obj)
+        hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
+        if hit is None:
+            self.report({'WARNING'}, "nothing visible under the cursor")
+            return {'CANCELLED'}
+        self.location = hit[0]
+        return self.execute(context)
+
+    def execute(self, context):
+        obj = active_volume(context)
+        entry, index_to_world = _volume_geometry(obj)
+        if entry is None:
+            self.report({'ERROR'}, "the volume could not be loaded")
+            return {'CANCELLED'}
+        low, high = range_around(entry.grid.values, index_to_world, self.location,
+                                 (entry.grid.value_min, entry.grid.value_max))
+        style = obj.data.mida.inside if self.region == 'INSIDE' else obj.data.mida.outside
+        style.range_low, style.range_high = low, high
+        obj.data.mida.ranges_initialized = True
+        return {'FINISHED'}
+
+
+classes = (MIDA_StrokePoint, MIDA_OT_paint_stroke, MIDA_OT_paint, MIDA_OT_envelope_to_mesh, MIDA_OT_pick_range)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)
