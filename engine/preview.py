@@ -22,8 +22,22 @@ class PreviewCircle:
     negative: bool = False
 
 
+@dataclass
+class Cursor:
+    """What the tool draws: the mouse position and pixel radius, and in surface mode where the
+    tip meets the visible surface (footprint centre, normal, radius)."""
+    mouse: tuple
+    radius_px: float
+    footprint: tuple = None       # (world centre, world normal, world radius) or None
+
+
 _element = None
 _circle = None
+cursor = None
+
+# The preview belongs to the viewport: F12 and background renders leave it out unless this is
+# set (tests use it to check the classification through final renders).
+include_in_final_renders = False
 
 
 def set_element(volume_name, location, radius, stiffness=2.0, kind=field.BALL, rotation=(1, 0, 0, 0),
@@ -40,13 +54,17 @@ def set_circle(location, radius, strength=2.0, negative=False):
 
 
 def clear():
-    global _element, _circle
-    _element = _circle = None
+    global _element, _circle, cursor
+    _element = _circle = cursor = None
 
 
-def element_for(volume_name):
+def element_for(volume_name, final_render=False):
+    if final_render and not include_in_final_renders:
+        return None
     return _element.elements if _element is not None and _element.volume_name == volume_name else None
 
 
-def circle():
+def circle(final_render=False):
+    if final_render and not include_in_final_renders:
+        return None
     return _circle

@@ -59,10 +59,10 @@ class Snapshot:
     frame_aspect: float = 1.0           # camera frame width / height
 
 
-def envelope_of(settings, volume_name, depsgraph):
+def envelope_of(settings, volume_name, depsgraph, final_render=False):
     """The volume's envelope, read from the evaluated MetaBall (and its family); None without one."""
     obj = settings.envelope
-    element_preview = preview.element_for(volume_name)
+    element_preview = preview.element_for(volume_name, final_render)
     if obj is None and element_preview is None:
         return None
     elements, threshold, name = metaball_field.Elements.empty(), 0.6, ""
@@ -80,11 +80,11 @@ def envelope_of(settings, volume_name, depsgraph):
                     tuple(settings.envelope_color), settings.envelope_opacity)
 
 
-def screen_envelope(scene):
+def screen_envelope(scene, final_render=False):
     settings = scene.mida
     strokes = [(*s.location, s.radius, -s.strength if s.use_negative else s.strength)
                for s in settings.screen_strokes if s.radius > 0]
-    circle = preview.circle()
+    circle = preview.circle(final_render)
     if circle is not None:
         strokes.append((*circle.location, circle.radius, -circle.strength if circle.negative else circle.strength))
     if not strokes:
@@ -113,7 +113,8 @@ def take(depsgraph, space_view3d=None):
     snap.use_jitter = scene.mida.use_jitter
     snap.texture_format = scene.mida.texture_format
     snap.frame = scene.frame_current
-    snap.screen = screen_envelope(scene)
+    final_render = space_view3d is None
+    snap.screen = screen_envelope(scene, final_render)
     snap.meshes = meshes.collect(depsgraph, space_view3d)
     render = scene.render
     snap.frame_aspect = (render.resolution_x * render.pixel_aspect_x) / max(render.resolution_y * render.pixel_aspect_y, 1e-9)
@@ -134,7 +135,7 @@ def take(depsgraph, space_view3d=None):
             outside=settings.outside.to_style(),
             inside=settings.inside.to_style(),
             ranges_initialized=settings.ranges_initialized,
-            envelope=envelope_of(settings, obj.original.name, depsgraph),
+            envelope=envelope_of(settings, obj.original.name, depsgraph, final_render),
         ))
     return snap
 

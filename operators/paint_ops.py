@@ -98,7 +98,11 @@ def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
                                              lambda block: block >= outside.low)
             location = point + brush.penetration * direction
             radius = radius_at(painting.view_depth(location, view))
-            return location, radius, normal if normal is not None else -direction
+            normal = normal if normal is not None else -direction
+            # depth cue: where the tip sphere cuts the surface (a circle in the tangent plane)
+            footprint_r = float(np.sqrt(max(radius ** 2 - brush.penetration ** 2, 0.0)))
+            preview.cursor = preview.Cursor(tuple(mouse), brush.radius, (point, normal, footprint_r))
+            return location, radius, normal
     # free-hand (and surface mode off the volume): the painting plane
     if brush.depth > 0:
         depth = brush.depth
@@ -106,6 +110,7 @@ def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
         nearest = min(painting.view_depth(c, view) for c in corners)
         depth = painting.default_depth(corners, view, proj, margin=radius_at(max(nearest, 1e-6)))
     location = painting.on_painting_plane(px, py, depth, view, proj, width, height)
+    preview.cursor = preview.Cursor(tuple(mouse), brush.radius)
     return location, radius_at(depth), -direction
 
 
@@ -202,6 +207,42 @@ def camera_frame_position(context, mouse):
     return (clip[0] / clip[3] * 0.5 + 0.5, clip[1] / clip[3] * 0.5 + 0.5)
 
 
+def update_preview(context, volume_obj, mouse, negative=False):
+    """Show what the brush would enclose at this mouse position; returns the sample or None."""
+    brush = context.scene.mida.brush
+    if brush.mode == 'SCREEN':
+        if context.scene.camera is None:
+            return None
+        frame = camera_frame_position(context, mouse)
+        radius = brush.radius / max(context.region.height, 1)
+        preview.set_circle(frame, radius, negative=negative)
+        preview.cursor = preview.Cursor(tuple(mouse), brush.radius)
+        return (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), radius, frame
+    tip = brush_tip(context, volume_obj, mouse, brush)
+    if tip is None:
+        return None
+    location, radius, normal = tip
+    flat = brush.flat and brush.mode == 'SURFACE'
+    preview.set_element(volume_obj.name, location, radius, kind=field.ELLIPSOID if flat else field.BALL,
+                        negative=negative, size=(1.0, 1.0, brush.height),
+                        rotation=painting.rotation_to(normal) if flat else (1, 0, 0, 0))
+    return tuple(location), tuple(normal), radius, (0.0, 0.0)
+
+
+class MIDA_OT_brush_hover(bpy.types.Operator):
+    """Live preview of the Envelope Brush under the mouse (runs on mouse moves while the tool is active)"""
+    bl_idname = "mida.brush_hover"
+    bl_label = "Envelope Brush Preview"
+    bl_options = {'INTERNAL'}
+
+    def invoke(self, context, event):
+        obj = active_volume(context)
+        if obj is not None and context.region_data is not None:
+            update_preview(context, obj, (event.mouse_region_x, event.mouse_region_y), event.ctrl)
+            context.area.tag_redraw()
+        return {'PASS_THROUGH'}
+
+
 class MIDA_OT_paint(bpy.types.Operator):
     """Paint the envelope: click for one element, drag for a stroke; Ctrl erases"""
     bl_idname = "mida.paint"
@@ -215,26 +256,9 @@ class MIDA_OT_paint(bpy.types.Operator):
         return active_volume(context) is not None and context.region_data is not None
 
     def _sample(self, context, event):
-        mouse = (event.mouse_region_x, event.mouse_region_y)
-        brush = context.scene.mida.brush
-        if brush.mode == 'SCREEN':
-            if context.scene.camera is None:
-                return
-            frame = camera_frame_position(context, mouse)
-            view, proj, width, height = region_view(context)
-            radius = brush.radius / max(height, 1)
-            self.points.append(((0, 0, 0), (0, 0, 1), radius, frame))
-            preview.set_circle(frame, radius, negative=self.negative)
-            return
-        tip = brush_tip(context, self.volume, mouse, brush)
-        if tip is None:
-            return
-        location, radius, normal = tip
-        self.points.append((tuple(location), tuple(normal), radius, (0.0, 0.0)))
-        kind = field.ELLIPSOID if brush.flat and brush.mode == 'SURFACE' else field.BALL
-        preview.set_element(self.volume.name, location, radius, kind=kind, negative=self.negative,
-                            size=(1.0, 1.0, brush.height),
-                            rotation=painting.rotation_to(normal) if kind == field.ELLIPSOID else (1, 0, 0, 0))
+        sample = update_preview(context, self.volume, (event.mouse_region_x, event.mouse_region_y), self.negative)
+        if sample is not None:
+            self.points.append(sample)
 
     def invoke(self, context, event):
         self.volume = active_volume(context)
@@ -353,7 +377,8 @@ class MIDA_OT_pick_range(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_StrokePoint, MIDA_OT_paint_stroke, MIDA_OT_paint, MIDA_OT_envelope_to_mesh, MIDA_OT_pick_range)
+classes = (MIDA_StrokePoint, MIDA_OT_paint_stroke, MIDA_OT_brush_hover, MIDA_OT_paint, MIDA_OT_envelope_to_mesh,
+           MIDA_OT_pick_range)
 
 
 def register():

@@ -114,12 +114,12 @@ def reference_frame(obj, scene, frame=None, with_overlay=True):
         outside.low = inside.low = entry.default_range[0]
         outside.high = inside.high = entry.default_range[1]
     index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
-    env = snapshot.envelope_of(settings, obj.name, depsgraph)
+    env = snapshot.envelope_of(settings, obj.name, depsgraph, final_render=True)
     envelope = None
     if env is not None:
         grid = field.FieldGrid(entry.grid.shape, index_to_world, env.resolution)
         envelope = mida.EnvelopeInput(grid.bake(env.elements), env.threshold, env.color, env.opacity)
-    screen_env = snapshot.screen_envelope(scene)
+    screen_env = snapshot.screen_envelope(scene, final_render=True)
     screen = None
     if screen_env is not None:
         aspect = scene.render.resolution_x / scene.render.resolution_y

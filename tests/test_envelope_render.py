@@ -91,11 +91,15 @@ def test_preview_element_is_classified_but_not_stored(empty_scene, tmp_path):
     obj.data.mida.inside.range_low = 0.45
     helpers.add_envelope(obj, [])
     before, _ = helpers.render_frame()
+    preview.set_element(obj.name, (0.1, 0.0, 0.1), 0.6)
     try:
-        preview.set_element(obj.name, (0.1, 0.0, 0.1), 0.6)
+        left_out, _ = helpers.render_frame()       # final renders leave the viewport's preview out
+        preview.include_in_final_renders = True
         during, _ = compare(obj, scene)
     finally:
+        preview.include_in_final_renders = False
         preview.clear()
+    assert np.allclose(left_out, before)
     after, _ = helpers.render_frame()
     assert np.abs(during - before).max() > 0.1
     assert np.allclose(after, before)

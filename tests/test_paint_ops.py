@@ -94,6 +94,12 @@ def test_tip_free_hand_default_depth_and_surface_pick(sphere_volume):
     # the sphere's surface faces the camera at y = -0.6 (radius 12 voxels of 0.05); the tip is 0.1 below it
     assert location[1] == pytest.approx(-0.6 + 0.1, abs=0.025 + 1e-3)
     assert normal @ np.array([0, -1.0, 0]) > math.cos(math.radians(5))
+    # depth cue: the footprint where the tip sphere enters the surface
+    from mida_paint.engine import preview
+    centre, foot_normal, foot_radius = preview.cursor.footprint
+    assert centre[1] == pytest.approx(-0.6, abs=0.025)
+    assert foot_radius == pytest.approx(math.sqrt(radius ** 2 - 0.1 ** 2))
+    preview.clear()
 
 
 def test_envelope_to_mesh_and_range_eyedropper(sphere_volume):

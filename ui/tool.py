@@ -44,6 +44,7 @@ class MIDA_WT_envelope_brush(bpy.types.WorkSpaceTool):
                       "F for the radius, Shift+Wheel for the free-hand depth")
     bl_icon = "ops.generic.select_circle"
     bl_keymap = (
+        ("mida.brush_hover", {"type": 'MOUSEMOVE', "value": 'ANY', "any": True}, None),
         ("mida.paint", {"type": 'LEFTMOUSE', "value": 'PRESS'}, {"properties": [("negative", False)]}),
         ("mida.paint", {"type": 'LEFTMOUSE', "value": 'PRESS', "ctrl": True}, {"properties": [("negative", True)]}),
         ("wm.radial_control", {"type": 'F', "value": 'PRESS'},
@@ -102,54 +103,74 @@ class MIDA_PT_brush(bpy.types.Panel):
         layout.operator("mida.pick_range", text="Pick Range (click)", icon='EYEDROPPER')
 
 
-_draw_handle = None
+_draw_handles = []
 
 
-def _draw_tip():
-    """The brush tip while painting: a sphere's outline in the scene at the tip."""
-    import gpu
+def _ring(centre, axis_a, axis_b, radius, segments=48):
     import numpy as np
+    angles = np.linspace(0, 2 * np.pi, segments + 1)
+    return (np.asarray(centre) + radius * (np.cos(angles)[:, None] * axis_a
+                                           + np.sin(angles)[:, None] * axis_b)).astype(np.float32)
+
+
+def _draw_lines(rings, color):
+    import gpu
     from gpu_extras.batch import batch_for_shader
-    element = preview._element
-    if element is None:
-        return
-    els = element.elements
-    if not len(els):
-        return
-    local_to_world = np.linalg.inv(els.world_to_local[0])
-    centre, r = local_to_world[:3, 3], float(els.radius[0])
-    angles = np.linspace(0, 2 * np.pi, 49)
-    rings = []
-    for a, b in ((0, 1), (1, 2), (0, 2)):
-        ring = np.zeros((49, 3))
-        ring[:, a], ring[:, b] = np.cos(angles) * r, np.sin(angles) * r
-        rings.append(ring + centre)
     shader = gpu.shader.from_builtin('UNIFORM_COLOR')
-    color = tuple(bpy.context.scene.mida.brush.color) + (0.9,)
     gpu.state.blend_set('ALPHA')
     for ring in rings:
-        batch = batch_for_shader(shader, 'LINE_STRIP', {"pos": ring.astype(np.float32)})
+        batch = batch_for_shader(shader, 'LINE_STRIP', {"pos": ring})
         shader.uniform_float("color", color)
         batch.draw(shader)
     gpu.state.blend_set('NONE')
+
+
+def _draw_tip_3d():
+    """The tip as a sphere in the scene, and its footprint where it enters the visible surface."""
+    import numpy as np
+    element = preview._element
+    color = tuple(bpy.context.scene.mida.brush.color)
+    rings = []
+    if element is not None and len(element.elements):
+        els = element.elements
+        local_to_world = np.linalg.inv(els.world_to_local[0])
+        centre, r = local_to_world[:3, 3], float(els.radius[0])
+        axes = np.eye(3)
+        rings += [_ring(centre, axes[a], axes[b], r) for a, b in ((0, 1), (1, 2), (0, 2))]
+    if preview.cursor is not None and preview.cursor.footprint is not None:
+        point, normal, r = preview.cursor.footprint
+        n = np.asarray(normal) / np.linalg.norm(normal)
+        a = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+        a /= np.linalg.norm(a)
+        rings.append(_ring(point, a, np.cross(n, a), r))
+    if rings:
+        _draw_lines(rings, color + (0.9,))
+
+
+def _draw_tip_2d():
+    """The brush circle on screen, around the mouse."""
+    import numpy as np
+    if preview.cursor is None:
+        return
+    x, y = preview.cursor.mouse
+    ring = _ring((x, y, 0.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), preview.cursor.radius_px)[:, :2]
+    _draw_lines([np.ascontiguousarray(ring)], tuple(bpy.context.scene.mida.brush.color) + (0.7,))
 
 
 classes = (MIDA_OT_brush_depth, MIDA_PT_brush)
 
 
 def register():
-    global _draw_handle
     for cls in classes:
         bpy.utils.register_class(cls)
     bpy.utils.register_tool(MIDA_WT_envelope_brush, separator=True)
-    _draw_handle = bpy.types.SpaceView3D.draw_handler_add(_draw_tip, (), 'WINDOW', 'POST_VIEW')
+    _draw_handles.append(bpy.types.SpaceView3D.draw_handler_add(_draw_tip_3d, (), 'WINDOW', 'POST_VIEW'))
+    _draw_handles.append(bpy.types.SpaceView3D.draw_handler_add(_draw_tip_2d, (), 'WINDOW', 'POST_PIXEL'))
 
 
 def unregister():
-    global _draw_handle
-    if _draw_handle is not None:
-        bpy.types.SpaceView3D.draw_handler_remove(_draw_handle, 'WINDOW')
-        _draw_handle = None
+    while _draw_handles:
+        bpy.types.SpaceView3D.draw_handler_remove(_draw_handles.pop(), 'WINDOW')
     bpy.utils.unregister_tool(MIDA_WT_envelope_brush)
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)
