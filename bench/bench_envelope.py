@@ -26,8 +26,9 @@ One run, on the 256^3 phantom of bench/phantom.py (same .vdb, cameras, orbit and
     finished on both sides. Cases: a full rebake of BAKE_ELEMENTS elements (element 0
     moved, which invalidates the cache), the incremental update when one element is
     appended to BAKE_ELEMENTS, and its removal; the per-band check when nothing
-    changed. A breakdown (element rows, the add dispatches, the cell min/max passes)
-    comes from timing those functions, each followed by a read-back;
+    changed; for each radius factor of --bake-radius-factors (1 = the distribution
+    above). A breakdown (element rows, the add dispatches, the cell min/max passes)
+    comes from timing those functions inside the bake;
  4. saves out/bench/envelope_*.png (first camera) and envelope_results.json, and
     replaces the <!-- bench_envelope --> section of docs/benchmarks.md.
 """
@@ -52,7 +53,9 @@ import bench_render as br  # noqa: E402  (bpy-free at import)
 
 MARK = "bench_envelope"
 CONFIGS = ("none", "surface50", "surface0")
-LABEL = {"none": "no envelope", "surface50": "envelope, surface 50%", "surface0": "envelope, surface off"}
+BLIND_CONFIGS = ("none_blind", "surface50_blind")
+LABEL = {"none": "no envelope", "surface50": "envelope, surface 50%", "surface0": "envelope, surface off",
+         "none_blind": "no envelope, both styles empty", "surface50_blind": "envelope, surface 50%, both styles empty"}
 INSIDE_COLOR = (1.0, 0.3, 0.2)
 
 
@@ -125,7 +128,8 @@ class FieldTimer:
             def wrapped(baked, *a, **kw):
                 t0 = time.perf_counter()
                 out = fn(baked, *a, **kw)
-                timer._sync(baked.cells if name == "_update_cells" else baked.texture)
+                if name == "_update_cells":      # its last dispatch writes the cell texture
+                    timer._sync(baked.cells)
                 timer.parts[name] = timer.parts.get(name, 0.0) + time.perf_counter() - t0
                 return out
             return wrapped
@@ -190,7 +194,8 @@ class EnvelopeBench:
         inside.base_color = INSIDE_COLOR
         self.scene.mida.texture_format = args.format
         self.field_timer = FieldTimer()
-        self.runs = {c: {"engine": [], "call": [], "envelope_field": [], "warmup": []} for c in CONFIGS}
+        self.configs = CONFIGS + (() if args.no_blind else BLIND_CONFIGS)
+        self.runs = {c: {"engine": [], "call": [], "envelope_field": [], "warmup": []} for c in self.configs}
         self.images = {}
 
         from mida_paint.engine import volume_cache
@@ -204,11 +209,12 @@ class EnvelopeBench:
         self.volume_cache = volume_cache
 
         # elements: centres uniform in the box, radii = scale x U(0.75, 1.25); one stream for all
-        rng = np.random.default_rng(args.seed)
-        total = max(args.elements, args.bake_elements) + args.bake_reps + 1
+        # (separate streams: element i is the same whatever the counts asked for)
+        centre_rng, radius_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(args.seed).spawn(2))
+        total = max(args.elements, args.bake_elements) + 1
         lo, hi = -0.5, np.array(self.shape, np.float64) - 0.5
-        self.centres = rng.uniform(lo, hi, (total, 3))          # index space = world space here
-        self.unit_radii = rng.uniform(0.75, 1.25, total)
+        self.centres = centre_rng.uniform(lo, hi, (total, 3))   # index space = world space here
+        self.unit_radii = radius_rng.uniform(0.75, 1.25, total)
         self.centres = self.centres @ self.index_to_world[:3, :3].T + self.index_to_world[:3, 3]
         self.threshold = 0.6                                    # ensure_envelope's threshold
         n = args.elements
@@ -256,12 +262,18 @@ class EnvelopeBench:
         return snapshot.envelope_of(settings, self.obj.name, depsgraph).elements
 
     def configure(self, config):
-        m = self.obj.data.mida
-        if config == "none":
+        """Envelope on/off, surface opacity, and the styles (both empty for the *_blind configurations)."""
+        m, args = self.obj.data.mida, self.args
+        if config.startswith("none"):
             m.envelope = None
         else:
             m.envelope = self.env
-            m.envelope_opacity = 0.5 if config == "surface50" else 0.0
+            m.envelope_opacity = 0.5 if config.startswith("surface50") else 0.0
+        blind = config.endswith("_blind")
+        for region, rng in ((m.outside, args.range), (m.inside, args.inside_range)):
+            lo, hi = (rng[0], rng[0]) if blind else rng      # an empty range hides the region
+            if (region.range_low, region.range_high) != (lo, hi):
+                region.range_low, region.range_high = lo, hi
 
     # -- frames -----------------------------------------------------------------
     def render(self):
@@ -282,7 +294,7 @@ class EnvelopeBench:
             run["engine"].append(engine)
             run["envelope_field"].append(env_s)
         run["bands"] = self.mb.timer.bands
-        if config not in self.images:
+        if config not in self.images and not config.endswith("_blind"):
             self.mb.use_camera(0)
             self.render()
             color = self.mb.timer.last_color
@@ -295,9 +307,10 @@ class EnvelopeBench:
 
     def frame_results(self):
         out = {}
-        base = statistics.median(self.runs["none"]["engine"])
-        base_min = min(self.runs["none"]["engine"])
         for config, run in self.runs.items():
+            # blind configurations against the blind no-envelope run, the others against no envelope
+            ref = self.runs["none_blind" if config.endswith("_blind") else "none"]["engine"]
+            base, base_min = statistics.median(ref), min(ref)
             e, c = run["engine"], run["call"]
             med = statistics.median(e)
             out[config] = {
@@ -334,6 +347,14 @@ class EnvelopeBench:
         return out
 
     # -- bakes -------------------------------------------------------------------
+    def set_radius_factor(self, factor):
+        """Scale every element's radius (and the stream's, for elements added later)."""
+        self.radii = self.unit_radii * self.scale * factor
+        scale = float(np.linalg.norm(np.array(self.env.matrix_world)[:3, 0]))
+        for i, e in enumerate(self.env.data.elements):
+            e.radius = float(self.radii[i] / scale)
+        self.env.data.update_tag()
+
     def bake_phase(self):
         """Bake timings at a small image size (the bake does not depend on it; one band per frame)."""
         args, ft = self.args, self.field_timer
@@ -342,6 +363,7 @@ class EnvelopeBench:
         self.configure("surface0")
         self.obj.data.mida.envelope_resolution = args.bake_resolution
         ft.calls = []
+        workload = {}
         ft.arm()
         try:
             def frame(tag):
@@ -351,27 +373,37 @@ class EnvelopeBench:
                     c["case"] = tag
                 return ft.calls[start:]
 
-            self.set_elements(args.elements)
-            frame("setup")
-            # grow to BAKE_ELEMENTS (one incremental add of the difference), then check the cache
-            self.set_elements(args.bake_elements)
-            frame("grow")
-            frame("unchanged")
             mb = self.env.data
-            for rep in range(args.bake_reps):
-                # full rebake: element 0 moved (not an append), alternately there and back
-                mb.elements[0].co.x += 0.5 if rep % 2 == 0 else -0.5
-                mb.update_tag()
-                frame("full")
-                # incremental: one element appended, then removed again
-                self.set_elements(args.bake_elements + 1)
-                frame("append")
+            for factor in args.bake_radius_factors:
+                self.set_elements(args.elements)
+                self.set_radius_factor(factor)
+                frame("setup")
+                # grow to BAKE_ELEMENTS (one incremental add of the difference), then check the cache
                 self.set_elements(args.bake_elements)
-                frame("remove")
-            frame("unchanged")
-            # sync cost alone: two reads of the finished cell texture
-            key = next(iter(self.field_timer.gpu_mod.cached()))
-            baked = self.field_timer.gpu_mod.cached()[key]
+                frame(f"grow@{factor:g}")
+                frame(f"unchanged@{factor:g}")
+                for rep in range(args.bake_reps):
+                    # full rebake: element 0 moved (not an append), alternately there and back
+                    mb.elements[0].co.x += 0.5 if rep % 2 == 0 else -0.5
+                    mb.update_tag()
+                    frame(f"full@{factor:g}")
+                    # incremental: one element appended, then removed again
+                    self.set_elements(args.bake_elements + 1)
+                    frame(f"append@{factor:g}")
+                    self.set_elements(args.bake_elements)
+                    frame(f"remove@{factor:g}")
+                frame(f"unchanged@{factor:g}")
+                baked = next(iter(self.field_timer.gpu_mod.cached().values()))
+                r = baked.rows
+                box = np.prod(r[:, 25:28] - r[:, 22:25] + 1, axis=1)
+                workload[f"{factor:g}"] = {
+                    "elements": int(len(r)), "box_texels": int(box.sum()),
+                    "radius_min": float(self.radii[:args.bake_elements].min()),
+                    "radius_max": float(self.radii[:args.bake_elements].max()),
+                    "field_shape": list(baked.grid.shape)}
+            self.set_radius_factor(1.0)
+            # sync cost alone: reads of the finished cell texture
+            baked = next(iter(self.field_timer.gpu_mod.cached().values()))
             sync_probe = {}
 
             def probe(engine, depsgraph):
@@ -391,7 +423,9 @@ class EnvelopeBench:
         finally:
             ft.disarm()
             render.resolution_x = render.resolution_y = args.size
-        return self.bake_results(ft.calls, sync_probe)
+        out = self.bake_results(ft.calls, sync_probe)
+        out["workload"] = workload
+        return out
 
     def bake_results(self, calls, sync_probe):
         by = {}
@@ -402,21 +436,19 @@ class EnvelopeBench:
         for case, cs in by.items():
             if case == "setup":
                 continue
-            first = [c for c in cs if c["kind"] != "unchanged"] or cs[:1]
-            if case == "unchanged":
-                first = cs
+            kind = case.split("@")[0]
+            first = cs if kind == "unchanged" else [c for c in cs if c["kind"] != "unchanged"] or cs[:1]
             secs = [c["seconds"] for c in first]
-            parts = {}
-            for name in ("element_rows", "_add_rows", "_update_cells"):
-                vals = [c["parts"].get(name, 0.0) for c in first]
-                parts[name] = statistics.median(vals)
+            parts = {name: statistics.median(c["parts"].get(name, 0.0) for c in first)
+                     for name in ("element_rows", "_add_rows", "_update_cells")}
             out["cases"][case] = {
                 "n": len(secs), "median_s": statistics.median(secs), "min_s": min(secs), "max_s": max(secs),
                 "kinds": sorted({c["kind"] for c in first}), "rows": first[-1]["rows"],
-                "expected_kind": expect.get(case, "unchanged"),
-                "as_expected": all(c["kind"] == expect.get(case, "unchanged") for c in first),
+                "expected_kind": expect.get(kind, "unchanged"),
+                "as_expected": all(c["kind"] == expect.get(kind, "unchanged") for c in first),
                 "parts_median_s": parts,
                 "sync_after_median_s": statistics.median(c["sync_after_s"] for c in first),
+                "times_s": [round(t, 6) for t in secs],
             }
         return out
 
@@ -426,6 +458,9 @@ class EnvelopeBench:
 
 def ms(s, digits=0):
     return "-" if s is None else f"{s * 1e3:.{digits}f}"
+
+
+BAKE_TARGETS = {"full": 0.100, "append": 0.010}
 
 
 def report(args, bench, frames, bakes, images, cpu, gl, command):
@@ -445,18 +480,16 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
              f"uniform in the box (seed {args.seed}), radii {cov['radius_min']:.1f}-{cov['radius_max']:.1f} voxels "
              f"(scale {cov['radius_scale']:.2f} x U(0.75, 1.25), bisected for {100 * args.coverage:.0f}% cover); "
              f"it holds **{100 * cov['fraction']:.1f}%** of the box (envelope.field on the engine's "
-             f"{'x'.join(map(str, cov['field_shape']))} field grid). Field resolution "
-             f"{bench.obj.data.mida.envelope_resolution}. {args.rounds} rounds x {args.frames} timed frames "
-             f"(after {args.warmup} warm-up frames) per configuration, configurations alternated with a rotating "
-             f"order, frames pooled.")
+             f"{'x'.join(map(str, cov['field_shape']))} field grid: fraction of texels above the threshold). "
+             f"{args.rounds} rounds x {args.frames} timed frames (after {args.warmup} warm-up frames) per "
+             "configuration, configurations alternated with a rotating order, frames pooled.")
     L.append(f"- Other processes used {100 * cpu.get('other_cpu_frac', 0):.0f}% of the CPUs during the frame rounds "
              f"(steal {100 * cpu.get('steal_frac', 0):.0f}%).")
     L.append("")
     L.append("| configuration | frame median ms | min | max | per-round medians ms | of which envelope_field ms "
              "| `render.render()` median ms | **median / no envelope** | min / no envelope |")
     L.append("|---|---:|---:|---:|---|---:|---:|---:|---:|")
-    for config in CONFIGS:
-        r = frames[config]
+    for config, r in frames.items():
         L.append(f"| {LABEL[config]} | {ms(r['engine_median_s'])} | {ms(r['engine_min_s'])} "
                  f"| {ms(r['engine_max_s'])} | {'/'.join(ms(t) for t in r['round_medians_s'])} "
                  f"| {ms(r['envelope_field_median_s'], 1)} | {ms(r['call_median_s'])} "
@@ -465,47 +498,56 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
     L.append(f"*Frame*: FrameRenderer.draw + read_texture of the {frames['none']['bands_per_frame']} bands of a "
              "frame (as bench_render.py; the read waits for the GPU). *envelope_field*: the engine's per-band "
              "call that builds the elements' texel-space rows and compares them with the cached bake "
-             "(CPU; no GPU work when nothing changed), summed over the bands. Target: envelope / no envelope "
-             "<= 1.15.")
+             "(CPU; no GPU work when nothing changed), summed over the bands. *Both styles empty*: the same "
+             "frames with empty inside and outside ranges, so that no sample is drawn: what is left is the "
+             "per-pixel set-up and, with the surface on, the search for envelope crossings. Ratios are against "
+             "the no-envelope row with the same styles. Target: envelope / no envelope <= 1.15.")
     L.append("")
     L.append(f"Field bakes, {args.bake_elements} elements (the first {args.elements} above plus more from the "
-             f"same distribution), field resolution {args.bake_resolution}, inside render() "
-             f"(`envelope_gpu.baked_field` wrapped; the clock starts and stops after a read-back of the field's "
-             f"cell texture, {ms(bakes['sync_probe'].get('cells_read_s'), 2)} ms alone):")
+             f"same stream), field resolution {args.bake_resolution}, timed inside render(): "
+             f"`envelope_gpu.baked_field` is wrapped, and the clock starts and stops after a read-back "
+             f"(`GPUTexture.read()`) of the field's macro-cell texture, which the bake's last dispatch writes "
+             f"({ms(bakes['sync_probe'].get('cells_read_s'), 2)} ms alone). Radii factor 1 = the distribution "
+             "above; smaller factors scale every radius.")
     L.append("")
-    L.append("| case | calls | median ms | min | max | element rows ms | add dispatches ms | cell min/max ms "
-             "| target |")
-    L.append("|---|---:|---:|---:|---:|---:|---:|---:|---|")
+    L.append("| case | radii voxels | calls | median ms | min | max | element rows ms | add dispatches ms "
+             "| cell min/max ms | target |")
+    L.append("|---|---|---:|---:|---:|---:|---:|---:|---:|---|")
     names = {"full": f"full rebake ({args.bake_elements} elements)",
              "append": f"incremental: 1 element appended to {args.bake_elements}",
              "remove": "incremental: that element removed",
              "grow": f"incremental: {args.bake_elements - args.elements} appended to {args.elements} (once)",
              "unchanged": f"unchanged ({args.bake_elements} elements, every band)"}
-    targets = {"full": 0.100, "append": 0.010}
-    for case in ("full", "append", "remove", "grow", "unchanged"):
-        r = bakes["cases"].get(case)
-        if not r:
-            continue
-        p = r["parts_median_s"]
-        t = targets.get(case)
-        verdict = "-" if t is None else (f"< {t * 1e3:.0f} ms: " + ("met" if r["median_s"] < t else "**missed**"))
-        if not r["as_expected"]:
-            verdict += f" (kinds {r['kinds']}!)"
-        L.append(f"| {names[case]} | {r['n']} | {ms(r['median_s'], 1)} | {ms(r['min_s'], 1)} | {ms(r['max_s'], 1)} "
-                 f"| {ms(p['element_rows'], 1)} | {ms(p['_add_rows'], 1)} | {ms(p['_update_cells'], 1)} | {verdict} |")
+    for factor in args.bake_radius_factors:
+        w = bakes["workload"].get(f"{factor:g}", {})
+        radii = f"{w.get('radius_min', 0):.0f}-{w.get('radius_max', 0):.0f}"
+        for kind in ("full", "append", "remove", "grow", "unchanged"):
+            r = bakes["cases"].get(f"{kind}@{factor:g}")
+            if not r:
+                continue
+            p = r["parts_median_s"]
+            t = BAKE_TARGETS.get(kind)
+            verdict = "-" if t is None else (f"< {t * 1e3:.0f} ms: " + ("met" if r["median_s"] < t else "**missed**"))
+            if not r["as_expected"]:
+                verdict += f" (bake kinds {r['kinds']}!)"
+            L.append(f"| {names[kind]} | {radii} | {r['n']} | {ms(r['median_s'], 1)} | {ms(r['min_s'], 1)} "
+                     f"| {ms(r['max_s'], 1)} | {ms(p['element_rows'], 1)} | {ms(p['_add_rows'], 1)} "
+                     f"| {ms(p['_update_cells'], 1)} | {verdict} |")
     L.append("")
-    L.append("The breakdown columns time envelope.field.FieldGrid.element_rows (CPU), envelope_gpu._add_rows "
-             "(uniforms + one compute dispatch per element) and envelope_gpu._update_cells (the two cell min/max "
-             "passes), each followed by a read-back.")
+    L.append("Breakdown columns: envelope.field.FieldGrid.element_rows (CPU, every call: the rows are the cache's "
+             "diff key), envelope_gpu._add_rows (uniforms and one compute dispatch per element; llvmpipe returns "
+             "from a dispatch when it is done, so no read-back there) and envelope_gpu._update_cells (the two "
+             "cell min/max passes, then a read-back). Texel work of a full rebake (sum of the elements' texel "
+             "boxes): " + ", ".join(f"radii x{f}: {w['box_texels'] / 1e6:.1f} M texels for {w['elements']} elements"
+                                    for f, w in bakes["workload"].items()) + ".")
     L.append("")
     L.append("Image check (first camera, `out/bench/envelope_*.png`):")
     L.append("")
     for config, d in images.items():
         extra = (f", {100 * d['changed_fraction_vs_none']:.0f}% of the pixels differ from no envelope "
                  f"(mean |diff| {d['mean_abs_diff_vs_none_255']}/255)" if "changed_fraction_vs_none" in d else "")
-        L.append(f"- {LABEL[config]}: mean {d['mean_255']}/255, lit {100 * d['lit_fraction']:.0f}%, "
-                 f"red (inside style) {100 * d['red_fraction']:.0f}%, blue (surface) "
-                 f"{100 * d['blue_fraction']:.0f}%{extra}")
+        L.append(f"- {LABEL[config]}: mean {d['mean_255']}/255, red (inside style) {100 * d['red_fraction']:.1f}% "
+                 f"of the pixels, blue (surface colour) {100 * d['blue_fraction']:.1f}%{extra}")
     L.append("")
     L.append("Interpretation:")
     L.append("")
@@ -516,28 +558,47 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
 
 def interpretation(args, frames, bakes):
     out = []
-    for config in ("surface50", "surface0"):
+    none = frames["none"]
+    for config in ("surface0", "surface50"):
         r = frames[config]
-        ok = r["ratio_median"] <= 1.15
-        out.append(f"{LABEL[config]}: {r['ratio_median']:.2f}x the frame time without envelope "
-                   f"({ms(r['engine_median_s'])} vs {ms(frames['none']['engine_median_s'])} ms median), target "
-                   f"1.15x {'met' if ok else 'missed'}; {ms(r['envelope_field_median_s'], 1)} ms of each frame is "
-                   f"the CPU rows/diff of envelope_field ({r['bands_per_frame']} calls).")
-    full, app = bakes["cases"].get("full"), bakes["cases"].get("append")
-    if full:
-        p = full["parts_median_s"]
-        out.append(f"Full rebake of {args.bake_elements} elements: {ms(full['median_s'])} ms "
-                   f"({'met' if full['median_s'] < 0.1 else 'missed'} < 100 ms); element rows "
-                   f"{ms(p['element_rows'])} ms, add dispatches {ms(p['_add_rows'])} ms, cell ranges "
-                   f"{ms(p['_update_cells'], 1)} ms.")
-    if app:
-        p = app["parts_median_s"]
-        out.append(f"Appending one element: {ms(app['median_s'], 1)} ms "
-                   f"({'met' if app['median_s'] < 0.01 else 'missed'} < 10 ms); element rows "
-                   f"{ms(p['element_rows'], 1)} ms (all {args.bake_elements + 1} rows are rebuilt to diff them "
-                   f"with the cache), dispatch {ms(p['_add_rows'], 1)} ms, cell ranges {ms(p['_update_cells'], 1)} ms.")
-    out.append("llvmpipe runs the shaders on the 2 CPU cores, so all of this is CPU time; on a real GPU the shader "
-               "parts shrink, the Python parts (element rows, per-dispatch uniforms) do not.")
+        extra = r["engine_median_s"] - none["engine_median_s"]
+        share = r["envelope_field_median_s"] / extra if extra > 0 else 0.0
+        out.append(f"{LABEL[config]}: **{r['ratio_median']:.2f}x** the frame time without envelope "
+                   f"({ms(r['engine_median_s'])} vs {ms(none['engine_median_s'])} ms median; fastest frames "
+                   f"{r['ratio_min']:.2f}x), target 1.15x **{'met' if r['ratio_median'] <= 1.15 else 'missed'}**. "
+                   f"{ms(r['envelope_field_median_s'], 1)} ms of it ({100 * share:.0f}% of the extra time) is "
+                   f"CPU work in envelope_field: the texel-space rows of all {args.elements} elements, rebuilt in "
+                   f"Python on each of the {r['bands_per_frame']} bands to find out that nothing changed.")
+    if "surface50_blind" in frames and "none_blind" in frames:
+        sb, nb = frames["surface50_blind"], frames["none_blind"]
+        out.append(f"With both styles empty a frame costs {ms(nb['engine_median_s'])} ms without envelope and "
+                   f"{ms(sb['engine_median_s'])} ms with the surface on: the search for surface crossings alone "
+                   f"(every straddling macro cell is marched at every step, since the surface may lie where no "
+                   f"style sees anything) accounts for "
+                   f"{100 * (sb['engine_median_s'] - nb['engine_median_s']) / max(frames['surface50']['engine_median_s'] - none['engine_median_s'], 1e-9):.0f}% "
+                   f"of the surface-on frame's extra time.")
+    for factor in args.bake_radius_factors:
+        full, app = bakes["cases"].get(f"full@{factor:g}"), bakes["cases"].get(f"append@{factor:g}")
+        w = bakes["workload"].get(f"{factor:g}", {})
+        if full:
+            p = full["parts_median_s"]
+            out.append(f"Full rebake, radii x{factor:g}: {ms(full['median_s'])} ms, target < 100 ms "
+                       f"**{'met' if full['median_s'] < 0.1 else 'missed'}**; {ms(p['_add_rows'])} ms of it are "
+                       f"the {w.get('elements')} per-element dispatches "
+                       f"({p['_add_rows'] / max(w.get('elements', 1), 1) * 1e6:.0f} us each, "
+                       f"{p['_add_rows'] / max(w.get('box_texels', 1), 1) * 1e9:.1f} ns per box texel), element "
+                       f"rows {ms(p['element_rows'], 1)} ms, cell ranges {ms(p['_update_cells'], 1)} ms.")
+        if app:
+            p = app["parts_median_s"]
+            out.append(f"One element appended, radii x{factor:g}: {ms(app['median_s'], 1)} ms, target < 10 ms "
+                       f"**{'met' if app['median_s'] < 0.01 else 'missed'}**; element rows "
+                       f"{ms(p['element_rows'], 1)} ms (all {args.bake_elements + 1} rows are rebuilt to diff them "
+                       f"with the cache), the one dispatch {ms(p['_add_rows'], 1)} ms, cell ranges over the whole "
+                       f"field {ms(p['_update_cells'], 1)} ms.")
+    out.append("llvmpipe runs the shaders on the CPU cores in 8-wide SIMD and executes both sides of a divergent "
+               "branch, so code in the march loop costs at every step even where it is skipped, and every "
+               "compute invocation has a fixed cost even when it returns at once; on a real GPU the shader parts "
+               "shrink, the Python parts (element rows, per-element dispatches) do not.")
     return out
 
 
@@ -556,9 +617,11 @@ def main(argv=None) -> int:
     ap.add_argument("--coverage", type=float, default=0.5)
     ap.add_argument("--radius-scale", type=float, default=None, help="skip the coverage bisection")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--no-blind", action="store_true", help="skip the configurations with both styles empty")
     ap.add_argument("--bake-elements", type=int, default=500)
     ap.add_argument("--bake-resolution", type=int, default=128)
     ap.add_argument("--bake-reps", type=int, default=9)
+    ap.add_argument("--bake-radius-factors", default="1,0.5", help="comma list of radius scale factors")
     ap.add_argument("--bake-size", type=int, default=64, help="image size of the bake frames")
     ap.add_argument("--skip-frames", action="store_true", help="bake timings only (no doc update)")
     ap.add_argument("--out", default=br.DEFAULT_OUT)
@@ -566,6 +629,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-doc", action="store_true")
     args = ap.parse_args(argv)
     args.range, args.inside_range = tuple(args.range), tuple(args.inside_range)
+    args.bake_radius_factors = [float(f) for f in args.bake_radius_factors.split(",") if f.strip()]
     command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
     os.makedirs(args.out, exist_ok=True)
 
@@ -582,9 +646,10 @@ def main(argv=None) -> int:
     cpu = br.CpuMeter()
     frames = images = None
     if not args.skip_frames:
+        configs = bench.configs
         for rnd in range(args.rounds):
             print(f"round {rnd + 1}/{args.rounds}", flush=True)
-            order = CONFIGS[rnd % len(CONFIGS):] + CONFIGS[:rnd % len(CONFIGS)]
+            order = configs[rnd % len(configs):] + configs[:rnd % len(configs)]
             with cpu:
                 for config in order:
                     bench.block(config)
@@ -598,17 +663,16 @@ def main(argv=None) -> int:
     print()
     print(f"coverage {bench.coverage}")
     if frames:
-        for config in CONFIGS:
-            r = frames[config]
-            print(f"{config:10s}: median {ms(r['engine_median_s'], 1)} ms [{ms(r['engine_min_s'], 1)}, "
+        for config, r in frames.items():
+            print(f"{config:16s}: median {ms(r['engine_median_s'], 1)} ms [{ms(r['engine_min_s'], 1)}, "
                   f"{ms(r['engine_max_s'], 1)}] rounds {[round(t * 1e3, 1) for t in r['round_medians_s']]} "
                   f"envelope_field {ms(r['envelope_field_median_s'], 2)} ms, render() {ms(r['call_median_s'])} ms, "
                   f"ratio median {r['ratio_median']:.3f} min {r['ratio_min']:.3f}")
         for config, d in images.items():
             print(f"image {config}: {d}")
-    print(f"sync probe: {bakes['sync_probe']}")
+    print(f"sync probe: {bakes['sync_probe']}; workload {bakes['workload']}")
     for case, r in bakes["cases"].items():
-        print(f"bake {case:9s}: median {ms(r['median_s'], 2)} ms [{ms(r['min_s'], 2)}, {ms(r['max_s'], 2)}] "
+        print(f"bake {case:14s}: median {ms(r['median_s'], 2)} ms [{ms(r['min_s'], 2)}, {ms(r['max_s'], 2)}] "
               f"n={r['n']} rows={r['rows']} kinds={r['kinds']} ok={r['as_expected']} "
               f"parts {{{', '.join(f'{k}: {v * 1e3:.2f}' for k, v in r['parts_median_s'].items())}}} ms")
     print(f"CPU share of other processes during the frame rounds: {cpu.summary()}")

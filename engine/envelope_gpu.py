@@ -60,30 +60,55 @@ def _add_rows(baked, rows):
     baked.element_adds += len(rows)
 
 
-def _update_cells(baked, volume_shape, cell_size, cell_counts):
-    """Per macro cell min/max of the field, in two passes (gpu_shaders/field_planes.comp)."""
+def _cell_texels(cell, axis, cell_size, scale, field_size, cell_count):
+    """Field texels a macro cell's samples read along one axis (as field_cells_common.glsl)."""
+    lo = int(np.floor((cell * cell_size + 0.5) * scale[axis] - 0.5))
+    hi = int(np.ceil(((cell + 1) * cell_size + 0.5) * scale[axis] - 0.5))
+    lo = 0 if cell == 0 else lo
+    hi = field_size[axis] - 1 if cell >= cell_count[axis] - 1 else hi
+    return max(lo, 0), min(hi, field_size[axis] - 1)
+
+
+def _update_cells(baked, volume_shape, cell_size, cell_counts, texel_box=None):
+    """Per macro cell min/max of the field, in two passes (gpu_shaders/field_planes.comp),
+    for the cells that can read the texels in texel_box (lo, hi), or for all cells."""
     import gpu
-    scale = np.array(baked.grid.shape, np.float64) / np.array(volume_shape, np.float64)
-    for name, images, groups in (
-            ("field_planes", (("field_img", baked.texture), ("planes_img", baked.planes)),
-             (baked.grid.shape[0], cell_counts[1], cell_counts[2])),
-            ("field_cells", (("planes_img", baked.planes), ("cells_img", baked.cells)), cell_counts)):
+    field_size = np.array(baked.grid.shape)
+    cell_counts = np.array(cell_counts)
+    scale = field_size / np.array(volume_shape, np.float64)
+    if texel_box is None:
+        c_lo, c_hi = np.zeros(3, int), cell_counts - 1
+    else:
+        # index positions of the texels, then the cells around them (one cell of margin)
+        p_lo = (np.asarray(texel_box[0]) + 0.5) / scale - 0.5
+        p_hi = (np.asarray(texel_box[1]) + 0.5) / scale - 0.5
+        c_lo = np.clip(np.floor(p_lo / cell_size).astype(int) - 1, 0, cell_counts - 1)
+        c_hi = np.clip(np.floor(p_hi / cell_size).astype(int) + 1, 0, cell_counts - 1)
+    i_lo = _cell_texels(c_lo[0], 0, cell_size, scale, field_size, cell_counts)[0]
+    i_hi = _cell_texels(c_hi[0], 0, cell_size, scale, field_size, cell_counts)[1]
+    passes = (
+        ("field_planes", (("field_img", baked.texture), ("planes_img", baked.planes)),
+         (i_lo, c_lo[1], c_lo[2]), (i_hi, c_hi[1], c_hi[2])),
+        ("field_cells", (("planes_img", baked.planes), ("cells_img", baked.cells)), tuple(c_lo), tuple(c_hi)))
+    for name, images, first, last in passes:
         shader = gpu_shaders.get(name)
         shader.bind()
         for image_name, texture in images:
             shader.image(image_name, texture)
         shader.uniform_int("cell_count", (*map(int, cell_counts), 0))
-        shader.uniform_int("field_size", (*map(int, baked.grid.shape), 0))
+        shader.uniform_int("field_size", (*map(int, field_size), 0))
         shader.uniform_float("cell_edge", (float(cell_size), 0.0, 0.0, 0.0))
         shader.uniform_float("texels_per_voxel", (*map(float, scale), 0.0))
-        gpu.compute.dispatch(shader, *(_groups(g) for g in groups))
+        shader.uniform_int("first", (*map(int, first), 0))
+        shader.uniform_int("last", (*map(int, last), 0))
+        extent = np.array(last) - np.array(first) + 1
+        gpu.compute.dispatch(shader, *(_groups(e) for e in extent))
 
 
-def baked_field(key, volume_shape, index_to_world, elements, resolution, cell_size, cell_counts):
-    """The field texture and its cell ranges for these elements; needs a GPU context."""
+def baked_field(key, volume_shape, grid, rows, cell_size, cell_counts):
+    """The field texture and its cell ranges for these element rows (FieldGrid.element_rows);
+    needs a GPU context."""
     import gpu
-    grid = field.FieldGrid(volume_shape, index_to_world, resolution)
-    rows = grid.element_rows(elements)
     baked = _fields.get(key)
     if baked is None or baked.grid.shape != grid.shape:
         fi, fj, fk = grid.shape
@@ -108,6 +133,11 @@ def baked_field(key, volume_shape, index_to_world, elements, resolution, cell_si
             _add_rows(baked, undo)
         _add_rows(baked, added)
         baked.increments += len(removed) + len(added)
+        changed = np.concatenate([removed, added])
+        baked.rows = rows
+        _update_cells(baked, volume_shape, cell_size, cell_counts,
+                      (changed[:, 22:25].min(axis=0), changed[:, 25:28].max(axis=0)))
+        return baked
     else:
         baked.texture.clear(format='FLOAT', value=(0.0,))
         _add_rows(baked, rows)

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import gpu_shaders
+from ..envelope import field
 from ..reference.mida import FAR_DEPTH
 from . import envelope_gpu, meshes, volume_cache
 
@@ -174,8 +175,14 @@ def envelope_field(vol):
     if env is None:
         return None
     key = (vol.entry.key, env.name)
-    return envelope_gpu.baked_field(key, vol.entry.grid.shape, vol.index_to_world, env.elements,
-                                    env.resolution, vol.entry.cell_size, vol.entry.cells.shape[:3])
+    cached = env.rows_cache.get(key)
+    if cached is None:
+        # once per frame, not per band: the rows are also the diff key against the last bake
+        grid = field.FieldGrid(vol.entry.grid.shape, vol.index_to_world, env.resolution)
+        cached = env.rows_cache[key] = (grid, grid.element_rows(env.elements))
+    grid, rows = cached
+    return envelope_gpu.baked_field(key, vol.entry.grid.shape, grid, rows, vol.entry.cell_size,
+                                    vol.entry.cells.shape[:3])
 
 
 _placeholders = {}

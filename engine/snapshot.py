@@ -35,6 +35,7 @@ class Envelope:
     resolution: int
     color: tuple
     opacity: float
+    rows_cache: dict = field(default_factory=dict)   # per frame: field grid and element rows (bands share it)
 
 
 @dataclass

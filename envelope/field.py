@@ -187,17 +187,29 @@ class FieldGrid:
     def element_rows(self, elements):
         """Per-element float rows in texel space, the GPU bake's input and the cache's diff key:
         texel_to_local (16, column-major), radius^2, strength, type, size (3), box lo (3), box hi (3).
-        Elements that cannot reach the grid are left out."""
-        rows = []
-        for i in range(len(elements)):
-            box = self.texel_box(*world_bounds(elements, i))
-            if box is None:
-                continue
-            texel_to_local = elements.world_to_local[i] @ self.texel_to_world
-            rows.append(np.concatenate([texel_to_local.T.ravel(),
-                                        [elements.radius[i] ** 2, elements.strength[i], elements.kind[i]],
-                                        elements.size[i], box[0], box[1]]))
-        return np.array(rows, np.float32).reshape(-1, 28)
+        Elements that cannot reach the grid are left out. Vectorised over the elements."""
+        n = len(elements)
+        if n == 0:
+            return np.zeros((0, 28), np.float32)
+        half = np.repeat(elements.radius[:, None], 3, axis=1).astype(np.float64)
+        kind, size = elements.kind, np.abs(elements.size)
+        half[:, 0] += np.where(np.isin(kind, (CAPSULE, PLANE, CUBE)), size[:, 0], 0.0)
+        half[:, 1] += np.where(np.isin(kind, (PLANE, CUBE)), size[:, 1], 0.0)
+        half[:, 2] += np.where(kind == CUBE, size[:, 2], 0.0)
+        half = np.where((kind == ELLIPSOID)[:, None], elements.radius[:, None] * size, half)
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
+        corners_local = signs[None] * half[:, None, :]                         # (n, 8, 3)
+        local_to_texel = self.world_to_texel @ np.linalg.inv(elements.world_to_local)   # (n, 4, 4)
+        t = np.einsum("nij,nkj->nki", local_to_texel[:, :3, :3], corners_local) + local_to_texel[:, None, :3, 3]
+        lo = np.maximum(np.floor(t.min(axis=1)).astype(int), 0)
+        hi = np.minimum(np.ceil(t.max(axis=1)).astype(int), np.array(self.shape) - 1)
+        keep = np.all(lo <= hi, axis=1)
+        texel_to_local = elements.world_to_local @ self.texel_to_world         # (n, 4, 4)
+        rows = np.concatenate([
+            np.transpose(texel_to_local, (0, 2, 1)).reshape(n, 16),
+            (elements.radius ** 2)[:, None], elements.strength[:, None], kind[:, None].astype(np.float64),
+            elements.size, lo, hi], axis=1)
+        return rows[keep].astype(np.float32)
 
     def index_to_texel_position(self, p):
         """Continuous texel coordinates of index-space positions (for trilinear lookups)."""

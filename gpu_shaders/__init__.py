@@ -99,6 +99,8 @@ def _cells_info(images, main):
     info.push_constant("IVEC4", "field_size")
     info.push_constant("VEC4", "cell_edge")
     info.push_constant("VEC4", "texels_per_voxel")   # along i, j, k
+    info.push_constant("IVEC4", "first")             # the invocations' range, inclusive
+    info.push_constant("IVEC4", "last")
     info.local_group_size(FIELD_GROUP, FIELD_GROUP, FIELD_GROUP)
     info.compute_source(source("field_cells_common.glsl", main))
     return gpu.shader.create_from_info(info)

@@ -1,8 +1,8 @@
 /* Pass 2 of the field's macro-cell min/max: reduce pass 1's planes over the cell's i range. */
 void main()
 {
-  ivec3 cell = ivec3(gl_GlobalInvocationID);
-  if (any(greaterThanEqual(cell, cell_count.xyz))) {
+  ivec3 cell = ivec3(gl_GlobalInvocationID) + first.xyz;
+  if (any(greaterThan(cell, last.xyz)) || any(greaterThanEqual(cell, cell_count.xyz))) {
     return;
   }
   ivec2 ri = cell_texels(cell.x, 0);

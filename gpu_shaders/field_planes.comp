@@ -3,8 +3,8 @@
  * short (llvmpipe caps the loop iterations of one invocation at 65535). */
 void main()
 {
-  ivec3 id = ivec3(gl_GlobalInvocationID);   /* field plane i, cell j, cell k */
-  if (id.x >= field_size.x || id.y >= cell_count.y || id.z >= cell_count.z) {
+  ivec3 id = ivec3(gl_GlobalInvocationID) + first.xyz;   /* field plane i, cell j, cell k */
+  if (any(greaterThan(id, last.xyz)) || id.x >= field_size.x || id.y >= cell_count.y || id.z >= cell_count.z) {
     return;
   }
   ivec2 rj = cell_texels(id.y, 1);

@@ -101,3 +101,23 @@ def test_numpy_field_matches_blenders_tessellation(addon):
     gradient_scale = np.abs(values - 0.6)
     assert np.median(gradient_scale) < 0.02
     assert np.quantile(gradient_scale, 0.99) < 0.12
+
+
+def test_element_rows_boxes_cover_each_elements_reach():
+    rng = np.random.default_rng(7)
+    n = 30
+    els = field.make_elements(np.eye(4), rng.random((n, 3)) * 4 - 0.5, rng.normal(size=(n, 4)),
+                              rng.random(n) * 0.8 + 0.1, np.full(n, 2.0), rng.choice([0, 4, 5, 6, 7], n),
+                              rng.random((n, 3)) + 0.2, np.zeros(n, bool))
+    grid = field.FieldGrid((20, 18, 12), np.diag([0.2, 0.2, 0.3, 1.0]), resolution=20)
+    rows = grid.element_rows(els)
+    kept = 0
+    for i in range(n):
+        box = grid.texel_box(*field.world_bounds(els, i))
+        if box is None:
+            continue
+        assert np.array_equal(rows[kept, 22:25], box[0]) and np.array_equal(rows[kept, 25:28], box[1])
+        texel_to_local = rows[kept, :16].reshape(4, 4).T
+        assert np.allclose(texel_to_local, els.world_to_local[i] @ grid.texel_to_world, atol=1e-5)
+        kept += 1
+    assert kept == len(rows) and kept > 10
