@@ -14,11 +14,14 @@ One run, on the 256^3 phantom of bench/phantom.py (same .vdb, cameras, orbit and
     style differs from the outside one (range [1800, 3100], red base colour), so
     each sample's classification matters;
  2. times frames (the engine's own work, FrameRenderer.draw + read_texture of every
-    band, as bench_render.py) in three configurations, alternated in rounds with a
-    rotating order: no envelope (volume.mida.envelope unset; the MetaBall object
-    stays in the scene), the envelope with its surface at 50% opacity, and the
-    envelope with the surface off (opacity 0). The envelope_field call of each band
-    (element rows + the cache's diff, CPU) is timed on its own as well;
+    band, as bench_render.py) in three configurations, interleaved per camera with a
+    rotating order (--blocks: one block of frames per configuration and round): no
+    envelope (volume.mida.envelope unset; the MetaBall object stays in the scene),
+    the envelope with its surface at 50% opacity, and the envelope with the surface
+    off (opacity 0); unless --no-blind, also no envelope and the 50% surface with
+    both styles' ranges empty (nothing is drawn but the surface: what is left is the
+    per-pixel set-up and the search for surface crossings). The envelope_field call
+    of each band (element rows + the cache's diff, CPU) is timed on its own as well;
  3. times the GPU field bake inside the engine's render(): envelope_gpu.baked_field
     is wrapped in this process; the wrapper reads back the field's macro-cell
     texture (GPUTexture.read(), one 32 x 32 RG32F layer, written by the bake's last
@@ -105,6 +108,7 @@ class FieldTimer:
         self.band_s = 0.0           # envelope_field time of the current frame
         self.calls = []             # armed: one dict per baked_field call
         self.parts = None
+        self.rows_acc = 0.0         # armed: element_rows time not yet given to a baked_field call
         timer = self
 
         def envelope_field(vol):
@@ -135,12 +139,15 @@ class FieldTimer:
             return wrapped
 
         def element_rows(grid, elements):
+            # the engine builds the rows inside baked_field or (since 028f1a8) once per frame before it
             t0 = time.perf_counter()
             out = timer.orig_rows(grid, elements)
-            timer.parts["element_rows"] = timer.parts.get("element_rows", 0.0) + time.perf_counter() - t0
+            timer.rows_acc += time.perf_counter() - t0
             return out
 
         def baked_field(key, *a, **kw):
+            rows_outside = timer.rows_acc          # rows of this frame built before the call
+            timer.rows_acc = 0.0
             before = gpu_mod.cached().get(key)
             sync_before = self._sync(before.cells) if before is not None else 0.0
             counts = (before.full_bakes, before.element_adds, len(before.rows)) if before is not None else None
@@ -158,9 +165,13 @@ class FieldTimer:
                 kind = "incremental"
             else:
                 kind = "unchanged"
+            timer.parts["element_rows"] = rows_outside + timer.rows_acc
+            timer.rows_acc = 0.0
+            # seconds: the rows (wherever the engine builds them) + the synchronised baked_field call
             timer.calls.append({"kind": kind, "rows": int(len(baked.rows)), "rows_before": counts and counts[2],
                                 "added": int(baked.element_adds - counts[1]) if counts else None,
-                                "seconds": t2 - t0, "call_s": t1 - t0, "sync_after_s": sync_after,
+                                "seconds": t2 - t0 + rows_outside, "baked_field_s": t2 - t0,
+                                "call_s": t1 - t0, "sync_after_s": sync_after,
                                 "sync_before_s": sync_before, "parts": dict(timer.parts)})
             return baked
 
@@ -195,7 +206,8 @@ class EnvelopeBench:
         self.scene.mida.texture_format = args.format
         self.field_timer = FieldTimer()
         self.configs = CONFIGS + (() if args.no_blind else BLIND_CONFIGS)
-        self.runs = {c: {"engine": [], "call": [], "envelope_field": [], "warmup": []} for c in self.configs}
+        self.runs = {c: {"engine": [], "call": [], "envelope_field": [], "warmup": [], "keys": []}
+                     for c in self.configs}
         self.images = {}
 
         from mida_paint.engine import volume_cache
@@ -281,38 +293,69 @@ class EnvelopeBench:
         call, engine = self.mb.render()
         return call, engine, self.field_timer.band_s
 
-    def block(self, config):
-        args, run = self.args, self.runs[config]
+    def _record(self, config, key):
+        run = self.runs[config]
+        call, engine, env_s = self.render()
+        run["call"].append(call)
+        run["engine"].append(engine)
+        run["envelope_field"].append(env_s)
+        run["keys"].append(key)
+        run["bands"] = self.mb.timer.bands
+
+    def _save_image(self, config):
+        if config in self.images or config.endswith("_blind"):
+            return
         self.configure(config)
-        for i in range(args.warmup):
-            self.mb.use_camera(i)
-            run["warmup"].append(self.render())
+        self.mb.use_camera(0)
+        self.render()
+        color = self.mb.timer.last_color
+        png = os.path.join(self.args.out, f"envelope_{config}.png")
+        br.save_png(png, color)
+        self.images[config] = {"png": png, "color": color.copy()}
+
+    def warm_up(self, configs):
+        for config in configs:
+            self.configure(config)
+            for i in range(self.args.warmup):
+                self.mb.use_camera(i)
+                self.runs[config]["warmup"].append(self.render())
+
+    def block(self, config, rnd):
+        """--blocks: warm-up, then every camera, for one configuration."""
+        args = self.args
+        self.warm_up([config])
         for i in range(args.frames):
             self.mb.use_camera(i)
-            call, engine, env_s = self.render()
-            run["call"].append(call)
-            run["engine"].append(engine)
-            run["envelope_field"].append(env_s)
-        run["bands"] = self.mb.timer.bands
-        if config not in self.images and not config.endswith("_blind"):
-            self.mb.use_camera(0)
-            self.render()
-            color = self.mb.timer.last_color
-            png = os.path.join(args.out, f"envelope_{config}.png")
-            br.save_png(png, color)
-            self.images[config] = {"png": png, "color": color.copy()}
-        e = run["engine"][-args.frames:]
-        print(f"  {config:10s}: engine median {statistics.median(e) * 1e3:.1f} ms "
-              f"(envelope_field {statistics.median(run['envelope_field'][-args.frames:]) * 1e3:.1f} ms)", flush=True)
+            self._record(config, (rnd, i))
+        self._save_image(config)
+        e = self.runs[config]["engine"][-args.frames:]
+        print(f"  {config:16s}: engine median {statistics.median(e) * 1e3:.1f} ms", flush=True)
+
+    def interleaved(self, configs, rnd):
+        """Default: per camera, one frame of each configuration (order rotating), so that slow spells
+        of a shared machine hit every configuration alike; the cameras pair the frames."""
+        args = self.args
+        for i in range(args.frames):
+            self.mb.use_camera(i)
+            shift = (i + rnd) % len(configs)
+            for config in configs[shift:] + configs[:shift]:
+                self.configure(config)
+                self._record(config, (rnd, i))
+        for config in configs:
+            e = self.runs[config]["engine"][-args.frames:]
+            print(f"  {config:16s}: engine median {statistics.median(e) * 1e3:.1f} ms", flush=True)
 
     def frame_results(self):
         out = {}
         for config, run in self.runs.items():
             # blind configurations against the blind no-envelope run, the others against no envelope
-            ref = self.runs["none_blind" if config.endswith("_blind") else "none"]["engine"]
+            ref_run = self.runs["none_blind" if config.endswith("_blind") else "none"]
+            ref = ref_run["engine"]
             base, base_min = statistics.median(ref), min(ref)
             e, c = run["engine"], run["call"]
             med = statistics.median(e)
+            by_key = dict(zip(ref_run["keys"], ref))
+            paired = [t / by_key[k] for k, t in zip(run["keys"], e) if k in by_key]
             out[config] = {
                 "frames": len(e), "bands_per_frame": run.get("bands"),
                 "engine_median_s": med, "engine_min_s": min(e), "engine_max_s": max(e),
@@ -320,6 +363,7 @@ class EnvelopeBench:
                 "call_median_s": statistics.median(c),
                 "envelope_field_median_s": statistics.median(run["envelope_field"]),
                 "ratio_median": med / base, "ratio_min": min(e) / base_min,
+                "ratio_paired": statistics.median(paired) if paired else None,
                 "engine_frame_times_s": [round(t, 6) for t in e],
                 "call_frame_times_s": [round(t, 6) for t in c],
                 "first_warmup": run["warmup"][0] if run["warmup"] else None,
@@ -368,6 +412,7 @@ class EnvelopeBench:
         try:
             def frame(tag):
                 start = len(ft.calls)
+                ft.rows_acc = 0.0
                 self.bpy.ops.render.render()
                 for c in ft.calls[start:]:
                     c["case"] = tag
@@ -481,27 +526,31 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
              f"(scale {cov['radius_scale']:.2f} x U(0.75, 1.25), bisected for {100 * args.coverage:.0f}% cover); "
              f"it holds **{100 * cov['fraction']:.1f}%** of the box (envelope.field on the engine's "
              f"{'x'.join(map(str, cov['field_shape']))} field grid: fraction of texels above the threshold). "
-             f"{args.rounds} rounds x {args.frames} timed frames (after {args.warmup} warm-up frames) per "
-             "configuration, configurations alternated with a rotating order, frames pooled.")
+             f"{args.rounds} rounds x {args.frames} timed frames per configuration, after {args.warmup} warm-up "
+             "frames each; " + ("configurations in blocks, the block order rotating per round" if args.blocks else
+                                "configurations interleaved: per camera one frame of each, the order rotating")
+             + "; frames pooled. Baked fields are kept while the envelope is off (the engine would drop and "
+             "rebake them), so switching configurations costs no bake.")
     L.append(f"- Other processes used {100 * cpu.get('other_cpu_frac', 0):.0f}% of the CPUs during the frame rounds "
              f"(steal {100 * cpu.get('steal_frac', 0):.0f}%).")
     L.append("")
     L.append("| configuration | frame median ms | min | max | per-round medians ms | of which envelope_field ms "
-             "| `render.render()` median ms | **median / no envelope** | min / no envelope |")
-    L.append("|---|---:|---:|---:|---|---:|---:|---:|---:|")
+             "| `render.render()` median ms | **median / no envelope** | paired | min / no envelope |")
+    L.append("|---|---:|---:|---:|---|---:|---:|---:|---:|---:|")
     for config, r in frames.items():
         L.append(f"| {LABEL[config]} | {ms(r['engine_median_s'])} | {ms(r['engine_min_s'])} "
                  f"| {ms(r['engine_max_s'])} | {'/'.join(ms(t) for t in r['round_medians_s'])} "
                  f"| {ms(r['envelope_field_median_s'], 1)} | {ms(r['call_median_s'])} "
-                 f"| **{r['ratio_median']:.2f}** | {r['ratio_min']:.2f} |")
+                 f"| **{r['ratio_median']:.2f}** | {r['ratio_paired']:.2f} | {r['ratio_min']:.2f} |")
     L.append("")
     L.append(f"*Frame*: FrameRenderer.draw + read_texture of the {frames['none']['bands_per_frame']} bands of a "
              "frame (as bench_render.py; the read waits for the GPU). *envelope_field*: the engine's per-band "
-             "call that builds the elements' texel-space rows and compares them with the cached bake "
+             "call that gets the elements' texel-space rows and compares them with the cached bake "
              "(CPU; no GPU work when nothing changed), summed over the bands. *Both styles empty*: the same "
              "frames with empty inside and outside ranges, so that no sample is drawn: what is left is the "
              "per-pixel set-up and, with the surface on, the search for envelope crossings. Ratios are against "
-             "the no-envelope row with the same styles. Target: envelope / no envelope <= 1.15.")
+             "the no-envelope row with the same styles: of the medians, *paired* = median over the cameras "
+             "and rounds of the ratio of the two frames of the same camera, *min* = of the fastest frames. Target: envelope / no envelope <= 1.15.")
     L.append("")
     L.append(f"Field bakes, {args.bake_elements} elements (the first {args.elements} above plus more from the "
              f"same stream), field resolution {args.bake_resolution}, timed inside render(): "
@@ -517,7 +566,7 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
              "append": f"incremental: 1 element appended to {args.bake_elements}",
              "remove": "incremental: that element removed",
              "grow": f"incremental: {args.bake_elements - args.elements} appended to {args.elements} (once)",
-             "unchanged": f"unchanged ({args.bake_elements} elements, every band)"}
+             "unchanged": f"unchanged ({args.bake_elements} elements, each frame)"}
     for factor in args.bake_radius_factors:
         w = bakes["workload"].get(f"{factor:g}", {})
         radii = f"{w.get('radius_min', 0):.0f}-{w.get('radius_max', 0):.0f}"
@@ -534,8 +583,9 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
                      f"| {ms(r['max_s'], 1)} | {ms(p['element_rows'], 1)} | {ms(p['_add_rows'], 1)} "
                      f"| {ms(p['_update_cells'], 1)} | {verdict} |")
     L.append("")
-    L.append("Breakdown columns: envelope.field.FieldGrid.element_rows (CPU, every call: the rows are the cache's "
-             "diff key), envelope_gpu._add_rows (uniforms and one compute dispatch per element; llvmpipe returns "
+    L.append("*median*: element rows + the synchronised baked_field call, i.e. what one frame pays for the "
+             "update. Breakdown columns: envelope.field.FieldGrid.element_rows (CPU, every frame: the rows are the "
+             "cache's diff key), envelope_gpu._add_rows (uniforms and one compute dispatch per element; llvmpipe returns "
              "from a dispatch when it is done, so no read-back there) and envelope_gpu._update_cells (the two "
              "cell min/max passes, then a read-back). Texel work of a full rebake (sum of the elements' texel "
              "boxes): " + ", ".join(f"radii x{f}: {w['box_texels'] / 1e6:.1f} M texels for {w['elements']} elements"
@@ -564,19 +614,21 @@ def interpretation(args, frames, bakes):
         extra = r["engine_median_s"] - none["engine_median_s"]
         share = r["envelope_field_median_s"] / extra if extra > 0 else 0.0
         out.append(f"{LABEL[config]}: **{r['ratio_median']:.2f}x** the frame time without envelope "
-                   f"({ms(r['engine_median_s'])} vs {ms(none['engine_median_s'])} ms median; fastest frames "
-                   f"{r['ratio_min']:.2f}x), target 1.15x **{'met' if r['ratio_median'] <= 1.15 else 'missed'}**. "
+                   f"({ms(r['engine_median_s'])} vs {ms(none['engine_median_s'])} ms median; paired "
+                   f"{r['ratio_paired']:.2f}x, fastest frames {r['ratio_min']:.2f}x), target 1.15x "
+                   f"**{'met' if r['ratio_median'] <= 1.15 else 'missed'}**. "
                    f"{ms(r['envelope_field_median_s'], 1)} ms of it ({100 * share:.0f}% of the extra time) is "
-                   f"CPU work in envelope_field: the texel-space rows of all {args.elements} elements, rebuilt in "
-                   f"Python on each of the {r['bands_per_frame']} bands to find out that nothing changed.")
+                   f"CPU work in envelope_field (the texel-space rows of all {args.elements} elements and "
+                   f"their comparison with the cached bake, which finds that nothing changed; "
+                   f"{r['bands_per_frame']} bands per frame).")
     if "surface50_blind" in frames and "none_blind" in frames:
         sb, nb = frames["surface50_blind"], frames["none_blind"]
         out.append(f"With both styles empty a frame costs {ms(nb['engine_median_s'])} ms without envelope and "
                    f"{ms(sb['engine_median_s'])} ms with the surface on: the search for surface crossings alone "
                    f"(every straddling macro cell is marched at every step, since the surface may lie where no "
-                   f"style sees anything) accounts for "
-                   f"{100 * (sb['engine_median_s'] - nb['engine_median_s']) / max(frames['surface50']['engine_median_s'] - none['engine_median_s'], 1e-9):.0f}% "
-                   f"of the surface-on frame's extra time.")
+                   f"style sees anything) adds {ms(sb['engine_median_s'] - nb['engine_median_s'])} ms, against "
+                   f"{ms(frames['surface50']['engine_median_s'] - none['engine_median_s'])} ms that the surface-on "
+                   "frame adds with the styles drawn.")
     for factor in args.bake_radius_factors:
         full, app = bakes["cases"].get(f"full@{factor:g}"), bakes["cases"].get(f"append@{factor:g}")
         w = bakes["workload"].get(f"{factor:g}", {})
@@ -593,12 +645,12 @@ def interpretation(args, frames, bakes):
             out.append(f"One element appended, radii x{factor:g}: {ms(app['median_s'], 1)} ms, target < 10 ms "
                        f"**{'met' if app['median_s'] < 0.01 else 'missed'}**; element rows "
                        f"{ms(p['element_rows'], 1)} ms (all {args.bake_elements + 1} rows are rebuilt to diff them "
-                       f"with the cache), the one dispatch {ms(p['_add_rows'], 1)} ms, cell ranges over the whole "
-                       f"field {ms(p['_update_cells'], 1)} ms.")
+                       f"with the cache), the one dispatch {ms(p['_add_rows'], 1)} ms, cell ranges "
+                       f"{ms(p['_update_cells'], 1)} ms.")
     out.append("llvmpipe runs the shaders on the CPU cores in 8-wide SIMD and executes both sides of a divergent "
                "branch, so code in the march loop costs at every step even where it is skipped, and every "
                "compute invocation has a fixed cost even when it returns at once; on a real GPU the shader parts "
-               "shrink, the Python parts (element rows, per-element dispatches) do not.")
+               "shrink, the Python parts (element rows, per-element dispatch calls) do not.")
     return out
 
 
@@ -618,6 +670,8 @@ def main(argv=None) -> int:
     ap.add_argument("--radius-scale", type=float, default=None, help="skip the coverage bisection")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--no-blind", action="store_true", help="skip the configurations with both styles empty")
+    ap.add_argument("--blocks", action="store_true",
+                    help="time each configuration in a block of frames per round instead of interleaving them per camera")
     ap.add_argument("--bake-elements", type=int, default=500)
     ap.add_argument("--bake-resolution", type=int, default=128)
     ap.add_argument("--bake-reps", type=int, default=9)
@@ -647,12 +701,26 @@ def main(argv=None) -> int:
     frames = images = None
     if not args.skip_frames:
         configs = bench.configs
-        for rnd in range(args.rounds):
-            print(f"round {rnd + 1}/{args.rounds}", flush=True)
-            order = configs[rnd % len(configs):] + configs[:rnd % len(configs)]
-            with cpu:
-                for config in order:
-                    bench.block(config)
+        # Keep every baked field while the envelope is switched off and on (the engine drops the
+        # fields of envelopes a frame does not draw): a frame without envelope does no field work
+        # either way, and switching back then does not rebake.
+        from mida_paint.engine import envelope_gpu
+        saved_retain, envelope_gpu.retain = envelope_gpu.retain, lambda keys: None
+        try:
+            if not args.blocks:
+                bench.warm_up(configs)
+            for rnd in range(args.rounds):
+                print(f"round {rnd + 1}/{args.rounds}", flush=True)
+                with cpu:
+                    if args.blocks:
+                        for config in configs[rnd % len(configs):] + configs[:rnd % len(configs)]:
+                            bench.block(config, rnd)
+                    else:
+                        bench.interleaved(configs, rnd)
+            for config in configs:
+                bench._save_image(config)
+        finally:
+            envelope_gpu.retain = saved_retain
         frames = bench.frame_results()
         images = bench.image_check()
     bakes = bench.bake_phase()
@@ -667,7 +735,7 @@ def main(argv=None) -> int:
             print(f"{config:16s}: median {ms(r['engine_median_s'], 1)} ms [{ms(r['engine_min_s'], 1)}, "
                   f"{ms(r['engine_max_s'], 1)}] rounds {[round(t * 1e3, 1) for t in r['round_medians_s']]} "
                   f"envelope_field {ms(r['envelope_field_median_s'], 2)} ms, render() {ms(r['call_median_s'])} ms, "
-                  f"ratio median {r['ratio_median']:.3f} min {r['ratio_min']:.3f}")
+                  f"ratio median {r['ratio_median']:.3f} paired {r['ratio_paired']:.3f} min {r['ratio_min']:.3f}")
         for config, d in images.items():
             print(f"image {config}: {d}")
     print(f"sync probe: {bakes['sync_probe']}; workload {bakes['workload']}")
