@@ -95,12 +95,4 @@ class MIDA_OT_screen_envelope_clear(bpy.types.Operator):
 
 classes = (MIDA_OT_envelope_add, MIDA_OT_envelope_clear, MIDA_OT_screen_envelope_clear)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

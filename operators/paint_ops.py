@@ -380,12 +380,4 @@ class MIDA_OT_pick_range(bpy.types.Operator):
 classes = (MIDA_StrokePoint, MIDA_OT_paint_stroke, MIDA_OT_brush_hover, MIDA_OT_paint, MIDA_OT_envelope_to_mesh,
            MIDA_OT_pick_range)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

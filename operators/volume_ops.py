@@ -69,12 +69,4 @@ class MIDA_OT_copy_style(bpy.types.Operator):
 
 classes = (MIDA_OT_range_from_histogram, MIDA_OT_copy_style)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)

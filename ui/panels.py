@@ -156,12 +156,4 @@ class MIDA_PT_screen_envelope(bpy.types.Panel):
 
 classes = (MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside, MIDA_PT_envelope, MIDA_PT_screen_envelope)
 
-
-def register():
-    for cls in classes:
-        bpy.utils.register_class(cls)
-
-
-def unregister():
-    for cls in reversed(classes):
-        bpy.utils.unregister_class(cls)
+register, unregister = bpy.utils.register_classes_factory(classes)
