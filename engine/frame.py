@@ -228,7 +228,14 @@ class FrameRenderer:
         src = 0
         for number, vol in enumerate(ordered):
             baked = envelope_field(vol) if vol is not None else None
-            shader = gpu_shaders.get("mida_raymarch_envelope") if baked else plain
+            # llvmpipe pays for code in the march loop even where no pixel runs it: compile
+            # in only what this volume needs
+            if baked is None:
+                shader = plain
+            elif vol.draw.envelope.opacity > 0.0:
+                shader = gpu_shaders.get("mida_raymarch_surface")
+            else:
+                shader = gpu_shaders.get("mida_raymarch_envelope")
             if vol is not None:
                 texture = volume_cache.texture(vol.entry, snapshot.texture_format)
                 cells = volume_cache.cells_texture(vol.entry)

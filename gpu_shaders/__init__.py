@@ -50,11 +50,13 @@ def pack_block(layout, values):
     return np.concatenate(parts).astype(np.float32)
 
 
-def _mida_raymarch(with_envelope):
+def _mida_raymarch(with_envelope, with_surface=False):
     import gpu
     info = gpu.types.GPUShaderCreateInfo()
     if with_envelope:
         info.define("WITH_ENVELOPE")
+    if with_surface:
+        info.define("WITH_SURFACE")
     info.typedef_source(source("mida_frame.glsl"))
     info.uniform_buf(0, "MidaFrame", "frame")
     info.sampler(0, "FLOAT_3D", "volume_tex")
@@ -141,7 +143,8 @@ def _mesh(peel):
 
 _BUILDERS = {"mesh_opaque": lambda: _mesh(False), "mesh_peel": lambda: _mesh(True),
              "mida_raymarch": lambda: _mida_raymarch(False),
-             "mida_raymarch_envelope": lambda: _mida_raymarch(True), "field_add": _field_add, "field_planes": _field_planes,
+             "mida_raymarch_envelope": lambda: _mida_raymarch(True),
+             "mida_raymarch_surface": lambda: _mida_raymarch(True, True), "field_add": _field_add, "field_planes": _field_planes,
              "field_cells": _field_cells}
 
 

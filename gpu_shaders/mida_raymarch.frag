@@ -2,8 +2,8 @@
  * Samples are classified inside or outside the envelope (the baked metaball
  * field, brush preview included, and the 2D screen envelope) and drawn with
  * that region's style; the running maximum is carried across regions.
- * WITH_ENVELOPE compiles the 3D envelope in; without it the shader is the
- * plain MIDA march (llvmpipe pays for code in the loop even where it is skipped).
+ * WITH_ENVELOPE compiles the 3D envelope in, WITH_SURFACE its surface as well; without them
+ * the shader is the plain MIDA march (llvmpipe pays for code in the loop even where it is skipped).
  * Equations: DESIGN.md "MIDA"; the numpy twin is reference/mida.py. */
 
 #define FAR_DEPTH 1.0e10
@@ -240,6 +240,8 @@ void main()
         bool inside = cell_region == INSIDE;
 #ifdef WITH_ENVELOPE
         inside = inside || (cell_region == STRADDLE && field_at(p) > threshold);
+#endif
+#ifdef WITH_SURFACE
         if (surface_alpha > 0.0 && have_prev && inside != prev_inside && !pending_done) {
           /* leave the loop to draw the surface, then come back to this same sample */
           crossing = true;
@@ -293,7 +295,7 @@ void main()
         t_layer = layer < layers ? depth_to_t(layer_depth(layer, texel), ndc, origin, dir) : 1.0e30;
         continue;
       }
-#ifdef WITH_ENVELOPE
+#ifdef WITH_SURFACE
       if (crossing) {
         /* the envelope surface lies between cross_a and cross_b */
         float ta = cross_a, tb = cross_b;
