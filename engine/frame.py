@@ -270,7 +270,6 @@ class FrameRenderer:
     @staticmethod
     def _mesh_samplers(layers, width, height):
         """(sampler name, texture) for the mesh inputs of the march; empty ones without meshes."""
-        import gpu
         if layers is None:
             color = _placeholder_2d('RGBA32F', (0.0, 0.0, 0.0, 0.0))
             depth = _placeholder_2d('R32F', (1.0,))

@@ -18,6 +18,17 @@ def unique_family_name(base):
     return name
 
 
+def active_envelope(context):
+    """The active volume's envelope object, or None."""
+    obj = active_volume(context)
+    return obj.data.mida.envelope if obj is not None else None
+
+
+def is_linked(env):
+    """True when the envelope (object or MetaBall) comes from a library and cannot be edited."""
+    return env.library is not None or env.data.library is not None
+
+
 def ensure_envelope(volume_obj):
     """The volume's envelope MetaBall object, created (parented to the volume) when missing."""
     settings = volume_obj.data.mida
@@ -68,12 +79,11 @@ class MIDA_OT_envelope_clear(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = active_volume(context)
-        return obj is not None and obj.data.mida.envelope is not None
+        return active_envelope(context) is not None
 
     def execute(self, context):
-        env = active_volume(context).data.mida.envelope
-        if env.library is not None or env.data.library is not None:
+        env = active_envelope(context)
+        if is_linked(env):
             self.report({'ERROR'}, "the envelope is linked from a library and cannot be edited here")
             return {'CANCELLED'}
         env.data.elements.clear()

@@ -8,7 +8,7 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatPrope
 
 from ..engine import framing, preview, snapshot, volume_cache
 from ..envelope import field, painting
-from .envelope_ops import ensure_envelope
+from .envelope_ops import active_envelope, ensure_envelope, is_linked
 from .volume_ops import active_volume
 
 MODES = [('FREEHAND', "Free-hand 3D", ""), ('SURFACE', "Surface 3D", ""), ('SCREEN', "Screen 2D", "")]
@@ -43,11 +43,10 @@ def region_view(context):
             region.width, region.height)
 
 
-def visibility_with_envelope(volume_obj, depsgraph=None):
+def visibility_with_envelope(volume_obj, index_to_world):
     """visible(values, index_positions) under the style of the region each position lies in."""
     settings = volume_obj.data.mida
     outside, inside = settings.outside.to_style(), settings.inside.to_style()
-    entry, index_to_world = _volume_geometry(volume_obj)
     elements = field.Elements.empty()
     threshold = 0.6
     env = settings.envelope
@@ -90,7 +89,7 @@ def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
         return painting.world_radius(px, py, brush.radius, depth, view, proj, width, height)
 
     if brush.mode == 'SURFACE':
-        visible, outside = visibility_with_envelope(volume_obj)
+        visible, outside = visibility_with_envelope(volume_obj, index_to_world)
         hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
         if hit is not None:
             point, _ = hit
@@ -118,7 +117,7 @@ def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spaci
     """Add metaball elements along a stroke (points: world location, normal, radius) to the
     volume's envelope; returns the number of elements added."""
     env = ensure_envelope(volume_obj)
-    if env.library is not None or env.data.library is not None:
+    if is_linked(env):
         raise ValueError("the envelope is linked from a library and cannot be painted")
     if not points:
         return 0
@@ -300,11 +299,10 @@ class MIDA_OT_envelope_to_mesh(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        obj = active_volume(context)
-        return obj is not None and obj.data.mida.envelope is not None
+        return active_envelope(context) is not None
 
     def execute(self, context):
-        env = active_volume(context).data.mida.envelope
+        env = active_envelope(context)
         depsgraph = context.evaluated_depsgraph_get()
         mesh = bpy.data.meshes.new_from_object(env.evaluated_get(depsgraph))
         if len(mesh.vertices) == 0:
@@ -355,7 +353,7 @@ class MIDA_OT_pick_range(bpy.types.Operator):
         view, proj, width, height = region_view(context)
         origin, direction, length = painting.mouse_ray(event.mouse_region_x, event.mouse_region_y,
                                                        view, proj, width, height)
-        visible, _ = visibility_with_envelope(obj)
+        visible, _ = visibility_with_envelope(obj, index_to_world)
         hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
         if hit is None:
             self.report({'WARNING'}, "nothing visible under the cursor")

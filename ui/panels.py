@@ -3,11 +3,7 @@
 import bpy
 
 from ..engine import status
-
-
-def _active_volume(context):
-    obj = context.object
-    return obj if obj is not None and obj.type == 'VOLUME' else None
+from ..operators.volume_ops import active_volume as _active_volume
 
 
 class MIDA_PT_volume(bpy.types.Panel):
