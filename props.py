@@ -90,6 +90,12 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     envelope_opacity: FloatProperty(
         name="Envelope Opacity", description="Opacity of the envelope surface: 0 invisible, 1 opaque",
         default=0.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
+    source: StringProperty(
+        name="Source", description="The scan this volume was imported from", options={'HIDDEN'})
+    modality: StringProperty(
+        name="Modality", description="DICOM modality of the scan (CT, MR, ...), empty when unknown",
+        options={'HIDDEN'})
+    units: StringProperty(name="Units", description="Unit of the voxel values (HU for CT)", options={'HIDDEN'})
     outside: PointerProperty(type=MIDA_RegionStyle, name="Outside",
                              description="Style of everything outside the envelope")
     inside: PointerProperty(type=MIDA_RegionStyle, name="Inside",
@@ -163,7 +169,30 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
         name="Screen Envelope Opacity", default=0.25, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
 
 
-classes = (MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
+DEFAULT_GPU_MEMORY_MB = 4096
+
+
+class MIDA_Preferences(bpy.types.AddonPreferences):
+    bl_idname = __package__
+
+    gpu_memory_mb: IntProperty(
+        name="Volume Memory Budget", description="Volumes whose texture would need more GPU memory than this "
+        "(or exceed the GPU's 3D texture size) render through a downsampled copy; the file keeps full resolution",
+        default=DEFAULT_GPU_MEMORY_MB, min=1, soft_max=65536, subtype='NONE')
+
+    def draw(self, context):
+        self.layout.prop(self, "gpu_memory_mb", text="Volume Memory Budget (MB)")
+
+
+def gpu_memory_budget_bytes(context=None):
+    """The preference in bytes (its default when the add-on is registered without Blender's add-on system)."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(__package__)
+    mb = addon.preferences.gpu_memory_mb if addon is not None and addon.preferences else DEFAULT_GPU_MEMORY_MB
+    return int(mb) << 20
+
+
+classes = (MIDA_Preferences, MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
 
 
 def register():

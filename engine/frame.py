@@ -13,7 +13,7 @@ import numpy as np
 from .. import gpu_shaders
 from ..envelope import field
 from ..reference.mida import FAR_DEPTH
-from . import envelope_gpu, meshes, volume_cache
+from . import envelope_gpu, meshes, status, volume_cache
 
 
 @dataclass
@@ -42,6 +42,8 @@ def resolve(snapshot, report_error, with_gpu=True):
         if entry.error:
             report_error(draw.name, entry.error)
             continue
+        if entry.note:
+            status.set_note(draw.name, entry.note)
         outside, inside = draw.outside, draw.inside
         if not draw.ranges_initialized:
             lo, hi = entry.default_range

@@ -10,7 +10,7 @@ import bpy
 import numpy as np
 
 from . import snapshot as snapshots
-from . import status
+from . import status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
 from ..reference.mida import FAR_DEPTH
 
@@ -19,6 +19,17 @@ BAND_ROWS = 256
 # Callables given (color, depth) float arrays of each finished final render;
 # tests use them to read the exact pass values.
 CAPTURE_HOOKS = []   # final renders are drawn in bands: progress, cancelling, no GPU timeouts
+
+
+def update_volume_limits():
+    """Memory budget (preference) and the GPU's 3D texture size for the volume cache; GPU context only."""
+    import gpu
+    from ..props import gpu_memory_budget_bytes
+    max_3d = None
+    query = getattr(gpu.capabilities, "max_texture_size_3d_get", None)
+    if query is not None:
+        max_3d = query()
+    volume_cache.set_limits(gpu_memory_budget_bytes(), max_3d)
 
 
 def render_rect(render):
@@ -59,6 +70,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 view, proj = snapshots.camera_matrices(depsgraph, camera, *full_size)
                 snap = snapshots.take(depsgraph)
                 status.begin_frame()
+                update_volume_limits()
                 rows = list(range(0, h, BAND_ROWS))
                 for done, row in enumerate(rows):
                     if self.test_break():
@@ -69,6 +81,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     color[row:row + band_h] = read_texture(color_tex, 4)
                     depth[row:row + band_h] = read_texture(depth_tex, 1)
                     self.update_progress((done + 1) / len(rows))
+                for name, note in status.new_notes():
+                    self.report({'WARNING'}, f"MIDA: {name}: {note}")
         except Exception as exc:   # never raise into the render loop
             traceback.print_exc()
             self.report({'ERROR'}, f"MIDA render failed: {exc}")
@@ -116,6 +130,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             if any(not vol.ranges_initialized for vol in snap.volumes):
                 _schedule_histogram_ranges()
             status.begin_frame()
+            update_volume_limits()
             viewport = gpu.state.viewport_get()
             color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
             gpu.state.viewport_set(*viewport)

@@ -31,10 +31,50 @@ class CachedVolume:
     cell_size: int = macro.CELL_SIZE
     textures: dict = field(default_factory=dict)   # format -> GPUTexture
     cells_texture: object = None
+    note: str = ""                                  # e.g. rendered through a downsampled copy
 
 
 _entries = {}
 _lock = threading.Lock()
+
+
+# The 3D texture size every OpenGL 4.x GPU supports; the real limit is asked for
+# inside the engine's GPU context (set_gpu_limits).
+GUARANTEED_3D_TEXTURE_SIZE = 2048
+BYTES_PER_VOXEL = 4     # float32, the CPU copy (and the R32F texture)
+
+_limits = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": 4096 << 20}
+
+
+def set_limits(budget_bytes=None, max_3d_size=None):
+    """The memory budget (add-on preference) and the GPU's 3D texture size limit."""
+    if budget_bytes is not None:
+        _limits["budget_bytes"] = int(budget_bytes)
+    if max_3d_size is not None:
+        _limits["max_3d_size"] = int(max_3d_size)
+
+
+def reduction_for(shape, budget_bytes, max_3d_size):
+    """The smallest integer factor that brings a grid within the texture size and the budget."""
+    factor = 1
+    while True:
+        dims = [-(-n // factor) for n in shape]
+        if max(dims) <= max_3d_size and dims[0] * dims[1] * dims[2] * BYTES_PER_VOXEL <= budget_bytes:
+            return factor
+        factor += 1
+
+
+def _reduction_note(grid, budget_bytes, max_3d_size):
+    full = grid.full_shape
+    size = full[0] * full[1] * full[2] * BYTES_PER_VOXEL
+    reasons = []
+    if max(full) > max_3d_size:
+        reasons.append(f"{max(full)} voxels exceed the GPU's 3D texture size of {max_3d_size}")
+    if size > budget_bytes:
+        reasons.append(f"{size / 2**30:.2f} GiB exceed the volume memory budget of {budget_bytes / 2**30:.2f} GiB")
+    return (f"Rendered at 1/{grid.reduction} resolution ({' x '.join(map(str, grid.shape))} of "
+            f"{' x '.join(map(str, full))} voxels): {'; '.join(reasons)}. The file keeps full resolution; "
+            "raise the budget in Preferences > Add-ons > MIDA Paint.")
 
 
 def cache_key(path, grid_name):
@@ -42,7 +82,7 @@ def cache_key(path, grid_name):
         mtime = os.stat(path).st_mtime_ns
     except OSError:
         mtime = None
-    return (os.path.normpath(path), grid_name, mtime)
+    return (os.path.normpath(path), grid_name, mtime, _limits["budget_bytes"], _limits["max_3d_size"])
 
 
 def _gpu_buffer_allocator(count):
@@ -64,7 +104,11 @@ def get(path, grid_name="", with_gpu_buffer=False):
         else:
             try:
                 allocate = _gpu_buffer_allocator if with_gpu_buffer else None
-                entry.grid = vdb.read_dense(bundled_openvdb(), path, grid_name, allocate)
+                budget, max_size = key[3], key[4]
+                entry.grid = vdb.read_dense(bundled_openvdb(), path, grid_name, allocate,
+                                            lambda shape: reduction_for(shape, budget, max_size))
+                if entry.grid.reduction > 1:
+                    entry.note = _reduction_note(entry.grid, budget, max_size)
                 entry.default_range = stats.default_range(entry.grid.values)
                 entry.cells = macro.min_max_cells(entry.grid.values, entry.cell_size)
             except vdb.VolumeLoadError as exc:

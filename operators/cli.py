@@ -45,6 +45,28 @@ def _parser():
     render.add_argument("--precision", choices=("R16F", "R32F"))
     render.add_argument("--transparent", action="store_true", help="transparent background")
     render.add_argument("--save-blend", help="also save the scene as this .blend")
+
+    imp = sub.add_parser("import", help="import a DICOM/NIfTI/NRRD/MetaImage/TIFF/raw scan into a .vdb",
+                         description="Import a scan into a .vdb FloatGrid in physical units (HU for CT) with its "
+                                     "true spacing and orientation (patient LPS millimetres).")
+    imp.add_argument("input", help="DICOM folder, file or DICOMDIR; .nii/.nii.gz; .nrrd/.nhdr; .mha/.mhd; "
+                                   "TIFF file or folder; raw file (with --raw-shape)")
+    imp.add_argument("-o", "--output", help="the .vdb to write (default: next to the input)")
+    imp.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    imp.add_argument("--list-series", action="store_true", help="list the DICOM series found and exit")
+    imp.add_argument("--series", default="", help="DICOM SeriesInstanceUID (default: the one with most slices)")
+    imp.add_argument("--time", type=int, default=0, help="time point of a 4D file")
+    imp.add_argument("--raw-shape", nargs=3, type=int, metavar=("X", "Y", "Z"), help="raw: dimensions")
+    imp.add_argument("--raw-type", default="uint16", help="raw: voxel type (uint8, int16, uint16, float32, ...)")
+    imp.add_argument("--raw-big-endian", action="store_true", help="raw: big-endian voxels")
+    imp.add_argument("--raw-spacing", nargs=3, type=float, default=(1.0, 1.0, 1.0), metavar=("SX", "SY", "SZ"),
+                     help="raw: voxel size in millimetres")
+    imp.add_argument("--raw-header", type=int, default=0, help="raw: bytes to skip at the start")
+    imp.add_argument("--save-blend", help="also save a .blend with the volume (VDB referenced by a relative path)")
+    imp.add_argument("--scale", type=float, default=None,
+                     help="Blender units per millimetre for --save-blend (default 0.001: metres)")
+    imp.add_argument("--scanner-position", action="store_true",
+                     help="--save-blend: keep scanner coordinates instead of centring the volume at the origin")
     return parser
 
 
@@ -56,6 +78,8 @@ def main(argv):
     try:
         if args.command == "render":
             render(args)
+        elif args.command == "import":
+            import_scan(args)
     except CliError as exc:
         print(f"mida_paint: error: {exc}", file=sys.stderr)
         return 1
@@ -193,6 +217,70 @@ def render(args):
         scene.render.use_file_extension = False
         bpy.ops.render.render(write_still=True)
         print(f"mida_paint: wrote {output}")
+
+
+def _print_progress():
+    """A progress callback printing every tenth of the way."""
+    last = [-1]
+
+    def report(fraction):
+        if int(fraction * 10) > last[0]:
+            last[0] = int(fraction * 10)
+            print(f"mida_paint: {int(fraction * 100)}%", file=sys.stderr, flush=True)
+    return report
+
+
+def import_scan(args):
+    from ..volume import importing, orientation
+    from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
+    from .import_ops import add_volume_object
+    source = os.path.abspath(args.input)
+    try:
+        fmt = detect.detect_format(source)
+        if args.list_series:
+            if fmt != detect.DICOM:
+                raise CliError("--list-series is for DICOM input")
+            from ..volume.importers import dicom
+            for info in dicom.list_series(source):
+                print(f"{info.uid}\t{info.modality}\t{info.slice_count} x {info.rows} x {info.columns}\t"
+                      f"{info.description}")
+            return
+        if args.output:
+            out_path = os.path.abspath(args.output)
+            if not out_path.lower().endswith(".vdb"):
+                raise CliError(f"the output must be a .vdb file: {args.output}")
+            if os.path.exists(out_path) and not args.overwrite:
+                raise CliError(f"{args.output} exists (use --overwrite to replace it)")
+            os.makedirs(os.path.dirname(out_path), exist_ok=True)
+        else:
+            folder = os.path.dirname(os.path.normpath(source))
+            out_path = importing.output_path(folder, importing.scan_stem(source),
+                                             "OVERWRITE" if args.overwrite else "ERROR")
+        options = ReadOptions(series_uid=args.series, time_index=args.time, raw=RawLayout(
+            tuple(args.raw_shape or (0, 0, 0)), args.raw_type, "big" if args.raw_big_endian else "little",
+            tuple(args.raw_spacing), args.raw_header))
+        job = importing.ImportJob(volume_cache.bundled_openvdb(), source, out_path, options, fmt,
+                                  on_progress=_print_progress())
+        result = job.run()
+    except ScanImportError as exc:
+        raise CliError(str(exc)) from None
+    for warning in result.warnings:
+        print(f"mida_paint: warning: {warning}", file=sys.stderr)
+    print(f"mida_paint: wrote {result.vdb_path} ({result.modality or 'unknown modality'}, "
+          f"{' x '.join(map(str, result.shape))} voxels, {' x '.join(f'{s:.4g}' for s in result.spacing)} mm, "
+          f"values {result.value_range[0]:g} to {result.value_range[1]:g} {result.units})")
+    if args.save_blend:
+        bpy.ops.wm.read_homefile(use_empty=True)
+        scene = bpy.context.scene
+        scene.render.engine = 'MIDA'
+        scale = args.scale if args.scale is not None else orientation.DEFAULT_UNITS_PER_MM
+        add_volume_object(bpy.context, result, scale, args.scanner_position, source=source)
+        blend = os.path.abspath(args.save_blend)
+        os.makedirs(os.path.dirname(blend), exist_ok=True)
+        bpy.ops.wm.save_as_mainfile(filepath=blend)
+        bpy.ops.file.make_paths_relative()
+        bpy.ops.wm.save_mainfile()
+        print(f"mida_paint: saved {blend}")
 
 
 _handle = None

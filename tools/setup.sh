@@ -90,4 +90,21 @@ if [ "$want" != "$have" ]; then
   "$VENV/bin/python" -m pip install --disable-pip-version-check -q -r "$REQUIREMENTS"
   echo "$want" > "$STAMP"
 fi
+
+# -- 3. bundled wheels --------------------------------------------------------------
+# The extension ships its readers as wheels (blender_manifest.toml lists wheels/*.whl);
+# download the pinned pure-Python ones once. The manifest is checked against this list
+# by tests/test_package.py.
+WHEELS="$root/wheels"
+WHEEL_LIST="$root/tools/wheels.txt"
+want="$(sha256sum "$WHEEL_LIST" | cut -d' ' -f1)"
+have="$(cat "$WHEELS/.wheels.sha256" 2>/dev/null || true)"
+if [ "$want" != "$have" ]; then
+  log "downloading the bundled wheels into $WHEELS"
+  rm -rf "$WHEELS"
+  mkdir -p "$WHEELS"
+  "$VENV/bin/python" -m pip download --disable-pip-version-check -q --no-deps \
+    --only-binary=:all: --python-version 3.11 -d "$WHEELS" -r "$WHEEL_LIST"
+  echo "$want" > "$WHEELS/.wheels.sha256"
+fi
 log "ready ($VENV)"

@@ -18,6 +18,7 @@ class MIDA_PT_volume(bpy.types.Panel):
         layout.use_property_decorate = True
         if context.scene.render.engine != 'MIDA':
             layout.label(text="Render engine is not MIDA", icon='INFO')
+        layout.operator("mida.import_volume", text="Import Medical Volume", icon='IMPORT')
         obj = _active_volume(context)
         if obj is None:
             layout.label(text="Select a volume object", icon='OUTLINER_DATA_VOLUME')
@@ -25,10 +26,17 @@ class MIDA_PT_volume(bpy.types.Panel):
         volume = obj.data
         settings = volume.mida
         layout.prop(volume, "filepath", text="File")
+        if settings.modality or settings.units:
+            layout.label(text=" ".join(filter(None, (settings.modality, settings.units and f"({settings.units})"))),
+                         icon='INFO')
         layout.prop_search(settings, "grid_name", volume, "grids", text="Grid")
         layout.prop(settings, "sample_rate")
         layout.prop(context.scene.mida, "texture_format")
         layout.prop(context.scene.mida, "use_jitter")
+        note = status.note_for(obj.name)
+        if note:
+            for number, line in enumerate(_wrap(note, 48)):
+                layout.label(text=line, icon='INFO' if number == 0 else 'BLANK1')
         error = status.error_for(obj.name)
         if error:
             box = layout.box()
@@ -54,6 +62,12 @@ def _wrap(text, width):
 def _draw_style(layout, style):
     layout.use_property_split = True
     layout.use_property_decorate = True
+    row = layout.row(align=True)
+    # the window presets act on this style (operators/window_presets.py)
+    row.context_pointer_set("mida_style", style)
+    row.menu("MIDA_MT_window_presets", text=bpy.types.MIDA_MT_window_presets.bl_label)
+    row.operator("mida.window_preset_add", text="", icon='ADD')
+    row.operator("mida.window_preset_add", text="", icon='REMOVE').remove_active = True
     col = layout.column(align=True)
     col.prop(style, "range_low", text="Range Low")
     col.prop(style, "range_high", text="High")

@@ -25,6 +25,8 @@ class DenseGrid:
     value_min: float
     value_max: float
     owner: object = None        # keeps alive the buffer `values` may be a view of
+    reduction: int = 1          # > 1: values are block means of reduction^3 voxels of the file
+    full_shape: tuple = None    # the grid's shape in the file
 
     @property
     def shape(self):
@@ -94,34 +96,54 @@ def _release_freed_memory():
         pass
 
 
-def _copy_slabs(grid, values, lo, hi, is_double):
-    """Copy the grid into values slab by slab, freeing each slab's leaves once copied,
-    so the grid and the dense array never coexist in full."""
-    ni = values.shape[0]
+def reduced_shape(shape, factor):
+    return tuple(-(-int(n) // factor) for n in shape)
+
+
+def block_mean(block, factor):
+    """Means of factor^3 blocks; the array is padded with its edge values to whole blocks."""
+    if factor == 1:
+        return block
+    pad = [(0, -n % factor) for n in block.shape]
+    if any(p for _, p in pad):
+        block = np.pad(block, pad, mode="edge")
+    a, b, c = (n // factor for n in block.shape)
+    return block.reshape(a, factor, b, factor, c, factor).mean(axis=(1, 3, 5), dtype=np.float32)
+
+
+def _copy_slabs(grid, values, lo, hi, is_double, factor=1):
+    """Copy the grid into values slab by slab (block means when factor > 1), freeing
+    each slab's leaves once copied, so the grid and the dense array never coexist in full."""
+    ni = int(hi[0]) - int(lo[0]) + 1
+    full_jk = tuple(int(b) - int(a) + 1 for a, b in zip(lo[1:], hi[1:]))
     background = grid.background
-    for i0 in range(0, ni, SLAB):
-        i1 = min(ni, i0 + SLAB)
+    step = max(1, SLAB // factor) * factor
+    for i0 in range(0, ni, step):
+        i1 = min(ni, i0 + step)
         ijk = (int(lo[0]) + i0, int(lo[1]), int(lo[2]))
-        if is_double:
-            # openvdb copies into an array of the grid's own type only
-            tmp = np.empty((i1 - i0,) + values.shape[1:], dtype=np.float64)
-            grid.copyToArray(tmp, ijk=ijk)
-            values[i0:i1] = tmp
-            del tmp
-        else:
+        direct = factor == 1 and not is_double
+        if direct:
             grid.copyToArray(values[i0:i1], ijk=ijk)
+        else:
+            # openvdb copies into an array of the grid's own type only
+            tmp = np.empty((i1 - i0,) + full_jk, dtype=np.float64 if is_double else np.float32)
+            grid.copyToArray(tmp, ijk=ijk)
+            values[i0 // factor:-(-i1 // factor)] = block_mean(tmp, factor)
+            del tmp
         # an inactive constant fill replaces the copied leaves by tiles, which frees them
         grid.fill(ijk, (int(lo[0]) + i1 - 1, int(hi[1]), int(hi[2])), background, False)
         _release_freed_memory()
 
 
-def read_dense(openvdb, path, wanted_grid="", allocate=None):
+def read_dense(openvdb, path, wanted_grid="", allocate=None, reduction=None):
     """Load one scalar grid as a dense float32 array.
 
     The dense box is the grid's leaf-node bounding box, the same box Blender
     draws for a Volume object, so the render and the bounds agree.
     `allocate(count)` returns (1-D float32 array, owner) to fill; by default
     a numpy array. The engine passes a GPU buffer so the voxels are held once.
+    `reduction(shape) -> int` may ask for a downsampled copy (block means of
+    factor^3 voxels) of a grid too large to render at full resolution.
     """
     if not os.path.isfile(path):
         raise VolumeLoadError(f"volume file not found: {path!r}")
@@ -137,17 +159,22 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None):
         raise VolumeLoadError(f"grid {name!r} is empty")
     index_to_object = index_to_object_matrix(grid.transform)
     lo, hi = grid.evalLeafBoundingBox()
-    shape = tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi))
+    full_shape = tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi))
+    factor = max(1, int(reduction(full_shape))) if reduction is not None else 1
+    shape = reduced_shape(full_shape, factor)
     count = shape[0] * shape[1] * shape[2]
     if allocate is None:
         flat, owner = np.empty(count, dtype=np.float32), None
     else:
         flat, owner = allocate(count)
     values = flat.reshape(shape)
-    _copy_slabs(grid, values, lo, hi, vtype == "double")
+    _copy_slabs(grid, values, lo, hi, vtype == "double", factor)
     del grid
     offset = np.eye(4)
     offset[:3, 3] = lo
+    # a reduced voxel n is the mean of file voxels factor*n .. factor*n + factor-1: its centre
+    offset[:3, :3] *= factor
+    offset[:3, 3] += (factor - 1) / 2.0
     vmin, vmax = float(values.min()), float(values.max())
     if not (np.isfinite(vmin) and np.isfinite(vmax)):
         finite = values[np.isfinite(values)]
@@ -156,24 +183,40 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None):
         np.nan_to_num(values, copy=False, nan=float(finite.min()),
                       posinf=float(finite.max()), neginf=float(finite.min()))
         vmin, vmax = float(values.min()), float(values.max())
-    return DenseGrid(name, values, index_to_object @ offset, vmin, vmax, owner)
+    return DenseGrid(name, values, index_to_object @ offset, vmin, vmax, owner, factor, full_shape)
 
 
 def write_dense(openvdb, path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0),
                 name="density", metadata=None, save_as_half=False, background=0.0):
-    """Write a dense [i, j, k] array as a FloatGrid with an axis-aligned linear transform.
+    """Write a dense [i, j, k] array as a FloatGrid with an axis-aligned linear transform."""
+    index_to_world = np.diag([*voxel_size, 1.0]).astype(float)
+    index_to_world[:3, 3] = origin
+    return write_grid(openvdb, path, values, index_to_world, name, metadata, save_as_half, background)
 
-    Voxels equal to `background` are stored as inactive (sparse), as VDB does;
-    they read back with the same value inside the grid's leaf bounding box.
-    The file is written to a temporary name and renamed, so a failure leaves no partial file.
+
+def write_grid(openvdb, path, values, index_to_world, name="density", metadata=None,
+               save_as_half=False, background=0.0, progress=None):
+    """Write a dense [i, j, k] array (any strides) as a FloatGrid with a linear transform.
+
+    `index_to_world` is the 4x4 matrix (column vectors) from voxel index to VDB
+    world space. Voxels equal to `background` are stored as inactive (sparse),
+    as VDB does; they read back with the same value inside the grid's leaf
+    bounding box. The array is copied in slabs, so a strided view (a reoriented
+    scan) needs no full-size contiguous copy. The file is written to a temporary
+    name and renamed, so a failure leaves no partial file. `progress(done, total)`
+    is called per slab and may raise to cancel.
     """
-    values = np.ascontiguousarray(values, dtype=np.float32)
     grid = openvdb.FloatGrid(float(background))
-    grid.copyFromArray(values, tolerance=0.0)
+    ni = values.shape[0]
+    for i0 in range(0, ni, SLAB):
+        slab = np.ascontiguousarray(values[i0:i0 + SLAB], dtype=np.float32)
+        grid.copyFromArray(slab, ijk=(i0, 0, 0), tolerance=0.0)
+        if progress is not None:
+            progress(min(ni, i0 + SLAB), ni)
+    del slab
     grid.name = name
-    m = np.diag([*voxel_size, 1.0]).astype(float)
-    m[3, :3] = origin
-    grid.transform = openvdb.createLinearTransform(m.tolist())
+    # openvdb takes the matrix for row vectors: the transpose of ours
+    grid.transform = openvdb.createLinearTransform(np.asarray(index_to_world, dtype=float).T.tolist())
     grid.saveFloatAsHalf = bool(save_as_half)
     for key, value in (metadata or {}).items():
         grid[key] = value
@@ -185,3 +228,28 @@ def write_dense(openvdb, path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 
         if os.path.exists(tmp):
             os.remove(tmp)
     return path
+
+
+def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None, background=None):
+    """Write an imported Scan: voxels on canonical axes (volume/orientation.py), the grid
+    transform mapping them to patient LPS millimetres, and the scan's metadata.
+
+    The background (the value of every voxel outside the active ones, including the
+    padding of VDB's 8^3 leaves around the scan) is the scan's minimum: the darkest
+    value (air, or the scanner's padding) rather than 0, which in HU is soft tissue.
+    Voxels at the minimum are stored sparse."""
+    from .orientation import reorient
+    values, index_to_patient = reorient(scan.values, scan.index_to_patient)
+    if background is None:
+        background = float(scan.values.min())
+    meta = {
+        "modality": scan.modality or "unknown",
+        "units": scan.units,
+        "spacing_mm": tuple(float(s) for s in np.linalg.norm(index_to_patient[:3, :3], axis=0)),
+        "patient_space": "LPS (mm)",
+        "source": os.path.basename(os.path.normpath(scan.source)),
+        "description": scan.description,
+    }
+    meta.update(metadata or {})
+    return write_grid(openvdb, path, values, index_to_patient, name, meta, progress=progress,
+                      background=background)

@@ -1,0 +1,258 @@
+"""File > Import > Medical Volume (MIDA): scan files -> .vdb -> a MIDA-rendered Volume object.
+
+The work is bpy-free (volume/importing.py). In the UI the import runs in a
+worker thread with progress in the status bar and Esc to cancel; from scripts,
+headless and the command line `execute()` runs it inline. The scene is only
+changed once the .vdb has been written completely.
+"""
+
+import os
+
+import bpy
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, IntVectorProperty, StringProperty
+from bpy_extras.io_utils import ImportHelper
+from mathutils import Matrix
+
+from ..engine.volume_cache import bundled_openvdb
+from ..volume import importing, orientation
+from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
+from .window_presets import DEFAULT_CT_INSIDE, DEFAULT_CT_OUTSIDE, apply_window_preset
+
+RAW_TYPES = [(t, t, f"{t} voxels") for t in ("uint8", "int8", "uint16", "int16", "uint32", "int32", "float32", "float64")]
+
+
+def resolve_output_dir(output_dir, source):
+    """Folder for the .vdb: output_dir ('//' = the .blend's folder). With an unsaved .blend,
+    '//' means next to the source (a folder source: its parent). Returns (folder, note)."""
+    if output_dir.startswith("//") and not bpy.data.filepath:
+        source = os.path.normpath(source)
+        base = os.path.dirname(source)
+        folder = os.path.join(base, output_dir[2:]) if output_dir[2:] else base
+        return folder, ("the .blend is not saved, so the .vdb was written next to the scan with an absolute "
+                        "path; save the .blend and use File > External Data > Make Paths Relative")
+    return bpy.path.abspath(output_dir), ""
+
+
+def volume_filepath(vdb_path):
+    """'//'-relative when the .blend is saved (and on the same drive), so it travels to a farm."""
+    if bpy.data.filepath:
+        try:
+            return bpy.path.relpath(vdb_path)
+        except ValueError:      # another drive on Windows
+            pass
+    return vdb_path
+
+
+def add_volume_object(context, result, units_per_mm=orientation.DEFAULT_UNITS_PER_MM, keep_position=False,
+                      outside_preset=DEFAULT_CT_OUTSIDE, inside_preset=DEFAULT_CT_INSIDE, source=""):
+    """The Volume object of an import, placed by the documented rules, active and selected."""
+    name = os.path.splitext(os.path.basename(result.vdb_path))[0]
+    volume = bpy.data.volumes.new(name)
+    volume.filepath = volume_filepath(result.vdb_path)
+    settings = volume.mida
+    settings.grid_name = result.grid_name
+    settings.source = source
+    settings.modality = result.modality
+    settings.units = result.units
+    lo, hi = result.percentile_range
+    for style in (settings.outside, settings.inside):
+        style.range_low, style.range_high = lo, hi
+    if result.modality == "CT":
+        apply_window_preset(settings.outside, outside_preset)
+        apply_window_preset(settings.inside, inside_preset)
+    settings.ranges_initialized = True
+    obj = bpy.data.objects.new(name, volume)
+    context.collection.objects.link(obj)
+    cursor = context.scene.cursor.location
+    obj.matrix_world = Matrix(orientation.object_matrix(
+        result.index_to_patient, result.shape, units_per_mm, keep_position, tuple(cursor)).tolist())
+    for other in context.view_layer.objects:
+        other.select_set(False)
+    obj.select_set(True)
+    context.view_layer.objects.active = obj
+    return obj
+
+
+class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
+    """Import a CT or MRI scan (DICOM folder or file, NIfTI, NRRD, MetaImage, TIFF stack, raw) as a VDB volume"""
+    bl_idname = "mida.import_volume"
+    bl_label = "Import Medical Volume"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    filename_ext = ""
+    filter_glob: StringProperty(default=detect.FILE_GLOB, options={'HIDDEN'})
+    directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
+    output_dir: StringProperty(
+        name="VDB Folder", subtype='DIR_PATH', default="//",
+        description="Folder the .vdb is written to; // is the .blend's folder (the volume refers to it by a "
+        "relative path)")
+    if_exists: EnumProperty(
+        name="If the VDB Exists",
+        items=[('RENAME', "Keep Both", "Write a new numbered file next to the existing one"),
+               ('OVERWRITE', "Overwrite", "Replace the existing file"),
+               ('ERROR', "Cancel", "Stop and change nothing")],
+        default='RENAME')
+    units_per_mm: FloatProperty(
+        name="Scale", description="Blender units per millimetre (0.001: one unit is one metre, true size)",
+        default=orientation.DEFAULT_UNITS_PER_MM, min=1e-6, soft_max=1.0, precision=4, step=0.01)
+    keep_position: BoolProperty(
+        name="Scanner Position",
+        description="Keep the scanner's coordinates (scans of one patient stay registered) instead of centring "
+        "the volume on the 3D cursor")
+    series_uid: StringProperty(
+        name="Series", description="DICOM SeriesInstanceUID to import; empty takes the series with most slices")
+    time_index: IntProperty(name="Time Point", description="Volume of a 4D file to import", default=0, min=0)
+    outside_preset: StringProperty(
+        name="Outside Window", default=DEFAULT_CT_OUTSIDE,
+        description="Window preset for the outside style of a CT (other scans use percentiles)")
+    inside_preset: StringProperty(
+        name="Inside Window", default=DEFAULT_CT_INSIDE, description="Window preset for the inside style of a CT")
+    raw_shape: IntVectorProperty(name="Dimensions", size=3, default=(0, 0, 0), min=0,
+                                 description="Raw files: voxels along x (fastest in the file), y, z")
+    raw_dtype: EnumProperty(name="Type", items=RAW_TYPES, default='uint16', description="Raw files: voxel type")
+    raw_byte_order: EnumProperty(
+        name="Byte Order", items=[('little', "Little Endian", ""), ('big', "Big Endian", "")], default='little')
+    raw_spacing: FloatVectorProperty(name="Spacing (mm)", size=3, default=(1.0, 1.0, 1.0), min=1e-6)
+    raw_header_bytes: IntProperty(name="Header Bytes", default=0, min=0,
+                                  description="Raw files: bytes to skip before the voxels")
+    use_background_job: BoolProperty(options={'HIDDEN', 'SKIP_SAVE'})
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        col = layout.column(heading="Placement")
+        col.prop(self, "units_per_mm")
+        col.prop(self, "keep_position")
+        col = layout.column(heading="Output")
+        col.prop(self, "output_dir")
+        col.prop(self, "if_exists")
+        col = layout.column(heading="Data")
+        col.prop(self, "series_uid")
+        col.prop(self, "time_index")
+        col.prop(self, "outside_preset")
+        col.prop(self, "inside_preset")
+        box = layout.box()
+        box.label(text="Raw Binary")
+        for name in ("raw_shape", "raw_dtype", "raw_byte_order", "raw_spacing", "raw_header_bytes"):
+            box.prop(self, name)
+
+    def invoke(self, context, event):
+        self.use_background_job = True
+        if self.filepath:       # dropped on the viewport (FileHandler): options popup, no file browser
+            return self.invoke_popup(context)
+        return ImportHelper.invoke(self, context, event)
+
+    def source_path(self):
+        """The file or folder to import: a folder chosen in the file browser arrives as `directory`."""
+        path = bpy.path.abspath(self.filepath)
+        if (not self.filepath or path.endswith(os.sep) or os.path.isdir(path)) and self.directory:
+            return os.path.normpath(bpy.path.abspath(self.directory))
+        return os.path.normpath(path)
+
+    def read_options(self):
+        return ReadOptions(
+            series_uid=self.series_uid.strip(), time_index=self.time_index,
+            raw=RawLayout(tuple(self.raw_shape), self.raw_dtype, self.raw_byte_order,
+                          tuple(self.raw_spacing), self.raw_header_bytes))
+
+    def prepare_job(self):
+        """The ImportJob, or ScanImportError before anything is written."""
+        source = self.source_path()
+        fmt = detect.detect_format(source)
+        folder, self._note = resolve_output_dir(self.output_dir, source)
+        try:
+            os.makedirs(folder, exist_ok=True)
+        except OSError as exc:
+            raise ScanImportError(f"cannot create the VDB folder {folder}: {exc.strerror}") from None
+        if not os.access(folder, os.W_OK):
+            raise ScanImportError(f"the VDB folder {folder} is not writable; choose another VDB Folder")
+        out_path = importing.output_path(folder, importing.scan_stem(source), self.if_exists)
+        return importing.ImportJob(bundled_openvdb(), source, out_path, self.read_options(), fmt)
+
+    def execute(self, context):
+        self._note = ""
+        try:
+            job = self.prepare_job()
+        except ScanImportError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        if self.use_background_job and context.window is not None:
+            return self._start_modal(context, job)
+        job._run_caught()
+        return self._finish(context, job)
+
+    def _finish(self, context, job):
+        if job.cancelled:
+            self.report({'INFO'}, "Import cancelled; nothing was written")
+            return {'CANCELLED'}
+        if job.error:
+            self.report({'ERROR'}, job.error)
+            return {'CANCELLED'}
+        result = job.result
+        obj = add_volume_object(context, result, self.units_per_mm, self.keep_position,
+                                self.outside_preset, self.inside_preset, job.source)
+        for warning in result.warnings + ([self._note] if self._note else []):
+            self.report({'WARNING'}, warning)
+        dims = " x ".join(map(str, result.shape))
+        spacing = " x ".join(f"{s:.3g}" for s in result.spacing)
+        self.report({'INFO'}, f"Imported {obj.name}: {detect.FORMAT_LABELS[result.fmt]} "
+                              f"{result.modality or ''} {dims} voxels of {spacing} mm -> {result.vdb_path}")
+        return {'FINISHED'}
+
+    # -- UI: worker thread, progress, Esc ------------------------------------------
+    def _start_modal(self, context, job):
+        self._job = job
+        wm = context.window_manager
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.progress_begin(0, 100)
+        wm.modal_handler_add(self)
+        job.start()
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        job = self._job
+        if event.type == 'ESC' and event.value == 'PRESS':
+            job.cancel()
+        if event.type != 'TIMER':
+            return {'RUNNING_MODAL'} if event.type == 'ESC' else {'PASS_THROUGH'}
+        percent = int(job.fraction * 100)
+        context.window_manager.progress_update(percent)
+        context.workspace.status_text_set(
+            f"Importing {os.path.basename(job.source)}: {job.stage} {percent}%  (Esc to cancel)")
+        if not job.done:
+            return {'PASS_THROUGH'}
+        context.window_manager.event_timer_remove(self._timer)
+        context.window_manager.progress_end()
+        context.workspace.status_text_set(None)
+        return self._finish(context, job)
+
+
+class MIDA_FH_medical_volume(bpy.types.FileHandler):
+    """Drag and drop of scan files into the 3D viewport"""
+    bl_idname = "MIDA_FH_medical_volume"
+    bl_label = "Medical Volume (MIDA)"
+    bl_import_operator = MIDA_OT_import_volume.bl_idname
+    bl_file_extensions = ";".join(s for s, _fmt in detect.SUFFIXES)
+
+    @classmethod
+    def poll_drop(cls, context):
+        return context.area is not None and context.area.type == 'VIEW_3D'
+
+
+def menu_import(self, context):
+    self.layout.operator(MIDA_OT_import_volume.bl_idname, text="Medical Volume (MIDA)")
+
+
+classes = (MIDA_OT_import_volume, MIDA_FH_medical_volume)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register()
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
+
+
+def unregister():
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)
+    _unregister()

@@ -1,0 +1,132 @@
+"""Which reader a path needs, and the checks every imported scan passes."""
+
+import os
+
+import numpy as np
+
+from . import ScanImportError, ReadOptions, no_progress
+
+DICOM, NIFTI, NRRD, METAIMAGE, TIFF, RAW = "DICOM", "NIFTI", "NRRD", "METAIMAGE", "TIFF", "RAW"
+
+FORMAT_LABELS = {
+    DICOM: "DICOM", NIFTI: "NIfTI", NRRD: "NRRD", METAIMAGE: "MetaImage", TIFF: "TIFF stack", RAW: "raw binary",
+}
+
+# Longest suffix first, so ".nii.gz" wins over ".gz".
+SUFFIXES = (
+    (".nii.gz", NIFTI), (".nii", NIFTI),
+    (".nrrd", NRRD), (".nhdr", NRRD),
+    (".mha", METAIMAGE), (".mhd", METAIMAGE),
+    (".tiff", TIFF), (".tif", TIFF),
+    (".dcm", DICOM), (".dicom", DICOM), (".ima", DICOM),
+    (".raw", RAW), (".bin", RAW), (".dat", RAW),
+)
+
+# File-browser filter of the import operator.
+FILE_GLOB = "*" + ";*".join(s for s, _ in SUFFIXES) + ";DICOMDIR"
+
+TIFF_SUFFIXES = (".tif", ".tiff")
+
+
+def _suffix_format(path):
+    lower = path.lower()
+    for suffix, fmt in SUFFIXES:
+        if lower.endswith(suffix):
+            return fmt
+    return None
+
+
+def _folder_format(folder):
+    """A folder is a TIFF stack when it holds TIFF files and no DICOM; otherwise DICOM."""
+    from . import dicom
+    has_tiff = False
+    for root, _dirs, files in os.walk(folder):
+        for name in files:
+            if name.lower().endswith(TIFF_SUFFIXES):
+                has_tiff = True
+            elif dicom.is_dicom_file(os.path.join(root, name)):
+                return DICOM
+        if has_tiff:
+            return TIFF      # numbered slices sit side by side; no need to walk further
+    return DICOM            # let the DICOM reader say that the folder holds no images
+
+
+def detect_format(path):
+    """The format of a file or folder, from its name and, for DICOM, its content."""
+    if not os.path.exists(path):
+        raise ScanImportError(f"no such file or folder: {path}")
+    if os.path.isdir(path):
+        return _folder_format(path)
+    if os.path.basename(path).upper() == "DICOMDIR":
+        return DICOM
+    fmt = _suffix_format(path)
+    if fmt is not None:
+        return fmt
+    from . import dicom
+    if dicom.is_dicom_file(path):      # DICOM files often have no extension at all
+        return DICOM
+    raise ScanImportError(
+        f"{os.path.basename(path)}: unknown format. MIDA imports DICOM, NIfTI (.nii, .nii.gz), "
+        "NRRD (.nrrd, .nhdr), MetaImage (.mha, .mhd), TIFF stacks and raw binary (.raw)")
+
+
+READER_MODULES = {DICOM: "dicom", NIFTI: "nifti", NRRD: "nrrd", METAIMAGE: "metaimage", TIFF: "tiff", RAW: "raw"}
+
+
+def reader(fmt):
+    """The reader module of a format (imported on first use: each pulls in its library)."""
+    import importlib
+    return importlib.import_module(f".{READER_MODULES[fmt]}", __package__)
+
+
+def read_scan(path, options=None, progress=no_progress, fmt=None):
+    """Read any supported file or folder into a checked Scan."""
+    fmt = fmt or detect_format(path)
+    scan = reader(fmt).read(path, options or ReadOptions(), progress)
+    check_scan(scan)
+    return scan
+
+
+def check_scan(scan):
+    """The rules every reader's output must meet, whatever the format.
+
+    Fails on what cannot be rendered as a volume; repairs non-finite voxels
+    (with a warning) since a few NaNs should not lose the scan.
+    """
+    values = scan.values
+    if values.ndim != 3:
+        raise ScanImportError(f"expected a 3D volume, got {values.ndim} dimensions {values.shape}")
+    if min(values.shape) < 2:
+        raise ScanImportError(
+            f"a single image is not a volume (shape {' x '.join(map(str, values.shape))}); "
+            "import a series or stack of at least two slices")
+    if values.dtype != np.float32:
+        raise ScanImportError(f"internal error: reader returned {values.dtype} voxels, not float32")
+    m = np.asarray(scan.index_to_patient, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:3, :3])) < 1e-12:
+        raise ScanImportError("the file's voxel geometry (spacing and orientation) is degenerate")
+    replace_non_finite(scan)
+
+
+def replace_non_finite(scan, chunk=1 << 24):
+    """NaN/inf voxels become the smallest finite value; all-NaN data is an error.
+
+    Works in chunks so it needs no full-size mask."""
+    flat = scan.values.reshape(-1)
+    bad = 0
+    lowest = np.inf
+    for start in range(0, flat.size, chunk):
+        part = flat[start:start + chunk]
+        finite = np.isfinite(part)
+        count = part.size - int(np.count_nonzero(finite))
+        bad += count
+        if count < part.size:
+            lowest = min(lowest, float(part[finite].min()) if count else float(part.min()))
+    if bad == 0:
+        return
+    if bad == flat.size:
+        raise ScanImportError("the volume contains no finite values (all voxels are NaN or infinite)")
+    for start in range(0, flat.size, chunk):
+        part = flat[start:start + chunk]
+        part[~np.isfinite(part)] = lowest
+    scan.warnings.append(f"{bad} voxels were NaN or infinite; they were set to the lowest value ({lowest:g})")

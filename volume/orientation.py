@@ -1,0 +1,68 @@
+"""Patient geometry -> Blender geometry: the documented mapping rules.
+
+Axes. Patient coordinates are DICOM's LPS (+x towards the patient's Left, +y
+Posterior, +z Superior). Blender's axes take them as they are: +X = Left,
++Y = Posterior, +Z = Superior. In Blender's Front view (looking along +Y) the
+patient faces you, nose towards -Y, with their left on your right, the way an
+anterior radiograph is shown; Top view looks down onto the head. NIfTI (RAS)
+is converted to LPS by its reader, so DICOM, NIfTI and NRRD of the same scan
+land the same way round.
+
+Scale. Millimetres are multiplied by `units_per_mm` (default 0.001: one
+Blender unit is one metre, Blender's own metric default, so a head is about
+0.2 units tall). The user can set another factor on import.
+
+Position. The VDB keeps the scanner's coordinates (its grid transform maps
+voxels to LPS millimetres, orientation included), so several scans of one
+patient stay registered. The object's matrix scales millimetres to units
+and, unless the scanner position is kept, moves the volume's centre to a
+chosen point (the 3D cursor).
+"""
+
+import itertools
+
+import numpy as np
+
+DEFAULT_UNITS_PER_MM = 0.001
+
+
+def canonical_axes(index_to_patient):
+    """(perm, flips): new index axis a is old axis perm[a], reversed where flips[a],
+    so that new axes 0, 1, 2 point as nearly as possible along +X, +Y, +Z."""
+    directions = np.asarray(index_to_patient, dtype=np.float64)[:3, :3]
+    directions = directions / np.linalg.norm(directions, axis=0)
+    best = max(itertools.permutations(range(3)),
+               key=lambda p: sum(abs(directions[a, p[a]]) for a in range(3)))
+    flips = tuple(bool(directions[a, best[a]] < 0) for a in range(3))
+    return tuple(best), flips
+
+
+def reorient(values, index_to_patient):
+    """A view of `values` on canonical axes (no copy) and its index -> patient matrix."""
+    perm, flips = canonical_axes(index_to_patient)
+    view = np.transpose(values, perm)
+    new_to_old = np.zeros((4, 4))
+    new_to_old[3, 3] = 1.0
+    for a, old in enumerate(perm):
+        if flips[a]:
+            new_to_old[old, a] = -1.0
+            new_to_old[old, 3] = view.shape[a] - 1
+        else:
+            new_to_old[old, a] = 1.0
+    view = view[tuple(slice(None, None, -1) if f else slice(None) for f in flips)]
+    return view, np.asarray(index_to_patient, dtype=np.float64) @ new_to_old
+
+
+def patient_centre(index_to_patient, shape):
+    """The patient position of the centre of the voxel box."""
+    centre = (np.asarray(shape, dtype=np.float64) - 1.0) / 2.0
+    return (np.asarray(index_to_patient, dtype=np.float64) @ np.append(centre, 1.0))[:3]
+
+
+def object_matrix(index_to_patient, shape, units_per_mm=DEFAULT_UNITS_PER_MM,
+                  keep_position=False, target=(0.0, 0.0, 0.0)):
+    """matrix_world of the Volume object whose VDB transform is index -> LPS millimetres."""
+    m = np.diag([units_per_mm] * 3 + [1.0])
+    if not keep_position:
+        m[:3, 3] = np.asarray(target, dtype=np.float64) - units_per_mm * patient_centre(index_to_patient, shape)
+    return m
