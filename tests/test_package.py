@@ -77,6 +77,18 @@ CHILD = textwrap.dedent(r'''
         result["engine"] = "MIDA" in {getattr(c, "bl_idname", None) for c in bpy.types.RenderEngine.__subclasses__()}
         result["file"] = getattr(sys.modules.get(module), "__file__", None)
 
+        # The readers must come from the wheels the extension installed, not from this venv:
+        # hide the venv's site-packages (bpy and numpy are loaded already).
+        sys.path[:] = [p for p in sys.path if not p.rstrip("/").endswith("site-packages") or "extensions" in p]
+        bpy.ops.wm.save_as_mainfile(filepath=os.path.join(work, "import.blend"))
+        imported = {}
+        for name in ("scan.nii.gz", "dicom"):
+            bpy.ops.mida.import_volume(filepath=os.path.join(work, name))
+            obj = bpy.context.active_object
+            imported[name] = [obj.data.filepath, obj.data.mida.modality]
+        result["imported"] = imported
+        result["readers"] = [sys.modules[m].__file__ for m in ("pydicom", "nibabel")]
+
         bpy.ops.wm.read_homefile(use_empty=True)
         bpy.utils.expose_bundled_modules()
         import openvdb
@@ -126,6 +138,24 @@ def package(tmp_path_factory):
     return build_zip(tmp_path_factory.mktemp("dist"))
 
 
+def test_bundled_wheels_are_the_pinned_reader_versions():
+    """The manifest's wheels are exactly tools/wheels.txt's pins, and the test venv has the same versions."""
+    from importlib.metadata import version
+    pins = {}
+    for line in open(os.path.join(ROOT, "tools", "wheels.txt")):
+        line = line.split("#")[0].strip()
+        if line:
+            name, pinned = line.split("==")
+            pins[name.lower().replace("-", "_")] = pinned
+    wheels = {os.path.basename(w).split("-")[0].lower(): os.path.basename(w).split("-")[1]
+              for w in _manifest()["wheels"]}
+    assert wheels == pins
+    for name in ("pydicom", "nibabel", "pynrrd", "tifffile"):
+        assert version(name) == pins[name], name
+    for w in _manifest()["wheels"]:
+        assert os.path.isfile(os.path.join(ROOT, w)), f"{w} missing: run tools/setup.sh"
+
+
 def test_zip_contents(package):
     names = zipfile.ZipFile(package).namelist()
     assert "blender_manifest.toml" in names and "__init__.py" in names
@@ -147,6 +177,10 @@ def test_install_and_render(package, tmp_path):
     for var in ("BLENDER_USER_CONFIG", "BLENDER_USER_SCRIPTS", "BLENDER_USER_EXTENSIONS",
                 "BLENDER_USER_DATAFILES", "PYTHONPATH"):
         env.pop(var, None)
+    import scan_files
+    values = scan_files.phantom()
+    scan_files.write_nifti(tmp_path / "scan.nii.gz", values, scan_files.oblique_affine())
+    scan_files.write_dicom_series(tmp_path / "dicom", values, scan_files.oblique_affine())
     script = tmp_path / "install_and_render.py"
     script.write_text(CHILD)
     code, out = _run([sys.executable, str(script), package, str(tmp_path)], timeout=180, env=env)
@@ -157,6 +191,9 @@ def test_install_and_render(package, tmp_path):
     assert result["enabled"] and result["loaded"], out
     assert result["file"] and result["file"].startswith(str(resources)), out
     assert result["engine"] and result["scene_engine"] == "MIDA", out
+    assert result["imported"] == {"scan.nii.gz": ["//scan.vdb", ""], "dicom": ["//dicom.vdb", "CT"]}, out
+    for path in result["readers"]:       # the bundled wheels, installed by Blender into the user resources
+        assert path.startswith(str(resources)), (path, out)
     assert result["render"] == ["FINISHED"] and result["png"], out
 
     import bpy
