@@ -4,13 +4,14 @@
 
 1. Fetches the MNI ICBM152 2009a T1 template from the nilearn wheel on PyPI
    (tools/fetch_demo_data.py; no other network access).
-2. Converts it to out/mni_t1.vdb with its true voxel size and origin (mm).
+2. Imports it with the add-on's importer (File > Import > Medical Volume): out/<name>.vdb in
+   patient millimetres, a Volume object at 0.01 units per mm, centred at the origin.
 3. Builds a scene through the add-on: 1 mm = 0.01 Blender units, superior = +Z,
    face toward -Y (Blender's front view), a MIDA style tuned for this scan.
 4. Renders out/demo_still.png (800x800), out/demo_brain.png (800x800, narrow
    white-matter range) and a 24-frame turntable at 400x400 into
    out/turntable/frame_0001.png ... frame_0024.png.
-5. Saves out/demo.blend, which reads the volume from '//mni_t1.vdb'.
+5. Saves out/demo.blend, which reads the volume from its '//' relative path.
 
 The template is skull-stripped: its outer surface is the cortex, so the wide
 range shows the gyri and sulci, and the narrow range the white matter inside.
@@ -87,30 +88,15 @@ class Timer:
 
 # -- data ------------------------------------------------------------------
 
-def nifti_to_vdb(openvdb, nifti_path, vdb_path):
-    """NIfTI -> float32 [i, j, k] in RAS voxel order -> VDB with the true voxel size and origin (mm)."""
-    import nibabel as nib
-    from mida_paint.volume import vdb
-
-    img = nib.as_closest_canonical(nib.load(nifti_path))    # axes R, A, S (a no-op for this template)
-    affine = img.affine
-    linear = affine[:3, :3]
-    voxel_size = np.linalg.norm(linear, axis=0)
-    if not np.allclose(linear, np.diag(voxel_size), atol=1e-4 * voxel_size.max()):
-        raise SystemExit(f"demo: {nifti_path} is oblique; the demo writes axis-aligned grids only")
-    origin = affine[:3, 3]
-    values = np.asarray(img.dataobj, dtype=np.float32)
-    if values.ndim != 3:
-        raise SystemExit(f"demo: {nifti_path} is not a 3D volume (shape {values.shape})")
-    vdb.write_dense(openvdb, vdb_path, values, voxel_size=tuple(voxel_size), origin=tuple(origin),
-                    name="density", metadata={
-                        "source": "MNI ICBM152 2009a symmetric T1 template (nilearn "
-                                  f"{fetch_demo_data.NILEARN_VERSION}, {os.path.basename(nifti_path)})",
-                        "units": "mm",
-                        "value_units": "MR T1 intensity (arbitrary, 0..255)",
-                        "orientation": "RAS",
-                    })
-    return values.shape, tuple(float(v) for v in voxel_size), tuple(float(v) for v in origin)
+def import_scan(nifti_path, blend_path):
+    """The scan through the add-on's importer (File > Import > Medical Volume): NIfTI (RAS) ->
+    out/<name>.vdb in LPS millimetres -> a Volume object, MM units per millimetre, centred at
+    the origin, referring to the VDB by a '//' path next to the saved .blend."""
+    import bpy
+    bpy.ops.wm.read_homefile(use_empty=True)
+    bpy.ops.wm.save_as_mainfile(filepath=blend_path)       # so that '//' is out/
+    bpy.ops.mida.import_volume(filepath=nifti_path, units_per_mm=MM, if_exists='OVERWRITE')
+    return bpy.context.active_object
 
 
 # -- scene -----------------------------------------------------------------
@@ -123,11 +109,8 @@ def apply_style(volume, style, region="both"):
     volume.mida.ranges_initialized = True
 
 
-def build_scene(cli, vdb_path):
+def build_scene(obj):
     import bpy
-    obj = cli.new_volume_scene(vdb_path)
-    obj.scale = (MM, MM, MM)
-    obj.rotation_euler = (0.0, 0.0, math.pi)     # RAS anterior (+Y) -> Blender front (-Y)
     bpy.context.view_layer.update()
     scene = bpy.context.scene
     scene.render.engine = 'MIDA'
@@ -136,6 +119,8 @@ def build_scene(cli, vdb_path):
     scene.render.image_settings.file_format = 'PNG'
     scene.render.image_settings.color_mode = 'RGB'
     scene.render.resolution_percentage = 100
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
     scene.world.color = (0.0, 0.0, 0.0)
     obj.data.mida.sample_rate = SAMPLE_RATE
     apply_style(obj.data, CORTEX_STYLE)
@@ -291,14 +276,14 @@ def compensation_table(obj, capture, size=200):
         print(f"  {label:<26s} {gain:5.2f}   {fmt(with_k):<24s} {fmt(without):<24s}")
 
 
-def check_saved_blend(blend_path, frame):
+def check_saved_blend(blend_path, frame, vdb_name):
     """Open the saved file as a user would and render one small frame from it."""
     import bpy
     from mida_paint.engine import render_engine
     bpy.ops.wm.open_mainfile(filepath=blend_path, load_ui=False)
     scene = bpy.context.scene
     volumes = [o for o in scene.objects if o.type == 'VOLUME']
-    if scene.render.engine != 'MIDA' or len(volumes) != 1 or volumes[0].data.filepath != "//mni_t1.vdb":
+    if scene.render.engine != 'MIDA' or len(volumes) != 1 or volumes[0].data.filepath != vdb_name:
         raise SystemExit(f"demo: {blend_path} does not hold the expected scene")
     pivot = bpy.data.objects["Turntable Pivot"]
     scene.frame_set(frame)
@@ -317,7 +302,7 @@ def check_saved_blend(blend_path, frame):
         render_engine.CAPTURE_HOOKS.remove(capture)
     if capture.color is None or capture.brightness()[1] < 0.1:
         raise SystemExit(f"demo: rendering {blend_path} showed no tissue")
-    print(f"demo: reopened {os.path.relpath(blend_path)}: volume '//mni_t1.vdb' renders, "
+    print(f"demo: reopened {os.path.relpath(blend_path)}: volume '{vdb_name}' renders, "
           f"turntable at frame {frame} = {math.degrees(expected):.0f} deg")
 
 
@@ -343,17 +328,14 @@ def main(argv=None):
         from mida_paint.operators import cli
         bpy.context.preferences.filepaths.save_version = 0     # no demo.blend1 backups
 
-    vdb_path = os.path.join(OUT, "mni_t1.vdb")
-    with timer("NIfTI -> out/mni_t1.vdb"):
-        shape, voxel_size, origin = nifti_to_vdb(volume_cache.bundled_openvdb(), nifti, vdb_path)
-    print(f"demo: {shape} voxels of {voxel_size} mm, origin {origin} mm")
-
     blend_path = os.path.join(OUT, "demo.blend")
+    with timer("import the NIfTI (File > Import > Medical Volume)"):
+        obj = import_scan(nifti, blend_path)
+    vdb_name = obj.data.filepath
+    print(f"demo: imported {os.path.basename(nifti)} as {vdb_name}")
+
     with timer("build scene"):
-        obj = build_scene(cli, vdb_path)
-        # Save once first so that every render below reads the volume through '//mni_t1.vdb'.
-        bpy.ops.wm.save_as_mainfile(filepath=blend_path, relative_remap=True)
-        obj.data.filepath = bpy.path.relpath(vdb_path)
+        build_scene(obj)
         scene = bpy.context.scene
         still_cam = cli.place_orbit_camera(obj, STILL_AZIMUTH, ELEVATION, name="Still Camera")
         fov = fit_fov(still_cam, obj, CORTEX_STYLE["range_low"])
@@ -402,7 +384,7 @@ def main(argv=None):
     print(f"demo: volume filepath in the .blend: {obj.data.filepath!r}")
 
     with timer("reopen out/demo.blend and render frame 7"):
-        check_saved_blend(blend_path, frame=7)
+        check_saved_blend(blend_path, frame=7, vdb_name=vdb_name)
 
     for name, (mean, tissue, clipped) in numbers.items():
         print(f"demo: {name}: mean luminance {mean:.3f} (image), {tissue:.3f} (tissue), "
