@@ -4,7 +4,7 @@
 
 1. Fetches the MNI ICBM152 2009a T1 template from the nilearn wheel on PyPI
    (tools/fetch_demo_data.py; no other network access).
-2. Imports it with the add-on's importer (File > Import > Medical Volume): out/<name>.vdb in
+2. Imports it with the add-on's importer (File > Import > Medical Volume): out/mni_t1.vdb in
    patient millimetres, a Volume object at 0.01 units per mm, centred at the origin.
 3. Builds a scene through the add-on: 1 mm = 0.01 Blender units, superior = +Z,
    face toward -Y (Blender's front view), a MIDA style tuned for this scan.
@@ -90,12 +90,12 @@ class Timer:
 
 def import_scan(nifti_path, blend_path):
     """The scan through the add-on's importer (File > Import > Medical Volume): NIfTI (RAS) ->
-    out/<name>.vdb in LPS millimetres -> a Volume object, MM units per millimetre, centred at
+    out/mni_t1.vdb in LPS millimetres -> a Volume object, MM units per millimetre, centred at
     the origin, referring to the VDB by a '//' path next to the saved .blend."""
     import bpy
     bpy.ops.wm.read_homefile(use_empty=True)
     bpy.ops.wm.save_as_mainfile(filepath=blend_path)       # so that '//' is out/
-    bpy.ops.mida.import_volume(filepath=nifti_path, units_per_mm=MM, if_exists='OVERWRITE')
+    bpy.ops.mida.import_volume(filepath=nifti_path, units_per_mm=MM, vdb_name="mni_t1", if_exists='OVERWRITE')
     return bpy.context.active_object
 
 

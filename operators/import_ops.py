@@ -86,6 +86,8 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         name="VDB Folder", subtype='DIR_PATH', default="//",
         description="Folder the .vdb is written to; // is the .blend's folder (the volume refers to it by a "
         "relative path)")
+    vdb_name: StringProperty(
+        name="VDB Name", description="File name of the .vdb, without extension; empty takes the scan's name")
     if_exists: EnumProperty(
         name="If the VDB Exists",
         items=[('RENAME', "Keep Both", "Write a new numbered file next to the existing one"),
@@ -126,6 +128,7 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         col.prop(self, "keep_position")
         col = layout.column(heading="Output")
         col.prop(self, "output_dir")
+        col.prop(self, "vdb_name")
         col.prop(self, "if_exists")
         col = layout.column(heading="Data")
         col.prop(self, "series_uid")
@@ -167,7 +170,8 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
             raise ScanImportError(f"cannot create the VDB folder {folder}: {exc.strerror}") from None
         if not os.access(folder, os.W_OK):
             raise ScanImportError(f"the VDB folder {folder} is not writable; choose another VDB Folder")
-        out_path = importing.output_path(folder, importing.scan_stem(source), self.if_exists)
+        stem = importing.safe_stem(self.vdb_name) if self.vdb_name.strip() else importing.scan_stem(source)
+        out_path = importing.output_path(folder, stem, self.if_exists)
         return importing.ImportJob(bundled_openvdb(), source, out_path, self.read_options(), fmt)
 
     def execute(self, context):

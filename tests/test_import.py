@@ -139,6 +139,8 @@ def test_existing_vdb_is_never_overwritten_without_asking(saved_blend, tmp_path)
     assert bpy.context.active_object.data.filepath == "//a_001.vdb"
     assert import_scan(tmp_path / "a.nii", if_exists='OVERWRITE') == {'FINISHED'}
     assert existing.read_bytes() != b"precious"
+    assert import_scan(tmp_path / "a.nii", vdb_name="my scan/1") == {'FINISHED'}
+    assert bpy.context.active_object.data.filepath == "//my_scan_1.vdb"
 
 
 def test_unsaved_blend_writes_next_to_the_scan(empty_scene, tmp_path):

@@ -45,7 +45,12 @@ def scan_stem(path):
             if base.lower().endswith(suffix):
                 base = base[:-len(suffix)]
                 break
-    stem = re.sub(r"[^\w.-]+", "_", base).strip("._")
+    return safe_stem(base)
+
+
+def safe_stem(name):
+    """A portable file name: letters, digits, '.', '-' and '_' only."""
+    stem = re.sub(r"[^\w.-]+", "_", name.strip()).strip("._")
     return stem or "scan"
 
 
