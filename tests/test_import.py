@@ -239,3 +239,21 @@ def test_blend_from_command_line_refers_to_the_vdb_relatively(empty_scene, tmp_p
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     volumes = [o for o in bpy.data.objects if o.type == 'VOLUME']
     assert len(volumes) == 1 and volumes[0].data.filepath == "//head.vdb"
+
+
+def test_raw_import_through_the_dialog_properties(saved_blend, tmp_path):
+    import bpy
+    rng = np.random.default_rng(4)
+    values = rng.integers(0, 4000, (9, 7, 5)).astype(np.uint16)
+    path = tmp_path / "stack.raw"
+    # i varies fastest in the file: Fortran order of [i, j, k]
+    path.write_bytes(b"HEADER" + values.astype(">u2").tobytes(order="F"))
+    assert import_scan(path, raw_shape=(9, 7, 5), raw_dtype='uint16', raw_byte_order='big',
+                       raw_spacing=(0.5, 0.25, 2.0), raw_header_bytes=6) == {'FINISHED'}
+    obj = bpy.context.active_object
+    imported, index_to_world = imported_grid(obj)
+    # no orientation in a raw file: identity axes, so the VDB is the array itself (inside its box)
+    assert np.array_equal(imported[:9, :7, :5], values.astype(np.float32))
+    np.testing.assert_allclose(np.linalg.norm(index_to_world[:3, :3], axis=0), np.array([0.5, 0.25, 2.0]) * 0.001)
+    with pytest.raises(RuntimeError, match="bytes"):
+        import_scan(path, raw_shape=(9, 7, 6), raw_dtype='uint16', raw_header_bytes=6)
