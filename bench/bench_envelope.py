@@ -128,10 +128,22 @@ class FieldTimer:
     def arm(self):
         gpu_mod, timer = self.gpu_mod, self
 
+        import gpu
+        dispatch = self.orig_dispatch = gpu.compute.dispatch
+
+        def counted_dispatch(*a, **kw):
+            if timer.in_add:
+                timer.parts["add_dispatches"] = timer.parts.get("add_dispatches", 0) + 1
+            return dispatch(*a, **kw)
+
         def part(name, fn):
             def wrapped(baked, *a, **kw):
                 t0 = time.perf_counter()
-                out = fn(baked, *a, **kw)
+                timer.in_add = name == "_add_rows"
+                try:
+                    out = fn(baked, *a, **kw)
+                finally:
+                    timer.in_add = False
                 if name == "_update_cells":      # its last dispatch writes the cell texture
                     timer._sync(baked.cells)
                 timer.parts[name] = timer.parts.get(name, 0.0) + time.perf_counter() - t0
@@ -175,14 +187,18 @@ class FieldTimer:
                                 "sync_before_s": sync_before, "parts": dict(timer.parts)})
             return baked
 
+        self.in_add = False
+        gpu.compute.dispatch = counted_dispatch
         gpu_mod.baked_field = baked_field
         gpu_mod._add_rows = part("_add_rows", self.orig["_add_rows"])
         gpu_mod._update_cells = part("_update_cells", self.orig["_update_cells"])
         self.field.FieldGrid.element_rows = element_rows
 
     def disarm(self):
+        import gpu
         for name, fn in self.orig.items():
             setattr(self.gpu_mod, name, fn)
+        gpu.compute.dispatch = getattr(self, "orig_dispatch", gpu.compute.dispatch)
         self.field.FieldGrid.element_rows = self.orig_rows
 
     def restore(self):
@@ -485,7 +501,7 @@ class EnvelopeBench:
             first = cs if kind == "unchanged" else [c for c in cs if c["kind"] != "unchanged"] or cs[:1]
             secs = [c["seconds"] for c in first]
             parts = {name: statistics.median(c["parts"].get(name, 0.0) for c in first)
-                     for name in ("element_rows", "_add_rows", "_update_cells")}
+                     for name in ("element_rows", "_add_rows", "_update_cells", "add_dispatches")}
             out["cases"][case] = {
                 "n": len(secs), "median_s": statistics.median(secs), "min_s": min(secs), "max_s": max(secs),
                 "kinds": sorted({c["kind"] for c in first}), "rows": first[-1]["rows"],
@@ -585,7 +601,8 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
     L.append("")
     L.append("*median*: element rows + the synchronised baked_field call, i.e. what one frame pays for the "
              "update. Breakdown columns: envelope.field.FieldGrid.element_rows (CPU, every frame: the rows are the "
-             "cache's diff key), envelope_gpu._add_rows (uniforms and one compute dispatch per element; llvmpipe returns "
+             "cache's diff key), envelope_gpu._add_rows (the per-tile element lists packed into textures and "
+             "gpu_shaders/field_add.comp dispatched once per batch of elements; llvmpipe returns "
              "from a dispatch when it is done, so no read-back there) and envelope_gpu._update_cells (the two "
              "cell min/max passes, then a read-back). Texel work of a full rebake (sum of the elements' texel "
              "boxes): " + ", ".join(f"radii x{f}: {w['box_texels'] / 1e6:.1f} M texels for {w['elements']} elements"
@@ -635,22 +652,22 @@ def interpretation(args, frames, bakes):
         if full:
             p = full["parts_median_s"]
             out.append(f"Full rebake, radii x{factor:g}: {ms(full['median_s'])} ms, target < 100 ms "
-                       f"**{'met' if full['median_s'] < 0.1 else 'missed'}**; {ms(p['_add_rows'])} ms of it are "
-                       f"the {w.get('elements')} per-element dispatches "
-                       f"({p['_add_rows'] / max(w.get('elements', 1), 1) * 1e6:.0f} us each, "
-                       f"{p['_add_rows'] / max(w.get('box_texels', 1), 1) * 1e9:.1f} ns per box texel), element "
+                       f"**{'met' if full['median_s'] < 0.1 else 'missed'}**; {ms(p['_add_rows'])} ms of it add "
+                       f"the {w.get('elements')} elements in {p['add_dispatches']:.0f} dispatch(es) "
+                       f"({p['_add_rows'] / max(w.get('box_texels', 1), 1) * 1e9:.2f} ns per box texel, "
+                       "packing the tile lists included), element "
                        f"rows {ms(p['element_rows'], 1)} ms, cell ranges {ms(p['_update_cells'], 1)} ms.")
         if app:
             p = app["parts_median_s"]
             out.append(f"One element appended, radii x{factor:g}: {ms(app['median_s'], 1)} ms, target < 10 ms "
                        f"**{'met' if app['median_s'] < 0.01 else 'missed'}**; element rows "
                        f"{ms(p['element_rows'], 1)} ms (all {args.bake_elements + 1} rows are rebuilt to diff them "
-                       f"with the cache), the one dispatch {ms(p['_add_rows'], 1)} ms, cell ranges "
+                       f"with the cache), its add {ms(p['_add_rows'], 1)} ms, cell ranges "
                        f"{ms(p['_update_cells'], 1)} ms.")
     out.append("llvmpipe runs the shaders on the CPU cores in 8-wide SIMD and executes both sides of a divergent "
                "branch, so code in the march loop costs at every step even where it is skipped, and every "
                "compute invocation has a fixed cost even when it returns at once; on a real GPU the shader parts "
-               "shrink, the Python parts (element rows, per-element dispatch calls) do not.")
+               "shrink, the Python parts (element rows, packing the tile lists) do not.")
     return out
 
 
@@ -742,7 +759,7 @@ def main(argv=None) -> int:
     for case, r in bakes["cases"].items():
         print(f"bake {case:14s}: median {ms(r['median_s'], 2)} ms [{ms(r['min_s'], 2)}, {ms(r['max_s'], 2)}] "
               f"n={r['n']} rows={r['rows']} kinds={r['kinds']} ok={r['as_expected']} "
-              f"parts {{{', '.join(f'{k}: {v * 1e3:.2f}' for k, v in r['parts_median_s'].items())}}} ms")
+              f"parts {{{', '.join(f'{k}: {v:g}' if k == 'add_dispatches' else f'{k}: {v * 1e3:.2f} ms' for k, v in r['parts_median_s'].items())}}}")
     print(f"CPU share of other processes during the frame rounds: {cpu.summary()}")
 
     results = {"args": vars(args), "coverage": bench.coverage, "frames": frames, "images": images,

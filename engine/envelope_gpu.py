@@ -43,21 +43,147 @@ def _groups(count):
     return max(1, -(-int(count) // gpu_shaders.FIELD_GROUP))
 
 
-def _add_rows(baked, rows):
+TILE = gpu_shaders.FIELD_TILE    # texel columns (k, j) per work group side of field_add.comp
+CHUNK = gpu_shaders.FIELD_CHUNK  # texels along i per invocation (its private sum)
+LOOP_BUDGET = 60000 - 2 * CHUNK  # loop iterations per invocation (llvmpipe stops a loop at 65535),
+                                 # less its clearing and storing loops
+MAX_BATCH = 4096                 # elements per slice of the rows (packed and dispatched together)
+MAX_PAIRS = 1 << 22              # tile list entries per slice (offsets exact as floats, at most
+                                 # MAX_PAIRS / FIELD_LIST_WIDTH texture rows)
+
+
+def _tiles(rows):
+    """First tile (tc, tj, tk) and tile counts along i, j, k of each element's texel box; a tile
+    is TILE x TILE texel columns (k, j) by CHUNK texels along i."""
+    lo = rows[:, 22:25].astype(np.int64) // (CHUNK, TILE, TILE)
+    return lo, rows[:, 25:28].astype(np.int64) // (CHUNK, TILE, TILE) - lo + 1
+
+
+def _slices(rows):
+    """Consecutive element ranges of at most MAX_BATCH elements and MAX_PAIRS tile list entries."""
+    total = np.cumsum(np.prod(_tiles(rows)[1], axis=1))
+    out, a = [], 0
+    while a < len(rows):
+        before = total[a - 1] if a else 0
+        b = min(max(int(np.searchsorted(total, before + MAX_PAIRS, side="right")), a + 1), a + MAX_BATCH)
+        out.append((a, b))
+        a = b
+    return out
+
+
+def _tile_pairs(rows):
+    """(element, tk, tj, tc) of every tile that an element's texel box reaches, element-major."""
+    lo, counts = _tiles(rows)
+    nc, nj, nk = counts.T
+    per = nc * nj * nk
+    element = np.repeat(np.arange(len(rows)), per)
+    local = np.arange(per.sum()) - np.repeat(np.cumsum(per) - per, per)
+    nk_, nj_ = np.repeat(nk, per), np.repeat(nj, per)
+    tk = np.repeat(lo[:, 2], per) + local % nk_
+    tj = np.repeat(lo[:, 1], per) + local // nk_ % nj_
+    tc = np.repeat(lo[:, 0], per) + local // (nk_ * nj_)
+    return element, tk, tj, tc
+
+
+def _batches(rows, element, tile):
+    """Consecutive element ranges [a, b), one dispatch each, such that in every tile the loop
+    iterations of an invocation (the i extents of the tile's elements, plus the loops' own) stay
+    within LOOP_BUDGET."""
+    cost = np.minimum(rows[:, 25] - rows[:, 22] + 5, CHUNK).astype(np.int64) + 4
+    order = np.argsort(tile, kind="stable")              # by tile, element order within a tile
+    tile, element_by_tile = tile[order], element[order]
+    cost = cost[element_by_tile]
+    out, a, n = [], 0, len(rows)
+    while a < n:
+        sel = element_by_tile >= a
+        t, e, c = tile[sel], element_by_tile[sel], cost[sel]
+        total = np.cumsum(c)
+        group_start = np.r_[True, t[1:] != t[:-1]]
+        in_tile = total - np.maximum.accumulate(np.where(group_start, total - c, 0))
+        over = e[in_tile > LOOP_BUDGET]
+        b = max(int(over.min()) if len(over) else n, a + 1)
+        out.append((a, b))
+        a = b
+    return out
+
+
+def _element_texels(rows):
+    """field_add.comp's list entry texels of each element (n, 6, 4) and whether it flattens
+    (capsules, planes and cubes with a size): element space scaled by 1 / radius, ellipsoids with
+    their axis scaling folded in, around the texel at the centre of the element's box."""
+    n = len(rows)
+    kind, size = rows[:, 18].astype(int), rows[:, 19:22].astype(np.float64)
+    columns = rows[:, 0:16].reshape(n, 4, 4)[:, :, :3].astype(np.float64)   # [element, column, xyz]
+    ellipsoid = kind == field.ELLIPSOID
+    columns[ellipsoid] /= np.where(size != 0, size, 1e-12)[ellipsoid, None, :]   # as field.shape
+    flatten = np.zeros((n, 3))
+    flatten[:, 0] = np.where(np.isin(kind, (field.CAPSULE, field.PLANE, field.CUBE)), size[:, 0], 0.0)
+    flatten[:, 1] = np.where(np.isin(kind, (field.PLANE, field.CUBE)), size[:, 1], 0.0)
+    flatten[:, 2] = np.where(kind == field.CUBE, size[:, 2], 0.0)
+    radius = np.sqrt(rows[:, 16].astype(np.float64))
+    columns /= radius[:, None, None]
+    centre = np.floor((rows[:, 22:25] + rows[:, 25:28]) * 0.5)                # texel (i, j, k)
+    out = np.zeros((n, 6, 4), np.float32)
+    out[:, 0:3, :3] = columns[:, 0:3]
+    out[:, 3, :3] = np.einsum("ncx,nc->nx", columns[:, 0:3], centre) + columns[:, 3]
+    out[:, 0, 3] = rows[:, 17]
+    out[:, 1:4, 3] = centre
+    out[:, 4] = rows[:, [23, 26, 24, 27]]
+    out[:, 5, :3] = flatten / radius[:, None]
+    return out, np.any(flatten != 0, axis=1)
+
+
+def _float_texture(fmt, width, height, values):
     import gpu
-    shader = gpu_shaders.get("field_add")
-    shader.bind()
-    shader.image("field_img", baked.texture)
-    for row in rows:
-        lo, hi = row[22:25].astype(int), row[25:28].astype(int)
-        shader.uniform_float("texel_to_local", row[0:16].tolist())    # column-major
-        shader.uniform_float("params", (float(row[16]), float(row[17]), float(row[18]), 0.0))
-        shader.uniform_float("size", (float(row[19]), float(row[20]), float(row[21]), 0.0))
-        shader.uniform_int("box_lo", (int(lo[0]), int(lo[1]), int(lo[2]), 0))
-        shader.uniform_int("box_hi", (int(hi[0]), int(hi[1]), int(hi[2]), 0))
-        extent = hi - lo + 1
-        gpu.compute.dispatch(shader, _groups(extent[0]), _groups(extent[1]), _groups(extent[2]))
+    channels = {'RGBA32F': 4, 'RG32F': 2, 'R32F': 1}[fmt]
+    data = np.zeros(width * height * channels, np.float32)
+    values = np.asarray(values, np.float32).ravel()
+    data[:len(values)] = values
+    return gpu.types.GPUTexture((width, height), format=fmt, data=gpu.types.Buffer('FLOAT', data.size, data))
+
+
+def _add_rows(baked, rows, fresh=False):
+    """Add the rows' terms to the field (fresh: the field is all zero) with
+    gpu_shaders/field_add.comp: balls and ellipsoids, then the elements that flatten, each in
+    slices of the rows and batches within a slice."""
+    if len(rows) == 0:
+        return
+    texels, flattens = _element_texels(rows)
+    for name, group, entry in (("field_add", ~flattens, 4), ("field_add_flatten", flattens, 6)):
+        if group.any():
+            shader, group_rows, group_texels = gpu_shaders.get(name), rows[group], texels[group, :entry]
+            for a, b in _slices(group_rows):
+                fresh = _dispatch_slice(baked, shader, group_rows[a:b], group_texels[a:b], fresh)
     baked.element_adds += len(rows)
+
+
+def _dispatch_slice(baked, shader, rows, texels, fresh):
+    """One dispatch per batch: the per-tile lists of list entries (texels), tile by tile."""
+    import gpu
+    fi, fj, fk = baked.grid.shape
+    tiles_k, tiles_j, tiles_c = -(-fk // TILE), -(-fj // TILE), -(-fi // CHUNK)
+    element, tk, tj, tc = _tile_pairs(rows)
+    tile = (tc * tiles_j + tj) * tiles_k + tk
+    width = gpu_shaders.FIELD_LIST_WIDTH
+    for a, b in _batches(rows, element, tile):
+        p0, p1 = np.searchsorted(element, (a, b))
+        order = np.argsort(tile[p0:p1], kind="stable")
+        counts = np.bincount(tile[p0:p1], minlength=tiles_k * tiles_j * tiles_c)
+        tile_tex = _float_texture('RG32F', tiles_k, tiles_j * tiles_c,
+                                  np.column_stack([np.cumsum(counts) - counts, counts]))
+        list_tex = _float_texture('RGBA32F', width * texels.shape[1], -(-(p1 - p0) // width),
+                                  texels[element[p0:p1][order]])
+        first = [int(x[p0:p1].min()) for x in (tk, tj, tc)]
+        last = [int(x[p0:p1].max()) for x in (tk, tj, tc)]
+        shader.bind()
+        shader.image("field_img", baked.texture)
+        shader.uniform_sampler("tile_tex", tile_tex)
+        shader.uniform_sampler("list_tex", list_tex)
+        shader.uniform_int("span", (first[0], first[1], int(rows[a:b, 27].max()), int(rows[a:b, 26].max())))
+        shader.uniform_int("chunks", (first[2], tiles_j, fi, int(fresh)))
+        gpu.compute.dispatch(shader, *(int(l - f + 1) for f, l in zip(first, last)))
+        fresh = False
+    return fresh
 
 
 def _cell_texels(cell, axis, cell_size, scale, field_size, cell_count):
@@ -127,11 +253,9 @@ def baked_field(key, volume_shape, grid, rows, cell_size, cell_counts):
     removed, added = old[common:], rows[common:]
     if len(removed) <= MAX_INCREMENTAL_REMOVALS and baked.increments < MAX_INCREMENTS:
         # strokes added (or the brush preview, always last, replaced): only their texels change
-        if len(removed):
-            undo = removed.copy()
-            undo[:, 17] *= -1.0                     # subtract: add the same term with negated strength
-            _add_rows(baked, undo)
-        _add_rows(baked, added)
+        undo = removed.copy()
+        undo[:, 17] *= -1.0                         # subtract: add the same term with negated strength
+        _add_rows(baked, np.concatenate([undo, added]))
         baked.increments += len(removed) + len(added)
         changed = np.concatenate([removed, added])
         baked.rows = rows
@@ -140,7 +264,7 @@ def baked_field(key, volume_shape, grid, rows, cell_size, cell_counts):
         return baked
     else:
         baked.texture.clear(format='FLOAT', value=(0.0,))
-        _add_rows(baked, rows)
+        _add_rows(baked, rows, fresh=True)
         baked.full_bakes += 1
         baked.increments = 0
     baked.rows = rows

@@ -10,7 +10,10 @@ _DIR = os.path.dirname(__file__)
 _compiled = {}
 
 MAX_SCREEN_STROKES = 64        # size of MidaFrame.strokes in mida_frame.glsl
-FIELD_GROUP = 4                # local size of the field compute shaders
+FIELD_GROUP = 4                # local size of the field cell compute shaders
+FIELD_TILE = 8                 # texel columns per work group side of the batched field bake
+FIELD_CHUNK = 128              # field texels along i that one of its invocations sums privately
+FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list texture
 PEEL_LAYERS = 3                # transparent mesh layers the ray march reads (engine/meshes.py)
 
 
@@ -78,17 +81,23 @@ def _mida_raymarch(with_envelope, with_surface=False):
     return gpu.shader.create_from_info(info)
 
 
-def _field_add():
+def _field_add(flatten):
     import gpu
     info = gpu.types.GPUShaderCreateInfo()
+    if flatten:
+        info.define("FLATTEN")
+    info.define("TILE", str(FIELD_TILE))
+    info.define("CHUNK", str(FIELD_CHUNK))
+    info.define("LIST_WIDTH", str(FIELD_LIST_WIDTH))
+    info.define("ENTRY_TEXELS", "6" if flatten else "4")
     info.image(0, "R32F", "FLOAT_3D", "field_img", qualifiers={"READ", "WRITE"})
-    info.push_constant("MAT4", "texel_to_local")
-    info.push_constant("VEC4", "params")       # radius^2, strength, type code
-    info.push_constant("VEC4", "size")
-    info.push_constant("IVEC4", "box_lo")
-    info.push_constant("IVEC4", "box_hi")
-    info.local_group_size(FIELD_GROUP, FIELD_GROUP, FIELD_GROUP)
-    info.compute_source(source("metaball.glsl", "field_add.comp"))
+    info.sampler(0, "FLOAT_2D", "tile_tex")        # RG32F per tile and chunk: first entry, count
+    info.sampler(1, "FLOAT_2D", "list_tex")        # RGBA32F entries, LIST_WIDTH a row
+    info.push_constant("IVEC4", "span")            # first tile k, j; last texel k, j
+    info.push_constant("IVEC4", "chunks")          # first chunk along i, tiles along j, texels
+                                                   # along i, 1 where the field is all zero
+    info.local_group_size(FIELD_TILE, FIELD_TILE, 1)
+    info.compute_source(source("field_add.comp"))
     return gpu.shader.create_from_info(info)
 
 
@@ -144,7 +153,8 @@ def _mesh(peel):
 _BUILDERS = {"mesh_opaque": lambda: _mesh(False), "mesh_peel": lambda: _mesh(True),
              "mida_raymarch": lambda: _mida_raymarch(False),
              "mida_raymarch_envelope": lambda: _mida_raymarch(True),
-             "mida_raymarch_surface": lambda: _mida_raymarch(True, True), "field_add": _field_add, "field_planes": _field_planes,
+             "mida_raymarch_surface": lambda: _mida_raymarch(True, True), "field_add": lambda: _field_add(False),
+             "field_add_flatten": lambda: _field_add(True), "field_planes": _field_planes,
              "field_cells": _field_cells}
 
 

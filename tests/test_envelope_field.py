@@ -121,3 +121,138 @@ def test_element_rows_boxes_cover_each_elements_reach():
         assert np.allclose(texel_to_local, els.world_to_local[i] @ grid.texel_to_world, atol=1e-5)
         kept += 1
     assert kept == len(rows) and kept > 10
+
+
+# ---------------------------------------------------------------------------
+# the GPU bake (engine/envelope_gpu.py, gpu_shaders/field_add.comp) against the numpy bake
+
+def random_elements(rng, n, low, high, radius=(0.1, 0.9), kinds=(0, 4, 5, 6, 7), stiffness=(0.5, 3.5)):
+    return field.make_elements(np.eye(4), rng.uniform(low, high, (n, 3)), rng.normal(size=(n, 4)),
+                               rng.uniform(*radius, n), rng.uniform(*stiffness, n), rng.choice(kinds, n),
+                               rng.random((n, 3)) * 0.8 + 0.1, rng.random(n) < 0.3)
+
+
+def in_engine_render(fn):
+    """fn() run inside the MIDA engine's render() (its GPU context); returns what fn returns."""
+    import bpy
+    from mida_paint.engine import render_engine
+    out = {}
+
+    def render(engine, depsgraph):
+        try:
+            out["value"] = fn()
+        except Exception as exc:        # re-raised below: render() errors are only reported
+            out["error"] = exc
+        engine.end_result(engine.begin_result(0, 0, 1, 1))
+
+    import helpers
+    scene = helpers.setup_render(4, 4)
+    if scene.camera is None:
+        helpers.add_camera((0.0, -5.0, 0.0))
+    saved = render_engine.MIDA_RenderEngine.render
+    render_engine.MIDA_RenderEngine.render = render
+    try:
+        bpy.ops.render.render()
+    finally:
+        render_engine.MIDA_RenderEngine.render = saved
+    if "error" in out:
+        raise out["error"]
+    return out["value"]
+
+
+def gpu_bakes(key, volume_shape, grid, row_sets, cell_size=8):
+    """The GPU field after baked_field with each of row_sets in turn (one engine frame each)."""
+    from mida_paint.engine import envelope_gpu
+    from test_envelope_render import read_3d_texture
+    cell_counts = tuple(-(-n // cell_size) for n in volume_shape)
+    out = []
+    for rows in row_sets:
+        def bake():
+            baked = envelope_gpu.baked_field(key, volume_shape, grid, rows, cell_size, cell_counts)
+            return read_3d_texture(baked.texture, grid.shape), baked.full_bakes, baked.element_adds
+        out.append(in_engine_render(bake))
+    envelope_gpu.retain(set())
+    return out
+
+
+def test_gpu_bake_equals_numpy_for_every_kind_across_tiles_and_chunks(empty_scene):
+    # 150 texels along i (two chunks of field_add.comp), j and k not multiples of the tile
+    rng = np.random.default_rng(11)
+    volume_shape = (75, 21, 19)
+    index_to_world = np.diag([0.04, 0.04, 0.05, 1.0])
+    grid = field.FieldGrid(volume_shape, index_to_world, resolution=150)
+    assert grid.shape[0] > 128 and grid.shape[1] % 8 and grid.shape[2] % 8
+    lo, hi = np.array([-0.3, -0.2, -0.2]), np.array([3.3, 0.95, 1.1])      # some cross the box faces
+    els = random_elements(rng, 80, lo, hi, radius=(0.1, 0.6))
+    more = random_elements(rng, 3, lo, hi, radius=(0.1, 0.6))
+    preview = random_elements(rng, 2, lo, hi, radius=(0.1, 0.6))
+    moved = field.concatenate([els.subset(np.arange(1, len(els))), more])
+    stages = [els, field.concatenate([els, more]),
+              field.concatenate([els, more, preview.subset([0])]),     # a brush preview ...
+              field.concatenate([els, more, preview.subset([1])]),     # ... replaced
+              moved]                                                   # not an append: rebake
+    rows = [grid.element_rows(e) for e in stages]
+    assert len(set(rows[0][:, 18].astype(int))) == 5
+    results = gpu_bakes("kinds", volume_shape, grid, rows)
+    for stage, (gpu_field, full_bakes, adds) in zip(stages, results):
+        expected = grid.bake(stage)
+        assert np.abs(expected).max() > 1.0
+        assert np.allclose(gpu_field, expected, atol=1e-4)
+    assert [r[1] for r in results] == [0, 0, 0, 0, 1]         # first bake, increments, a full rebake
+    n = [len(r) for r in rows]                                # elements that reach the grid
+    assert n[1] > n[0] and n[3] == n[2] > n[1]
+    assert [r[2] for r in results] == [n[0], n[1], n[2], n[2] + 2, n[2] + 2 + n[4]]   # preview: - old, + new
+
+
+def test_gpu_bake_splits_where_a_tile_would_exceed_the_loop_cap(empty_scene):
+    """600 elements over the same texel columns: more loop iterations than llvmpipe allows one
+    invocation (65535), so the bake must split them over dispatches and still sum them all."""
+    rng = np.random.default_rng(3)
+    volume_shape = (128, 6, 6)
+    grid = field.FieldGrid(volume_shape, np.eye(4), resolution=128)
+    n = 600
+    els = field.make_elements(np.eye(4), np.column_stack([rng.uniform(0, 127, n), rng.uniform(0, 5, (n, 2))]),
+                              np.tile([1.0, 0, 0, 0], (n, 1)), rng.uniform(130, 160, n),
+                              rng.uniform(0.01, 0.05, n), np.zeros(n, int), np.ones((n, 3)), rng.random(n) < 0.4)
+    rows = grid.element_rows(els)
+    from mida_paint.engine import envelope_gpu
+    element, tk, tj, tc = envelope_gpu._tile_pairs(rows)
+    batches = envelope_gpu._batches(rows, element, (tc * 1 + tj) * 1 + tk)
+    assert len(batches) > 1
+    (gpu_field, _, _), = gpu_bakes("cap", volume_shape, grid, [rows])
+    expected = grid.bake(els)
+    assert np.abs(expected).max() > 1.0
+    assert np.allclose(gpu_field, expected, atol=1e-4)
+
+
+def test_batches_keep_every_tile_within_the_loop_budget():
+    from mida_paint.engine import envelope_gpu
+    rng = np.random.default_rng(8)
+    grid = field.FieldGrid((64, 64, 64), np.eye(4), resolution=256)
+    rows = grid.element_rows(random_elements(rng, 700, -2, 66, radius=(2, 40), kinds=(0,)))
+    element, tk, tj, tc = envelope_gpu._tile_pairs(rows)
+    tile = (tc * 32 + tj) * 32 + tk
+    batches = envelope_gpu._batches(rows, element, tile)
+    assert batches[0][0] == 0 and batches[-1][1] == len(rows) and len(batches) > 1
+    assert all(b0[1] == b1[0] for b0, b1 in zip(batches, batches[1:]))
+    cost = np.minimum(rows[:, 25] - rows[:, 22] + 5, envelope_gpu.CHUNK) + 4
+    for a, b in batches:
+        sel = (element >= a) & (element < b)
+        per_tile = np.bincount(tile[sel], weights=cost[element[sel]])
+        assert per_tile.max() <= envelope_gpu.LOOP_BUDGET
+
+
+def test_slices_bound_elements_and_list_entries(monkeypatch):
+    from mida_paint.engine import envelope_gpu
+    monkeypatch.setattr(envelope_gpu, "MAX_BATCH", 50)
+    monkeypatch.setattr(envelope_gpu, "MAX_PAIRS", 400)
+    rng = np.random.default_rng(9)
+    grid = field.FieldGrid((64, 64, 64), np.eye(4), resolution=256)
+    rows = grid.element_rows(random_elements(rng, 300, -2, 66, radius=(2, 30), kinds=(0,)))
+    slices = envelope_gpu._slices(rows)
+    assert slices[0][0] == 0 and slices[-1][1] == len(rows)
+    assert all(s0[1] == s1[0] for s0, s1 in zip(slices, slices[1:]))
+    pairs = np.prod(envelope_gpu._tiles(rows)[1], axis=1)
+    for a, b in slices:
+        assert b - a <= 50 and (pairs[a:b].sum() <= 400 or b - a == 1)
+    assert any(b - a < 50 for a, b in slices[:-1])      # some cut by the list entries
