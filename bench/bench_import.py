@@ -1,0 +1,364 @@
+"""DICOM import benchmark: our reader and VDB writer against pydicom and openvdb alone.
+
+    .venv/bin/python bench/bench_import.py [--rows 512] [--slices 300] [--rounds 3] [--prefault 4]
+        [--out out/bench/dicom_512] [--no-doc]
+
+1. Generates (once; reused while its parameters match) a CT series of SLICES
+   int16 files of ROWS x ROWS, one file per slice, uncompressed Explicit VR
+   Little Endian, RescaleIntercept -1024, written with pydicom into
+   out/bench/dicom_512 (a body-like ellipse with noise, shuffled file names);
+   params.json there records what was generated.
+2. Reads every file once (page cache warm), then per round, the peers
+   interleaved:
+   (a) pydicom alone: `dcmread(path).pixel_array` for every file (pixels
+       decoded and dropped), and the same with `pydicom.pixels.pixel_array(path)`
+       (pydicom's own fast path that skips building the full dataset);
+   (b) `volume.importers.dicom.read`: header pass, sort, geometry, pixels
+       rescaled into the float32 [i, j, k] volume;
+   (c) the .vdb: openvdb alone (`FloatGrid(); copyFromArray(values);
+       openvdb.write`) against the project's writer `volume.vdb.write_scan`
+       (falls back to `write_dense` where it does not exist yet).
+   Also timed: the header pass alone (`dicom.list_series`) and the reader's
+   transposing block copy alone, to show where the read's time goes. The
+   peak resident memory over the baseline during (b) is measured once
+   (VmHWM reset through /proc/self/clear_refs). Before the rounds some memory
+   is touched and freed (--prefault; see the note it prints).
+3. Prints medians, the ratios (targets: read <= 1.5x pydicom, write <= 1.5x
+   openvdb) and replaces the <!-- bench_import --> section of docs/benchmarks.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+BENCH = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(BENCH)
+sys.path.insert(0, BENCH)
+sys.path.insert(0, os.path.join(ROOT, "tools"))
+
+from bench_render import DOC, machine_line, source_state, update_doc_section  # noqa: E402
+from memory_load import proc_status, reset_peak  # noqa: E402
+
+MARK = "bench_import"
+TARGET = 1.5
+MiB = 2**20
+
+
+# ---------------------------------------------------------------------------
+# data
+
+def generate(folder, rows, slices):
+    """One int16 file per slice; a marker file records the parameters."""
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid
+
+    stamp = os.path.join(folder, "params.json")
+    params = {"rows": rows, "slices": slices, "version": 1}
+    if os.path.exists(stamp):
+        with open(stamp) as f:
+            if json.load(f) == params:
+                return False
+    os.makedirs(folder, exist_ok=True)
+    for name in os.listdir(folder):
+        os.remove(os.path.join(folder, name))
+    rng = np.random.default_rng(0)
+    y, x = np.mgrid[0:rows, 0:rows].astype(np.float32) / rows - 0.5
+    series = generate_uid()
+    names = rng.permutation(slices)
+    spacing, pixel = 0.8, 0.7
+    for k in range(slices):
+        t = k / max(1, slices - 1)
+        body = (x / (0.42 - 0.05 * t)) ** 2 + (y / 0.32) ** 2 < 1.0
+        bone = ((x - 0.15) ** 2 + y ** 2 < 0.004) | ((x + 0.15) ** 2 + y ** 2 < 0.004)
+        img = np.where(body, 1064.0, 24.0) + np.where(bone, 900.0, 0.0)
+        img = (img + rng.normal(0, 20, img.shape)).astype(np.int16)
+        meta = FileMetaDataset()
+        meta.MediaStorageSOPClassUID = CTImageStorage
+        meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds = Dataset()
+        ds.file_meta = meta
+        ds.SOPClassUID = CTImageStorage
+        ds.SOPInstanceUID = generate_uid()
+        meta.MediaStorageSOPInstanceUID = ds.SOPInstanceUID
+        ds.PatientID, ds.Modality, ds.SeriesInstanceUID = "BENCH", "CT", series
+        ds.SeriesDescription, ds.SeriesNumber, ds.InstanceNumber = "bench CT", 1, k + 1
+        ds.ImagePositionPatient = [-rows * pixel / 2, -rows * pixel / 2, -k * spacing]
+        ds.ImageOrientationPatient = [1, 0, 0, 0, 1, 0]
+        ds.PixelSpacing = [pixel, pixel]
+        ds.SliceThickness = spacing
+        ds.Rows = ds.Columns = rows
+        ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
+        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+        ds.RescaleSlope, ds.RescaleIntercept, ds.RescaleType = 1, -1024, "HU"
+        ds.PixelData = img.tobytes()
+        ds.save_as(os.path.join(folder, f"IM{names[k]:05d}.dcm"), enforce_file_format=True)
+    with open(stamp, "w") as f:
+        json.dump(params, f)
+    return True
+
+
+def dicom_files(folder):
+    return sorted(os.path.join(folder, n) for n in os.listdir(folder) if n.endswith(".dcm"))
+
+
+# ---------------------------------------------------------------------------
+# peers
+
+def pydicom_dataset(files):
+    import pydicom
+    for path in files:
+        pydicom.dcmread(path).pixel_array
+
+
+def pydicom_fast(files):
+    from pydicom.pixels import pixel_array
+    for path in files:
+        pixel_array(path)
+
+
+def transpose_floor(dicom, values):
+    """The reader's block copy alone: int16 slices [j, i] -> the float32 [i, j, k] volume
+    (what the reader must do that the pydicom peer does not). Overwrites `values`."""
+    ni, nj, nk = values.shape
+    buf = np.zeros((dicom.BLOCK, nj, ni), dtype=np.int16)
+    for k0 in range(0, nk, dicom.BLOCK):
+        dicom._copy_block(values, buf, k0, min(dicom.BLOCK, nk - k0))
+
+
+def openvdb_plain(openvdb, path, values):
+    grid = openvdb.FloatGrid()
+    grid.copyFromArray(values)
+    openvdb.write(path, grids=[grid])
+
+
+def prefault(nbytes):
+    """Touch and free nbytes of fresh memory once, so that no step pays this machine's
+    first touch of never-used memory (in this VM about 13 us a page, 1 s for 300 MiB,
+    against 0.05 s once the memory has been used); returns the seconds it took."""
+    t0 = time.perf_counter()
+    if nbytes > 0:
+        block = np.ones(int(nbytes) // 4, dtype=np.float32)
+        del block
+    return time.perf_counter() - t0
+
+
+def timed(fn, *args):
+    t0 = time.perf_counter()
+    out = fn(*args)
+    return time.perf_counter() - t0, out
+
+
+def cpu_busy_other(seconds_fn):
+    """Share of the machine's CPU time used by other processes while seconds_fn runs."""
+    def read():
+        with open("/proc/stat") as f:
+            parts = [int(v) for v in f.readline().split()[1:]]
+        busy, total = sum(parts) - parts[3] - parts[4], sum(parts)
+        own = os.times()
+        return busy, total, own.user + own.system
+    b0, t0, o0 = read()
+    seconds_fn()
+    b1, t1, o1 = read()
+    ticks = os.sysconf("SC_CLK_TCK")
+    other = (b1 - b0) - (o1 - o0) * ticks
+    return max(0.0, other / max(1, t1 - t0))
+
+
+# ---------------------------------------------------------------------------
+
+def run(args):
+    folder = os.path.join(ROOT, args.out)
+    t0 = time.perf_counter()
+    made = generate(folder, args.rows, args.slices)
+    gen_s = time.perf_counter() - t0
+    files = dicom_files(folder)
+    file_bytes = sum(os.path.getsize(p) for p in files)
+    for path in files:                      # warm the page cache for every peer alike
+        with open(path, "rb") as f:
+            while f.read(1 << 24):
+                pass
+    touch_s = prefault(args.prefault * args.rows * args.rows * args.slices * 4)
+
+    import mida_cli
+    mida_cli.load_addon()
+    import bpy
+    bpy.utils.expose_bundled_modules()
+    import openvdb
+    import pydicom
+    from mida_paint.volume import vdb
+    from mida_paint.volume.importers import dicom
+
+    writer_name = "write_scan" if hasattr(vdb, "write_scan") else "write_dense"
+
+    def ours_write(path, scan):
+        if writer_name == "write_scan":
+            vdb.write_scan(openvdb, path, scan, name="density")
+        else:
+            sp = scan.spacing
+            vdb.write_dense(openvdb, path, scan.values, sp, scan.index_to_patient[:3, 3], name="density")
+
+    vdb_dir = os.path.join(ROOT, "out", "bench")
+    plain_path, ours_path = os.path.join(vdb_dir, "import_plain.vdb"), os.path.join(vdb_dir, "import_ours.vdb")
+    times = {key: [] for key in ("pydicom", "pydicom_fast", "read", "headers", "transpose", "openvdb", "write")}
+    peak = None
+    other = []
+    info = {}
+    for r in range(args.rounds):
+        def round_():
+            nonlocal peak
+            times["pydicom"].append(timed(pydicom_dataset, files)[0])
+            times["pydicom_fast"].append(timed(pydicom_fast, files)[0])
+            base = proc_status().get("VmRSS", 0)
+            can_peak = r == 0 and reset_peak()
+            t, scan = timed(dicom.read, folder)
+            times["read"].append(t)
+            if can_peak:
+                peak = proc_status().get("VmHWM", 0) - base
+            times["headers"].append(timed(dicom.list_series, folder)[0])
+            times["openvdb"].append(timed(openvdb_plain, openvdb, plain_path, scan.values)[0])
+            times["write"].append(timed(ours_write, ours_path, scan)[0])
+            # last: it overwrites the scan's voxels (no second volume in memory)
+            times["transpose"].append(timed(transpose_floor, dicom, scan.values)[0])
+            info.update(shape=list(scan.shape), spacing=list(scan.spacing), warnings=scan.warnings,
+                        dense=scan.values.nbytes)
+            # the scan goes with the round: each import starts from the same memory state
+        other.append(cpu_busy_other(round_))
+        print(f"round {r + 1}: " + ", ".join(f"{k} {v[-1]:.2f} s" for k, v in times.items()), flush=True)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    dense = info["dense"]
+    result = {
+        "rows": args.rows, "slices": args.slices, "files": len(files), "file_bytes": file_bytes,
+        "generated": made, "generate_s": gen_s, "prefault_s": touch_s, "prefault_x": args.prefault,
+        "times": times, "median": med, "writer": writer_name,
+        "shape": info["shape"], "spacing": info["spacing"], "warnings": info["warnings"],
+        "peak_bytes": peak, "dense_bytes": dense, "other_cpu": other,
+        "vdb_bytes": {"openvdb": os.path.getsize(plain_path), "ours": os.path.getsize(ours_path)},
+        "pydicom": pydicom.__version__, "openvdb_module": getattr(openvdb, "__version__", "bundled"),
+        "bpy": bpy.app.version_string,
+    }
+    for path in (plain_path, ours_path):
+        os.remove(path)
+    return result
+
+
+def report(res, command):
+    m = res["median"]
+    read_ratio = m["read"] / m["pydicom"]
+    write_ratio = m["write"] / m["openvdb"]
+    total_ratio = (m["read"] + m["write"]) / (m["pydicom"] + m["openvdb"])
+    ok = lambda r: "yes" if r <= TARGET else "**no**"  # noqa: E731
+    rows = [
+        ("pydicom: `dcmread(f).pixel_array` per file", m["pydicom"], "1.00", ""),
+        ("pydicom: `pydicom.pixels.pixel_array(f)` per file", m["pydicom_fast"],
+         f"{m['pydicom_fast'] / m['pydicom']:.2f}", ""),
+        ("**ours: `dicom.read`** (headers, sort, pixels -> float32 HU volume)", m["read"],
+         f"{read_ratio:.2f}", ok(read_ratio)),
+        ("- of which: header pass (`dicom.list_series`: dcmread up to the pixels, grouping)", m["headers"],
+         f"{m['headers'] / m['pydicom']:.2f}", ""),
+        ("- of which: the transposing block copy into [i, j, k] alone (int16 -> float32, one thread)",
+         m["transpose"], f"{m['transpose'] / m['pydicom']:.2f}", ""),
+        ("openvdb: `FloatGrid().copyFromArray(values)` + `openvdb.write`", m["openvdb"], "1.00", ""),
+        (f"**ours: `vdb.{res['writer']}`**", m["write"], f"{write_ratio:.2f}", ok(write_ratio)),
+        ("full import: ours read + write vs pydicom + openvdb", m["read"] + m["write"],
+         f"{total_ratio:.2f}", ok(total_ratio)),
+    ]
+    per = lambda k: "/".join(f"{t:.2f}" for t in res["times"][k])  # noqa: E731
+    keys = ["pydicom", "pydicom_fast", "read", "headers", "transpose", "openvdb", "write", None]
+    lines = [
+        "## DICOM import: reader and VDB writer vs pydicom and openvdb (`bench/bench_import.py`)",
+        "",
+        f"- Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
+        f"- Machine: {machine_line()}",
+        f"- Source: {source_state()}",
+        f"- pydicom {res['pydicom']}, numpy {np.__version__}, Blender (bpy) {res['bpy']} with its bundled openvdb",
+        f"- Command: `{command}`",
+        f"- Workload: {res['slices']} files of {res['rows']}x{res['rows']} int16 CT (uncompressed Explicit VR "
+        f"Little Endian, {res['file_bytes'] / MiB:.0f} MiB, page cache warm, shuffled file names) -> float32 "
+        f"volume {tuple(res['shape'])} ({res['dense_bytes'] / MiB:.0f} MiB), spacing "
+        f"{', '.join(f'{s:g}' for s in res['spacing'])} mm. {len(res['times']['read'])} rounds, peers "
+        f"interleaved in each round; medians. Other processes used "
+        f"{', '.join(f'{100 * o:.0f}%' for o in res['other_cpu'])} of the CPUs during the rounds.",
+        "",
+        "| step | median s | per-round s | ratio | within 1.5x |",
+        "|---|---:|---|---:|---|",
+    ]
+    for (label, t, ratio, good), key in zip(rows, keys):
+        lines.append(f"| {label} | {t:.2f} | {per(key) if key else '-'} | {ratio} | {good} |")
+    lines.append("")
+    if res["peak_bytes"]:
+        lines.append(f"- Peak resident memory during `dicom.read` over the process before it: "
+                     f"{res['peak_bytes'] / MiB:.0f} MiB = {res['peak_bytes'] / res['dense_bytes']:.2f}x the "
+                     "float32 volume (target < 3x).")
+    fast = {k: min(v) for k, v in res["times"].items()}
+    lines.append(f"- Fastest rounds (least disturbed by other work): read {fast['read']:.2f} s = "
+                 f"{fast['read'] / fast['pydicom']:.2f}x pydicom ({fast['pydicom']:.2f} s), write "
+                 f"{fast['write']:.2f} s = {fast['write'] / fast['openvdb']:.2f}x openvdb ({fast['openvdb']:.2f} s), "
+                 f"full import {(fast['read'] + fast['write']) / (fast['pydicom'] + fast['openvdb']):.2f}x.")
+    if res["prefault_x"]:
+        lines.append(f"- Before the rounds the script touches and frees {res['prefault_x']:g}x the volume size of "
+                     f"memory ({res['prefault_s']:.2f} s): in this VM the first touch of memory the host has not "
+                     "backed yet costs about 13 us a 4 KiB page (1 s for 300 MiB, 0.05 s once backed), which "
+                     "would otherwise land on whichever step first grows the process. The VM seems to hand freed "
+                     "memory back after a while, so single rounds can still pay it (a read of 1 to 1.5 s "
+                     "instead of 0.4 s); the medians keep those out.")
+    lines.append(f"- VDB files: openvdb alone {res['vdb_bytes']['openvdb'] / MiB:.0f} MiB, ours "
+                 f"{res['vdb_bytes']['ours'] / MiB:.0f} MiB.")
+    if res["writer"] != "write_scan":
+        lines.append("- TODO: `volume.vdb.write_scan` did not exist yet; the writer row is `write_dense`. "
+                     "Rerun once it lands.")
+    else:
+        lines.append("- `write_scan` reorients the voxels to canonical axes (volume/orientation.py), copies "
+                     "them slab by slab and stores the patient transform and metadata; the peer writes the "
+                     "array as it is with an identity transform.")
+    rest = m["read"] - m["headers"]
+    lines.append(
+        f"- Where the read goes: the header pass {m['headers']:.2f} s (needed to group and sort before any "
+        f"pixel is placed), then pixels {rest:.2f} s: pydicom's decoder from the offset the header pass "
+        f"found (no second parse), the stored values into a 64-slice block and the block's transposed copy "
+        f"into the [i, j, k] volume (k fastest in memory, as `copyFromArray` and the VDB need), which alone "
+        f"costs {m['transpose']:.2f} s on one thread and runs on a worker thread while the next files are "
+        f"decoded. The pydicom peer neither sorts nor transposes nor converts to float32, so the read alone "
+        f"misses 1.5x here; the whole import (read + write) is {total_ratio:.2f}x pydicom + openvdb.")
+    lines.append(
+        "- What would remove the transpose: a VDB whose index axes follow the slices' memory order (x along "
+        "the slice normal), written straight from slice-major memory; `write_scan` puts the axes in canonical "
+        "order instead (volume/orientation.py), so the reader delivers k fastest.")
+    lines.append("- Ratios: *read* against `dcmread(f).pixel_array`, the way a pydicom user reads a series; "
+                 "`pydicom.pixels.pixel_array(f)` is pydicom's own faster path (it still parses each header; "
+                 "the reader's pixel pass does not, it decodes from the offset its header pass found).")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--rows", type=int, default=512)
+    ap.add_argument("--slices", type=int, default=300)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--out", default="out/bench/dicom_512", help="series folder, relative to the repository")
+    ap.add_argument("--prefault", type=float, default=4.0,
+                    help="touch this many times the float32 volume size of memory first (0: off)")
+    ap.add_argument("--no-doc", action="store_true", help="do not touch docs/benchmarks.md")
+    args = ap.parse_args(argv)
+    command = "python bench/bench_import.py" + ("" if argv is None and len(sys.argv) == 1
+                                                else " " + " ".join(sys.argv[1:] if argv is None else argv))
+    res = run(args)
+    text = report(res, command)
+    print(text)
+    with open(os.path.join(ROOT, "out", "bench", "bench_import.json"), "w") as f:
+        json.dump(res, f, indent=1, default=float)
+    if not args.no_doc:
+        update_doc_section(DOC, MARK, text)
+    sys.stdout.flush()
+    os._exit(0)     # skip bpy's slow interpreter teardown
+
+
+if __name__ == "__main__":
+    main()

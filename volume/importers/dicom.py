@@ -1,0 +1,1112 @@
+"""DICOM series -> `Scan` (bpy-free: pydicom and numpy).
+
+    list_series(path, progress) -> [SeriesInfo]     largest first
+    read(path, options, progress) -> Scan
+    is_dicom_file(path) -> bool                     cheap test for format detection
+
+`path` is a folder (scanned recursively), a file inside a series folder (its
+folder is scanned, not recursively, and that file's series is the default) or
+a DICOMDIR file (the files its records reference).
+
+How a series becomes a volume:
+
+1. Headers only (`stop_before_pixels`, `specific_tags`), one file at a time;
+   files are grouped by SeriesInstanceUID. The series read is
+   `options.series_uid`, else the chosen file's series, else the one with the
+   most slices; the others are named in `Scan.warnings`.
+2. Every image (a file, or a frame of a multi-frame object) gets its
+   ImagePositionPatient, ImageOrientationPatient, PixelSpacing and rescale,
+   from the top level or, for enhanced objects, from the Per-frame / Shared
+   Functional Groups. Rows, columns, orientation, pixel spacing, samples per
+   pixel must agree across the series (else ScanImportError).
+3. Slices are sorted along the slice normal n = IOP[:3] x IOP[3:] by
+   IPP . n (never by file name or InstanceNumber). Several images at one
+   position (echoes, phases, time points in one series) are read as
+   `options.time_index` of each position, with a warning.
+4. The slice spacing m is fitted to the positions (not SliceThickness); each
+   slice gets the grid index k = round((IPP . n - z0) / m).
+   Gaps: a missing slice (a gap that is a whole multiple of m) keeps the true
+   geometry: the volume gets the missing grid slices, filled by linear
+   interpolation between the two slices either side of the gap, and
+   `Scan.warnings` says between which positions and slice numbers it lies
+   and which k were filled. Positions that are not on a regular grid
+   (more than 20% of m off) are an error: they cannot be one volume
+   without resampling, which we do not do silently.
+5. The k axis of `index_to_patient` is the fitted step between slices, so a
+   gantry tilt (slices sheared along the image plane) is kept, with a warning.
+6. Pixels are read one file at a time, in k order, by pydicom's decoder for
+   the file's transfer syntax, from the pixel data offset the header pass
+   found (`Decoder.as_array` on the open file: the header is not parsed a
+   second time). Slices are gathered into a block of 64 and copied, transposed,
+   into the volume allocated once (`allocate_values`, C order: k is the fastest
+   axis in memory, as openvdb's copyFromArray needs); that copy runs on a
+   worker thread while the next files are decoded. Values are rescaled in
+   float32: per slice, or, when all slices share one rescale and one integer
+   type, once over the whole volume at the end. Deflated files and files
+   without a file meta header go through a full `dcmread(...).pixel_array`.
+
+Compressed transfer syntaxes are decoded by whatever pydicom decoder plugin
+is installed; RLE Lossless and Deflated need none. For the others the
+decoder's own availability (`get_decoder(uid).is_available`) is checked
+before any voxel is read, and the error names the packages pydicom asks for.
+"""
+
+import os
+import struct
+import warnings as pywarnings
+
+import numpy as np
+
+from . import (ImportCancelled, ReadOptions, Scan, ScanImportError, SeriesInfo,  # noqa: F401
+               allocate_values, no_progress)
+
+try:
+    import pydicom
+except ImportError:  # the importer is optional; the message says what to install
+    pydicom = None
+
+# Tags of the header pass. Enhanced (multi-frame) objects need their
+# functional groups; everything else is small.
+HEADER_TAGS = [
+    "SOPClassUID", "SOPInstanceUID", "Modality", "SeriesInstanceUID", "SeriesNumber",
+    "SeriesDescription", "StudyDescription", "InstanceNumber", "AcquisitionNumber",
+    "EchoNumbers", "TemporalPositionIdentifier", "TriggerTime", "ImagePositionPatient",
+    "ImageOrientationPatient", "PixelSpacing", "ImagerPixelSpacing", "SliceThickness",
+    "SpacingBetweenSlices", "SamplesPerPixel", "PhotometricInterpretation", "Rows", "Columns",
+    "NumberOfFrames", "RescaleSlope", "RescaleIntercept", "RescaleType", "Units",
+    "GridFrameOffsetVector", "DoseGridScaling", "DoseUnits",
+    "SharedFunctionalGroupsSequence", "PerFrameFunctionalGroupsSequence",
+    "DirectoryRecordSequence",
+    # what pydicom's decoders need (its Image Pixel module options) and the extended offsets
+    "PlanarConfiguration", "BitsAllocated", "BitsStored", "PixelRepresentation",
+    "ExtendedOffsetTable", "ExtendedOffsetTableLengths",
+]
+PIXEL_KEYWORDS = {0x7FE00010: "PixelData", 0x7FE00008: "FloatPixelData", 0x7FE00009: "DoubleFloatPixelData"}
+
+BLOCK = 64                  # slices gathered before the transposed copy into the volume
+GRID_WARN = 0.02            # slice off its grid position by more than this fraction of the spacing: warn
+GRID_FAIL = 0.2             # ... by more than this: error (not a regular stack)
+MAX_FILL = 4.0              # the grid may hold at most this many times the slices present
+TS_DEFLATED = "1.2.840.10008.1.2.1.99"
+
+
+_TAGS = []
+
+
+def _header_tags():
+    """HEADER_TAGS as pydicom tags, converted once (dcmread converts keywords on every call)."""
+    if not _TAGS:
+        from pydicom.tag import Tag
+        _TAGS.extend(Tag(keyword) for keyword in HEADER_TAGS)
+    return _TAGS
+
+
+def _need_pydicom():
+    if pydicom is None:
+        raise ScanImportError("DICOM import needs the pydicom package, which is not installed")
+
+
+def _name(path):
+    return os.path.basename(path) or path
+
+
+# ---------------------------------------------------------------------------
+# files
+
+def is_dicom_file(path):
+    """True for a DICOM Part 10 file ('DICM' at offset 128) or a DICOMDIR."""
+    if not os.path.isfile(path):
+        return False
+    if os.path.basename(path).upper() == "DICOMDIR":
+        return True
+    try:
+        with open(path, "rb") as f:
+            head = f.read(132)
+    except OSError:
+        return False
+    return head[128:132] == b"DICM"
+
+
+def _sniff(path):
+    """'part10', 'raw' (no preamble, starts with a group 0002/0008 tag) or None."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(132)
+    except OSError:
+        return None
+    if head[128:132] == b"DICM":
+        return "part10"
+    if len(head) >= 8 and head[:2] in (b"\x02\x00", b"\x08\x00") and head[3:4] == b"\x00":
+        return "raw"
+    return None
+
+
+def _is_dicomdir(path):
+    return os.path.basename(path).upper() == "DICOMDIR"
+
+
+def _resolve_case(root, parts):
+    """Join a DICOMDIR ReferencedFileID to its folder, matching names case-insensitively
+    (file-set IDs are upper case; copies on Linux are often not)."""
+    path = root
+    for part in parts:
+        candidate = os.path.join(path, part)
+        if not os.path.exists(candidate) and os.path.isdir(path):
+            lower = part.lower()
+            for entry in os.listdir(path):
+                if entry.lower() == lower:
+                    candidate = os.path.join(path, entry)
+                    break
+        path = candidate
+    return path
+
+
+def _dicomdir_files(path, notes):
+    try:
+        ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
+        records = ds.DirectoryRecordSequence
+    except Exception as exc:
+        raise ScanImportError(f"cannot read the DICOMDIR {path!r}: {exc}") from None
+    root = os.path.dirname(os.path.abspath(path))
+    files, missing = [], []
+    for rec in records:
+        fid = rec.get("ReferencedFileID")
+        if not fid:
+            continue
+        parts = [fid] if isinstance(fid, str) else [str(p) for p in fid]
+        target = _resolve_case(root, parts)
+        (files if os.path.isfile(target) else missing).append(target)
+    if missing:
+        notes.append(f"the DICOMDIR references {len(missing)} file(s) that are not there, "
+                     f"e.g. {os.path.relpath(missing[0], root)}")
+    return sorted(set(files))
+
+
+def _collect(path, notes):
+    """(candidate files with their kind, the chosen file or None)."""
+    _need_pydicom()
+    if not os.path.exists(path):
+        raise ScanImportError(f"not found: {path!r}")
+    chosen = None
+    if os.path.isdir(path):
+        files = []
+        for root, dirs, names in os.walk(path):
+            dirs.sort()
+            files.extend(os.path.join(root, n) for n in sorted(names) if not _is_dicomdir(n))
+    elif _is_dicomdir(path):
+        files = _dicomdir_files(path, notes)
+        if not files:
+            raise ScanImportError(f"the DICOMDIR {path!r} references no files")
+    else:
+        chosen = os.path.abspath(path)
+        folder = os.path.dirname(chosen)
+        files = [os.path.join(folder, n) for n in sorted(os.listdir(folder))
+                 if not _is_dicomdir(n) and os.path.isfile(os.path.join(folder, n))]
+        if chosen not in files:
+            files.append(chosen)
+    kinds = []
+    for f in files:
+        kind = _sniff(f)
+        if kind:
+            kinds.append((f, kind))
+    if not kinds:
+        where = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+        raise ScanImportError(f"no DICOM files found in {where!r} ({len(files)} file(s) checked)")
+    return kinds, chosen
+
+
+# ---------------------------------------------------------------------------
+# headers
+
+class _Image:
+    """One 2D image: a single-frame file or one frame of a multi-frame file."""
+    __slots__ = ("path", "frame", "nframes", "position", "orientation", "pixel_spacing",
+                 "slope", "intercept", "order", "sop", "pixels", "z", "k")
+
+    def __init__(self, path, frame, nframes, position, orientation, pixel_spacing,
+                 slope, intercept, order, sop, pixels):
+        self.path, self.frame, self.nframes = path, frame, nframes
+        self.position, self.orientation, self.pixel_spacing = position, orientation, pixel_spacing
+        self.slope, self.intercept, self.order, self.sop = slope, intercept, order, sop
+        self.pixels = pixels        # (offset of the pixel data element, decoder options) or None
+        self.z = 0.0
+        self.k = 0
+
+
+class _Series:
+    def __init__(self, uid):
+        self.uid = uid
+        self.description = ""
+        self.modality = ""
+        self.units = ""
+        self.images = []
+        self.files = []
+        self.shapes = {}            # (rows, columns) -> count
+        self.samples = {}           # (samples per pixel, photometric) -> count
+        self.syntaxes = {}          # transfer syntax uid -> first file
+        self.first_header = None    # small values for the fallbacks (thickness, spacing)
+
+    @property
+    def slice_count(self):
+        return len(self.images)
+
+    def info(self):
+        (rows, cols), _ = max(self.shapes.items(), key=lambda kv: kv[1])
+        return SeriesInfo(uid=self.uid, description=self.description, modality=self.modality,
+                          slice_count=self.slice_count, rows=int(rows), columns=int(cols))
+
+
+def _floats(value, n):
+    if value is None:
+        return None
+    try:
+        out = [float(v) for v in (value if n > 1 else [value])]
+    except (TypeError, ValueError):
+        return None
+    if len(out) != n or not all(np.isfinite(out)):
+        return None
+    return np.asarray(out, dtype=np.float64)
+
+
+def _number(value, default):
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        return default
+    return out if np.isfinite(out) else default
+
+
+def _group_value(item_list, seq_name, attr):
+    """attr of the first item of seq_name in the first functional-group item that has it."""
+    for item in item_list:
+        if item is None:
+            continue
+        seq = item.get(seq_name)
+        if seq:
+            value = seq[0].get(attr)
+            if value is not None:
+                return value
+    return None
+
+
+class _Header:
+    """Fast reads of the header's small values: string-VR (DS, IS, UI, CS) and US elements
+    are parsed from pydicom's raw element bytes (`Dataset.get_item`); anything else, or
+    anything unexpected, goes through pydicom's normal conversion."""
+
+    def __init__(self, ds):
+        self.ds = ds
+
+    def _raw(self, tag):
+        try:
+            elem = self.ds.get_item(tag)
+        except Exception:
+            return None, None
+        if elem is None:
+            return None, None
+        if isinstance(elem, tuple) and getattr(elem, "is_raw", False) and isinstance(elem.value, bytes):
+            return elem, elem.value
+        return elem, None
+
+    def text(self, tag):
+        elem, raw = self._raw(tag)
+        if elem is None:
+            return ""
+        if raw is not None and elem.VR in (None, "DS", "IS", "UI", "CS"):
+            return raw.decode("ascii", "replace").strip(" \x00")
+        value = self.ds.get(tag)
+        value = value.value if value is not None else ""
+        return "" if value is None else str(value)
+
+    def numbers(self, tag, n):
+        """n floats of a DS/IS element, or None."""
+        elem, raw = self._raw(tag)
+        if elem is None:
+            return None
+        try:
+            if raw is not None and elem.VR in (None, "DS", "IS"):
+                parts = raw.decode("ascii").strip(" \x00").split("\\")
+                out = [float(p) for p in parts]
+            else:
+                value = self.ds[tag].value
+                out = [float(v) for v in (value if isinstance(value, (list, tuple)) or hasattr(value, "__len__")
+                                          and not isinstance(value, str) else [value])]
+        except (TypeError, ValueError, UnicodeDecodeError):
+            return None
+        if len(out) != n or not all(np.isfinite(out)):
+            return None
+        return np.asarray(out, dtype=np.float64)
+
+    def number(self, tag, default):
+        out = self.numbers(tag, 1)
+        return default if out is None else float(out[0])
+
+    def us(self, tag, default=None):
+        elem, raw = self._raw(tag)
+        if elem is None:
+            return default
+        if raw is not None and elem.VR in (None, "US") and len(raw) == 2:
+            return struct.unpack("<H" if elem.is_little_endian else ">H", raw)[0]
+        value = self.ds[tag].value
+        return default if value is None else int(value)
+
+
+# tags read through _Header (ints: no keyword lookups per file)
+T_SOP, T_MODALITY, T_SERIES = 0x00080018, 0x00080060, 0x0020000E
+T_IPP, T_IOP, T_PIXEL_SPACING, T_IMAGER_SPACING = 0x00200032, 0x00200037, 0x00280030, 0x00181164
+T_THICKNESS, T_BETWEEN = 0x00180050, 0x00180088
+T_SLOPE, T_INTERCEPT, T_DOSE_SCALING, T_GRID_OFFSETS = 0x00281053, 0x00281052, 0x3004000E, 0x3004000C
+T_ACQUISITION, T_TEMPORAL, T_TRIGGER, T_ECHO, T_INSTANCE = 0x00200012, 0x00200100, 0x00181060, 0x00180086, 0x00200013
+T_FRAMES, T_ROWS, T_COLUMNS, T_SAMPLES, T_PHOTOMETRIC = 0x00280008, 0x00280010, 0x00280011, 0x00280002, 0x00280004
+T_PLANAR, T_BITS_ALLOCATED, T_BITS_STORED, T_PIXEL_REPR = 0x00280006, 0x00280100, 0x00280101, 0x00280103
+T_EXTENDED_OFFSETS = 0x7FE00001
+
+
+def _pixel_options(h, ts):
+    """pydicom's decoder options (as `pydicom.pixels.utils.as_pixel_options` makes them)."""
+    if T_EXTENDED_OFFSETS in h.ds:
+        from pydicom.pixels.utils import as_pixel_options
+        return as_pixel_options(h.ds, transfer_syntax_uid=ts)
+    opts = {"samples_per_pixel": h.us(T_SAMPLES, 1), "photometric_interpretation": h.text(T_PHOTOMETRIC),
+            "number_of_frames": int(h.number(T_FRAMES, 1) or 1), "rows": h.us(T_ROWS),
+            "columns": h.us(T_COLUMNS), "bits_allocated": h.us(T_BITS_ALLOCATED),
+            "bits_stored": h.us(T_BITS_STORED), "pixel_representation": h.us(T_PIXEL_REPR, 0),
+            "transfer_syntax_uid": ts}
+    planar = h.us(T_PLANAR)
+    if planar is not None:
+        opts["planar_configuration"] = planar
+    return opts
+
+
+def _frames_of(h, path, pixels):
+    """The _Image records of one dataset (one per frame)."""
+    ds = h.ds
+    nframes = int(h.number(T_FRAMES, 1) or 1)
+    sop = h.text(T_SOP) or path
+    top_ipp = h.numbers(T_IPP, 3)
+    top_iop = h.numbers(T_IOP, 6)
+    top_ps = h.numbers(T_PIXEL_SPACING, 2)
+    if top_ps is None:
+        top_ps = h.numbers(T_IMAGER_SPACING, 2)
+    slope = h.number(T_SLOPE, 1.0)
+    intercept = h.number(T_INTERCEPT, 0.0)
+    if T_DOSE_SCALING in ds:
+        slope = h.number(T_DOSE_SCALING, 1.0)
+    base_order = (h.number(T_ACQUISITION, 0), h.number(T_TEMPORAL, 0), h.number(T_TRIGGER, 0),
+                  h.number(T_ECHO, 0), h.number(T_INSTANCE, 0))
+    per_frame = ds.get("PerFrameFunctionalGroupsSequence") if nframes > 1 else None
+    if per_frame and len(per_frame) == nframes:
+        shared = ds.get("SharedFunctionalGroupsSequence")
+        shared = shared[0] if shared else None
+        images = []
+        for f, item in enumerate(per_frame):
+            groups = (item, shared)
+            ipp = _floats(_group_value(groups, "PlanePositionSequence", "ImagePositionPatient"), 3)
+            iop = _floats(_group_value(groups, "PlaneOrientationSequence", "ImageOrientationPatient"), 6)
+            ps = _floats(_group_value(groups, "PixelMeasuresSequence", "PixelSpacing"), 2)
+            s = _number(_group_value(groups, "PixelValueTransformationSequence", "RescaleSlope"), slope)
+            b = _number(_group_value(groups, "PixelValueTransformationSequence", "RescaleIntercept"), intercept)
+            content = item.get("FrameContentSequence")
+            order = base_order
+            if content:
+                c = content[0]
+                idx = tuple(int(v) for v in (c.get("DimensionIndexValues") or []) if str(v).lstrip("-").isdigit())
+                order = (_number(c.get("TemporalPositionIndex"), 0), _number(c.get("StackID"), 0)) + idx + (f,)
+            images.append(_Image(path, f, nframes, ipp if ipp is not None else top_ipp,
+                                 iop if iop is not None else top_iop, ps if ps is not None else top_ps,
+                                 s, b, order, sop, pixels))
+        return images
+    if nframes > 1:
+        offsets = h.numbers(T_GRID_OFFSETS, nframes)
+        if offsets is None:
+            step = h.number(T_BETWEEN, 0.0) or h.number(T_THICKNESS, 0.0) or 1.0
+            offsets = np.arange(nframes) * step
+        images = []
+        for f in range(nframes):
+            ipp = None
+            if top_ipp is not None and top_iop is not None:
+                n = np.cross(top_iop[:3], top_iop[3:])
+                ipp = top_ipp + offsets[f] * n
+            images.append(_Image(path, f, nframes, ipp, top_iop, top_ps, slope, intercept,
+                                 base_order + (f,), sop, pixels))
+        return images
+    return [_Image(path, 0, 1, top_ipp, top_iop, top_ps, slope, intercept, base_order, sop, pixels)]
+
+
+def _units(ds, modality):
+    if modality == "CT":
+        rtype = str(ds.get("RescaleType", "") or "").upper()
+        return "HU" if rtype in ("", "HU") else rtype
+    if modality == "RTDOSE":
+        u = str(ds.get("DoseUnits", "") or "")
+        return {"GY": "Gy", "RELATIVE": ""}.get(u.upper(), u)
+    if modality == "PT":
+        return str(ds.get("Units", "") or "")
+    return ""
+
+
+def _scan_headers(kinds, progress, notes):
+    """{series uid: _Series} of the image files; notes collect what was skipped."""
+    series = {}
+    unreadable, non_images = [], {}
+    total = len(kinds)
+    for n, (path, kind) in enumerate(kinds):
+        try:
+            with pywarnings.catch_warnings(record=True) as caught, open(path, "rb") as fp:
+                pywarnings.simplefilter("always")
+                ds = pydicom.dcmread(fp, stop_before_pixels=True, specific_tags=_header_tags(),
+                                     force=(kind == "raw"))
+                offset = fp.tell()      # pydicom stops at the start of the pixel data element
+            eof = [w for w in caught if "End of file" in str(w.message)]
+            if eof:
+                raise ValueError(f"the header is cut short ({eof[0].message})")
+            if "SOPClassUID" not in ds and "Rows" not in ds and "Modality" not in ds:
+                raise ValueError("no DICOM elements could be read")
+        except ImportCancelled:
+            raise
+        except Exception as exc:
+            unreadable.append((path, exc))
+            progress(n + 1, total)
+            continue
+        if "DirectoryRecordSequence" in ds:
+            progress(n + 1, total)
+            continue
+        h = _Header(ds)
+        rows, cols = h.us(T_ROWS), h.us(T_COLUMNS)
+        modality = h.text(T_MODALITY)
+        if not rows or not cols:
+            non_images[modality or "?"] = non_images.get(modality or "?", 0) + 1
+            progress(n + 1, total)
+            continue
+        meta = getattr(ds, "file_meta", None)
+        ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
+        uid = h.text(T_SERIES) or f"(no series UID: {os.path.dirname(path)})"
+        s = series.get(uid)
+        if s is None:
+            s = series[uid] = _Series(uid)
+            s.modality = modality
+            desc = str(ds.get("SeriesDescription", "") or "").strip()
+            if not desc:
+                number = ds.get("SeriesNumber")
+                desc = f"{modality or 'DICOM'} series {number}" if number is not None else (modality or "DICOM series")
+            s.description = desc
+            s.units = _units(ds, modality)
+            s.first_header = {"thickness": h.number(T_THICKNESS, 0.0), "between": h.number(T_BETWEEN, 0.0)}
+        pixels = None
+        if kind == "part10" and ts not in ("", TS_DEFLATED):
+            pixels = (offset, _pixel_options(h, pydicom.uid.UID(ts)))
+        images = _frames_of(h, path, pixels)
+        s.images.extend(images)
+        s.files.append(path)
+        key = (int(rows), int(cols))
+        s.shapes[key] = s.shapes.get(key, 0) + len(images)
+        sk = (h.us(T_SAMPLES, 1), h.text(T_PHOTOMETRIC))
+        s.samples[sk] = s.samples.get(sk, 0) + len(images)
+        s.syntaxes.setdefault(ts, path)
+        progress(n + 1, total)
+    if unreadable:
+        path, exc = unreadable[0]
+        notes.append(f"{len(unreadable)} file(s) could not be read and were skipped "
+                     f"(truncated or corrupt?), e.g. {_name(path)}: {exc}")
+    return series, unreadable, non_images
+
+
+def _no_images_message(path, unreadable, non_images):
+    where = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+    parts = [f"no DICOM images found in {where!r}"]
+    if non_images:
+        listed = ", ".join(f"{c} {m}" for m, c in sorted(non_images.items()))
+        parts.append(f"{sum(non_images.values())} DICOM file(s) without pixel data ({listed})")
+    if unreadable:
+        p, exc = unreadable[0]
+        parts.append(f"{len(unreadable)} unreadable file(s), e.g. {_name(p)}: {exc}")
+    return "; ".join(parts) if len(parts) == 1 else parts[0] + " (" + "; ".join(parts[1:]) + ")"
+
+
+def _scan(path, progress, notes):
+    kinds, chosen = _collect(path, notes)
+    series, unreadable, non_images = _scan_headers(kinds, progress, notes)
+    if not series:
+        if len(unreadable) == 1 and not non_images:
+            p, exc = unreadable[0]
+            raise ScanImportError(f"cannot read {_name(p)}: the file is truncated or corrupt ({exc})")
+        raise ScanImportError(_no_images_message(path, unreadable, non_images))
+    ordered = sorted(series.values(), key=lambda s: (-s.slice_count, -_pixels(s), s.uid))
+    chosen_uid = ""
+    if chosen is not None:
+        for s in ordered:
+            if chosen in s.files:
+                chosen_uid = s.uid
+                break
+    return ordered, chosen_uid
+
+
+def _pixels(s):
+    (rows, cols), _ = max(s.shapes.items(), key=lambda kv: kv[1])
+    return rows * cols
+
+
+def list_series(path, progress=no_progress):
+    """The image series under `path`, largest first."""
+    notes = []
+    ordered, _ = _scan(path, progress, notes)
+    return [s.info() for s in ordered]
+
+
+# ---------------------------------------------------------------------------
+# geometry
+
+def _check_consistent(s):
+    colour = [(spp, photo) for spp, photo in s.samples if spp != 1]
+    if colour:
+        spp, photo = colour[0]
+        raise ScanImportError(
+            f"series {s.description!r} holds colour images ({photo or 'RGB'}, {spp} samples per pixel); "
+            "only grey-scale scans (one sample per pixel) can be imported as a volume")
+    for _, photo in s.samples:
+        if photo and photo not in ("MONOCHROME1", "MONOCHROME2"):
+            raise ScanImportError(f"series {s.description!r} holds {photo} images; only grey-scale "
+                                  "(MONOCHROME1/2) scans can be imported as a volume")
+    if len(s.shapes) > 1:
+        listed = ", ".join(f"{c} image(s) of {r}x{k}" for (r, k), c in sorted(s.shapes.items(), key=lambda kv: -kv[1]))
+        raise ScanImportError(f"series {s.description!r} mixes image sizes (rows x columns): {listed}")
+    iops = [im.orientation for im in s.images if im.orientation is not None]
+    if iops and len(iops) != len(s.images):
+        raise ScanImportError(f"series {s.description!r}: {len(s.images) - len(iops)} of {len(s.images)} "
+                              "images have no ImageOrientationPatient")
+    if iops:
+        ref = iops[0]
+        bad = [im for im in s.images if np.max(np.abs(im.orientation - ref)) > 1e-3]
+        if bad:
+            raise ScanImportError(
+                f"series {s.description!r} mixes image orientations: {len(bad)} of {len(s.images)} images "
+                f"(e.g. {_name(bad[0].path)}: {_fmt(bad[0].orientation)}) differ from {_fmt(ref)}")
+    spacings = [im.pixel_spacing for im in s.images if im.pixel_spacing is not None]
+    if spacings:
+        ref = spacings[0]
+        bad = [im for im in s.images if im.pixel_spacing is None
+               or np.max(np.abs(im.pixel_spacing - ref)) > 1e-4 * max(1.0, float(np.max(ref)))]
+        if bad:
+            other = bad[0].pixel_spacing
+            raise ScanImportError(
+                f"series {s.description!r} has inconsistent pixel spacing: {len(bad)} of {len(s.images)} "
+                f"images (e.g. {_name(bad[0].path)}: {_fmt(other) if other is not None else 'none'}) "
+                f"differ from {_fmt(ref)} mm")
+
+
+def _fmt(v):
+    return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+
+
+def _dedupe(images, warnings):
+    seen, out, dup = set(), [], 0
+    for im in images:
+        key = (im.sop, im.frame)
+        if key in seen:
+            dup += 1
+            continue
+        seen.add(key)
+        out.append(im)
+    if dup:
+        warnings.append(f"{dup} duplicate image(s) (the same SOP Instance UID twice) were ignored")
+    return out
+
+
+def _clusters(images, tol):
+    """Images sorted by z, grouped where z agrees within tol."""
+    images = sorted(images, key=lambda im: im.z)
+    groups = [[images[0]]]
+    for im in images[1:]:
+        if im.z - groups[-1][0].z > tol:
+            groups.append([im])
+        else:
+            groups[-1].append(im)
+    return groups
+
+
+def _pick_volume(s, images, time_index, warnings):
+    """One image per position: a series with n images at every position holds n volumes."""
+    zs = np.sort(np.array([im.z for im in images]))
+    steps = np.diff(zs)
+    real = steps[steps > 1e-3]
+    tol = max(1e-3, 0.05 * float(np.median(real))) if real.size else 1e-3
+    groups = _clusters(images, tol)
+    sizes = {len(g) for g in groups}
+    if sizes == {1}:
+        return [g[0] for g in groups]
+    if len(sizes) > 1:
+        counts = {}
+        for g in groups:
+            counts[len(g)] = counts.get(len(g), 0) + 1
+        listed = ", ".join(f"{c} position(s) with {n} image(s)" for n, c in sorted(counts.items()))
+        worst = max(groups, key=len)
+        raise ScanImportError(
+            f"series {s.description!r} has several images at some slice positions but not at all "
+            f"({listed}; e.g. {len(worst)} at {worst[0].z:.2f} mm along the slice normal: "
+            f"{', '.join(_name(im.path) for im in worst[:3])}); cannot tell which belong together")
+    n = sizes.pop()
+    if not 0 <= time_index < n:
+        raise ScanImportError(f"series {s.description!r} holds {n} volumes (images per slice position); "
+                              f"volume {time_index} does not exist (choose 0 to {n - 1})")
+    warnings.append(f"series {s.description!r} holds {n} images at each slice position (echoes, phases "
+                    f"or time points); read volume {time_index} of {n} (ordered by acquisition, temporal "
+                    "position, trigger time, echo, instance number)")
+    return [sorted(g, key=lambda im: im.order)[time_index] for g in groups]
+
+
+def _need_two(s, images):
+    if len(images) < 2:
+        where = "" if len(s.images) == 1 else f" (per slice position; {len(s.images)} images in all)"
+        raise ScanImportError(f"series {s.description!r} holds one 2D image{where}: a single image is not "
+                              "a volume; import a series of slices or a multi-frame object")
+
+
+def _fallback_order(s, images, warnings):
+    """No usable positions: InstanceNumber order, spacing from the header."""
+    images = sorted(images, key=lambda im: (im.order[-1], im.path, im.frame))
+    hdr = s.first_header or {}
+    step = hdr.get("between") or hdr.get("thickness") or 1.0
+    for k, im in enumerate(images):
+        im.k = k
+    axial = "" if images[0].orientation is not None else ", orientation assumed axial"
+    warnings.append(f"series {s.description!r} has no ImagePositionPatient/ImageOrientationPatient: slices "
+                    f"are ordered by InstanceNumber and spaced {step:g} mm (from the header){axial}")
+    return images, step
+
+
+def _geometry(s, options, warnings):
+    """(images in k order with .k set, grid slice count, 4x4 index_to_patient)."""
+    images = _dedupe(s.images, warnings)
+    _need_two(s, images)
+    ps = images[0].pixel_spacing
+    if ps is None:
+        ps = np.array([1.0, 1.0])
+        warnings.append(f"series {s.description!r} has no PixelSpacing: 1 mm pixels assumed")
+    have_geometry = all(im.position is not None and im.orientation is not None for im in images)
+    if not have_geometry:
+        images, step = _fallback_order(s, images, warnings)
+        iop = images[0].orientation if images[0].orientation is not None else np.array([1.0, 0, 0, 0, 1, 0])
+        row, col = iop[:3], iop[3:]
+        normal = np.cross(row, col)
+        origin = images[0].position if images[0].position is not None else np.zeros(3)
+        m = np.eye(4)
+        m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = row * ps[1], col * ps[0], normal * step, origin
+        return images, len(images), m
+
+    iop = images[0].orientation
+    row, col = iop[:3] / np.linalg.norm(iop[:3]), iop[3:] / np.linalg.norm(iop[3:])
+    normal = np.cross(row, col)
+    if np.linalg.norm(normal) < 0.5:
+        raise ScanImportError(f"series {s.description!r}: ImageOrientationPatient {_fmt(iop)} is degenerate")
+    normal /= np.linalg.norm(normal)
+    for im in images:
+        im.z = float(im.position @ normal)
+    images = _pick_volume(s, images, options.time_index, warnings)
+    _need_two(s, images)
+
+    z = np.array([im.z for im in images])
+    steps = np.diff(z)
+    m0 = float(np.median(steps))
+    if m0 <= 0:
+        raise ScanImportError(f"series {s.description!r}: slice positions do not advance along the slice normal")
+    k = np.rint((z - z[0]) / m0).astype(np.int64)
+    # least-squares fit of z = z0 + k * step, then of the full positions P = P0 + k * v
+    step = float(np.polyfit(k, z, 1)[0]) if k[-1] > 0 else m0
+    k = np.rint((z - z[0]) / step).astype(np.int64)
+    if np.any(np.diff(k) < 1):
+        raise ScanImportError(_irregular_message(s, z, steps))
+    a = np.stack([np.ones_like(k, dtype=np.float64), k.astype(np.float64)], axis=1)
+    pos = np.stack([im.position for im in images])
+    coef, *_ = np.linalg.lstsq(a, pos, rcond=None)
+    origin, v = coef[0], coef[1]
+    step = float(v @ normal)
+    dev = np.abs((pos - origin) @ normal - k * step)
+    if dev.max() > GRID_FAIL * step:
+        raise ScanImportError(_irregular_message(s, z, steps))
+    if dev.max() > GRID_WARN * step:
+        warnings.append(f"series {s.description!r}: slice positions deviate from a regular grid by up to "
+                        f"{dev.max():.3g} mm ({100 * dev.max() / step:.0f}% of the {step:.4g} mm spacing); "
+                        "each slice was placed at its nearest grid position")
+    inplane = (pos - origin) - np.outer(k, v)
+    off = float(np.max(np.linalg.norm(inplane, axis=1)))
+    if off > 0.5 * min(float(ps.min()), step):
+        raise ScanImportError(f"series {s.description!r}: slice positions do not lie on a straight line "
+                              f"(off by up to {off:.3g} mm); it is not one regular stack")
+    shear = v - step * normal
+    if np.linalg.norm(shear) > 0.01 * step:
+        tilt = np.degrees(np.arctan2(np.linalg.norm(shear), step))
+        warnings.append(f"series {s.description!r}: slices are sheared by {tilt:.1f} degrees (gantry tilt); "
+                        "the volume keeps the true sheared geometry")
+
+    count = int(k[-1]) + 1
+    if count > MAX_FILL * len(images):
+        raise ScanImportError(
+            f"series {s.description!r}: the {len(images)} slices spread over {count} slice positions "
+            f"({step:.4g} mm apart); too many are missing to make a volume")
+    for im, kk in zip(images, k):
+        im.k = int(kk)
+    _gap_warnings(s, images, count, step, warnings)
+    mat = np.eye(4)
+    mat[:3, 0] = row * ps[1]            # i: along a row (columns), PixelSpacing[1]
+    mat[:3, 1] = col * ps[0]            # j: down a column (rows), PixelSpacing[0]
+    mat[:3, 2] = v
+    mat[:3, 3] = origin
+    return images, count, mat
+
+
+def _irregular_message(s, z, steps):
+    lo, hi = float(steps.min()), float(steps.max())
+    return (f"series {s.description!r}: slice positions are not on a regular grid (steps between "
+            f"{lo:.4g} and {hi:.4g} mm along the slice normal, from {z[0]:.2f} to {z[-1]:.2f} mm); "
+            "it cannot be one volume without resampling")
+
+
+def _gap_warnings(s, images, count, step, warnings):
+    if count == len(images):
+        return
+    gaps = []
+    for a, b in zip(images[:-1], images[1:]):
+        if b.k - a.k > 1:
+            gaps.append(f"between positions {a.z:.2f} and {b.z:.2f} mm along the slice normal "
+                        f"(slices {a.k} and {b.k} of the volume, files {_name(a.path)} and {_name(b.path)}; "
+                        f"{b.k - a.k - 1} missing)")
+    missing = count - len(images)
+    shown = "; ".join(gaps[:5]) + (f"; and {len(gaps) - 5} more gap(s)" if len(gaps) > 5 else "")
+    warnings.append(f"series {s.description!r} is missing {missing} slice(s) of {count} "
+                    f"(spacing {step:.4g} mm): {shown}. The volume keeps its true geometry: the missing "
+                    "slices were filled by linear interpolation between the slices either side of each gap")
+
+
+# ---------------------------------------------------------------------------
+# pixels
+
+def _check_decoders(s):
+    from pydicom.pixels.decoders.base import get_decoder
+    from pydicom.uid import UID
+    for ts, path in s.syntaxes.items():
+        if not ts:
+            continue
+        uid = UID(ts)
+        try:
+            if uid.is_transfer_syntax and not uid.is_compressed:
+                continue
+            decoder = get_decoder(uid)
+        except (NotImplementedError, ValueError):
+            raise ScanImportError(
+                f"series {s.description!r} is compressed with {uid.name} ({ts}), which pydicom cannot "
+                "decode; convert it to uncompressed DICOM (e.g. dcmtk `dcmdjpeg`, gdcm `gdcmconv --raw`)") from None
+        if not decoder.is_available:
+            needs = "; ".join(decoder.missing_dependencies) or "a decoder plugin"
+            raise ScanImportError(
+                f"series {s.description!r} is compressed with {uid.name}, and no decoder for it is "
+                f"installed. Install one of: {needs} (into Blender's Python), or convert the series to "
+                "uncompressed DICOM (e.g. gdcm `gdcmconv --raw`, dcmtk `dcmdjpeg`/`dcmdjpls`)")
+
+
+def _open_pixels(im, f):
+    """Position f at the value of the pixel data element found by the header pass and
+    return pydicom's decoder options for it (what `pydicom.pixels.pixel_array` does after
+    parsing the header again, which this skips)."""
+    offset, opts = im.pixels
+    ts = opts["transfer_syntax_uid"]
+    f.seek(offset)
+    head = f.read(8)
+    if len(head) < 8:
+        raise EOFError("the file ends before its pixel data")
+    order = "<" if ts.is_little_endian else ">"
+    group, elem = struct.unpack(order + "HH", head[:4])
+    keyword = PIXEL_KEYWORDS.get((group << 16) | elem)
+    if keyword is None:
+        raise ValueError(f"no pixel data element where the header ends (found ({group:04X},{elem:04X}))")
+    opts = dict(opts, pixel_keyword=keyword)
+    if not ts.is_implicit_VR:
+        opts["pixel_vr"] = head[4:6].decode("ascii")
+        f.read(4)   # pixel data VRs have a 32-bit length after two reserved bytes
+    return opts
+
+
+def _dataset_pixels(path):
+    """pixel_array through a full dcmread: Deflated files and files without a file meta
+    header (their transfer syntax is the encoding pydicom found)."""
+    ds = pydicom.dcmread(path, force=True)
+    meta = ds.file_meta
+    if "TransferSyntaxUID" not in meta:
+        implicit, little = ds.original_encoding
+        meta.TransferSyntaxUID = (pydicom.uid.ImplicitVRLittleEndian if implicit else
+                                  pydicom.uid.ExplicitVRLittleEndian if little else pydicom.uid.ExplicitVRBigEndian)
+    return ds.pixel_array
+
+
+def _decoded(im, decode):
+    """Run decode() with pydicom's errors turned into a message about the file."""
+    try:
+        return decode()
+    except (ImportCancelled, ScanImportError):
+        raise
+    except Exception as exc:
+        what = "the pixel data" if im.nframes == 1 else "a frame"
+        raise ScanImportError(f"cannot read {what} of {_name(im.path)}: the file is truncated or "
+                              f"corrupt ({type(exc).__name__}: {exc})") from None
+
+
+def _decode(im, rows, cols):
+    """The 2D pixel array of a single-frame file."""
+    def decode():
+        if im.pixels is None:
+            return _dataset_pixels(im.path)
+        from pydicom.pixels.decoders.base import get_decoder
+        with open(im.path, "rb") as f:
+            opts = _open_pixels(im, f)
+            return get_decoder(opts["transfer_syntax_uid"]).as_array(f, validate=True, as_view=True, **opts)[0]
+    arr = _decoded(im, decode)
+    if arr.shape != (rows, cols):
+        raise ScanImportError(f"{_name(im.path)}: pixel data of shape {arr.shape} does not match its "
+                              f"{rows}x{cols} header")
+    return arr
+
+
+class _Sink:
+    """Slices -> the [i, j, k] volume, whose k axis is the fastest in memory.
+
+    Slices are gathered, as decoded (rows, columns), into a block buffer; a full
+    block (a run of neighbouring k) is transposed into the volume in tiles. That
+    strided copy costs about as much as pydicom's parsing, so it runs on a worker
+    thread (numpy releases the GIL) while the next files are decoded, with two
+    buffers taking turns.
+
+    `stored` is the dtype of the stored values when every slice has the same
+    integer type and the same rescale: the buffer then keeps them as they are
+    (half the memory traffic of float32) and `finish` rescales the whole volume
+    in one contiguous pass. Otherwise (`stored` None) each slice is rescaled in
+    float32 into the buffer."""
+
+    def __init__(self, values, threaded, stored=None, slope=1.0, intercept=0.0):
+        ni, nj, _ = values.shape
+        self.values = values
+        self.stored, self.slope, self.intercept = stored, slope, intercept
+        dtype = stored if stored is not None else np.float32
+        self.bufs = [np.empty((BLOCK, nj, ni), dtype=dtype) for _ in range(2 if threaded else 1)]
+        self.pending = [None] * len(self.bufs)
+        self.cur = 0
+        self.ks = []
+        self.pool = None
+        if threaded:
+            from concurrent.futures import ThreadPoolExecutor
+            self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mida-dicom")
+
+    def add(self, k, pixels, slope, intercept):
+        """pixels: the decoded (rows, columns) slice, stored values; k: its slice index."""
+        ks = self.ks
+        if ks and (len(ks) == BLOCK or k != ks[-1] + 1):
+            self.flush()
+        if not self.ks:
+            self._wait(self.cur)
+        slot = self.bufs[self.cur][len(self.ks)]
+        if self.stored is not None:
+            np.copyto(slot, pixels, casting="safe")
+        elif slope != 1.0:
+            np.multiply(pixels, np.float32(slope), out=slot, dtype=np.float32, casting="unsafe")
+            if intercept != 0.0:
+                np.add(slot, np.float32(intercept), out=slot)
+        elif intercept != 0.0:      # cast and shift in one pass
+            np.add(pixels, np.float32(intercept), out=slot, dtype=np.float32, casting="unsafe")
+        else:
+            np.copyto(slot, pixels, casting="unsafe")
+        self.ks.append(k)
+
+    def _wait(self, index):
+        job = self.pending[index]
+        if job is not None:
+            self.pending[index] = None
+            job.result()
+
+    def flush(self):
+        n = len(self.ks)
+        if not n:
+            return
+        args = (self.values, self.bufs[self.cur], self.ks[0], n)
+        self.ks = []
+        if self.pool is None:
+            _copy_block(*args)
+            return
+        self.pending[self.cur] = self.pool.submit(_copy_block, *args)
+        self.cur = (self.cur + 1) % len(self.bufs)
+
+    def close(self, wait_only=False):
+        """Flush, wait for the copies and apply a uniform rescale; on an error path only wait."""
+        try:
+            if not wait_only:
+                self.flush()
+            for index in range(len(self.bufs)):
+                self._wait(index)
+        finally:
+            if self.pool is not None:
+                self.pool.shutdown(wait=True)
+                self.pool = None
+        self.bufs = []
+        if not wait_only and self.stored is not None:
+            if self.slope != 1.0:
+                np.multiply(self.values, np.float32(self.slope), out=self.values)
+            if self.intercept != 0.0:
+                np.add(self.values, np.float32(self.intercept), out=self.values)
+
+
+COPY_TILE_BYTES = 1 << 18   # source bytes per strided copy (the block's tile stays in L2)
+
+
+def _copy_block(values, buf, k0, n):
+    """values[:, :, k0:k0+n] = the n slices of buf (each [j, i]), a few rows j at a time."""
+    nj, ni = buf.shape[1:]
+    rows = max(1, COPY_TILE_BYTES // (n * ni * buf.itemsize))
+    for j0 in range(0, nj, rows):
+        j1 = min(nj, j0 + rows)
+        values[:, j0:j1, k0:k0 + n] = buf[:n, j0:j1, :].transpose(2, 1, 0)
+
+
+def _fill_gaps(values, present, step_done):
+    """Linear interpolation of the grid slices no image landed on."""
+    have = np.flatnonzero(present)
+    for k in np.flatnonzero(~present):
+        hi = have[np.searchsorted(have, k)]
+        lo = have[np.searchsorted(have, k) - 1]
+        t = np.float32((k - lo) / (hi - lo))
+        out = values[:, :, k]
+        np.multiply(values[:, :, lo], np.float32(1) - t, out=out)
+        out += t * values[:, :, hi]
+        step_done()
+
+
+def _read_pixels(images, values, rows, cols, progress, done, total):
+    present = np.zeros(values.shape[2], dtype=bool)
+    by_file = {}
+    for im in images:
+        if im.nframes > 1:
+            by_file.setdefault(im.path, []).append(im)
+    counter = [done]
+
+    def tick():
+        counter[0] += 1
+        progress(counter[0], total)
+
+    sink = _Sink(values, len(images) > BLOCK, *_uniform_rescale(images))
+    handled = set()
+    try:
+        for im in images:
+            if im.nframes == 1:
+                sink.add(im.k, _decode(im, rows, cols), im.slope, im.intercept)
+                present[im.k] = True
+                tick()
+                continue
+            if im.path in handled:
+                continue
+            handled.add(im.path)
+            wanted = {fim.frame: fim for fim in by_file[im.path]}
+            for f, pixels in _iter_frames(im, rows, cols):
+                fim = wanted.get(f)
+                if fim is not None:
+                    sink.add(fim.k, pixels, fim.slope, fim.intercept)
+                    present[fim.k] = True
+                    tick()
+    except BaseException:
+        sink.close(wait_only=True)
+        raise
+    sink.close()
+    if not present.all():
+        _fill_gaps(values, present, tick)
+
+
+def _uniform_rescale(images):
+    """(stored dtype, slope, intercept) when all slices share an integer type of up to
+    16 bits and one rescale (the sink then rescales once at the end), else (None, 1, 0)."""
+    first = images[0]
+    if first.pixels is None:
+        return None, 1.0, 0.0
+    opts = first.pixels[1]
+    bits, signed = opts.get("bits_allocated"), opts.get("pixel_representation", 0)
+    if bits not in (8, 16) or opts.get("samples_per_pixel", 1) != 1:
+        return None, 1.0, 0.0
+    for im in images:
+        o = im.pixels[1] if im.pixels is not None else {}
+        if (im.slope, im.intercept) != (first.slope, first.intercept) or o.get("bits_allocated") != bits \
+                or o.get("pixel_representation", 0) != signed:
+            return None, 1.0, 0.0
+    dtype = np.dtype(f"{'i' if signed else 'u'}{bits // 8}")
+    return dtype, first.slope, first.intercept
+
+
+def _iter_frames(im, rows, cols):
+    """(frame index, 2D pixels) of a multi-frame file, one frame at a time where pydicom can."""
+    if im.pixels is None:
+        arr = _decoded(im, lambda: _dataset_pixels(im.path))
+        arr = arr[None] if arr.ndim == 2 else arr
+        if arr.shape[1:] != (rows, cols) or arr.shape[0] != im.nframes:
+            raise ScanImportError(f"{_name(im.path)}: pixel data of shape {arr.shape} does not match its "
+                                  f"header ({im.nframes} frames of {rows}x{cols})")
+        yield from enumerate(arr)
+        return
+    from pydicom.pixels.decoders.base import get_decoder
+    with open(im.path, "rb") as f:
+        opts = _decoded(im, lambda: _open_pixels(im, f))
+        frames = _decoded(im, lambda: get_decoder(opts["transfer_syntax_uid"]).iter_array(
+            f, validate=True, **opts))
+        f_index = 0
+        while True:
+            item = _decoded(im, lambda: next(frames, None))
+            if item is None:
+                break
+            arr = item[0]
+            if arr.shape != (rows, cols):
+                raise ScanImportError(f"{_name(im.path)}: frame {f_index} has shape {arr.shape}, the header "
+                                      f"says {rows}x{cols}")
+            yield f_index, arr
+            f_index += 1
+    if f_index != im.nframes:
+        raise ScanImportError(f"{_name(im.path)}: {f_index} frames decoded, the header says {im.nframes}")
+
+
+# ---------------------------------------------------------------------------
+# the reader
+
+def _pick_series(ordered, chosen_uid, options, warnings):
+    wanted = options.series_uid or chosen_uid
+    if wanted:
+        for s in ordered:
+            if s.uid == wanted:
+                break
+        else:
+            listed = ", ".join(f"{x.uid} ({x.description})" for x in ordered[:5])
+            raise ScanImportError(f"no series with UID {wanted} here; found: {listed}")
+    else:
+        s = ordered[0]
+    others = [x for x in ordered if x is not s]
+    if others:
+        listed = "; ".join(f"{x.description!r} ({x.modality}, {x.slice_count} image(s), UID {x.uid})"
+                           for x in others[:8])
+        more = f"; and {len(others) - 8} more" if len(others) > 8 else ""
+        warnings.append(f"{len(ordered)} series found; read {s.description!r} ({s.slice_count} image(s)). "
+                        f"The others (pick one with the series option): {listed}{more}")
+    return s
+
+
+def read(path, options=None, progress=no_progress):
+    """Read one DICOM series as a Scan (see the module docstring)."""
+    options = options or ReadOptions()
+    warnings = []
+    files = [0]
+
+    def header_progress(done, total):
+        # one progress range for both passes: headers count one step a file; the slices
+        # that follow are guessed to be as many as the files until they are known
+        files[0] = total
+        progress(done, 2 * total)
+
+    ordered, chosen_uid = _scan(path, header_progress, warnings)
+    s = _pick_series(ordered, chosen_uid, options, warnings)
+    _check_consistent(s)
+    images, count, mat = _geometry(s, options, warnings)
+    _check_decoders(s)
+    rows, cols = next(iter(s.shapes))
+    values = allocate_values((cols, rows, count))
+    _read_pixels(images, values, rows, cols, progress, files[0], files[0] + count)
+    return Scan(values=values, index_to_patient=mat, modality=s.modality, units=s.units,
+                source=str(path), description=s.description, warnings=warnings)
