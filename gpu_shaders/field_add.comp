@@ -8,8 +8,8 @@
  * `chunks.w` is 1: the first dispatch of a full rebake, on a cleared field).
  *
  * A list entry is ENTRY_TEXELS RGBA32F texels, in element space scaled by 1 / radius (the term is
- * s (1 - |q|^2)^3; ellipsoids have their axis scaling folded in), around the texel c nearest to
- * the element's centre:
+ * s (1 - |q|^2)^3; ellipsoids have their axis scaling folded in), around the texel c in the middle
+ * of the element's texel box (keeps |q| small, so float32 round-off stays ~1e-7):
  *   0: dq/di, signed strength   1: dq/dj, c.i   2: dq/dk, c.j   3: q at c, c.k
  *   FLATTEN only: 4: box lo j, hi j, lo k, hi k   5: flattening f along local x, y, z
  * Compiled twice: for balls and ellipsoids (along a column |q|^2 is a quadratic in i), and with
