@@ -16,7 +16,6 @@ Every reader module exposes `read(path, options, progress) -> Scan` and raises
 """
 
 from dataclasses import dataclass, field
-import os
 
 import numpy as np
 

@@ -34,7 +34,7 @@ import re
 import numpy as np
 
 from . import Scan, ScanImportError, affine_from_axes, allocate_values, no_progress
-from .raw import (ByteStream, Segment, guarded, name_of, pick_time, repair_non_finite, require_volume,
+from .streams import (ByteStream, Segment, guarded, name_of, pick_time, repair_non_finite, require_volume,
                   stream_volume)
 
 HEADER_LIMIT = 1 << 20

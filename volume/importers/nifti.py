@@ -10,8 +10,8 @@ along k so that only one slab of scaled data exists besides the output.
 
 import numpy as np
 
-from . import RAS_TO_LPS, Scan, ScanImportError, allocate_values, no_progress, raw
-from .raw import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
+from . import RAS_TO_LPS, Scan, ScanImportError, allocate_values, no_progress, streams
+from .streams import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
 
 
 def _load(path):
@@ -79,7 +79,7 @@ def read(path, options, progress=no_progress):
         affine = np.asarray(img.affine, dtype=np.float64)
         values = allocate_values(spatial)
         ni, nj, nk = spatial
-        step = max(1, min(nk, raw.SLAB_BYTES // (ni * nj * 8)))     # scaled slabs may be float64
+        step = max(1, min(nk, streams.SLAB_BYTES // (ni * nj * 8)))     # scaled slabs may be float64
         total = -(-nk // step)
         for done, k0 in enumerate(range(0, nk, step), start=1):
             block = np.asanyarray(img.dataobj[(slice(None), slice(None), slice(k0, k0 + step)) + picked])

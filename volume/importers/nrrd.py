@@ -1,7 +1,7 @@
 """NRRD (.nrrd with attached data, .nhdr detached headers) with pynrrd.
 
 pynrrd parses the header fields (types, sizes, endian, space directions, ...).
-The voxels are streamed by the project's code (`raw.ByteStream`), slab by slab
+The voxels are streamed by the project's code (`streams.ByteStream`), slab by slab
 into the float32 output, for raw, gzip and bzip2 encodings: pynrrd's
 `read_data` reads a whole file into memory (and for gzip holds the compressed
 and the decompressed bytes at once), cannot report progress or be cancelled,
@@ -37,7 +37,7 @@ import re
 import numpy as np
 
 from . import Scan, ScanImportError, allocate_values, no_progress
-from .raw import (ByteStream, Segment, array_volume, guarded, name_of, pick_time, repair_non_finite,
+from .streams import (ByteStream, Segment, array_volume, guarded, name_of, pick_time, repair_non_finite,
                   require_volume, stream_volume)
 
 HEADER_LIMIT = 1 << 20          # a header longer than this is not a header

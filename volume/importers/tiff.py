@@ -31,8 +31,8 @@ import re
 
 import numpy as np
 
-from . import Scan, ScanImportError, allocate_values, no_progress, raw
-from .raw import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
+from . import Scan, ScanImportError, allocate_values, no_progress, streams
+from .streams import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
 
 SUFFIXES = (".tif", ".tiff")
 NUMBERED = re.compile(r"^(.*?)(\d+)(\D*)$")      # the last run of digits in a file stem
@@ -142,7 +142,7 @@ class _Slabs:
     def __init__(self, values, dtype, progress):
         columns, rows, self.count = values.shape
         self.values, self.progress = values, progress
-        size = max(1, min(self.count, raw.SLAB_BYTES // max(rows * columns * np.dtype(dtype).itemsize, 1)))
+        size = max(1, min(self.count, streams.SLAB_BYTES // max(rows * columns * np.dtype(dtype).itemsize, 1)))
         self.block = np.empty((size, rows, columns), dtype=dtype)
         self.k0 = self.filled = 0
 
