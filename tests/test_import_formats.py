@@ -21,14 +21,14 @@ import pytest
 import tifffile
 
 from mida_paint.volume.importers import (ImportCancelled, RAS_TO_LPS, RawLayout, ReadOptions, ScanImportError,
-                                         metaimage, nifti, raw, tiff)
+                                         metaimage, nifti, raw, streams, tiff)
 from mida_paint.volume.importers import nrrd as nrrd_reader
 
 
 @pytest.fixture(autouse=True)
 def tiny_slabs(monkeypatch):
-    monkeypatch.setattr(raw, "SLAB_BYTES", 256)
-    monkeypatch.setattr(raw, "CHUNK_BYTES", 97)
+    monkeypatch.setattr(streams, "SLAB_BYTES", 256)
+    monkeypatch.setattr(streams, "CHUNK_BYTES", 97)
 
 
 def volume(shape, dtype=np.int16, seed=0):
@@ -349,7 +349,7 @@ def test_nrrd_truncated_and_corrupt(tmp_path, monkeypatch):
         blob = bytearray((tmp_path / "cutgz.raw.gz").read_bytes())
         # read the file in two pieces, the second the 8-byte trailer: the voxels are complete
         # before it, so only the reader's check of the stream's end sees a wrong checksum
-        monkeypatch.setattr(raw, "CHUNK_BYTES", len(blob) - 8)
+        monkeypatch.setattr(streams, "CHUNK_BYTES", len(blob) - 8)
         blob[where] = bytes(b ^ 0x5A for b in blob[where])
         (tmp_path / "cutgz.raw.gz").write_bytes(bytes(blob))
         refuses(nrrd_reader.read, gz, r"cutgz.nhdr: data file cutgz.raw.gz: the compressed voxel data is corrupt")
@@ -733,8 +733,8 @@ def test_cancel_propagates_from_streamed_readers(tmp_path):
 
 def test_compressed_readers_stream_without_full_size_copies(tmp_path, monkeypatch):
     """Peak memory while reading compressed data stays near the float32 output itself."""
-    monkeypatch.setattr(raw, "SLAB_BYTES", 64 << 10)
-    monkeypatch.setattr(raw, "CHUNK_BYTES", 64 << 10)
+    monkeypatch.setattr(streams, "SLAB_BYTES", 64 << 10)
+    monkeypatch.setattr(streams, "CHUNK_BYTES", 64 << 10)
     data = volume((96, 96, 96), np.float32)
     out_bytes = data.size * 4
     nrrd_path = str(tmp_path / "big.nrrd")
