@@ -17,8 +17,7 @@ def sphere_volume(empty_scene, tmp_path):
     vol, c, radius = sphere_phantom(n=40, radius=12.0, noise=0.05)
     path = helpers.write_vdb(tmp_path / "sphere.vdb", vol.astype(np.float32), voxel_size=(0.05,) * 3)
     obj = helpers.add_volume(path, low=0.5, high=2.0)
-    obj.location = (-1.0, -1.0, -1.0)           # sphere centre at the world origin (voxel 19.5)
-    obj.location = tuple(-19.5 * 0.05 for _ in range(3))
+    obj.location = tuple(-19.5 * 0.05 for _ in range(3))     # sphere centre (voxel 19.5) at the world origin
     bpy.context.view_layer.objects.active = obj
     bpy.context.view_layer.update()
     return obj
