@@ -21,6 +21,42 @@ from .window_presets import DEFAULT_CT_INSIDE, DEFAULT_CT_OUTSIDE, apply_window_
 RAW_TYPES = [(t, t, f"{t} voxels") for t in ("uint8", "int8", "uint16", "int16", "uint32", "int32", "float32", "float64")]
 
 
+_series_menu = {"key": None, "items": []}
+DEFAULT_SERIES = 'DEFAULT'
+
+
+def _series_items(self, context):
+    """The DICOM series of the file or folder selected in the file browser, for the picker.
+    Cached by path and modification time (and kept referenced, as Blender requires)."""
+    path = source_path(self.filepath, self.directory)
+    try:
+        key = (path, os.stat(path).st_mtime_ns)
+    except OSError:
+        key = (path, None)
+    if key != _series_menu["key"]:
+        items = [(DEFAULT_SERIES, "Default", "The chosen file's series; for a folder, the series with most slices")]
+        if key[1] is not None:
+            try:
+                if detect.detect_format(path) == detect.DICOM:
+                    from ..volume.importers import dicom
+                    for info in dicom.list_series(path):
+                        label = f"{info.modality} {info.description or 'series'} ({info.slice_count} x " \
+                                f"{info.rows} x {info.columns})"
+                        items.append((info.uid, label.strip(), f"SeriesInstanceUID {info.uid}"))
+            except ScanImportError:
+                pass
+        _series_menu["key"], _series_menu["items"] = key, items
+    return _series_menu["items"]
+
+
+def source_path(filepath, directory):
+    """The file or folder to import: a folder chosen in the file browser arrives as `directory`."""
+    path = bpy.path.abspath(filepath)
+    if (not filepath or path.endswith(os.sep) or os.path.isdir(path)) and directory:
+        return os.path.normpath(bpy.path.abspath(directory))
+    return os.path.normpath(path)
+
+
 def resolve_output_dir(output_dir, source):
     """Folder for the .vdb: output_dir ('//' = the .blend's folder). With an unsaved .blend,
     '//' means next to the source (a folder source: its parent). Returns (folder, note)."""
@@ -101,8 +137,12 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         name="Scanner Position",
         description="Keep the scanner's coordinates (scans of one patient stay registered) instead of centring "
         "the volume on the 3D cursor")
+    series: EnumProperty(
+        name="Series", items=_series_items, options={'SKIP_SAVE'},
+        description="DICOM series to import (the folder's series are listed when it is selected)")
     series_uid: StringProperty(
-        name="Series", description="DICOM SeriesInstanceUID to import; empty takes the series with most slices")
+        name="Series UID", description="DICOM SeriesInstanceUID to import (for scripts; overrides Series); "
+        "empty takes the chosen file's series, or for a folder the series with most slices")
     time_index: IntProperty(name="Time Point", description="Volume of a 4D file to import", default=0, min=0)
     outside_preset: StringProperty(
         name="Outside Window", default=DEFAULT_CT_OUTSIDE,
@@ -131,7 +171,7 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         col.prop(self, "vdb_name")
         col.prop(self, "if_exists")
         col = layout.column(heading="Data")
-        col.prop(self, "series_uid")
+        col.prop(self, "series")
         col.prop(self, "time_index")
         col.prop(self, "outside_preset")
         col.prop(self, "inside_preset")
@@ -146,22 +186,16 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
             return self.invoke_popup(context)
         return ImportHelper.invoke(self, context, event)
 
-    def source_path(self):
-        """The file or folder to import: a folder chosen in the file browser arrives as `directory`."""
-        path = bpy.path.abspath(self.filepath)
-        if (not self.filepath or path.endswith(os.sep) or os.path.isdir(path)) and self.directory:
-            return os.path.normpath(bpy.path.abspath(self.directory))
-        return os.path.normpath(path)
-
     def read_options(self):
         return ReadOptions(
-            series_uid=self.series_uid.strip(), time_index=self.time_index,
+            series_uid=self.series_uid.strip() or (self.series if self.series != DEFAULT_SERIES else ""),
+            time_index=self.time_index,
             raw=RawLayout(tuple(self.raw_shape), self.raw_dtype, self.raw_byte_order,
                           tuple(self.raw_spacing), self.raw_header_bytes))
 
     def prepare_job(self):
         """The ImportJob, or ScanImportError before anything is written."""
-        source = self.source_path()
+        source = source_path(self.filepath, self.directory)
         fmt = detect.detect_format(source)
         folder, self._note = resolve_output_dir(self.output_dir, source)
         try:

@@ -257,3 +257,22 @@ def test_raw_import_through_the_dialog_properties(saved_blend, tmp_path):
     np.testing.assert_allclose(np.linalg.norm(index_to_world[:3, :3], axis=0), np.array([0.5, 0.25, 2.0]) * 0.001)
     with pytest.raises(RuntimeError, match="bytes"):
         import_scan(path, raw_shape=(9, 7, 6), raw_dtype='uint16', raw_header_bytes=6)
+
+
+def test_series_picker_lists_the_folders_series_and_imports_the_chosen_one(saved_blend, tmp_path):
+    import bpy
+    from mida_paint.operators import import_ops
+    big, small = scan_files.phantom(shape=(12, 10, 9)), scan_files.phantom(shape=(8, 8, 5), seed=9)
+    scan_files.write_dicom_series(tmp_path / "study" / "a", big, scan_files.oblique_affine(), seed=1)
+    scan_files.write_dicom_series(tmp_path / "study" / "b", small, np.eye(4), seed=2)
+
+    class Props:            # what the file browser's sidebar hands the items callback
+        filepath, directory = str(tmp_path / "study"), ""
+    items = import_ops._series_items(Props(), bpy.context)
+    assert [i[0] for i in items][0] == import_ops.DEFAULT_SERIES
+    assert [i[1] for i in items[1:]] == ["CT phantom (9 x 10 x 12)", "CT phantom (5 x 8 x 8)"]
+    assert import_scan(tmp_path / "study") == {'FINISHED'}                  # default: the largest
+    assert imported_grid(bpy.context.active_object)[0].max() == big.max()
+    assert import_scan(tmp_path / "study", series=items[2][0]) == {'FINISHED'}
+    values, index_to_world = imported_grid(bpy.context.active_object)
+    np.testing.assert_allclose(np.linalg.norm(index_to_world[:3, :3], axis=0), 0.001)   # the 1 mm series
