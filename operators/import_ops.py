@@ -9,7 +9,8 @@ changed once the .vdb has been written completely.
 import os
 
 import bpy
-from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty, IntVectorProperty, StringProperty
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, IntVectorProperty, StringProperty)
 from bpy_extras.io_utils import ImportHelper
 from mathutils import Matrix
 
@@ -118,6 +119,9 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
     filename_ext = ""
     filter_glob: StringProperty(default=detect.FILE_GLOB, options={'HIDDEN'})
     directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
+    # set by a drop on the viewport (FileHandler) and read by ImportHelper.invoke_popup; one scan per import:
+    # a file of a DICOM series or numbered TIFF stack brings its whole series
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement, options={'HIDDEN', 'SKIP_SAVE'})
     output_dir: StringProperty(
         name="VDB Folder", subtype='DIR_PATH', default="//",
         description="Folder the .vdb is written to; // is the .blend's folder (the volume refers to it by a "
