@@ -15,12 +15,13 @@
        (pydicom's own fast path that skips building the full dataset);
    (b) `volume.importers.dicom.read`: header pass, sort, geometry, pixels
        rescaled into the float32 [i, j, k] volume;
-   (c) the .vdb: openvdb alone (`FloatGrid(); copyFromArray(values);
-       openvdb.write`) against the project's writer `volume.vdb.write_scan`
+   (c) the .vdb: openvdb alone (`FloatGrid(); copyFromArray(buffer);
+       openvdb.write`, the C-contiguous array the scan's values are a view of)
+       against the project's writer `volume.vdb.write_scan`
        (falls back to `write_dense` where it does not exist yet).
    Also timed: the header pass alone (`dicom.list_series`) and the reader's
-   transposing block copy alone, to show where the read's time goes. The
-   peak resident memory over the baseline during (b) is measured once
+   rescaled store into the slice-major volume alone, to show where the read's
+   time goes. The peak resident memory over the baseline during (b) is measured once
    (VmHWM reset through /proc/self/clear_refs). Before the rounds some memory
    is touched and freed (--prefault; see the note it prints).
 3. Prints medians, the ratios (targets: read <= 1.5x pydicom, write <= 1.5x
@@ -124,13 +125,23 @@ def pydicom_fast(files):
         pixel_array(path)
 
 
-def transpose_floor(dicom, values):
-    """The reader's block copy alone: int16 slices [j, i] -> the float32 [i, j, k] volume
-    (what the reader must do that the pydicom peer does not). Overwrites `values`."""
-    ni, nj, nk = values.shape
-    buf = np.zeros((dicom.BLOCK, nj, ni), dtype=np.int16)
-    for k0 in range(0, nk, dicom.BLOCK):
-        dicom._copy_block(values, buf, k0, min(dicom.BLOCK, nk - k0))
+def store_floor(dicom, values):
+    """The reader's store alone: int16 slices [j, i], rescaled to float32, each into its
+    contiguous slice of the slice-major volume (what the reader does that the pydicom peer
+    does not). Overwrites `values` (the scan's [i, j, k] view of that volume)."""
+    buf = values.transpose(2, 1, 0)
+    pixels = np.zeros(buf.shape[1:], dtype=np.int16)
+    for k in range(buf.shape[0]):
+        dicom._store(buf[k], pixels, 1.0, -1024.0)
+
+
+def in_memory(values):
+    """The C-contiguous array the scan's values are a view of: what openvdb alone would be
+    handed to write those voxels (a copyFromArray of a transposed view converts it first)."""
+    for view in (values, values.transpose(2, 1, 0)):
+        if view.flags.c_contiguous:
+            return view
+    return np.ascontiguousarray(values)
 
 
 def openvdb_plain(openvdb, path, values):
@@ -207,7 +218,7 @@ def run(args):
 
     vdb_dir = os.path.join(ROOT, "out", "bench")
     plain_path, ours_path = os.path.join(vdb_dir, "import_plain.vdb"), os.path.join(vdb_dir, "import_ours.vdb")
-    times = {key: [] for key in ("pydicom", "pydicom_fast", "read", "headers", "transpose", "openvdb", "write")}
+    times = {key: [] for key in ("pydicom", "pydicom_fast", "read", "headers", "store", "openvdb", "write")}
     peak = None
     other = []
     info = {}
@@ -223,10 +234,10 @@ def run(args):
             if can_peak:
                 peak = proc_status().get("VmHWM", 0) - base
             times["headers"].append(timed(dicom.list_series, folder)[0])
-            times["openvdb"].append(timed(openvdb_plain, openvdb, plain_path, scan.values)[0])
+            times["openvdb"].append(timed(openvdb_plain, openvdb, plain_path, in_memory(scan.values))[0])
             times["write"].append(timed(ours_write, ours_path, scan)[0])
             # last: it overwrites the scan's voxels (no second volume in memory)
-            times["transpose"].append(timed(transpose_floor, dicom, scan.values)[0])
+            times["store"].append(timed(store_floor, dicom, scan.values)[0])
             info.update(shape=list(scan.shape), spacing=list(scan.spacing), warnings=scan.warnings,
                         dense=scan.values.nbytes)
             # the scan goes with the round: each import starts from the same memory state
@@ -263,15 +274,15 @@ def report(res, command):
          f"{read_ratio:.2f}", ok(read_ratio)),
         ("- of which: header pass (`dicom.list_series`: dcmread up to the pixels, grouping)", m["headers"],
          f"{m['headers'] / m['pydicom']:.2f}", ""),
-        ("- of which: the transposing block copy into [i, j, k] alone (int16 -> float32, one thread)",
-         m["transpose"], f"{m['transpose'] / m['pydicom']:.2f}", ""),
-        ("openvdb: `FloatGrid().copyFromArray(values)` + `openvdb.write`", m["openvdb"], "1.00", ""),
+        ("- of which: the rescaled store into the slice-major volume alone (int16 -> float32)",
+         m["store"], f"{m['store'] / m['pydicom']:.2f}", ""),
+        ("openvdb: `FloatGrid().copyFromArray(buffer)` + `openvdb.write`", m["openvdb"], "1.00", ""),
         (f"**ours: `vdb.{res['writer']}`**", m["write"], f"{write_ratio:.2f}", ok(write_ratio)),
         ("full import: ours read + write vs pydicom + openvdb", m["read"] + m["write"],
          f"{total_ratio:.2f}", ok(total_ratio)),
     ]
     per = lambda k: "/".join(f"{t:.2f}" for t in res["times"][k])  # noqa: E731
-    keys = ["pydicom", "pydicom_fast", "read", "headers", "transpose", "openvdb", "write", None]
+    keys = ["pydicom", "pydicom_fast", "read", "headers", "store", "openvdb", "write", None]
     lines = [
         "## DICOM import: reader and VDB writer vs pydicom and openvdb (`bench/bench_import.py`)",
         "",
@@ -315,22 +326,18 @@ def report(res, command):
         lines.append("- TODO: `volume.vdb.write_scan` did not exist yet; the writer row is `write_dense`. "
                      "Rerun once it lands.")
     else:
-        lines.append("- `write_scan` reorients the voxels to canonical axes (volume/orientation.py), copies "
-                     "them slab by slab and stores the patient transform and metadata; the peer writes the "
-                     "array as it is with an identity transform.")
+        lines.append("- `write_scan` writes the voxels on the axes of their memory order "
+                     "(`orientation.memory_order`; for the slice-major DICOM volume the grid's x axis is the "
+                     "slice axis), so every slab it hands to `copyFromArray` is a piece of the reader's buffer, "
+                     "not a copy; the permutation is in the grid transform (grid index -> patient LPS mm), with "
+                     "the metadata. The peer writes the same buffer with an identity transform.")
     rest = m["read"] - m["headers"]
     lines.append(
         f"- Where the read goes: the header pass {m['headers']:.2f} s (needed to group and sort before any "
-        f"pixel is placed), then pixels {rest:.2f} s: pydicom's decoder from the offset the header pass "
-        f"found (no second parse), the stored values into a 64-slice block and the block's transposed copy "
-        f"into the [i, j, k] volume (k fastest in memory, as `copyFromArray` and the VDB need), which alone "
-        f"costs {m['transpose']:.2f} s on one thread and runs on a worker thread while the next files are "
-        f"decoded. The pydicom peer neither sorts nor transposes nor converts to float32, so the read alone "
-        f"misses 1.5x here; the whole import (read + write) is {total_ratio:.2f}x pydicom + openvdb.")
-    lines.append(
-        "- What would remove the transpose: a VDB whose index axes follow the slices' memory order (x along "
-        "the slice normal), written straight from slice-major memory; `write_scan` puts the axes in canonical "
-        "order instead (volume/orientation.py), so the reader delivers k fastest.")
+        f"pixel is placed), then pixels {rest:.2f} s: per file, pydicom's decoder from the offset the header "
+        f"pass found (no second parse), then the slice rescaled to float32 straight into its contiguous "
+        f"slice of the slice-major volume (the [i, j, k] view of it is `Scan.values`), which alone costs "
+        f"{m['store']:.2f} s.")
     lines.append("- Ratios: *read* against `dcmread(f).pixel_array`, the way a pydicom user reads a series; "
                  "`pydicom.pixels.pixel_array(f)` is pydicom's own faster path (it still parses each header; "
                  "the reader's pixel pass does not, it decodes from the offset its header pass found).")

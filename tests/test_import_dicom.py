@@ -182,14 +182,13 @@ def test_progress_cancel(ct_folder):
         dicom.read(str(ct_folder[0]), ReadOptions(), cancel)
 
 
-def test_blocks_threads_and_per_slice_rescale(tmp_path, monkeypatch):
-    """Several blocks through the worker thread, with the stored-value path (one rescale)
-    and the float32 path (a rescale per slice)."""
-    import threading
-    monkeypatch.setattr(dicom, "BLOCK", 3)
+def test_slice_major_volume_and_per_slice_rescale(tmp_path):
+    """The [i, j, k] values are a view of a slice-major buffer (each slice one contiguous
+    write), with one rescale for all slices and with a rescale per slice; a cancel near
+    the end propagates."""
     written = write_series(str(tmp_path / "same"))
-    before = threading.active_count()
     scan = dicom.read(str(tmp_path / "same"))
+    assert scan.values.transpose(2, 1, 0).flags.c_contiguous        # (k, j, i) in memory
     assert np.array_equal(scan.values, stored_volume().astype(np.float32) * SLOPE + INTERCEPT)
     check_marks(scan, written)
     slopes = {k: 1.0 + 0.25 * (k % 4) for k in range(SHAPE[2])}
@@ -198,13 +197,12 @@ def test_blocks_threads_and_per_slice_rescale(tmp_path, monkeypatch):
     expected = stored_volume().astype(np.float32) * np.array([slopes[k] for k in range(SHAPE[2])],
                                                              dtype=np.float32) + np.float32(INTERCEPT)
     assert np.array_equal(scan.values, expected)
-    # a cancel while the worker copies: it propagates and leaves no thread behind
+
     def cancel(done, total):
         if done > total - 5:
             raise ImportCancelled()
     with pytest.raises(ImportCancelled):
         dicom.read(str(tmp_path / "same"), ReadOptions(), cancel)
-    assert threading.active_count() == before
 
 
 def test_files_without_preamble(tmp_path):

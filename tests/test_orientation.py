@@ -18,25 +18,42 @@ def rotation(rng, max_degrees):
 
 
 @pytest.mark.parametrize("perm, flips", [(p, f) for p in itertools.permutations(range(3))
-                                          for f in ((0, 0, 0), (1, 0, 1), (1, 1, 1))])
-def test_reorient_keeps_every_voxel_in_place_and_aligns_axes(perm, flips):
+                                          for f in ((0, 0, 0), (1, 0, 1), (1, 1, 1), (0, 1, 0))])
+def test_memory_order_keeps_every_voxel_in_place(perm, flips):
+    """A scan whose [i, j, k] array lies in memory in any axis order, any axes reversed,
+    with an oblique, anisotropic geometry: memory_order gives the C-contiguous buffer
+    itself (a view) and a transform that keeps every voxel at its patient position."""
     rng = np.random.default_rng(hash((perm, flips)) % 2**32)
-    values = rng.random((5, 6, 7)).astype(np.float32)       # all distinct: each voxel identifiable
+    buffer = rng.random((5, 6, 7)).astype(np.float32)       # all distinct: each voxel identifiable
+    values = np.transpose(buffer, np.argsort(perm))          # [i, j, k] axis perm[a] is buffer axis a
+    values = values[tuple(slice(None, None, -1) if f else slice(None) for f in flips)]
     axes = np.eye(3)[:, perm] * np.where(flips, -1.0, 1.0)
     affine = np.eye(4)
     affine[:3, :3] = rotation(rng, 30.0) @ axes @ np.diag(rng.uniform(0.5, 3.0, 3))
     affine[:3, 3] = rng.uniform(-200, 200, 3)
-    view, new_affine = orientation.reorient(values, affine)
-    assert np.shares_memory(view, values)                   # a view, no copy
+    view, new_affine = orientation.memory_order(values, affine)
+    assert np.shares_memory(view, buffer) and view.flags.c_contiguous
+    assert np.array_equal(view, buffer)
     # the voxel with a given value is at the same patient position before and after
     for index in itertools.product(*(range(n) for n in view.shape)):
         old = np.argwhere(values == view[index])[0]
         np.testing.assert_allclose(new_affine @ np.array([*index, 1.0]), affine @ np.array([*old, 1.0]),
                                    atol=1e-9)
-    # new axis a points along +a (within the 30 degree tilt)
-    directions = new_affine[:3, :3] / np.linalg.norm(new_affine[:3, :3], axis=0)
-    assert np.all(np.diag(directions) > np.cos(np.radians(31.0)))
-    assert np.linalg.det(new_affine[:3, :3]) > 0
+    # the box's centre, which object_matrix puts at the cursor, is the same point
+    np.testing.assert_allclose(orientation.patient_centre(new_affine, view.shape),
+                               orientation.patient_centre(affine, values.shape), atol=1e-9)
+
+
+def test_memory_order_of_a_c_order_array_is_the_array_itself():
+    values = np.zeros((4, 5, 6), np.float32)
+    affine = np.diag([0.5, 0.7, 2.0, 1.0])
+    view, new_affine = orientation.memory_order(values, affine)
+    assert view.shape == values.shape and view.strides == values.strides and np.shares_memory(view, values)
+    np.testing.assert_array_equal(new_affine, affine)
+    # a slice-major DICOM volume: the grid's x axis is k
+    view, new_affine = orientation.memory_order(np.zeros((3, 5, 4), np.float32).transpose(2, 1, 0), affine)
+    assert view.shape == (3, 5, 4) and view.flags.c_contiguous
+    np.testing.assert_array_equal(new_affine[:3, :3], np.diag([0.5, 0.7, 2.0])[:, ::-1])
 
 
 def test_object_matrix_centres_on_the_target_or_keeps_the_scanner_position():

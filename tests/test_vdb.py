@@ -98,3 +98,68 @@ def test_default_range_percentiles():
     assert lo == pytest.approx(np.percentile(np.linspace(50, 250, 1000), 2.0), rel=1e-3)
     assert hi == pytest.approx(np.percentile(np.linspace(50, 250, 1000), 99.5), rel=1e-3)
     assert stats.default_range(np.zeros(10, np.float32)) == (0.0, 1.0)
+
+
+@pytest.mark.parametrize("layout", ["slice_major", "c_order", "reversed"])
+def test_write_scan_writes_memory_order_and_keeps_patient_positions(ovdb, tmp_path, monkeypatch, layout):
+    """write_scan puts the VDB's index axes in the voxels' memory order: every slab openvdb
+    copies from is a piece of the reader's buffer itself (no copy), and the grid transform
+    maps each voxel to the patient position the scan gives it (oblique, anisotropic)."""
+    from mida_paint.volume.importers import Scan
+    rng = np.random.default_rng(7)
+    buffer = (rng.random((12, 10, 40)) * 1000).astype(np.float32) + 1.0   # all distinct
+    values = {"slice_major": buffer.transpose(2, 1, 0), "c_order": buffer,
+              "reversed": buffer[::-1, :, ::-1]}[layout]                   # [i, j, k] views
+    affine = np.eye(4)
+    c, s = np.cos(0.3), np.sin(0.3)
+    affine[:3, :3] = np.array([[c, -s, 0.1], [s, c, 0.0], [0.0, 0.2, 1.0]]) @ np.diag([0.7, 0.8, 2.5])
+    affine[:3, 3] = (-120.0, 30.0, 400.0)
+    scan = Scan(values, affine, modality="CT", units="HU", source="x")
+    slabs = []
+    real = vdb.write_grid
+
+    def spy(openvdb, path, vals, *args, **kwargs):
+        class Grid:             # records what reaches copyFromArray, then delegates
+            def __init__(self, background):
+                self.grid = ovdb.FloatGrid(background)
+
+            def copyFromArray(self, arr, **kw):
+                slabs.append(np.shares_memory(arr, buffer))
+                self.grid.copyFromArray(arr, **kw)
+
+            def __getattr__(self, name):
+                return getattr(self.grid, name)
+
+            def __setitem__(self, key, value):
+                self.grid[key] = value
+
+            def __setattr__(self, name, value):
+                if name == "grid":
+                    object.__setattr__(self, name, value)
+                else:
+                    setattr(self.grid, name, value)
+
+        class Module:
+            FloatGrid = Grid
+            createLinearTransform = staticmethod(ovdb.createLinearTransform)
+
+            @staticmethod
+            def write(p, grids):
+                ovdb.write(p, grids=[g.grid for g in grids])
+        return real(Module, path, vals, *args, **kwargs)
+
+    monkeypatch.setattr(vdb, "write_grid", spy)
+    path = str(tmp_path / "scan.vdb")
+    vdb.write_scan(ovdb, path, scan, background=0.0)
+    assert slabs and all(slabs)
+    dense = vdb.read_dense(ovdb, path)
+    # the grid's axes are the buffer's: its x axis is the scan's k for a slice-major buffer
+    first = {"slice_major": 2, "c_order": 0, "reversed": 0}[layout]
+    np.testing.assert_allclose(np.abs(dense.index_to_object[:3, 0]), np.abs(affine[:3, first]), atol=1e-6)
+    index = np.indices(dense.shape).reshape(3, -1)
+    patient = dense.index_to_object @ np.vstack([index, np.ones(index.shape[1])])
+    source = np.rint(np.linalg.solve(affine, patient)[:3]).astype(int)
+    np.testing.assert_allclose(affine @ np.vstack([source, np.ones(source.shape[1])]), patient, atol=1e-6)
+    inside = np.all((source >= 0) & (source < np.array(values.shape)[:, None]), axis=0)
+    assert inside.sum() == values.size
+    np.testing.assert_array_equal(dense.values.reshape(-1)[inside], values[tuple(source[:, inside])])

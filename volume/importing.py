@@ -5,7 +5,7 @@ scripts and the command line. Nothing is written unless the whole import
 succeeds: the VDB is written under a temporary name and renamed.
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 import os
 import re
 import threading
@@ -26,9 +26,11 @@ class ImportResult:
     modality: str
     units: str
     description: str
-    shape: tuple                    # of the VDB grid (canonical axes)
-    spacing: tuple                  # millimetres along the grid's axes
-    index_to_patient: np.ndarray    # grid index -> LPS millimetres (the VDB transform)
+    shape: tuple                    # of the scan, [i, j, k] as its reader indexes it (DICOM: columns,
+                                    # rows, slices); the VDB holds the same voxels on the axes of
+                                    # their memory order (vdb.write_scan), its transform says how
+    spacing: tuple                  # millimetres along i, j, k
+    index_to_patient: np.ndarray    # scan index [i, j, k] -> LPS millimetres
     value_range: tuple              # (min, max) of the voxels
     percentile_range: tuple         # stats.default_range of the voxels
     warnings: list = field(default_factory=list)
@@ -75,6 +77,18 @@ def grid_name_for(modality):
     return modality.lower() if modality else "density"
 
 
+def stored_order(scan):
+    """The scan on the axes of its voxels' memory order (orientation.memory_order; a view,
+    the same warnings list), the axes the VDB is written on. The checks (a non-finite
+    repair in place), the statistics and the writer then read the reader's buffer front
+    to back, whatever order it was filled in (DICOM fills it slice-major); on the [i, j, k]
+    view of a slice-major buffer each of them would gather a full transposed copy."""
+    if scan.values.ndim != 3:
+        return scan                 # check_scan says what is wrong
+    values, index_to_patient = orientation.memory_order(scan.values, scan.index_to_patient)
+    return replace(scan, values=values, index_to_patient=index_to_patient)
+
+
 class ImportJob:
     """Import `source` into a VDB file, reporting progress (0..1) and honouring cancel()."""
 
@@ -111,7 +125,9 @@ class ImportJob:
         """Run to the end in this thread; returns the ImportResult or raises ScanImportError/ImportCancelled."""
         fmt = self.fmt or detect.detect_format(self.source)
         self.stage = "reading"
-        scan = detect.read_scan(self.source, self.options, self._progress(0.0, READ_SHARE), fmt)
+        read = detect.reader(fmt).read(self.source, self.options, self._progress(0.0, READ_SHARE))
+        scan = stored_order(read)
+        detect.check_scan(scan)
         value_range = (float(scan.values.min()), float(scan.values.max()))
         percentile_range = stats.default_range(scan.values)
         grid_name = grid_name_for(scan.modality)
@@ -123,13 +139,12 @@ class ImportJob:
             raise
         except Exception as exc:   # openvdb raises plain RuntimeError/IOError
             raise ScanImportError(f"cannot write {self.out_path}: {exc}") from None
-        values, index_to_patient = orientation.reorient(scan.values, scan.index_to_patient)
         self.fraction = 1.0
         return ImportResult(
             vdb_path=self.out_path, grid_name=grid_name, fmt=fmt, modality=scan.modality,
-            units=scan.units, description=scan.description, shape=tuple(values.shape),
-            spacing=tuple(float(s) for s in np.linalg.norm(index_to_patient[:3, :3], axis=0)),
-            index_to_patient=index_to_patient, value_range=value_range,
+            units=scan.units, description=scan.description, shape=tuple(read.shape),
+            spacing=read.spacing, index_to_patient=np.array(read.index_to_patient, dtype=np.float64),
+            value_range=value_range,
             percentile_range=percentile_range, warnings=list(scan.warnings))
 
     def start(self):

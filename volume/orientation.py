@@ -13,33 +13,21 @@ Blender unit is one metre, Blender's own metric default, so a head is about
 0.2 units tall). The user can set another factor on import.
 
 Position. The VDB keeps the scanner's coordinates (its grid transform maps
-voxels to LPS millimetres, orientation included), so several scans of one
+voxels to LPS millimetres, orientation included; its index axes follow the
+voxels' memory order, see `memory_order`), so several scans of one
 patient stay registered. The object's matrix scales millimetres to units
 and, unless the scanner position is kept, moves the volume's centre to a
 chosen point (the 3D cursor).
 """
-
-import itertools
 
 import numpy as np
 
 DEFAULT_UNITS_PER_MM = 0.001
 
 
-def canonical_axes(index_to_patient):
-    """(perm, flips): new index axis a is old axis perm[a], reversed where flips[a],
-    so that new axes 0, 1, 2 point as nearly as possible along +X, +Y, +Z."""
-    directions = np.asarray(index_to_patient, dtype=np.float64)[:3, :3]
-    directions = directions / np.linalg.norm(directions, axis=0)
-    best = max(itertools.permutations(range(3)),
-               key=lambda p: sum(abs(directions[a, p[a]]) for a in range(3)))
-    flips = tuple(bool(directions[a, best[a]] < 0) for a in range(3))
-    return tuple(best), flips
-
-
-def reorient(values, index_to_patient):
-    """A view of `values` on canonical axes (no copy) and its index -> patient matrix."""
-    perm, flips = canonical_axes(index_to_patient)
+def permute_axes(values, index_to_patient, perm, flips):
+    """A view of `values` whose index axis a is old axis perm[a], reversed where flips[a]
+    (no copy), and its index -> patient matrix (every voxel keeps its patient position)."""
     view = np.transpose(values, perm)
     new_to_old = np.zeros((4, 4))
     new_to_old[3, 3] = 1.0
@@ -51,6 +39,20 @@ def reorient(values, index_to_patient):
             new_to_old[old, a] = 1.0
     view = view[tuple(slice(None, None, -1) if f else slice(None) for f in flips)]
     return view, np.asarray(index_to_patient, dtype=np.float64) @ new_to_old
+
+
+def memory_order(values, index_to_patient):
+    """`values` on the axes of its memory order, slowest first, every stride positive (a
+    view, no copy; C-contiguous when the buffer is), and its index -> patient matrix.
+
+    The VDB is written on these axes (vdb.write_scan), so filling the grid reads the
+    reader's buffer front to back whatever order the reader filled it in (DICOM:
+    slice-major, so the VDB's x axis runs along the slice normal); the grid transform
+    carries the permutation and any reversal, so every voxel stays at its patient position."""
+    strides = values.strides
+    perm = tuple(sorted(range(values.ndim), key=lambda a: -abs(strides[a])))  # stable on ties
+    flips = tuple(strides[a] < 0 for a in perm)
+    return permute_axes(values, index_to_patient, perm, flips)
 
 
 def patient_centre(index_to_patient, shape):

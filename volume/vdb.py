@@ -201,8 +201,10 @@ def write_grid(openvdb, path, values, index_to_world, name="density", metadata=N
     `index_to_world` is the 4x4 matrix (column vectors) from voxel index to VDB
     world space. Voxels equal to `background` are stored as inactive (sparse),
     as VDB does; they read back with the same value inside the grid's leaf
-    bounding box. The array is copied in slabs, so a strided view (a reoriented
-    scan) needs no full-size contiguous copy. The file is written to a temporary
+    bounding box. The array goes to openvdb in slabs along axis 0: a slab of a
+    C-contiguous array is passed as it is (no copy), any other is copied slab by
+    slab, so no full-size contiguous copy is made. Pass arrays in memory order
+    (orientation.memory_order) to avoid the copies. The file is written to a temporary
     name and renamed, so a failure leaves no partial file. `progress(done, total)`
     is called per slab and may raise to cancel.
     """
@@ -231,15 +233,18 @@ def write_grid(openvdb, path, values, index_to_world, name="density", metadata=N
 
 
 def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None, background=None):
-    """Write an imported Scan: voxels on canonical axes (volume/orientation.py), the grid
-    transform mapping them to patient LPS millimetres, and the scan's metadata.
+    """Write an imported Scan: the voxels on the axes of their memory order
+    (orientation.memory_order: a view, so each slab is a contiguous piece of the
+    reader's buffer and is handed to openvdb without a copy), the grid transform
+    mapping those axes to patient LPS millimetres (permutation, reversals and
+    obliquity included), and the scan's metadata.
 
     The background (the value of every voxel outside the active ones, including the
     padding of VDB's 8^3 leaves around the scan) is the scan's minimum: the darkest
     value (air, or the scanner's padding) rather than 0, which in HU is soft tissue.
     Voxels at the minimum are stored sparse."""
-    from .orientation import reorient
-    values, index_to_patient = reorient(scan.values, scan.index_to_patient)
+    from .orientation import memory_order
+    values, index_to_patient = memory_order(scan.values, scan.index_to_patient)
     if background is None:
         background = float(scan.values.min())
     meta = {

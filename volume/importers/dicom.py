@@ -37,13 +37,12 @@ How a series becomes a volume:
 6. Pixels are read one file at a time, in k order, by pydicom's decoder for
    the file's transfer syntax, from the pixel data offset the header pass
    found (`Decoder.as_array` on the open file: the header is not parsed a
-   second time). Slices are gathered into a block of 64 and copied, transposed,
-   into the volume allocated once (`allocate_values`, C order: k is the fastest
-   axis in memory, as openvdb's copyFromArray needs); that copy runs on a
-   worker thread while the next files are decoded. Values are rescaled in
-   float32: per slice, or, when all slices share one rescale and one integer
-   type, once over the whole volume at the end. Deflated files and files
-   without a file meta header go through a full `dcmread(...).pixel_array`.
+   second time). The volume is allocated once, slice-major ((k, j, i) in
+   memory), so each slice is rescaled in float32 straight into its place, one
+   contiguous write; `Scan.values` is the [i, j, k] view of it
+   (`transpose(2, 1, 0)`, no copy) and `vdb.write_scan` writes the VDB in
+   that memory order. Deflated files and files without a file meta header go
+   through a full `dcmread(...).pixel_array`.
 
 Compressed transfer syntaxes are decoded by whatever pydicom decoder plugin
 is installed; RLE Lossless and Deflated need none. For the others the
@@ -83,7 +82,6 @@ HEADER_TAGS = [
 ]
 PIXEL_KEYWORDS = {0x7FE00010: "PixelData", 0x7FE00008: "FloatPixelData", 0x7FE00009: "DoubleFloatPixelData"}
 
-BLOCK = 64                  # slices gathered before the transposed copy into the volume
 GRID_WARN = 0.02            # slice off its grid position by more than this fraction of the spacing: warn
 GRID_FAIL = 0.2             # ... by more than this: error (not a regular stack)
 MAX_FILL = 4.0              # the grid may hold at most this many times the slices present
@@ -865,119 +863,35 @@ def _decode(im, rows, cols):
     return arr
 
 
-class _Sink:
-    """Slices -> the [i, j, k] volume, whose k axis is the fastest in memory.
-
-    Slices are gathered, as decoded (rows, columns), into a block buffer; a full
-    block (a run of neighbouring k) is transposed into the volume in tiles. That
-    strided copy costs about as much as pydicom's parsing, so it runs on a worker
-    thread (numpy releases the GIL) while the next files are decoded, with two
-    buffers taking turns.
-
-    `stored` is the dtype of the stored values when every slice has the same
-    integer type and the same rescale: the buffer then keeps them as they are
-    (half the memory traffic of float32) and `finish` rescales the whole volume
-    in one contiguous pass. Otherwise (`stored` None) each slice is rescaled in
-    float32 into the buffer."""
-
-    def __init__(self, values, threaded, stored=None, slope=1.0, intercept=0.0):
-        ni, nj, _ = values.shape
-        self.values = values
-        self.stored, self.slope, self.intercept = stored, slope, intercept
-        dtype = stored if stored is not None else np.float32
-        self.bufs = [np.empty((BLOCK, nj, ni), dtype=dtype) for _ in range(2 if threaded else 1)]
-        self.pending = [None] * len(self.bufs)
-        self.cur = 0
-        self.ks = []
-        self.pool = None
-        if threaded:
-            from concurrent.futures import ThreadPoolExecutor
-            self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mida-dicom")
-
-    def add(self, k, pixels, slope, intercept):
-        """pixels: the decoded (rows, columns) slice, stored values; k: its slice index."""
-        ks = self.ks
-        if ks and (len(ks) == BLOCK or k != ks[-1] + 1):
-            self.flush()
-        if not self.ks:
-            self._wait(self.cur)
-        slot = self.bufs[self.cur][len(self.ks)]
-        if self.stored is not None:
-            np.copyto(slot, pixels, casting="safe")
-        elif slope != 1.0:
-            np.multiply(pixels, np.float32(slope), out=slot, dtype=np.float32, casting="unsafe")
-            if intercept != 0.0:
-                np.add(slot, np.float32(intercept), out=slot)
-        elif intercept != 0.0:      # cast and shift in one pass
-            np.add(pixels, np.float32(intercept), out=slot, dtype=np.float32, casting="unsafe")
-        else:
-            np.copyto(slot, pixels, casting="unsafe")
-        self.ks.append(k)
-
-    def _wait(self, index):
-        job = self.pending[index]
-        if job is not None:
-            self.pending[index] = None
-            job.result()
-
-    def flush(self):
-        n = len(self.ks)
-        if not n:
-            return
-        args = (self.values, self.bufs[self.cur], self.ks[0], n)
-        self.ks = []
-        if self.pool is None:
-            _copy_block(*args)
-            return
-        self.pending[self.cur] = self.pool.submit(_copy_block, *args)
-        self.cur = (self.cur + 1) % len(self.bufs)
-
-    def close(self, wait_only=False):
-        """Flush, wait for the copies and apply a uniform rescale; on an error path only wait."""
-        try:
-            if not wait_only:
-                self.flush()
-            for index in range(len(self.bufs)):
-                self._wait(index)
-        finally:
-            if self.pool is not None:
-                self.pool.shutdown(wait=True)
-                self.pool = None
-        self.bufs = []
-        if not wait_only and self.stored is not None:
-            if self.slope != 1.0:
-                np.multiply(self.values, np.float32(self.slope), out=self.values)
-            if self.intercept != 0.0:
-                np.add(self.values, np.float32(self.intercept), out=self.values)
+def _store(slot, pixels, slope, intercept):
+    """slot (a contiguous float32 slice of the volume) = pixels * slope + intercept, in one
+    pass over the slice where the rescale allows."""
+    if slope != 1.0:
+        np.multiply(pixels, np.float32(slope), out=slot, dtype=np.float32, casting="unsafe")
+        if intercept != 0.0:
+            np.add(slot, np.float32(intercept), out=slot)
+    elif intercept != 0.0:      # cast and shift in one pass
+        np.add(pixels, np.float32(intercept), out=slot, dtype=np.float32, casting="unsafe")
+    else:
+        np.copyto(slot, pixels, casting="unsafe")
 
 
-COPY_TILE_BYTES = 1 << 18   # source bytes per strided copy (the block's tile stays in L2)
-
-
-def _copy_block(values, buf, k0, n):
-    """values[:, :, k0:k0+n] = the n slices of buf (each [j, i]), a few rows j at a time."""
-    nj, ni = buf.shape[1:]
-    rows = max(1, COPY_TILE_BYTES // (n * ni * buf.itemsize))
-    for j0 in range(0, nj, rows):
-        j1 = min(nj, j0 + rows)
-        values[:, j0:j1, k0:k0 + n] = buf[:n, j0:j1, :].transpose(2, 1, 0)
-
-
-def _fill_gaps(values, present, step_done):
-    """Linear interpolation of the grid slices no image landed on."""
+def _fill_gaps(buf, present, step_done):
+    """Linear interpolation of the grid slices no image landed on (buf is slice-major)."""
     have = np.flatnonzero(present)
     for k in np.flatnonzero(~present):
         hi = have[np.searchsorted(have, k)]
         lo = have[np.searchsorted(have, k) - 1]
         t = np.float32((k - lo) / (hi - lo))
-        out = values[:, :, k]
-        np.multiply(values[:, :, lo], np.float32(1) - t, out=out)
-        out += t * values[:, :, hi]
+        out = buf[k]
+        np.multiply(buf[lo], np.float32(1) - t, out=out)
+        out += t * buf[hi]
         step_done()
 
 
-def _read_pixels(images, values, rows, cols, progress, done, total):
-    present = np.zeros(values.shape[2], dtype=bool)
+def _read_pixels(images, buf, rows, cols, progress, done, total):
+    """Decode every image into its slice buf[k] (buf: (count, rows, columns) float32)."""
+    present = np.zeros(buf.shape[0], dtype=bool)
     by_file = {}
     for im in images:
         if im.nframes > 1:
@@ -988,50 +902,25 @@ def _read_pixels(images, values, rows, cols, progress, done, total):
         counter[0] += 1
         progress(counter[0], total)
 
-    sink = _Sink(values, len(images) > BLOCK, *_uniform_rescale(images))
     handled = set()
-    try:
-        for im in images:
-            if im.nframes == 1:
-                sink.add(im.k, _decode(im, rows, cols), im.slope, im.intercept)
-                present[im.k] = True
-                tick()
-                continue
-            if im.path in handled:
-                continue
-            handled.add(im.path)
-            wanted = {fim.frame: fim for fim in by_file[im.path]}
-            for f, pixels in _iter_frames(im, rows, cols):
-                fim = wanted.get(f)
-                if fim is not None:
-                    sink.add(fim.k, pixels, fim.slope, fim.intercept)
-                    present[fim.k] = True
-                    tick()
-    except BaseException:
-        sink.close(wait_only=True)
-        raise
-    sink.close()
-    if not present.all():
-        _fill_gaps(values, present, tick)
-
-
-def _uniform_rescale(images):
-    """(stored dtype, slope, intercept) when all slices share an integer type of up to
-    16 bits and one rescale (the sink then rescales once at the end), else (None, 1, 0)."""
-    first = images[0]
-    if first.pixels is None:
-        return None, 1.0, 0.0
-    opts = first.pixels[1]
-    bits, signed = opts.get("bits_allocated"), opts.get("pixel_representation", 0)
-    if bits not in (8, 16) or opts.get("samples_per_pixel", 1) != 1:
-        return None, 1.0, 0.0
     for im in images:
-        o = im.pixels[1] if im.pixels is not None else {}
-        if (im.slope, im.intercept) != (first.slope, first.intercept) or o.get("bits_allocated") != bits \
-                or o.get("pixel_representation", 0) != signed:
-            return None, 1.0, 0.0
-    dtype = np.dtype(f"{'i' if signed else 'u'}{bits // 8}")
-    return dtype, first.slope, first.intercept
+        if im.nframes == 1:
+            _store(buf[im.k], _decode(im, rows, cols), im.slope, im.intercept)
+            present[im.k] = True
+            tick()
+            continue
+        if im.path in handled:
+            continue
+        handled.add(im.path)
+        wanted = {fim.frame: fim for fim in by_file[im.path]}
+        for f, pixels in _iter_frames(im, rows, cols):
+            fim = wanted.get(f)
+            if fim is not None:
+                _store(buf[fim.k], pixels, fim.slope, fim.intercept)
+                present[fim.k] = True
+                tick()
+    if not present.all():
+        _fill_gaps(buf, present, tick)
 
 
 def _iter_frames(im, rows, cols):
@@ -1106,7 +995,9 @@ def read(path, options=None, progress=no_progress):
     images, count, mat = _geometry(s, options, warnings)
     _check_decoders(s)
     rows, cols = next(iter(s.shapes))
-    values = allocate_values((cols, rows, count))
-    _read_pixels(images, values, rows, cols, progress, files[0], files[0] + count)
-    return Scan(values=values, index_to_patient=mat, modality=s.modality, units=s.units,
+    # slice-major: each decoded slice is one contiguous write; the [i, j, k] view's k
+    # axis is the slowest in memory (vdb.write_scan writes the VDB in memory order)
+    buf = allocate_values((count, rows, cols))
+    _read_pixels(images, buf, rows, cols, progress, files[0], files[0] + count)
+    return Scan(values=buf.transpose(2, 1, 0), index_to_patient=mat, modality=s.modality, units=s.units,
                 source=str(path), description=s.description, warnings=warnings)
