@@ -1,6 +1,7 @@
 """DICOM import benchmark: our reader and VDB writer against pydicom and openvdb alone.
 
     .venv/bin/python bench/bench_import.py [--rows 512] [--slices 300] [--rounds 3] [--prefault 4]
+        [--step-prefault 1.5]
         [--out out/bench/dicom_512] [--no-doc]
 
 1. Generates (once; reused while its parameters match) a CT series of SLICES
@@ -23,7 +24,9 @@
    rescaled store into the slice-major volume alone, to show where the read's
    time goes. The peak resident memory over the baseline during (b) is measured once
    (VmHWM reset through /proc/self/clear_refs). Before the rounds some memory
-   is touched and freed (--prefault; see the note it prints).
+   is touched and freed (--prefault; see the note it prints), and again, untimed,
+   before each step that allocates a volume (--step-prefault: the read, the
+   openvdb peer, the writer), alike for ours and the peer.
 3. Prints medians, the ratios (targets: read <= 1.5x pydicom, write <= 1.5x
    openvdb) and replaces the <!-- bench_import --> section of docs/benchmarks.md.
 """
@@ -196,7 +199,12 @@ def run(args):
         with open(path, "rb") as f:
             while f.read(1 << 24):
                 pass
-    touch_s = prefault(args.prefault * args.rows * args.rows * args.slices * 4)
+    volume_bytes = args.rows * args.rows * args.slices * 4
+    touch_s = prefault(args.prefault * volume_bytes)
+    step_touch = []
+
+    def before_step():
+        step_touch.append(prefault(args.step_prefault * volume_bytes))
 
     import mida_cli
     mida_cli.load_addon()
@@ -227,6 +235,7 @@ def run(args):
             nonlocal peak
             times["pydicom"].append(timed(pydicom_dataset, files)[0])
             times["pydicom_fast"].append(timed(pydicom_fast, files)[0])
+            before_step()
             base = proc_status().get("VmRSS", 0)
             can_peak = r == 0 and reset_peak()
             t, scan = timed(dicom.read, folder)
@@ -234,7 +243,9 @@ def run(args):
             if can_peak:
                 peak = proc_status().get("VmHWM", 0) - base
             times["headers"].append(timed(dicom.list_series, folder)[0])
+            before_step()
             times["openvdb"].append(timed(openvdb_plain, openvdb, plain_path, in_memory(scan.values))[0])
+            before_step()
             times["write"].append(timed(ours_write, ours_path, scan)[0])
             # last: it overwrites the scan's voxels (no second volume in memory)
             times["store"].append(timed(store_floor, dicom, scan.values)[0])
@@ -248,6 +259,7 @@ def run(args):
     result = {
         "rows": args.rows, "slices": args.slices, "files": len(files), "file_bytes": file_bytes,
         "generated": made, "generate_s": gen_s, "prefault_s": touch_s, "prefault_x": args.prefault,
+        "step_prefault_x": args.step_prefault, "step_prefault_s": step_touch,
         "times": times, "median": med, "writer": writer_name,
         "shape": info["shape"], "spacing": info["spacing"], "warnings": info["warnings"],
         "peak_bytes": peak, "dense_bytes": dense, "other_cpu": other,
@@ -320,6 +332,12 @@ def report(res, command):
                      "would otherwise land on whichever step first grows the process. The VM seems to hand freed "
                      "memory back after a while, so single rounds can still pay it (a read of 1 to 1.5 s "
                      "instead of 0.4 s); the medians keep those out.")
+    if res.get("step_prefault_x"):
+        st = res["step_prefault_s"]
+        lines.append(f"- Before each of the read, the openvdb peer and the writer the script also touches and frees "
+                     f"{res['step_prefault_x']:g}x the volume size, untimed (median {statistics.median(st):.2f} s, "
+                     f"at most {max(st):.2f} s), so that the step that allocates a volume does not pay the "
+                     "host's first touch for whichever step came before it.")
     lines.append(f"- VDB files: openvdb alone {res['vdb_bytes']['openvdb'] / MiB:.0f} MiB, ours "
                  f"{res['vdb_bytes']['ours'] / MiB:.0f} MiB.")
     if res["writer"] != "write_scan":
@@ -330,7 +348,9 @@ def report(res, command):
                      "(`orientation.memory_order`; for the slice-major DICOM volume the grid's x axis is the "
                      "slice axis), so every slab it hands to `copyFromArray` is a piece of the reader's buffer, "
                      "not a copy; the permutation is in the grid transform (grid index -> patient LPS mm), with "
-                     "the metadata. The peer writes the same buffer with an identity transform.")
+                     "the metadata. The peer writes the same buffer with an identity transform. Both spend "
+                     "nearly all their time in openvdb's own copy and write, so their ratio moves with the "
+                     "machine's load more than with either writer (see the per-round figures).")
     rest = m["read"] - m["headers"]
     lines.append(
         f"- Where the read goes: the header pass {m['headers']:.2f} s (needed to group and sort before any "
@@ -352,6 +372,8 @@ def main(argv=None):
     ap.add_argument("--out", default="out/bench/dicom_512", help="series folder, relative to the repository")
     ap.add_argument("--prefault", type=float, default=4.0,
                     help="touch this many times the float32 volume size of memory first (0: off)")
+    ap.add_argument("--step-prefault", type=float, default=1.5,
+                    help="touch this many times the volume size, untimed, before each allocating step (0: off)")
     ap.add_argument("--no-doc", action="store_true", help="do not touch docs/benchmarks.md")
     args = ap.parse_args(argv)
     command = "python bench/bench_import.py" + ("" if argv is None and len(sys.argv) == 1

@@ -97,3 +97,20 @@ def test_checks_repair_a_few_nans_and_refuse_what_is_not_a_volume():
         detect.check_scan(Scan(np.zeros((8, 8, 1), np.float32), np.eye(4)))
     with pytest.raises(ScanImportError, match="degenerate"):
         detect.check_scan(Scan(np.zeros((4, 4, 4), np.float32), np.diag([1.0, 1.0, 0.0, 1.0])))
+
+
+def test_import_checks_run_on_the_buffer_in_memory_order():
+    """A slice-major [i, j, k] view (DICOM): ImportJob's checks see it in memory order, so the
+    non-finite repair writes into the reader's buffer (on the [i, j, k] view, reshape(-1)
+    would repair a copy) and the scan's warnings get its message."""
+    from mida_paint.volume import importing
+    buffer = np.arange(3 * 4 * 5, dtype=np.float32).reshape(3, 4, 5) + 1.0
+    buffer[1, 2, 3] = np.nan
+    scan = Scan(buffer.transpose(2, 1, 0), np.diag([0.5, 0.5, 2.0, 1.0]))
+    stored = importing.stored_order(scan)
+    assert stored.values.flags.c_contiguous and np.shares_memory(stored.values, buffer)
+    detect.check_scan(stored)
+    assert np.isfinite(scan.values).all() and scan.values[3, 2, 1] == 1.0
+    assert scan.warnings and "1 voxels" in scan.warnings[0]
+    np.testing.assert_allclose(orientation.patient_centre(stored.index_to_patient, stored.shape),
+                               orientation.patient_centre(scan.index_to_patient, scan.shape))
