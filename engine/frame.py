@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import gpu_shaders
 from ..envelope import field
-from ..reference.mida import FAR_DEPTH
+from ..reference.mida import FAR_DEPTH, field_search_step
 from . import envelope_gpu, meshes, status, volume_cache
 
 
@@ -91,10 +91,6 @@ def visible_box(entry, dims, styles):
     return [*lo, 0.0], [*hi, 0.0]
 
 
-def whole_box(dims):
-    return [-0.5, -0.5, -0.5, 0.0], [dims[0] - 0.5, dims[1] - 0.5, dims[2] - 0.5, 0.0]
-
-
 def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
     strokes = np.zeros((gpu_shaders.MAX_SCREEN_STROKES, 4))
     if screen is None or camera_view_proj is None:
@@ -122,15 +118,19 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
     out_range, out_color = _pack_style(vol.outside, data_range)
     in_range, in_color = _pack_style(vol.inside, data_range)
     env = vol.draw.envelope
+    field_cells, field_march = [1.0, 1.0, 1.0, 1.0], [1.0, 0.0, 0.0, 0.0]
     if env is not None and field_shape is not None:
         envelope = [*field_shape, env.threshold]
         envelope_color = [*env.color, env.opacity]
+        edge, counts = envelope_gpu.field_cell_grid(grid.shape, field_shape)
+        field_cells = [edge, *counts]
+        search_step = field_search_step(vol.index_to_world, grid.shape, field_shape, step)
+        field_march = [search_step, float(np.ceil(diagonal / search_step)) + 2, 0.0, 0.0]
     else:
         envelope, envelope_color = [1.0, 1.0, 1.0, 0.0], [0.0] * 4
-    if envelope_color[3] > 0.0:
-        box = whole_box(dims)      # the envelope surface may lie where no style sees anything
-    else:
-        box = visible_box(vol.entry, dims, (vol.outside, vol.inside))
+    # samples only where some style sees something; the envelope's crossings (and so its surface)
+    # are searched along the whole ray independently of this box
+    box = visible_box(vol.entry, dims, (vol.outside, vol.inside))
     world_to_camera, screen, screen_color, screen_flags, strokes = screen_uniforms(
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
@@ -142,7 +142,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
         visible_lo=box[0], visible_hi=box[1],
         outside_range=out_range, outside_color=out_color, inside_range=in_range, inside_color=in_color,
-        envelope=envelope, envelope_color=envelope_color,
+        envelope=envelope, envelope_color=envelope_color, field_cells=field_cells, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
         strokes=strokes))
@@ -183,8 +183,8 @@ def envelope_field(vol):
         grid = field.FieldGrid(vol.entry.grid.shape, vol.index_to_world, env.resolution)
         cached = env.rows_cache[key] = (grid, grid.element_rows(env.elements))
     grid, rows = cached
-    return envelope_gpu.baked_field(key, vol.entry.grid.shape, grid, rows, vol.entry.cell_size,
-                                    vol.entry.cells.shape[:3])
+    edge, counts = envelope_gpu.field_cell_grid(vol.entry.grid.shape, grid.shape)
+    return envelope_gpu.baked_field(key, vol.entry.grid.shape, grid, rows, edge, counts)
 
 
 _placeholders = {}

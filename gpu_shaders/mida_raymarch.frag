@@ -2,16 +2,17 @@
  * Samples are classified inside or outside the envelope (the baked metaball
  * field, brush preview included, and the 2D screen envelope) and drawn with
  * that region's style; the running maximum is carried across regions.
+ * The 3D envelope cuts the ray into segments: its crossings are searched on the field's own grid
+ * (points one field texel apart, skipping field cells that lie wholly on one side, each crossing
+ * refined by bisection; reference/mida.py envelope_crossings is the spec), and the volume is
+ * marched per segment with that segment's style and no field lookup per sample.
  * WITH_ENVELOPE compiles the 3D envelope in, WITH_SURFACE its surface as well; without them
  * the shader is the plain MIDA march (llvmpipe pays for code in the loop even where it is skipped).
  * Equations: DESIGN.md "MIDA"; the numpy twin is reference/mida.py. */
 
 #define FAR_DEPTH 1.0e10
 #define OPAQUE_ENOUGH (1.0 - 1.0 / 1024.0)
-#define BISECTION_STEPS 6
-#define OUTSIDE 0
-#define INSIDE 1
-#define STRADDLE 2
+#define BISECTION_STEPS 4
 
 uint pcg_hash(uint v)
 {
@@ -42,12 +43,13 @@ float field_at(vec3 p)
   return texture(field_tex, uvw.zyx).r;
 }
 
-vec3 field_gradient(vec3 p)
+/* Field gradient at a surface point p (where the field is the threshold): forward differences
+ * over one field texel, three lookups. */
+vec3 field_gradient(vec3 p, float threshold)
 {
   vec3 h = frame.dims.xyz / frame.envelope.xyz; /* one field texel, in voxels */
-  return vec3(field_at(p + vec3(h.x, 0, 0)) - field_at(p - vec3(h.x, 0, 0)),
-              field_at(p + vec3(0, h.y, 0)) - field_at(p - vec3(0, h.y, 0)),
-              field_at(p + vec3(0, 0, h.z)) - field_at(p - vec3(0, 0, h.z))) / (2.0 * h);
+  return (vec3(field_at(p + vec3(h.x, 0, 0)), field_at(p + vec3(0, h.y, 0)), field_at(p + vec3(0, 0, h.z)))
+          - threshold) / h;
 }
 
 float screen_field(vec2 uv)
@@ -71,16 +73,78 @@ ivec3 cell_of(vec3 p)
   return min(ivec3(pc / frame.cells.x), ivec3(frame.cells.yzw) - 1);
 }
 
-/* Ray parameter where the ray leaves the cell (cells are entered front to back). */
-float cell_exit(ivec3 cell, vec3 o_i, vec3 inv_d)
+/* Ray parameter where the ray leaves a cell of a grid (edge, counts) (cells are entered front
+ * to back). */
+float grid_cell_exit(ivec3 cell, vec4 grid, vec3 o_i, vec3 inv_d)
 {
-  vec3 lo = vec3(cell) * frame.cells.x;
-  vec3 hi = lo + frame.cells.x;
+  vec3 lo = vec3(cell) * grid.x;
+  vec3 hi = lo + grid.x;
   lo = mix(lo, vec3(-1.0e30), lessThanEqual(cell, ivec3(0)));
-  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(frame.cells.yzw) - 1));
+  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(grid.yzw) - 1));
   vec3 t_far = max((lo - o_i) * inv_d, (hi - o_i) * inv_d);
   return min(min(t_far.x, t_far.y), t_far.z);
 }
+
+float cell_exit(ivec3 cell, vec3 o_i, vec3 inv_d)
+{
+  return grid_cell_exit(cell, frame.cells, o_i, inv_d);
+}
+
+#ifdef WITH_ENVELOPE
+/* Field cell of a position (the field's own min/max grid, frame.field_cells), clamped like cell_of. */
+ivec3 field_cell_of(vec3 p)
+{
+  vec3 pc = clamp(p, vec3(0.0), frame.dims.xyz - 1.0);
+  return min(ivec3(pc / frame.field_cells.x), ivec3(frame.field_cells.yzw) - 1);
+}
+
+/* The next envelope crossing after search point m (at t0 + m h, on side g) with t <= t_end, or
+ * 1e30. Points are tested one by one where their field cell straddles the threshold; a cell wholly
+ * on one side gives all its points that side without a lookup. Updates m and g. */
+float next_crossing(inout int m, inout bool g, float t0, float h, float t_end, vec3 o_i, vec3 d_i,
+                    vec3 inv_d, float threshold)
+{
+  int m_end = int(floor((t_end - t0) / h)) + 1;      /* the first point past t_end */
+  int limit = int(frame.field_march.y);
+  bool found = false;
+  /* the search loop tests one point per iteration and nothing else (llvmpipe pays for all of a
+   * loop's body at every iteration); the bisection runs once, after it */
+  for (int it = 0; it < limit && m < m_end && !found; it++) {
+    vec3 pb = o_i + (t0 + float(m + 1) * h) * d_i;
+    ivec3 cell = field_cell_of(pb);
+    vec2 range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
+    bool uniform_side = range.x > threshold || range.y <= threshold;
+    bool gb = uniform_side ? range.x > threshold : field_at(pb) > threshold;
+    found = gb != g;
+    /* no crossing before point m + 1; in a one-sided cell, none before its last point either */
+    int last = m + 1;
+    if (uniform_side && !found) {
+      float t_leave = grid_cell_exit(cell, frame.field_cells, o_i, inv_d);
+      last = max(last, min(int(ceil((t_leave - t0) / h - 1.0e-4)) - 1, m_end));
+    }
+    m = found ? m : last;
+  }
+  if (!found) {
+    return 1.0e30;
+  }
+  /* the crossing lies between points m and m + 1 */
+  float ta = t0 + float(m) * h;
+  float tc = t0 + float(m + 1) * h;
+  for (int b = 0; b < BISECTION_STEPS; b++) {
+    float tm = 0.5 * (ta + tc);
+    if ((field_at(o_i + tm * d_i) > threshold) == g) {
+      ta = tm;
+    }
+    else {
+      tc = tm;
+    }
+  }
+  m++;
+  g = !g;
+  float ts = 0.5 * (ta + tc);
+  return ts <= t_end ? ts : 1.0e30;
+}
+#endif
 
 bool style_sees(vec4 range, vec2 min_max)
 {
@@ -164,102 +228,74 @@ void main()
   float mip_gamma = 0.0;
   float depth = FAR_DEPTH;
 
-  /* Clip to the box of the cells some style can see; samples stay on the grid anchored at t_enter. */
+  /* Clip the samples to the box of the cells some style can see; samples stay on the grid anchored
+   * at t_enter. Events (surface crossings, mesh layers) still cover [t_enter, t_exit]. */
   vec3 v_a = (frame.visible_lo.xyz - o_i) * inv_d;
   vec3 v_b = (frame.visible_hi.xyz - o_i) * inv_d;
   vec3 v_lo = min(v_a, v_b);
   vec3 v_hi = max(v_a, v_b);
   float t_visible = max(max(max(v_lo.x, v_lo.y), v_lo.z), t_enter);
-  t_exit = min(t_exit, min(min(v_hi.x, v_hi.y), v_hi.z));
+  float t_visible_end = min(t_exit, min(min(v_hi.x, v_hi.y), v_hi.z));
+  if (frame.visible_lo.x > frame.visible_hi.x) {
+    t_visible_end = -1.0;   /* no cell is visible */
+  }
 
-  if (t_visible < t_exit) {
+  if (t_enter < t_exit) {
     float step_len = frame.march.x;
     float exponent = frame.march.y;
     float jit = frame.march.z > 0.5 ? pixel_jitter(uvec2(full_px), uint(frame.march.w)) : 0.0;
     int max_steps = int(frame.dims.w);
-    float threshold = frame.envelope.w;
-    bool has_field = threshold > 0.0 && !in_screen_envelope;
-    float surface_alpha = has_field ? frame.envelope_color.a : 0.0;
     /* Only pure DVR (gamma = -1 in both regions, beta always 1) may stop on opacity alone. */
     bool stop_on_opacity = frame.outside_range.w <= -1.0 && frame.inside_range.w <= -1.0;
 
-    ivec3 current_cell = ivec3(-1);
-    int cell_region = OUTSIDE;
-    bool cell_empty = false;
-    bool have_prev = false;
-    bool prev_inside = false;
-    float prev_t = 0.0;
-    bool pending_done = false;
+    bool inside = in_screen_envelope;
+    float t_cross = 1.0e30;   /* the next envelope crossing */
+#ifdef WITH_ENVELOPE
+    float threshold = frame.envelope.w;
+    bool has_field = threshold > 0.0 && !in_screen_envelope;
+    float surface_alpha = has_field ? frame.envelope_color.a : 0.0;
+    float h = frame.field_march.x;
+    /* with the surface drawn, crossings count from the box entry; without it, only where samples are */
+    float t_cross_end = surface_alpha > 0.0 ? t_exit : t_visible_end;
+    int m = 0;
+    bool g = false;
+    if (has_field) {
+      m = surface_alpha > 0.0 ? 0 : max(0, int(floor((t_visible - t_enter) / h)));
+      g = field_at(o_i + (t_enter + float(m) * h) * d_i) > threshold;
+      inside = g;
+      t_cross = next_crossing(m, g, t_enter, h, t_cross_end, o_i, d_i, inv_d, threshold);
+    }
+#endif
     int k = max(0, int(ceil((t_visible - t_enter) / step_len - jit - 1.0e-4)));
     int iteration = 0;
-    /* The march stops at each envelope surface crossing (found between two samples),
-     * which is refined and composited outside the hot loop, then resumes. */
-    bool crossing = true;   /* (re)enter the march */
-    float cross_a = 0.0, cross_b = 0.0;
-    bool cross_from_inside = false;
-    bool at_layer = false;
-    for (int events = 0; (crossing || at_layer) && events < max_steps; events++) {
-      crossing = false;
-      at_layer = false;
-      float t_stop = min(t_exit, t_layer);
+    bool done = false;
+    int max_events = max_steps + int(frame.field_march.y) + 8;
+    /* The march stops at each event (envelope crossing, transparent layer), handles it outside
+     * the hot loop, and resumes; between events the region, so the style, is fixed. */
+    for (int events = 0; events < max_events; events++) {
+      float t_stop = min(t_visible_end, min(t_cross, t_layer));
+      vec4 range = inside ? frame.inside_range : frame.outside_range;
+      vec4 style = inside ? frame.inside_color : frame.outside_color;
+      ivec3 current_cell = ivec3(-1);
+      bool cell_empty = false;
       for (; iteration < max_steps; iteration++) {
         float t = t_enter + (float(k) + jit) * step_len;
         if (t > t_stop) {
-          at_layer = t_layer < t_exit;
           break;
         }
         vec3 p = o_i + t * d_i;
         ivec3 cell = cell_of(p);
         if (cell != current_cell) {
           current_cell = cell;
-          vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
-          cell_region = in_screen_envelope ? INSIDE : OUTSIDE;
-#ifdef WITH_ENVELOPE
-          if (has_field) {
-            vec2 field_range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
-            cell_region = field_range.x > threshold ? INSIDE : (field_range.y <= threshold ? OUTSIDE : STRADDLE);
-          }
-#endif
-          bool sees_out = style_sees(frame.outside_range, values);
-          bool sees_in = style_sees(frame.inside_range, values);
-          cell_empty = cell_region == OUTSIDE ? !sees_out :
-                       cell_region == INSIDE ? !sees_in : (!sees_out && !sees_in && surface_alpha == 0.0);
+          cell_empty = !style_sees(range, texelFetch(cells_tex, cell.zyx, 0).rg);
         }
         if (cell_empty) {
-          /* every sample left in this cell is invisible: jump to the first sample past it */
-          float t_leave = cell_exit(cell, o_i, inv_d);
-          int next = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
-          if (cell_region != STRADDLE) {
-            have_prev = true;
-            prev_inside = cell_region == INSIDE;
-            prev_t = t_enter + (float(next - 1) + jit) * step_len;
-          }
-          k = next;
+          /* every sample left in this cell (up to the event) is invisible: jump past them */
+          float t_leave = min(cell_exit(cell, o_i, inv_d), t_stop);
+          k = max(k + 1, int(ceil((t_leave - t_enter) / step_len - jit - 1.0e-4)));
           continue;
         }
-        bool inside = cell_region == INSIDE;
-#ifdef WITH_ENVELOPE
-        inside = inside || (cell_region == STRADDLE && field_at(p) > threshold);
-#endif
-#ifdef WITH_SURFACE
-        if (surface_alpha > 0.0 && have_prev && inside != prev_inside && !pending_done) {
-          /* leave the loop to draw the surface, then come back to this same sample */
-          crossing = true;
-          cross_a = prev_t;
-          cross_b = t;
-          cross_from_inside = prev_inside;
-          pending_done = true;
-          break;
-        }
-#endif
-        pending_done = false;
         k++;
-        have_prev = true;
-        prev_inside = inside;
-        prev_t = t;
-
-        vec4 range = inside ? frame.inside_range : frame.outside_range;
-        vec4 style = inside ? frame.inside_color : frame.outside_color;
         float v = sample_volume(p);
         if (v < range.x || v > range.y || range.z == 0.0) {
           continue;
@@ -280,10 +316,34 @@ void main()
           depth = -dot(frame.view_z_row, vec4(origin + t * dir, 1.0));
         }
         if (A >= OPAQUE_ENOUGH && (fmax >= 1.0 || stop_on_opacity)) {
+          done = true;
           break;
         }
       }
-      if (at_layer) {
+      if (done) {
+        break;
+      }
+#ifdef WITH_ENVELOPE
+      if (t_cross < 1.0e29 && (t_cross <= t_layer || t_layer >= t_exit)) {
+#ifdef WITH_SURFACE
+        if (surface_alpha > 0.0) {
+          /* the envelope surface at t_cross, shaded with the field gradient as its normal */
+          vec3 normal = normalize(transpose(mat3(frame.world_to_index)) * field_gradient(o_i + t_cross * d_i, threshold));
+          float shade = 0.25 + 0.75 * abs(dot(normal, dir));
+          vec3 c_s = frame.envelope_color.rgb * shade;
+          C += (1.0 - A) * surface_alpha * c_s;
+          A += (1.0 - A) * surface_alpha;
+          if (depth == FAR_DEPTH) {
+            depth = -dot(frame.view_z_row, vec4(origin + t_cross * dir, 1.0));
+          }
+        }
+#endif
+        inside = !inside;
+        t_cross = next_crossing(m, g, t_enter, h, t_cross_end, o_i, d_i, inv_d, threshold);
+        continue;
+      }
+#endif
+      if (t_layer < t_exit) {
         /* blend the transparent mesh layer the march just reached, then march on behind it */
         vec4 lc = layer_color(layer, texel);
         C += (1.0 - A) * lc.rgb;
@@ -295,31 +355,7 @@ void main()
         t_layer = layer < layers ? depth_to_t(layer_depth(layer, texel), ndc, origin, dir) : 1.0e30;
         continue;
       }
-#ifdef WITH_SURFACE
-      if (crossing) {
-        /* the envelope surface lies between cross_a and cross_b */
-        float ta = cross_a, tb = cross_b;
-        for (int b = 0; b < BISECTION_STEPS; b++) {
-          float tm = 0.5 * (ta + tb);
-          bool mid_inside = field_at(o_i + tm * d_i) > threshold;
-          if (mid_inside == cross_from_inside) {
-            ta = tm;
-          }
-          else {
-            tb = tm;
-          }
-        }
-        float ts = 0.5 * (ta + tb);
-        vec3 normal = normalize(transpose(mat3(frame.world_to_index)) * field_gradient(o_i + ts * d_i));
-        float shade = 0.25 + 0.75 * abs(dot(normal, dir));
-        vec3 c_s = frame.envelope_color.rgb * shade;
-        C += (1.0 - A) * surface_alpha * c_s;
-        A += (1.0 - A) * surface_alpha;
-        if (depth == FAR_DEPTH) {
-          depth = -dot(frame.view_z_row, vec4(origin + ts * dir, 1.0));
-        }
-      }
-#endif
+      break;
     }
   }
   /* gamma > 0: blend the MIP of the ray once, with the gamma of the region that set the maximum */

@@ -81,7 +81,55 @@ def trilinear(values, p):
     return out
 
 
-BISECTION_STEPS = 6
+BISECTION_STEPS = 4
+
+
+def field_search_step(index_to_world, volume_shape, field_shape, step):
+    """World length between the points where the envelope field is tested along a ray: the
+    smallest world edge of a field texel, and never less than the volume's sample step."""
+    edges = np.linalg.norm(np.asarray(index_to_world, np.float64)[:3, :3], axis=0)
+    texel = edges * np.asarray(volume_shape, np.float64) / np.asarray(field_shape, np.float64)
+    return max(float(texel.min()), float(step))
+
+
+def envelope_crossings(field_at, threshold, o_i, d_i, t_enter, t_exit, h):
+    """The envelope along rays (m of them): whether each ray starts inside, and its surface
+    crossings, sorted, in a (m, c) array padded with inf.
+
+    Classification is a function of the ray alone: the field is tested at t_enter + j h
+    (j = 0, 1, ... up to the first point past t_exit); where two neighbouring points lie on
+    different sides of the threshold, the crossing is refined by BISECTION_STEPS bisection
+    steps on the same field. A sample at t is inside when the start is inside and an even number
+    of crossings lies before t (t <= crossing counts as before the crossing), so the surface
+    and the classification boundary coincide. Crossings past t_exit are dropped."""
+    m = len(t_enter)
+    if m == 0:
+        return np.zeros(0, bool), np.full((0, 1), np.inf)
+    points = np.floor(np.maximum(t_exit - t_enter, 0.0) / h).astype(np.int64) + 2   # j = 0 .. J
+    j = np.arange(int(points.max()))
+    valid = j[None, :] < points[:, None]
+    T = t_enter[:, None] + j[None, :] * h
+    P = o_i[:, None, :] + T[..., None] * d_i[:, None, :]
+    G = np.zeros(T.shape, bool)
+    G[valid] = field_at(P[valid]) > threshold
+    change = valid[:, 1:] & (G[:, 1:] != G[:, :-1])
+    ray, seg = np.nonzero(change)
+    ta, tb = T[ray, seg], T[ray, seg + 1]
+    start_in = G[ray, seg]
+    o_c, d_c = o_i[ray], d_i[ray]
+    for _ in range(BISECTION_STEPS):
+        tm = 0.5 * (ta + tb)
+        same = (field_at(o_c + tm[:, None] * d_c) > threshold) == start_in
+        ta = np.where(same, tm, ta)
+        tb = np.where(same, tb, tm)
+    ts = 0.5 * (ta + tb)
+    keep = ts <= t_exit[ray]
+    ray, ts = ray[keep], ts[keep]
+    counts = np.bincount(ray, minlength=m)
+    out = np.full((m, max(int(counts.max(initial=0)), 1)), np.inf)
+    slot = np.arange(len(ray)) - np.repeat(np.cumsum(counts) - counts, counts)
+    out[ray, slot] = ts                                    # ray-major, ascending t within a ray
+    return G[:, 0], out
 
 
 @dataclass
@@ -186,10 +234,20 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     mip_c = np.zeros(shape + (3,))
     mip_gamma = np.zeros(shape)
     depth = np.full(shape, FAR_DEPTH)
-    have_prev = np.zeros(shape, bool)
-    prev_inside = np.zeros(shape, bool)
-    prev_t = np.zeros(shape)
     alive = t_enter < t_exit
+    terminated = np.zeros(shape, bool)
+    # the envelope along each ray: start side and surface crossings (envelope_crossings)
+    start_in = in_screen.copy()
+    crossings = np.full(shape + (1,), np.inf)
+    if field_at is not None:
+        rays = alive & ~in_screen
+        h = field_search_step(index_to_world, values.shape, envelope.field.shape, step)
+        g0, ts = envelope_crossings(field_at, envelope.threshold, o_i[rays], d_i[rays], t_enter[rays],
+                                    t_exit[rays], h)
+        start_in[rays] = g0
+        crossings = np.full(shape + (ts.shape[1],), np.inf)
+        crossings[rays] = ts
+    next_surface = np.zeros(shape, int)
     regions = []
     for s in (style, inside):
         regions.append((s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity))
@@ -197,19 +255,62 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     view_z = np.asarray(view)[2]
     to_world_normal = world_to_index[:3, :3].T
 
-    def blend_layers(before_t, mask):
-        """Blend, in order, the layers in front of before_t on the rays of mask."""
-        for i in range(len(layer_t)):
-            take = mask & (next_layer == i) & (layer_t[i] < before_t)
+    def blend_layer(take):
+        i = next_layer[take]
+        lc = np.stack(layer_rgba)[i, take[0], take[1]] if len(take[0]) else np.zeros((0, 4))
+        lt = np.stack(layer_t)[i, take[0], take[1]]
+        A_t = A[take]
+        C[take] = C[take] + (1 - A_t)[:, None] * lc[:, :3]
+        A[take] = A_t + (1 - A_t) * lc[:, 3]
+        d = -(np.sum((origin[take] + lt[:, None] * direction[take]) * view_z[:3], -1) + view_z[3])
+        depth[take] = np.where((depth[take] == FAR_DEPTH) & (lc[:, 3] > 0), d, depth[take])
+        next_layer[take] += 1
+
+    def draw_surface(rows):
+        ts = crossings[rows + (next_surface[rows],)]
+        next_surface[rows] += 1
+        if surface_alpha <= 0.0:
+            return
+        ps = o_i[rows] + ts[:, None] * d_i[rows]
+        h = n / np.array(envelope.field.shape, np.float64)
+        # forward differences over one field texel from the surface point, where the field is
+        # the threshold
+        grad = np.stack([(field_at(ps + e * h[a]) - envelope.threshold) / h[a] for a, e in enumerate(np.eye(3))], -1)
+        normal = grad @ to_world_normal.T
+        normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
+        shade = 0.25 + 0.75 * np.abs(np.sum(normal * direction[rows], axis=-1))
+        c_s = np.asarray(envelope.color)[None, :] * shade[:, None]
+        A_r = A[rows]
+        C[rows] = C[rows] + ((1 - A_r) * surface_alpha)[:, None] * c_s
+        A[rows] = A_r + (1 - A_r) * surface_alpha
+        world = origin[rows] + ts[:, None] * direction[rows]
+        d = -(world @ view_z[:3] + view_z[3])
+        depth[rows] = np.where(depth[rows] == FAR_DEPTH, d, depth[rows])
+
+    def events(before, mask, layers_before=None):
+        """In t order, the surface crossings (not after early termination) in front of before and
+        the transparent layers in front of layers_before (default: before), on the rays of mask;
+        a crossing first where they tie."""
+        layers_before = before if layers_before is None else layers_before
+        while True:
+            s_t = np.take_along_axis(crossings, np.minimum(next_surface, crossings.shape[-1] - 1)[..., None],
+                                     -1)[..., 0]
+            s_t = np.where((next_surface < crossings.shape[-1]) & ~terminated, s_t, np.inf)
+            if layer_t:
+                l_t = np.stack(layer_t + [np.full(shape, np.inf)])
+                l_t = np.take_along_axis(l_t, next_layer[None], 0)[0]
+            else:
+                l_t = np.full(shape, np.inf)
+            s_ok, l_ok = s_t < before, l_t < layers_before
+            take = mask & (s_ok | l_ok)
             if not take.any():
-                continue
-            lc = layer_rgba[i][take]
-            A_t = A[take]
-            C[take] = C[take] + (1 - A_t)[:, None] * lc[:, :3]
-            A[take] = A_t + (1 - A_t) * lc[:, 3]
-            d = -(np.sum((origin[take] + layer_t[i][take][:, None] * direction[take]) * view_z[:3], -1) + view_z[3])
-            depth[take] = np.where((depth[take] == FAR_DEPTH) & (lc[:, 3] > 0), d, depth[take])
-            next_layer[take] = i + 1
+                return
+            surface = take & s_ok & ((s_t <= l_t) | ~l_ok)
+            if surface.any():
+                draw_surface(np.nonzero(surface))
+            layer = take & ~surface
+            if layer.any():
+                blend_layer(np.nonzero(layer))
 
     k = 0
     while alive.any():
@@ -217,46 +318,12 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         alive &= t <= t_exit
         if not alive.any():
             break
-        if layer_t:
-            blend_layers(np.minimum(t, t_exit), alive)
+        events(t, alive)
         idx = np.nonzero(alive)
         ti = t[idx]
         p = o_i[idx] + ti[:, None] * d_i[idx]
-        if field_at is not None:
-            is_in = in_screen[idx] | ((field_at(p) > envelope.threshold) & ~in_screen[idx])
-        else:
-            is_in = in_screen[idx].copy()
-        if field_at is not None and surface_alpha > 0:
-            cross = have_prev[idx] & (is_in != prev_inside[idx]) & ~in_screen[idx]
-            if cross.any():
-                rows = tuple(i[cross] for i in idx)
-                ta, tb = prev_t[rows].copy(), ti[cross].copy()
-                start_in = prev_inside[rows]
-                o_c, d_c = o_i[rows], d_i[rows]
-                for _ in range(BISECTION_STEPS):
-                    tm = 0.5 * (ta + tb)
-                    mid_in = field_at(o_c + tm[:, None] * d_c) > envelope.threshold
-                    same = mid_in == start_in
-                    ta = np.where(same, tm, ta)
-                    tb = np.where(same, tb, tm)
-                ts = 0.5 * (ta + tb)
-                ps = o_c + ts[:, None] * d_c
-                h = n / np.array(envelope.field.shape, np.float64)
-                grad = np.stack([(field_at(ps + e * h[a]) - field_at(ps - e * h[a])) / (2 * h[a])
-                                 for a, e in enumerate(np.eye(3))], -1)
-                normal = grad @ to_world_normal.T
-                normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
-                shade = 0.25 + 0.75 * np.abs(np.sum(normal * direction[rows], axis=-1))
-                c_s = np.asarray(envelope.color)[None, :] * shade[:, None]
-                A_r = A[rows]
-                C[rows] = C[rows] + ((1 - A_r) * surface_alpha)[:, None] * c_s
-                A[rows] = A_r + (1 - A_r) * surface_alpha
-                world = origin[rows] + ts[:, None] * direction[rows]
-                d = -(world @ view_z[:3] + view_z[3])
-                depth[rows] = np.where(depth[rows] == FAR_DEPTH, d, depth[rows])
-        have_prev[idx] = True
-        prev_inside[idx] = is_in
-        prev_t[idx] = ti
+        passed = np.sum(crossings[idx] < ti[:, None], axis=-1)
+        is_in = start_in[idx] ^ (passed % 2 == 1)
 
         v = trilinear(values, p)
         low = np.where(is_in, regions[1][0], regions[0][0])
@@ -285,11 +352,15 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         depth[idx] = np.where(first, d, depth[idx])
         done = ((fmax[idx] >= 1.0) | stop_on_opacity) & (A[idx] >= OPAQUE_ENOUGH)
         alive[idx[0][done], idx[1][done]] = False
+        terminated[idx[0][done], idx[1][done]] = True
         k += 1
+    # behind the last sample: the crossings up to t_exit (only those were kept) and the layers
+    # in front of t_exit, unless the ray stopped early; then the MIP, then the layers left
+    events(np.full(shape, np.inf), ~terminated, t_exit)
     C = mip_gamma[..., None] * mip_c + (1 - mip_gamma[..., None]) * C
     A = mip_gamma * fmax + (1 - mip_gamma) * A
     if meshes is not None:
-        blend_layers(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
+        events(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
         opaque = np.isfinite(meshes.opaque_t)
         C = C + (1 - A)[..., None] * meshes.opaque_rgba[..., :3]
         A = A + (1 - A) * meshes.opaque_rgba[..., 3]
