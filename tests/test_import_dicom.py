@@ -205,6 +205,29 @@ def test_slice_major_volume_and_per_slice_rescale(tmp_path):
         dicom.read(str(tmp_path / "same"), ReadOptions(), cancel)
 
 
+@pytest.mark.parametrize("signed, syntax", [(1, "explicit"), (0, "explicit"), (1, "implicit")])
+def test_plain_pixels_match_pydicom_with_unused_high_bits(tmp_path, signed, syntax):
+    """Uncompressed slices are read without pydicom's decoder: the values are the ones
+    pydicom's pixel_array gives, also with 12 of 16 bits stored and junk in the unused bits."""
+    from pydicom.uid import ImplicitVRLittleEndian
+    vol = np.clip(stored_volume(shape=(12, 10, 4)) - (500 if signed else 0), -2048 if signed else 0,
+                  2047 if signed else 4095).astype(np.int16)          # what 12 bits hold
+    junk = np.random.default_rng(3).integers(0, 16, size=vol.shape).astype(np.uint16) << 12
+
+    def tweak(k, ds):
+        ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 12, 11, signed
+        raw = np.ascontiguousarray(vol[:, :, k].T).view(np.uint16) & 0x0FFF | junk[:, :, k].T
+        ds.PixelData = raw.astype("<u2").tobytes()
+        if syntax == "implicit":
+            ds.file_meta.TransferSyntaxUID = ImplicitVRLittleEndian
+    written = write_series(str(tmp_path), vol=vol, tweak=tweak, slope=1.0, intercept=0.0)
+    scan = dicom.read(str(tmp_path))
+    for k, (path, _) in written.items():
+        expected = pydicom.dcmread(path).pixel_array.astype(np.float32).T
+        np.testing.assert_array_equal(scan.values[:, :, k], expected)
+    np.testing.assert_array_equal(scan.values, vol.astype(np.float32))
+
+
 def test_files_without_preamble(tmp_path):
     """Old files with no 128-byte preamble or file meta (implicit VR) are found and read."""
     vol = stored_volume()

@@ -37,7 +37,8 @@ How a series becomes a volume:
 6. Pixels are read one file at a time, in k order, by pydicom's decoder for
    the file's transfer syntax, from the pixel data offset the header pass
    found (`Decoder.as_array` on the open file: the header is not parsed a
-   second time). The volume is allocated once, slice-major ((k, j, i) in
+   second time; uncompressed little-endian integer slices, the common case,
+   are read straight into an array, as that decoder would). The volume is allocated once, slice-major ((k, j, i) in
    memory), so each slice is rescaled in float32 straight into its place, one
    contiguous write; `Scan.values` is the [i, j, k] view of it
    (`transpose(2, 1, 0)`, no copy) and `vdb.write_scan` writes the VDB in
@@ -847,6 +848,33 @@ def _decoded(im, decode):
                               f"corrupt ({type(exc).__name__}: {exc})") from None
 
 
+NATIVE_LITTLE_ENDIAN = ("1.2.840.10008.1.2", "1.2.840.10008.1.2.1")   # Implicit / Explicit VR LE
+
+
+def _is_plain(opts, rows, cols):
+    """Uncompressed little-endian integer grey-scale pixels of one frame: read directly."""
+    return (opts["transfer_syntax_uid"] in NATIVE_LITTLE_ENDIAN and opts.get("pixel_keyword") == "PixelData"
+            and opts.get("samples_per_pixel", 1) == 1 and int(opts.get("number_of_frames") or 1) == 1
+            and opts.get("bits_allocated") in (8, 16, 32)
+            and (opts.get("rows"), opts.get("columns")) == (rows, cols))
+
+
+def _plain_pixels(f, opts, rows, cols):
+    """What pydicom's native decoder returns for `_is_plain` pixel data (f at the value),
+    without its per-call setup: the values as stored, the unused high bits
+    (Bits Stored < Bits Allocated) ignored by the same shift pydicom applies."""
+    bits = opts["bits_allocated"]
+    arr = np.empty((rows, cols), dtype=f"<{'i' if opts.get('pixel_representation', 0) else 'u'}{bits // 8}")
+    got = f.readinto(memoryview(arr).cast("B"))
+    if got != arr.nbytes:
+        raise ValueError(f"the pixel data ends after {got} of {arr.nbytes} bytes")
+    stored = opts.get("bits_stored") or bits
+    if stored < bits:
+        np.left_shift(arr, bits - stored, out=arr)
+        np.right_shift(arr, bits - stored, out=arr)
+    return arr
+
+
 def _decode(im, rows, cols):
     """The 2D pixel array of a single-frame file."""
     def decode():
@@ -855,6 +883,8 @@ def _decode(im, rows, cols):
         from pydicom.pixels.decoders.base import get_decoder
         with open(im.path, "rb") as f:
             opts = _open_pixels(im, f)
+            if _is_plain(opts, rows, cols):
+                return _plain_pixels(f, opts, rows, cols)
             return get_decoder(opts["transfer_syntax_uid"]).as_array(f, validate=True, as_view=True, **opts)[0]
     arr = _decoded(im, decode)
     if arr.shape != (rows, cols):
