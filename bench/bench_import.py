@@ -15,7 +15,7 @@
        decoded and dropped), and the same with `pydicom.pixels.pixel_array(path)`
        (pydicom's own fast path that skips building the full dataset);
    (b) `volume.importers.dicom.read`: header pass, sort, geometry, pixels
-       rescaled into the float32 [i, j, k] volume;
+       rescaled into the slice-major float32 volume (Scan.values: its [i, j, k] view);
    (c) the .vdb: openvdb alone (`FloatGrid(); copyFromArray(buffer);
        openvdb.write`, the C-contiguous array the scan's values are a view of)
        against the project's writer `volume.vdb.write_scan`
@@ -354,8 +354,9 @@ def report(res, command):
     rest = m["read"] - m["headers"]
     lines.append(
         f"- Where the read goes: the header pass {m['headers']:.2f} s (needed to group and sort before any "
-        f"pixel is placed), then pixels {rest:.2f} s: per file, pydicom's decoder from the offset the header "
-        f"pass found (no second parse), then the slice rescaled to float32 straight into its contiguous "
+        f"pixel is placed), then pixels {rest:.2f} s: per file, the pixel data read straight from the offset "
+        f"the header pass found (no second parse; uncompressed little-endian slices skip pydicom's decoder, "
+        f"compressed ones go through it), then the slice rescaled to float32 straight into its contiguous "
         f"slice of the slice-major volume (the [i, j, k] view of it is `Scan.values`), which alone costs "
         f"{m['store']:.2f} s.")
     lines.append("- Ratios: *read* against `dcmread(f).pixel_array`, the way a pydicom user reads a series; "
