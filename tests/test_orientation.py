@@ -99,18 +99,24 @@ def test_checks_repair_a_few_nans_and_refuse_what_is_not_a_volume():
         detect.check_scan(Scan(np.zeros((4, 4, 4), np.float32), np.diag([1.0, 1.0, 0.0, 1.0])))
 
 
-def test_import_checks_run_on_the_buffer_in_memory_order():
-    """A slice-major [i, j, k] view (DICOM): ImportJob's checks see it in memory order, so the
-    non-finite repair writes into the reader's buffer (on the [i, j, k] view, reshape(-1)
-    would repair a copy) and the scan's warnings get its message."""
-    from mida_paint.volume import importing
+def test_checks_and_statistics_work_in_place_on_any_memory_layout():
+    """A slice-major [i, j, k] view (DICOM's buffer): the non-finite repair writes into the
+    reader's buffer, not into a copy, and the percentiles read it without a full copy;
+    a layout no flat view describes (a strided slice) is repaired plane by plane."""
+    from mida_paint.volume import stats
     buffer = np.arange(3 * 4 * 5, dtype=np.float32).reshape(3, 4, 5) + 1.0
     buffer[1, 2, 3] = np.nan
     scan = Scan(buffer.transpose(2, 1, 0), np.diag([0.5, 0.5, 2.0, 1.0]))
-    stored = importing.stored_order(scan)
-    assert stored.values.flags.c_contiguous and np.shares_memory(stored.values, buffer)
-    detect.check_scan(stored)
-    assert np.isfinite(scan.values).all() and scan.values[3, 2, 1] == 1.0
+    detect.check_scan(scan)
+    assert np.isfinite(buffer).all() and buffer[1, 2, 3] == 1.0
     assert scan.warnings and "1 voxels" in scan.warnings[0]
-    np.testing.assert_allclose(orientation.patient_centre(stored.index_to_patient, stored.shape),
-                               orientation.patient_centre(scan.index_to_patient, scan.shape))
+    assert np.shares_memory(np.ravel(scan.values, order="K"), buffer)      # what both of them read
+    lo, hi = stats.default_range(scan.values)
+    assert (lo, hi) == pytest.approx(tuple(np.percentile(buffer, (2.0, 99.5))))
+
+    big = np.ones((6, 8, 10), np.float32)
+    strided = big[::2, :, ::3]
+    strided[1, 2, 3] = np.inf
+    scan = Scan(strided, np.eye(4))
+    detect.replace_non_finite(scan)
+    assert big[2, 2, 9] == 1.0 and np.isfinite(big).all()

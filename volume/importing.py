@@ -5,14 +5,14 @@ scripts and the command line. Nothing is written unless the whole import
 succeeds: the VDB is written under a temporary name and renamed.
 """
 
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 import os
 import re
 import threading
 
 import numpy as np
 
-from . import orientation, stats, vdb
+from . import stats, vdb
 from .importers import ImportCancelled, ReadOptions, ScanImportError, detect
 
 READ_SHARE = 0.85      # progress fraction given to reading; the rest is writing the VDB
@@ -77,18 +77,6 @@ def grid_name_for(modality):
     return modality.lower() if modality else "density"
 
 
-def stored_order(scan):
-    """The scan on the axes of its voxels' memory order (orientation.memory_order; a view,
-    the same warnings list), the axes the VDB is written on. The checks (a non-finite
-    repair in place), the statistics and the writer then read the reader's buffer front
-    to back, whatever order it was filled in (DICOM fills it slice-major); on the [i, j, k]
-    view of a slice-major buffer each of them would gather a full transposed copy."""
-    if scan.values.ndim != 3:
-        return scan                 # check_scan says what is wrong
-    values, index_to_patient = orientation.memory_order(scan.values, scan.index_to_patient)
-    return replace(scan, values=values, index_to_patient=index_to_patient)
-
-
 class ImportJob:
     """Import `source` into a VDB file, reporting progress (0..1) and honouring cancel()."""
 
@@ -125,9 +113,7 @@ class ImportJob:
         """Run to the end in this thread; returns the ImportResult or raises ScanImportError/ImportCancelled."""
         fmt = self.fmt or detect.detect_format(self.source)
         self.stage = "reading"
-        read = detect.reader(fmt).read(self.source, self.options, self._progress(0.0, READ_SHARE))
-        scan = stored_order(read)
-        detect.check_scan(scan)
+        scan = detect.read_scan(self.source, self.options, self._progress(0.0, READ_SHARE), fmt)
         value_range = (float(scan.values.min()), float(scan.values.max()))
         percentile_range = stats.default_range(scan.values)
         grid_name = grid_name_for(scan.modality)
@@ -142,8 +128,8 @@ class ImportJob:
         self.fraction = 1.0
         return ImportResult(
             vdb_path=self.out_path, grid_name=grid_name, fmt=fmt, modality=scan.modality,
-            units=scan.units, description=scan.description, shape=tuple(read.shape),
-            spacing=read.spacing, index_to_patient=np.array(read.index_to_patient, dtype=np.float64),
+            units=scan.units, description=scan.description, shape=tuple(scan.shape),
+            spacing=scan.spacing, index_to_patient=np.array(scan.index_to_patient, dtype=np.float64),
             value_range=value_range,
             percentile_range=percentile_range, warnings=list(scan.warnings))
 

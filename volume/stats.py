@@ -9,7 +9,7 @@ _SAMPLE_TARGET = 1 << 22   # enough voxels for stable percentiles at any volume 
 def default_range(values, percentiles=DEFAULT_PERCENTILES):
     """Visible range from the histogram: the 2nd to 99.5th percentile of the voxels
     (of the voxels above the minimum when the minimum fills more than a fifth of the grid)."""
-    flat = values.reshape(-1)
+    flat = np.ravel(values, order="K")     # memory order: a view for any reader's layout, not a copy
     stride = max(1, flat.size // _SAMPLE_TARGET)
     sample = flat[::stride]
     # Padding or masked-out background (one value over much of the grid, as in

@@ -111,12 +111,16 @@ def check_scan(scan):
 def replace_non_finite(scan, chunk=1 << 24):
     """NaN/inf voxels become the smallest finite value; all-NaN data is an error.
 
-    Works in chunks so it needs no full-size mask."""
-    flat = scan.values.reshape(-1)
+    Works in chunks of the voxels in memory order (a view of the reader's buffer,
+    whatever its layout), so it needs no full-size mask or copy."""
+    flat = np.ravel(scan.values, order="K")
+    if not np.shares_memory(flat, scan.values):     # a layout no flat view can describe
+        flat = None
+    parts = ((flat[s:s + chunk] for s in range(0, flat.size, chunk)) if flat is not None
+             else iter(scan.values))               # else plane by plane (views)
     bad = 0
     lowest = np.inf
-    for start in range(0, flat.size, chunk):
-        part = flat[start:start + chunk]
+    for part in parts:
         finite = np.isfinite(part)
         count = part.size - int(np.count_nonzero(finite))
         bad += count
@@ -124,9 +128,10 @@ def replace_non_finite(scan, chunk=1 << 24):
             lowest = min(lowest, float(part[finite].min()) if count else float(part.min()))
     if bad == 0:
         return
-    if bad == flat.size:
+    if bad == scan.values.size:
         raise ScanImportError("the volume contains no finite values (all voxels are NaN or infinite)")
-    for start in range(0, flat.size, chunk):
-        part = flat[start:start + chunk]
+    parts = ((flat[s:s + chunk] for s in range(0, flat.size, chunk)) if flat is not None
+             else iter(scan.values))
+    for part in parts:
         part[~np.isfinite(part)] = lowest
     scan.warnings.append(f"{bad} voxels were NaN or infinite; they were set to the lowest value ({lowest:g})")
