@@ -118,12 +118,10 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
     out_range, out_color = _pack_style(vol.outside, data_range)
     in_range, in_color = _pack_style(vol.inside, data_range)
     env = vol.draw.envelope
-    field_cells, field_march = [1.0, 1.0, 1.0, 1.0], [1.0, 0.0, 0.0, 0.0]
+    field_march = [1.0, 0.0, 0.0, 0.0]
     if env is not None and field_shape is not None:
         envelope = [*field_shape, env.threshold]
         envelope_color = [*env.color, env.opacity]
-        edge, counts = envelope_gpu.field_cell_grid(grid.shape, field_shape)
-        field_cells = [edge, *counts]
         search_step = field_search_step(vol.index_to_world, grid.shape, field_shape, step)
         field_march = [search_step, float(np.ceil(diagonal / search_step)) + 2, 0.0, 0.0]
     else:
@@ -142,7 +140,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
         visible_lo=box[0], visible_hi=box[1],
         outside_range=out_range, outside_color=out_color, inside_range=in_range, inside_color=in_color,
-        envelope=envelope, envelope_color=envelope_color, field_cells=field_cells, field_march=field_march,
+        envelope=envelope, envelope_color=envelope_color, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
         strokes=strokes))
@@ -183,8 +181,8 @@ def envelope_field(vol):
         grid = field.FieldGrid(vol.entry.grid.shape, vol.index_to_world, env.resolution)
         cached = env.rows_cache[key] = (grid, grid.element_rows(env.elements))
     grid, rows = cached
-    edge, counts = envelope_gpu.field_cell_grid(vol.entry.grid.shape, grid.shape)
-    return envelope_gpu.baked_field(key, vol.entry.grid.shape, grid, rows, edge, counts)
+    return envelope_gpu.baked_field(key, vol.entry.grid.shape, grid, rows, vol.entry.cell_size,
+                                    vol.entry.cells.shape[:3])
 
 
 _placeholders = {}

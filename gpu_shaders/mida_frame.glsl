@@ -16,7 +16,6 @@ struct MidaFrame {
   vec4 inside_color;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */
-  vec4 field_cells;       /* field min/max cell edge in voxels; cell counts along i, j, k */
   vec4 field_march;       /* crossing search step (world units), most search points on a ray */
   vec4 screen;            /* stroke count, threshold, frame aspect (w / h), 1 on the last pass */
   vec4 screen_color;      /* 2D envelope colour, opacity */

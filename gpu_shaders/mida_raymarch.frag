@@ -2,10 +2,11 @@
  * Samples are classified inside or outside the envelope (the baked metaball
  * field, brush preview included, and the 2D screen envelope) and drawn with
  * that region's style; the running maximum is carried across regions.
- * The 3D envelope cuts the ray into segments: its crossings are searched on the field's own grid
- * (points one field texel apart, skipping field cells that lie wholly on one side, each crossing
- * refined by bisection; reference/mida.py envelope_crossings is the spec), and the volume is
- * marched per segment with that segment's style and no field lookup per sample.
+ * With its surface drawn, the 3D envelope cuts the ray into segments: its crossings are searched
+ * on the field's own grid (points one field texel apart, skipping macro cells whose field lies
+ * wholly on one side, each crossing refined by bisection; reference/mida.py envelope_crossings is
+ * the spec), and the volume is marched per segment with that segment's style and no field lookup
+ * per sample. Without the surface, samples in straddling cells look the field up one by one.
  * WITH_ENVELOPE compiles the 3D envelope in, WITH_SURFACE its surface as well; without them
  * the shader is the plain MIDA march (llvmpipe pays for code in the loop even where it is skipped).
  * Equations: DESIGN.md "MIDA"; the numpy twin is reference/mida.py. */
@@ -13,6 +14,14 @@
 #define FAR_DEPTH 1.0e10
 #define OPAQUE_ENOUGH (1.0 - 1.0 / 1024.0)
 #define BISECTION_STEPS 4
+#define OUTSIDE 0
+#define INSIDE 1
+#define STRADDLE 2
+#if defined(WITH_ENVELOPE) && !defined(WITH_SURFACE)
+/* Without the surface, each sample in a macro cell that straddles the threshold is classified by
+ * its own field lookup (cheaper than searching the crossings: only samples that are drawn pay). */
+#define PER_SAMPLE_REGIONS
+#endif
 
 uint pcg_hash(uint v)
 {
@@ -73,34 +82,21 @@ ivec3 cell_of(vec3 p)
   return min(ivec3(pc / frame.cells.x), ivec3(frame.cells.yzw) - 1);
 }
 
-/* Ray parameter where the ray leaves a cell of a grid (edge, counts) (cells are entered front
- * to back). */
-float grid_cell_exit(ivec3 cell, vec4 grid, vec3 o_i, vec3 inv_d)
+/* Ray parameter where the ray leaves the cell (cells are entered front to back). */
+float cell_exit(ivec3 cell, vec3 o_i, vec3 inv_d)
 {
-  vec3 lo = vec3(cell) * grid.x;
-  vec3 hi = lo + grid.x;
+  vec3 lo = vec3(cell) * frame.cells.x;
+  vec3 hi = lo + frame.cells.x;
   lo = mix(lo, vec3(-1.0e30), lessThanEqual(cell, ivec3(0)));
-  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(grid.yzw) - 1));
+  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(frame.cells.yzw) - 1));
   vec3 t_far = max((lo - o_i) * inv_d, (hi - o_i) * inv_d);
   return min(min(t_far.x, t_far.y), t_far.z);
 }
 
-float cell_exit(ivec3 cell, vec3 o_i, vec3 inv_d)
-{
-  return grid_cell_exit(cell, frame.cells, o_i, inv_d);
-}
-
-#ifdef WITH_ENVELOPE
-/* Field cell of a position (the field's own min/max grid, frame.field_cells), clamped like cell_of. */
-ivec3 field_cell_of(vec3 p)
-{
-  vec3 pc = clamp(p, vec3(0.0), frame.dims.xyz - 1.0);
-  return min(ivec3(pc / frame.field_cells.x), ivec3(frame.field_cells.yzw) - 1);
-}
-
+#ifdef WITH_SURFACE
 /* The next envelope crossing after search point m (at t0 + m h, on side g) with t <= t_end, or
- * 1e30. Points are tested one by one where their field cell straddles the threshold; a cell wholly
- * on one side gives all its points that side without a lookup. Updates m and g. */
+ * 1e30. Points are tested one by one where their macro cell's field straddles the threshold; a cell
+ * wholly on one side gives all its points that side without a lookup. Updates m and g. */
 float next_crossing(inout int m, inout bool g, float t0, float h, float t_end, vec3 o_i, vec3 d_i,
                     vec3 inv_d, float threshold)
 {
@@ -111,7 +107,7 @@ float next_crossing(inout int m, inout bool g, float t0, float h, float t_end, v
    * loop's body at every iteration); the bisection runs once, after it */
   for (int it = 0; it < limit && m < m_end && !found; it++) {
     vec3 pb = o_i + (t0 + float(m + 1) * h) * d_i;
-    ivec3 cell = field_cell_of(pb);
+    ivec3 cell = cell_of(pb);
     vec2 range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
     bool uniform_side = range.x > threshold || range.y <= threshold;
     bool gb = uniform_side ? range.x > threshold : field_at(pb) > threshold;
@@ -119,7 +115,7 @@ float next_crossing(inout int m, inout bool g, float t0, float h, float t_end, v
     /* no crossing before point m + 1; in a one-sided cell, none before its last point either */
     int last = m + 1;
     if (uniform_side && !found) {
-      float t_leave = grid_cell_exit(cell, frame.field_cells, o_i, inv_d);
+      float t_leave = cell_exit(cell, o_i, inv_d);
       last = max(last, min(int(ceil((t_leave - t0) / h - 1.0e-4)) - 1, m_end));
     }
     m = found ? m : last;
@@ -253,6 +249,8 @@ void main()
 #ifdef WITH_ENVELOPE
     float threshold = frame.envelope.w;
     bool has_field = threshold > 0.0 && !in_screen_envelope;
+#endif
+#ifdef WITH_SURFACE
     float surface_alpha = has_field ? frame.envelope_color.a : 0.0;
     float h = frame.field_march.x;
     /* with the surface drawn, crossings count from the box entry; without it, only where samples are */
@@ -278,6 +276,9 @@ void main()
       vec4 style = inside ? frame.inside_color : frame.outside_color;
       ivec3 current_cell = ivec3(-1);
       bool cell_empty = false;
+#ifdef PER_SAMPLE_REGIONS
+      int cell_region = OUTSIDE;
+#endif
       for (; iteration < max_steps; iteration++) {
         float t = t_enter + (float(k) + jit) * step_len;
         if (t > t_stop) {
@@ -287,7 +288,22 @@ void main()
         ivec3 cell = cell_of(p);
         if (cell != current_cell) {
           current_cell = cell;
-          cell_empty = !style_sees(range, texelFetch(cells_tex, cell.zyx, 0).rg);
+          vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
+#ifdef PER_SAMPLE_REGIONS
+          cell_region = OUTSIDE;
+          if (has_field) {
+            vec2 field_range = texelFetch(field_cells_tex, cell.zyx, 0).rg;
+            cell_region = field_range.x > threshold ? INSIDE : (field_range.y <= threshold ? OUTSIDE : STRADDLE);
+          }
+          else if (in_screen_envelope) {
+            cell_region = INSIDE;
+          }
+          bool sees_out = style_sees(frame.outside_range, values);
+          bool sees_in = style_sees(frame.inside_range, values);
+          cell_empty = cell_region == OUTSIDE ? !sees_out : cell_region == INSIDE ? !sees_in : (!sees_out && !sees_in);
+#else
+          cell_empty = !style_sees(range, values);
+#endif
         }
         if (cell_empty) {
           /* every sample left in this cell (up to the event) is invisible: jump past them */
@@ -296,6 +312,11 @@ void main()
           continue;
         }
         k++;
+#ifdef PER_SAMPLE_REGIONS
+        inside = cell_region == INSIDE || (cell_region == STRADDLE && field_at(p) > threshold);
+        range = inside ? frame.inside_range : frame.outside_range;
+        style = inside ? frame.inside_color : frame.outside_color;
+#endif
         float v = sample_volume(p);
         if (v < range.x || v > range.y || range.z == 0.0) {
           continue;
@@ -323,9 +344,8 @@ void main()
       if (done) {
         break;
       }
-#ifdef WITH_ENVELOPE
-      if (t_cross < 1.0e29 && (t_cross <= t_layer || t_layer >= t_exit)) {
 #ifdef WITH_SURFACE
+      if (t_cross < 1.0e29 && (t_cross <= t_layer || t_layer >= t_exit)) {
         if (surface_alpha > 0.0) {
           /* the envelope surface at t_cross, shaded with the field gradient as its normal */
           vec3 normal = normalize(transpose(mat3(frame.world_to_index)) * field_gradient(o_i + t_cross * d_i, threshold));
@@ -337,7 +357,6 @@ void main()
             depth = -dot(frame.view_z_row, vec4(origin + t_cross * dir, 1.0));
           }
         }
-#endif
         inside = !inside;
         t_cross = next_crossing(m, g, t_enter, h, t_cross_end, o_i, d_i, inv_d, threshold);
         continue;

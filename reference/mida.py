@@ -190,9 +190,10 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same). With an
-    envelope, each sample uses the style of the region it lies in, and the envelope
-    surface (where the field crosses the threshold between two samples, refined by
-    bisection) is composited with its colour, shaded by the field gradient.
+    envelope, each sample uses the style of the region it lies in. With its surface drawn
+    (opacity > 0), the regions are the ray's segments between the crossings of
+    envelope_crossings, and the surface is composited at each crossing with its colour, shaded
+    by the field gradient; without it, each sample is classified by the field at its position.
     step defaults to the smallest world-space voxel edge divided by sample_rate;
     the opacity exponent step / voxel_edge then equals 1 / sample_rate.
     """
@@ -239,7 +240,9 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     # the envelope along each ray: start side and surface crossings (envelope_crossings)
     start_in = in_screen.copy()
     crossings = np.full(shape + (1,), np.inf)
-    if field_at is not None:
+    # without its surface, the envelope classifies each sample by its own field lookup
+    per_sample = field_at is not None and surface_alpha <= 0.0
+    if field_at is not None and not per_sample:
         rays = alive & ~in_screen
         h = field_search_step(index_to_world, values.shape, envelope.field.shape, step)
         g0, ts = envelope_crossings(field_at, envelope.threshold, o_i[rays], d_i[rays], t_enter[rays],
@@ -322,8 +325,11 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         idx = np.nonzero(alive)
         ti = t[idx]
         p = o_i[idx] + ti[:, None] * d_i[idx]
-        passed = np.sum(crossings[idx] < ti[:, None], axis=-1)
-        is_in = start_in[idx] ^ (passed % 2 == 1)
+        if per_sample:
+            is_in = in_screen[idx] | (field_at(p) > envelope.threshold)
+        else:
+            passed = np.sum(crossings[idx] < ti[:, None], axis=-1)
+            is_in = start_in[idx] ^ (passed % 2 == 1)
 
         v = trilinear(values, p)
         low = np.where(is_in, regions[1][0], regions[0][0])
