@@ -642,10 +642,14 @@ def interpretation(args, frames, bakes):
         sb, nb = frames["surface50_blind"], frames["none_blind"]
         out.append(f"With both styles empty a frame costs {ms(nb['engine_median_s'])} ms without envelope and "
                    f"{ms(sb['engine_median_s'])} ms with the surface on: the search for surface crossings alone "
-                   f"(every straddling macro cell is marched at every step, since the surface may lie where no "
-                   f"style sees anything) adds {ms(sb['engine_median_s'] - nb['engine_median_s'])} ms, against "
+                   f"(the field tested at points one field texel apart along the whole ray wherever its macro cell "
+                   f"straddles the threshold, since the surface may lie where no style sees anything; then 4 "
+                   f"bisection steps and a 3-lookup normal per crossing) adds "
+                   f"{ms(sb['engine_median_s'] - nb['engine_median_s'])} ms, against "
                    f"{ms(frames['surface50']['engine_median_s'] - none['engine_median_s'])} ms that the surface-on "
-                   "frame adds with the styles drawn.")
+                   "frame adds with the styles drawn (between crossings the volume is marched with no field "
+                   "lookup). With the surface off, samples in straddling cells look the field up one by one "
+                   "instead: only the samples that are drawn pay.")
     for factor in args.bake_radius_factors:
         full, app = bakes["cases"].get(f"full@{factor:g}"), bakes["cases"].get(f"append@{factor:g}")
         w = bakes["workload"].get(f"{factor:g}", {})

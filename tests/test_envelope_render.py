@@ -251,3 +251,76 @@ def test_envelopes_get_their_own_family_and_a_resolution_in_volume_units(empty_s
     helpers.add_envelope(obj, [((0, 0, 0), 0.005)])
     assert bpy.ops.mida.envelope_add() == {'FINISHED'} and obj.data.mida.envelope == first
     assert bpy.ops.mida.envelope_clear() == {'FINISHED'} and len(first.data.elements) == 0
+
+
+def test_surface_and_transparent_layers_interleave_in_depth_order(empty_scene, tmp_path):
+    """A half-transparent cube inside the volume cuts through the envelope: the march meets
+    surface crossings and mesh layers in one depth order, as the reference does."""
+    from mida_paint.engine import snapshot, volume_cache, render_engine
+    from mida_paint.envelope import field
+    from mida_paint.reference import mida
+    import bpy
+    from test_meshes import add_cube, cube_layers, compare as compare_meshes
+    obj, scene = volume_scene(tmp_path, opacity=0.3)
+    obj.data.mida.inside.base_color = (0.1, 1.0, 0.2)
+    helpers.add_envelope(obj, [((0.2, 0.0, 0.0), 0.5)], opacity=0.5)
+    rgba = (1.0, 0.3, 0.1, 0.5)
+    add_cube((0.1, -0.1, 0.1), 0.6, rgba)
+    gpu, _ = helpers.render_frame()
+    meshes, hit = cube_layers(scene, (0.1, -0.1, 0.1), 0.6, rgba)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    full, rect = render_engine.render_rect(scene.render)
+    view, proj = snapshot.camera_matrices(depsgraph, scene.camera, *full)
+    entry = volume_cache.get(snapshot.volume_file(obj.data))
+    settings = obj.evaluated_get(depsgraph).data.mida
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    env = snapshot.envelope_of(settings, obj.name, depsgraph, final_render=True)
+    grid = field.FieldGrid(entry.grid.shape, index_to_world, env.resolution)
+    envelope = mida.EnvelopeInput(grid.bake(env.elements), env.threshold, env.color, env.opacity)
+    ref, _ = mida.render_volume(entry.grid.values, index_to_world, settings.outside.to_style(),
+                                (entry.grid.value_min, entry.grid.value_max), view, proj, full, rect,
+                                inside=settings.inside.to_style(), envelope=envelope, meshes=meshes)
+    assert 0.05 < hit.mean() < 0.8
+    compare_meshes(gpu, ref, hit)
+
+
+def test_classification_is_the_field_sign_away_from_the_crossings():
+    """The surface is the classification boundary, and both follow the field: a sample is classified
+    as the field's sign at its position except within one search step of a crossing."""
+    from mida_paint.envelope import field
+    from mida_paint.reference import mida
+    shape = (40, 40, 40)
+    grid = field.FieldGrid(shape, np.eye(4), 20)
+    rng = np.random.default_rng(4)
+    centres, radii = rng.uniform(5, 35, (6, 3)), rng.uniform(6, 12, 6)
+    n = len(radii)
+    elements = field.make_elements(np.eye(4), centres, np.tile([1.0, 0, 0, 0], (n, 1)), radii, np.full(n, 2.0),
+                                   np.full(n, field.BALL), np.ones((n, 3)), np.zeros(n, bool))
+    values = grid.bake(elements).astype(np.float64)
+    field_at = lambda p: mida.trilinear(values, (p + 0.5) * 20 / 40 - 0.5)
+    o = rng.uniform(-0.5, 39.5, (300, 3))
+    d = rng.normal(size=(300, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o -= 60 * d
+    t_enter, t_exit = mida.box_interval(o, d, -0.5, 39.5)
+    keep = t_enter < t_exit
+    o, d, t_enter, t_exit = o[keep], d[keep], t_enter[keep], t_exit[keep]
+    h = mida.field_search_step(np.eye(4), shape, grid.shape, 1.0)
+    assert h == 2.0
+    start, crossings = mida.envelope_crossings(field_at, 0.6, o, d, t_enter, t_exit, h)
+    assert np.isfinite(crossings).sum() > 100
+    t = t_enter[:, None] + np.linspace(0, 1, 200)[None, :] * (t_exit - t_enter)[:, None]
+    inside = start[:, None] ^ (np.sum(crossings[:, None, :] < t[..., None], axis=-1) % 2 == 1)
+    sign = field_at((o[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3)).reshape(t.shape) > 0.6
+    near = np.min(np.abs(t[..., None] - crossings[:, None, :]), axis=-1) < h
+    # elsewhere they differ only on features thinner than the search step along the ray (a ray
+    # grazing a ball), which the surface and the classification both leave out
+    wrong = (inside != sign) & ~near
+    for ray, col in zip(*np.nonzero(wrong)):
+        a = b = col
+        while a > 0 and wrong[ray, a - 1]:
+            a -= 1
+        while b < t.shape[1] - 1 and wrong[ray, b + 1]:
+            b += 1
+        assert t[ray, b] - t[ray, a] < h
+    assert (inside != sign).mean() < 0.01
