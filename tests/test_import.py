@@ -252,9 +252,13 @@ def test_raw_import_through_the_dialog_properties(saved_blend, tmp_path):
                        raw_spacing=(0.5, 0.25, 2.0), raw_header_bytes=6) == {'FINISHED'}
     obj = bpy.context.active_object
     imported, index_to_world = imported_grid(obj)
-    # no orientation in a raw file: identity axes, so the VDB is the array itself (inside its box)
-    assert np.array_equal(imported[:9, :7, :5], values.astype(np.float32))
-    np.testing.assert_allclose(np.linalg.norm(index_to_world[:3, :3], axis=0), np.array([0.5, 0.25, 2.0]) * 0.001)
+    # no orientation in a raw file: voxel (i, j, k) sits at diag(spacing) @ (i, j, k) mm in patient space
+    index = np.indices(imported.shape).reshape(3, -1)
+    patient = np.linalg.inv(np.array(obj.matrix_world)) @ index_to_world @ np.vstack([index, np.ones(index.shape[1])])
+    raw_index = np.rint(patient[:3] / np.array([[0.5], [0.25], [2.0]])).astype(int)
+    inside = np.all((raw_index >= 0) & (raw_index < np.array(values.shape)[:, None]), axis=0)
+    assert inside.sum() == values.size
+    np.testing.assert_array_equal(imported.reshape(-1)[inside], values[tuple(raw_index[:, inside])])
     with pytest.raises(RuntimeError, match="bytes"):
         import_scan(path, raw_shape=(9, 7, 6), raw_dtype='uint16', raw_header_bytes=6)
 

@@ -10,8 +10,8 @@ Every reader module exposes `read(path, options, progress) -> Scan` and raises
   Posterior, +z Superior). Readers of RAS formats (NIfTI) convert.
 - Values are physical: rescale slope/intercept, NIfTI scl_slope/inter applied
   (Hounsfield units for CT).
-- Readers allocate the output once (`allocate_values`) and fill it slice by
-  slice where the format allows, calling `progress(done, total)` as they go;
+- Readers allocate the output once (`allocate_values`, in the file's memory
+  order) and fill it slice by slice where the format allows, calling `progress(done, total)` as they go;
   `progress` raises `ImportCancelled` to stop.
 """
 
@@ -80,12 +80,16 @@ def no_progress(done, total):
     """The default progress callback: never cancels."""
 
 
-def allocate_values(shape):
-    """The float32 output array of a reader, allocated once."""
+def allocate_values(shape, order="F"):
+    """The float32 output array of a reader, allocated once.
+
+    Order "F" (i varies fastest) is the order of the voxels in NIfTI, NRRD, MetaImage,
+    raw and TIFF files, so filling it slab by slab is a straight copy; the VDB is
+    written in whatever memory order the array has (orientation.memory_order)."""
     shape = tuple(int(n) for n in shape)
     if len(shape) != 3 or min(shape) < 1:
         raise ScanImportError(f"expected a 3D volume, got shape {shape}")
-    return np.empty(shape, dtype=np.float32)
+    return np.empty(shape, dtype=np.float32, order=order)
 
 
 def affine_from_axes(directions, spacing, origin):

@@ -1027,7 +1027,7 @@ def read(path, options=None, progress=no_progress):
     rows, cols = next(iter(s.shapes))
     # slice-major: each decoded slice is one contiguous write; the [i, j, k] view's k
     # axis is the slowest in memory (vdb.write_scan writes the VDB in memory order)
-    buf = allocate_values((count, rows, cols))
+    buf = allocate_values((count, rows, cols), order="C")
     _read_pixels(images, buf, rows, cols, progress, files[0], files[0] + count)
     return Scan(values=buf.transpose(2, 1, 0), index_to_patient=mat, modality=s.modality, units=s.units,
                 source=str(path), description=s.description, warnings=warnings)

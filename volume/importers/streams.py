@@ -7,8 +7,8 @@
   4D data, and calls progress(done, total) per slab.
   Compressed files are inflated to their end (a few MB at most) so that the
   zlib/gzip/bzip2 checksum catches corrupt data.
-- `put_slab`: the transposing copy of a slab into the output, in cache-sized
-  tiles (the output's k varies fastest in memory, a file's i does).
+- `put_slab`: the copy of a slab into the output (a straight copy for blocks in
+  file order, cache-sized tiles otherwise).
 - `guarded`: turns any library or OS error into a `ScanImportError` naming the
   file, so a user never sees a traceback; `ImportCancelled` passes through.
 - `require_volume`, `pick_time`, `repair_non_finite` (detect.replace_non_finite
@@ -256,10 +256,14 @@ class ByteStream:
 def put_slab(values, k0, block):
     """values[:, :, k0:k0 + n] = block (ni x nj x n, any dtype and strides).
 
-    The output's k varies fastest in memory, the file's i: the copy transposes.
-    Done in tiles along j that stay in cache, it runs 2-3x faster than in one go."""
+    The output is in file order (allocate_values: i fastest), so for a block in file
+    order this is a straight conversion copy; other layouts go in tiles along j that
+    stay in cache (2-3x faster than one strided assignment)."""
     ni, nj, n = block.shape
     dst = values[:, :, k0:k0 + n]
+    if dst.flags.f_contiguous and block.flags.f_contiguous:
+        dst[...] = block
+        return
     step = max(1, TILE_VOXELS // max(ni * n, 1))
     for j0 in range(0, nj, step):
         dst[:, j0:j0 + step] = block[:, j0:j0 + step]
