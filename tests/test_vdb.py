@@ -151,8 +151,12 @@ def test_write_scan_writes_memory_order_and_keeps_patient_positions(ovdb, tmp_pa
     monkeypatch.setattr(vdb, "write_grid", spy)
     path = str(tmp_path / "scan.vdb")
     vdb.write_scan(ovdb, path, scan, background=0.0)
-    assert slabs and all(slabs)
+    from mida_paint.volume import orientation
+    _, stored = orientation.memory_order(values, affine)
+    # slabs are the buffer itself, unless the slowest axis is reversed to keep the grid right-handed
+    assert slabs and all(slabs) == (np.linalg.det(stored[:3, :3]) > 0)
     dense = vdb.read_dense(ovdb, path)
+    assert np.linalg.det(dense.index_to_object[:3, :3]) > 0
     # the grid's axes are the buffer's: its x axis is the scan's k for a slice-major buffer
     first = {"slice_major": 2, "c_order": 0, "reversed": 0}[layout]
     np.testing.assert_allclose(np.abs(dense.index_to_object[:3, 0]), np.abs(affine[:3, first]), atol=1e-6)

@@ -235,16 +235,21 @@ def write_grid(openvdb, path, values, index_to_world, name="density", metadata=N
 def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None, background=None):
     """Write an imported Scan: the voxels on the axes of their memory order
     (orientation.memory_order: a view, so each slab is a contiguous piece of the
-    reader's buffer and is handed to openvdb without a copy), the grid transform
+    reader's buffer, or that piece with its planes in reverse order where the
+    slowest axis is reversed to keep the grid right-handed), the grid transform
     mapping those axes to patient LPS millimetres (permutation, reversals and
-    obliquity included), and the scan's metadata.
+    obliquity included; determinant positive), and the scan's metadata.
 
     The background (the value of every voxel outside the active ones, including the
     padding of VDB's 8^3 leaves around the scan) is the scan's minimum: the darkest
     value (air, or the scanner's padding) rather than 0, which in HU is soft tissue.
     Voxels at the minimum are stored sparse."""
-    from .orientation import memory_order
+    from .orientation import memory_order, permute_axes
     values, index_to_patient = memory_order(scan.values, scan.index_to_patient)
+    if np.linalg.det(index_to_patient[:3, :3]) < 0:
+        # keep the grid right-handed, as VDB tools expect: reverse the slowest axis, which
+        # costs a plane-order copy of each slab, not a transpose
+        values, index_to_patient = permute_axes(values, index_to_patient, (0, 1, 2), (True, False, False))
     if background is None:
         background = float(scan.values.min())
     meta = {
