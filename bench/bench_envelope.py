@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import json
 import os
 import statistics
 import sys
@@ -615,11 +614,7 @@ def report(args, bench, frames, bakes, images, cpu, gl, command):
                  f"(mean |diff| {d['mean_abs_diff_vs_none_255']}/255)" if "changed_fraction_vs_none" in d else "")
         L.append(f"- {LABEL[config]}: mean {d['mean_255']}/255, red (inside style) {100 * d['red_fraction']:.1f}% "
                  f"of the pixels, blue (surface colour) {100 * d['blue_fraction']:.1f}%{extra}")
-    L.append("")
-    L.append("Interpretation:")
-    L.append("")
-    for line in interpretation(args, frames, bakes):
-        L.append(f"- {line}")
+    L += br.bullets("Interpretation", interpretation(args, frames, bakes))
     return "\n".join(L) + "\n"
 
 
@@ -768,16 +763,11 @@ def main(argv=None) -> int:
 
     results = {"args": vars(args), "coverage": bench.coverage, "frames": frames, "images": images,
                "bakes": bakes, "gl": gl, "cpu_meter": cpu.summary(), "machine": br.machine_line()}
-    with open(os.path.join(args.out, "envelope_results.json"), "w") as f:
-        json.dump(results, f, indent=1, default=str)
-    if not args.no_doc and not args.skip_frames:
-        br.update_doc_section(args.doc, MARK, report(args, bench, frames, bakes, images, cpu.summary(), gl, command))
-        print(f"updated {os.path.relpath(args.doc, ROOT)}")
+    br.write_results(os.path.join(args.out, "envelope_results.json"), results,
+                     None if args.no_doc or args.skip_frames else args.doc, MARK,
+                     lambda: report(args, bench, frames, bakes, images, cpu.summary(), gl, command))
     return 0
 
 
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)   # skip bpy's slow interpreter teardown
+    br.exit_process(main())

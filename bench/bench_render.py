@@ -112,6 +112,28 @@ def source_state() -> str:
     return f"commit {head}" + (f" + uncommitted changes in {', '.join(files)}" if files else " (clean)")
 
 
+def bullets(title: str, lines) -> list:
+    """A titled bullet list for a report (lines appended to its list of lines)."""
+    return ["", f"{title}:", ""] + [f"- {line}" for line in lines]
+
+
+def write_results(path: str, data, doc: str = None, marker: str = None, report=None) -> None:
+    """Save a bench's raw results as JSON and, when doc is given, rewrite its section there
+    with report() (called only then)."""
+    with open(path, "w") as f:
+        json.dump(data, f, indent=1, default=str)
+    if doc:
+        update_doc_section(doc, marker, report())
+        print(f"updated {os.path.relpath(doc, ROOT)}")
+
+
+def exit_process(code: int) -> None:
+    """End a bench process without bpy's slow interpreter teardown."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 def update_doc_section(path: str, marker: str, body: str, title: str = "# Benchmarks") -> None:
     """Replace (or append) the text between <!-- marker --> and <!-- /marker -->; keep the rest."""
     start, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
@@ -568,11 +590,7 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
         for k, v in images.items():
             L.append(f"- {k}: IoU {v.get('iou')}, bbox {v.get('bbox_mida')} vs {v.get('bbox_vtk')}, "
                      f"mean |diff| {v.get('mean_abs_diff')}/255")
-    L.append("")
-    L.append("Interpretation:")
-    L.append("")
-    for line in interpretation(mida, vtk):
-        L.append(f"- {line}")
+    L += bullets("Interpretation", interpretation(mida, vtk))
     return "\n".join(L) + "\n"
 
 
@@ -721,16 +739,11 @@ def main(argv=None) -> int:
     if mida.get("result_copy"):
         print(f"render result copy: {mida['result_copy']}")
 
-    with open(os.path.join(args.out, "results.json"), "w") as f:
-        json.dump({"mida": mida, "vtk": vtk, "images": images, "cpu": cpu_model()}, f, indent=1)
-    if not args.no_doc:
-        update_doc_section(args.doc, MARK, report(args, mida, vtk, images, command))
-        print(f"updated {os.path.relpath(args.doc, ROOT)}")
+    write_results(os.path.join(args.out, "results.json"),
+                  {"mida": mida, "vtk": vtk, "images": images, "cpu": cpu_model()},
+                  None if args.no_doc else args.doc, MARK, lambda: report(args, mida, vtk, images, command))
     return 0
 
 
 if __name__ == "__main__":
-    code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)   # skip bpy's slow interpreter teardown
+    exit_process(main())

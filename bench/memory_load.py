@@ -327,11 +327,8 @@ def report(args, built: dict, results: list, command: str) -> str:
                    "(GPU context, render result, and without _novp Blender's own grid); ")
         L.append(f"- {r['format']}/{r['scenario']}: " + pre + "; ".join(parts)
                  + f"; after the frame {s['resident_after_over_baseline']:.2f} resident over baseline")
-    L.append("")
-    L.append("Findings:")
-    L.append("")
-    for line in findings(results, dense):
-        L.append(f"- {line}")
+    from bench_render import bullets
+    L += bullets("Findings", findings(results, dense))
     return "\n".join(L) + "\n"
 
 
@@ -421,17 +418,13 @@ def main(argv=None) -> int:
                   f"+{s.get('texture_upload_kept', float('nan')):.2f}x kept; after {s['resident_after_over_baseline']:.2f}x",
                   flush=True)
     print(f"renderer: {results[0].get('renderer')}")
-    with open(os.path.join(os.path.dirname(path), "memory_load.json"), "w") as f:
-        json.dump({"built": built, "results": results}, f, indent=1)
-    if not args.no_doc:
-        from bench_render import update_doc_section
-        update_doc_section(args.doc, MARK, report(args, built, results, command))
-        print(f"updated {os.path.relpath(args.doc, ROOT)}")
+    from bench_render import write_results
+    write_results(os.path.join(os.path.dirname(path), "memory_load.json"), {"built": built, "results": results},
+                  None if args.no_doc else args.doc, MARK, lambda: report(args, built, results, command))
     return 0
 
 
 if __name__ == "__main__":
     code = main()
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    from bench_render import exit_process
+    exit_process(code)

@@ -186,17 +186,6 @@ def _dispatch_slice(baked, shader, rows, texels, fresh):
     return fresh
 
 
-FIELD_CELL_TEXELS = 4            # field texels along a field min/max cell's edge (shortest axis)
-
-
-def field_cell_grid(volume_shape, field_shape, texels=None):
-    """Edge (in voxels) and counts (i, j, k) of the field's min/max cells, which the ray march's
-    crossing search uses to skip cells that lie wholly on one side of the threshold."""
-    n = np.asarray(volume_shape, np.float64)
-    edge = (FIELD_CELL_TEXELS if texels is None else texels) * float((n / np.asarray(field_shape)).min())
-    return edge, tuple(max(1, int(np.ceil(x / edge))) for x in n)
-
-
 def _cell_texels(cell, axis, cell_size, scale, field_size, cell_count):
     """Field texels a macro cell's samples read along one axis (as field_cells_common.glsl)."""
     lo = int(np.floor((cell * cell_size + 0.5) * scale[axis] - 0.5))

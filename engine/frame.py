@@ -188,12 +188,15 @@ def envelope_field(vol):
 _placeholders = {}
 
 
-def _placeholder(fmt, value):
-    """1x1x1 texture bound where a volume has no envelope (samplers must be bound)."""
+def _placeholder(fmt, value, size=(1, 1, 1)):
+    """A one-texel texture bound where an input is absent (samplers must be bound): 3D where a
+    volume has no envelope, 2D (size (1, 1)) where there are no meshes or fewer layers; the
+    uniforms say which inputs are valid, so the march never reads it."""
     import gpu
-    tex = _placeholders.get(fmt)
+    key = (size, fmt, value)
+    tex = _placeholders.get(key)
     if tex is None:
-        tex = _placeholders[fmt] = gpu.types.GPUTexture((1, 1, 1), format=fmt)
+        tex = _placeholders[key] = gpu.types.GPUTexture(size, format=fmt)
         tex.clear(format='FLOAT', value=value)
     return tex
 
@@ -271,8 +274,8 @@ class FrameRenderer:
     def _mesh_samplers(layers, width, height):
         """(sampler name, texture) for the mesh inputs of the march; empty ones without meshes."""
         if layers is None:
-            color = _placeholder_2d('RGBA32F', (0.0, 0.0, 0.0, 0.0))
-            depth = _placeholder_2d('R32F', (1.0,))
+            color = _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (1, 1))
+            depth = _placeholder('R32F', (1.0,), (1, 1))
             colors, depths, opaque = [], [], (color, depth)
         else:
             colors, depths, opaque = layers.layer_colors, layers.layer_depths, (layers.opaque_color,
@@ -280,21 +283,10 @@ class FrameRenderer:
         out = [("opaque_color", opaque[0]), ("opaque_depth", opaque[1])]
         for i in range(meshes.PEEL_LAYERS):
             out.append((f"layer_color{i}", colors[i] if i < len(colors) else
-                        _placeholder_2d('RGBA32F', (0.0, 0.0, 0.0, 0.0))))
-            out.append((f"layer_depth{i}", depths[i] if i < len(depths) else _placeholder_2d('R32F', (1.0,))))
+                        _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (1, 1))))
+            out.append((f"layer_depth{i}", depths[i] if i < len(depths) else _placeholder('R32F', (1.0,), (1, 1))))
         return out
 
-
-def _placeholder_2d(fmt, value):
-    """A 1x1 2D texture bound where there are no meshes or fewer layers; the march never
-    reads it (the meshes uniform says which textures are valid)."""
-    import gpu
-    key = ("2d", fmt, value)
-    tex = _placeholders.get(key)
-    if tex is None:
-        tex = _placeholders[key] = gpu.types.GPUTexture((1, 1), format=fmt)
-        tex.clear(format='FLOAT', value=value)
-    return tex
 
 
 def read_texture(texture, channels):

@@ -12,6 +12,7 @@ import numpy as np
 from . import snapshot as snapshots
 from . import status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
+from ..props import gpu_memory_budget_bytes
 from ..reference.mida import FAR_DEPTH
 
 BAND_ROWS = 256
@@ -22,14 +23,10 @@ CAPTURE_HOOKS = []   # final renders are drawn in bands: progress, cancelling, n
 
 
 def update_volume_limits():
-    """Memory budget (preference) and the GPU's 3D texture size for the volume cache; GPU context only."""
-    import gpu
-    from ..props import gpu_memory_budget_bytes
-    max_3d = None
-    query = getattr(gpu.capabilities, "max_texture_size_3d_get", None)
-    if query is not None:
-        max_3d = query()
-    volume_cache.set_limits(gpu_memory_budget_bytes(), max_3d)
+    """The memory budget preference for the volume cache (read each frame: the user may change it).
+    The 3D texture size stays volume_cache's guaranteed one: Blender 5.0's gpu.capabilities
+    does not report the real limit."""
+    volume_cache.set_limits(gpu_memory_budget_bytes())
 
 
 def render_rect(render):

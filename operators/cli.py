@@ -13,6 +13,9 @@ import bpy
 import numpy as np
 
 from ..engine import framing, snapshot, volume_cache
+from ..volume import importing, orientation
+from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
+from .import_ops import add_volume_object
 
 FOV_DEG = 30.0
 
@@ -63,7 +66,7 @@ def _parser():
                      help="raw: voxel size in millimetres")
     imp.add_argument("--raw-header", type=int, default=0, help="raw: bytes to skip at the start")
     imp.add_argument("--save-blend", help="also save a .blend with the volume (VDB referenced by a relative path)")
-    imp.add_argument("--scale", type=float, default=None,
+    imp.add_argument("--scale", type=float, default=orientation.DEFAULT_UNITS_PER_MM,
                      help="Blender units per millimetre for --save-blend (default 0.001: metres)")
     imp.add_argument("--scanner-position", action="store_true",
                      help="--save-blend: keep scanner coordinates instead of centring the volume at the origin")
@@ -231,9 +234,6 @@ def _print_progress():
 
 
 def import_scan(args):
-    from ..volume import importing, orientation
-    from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
-    from .import_ops import add_volume_object
     source = os.path.abspath(args.input)
     try:
         fmt = detect.detect_format(source)
@@ -246,16 +246,14 @@ def import_scan(args):
                       f"{info.description}")
             return
         if args.output:
-            out_path = os.path.abspath(args.output)
-            if not out_path.lower().endswith(".vdb"):
+            if not args.output.lower().endswith(".vdb"):
                 raise CliError(f"the output must be a .vdb file: {args.output}")
-            if os.path.exists(out_path) and not args.overwrite:
-                raise CliError(f"{args.output} exists (use --overwrite to replace it)")
-            os.makedirs(os.path.dirname(out_path), exist_ok=True)
+            folder, name = os.path.split(os.path.abspath(args.output))
+            stem = name[:-len(".vdb")]
         else:
-            folder = os.path.dirname(os.path.normpath(source))
-            out_path = importing.output_path(folder, importing.scan_stem(source),
-                                             "OVERWRITE" if args.overwrite else "ERROR")
+            folder, stem = os.path.dirname(os.path.normpath(source)), importing.scan_stem(source)
+        out_path = importing.output_path(folder, stem, "OVERWRITE" if args.overwrite else "ERROR")
+        os.makedirs(folder, exist_ok=True)
         options = ReadOptions(series_uid=args.series, time_index=args.time, raw=RawLayout(
             tuple(args.raw_shape or (0, 0, 0)), args.raw_type, "big" if args.raw_big_endian else "little",
             tuple(args.raw_spacing), args.raw_header))
@@ -273,8 +271,7 @@ def import_scan(args):
         bpy.ops.wm.read_homefile(use_empty=True)
         scene = bpy.context.scene
         scene.render.engine = 'MIDA'
-        scale = args.scale if args.scale is not None else orientation.DEFAULT_UNITS_PER_MM
-        add_volume_object(bpy.context, result, scale, args.scanner_position, source=source)
+        add_volume_object(bpy.context, result, args.scale, args.scanner_position, source=source)
         blend = os.path.abspath(args.save_blend)
         os.makedirs(os.path.dirname(blend), exist_ok=True)
         bpy.ops.wm.save_as_mainfile(filepath=blend)

@@ -3,7 +3,7 @@
 import bpy
 
 from ..engine import envelope_data
-from .volume_ops import active_volume
+from .volume_ops import VolumeOperator, active_volume
 
 
 def unique_family_name(base):
@@ -56,30 +56,29 @@ def ensure_envelope(volume_obj):
     return env
 
 
-class MIDA_OT_envelope_add(bpy.types.Operator):
+class MIDA_OT_envelope_add(VolumeOperator, bpy.types.Operator):
     """Create the active volume's envelope: a MetaBall whose elements are the painted strokes"""
     bl_idname = "mida.envelope_add"
     bl_label = "Add Envelope"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        return active_volume(context) is not None
 
     def execute(self, context):
         ensure_envelope(active_volume(context))
         return {'FINISHED'}
 
 
-class MIDA_OT_envelope_clear(bpy.types.Operator):
-    """Remove every element of the active volume's envelope"""
-    bl_idname = "mida.envelope_clear"
-    bl_label = "Clear Envelope"
+class EnvelopeOperator:
+    """An undoable operator on the active volume's envelope, available when there is one."""
     bl_options = {'REGISTER', 'UNDO'}
 
     @classmethod
     def poll(cls, context):
         return active_envelope(context) is not None
+
+
+class MIDA_OT_envelope_clear(EnvelopeOperator, bpy.types.Operator):
+    """Remove every element of the active volume's envelope"""
+    bl_idname = "mida.envelope_clear"
+    bl_label = "Clear Envelope"
 
     def execute(self, context):
         env = active_envelope(context)

@@ -17,9 +17,10 @@ from mathutils import Matrix
 from ..engine.volume_cache import bundled_openvdb
 from ..volume import importing, orientation
 from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
+from ..volume.importers.streams import DTYPES as RAW_DTYPES
 from .window_presets import DEFAULT_CT_INSIDE, DEFAULT_CT_OUTSIDE, apply_window_preset
 
-RAW_TYPES = [(t, t, f"{t} voxels") for t in ("uint8", "int8", "uint16", "int16", "uint32", "int32", "float32", "float64")]
+RAW_TYPES = [(t, t, f"{t} voxels") for t in RAW_DTYPES]
 
 
 _series_menu = {"key": None, "items": []}
@@ -221,7 +222,7 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
             return {'CANCELLED'}
         if self.use_background_job and context.window is not None:
             return self._start_modal(context, job)
-        job._run_caught()
+        job.run_and_record()
         return self._finish(context, job)
 
     def _finish(self, context, job):

@@ -8,8 +8,8 @@ from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatPrope
 
 from ..engine import framing, preview, snapshot, volume_cache
 from ..envelope import field, painting
-from .envelope_ops import active_envelope, ensure_envelope, is_linked
-from .volume_ops import active_volume
+from .envelope_ops import EnvelopeOperator, active_envelope, ensure_envelope, is_linked
+from .volume_ops import VolumeOperator, active_volume
 
 MODES = [('FREEHAND', "Free-hand 3D", ""), ('SURFACE', "Surface 3D", ""), ('SCREEN', "Screen 2D", "")]
 
@@ -157,11 +157,10 @@ def add_screen_stroke(scene, frames, radius, negative=False, spacing=0.25):
     return len(placed)
 
 
-class MIDA_OT_paint_stroke(bpy.types.Operator):
+class MIDA_OT_paint_stroke(VolumeOperator, bpy.types.Operator):
     """Add a brush stroke to the active volume's envelope (one undo step)"""
     bl_idname = "mida.paint_stroke"
     bl_label = "Envelope Stroke"
-    bl_options = {'REGISTER', 'UNDO'}
 
     mode: EnumProperty(name="Mode", items=MODES, default='SURFACE')
     stroke: CollectionProperty(type=MIDA_StrokePoint, name="Stroke")
@@ -170,10 +169,6 @@ class MIDA_OT_paint_stroke(bpy.types.Operator):
     height: FloatProperty(name="Height", default=0.3, min=0.01, max=1.0)
     spacing: FloatProperty(name="Spacing", default=0.25, min=0.05, max=2.0)
     stiffness: FloatProperty(name="Stiffness", default=2.0, min=0.1, max=10.0)
-
-    @classmethod
-    def poll(cls, context):
-        return active_volume(context) is not None
 
     def execute(self, context):
         if len(self.stroke) == 0:
@@ -291,15 +286,10 @@ class MIDA_OT_paint(bpy.types.Operator):
                                   height=brush.height, spacing=brush.spacing)
 
 
-class MIDA_OT_envelope_to_mesh(bpy.types.Operator):
+class MIDA_OT_envelope_to_mesh(EnvelopeOperator, bpy.types.Operator):
     """Convert the active volume's envelope to a mesh object (for other renders or 3D printing)"""
     bl_idname = "mida.envelope_to_mesh"
     bl_label = "Convert Envelope to Mesh"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        return active_envelope(context) is not None
 
     def execute(self, context):
         env = active_envelope(context)
@@ -329,20 +319,15 @@ def range_around(values, index_to_world, point, data_range, radius_voxels=2):
     return centre - width / 2, centre + width / 2
 
 
-class MIDA_OT_pick_range(bpy.types.Operator):
+class MIDA_OT_pick_range(VolumeOperator, bpy.types.Operator):
     """Click a structure to set the visible range of a region around its value"""
     bl_idname = "mida.pick_range"
     bl_label = "Pick Range"
-    bl_options = {'REGISTER', 'UNDO'}
 
     location: FloatVectorProperty(name="Location", size=3, subtype='XYZ',
                                   description="World point to sample (set by clicking)")
     region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")],
                          default='OUTSIDE')
-
-    @classmethod
-    def poll(cls, context):
-        return active_volume(context) is not None
 
     def invoke(self, context, event):
         obj = active_volume(context)

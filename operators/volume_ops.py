@@ -11,6 +11,15 @@ def active_volume(context):
     return obj if obj is not None and obj.type == 'VOLUME' else None
 
 
+class VolumeOperator:
+    """An undoable operator on the active volume, available when a volume is active."""
+    bl_options = {'REGISTER', 'UNDO'}
+
+    @classmethod
+    def poll(cls, context):
+        return active_volume(context) is not None
+
+
 def set_ranges_from_histogram(volume):
     """Set both regions' visible range from the data's histogram; returns an error message or ''."""
     entry = volume_cache.get(snapshot.volume_file(volume), volume.mida.grid_name)
@@ -23,15 +32,10 @@ def set_ranges_from_histogram(volume):
     return ""
 
 
-class MIDA_OT_range_from_histogram(bpy.types.Operator):
+class MIDA_OT_range_from_histogram(VolumeOperator, bpy.types.Operator):
     """Set the visible range of both regions from the data's histogram (2nd to 99.5th percentile)"""
     bl_idname = "mida.range_from_histogram"
     bl_label = "Range from Histogram"
-    bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        return active_volume(context) is not None
 
     def execute(self, context):
         error = set_ranges_from_histogram(active_volume(context).data)
@@ -41,21 +45,16 @@ class MIDA_OT_range_from_histogram(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class MIDA_OT_copy_style(bpy.types.Operator):
+class MIDA_OT_copy_style(VolumeOperator, bpy.types.Operator):
     """Copy one region's style to the other, or swap them"""
     bl_idname = "mida.copy_style"
     bl_label = "Copy Style"
-    bl_options = {'REGISTER', 'UNDO'}
 
     action: EnumProperty(items=[
         ('OUTSIDE_TO_INSIDE', "Outside to Inside", "Copy the outside style to the inside"),
         ('INSIDE_TO_OUTSIDE', "Inside to Outside", "Copy the inside style to the outside"),
         ('SWAP', "Swap", "Exchange the two styles"),
     ])
-
-    @classmethod
-    def poll(cls, context):
-        return active_volume(context) is not None
 
     def execute(self, context):
         settings = active_volume(context).data.mida

@@ -31,38 +31,55 @@ def oblique_affine(spacing=(0.8, 0.9, 2.5), degrees=20.0, origin=(-12.0, 30.0, -
     return m
 
 
+def dicom_dataset(rows, cols, series_uid, modality="CT", sop_class=None):
+    """The header of one grey-scale 16-bit signed image, Explicit VR Little Endian, without
+    geometry or pixels (the writers add those)."""
+    from pydicom.dataset import Dataset, FileMetaDataset
+    from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian
+    sop_class = sop_class or CTImageStorage
+    meta = FileMetaDataset()
+    meta.MediaStorageSOPClassUID = sop_class
+    meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds = Dataset()
+    ds.file_meta = meta
+    ds.SOPClassUID = sop_class
+    ds.PatientID = "MIDA-TEST"
+    ds.PatientName = "Test^Phantom"
+    ds.StudyInstanceUID = "1.2.826.0.1.3680043.8.498.1"
+    ds.StudyID = "1"
+    ds.StudyDate, ds.StudyTime = "20250101", "120000"
+    ds.SeriesInstanceUID = series_uid
+    ds.SeriesNumber = 3
+    ds.Modality = modality
+    ds.FrameOfReferenceUID = "1.2.826.0.1.3680043.8.498.2"
+    ds.Rows, ds.Columns = rows, cols
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
+    return ds
+
+
 def write_dicom_series(folder, values, lps_affine, slope=1.0, intercept=-1024.0, modality="CT", seed=0):
     """One file per slice k, in shuffled order with shuffled names; stored = (HU - intercept) / slope."""
-    import pydicom
-    from pydicom.dataset import FileDataset, FileMetaDataset
-    from pydicom.uid import ExplicitVRLittleEndian, generate_uid, CTImageStorage
+    from pydicom.uid import generate_uid
     os.makedirs(folder, exist_ok=True)
     rng = np.random.default_rng(seed)
     ni, nj, nk = values.shape
     col_dir = lps_affine[:3, 0] / np.linalg.norm(lps_affine[:3, 0])    # along i (image columns)
     row_dir = lps_affine[:3, 1] / np.linalg.norm(lps_affine[:3, 1])    # along j (image rows)
     si, sj = np.linalg.norm(lps_affine[:3, 0]), np.linalg.norm(lps_affine[:3, 1])
-    series, study, frame = generate_uid(), generate_uid(), generate_uid()
+    series = generate_uid()
     stored = np.round((values.astype(np.float64) - intercept) / slope).astype(np.int16)
     order = rng.permutation(nk)
     for n, k in enumerate(order):
-        meta = FileMetaDataset()
-        meta.MediaStorageSOPClassUID = CTImageStorage
-        meta.MediaStorageSOPInstanceUID = generate_uid()
-        meta.TransferSyntaxUID = ExplicitVRLittleEndian
-        ds = FileDataset(None, {}, file_meta=meta, preamble=b"\0" * 128)
-        ds.SOPClassUID, ds.SOPInstanceUID = meta.MediaStorageSOPClassUID, meta.MediaStorageSOPInstanceUID
-        ds.Modality = modality
-        ds.SeriesInstanceUID, ds.StudyInstanceUID, ds.FrameOfReferenceUID = series, study, frame
+        ds = dicom_dataset(nj, ni, series, modality)
+        ds.SOPInstanceUID = ds.file_meta.MediaStorageSOPInstanceUID = generate_uid()
         ds.SeriesDescription = "phantom"
         ds.InstanceNumber = int(rng.integers(1, 1000))     # deliberately meaningless
         ds.ImageOrientationPatient = [float(x) for x in (*col_dir, *row_dir)]
         ds.ImagePositionPatient = [float(x) for x in lps_affine[:3, :3] @ (0, 0, k) + lps_affine[:3, 3]]
         ds.PixelSpacing = [float(sj), float(si)]        # row spacing (between rows = along j), column spacing
         ds.SliceThickness = 99.0                         # deliberately wrong: spacing comes from positions
-        ds.Rows, ds.Columns = nj, ni
-        ds.SamplesPerPixel, ds.PhotometricInterpretation = 1, "MONOCHROME2"
-        ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
         ds.RescaleSlope, ds.RescaleIntercept = slope, intercept
         ds.PixelData = np.ascontiguousarray(stored[:, :, k].T).tobytes()
         ds.save_as(os.path.join(folder, f"IM{n:04d}_{rng.integers(1e6)}"), enforce_file_format=True)

@@ -8,12 +8,13 @@ import pytest
 
 pydicom = pytest.importorskip("pydicom")
 from pydicom.data import get_testdata_file  # noqa: E402
-from pydicom.dataset import Dataset, FileMetaDataset  # noqa: E402
+from pydicom.dataset import Dataset  # noqa: E402
 from pydicom.sequence import Sequence  # noqa: E402
-from pydicom.uid import (CTImageStorage, DeflatedExplicitVRLittleEndian, EnhancedCTImageStorage,  # noqa: E402
-                         ExplicitVRLittleEndian, RLELossless, generate_uid)
+from pydicom.uid import (DeflatedExplicitVRLittleEndian, EnhancedCTImageStorage,  # noqa: E402
+                         RLELossless, generate_uid)
 
 from mida_paint.volume.importers import ImportCancelled, ReadOptions, ScanImportError, dicom  # noqa: E402
+from scan_files import dicom_dataset as base_dataset  # noqa: E402
 
 SHAPE = (32, 24, 20)                 # (columns, rows, slices) = (i, j, k)
 PIXEL_SPACING = (0.7, 0.9)           # DICOM order: (between rows = along j, between columns = along i)
@@ -39,29 +40,6 @@ def stored_volume(shape=SHAPE, seed=0):
         if all(a < n for a, n in zip(ijk, shape)):
             vol[ijk] = value
     return vol
-
-
-def base_dataset(rows, cols, series_uid, modality="CT", sop_class=CTImageStorage):
-    meta = FileMetaDataset()
-    meta.MediaStorageSOPClassUID = sop_class
-    meta.TransferSyntaxUID = ExplicitVRLittleEndian
-    ds = Dataset()
-    ds.file_meta = meta
-    ds.SOPClassUID = sop_class
-    ds.PatientID = "MIDA-TEST"
-    ds.PatientName = "Test^Phantom"
-    ds.StudyInstanceUID = "1.2.826.0.1.3680043.8.498.1"
-    ds.StudyID = "1"
-    ds.StudyDate, ds.StudyTime = "20250101", "120000"
-    ds.SeriesInstanceUID = series_uid
-    ds.SeriesNumber = 3
-    ds.Modality = modality
-    ds.FrameOfReferenceUID = "1.2.826.0.1.3680043.8.498.2"
-    ds.Rows, ds.Columns = rows, cols
-    ds.SamplesPerPixel = 1
-    ds.PhotometricInterpretation = "MONOCHROME2"
-    ds.BitsAllocated, ds.BitsStored, ds.HighBit, ds.PixelRepresentation = 16, 16, 15, 1
-    return ds
 
 
 def write_series(folder, vol=None, frame=None, origin=(-12.0, 30.0, 100.0), pixel_spacing=PIXEL_SPACING,

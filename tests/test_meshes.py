@@ -4,7 +4,6 @@ The reference gets the mesh layers from an analytic ray-cube intersection (indep
 rasteriser), shaded with the same headlight Lambert: 0.15 + 0.85 |n . to_eye|."""
 
 import numpy as np
-import pytest
 
 import helpers
 from test_gpu_vs_reference import smooth_random
@@ -92,45 +91,44 @@ def compare(gpu, ref, hit):
     assert np.quantile(err[~edge], 0.995) < 3 / 255, np.quantile(err[~edge], 0.995)
 
 
-def test_opaque_cube_in_front_hides_the_volume(empty_scene, tmp_path):
+def interior(hit):
+    """Pixels of the mask whose four neighbours are in it too (away from the silhouette)."""
+    return hit & np.roll(hit, 1, 0) & np.roll(hit, -1, 0) & np.roll(hit, 1, 1) & np.roll(hit, -1, 1)
+
+
+def volume_and_cube(tmp_path, centre, size, rgba):
+    """The volume scene with one cube, rendered and compared with the reference:
+    (obj, scene, GPU frame, reference frame, the cube's layers, its pixel mask)."""
     obj, scene = scene_with_volume(tmp_path)
-    rgba = (0.2, 0.6, 1.0, 1.0)
-    add_cube((1.4, -1.3, 0.9), 0.3, rgba)
-    gpu, depth = helpers.render_frame()
-    meshes, hit = cube_layers(scene, (1.4, -1.3, 0.9), 0.3, rgba)
-    ref, ref_depth = reference_with(obj, scene, meshes)
-    assert 0.02 < hit.mean() < 0.5
+    add_cube(centre, size, rgba)
+    gpu, _ = helpers.render_frame()
+    meshes, hit = cube_layers(scene, centre, size, rgba)
+    ref, _ = reference_with(obj, scene, meshes)
     compare(gpu, ref, hit)
+    return obj, scene, gpu, ref, meshes, hit
+
+
+def test_opaque_cube_in_front_hides_the_volume(empty_scene, tmp_path):
+    _, _, gpu, _, _, hit = volume_and_cube(tmp_path, (1.4, -1.3, 0.9), 0.3, (0.2, 0.6, 1.0, 1.0))
+    assert 0.02 < hit.mean() < 0.5
     # where the cube is, the pixel is the cube's shaded colour alone
-    inner = hit & np.roll(hit, 1, 0) & np.roll(hit, -1, 0) & np.roll(hit, 1, 1) & np.roll(hit, -1, 1)
+    inner = interior(hit)
     assert np.allclose(gpu[inner][:, 3], 1.0)
     assert np.all(gpu[inner][:, 2] > gpu[inner][:, 0])
 
 
 def test_half_transparent_cube_tints_the_volume(empty_scene, tmp_path):
-    obj, scene = scene_with_volume(tmp_path)
-    rgba = (1.0, 0.2, 0.1, 0.5)
-    add_cube((1.4, -1.3, 0.9), 0.3, rgba)
-    gpu, _ = helpers.render_frame()
-    meshes, hit = cube_layers(scene, (1.4, -1.3, 0.9), 0.3, rgba)
-    ref, _ = reference_with(obj, scene, meshes)
-    compare(gpu, ref, hit)
+    obj, scene, _, ref, _, hit = volume_and_cube(tmp_path, (1.4, -1.3, 0.9), 0.3, (1.0, 0.2, 0.1, 0.5))
     plain, _ = reference_with(obj, scene, None)
     assert np.abs(ref - plain)[hit].max() > 0.1      # the cube really changes those pixels
 
 
 def test_cube_inside_the_volume_cuts_the_rays(empty_scene, tmp_path):
-    obj, scene = scene_with_volume(tmp_path)
-    rgba = (0.9, 0.9, 0.2, 1.0)
-    add_cube((0.0, 0.0, 0.0), 0.6, rgba)
-    gpu, _ = helpers.render_frame()
-    meshes, hit = cube_layers(scene, (0.0, 0.0, 0.0), 0.6, rgba)
-    ref, _ = reference_with(obj, scene, meshes)
-    compare(gpu, ref, hit)
+    _, _, gpu, _, meshes, hit = volume_and_cube(tmp_path, (0.0, 0.0, 0.0), 0.6, (0.9, 0.9, 0.2, 1.0))
     # the cube is opaque: every ray that meets it ends there, opaque
     assert gpu[hit][:, 3].min() > 0.99
     # and the volume in front of it still shows: those pixels are not the bare cube colour
-    bare = cube_layers(scene, (0.0, 0.0, 0.0), 0.6, rgba)[0].opaque_rgba
+    bare = meshes.opaque_rgba
     assert np.abs(gpu[hit] - bare[hit]).max(axis=-1).mean() > 0.05
 
 
@@ -141,6 +139,6 @@ def test_meshes_without_volumes_still_render(empty_scene, tmp_path):
     add_cube((0.0, 0.0, 0.0), 1.0, rgba)
     gpu, _ = helpers.render_frame()
     _, hit = cube_layers(scene, (0.0, 0.0, 0.0), 1.0, rgba)
-    inner = hit & np.roll(hit, 1, 0) & np.roll(hit, -1, 0) & np.roll(hit, 1, 1) & np.roll(hit, -1, 1)
+    inner = interior(hit)
     assert np.allclose(gpu[inner][:, 3], 1.0) and gpu[inner][:, 1].min() > 0.1
     assert np.allclose(gpu[~hit & ~np.roll(hit, 1, 0) & ~np.roll(hit, -1, 0)], 0.0)

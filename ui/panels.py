@@ -6,10 +6,26 @@ from ..engine import status
 from ..operators.volume_ops import active_volume as _active_volume
 
 
-class MIDA_PT_volume(bpy.types.Panel):
+class MidaPanel:
+    """View3D > Sidebar > MIDA."""
     bl_space_type = 'VIEW_3D'
     bl_region_type = 'UI'
     bl_category = "MIDA"
+
+
+class MidaSubPanel(MidaPanel):
+    bl_parent_id = "MIDA_PT_volume"
+
+
+class VolumeSubPanel(MidaSubPanel):
+    """A sub-panel about the active volume, hidden without one."""
+
+    @classmethod
+    def poll(cls, context):
+        return _active_volume(context) is not None
+
+
+class MIDA_PT_volume(MidaPanel, bpy.types.Panel):
     bl_label = "MIDA Volume"
 
     def draw(self, context):
@@ -33,19 +49,21 @@ class MIDA_PT_volume(bpy.types.Panel):
         layout.prop(settings, "sample_rate")
         layout.prop(context.scene.mida, "texture_format")
         layout.prop(context.scene.mida, "use_jitter")
-        note = status.note_for(obj.name)
-        if note:
-            for number, line in enumerate(_wrap(note, 48)):
-                layout.label(text=line, icon='INFO' if number == 0 else 'BLANK1')
+        _draw_message(layout, status.note_for(obj.name), 'INFO')
         error = status.error_for(obj.name)
         if error:
             box = layout.box()
             box.alert = True
-            for number, line in enumerate(_wrap(error, 48)):
-                box.label(text=line, icon='ERROR' if number == 0 else 'BLANK1')
+            _draw_message(box, error, 'ERROR')
         if not settings.ranges_initialized:
             layout.label(text="Ranges: automatic (histogram)", icon='INFO')
         layout.operator("mida.range_from_histogram", icon='SEQ_HISTOGRAM')
+
+
+def _draw_message(layout, text, icon):
+    """A message wrapped to the sidebar's width, the icon on its first line."""
+    for number, line in enumerate(_wrap(text, 48)):
+        layout.label(text=line, icon=icon if number == 0 else 'BLANK1')
 
 
 def _wrap(text, width):
@@ -79,16 +97,8 @@ def _draw_style(layout, style):
     col.prop(style, "brightness_floor", text="Floor")
 
 
-class _StylePanel:
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "MIDA"
-    bl_parent_id = "MIDA_PT_volume"
+class _StylePanel(VolumeSubPanel):
     region = ""
-
-    @classmethod
-    def poll(cls, context):
-        return _active_volume(context) is not None
 
     def draw(self, context):
         settings = context.object.data.mida
@@ -115,16 +125,8 @@ class MIDA_PT_inside(_StylePanel, bpy.types.Panel):
         super().draw(context)
 
 
-class MIDA_PT_envelope(bpy.types.Panel):
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "MIDA"
-    bl_parent_id = "MIDA_PT_volume"
+class MIDA_PT_envelope(VolumeSubPanel, bpy.types.Panel):
     bl_label = "Envelope"
-
-    @classmethod
-    def poll(cls, context):
-        return _active_volume(context) is not None
 
     def draw(self, context):
         layout = self.layout
@@ -144,11 +146,7 @@ class MIDA_PT_envelope(bpy.types.Panel):
         layout.operator("mida.envelope_clear", icon='TRASH')
 
 
-class MIDA_PT_screen_envelope(bpy.types.Panel):
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "MIDA"
-    bl_parent_id = "MIDA_PT_volume"
+class MIDA_PT_screen_envelope(MidaSubPanel, bpy.types.Panel):
     bl_label = "2D Envelope"
     bl_options = {'DEFAULT_CLOSED'}
 

@@ -3,8 +3,13 @@ Blender's paint conventions (LMB paints, Ctrl+LMB erases, F radius, Shift+Wheel 
 
 import bpy
 from bpy.props import IntProperty
+import numpy as np
 
 from ..engine import preview
+from ..envelope import painting
+from ..operators.paint_ops import brush_tip
+from ..operators.volume_ops import active_volume
+from .panels import MidaSubPanel
 
 
 def draw_brush_settings(layout, brush, header=False):
@@ -68,13 +73,10 @@ class MIDA_OT_brush_depth(bpy.types.Operator):
     direction: IntProperty(default=1)
 
     def invoke(self, context, event):
-        from ..operators.paint_ops import brush_tip
-        from ..operators.volume_ops import active_volume
-        from ..envelope import painting
-        import numpy as np
         brush = context.scene.mida.brush
-        if brush.depth <= 0 and active_volume(context) is not None and context.region_data is not None:
-            tip = brush_tip(context, active_volume(context), (event.mouse_region_x, event.mouse_region_y))
+        volume = active_volume(context)
+        if brush.depth <= 0 and volume is not None and context.region_data is not None:
+            tip = brush_tip(context, volume, (event.mouse_region_x, event.mouse_region_y))
             if tip is not None:
                 brush.depth = painting.view_depth(tip[0], np.array(context.region_data.view_matrix))
         return self.execute(context)
@@ -86,11 +88,7 @@ class MIDA_OT_brush_depth(bpy.types.Operator):
         return {'FINISHED'}
 
 
-class MIDA_PT_brush(bpy.types.Panel):
-    bl_space_type = 'VIEW_3D'
-    bl_region_type = 'UI'
-    bl_category = "MIDA"
-    bl_parent_id = "MIDA_PT_volume"
+class MIDA_PT_brush(MidaSubPanel, bpy.types.Panel):
     bl_label = "Envelope Brush"
 
     def draw(self, context):
@@ -107,7 +105,6 @@ _draw_handles = []
 
 
 def _ring(centre, axis_a, axis_b, radius, segments=48):
-    import numpy as np
     angles = np.linspace(0, 2 * np.pi, segments + 1)
     return (np.asarray(centre) + radius * (np.cos(angles)[:, None] * axis_a
                                            + np.sin(angles)[:, None] * axis_b)).astype(np.float32)
@@ -127,7 +124,6 @@ def _draw_lines(rings, color):
 
 def _draw_tip_3d():
     """The tip as a sphere in the scene, and its footprint where it enters the visible surface."""
-    import numpy as np
     element = preview._element
     color = tuple(bpy.context.scene.mida.brush.color)
     rings = []
@@ -149,7 +145,6 @@ def _draw_tip_3d():
 
 def _draw_tip_2d():
     """The brush circle on screen, around the mouse."""
-    import numpy as np
     if preview.cursor is None:
         return
     x, y = preview.cursor.mouse

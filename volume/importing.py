@@ -29,11 +29,15 @@ class ImportResult:
     shape: tuple                    # of the scan, [i, j, k] as its reader indexes it (DICOM: columns,
                                     # rows, slices); the VDB holds the same voxels on the axes of
                                     # their memory order (vdb.write_scan), its transform says how
-    spacing: tuple                  # millimetres along i, j, k
     index_to_patient: np.ndarray    # scan index [i, j, k] -> LPS millimetres
     value_range: tuple              # (min, max) of the voxels
     percentile_range: tuple         # stats.default_range of the voxels
     warnings: list = field(default_factory=list)
+
+    @property
+    def spacing(self):
+        """Millimetres along i, j, k."""
+        return tuple(float(s) for s in np.linalg.norm(self.index_to_patient[:3, :3], axis=0))
 
 
 def scan_stem(path):
@@ -129,16 +133,17 @@ class ImportJob:
         return ImportResult(
             vdb_path=self.out_path, grid_name=grid_name, fmt=fmt, modality=scan.modality,
             units=scan.units, description=scan.description, shape=tuple(scan.shape),
-            spacing=scan.spacing, index_to_patient=np.array(scan.index_to_patient, dtype=np.float64),
+            index_to_patient=np.array(scan.index_to_patient, dtype=np.float64),
             value_range=value_range,
             percentile_range=percentile_range, warnings=list(scan.warnings))
 
     def start(self):
         """Run in a worker thread; poll `done`, then read `result`, `error` or `cancelled`."""
-        self._thread = threading.Thread(target=self._run_caught, name="MIDA import", daemon=True)
+        self._thread = threading.Thread(target=self.run_and_record, name="MIDA import", daemon=True)
         self._thread.start()
 
-    def _run_caught(self):
+    def run_and_record(self):
+        """run(), keeping the outcome in `result`, `error` or `cancelled` instead of raising."""
         try:
             self.result = self.run()
         except ImportCancelled:

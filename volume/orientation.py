@@ -55,6 +55,16 @@ def memory_order(values, index_to_patient):
     return permute_axes(values, index_to_patient, perm, flips)
 
 
+def grid_axes(values, index_to_patient):
+    """The axes a scan's VDB is written on: memory order (no transpose), with the slowest
+    axis reversed where that order would make the grid left-handed, as VDB tools expect
+    right-handed transforms (that reversal costs a plane-order copy of each slab)."""
+    values, index_to_patient = memory_order(values, index_to_patient)
+    if np.linalg.det(index_to_patient[:3, :3]) < 0:
+        values, index_to_patient = permute_axes(values, index_to_patient, (0, 1, 2), (True, False, False))
+    return values, index_to_patient
+
+
 def patient_centre(index_to_patient, shape):
     """The patient position of the centre of the voxel box."""
     centre = (np.asarray(shape, dtype=np.float64) - 1.0) / 2.0

@@ -10,6 +10,8 @@ import os
 
 import numpy as np
 
+from .orientation import grid_axes
+
 SCALAR_GRID_TYPES = ("float", "double", "half")
 
 
@@ -121,8 +123,7 @@ def _copy_slabs(grid, values, lo, hi, is_double, factor=1):
     for i0 in range(0, ni, step):
         i1 = min(ni, i0 + step)
         ijk = (int(lo[0]) + i0, int(lo[1]), int(lo[2]))
-        direct = factor == 1 and not is_double
-        if direct:
+        if factor == 1 and not is_double:
             grid.copyToArray(values[i0:i1], ijk=ijk)
         else:
             # openvdb copies into an array of the grid's own type only
@@ -233,10 +234,9 @@ def write_grid(openvdb, path, values, index_to_world, name="density", metadata=N
 
 
 def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None, background=None):
-    """Write an imported Scan: the voxels on the axes of their memory order
-    (orientation.memory_order: a view, so each slab is a contiguous piece of the
-    reader's buffer, or that piece with its planes in reverse order where the
-    slowest axis is reversed to keep the grid right-handed), the grid transform
+    """Write an imported Scan: the voxels on orientation.grid_axes (memory order, a
+    view, so each slab is a contiguous piece of the reader's buffer, or that piece with
+    its planes in reverse order where the grid would otherwise be left-handed), the grid transform
     mapping those axes to patient LPS millimetres (permutation, reversals and
     obliquity included; determinant positive), and the scan's metadata.
 
@@ -244,12 +244,7 @@ def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None
     padding of VDB's 8^3 leaves around the scan) is the scan's minimum: the darkest
     value (air, or the scanner's padding) rather than 0, which in HU is soft tissue.
     Voxels at the minimum are stored sparse."""
-    from .orientation import memory_order, permute_axes
-    values, index_to_patient = memory_order(scan.values, scan.index_to_patient)
-    if np.linalg.det(index_to_patient[:3, :3]) < 0:
-        # keep the grid right-handed, as VDB tools expect: reverse the slowest axis, which
-        # costs a plane-order copy of each slab, not a transpose
-        values, index_to_patient = permute_axes(values, index_to_patient, (0, 1, 2), (True, False, False))
+    values, index_to_patient = grid_axes(scan.values, scan.index_to_patient)
     if background is None:
         background = float(scan.values.min())
     meta = {

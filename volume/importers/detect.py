@@ -116,11 +116,16 @@ def replace_non_finite(scan, chunk=1 << 24):
     flat = np.ravel(scan.values, order="K")
     if not np.shares_memory(flat, scan.values):     # a layout no flat view can describe
         flat = None
-    parts = ((flat[s:s + chunk] for s in range(0, flat.size, chunk)) if flat is not None
-             else iter(scan.values))               # else plane by plane (views)
+
+    def parts():
+        """Writable views covering the voxels: chunks of the flat view, else planes."""
+        if flat is None:
+            return iter(scan.values)
+        return (flat[s:s + chunk] for s in range(0, flat.size, chunk))
+
     bad = 0
     lowest = np.inf
-    for part in parts:
+    for part in parts():
         finite = np.isfinite(part)
         count = part.size - int(np.count_nonzero(finite))
         bad += count
@@ -130,8 +135,6 @@ def replace_non_finite(scan, chunk=1 << 24):
         return
     if bad == scan.values.size:
         raise ScanImportError("the volume contains no finite values (all voxels are NaN or infinite)")
-    parts = ((flat[s:s + chunk] for s in range(0, flat.size, chunk)) if flat is not None
-             else iter(scan.values))
-    for part in parts:
+    for part in parts():
         part[~np.isfinite(part)] = lowest
     scan.warnings.append(f"{bad} voxels were NaN or infinite; they were set to the lowest value ({lowest:g})")
