@@ -18,8 +18,7 @@
        rescaled into the slice-major float32 volume (Scan.values: its [i, j, k] view);
    (c) the .vdb: openvdb alone (`FloatGrid(); copyFromArray(buffer);
        openvdb.write`, the C-contiguous array the scan's values are a view of)
-       against the project's writer `volume.vdb.write_scan`
-       (falls back to `write_dense` where it does not exist yet).
+       against the project's writer `volume.vdb.write_scan`.
    Also timed: the header pass alone (`dicom.list_series`) and the reader's
    rescaled store into the slice-major volume alone, to show where the read's
    time goes. The peak resident memory over the baseline during (b) is measured once
@@ -215,14 +214,8 @@ def run(args):
     from mida_paint.volume import vdb
     from mida_paint.volume.importers import dicom
 
-    writer_name = "write_scan" if hasattr(vdb, "write_scan") else "write_dense"
-
     def ours_write(path, scan):
-        if writer_name == "write_scan":
-            vdb.write_scan(openvdb, path, scan, name="density")
-        else:
-            sp = scan.spacing
-            vdb.write_dense(openvdb, path, scan.values, sp, scan.index_to_patient[:3, 3], name="density")
+        vdb.write_scan(openvdb, path, scan, name="density")
 
     vdb_dir = os.path.join(ROOT, "out", "bench")
     plain_path, ours_path = os.path.join(vdb_dir, "import_plain.vdb"), os.path.join(vdb_dir, "import_ours.vdb")
@@ -260,7 +253,7 @@ def run(args):
         "rows": args.rows, "slices": args.slices, "files": len(files), "file_bytes": file_bytes,
         "generated": made, "generate_s": gen_s, "prefault_s": touch_s, "prefault_x": args.prefault,
         "step_prefault_x": args.step_prefault, "step_prefault_s": step_touch,
-        "times": times, "median": med, "writer": writer_name,
+        "times": times, "median": med, "writer": "write_scan",
         "shape": info["shape"], "spacing": info["spacing"], "warnings": info["warnings"],
         "peak_bytes": peak, "dense_bytes": dense, "other_cpu": other,
         "vdb_bytes": {"openvdb": os.path.getsize(plain_path), "ours": os.path.getsize(ours_path)},
@@ -340,17 +333,14 @@ def report(res, command):
                      "host's first touch for whichever step came before it.")
     lines.append(f"- VDB files: openvdb alone {res['vdb_bytes']['openvdb'] / MiB:.0f} MiB, ours "
                  f"{res['vdb_bytes']['ours'] / MiB:.0f} MiB.")
-    if res["writer"] != "write_scan":
-        lines.append("- TODO: `volume.vdb.write_scan` did not exist yet; the writer row is `write_dense`. "
-                     "Rerun once it lands.")
-    else:
-        lines.append("- `write_scan` writes the voxels on the axes of their memory order "
-                     "(`orientation.memory_order`; for the slice-major DICOM volume the grid's x axis is the "
-                     "slice axis), so every slab it hands to `copyFromArray` is a piece of the reader's buffer, "
-                     "not a copy; the permutation is in the grid transform (grid index -> patient LPS mm), with "
-                     "the metadata. The peer writes the same buffer with an identity transform. Both spend "
-                     "nearly all their time in openvdb's own copy and write, so their ratio moves with the "
-                     "machine's load more than with either writer (see the per-round figures).")
+    lines.append("- `write_scan` writes the voxels on `orientation.grid_axes`: their memory order (for the "
+                 "slice-major DICOM volume the grid's x axis is the slice axis), with the slice order reversed "
+                 "where that order would make the grid left-handed, so every slab it hands to `copyFromArray` "
+                 "is a piece of the reader's buffer or that piece with its planes reversed, never a transpose; "
+                 "the permutation is in the grid transform (grid index -> patient LPS mm), with the metadata. "
+                 "The peer writes the same buffer with an identity transform. Both spend nearly all their "
+                 "time in openvdb's own copy and write, so their ratio moves with the machine's load more "
+                 "than with either writer (see the per-round figures).")
     rest = m["read"] - m["headers"]
     lines.append(
         f"- Where the read goes: the header pass {m['headers']:.2f} s (needed to group and sort before any "
