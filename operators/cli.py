@@ -65,6 +65,10 @@ def _parser():
     imp.add_argument("--raw-spacing", nargs=3, type=float, default=(1.0, 1.0, 1.0), metavar=("SX", "SY", "SZ"),
                      help="raw: voxel size in millimetres")
     imp.add_argument("--raw-header", type=int, default=0, help="raw: bytes to skip at the start")
+    imp.add_argument("--allow-external-files", action="store_true",
+                     help="let a detached header (NRRD, MetaImage, DICOMDIR) reference files outside its folder")
+    imp.add_argument("--orientation", default="",
+                     help="override the file's axes (see docs/importing.md, 'Orientation override')")
     imp.add_argument("--save-blend", help="also save a .blend with the volume (VDB referenced by a relative path)")
     imp.add_argument("--scale", type=float, default=orientation.DEFAULT_UNITS_PER_MM,
                      help="Blender units per millimetre for --save-blend (default 0.001: metres)")
@@ -256,7 +260,8 @@ def import_scan(args):
         os.makedirs(folder, exist_ok=True)
         options = ReadOptions(series_uid=args.series, time_index=args.time, raw=RawLayout(
             tuple(args.raw_shape or (0, 0, 0)), args.raw_type, "big" if args.raw_big_endian else "little",
-            tuple(args.raw_spacing), args.raw_header))
+            tuple(args.raw_spacing), args.raw_header),
+            allow_external_files=args.allow_external_files, orientation=args.orientation)
         job = importing.ImportJob(volume_cache.bundled_openvdb(), source, out_path, options, fmt,
                                   on_progress=_print_progress())
         result = job.run()

@@ -43,6 +43,8 @@ class ReadOptions:
     series_uid: str = ""            # DICOM: the series to read; "" picks the one with most slices
     time_index: int = 0             # 4D NIfTI/NRRD: the time point (volume) to read
     raw: RawLayout = field(default_factory=RawLayout)
+    allow_external_files: bool = False  # let a header reference files outside its folder (references.py)
+    orientation: str = ""           # override of the file's axes (volume/orientation.py parse_override)
 
 
 @dataclass
