@@ -7,6 +7,7 @@ changed once the .vdb has been written completely.
 """
 
 import os
+import time
 
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
@@ -16,7 +17,7 @@ from mathutils import Matrix
 
 from ..engine.volume_cache import bundled_openvdb
 from ..volume import importing, orientation
-from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
+from ..volume.importers import ImportCancelled, RawLayout, ReadOptions, ScanImportError, detect
 from ..volume.importers.streams import DTYPES as RAW_DTYPES
 from .window_presets import DEFAULT_CT_INSIDE, DEFAULT_CT_OUTSIDE, apply_window_preset
 
@@ -25,30 +26,70 @@ RAW_TYPES = [(t, t, f"{t} voxels") for t in RAW_DTYPES]
 
 _series_menu = {"key": None, "items": []}
 DEFAULT_SERIES = 'DEFAULT'
+# The menu is built while the dialog draws: a bigger folder is not listed, nor one slower than this.
+SERIES_FILE_LIMIT = 10000
+SERIES_SECONDS = 2.0
 
 
 def _series_items(self, context):
     """The DICOM series of the file or folder selected in the file browser, for the picker.
-    Cached by path and modification time (and kept referenced, as Blender requires)."""
+    Cached by path and modification time (and kept referenced, as Blender requires).
+    Never raises and stays quick whatever the folder holds: a huge folder is not listed and
+    the listing stops after SERIES_SECONDS (the Series UID field still picks any series)."""
     path = source_path(self.filepath, self.directory)
     try:
         key = (path, os.stat(path).st_mtime_ns)
-    except OSError:
+    except (OSError, ValueError):
         key = (path, None)
     if key != _series_menu["key"]:
-        items = [(DEFAULT_SERIES, "Default", "The chosen file's series; for a folder, the series with most slices")]
+        default = "The chosen file's series; for a folder, the series with most slices"
+        listed = []
         if key[1] is not None:
             try:
-                if detect.detect_format(path) == detect.DICOM:
-                    from ..volume.importers import dicom
-                    for info in dicom.list_series(path):
-                        label = f"{info.modality} {info.description or 'series'} ({info.slice_count} x " \
-                                f"{info.rows} x {info.columns})"
-                        items.append((info.uid, label.strip(), f"SeriesInstanceUID {info.uid}"))
-            except ScanImportError:
-                pass
-        _series_menu["key"], _series_menu["items"] = key, items
+                listed = _listed_series(path)
+            except ImportCancelled:
+                default += " (the folder is too big to list its series here: use Series UID)"
+            except Exception as exc:    # noqa: BLE001 -- a hostile file must not break the dialog
+                if not isinstance(exc, ScanImportError):
+                    print(f"mida_paint: the Series menu could not list the series ({type(exc).__name__})")
+        _series_menu["key"], _series_menu["items"] = key, [(DEFAULT_SERIES, "Default", default)] + listed
     return _series_menu["items"]
+
+
+def _listed_series(path):
+    """Menu items of the DICOM series under path ([] when it holds none); ImportCancelled
+    when the folder is too big to list in SERIES_SECONDS."""
+    if os.path.isdir(path):
+        entries = (len(dirs) + len(files) for _root, dirs, files in os.walk(path))
+    else:       # the reader lists a file's own folder, not below it
+        entries = (1 for _entry in os.scandir(os.path.dirname(path) or "."))
+    total = 0
+    for n in entries:
+        total += n
+        if total > SERIES_FILE_LIMIT:
+            raise ImportCancelled()
+    if detect.detect_format(path) != detect.DICOM:
+        return []
+    from ..volume.importers import dicom
+    deadline = time.monotonic() + SERIES_SECONDS
+
+    def progress(done, total):
+        if time.monotonic() > deadline:
+            raise ImportCancelled()
+    items = []
+    for info in dicom.list_series(path, progress):
+        uid = str(info.uid)
+        if uid == DEFAULT_SERIES or not (len(uid) <= 64 and uid.isascii() and uid.isprintable()):
+            continue        # not a UID the Series UID field could name either
+        label = f"{info.modality} {info.description or 'series'} ({info.slice_count} x {info.rows} x {info.columns})"
+        items.append((uid, _printable(label.strip(), 80), f"SeriesInstanceUID {uid}"))
+    return items
+
+
+def _printable(text, limit):
+    """A menu label from file content: printable characters only, at most `limit` of them."""
+    text = "".join(c if c.isprintable() else "?" for c in text)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def source_path(filepath, directory):
@@ -149,6 +190,15 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         name="Series UID", description="DICOM SeriesInstanceUID to import (for scripts; overrides Series); "
         "empty takes the chosen file's series, or for a folder the series with most slices")
     time_index: IntProperty(name="Time Point", description="Volume of a 4D file to import", default=0, min=0)
+    orientation: StringProperty(
+        name="Orientation",
+        description="Override the file's axes: three letters for where index axes i, j, k point in the patient "
+        "(L/R, P/A, S/I), e.g. LPI turns a scan read as LPS upside down; empty keeps the file's orientation "
+        "(see docs/importing.md, Orientation override)")
+    allow_external_files: BoolProperty(
+        name="Allow External Files",
+        description="Let a detached header (NRRD, MetaImage, DICOMDIR) reference files outside its folder; off by "
+        "default, so a header cannot make the import read an unrelated file")
     outside_preset: StringProperty(
         name="Outside Window", default=DEFAULT_CT_OUTSIDE,
         description="Window preset for the outside style of a CT (other scans use percentiles)")
@@ -178,6 +228,12 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         col = layout.column(heading="Data")
         col.prop(self, "series")
         col.prop(self, "time_index")
+        col.prop(self, "orientation")
+        try:
+            orientation.parse_override(self.orientation)
+        except ScanImportError:
+            col.label(text="Three letters, one each of L/R, P/A, S/I", icon='ERROR')
+        col.prop(self, "allow_external_files")
         col.prop(self, "outside_preset")
         col.prop(self, "inside_preset")
         box = layout.box()
@@ -196,10 +252,13 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
             series_uid=self.series_uid.strip() or (self.series if self.series != DEFAULT_SERIES else ""),
             time_index=self.time_index,
             raw=RawLayout(tuple(self.raw_shape), self.raw_dtype, self.raw_byte_order,
-                          tuple(self.raw_spacing), self.raw_header_bytes))
+                          tuple(self.raw_spacing), self.raw_header_bytes),
+            allow_external_files=self.allow_external_files, orientation=self.orientation)
 
     def prepare_job(self):
         """The ImportJob, or ScanImportError before anything is written."""
+        options = self.read_options()
+        orientation.parse_override(options.orientation)    # before the VDB folder is made
         source = source_path(self.filepath, self.directory)
         fmt = detect.detect_format(source)
         folder, self._note = resolve_output_dir(self.output_dir, source)
@@ -211,7 +270,7 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
             raise ScanImportError(f"the VDB folder {folder} is not writable; choose another VDB Folder")
         stem = importing.safe_stem(self.vdb_name) if self.vdb_name.strip() else importing.scan_stem(source)
         out_path = importing.output_path(folder, stem, self.if_exists)
-        return importing.ImportJob(bundled_openvdb(), source, out_path, self.read_options(), fmt)
+        return importing.ImportJob(bundled_openvdb(), source, out_path, options, fmt)
 
     def execute(self, context):
         self._note = ""

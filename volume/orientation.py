@@ -18,11 +18,25 @@ voxels' memory order, see `memory_order`), so several scans of one
 patient stay registered. The object's matrix scales millimetres to units
 and, unless the scanner position is kept, moves the volume's centre to a
 chosen point (the 3D cursor).
+
+Override. A file whose header gets its axes wrong (a non-anatomical space, slices
+stored in reverse) is corrected by an orientation override (`parse_override`,
+`apply_override`; docs/importing.md, "Orientation override"): three letters that
+say which way the index axes i, j, k point in the patient.
 """
 
 import numpy as np
 
+from .importers import ScanImportError
+
 DEFAULT_UNITS_PER_MM = 0.001
+
+# The letter of each LPS axis, for its negative and positive direction.
+AXIS_LETTERS = (("R", "L"), ("A", "P"), ("I", "S"))
+LETTER_AXES = {letter: (axis, sign) for axis, pair in enumerate(AXIS_LETTERS) for sign, letter in zip((-1, 1), pair)}
+LETTER_NAMES = {"L": "left", "R": "right", "P": "posterior", "A": "anterior", "S": "superior", "I": "inferior"}
+OVERRIDE_HELP = ("give three letters, where index axes i, j, k point: one each of L/R, P/A and S/I "
+                 "(e.g. LPS, RAS, LPI)")
 
 
 def permute_axes(values, index_to_patient, perm, flips):
@@ -78,3 +92,84 @@ def object_matrix(index_to_patient, shape, units_per_mm=DEFAULT_UNITS_PER_MM,
     if not keep_position:
         m[:3, 3] = np.asarray(target, dtype=np.float64) - units_per_mm * patient_centre(index_to_patient, shape)
     return m
+
+
+def _quoted(spec):
+    """The spec for a message: quoted when short and printable, else only its length."""
+    if len(spec) <= 16 and spec.isascii() and spec.isprintable():
+        return f"'{spec}'"
+    return f"of {len(spec)} characters"
+
+
+def parse_override(spec):
+    """The override's axes, ((patient axis, sign) for i, j, k), or None for "" (the file's own).
+
+    `spec` is three letters, case-insensitive: the patient direction index axis i, j, k
+    points to (nibabel's axis codes, "RAS" = i towards Right, j Anterior, k Superior;
+    not ITK's older from-codes). Anything else raises ScanImportError with one line."""
+    if spec is None:
+        return None
+    if not isinstance(spec, str):
+        raise ScanImportError(f"orientation override must be text, not {type(spec).__name__}; {OVERRIDE_HELP}")
+    code = spec.strip().upper()
+    if not code:
+        return None
+    if len(code) != 3 or any(c not in LETTER_AXES for c in code):
+        raise ScanImportError(f"orientation override {_quoted(spec.strip())} is not valid: {OVERRIDE_HELP}")
+    axes = tuple(LETTER_AXES[c] for c in code)
+    if len({axis for axis, _sign in axes}) != 3:
+        raise ScanImportError(f"orientation override {_quoted(spec.strip())} names one patient axis twice: "
+                              f"{OVERRIDE_HELP}")
+    return axes
+
+
+def axis_codes(index_to_patient):
+    """The patient direction each index axis points to most nearly, e.g. "LPS"
+    (nibabel's io_orientation: a tilt or shear of the axes is looked through)."""
+    from nibabel.orientations import io_orientation
+    ornt = io_orientation(np.asarray(index_to_patient, dtype=np.float64))
+    return "".join(AXIS_LETTERS[int(axis)][int(sign > 0)] for axis, sign in ornt)
+
+
+def override_matrix(index_to_patient, shape, spec):
+    """index_to_patient with its patient axes swapped and mirrored about the volume's centre
+    so that index axes i, j, k point as `spec` says (the file's tilt and spacing are kept).
+
+    The signed permutation P maps the patient axis each index axis points to now to the
+    one the spec names; the new matrix is P applied about the patient centre of the voxel
+    box, so the centre stays and the first voxel (the origin) moves where an axis reverses."""
+    m = np.asarray(index_to_patient, dtype=np.float64)
+    target = parse_override(spec)
+    if target is None:
+        return m.copy()
+    from nibabel.orientations import io_orientation
+    p = np.zeros((3, 3))
+    for (now, now_sign), (axis, sign) in zip(io_orientation(m), target):
+        p[axis, int(now)] = now_sign * sign
+    centre = patient_centre(m, shape)
+    out = np.eye(4)
+    out[:3, :3] = p @ m[:3, :3]
+    out[:3, 3] = centre - p @ (centre - m[:3, 3])
+    return out
+
+
+def apply_override(scan, spec):
+    """Apply an orientation override (parse_override) to a Scan in place and say so in its
+    warnings; "" leaves it as it is. Only the geometry changes: the voxels stay in the
+    reader's buffer (vdb.write_scan's grid_axes makes the grid right-handed as always)."""
+    if parse_override(spec) is None:
+        return scan
+    code = spec.strip().upper()
+    before = axis_codes(scan.index_to_patient)
+    if before == code:
+        scan.warnings.append(f"orientation override {code} is the file's own orientation; nothing was changed")
+        return scan
+    scan.index_to_patient = override_matrix(scan.index_to_patient, scan.shape, code)
+    scan.warnings.append(
+        f"orientation override {code}: index axes i, j, k now point to the patient's {_names(code)} "
+        f"(the file had {before}: {_names(before)}); the volume keeps its centre and voxel spacing")
+    return scan
+
+
+def _names(code):
+    return ", ".join(LETTER_NAMES[c] for c in code)

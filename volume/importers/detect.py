@@ -4,6 +4,7 @@ import os
 
 import numpy as np
 
+from .. import orientation
 from . import ScanImportError, ReadOptions, no_progress
 
 DICOM, NIFTI, NRRD, METAIMAGE, TIFF, RAW = "DICOM", "NIFTI", "NRRD", "METAIMAGE", "TIFF", "RAW"
@@ -80,11 +81,14 @@ def reader(fmt):
 
 
 def read_scan(path, options=None, progress=no_progress, fmt=None):
-    """Read any supported file or folder into a checked Scan."""
+    """Read any supported file or folder into a checked Scan, with the orientation
+    override of `options` applied (whatever the format)."""
+    options = options or ReadOptions()
+    orientation.parse_override(options.orientation)     # a malformed override reads nothing
     fmt = fmt or detect_format(path)
-    scan = reader(fmt).read(path, options or ReadOptions(), progress)
+    scan = reader(fmt).read(path, options, progress)
     check_scan(scan)
-    return scan
+    return orientation.apply_override(scan, options.orientation)
 
 
 def check_scan(scan):
