@@ -142,6 +142,8 @@ def test_write_scan_writes_memory_order_and_keeps_patient_positions(ovdb, tmp_pa
         class Module:
             FloatGrid = Grid
             createLinearTransform = staticmethod(ovdb.createLinearTransform)
+            readAllGridMetadata = staticmethod(ovdb.readAllGridMetadata)    # the writer's read-back
+            read = staticmethod(ovdb.read)
 
             @staticmethod
             def write(p, grids):

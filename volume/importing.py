@@ -2,7 +2,9 @@
 
 `ImportJob` runs in a worker thread for the UI (progress, cancel) or inline for
 scripts and the command line. Nothing is written unless the whole import
-succeeds: the VDB is written under a temporary name and renamed.
+succeeds: the VDB is written to an exclusive temporary file, read back and only
+then given its name (volume/safe_write.py), which never replaces an existing
+file unless the job's if_exists is 'OVERWRITE'.
 """
 
 from dataclasses import dataclass, field
@@ -12,10 +14,11 @@ import threading
 
 import numpy as np
 
-from . import stats, vdb
+from . import safe_write, stats, vdb
 from .importers import ImportCancelled, ReadOptions, ScanImportError, detect
 
-READ_SHARE = 0.85      # progress fraction given to reading; the rest is writing the VDB
+READ_SHARE = 0.80      # progress fractions: reading, then writing the VDB up to WRITE_END, then reading it back
+WRITE_END = 0.95
 
 
 @dataclass
@@ -60,20 +63,41 @@ def safe_stem(name):
     return stem or "scan"
 
 
+class OutputPath(str):
+    """A .vdb path that carries what to do if the name is taken when the file is finished
+    (ImportJob takes it from here, so a caller of output_path need not pass it again)."""
+
+    def __new__(cls, path, if_exists):
+        self = super().__new__(cls, path)
+        self.if_exists = if_exists
+        return self
+
+
 def output_path(out_dir, stem, if_exists="RENAME"):
     """The VDB path in out_dir; an existing file is never replaced unless asked.
 
-    if_exists: 'RENAME' adds a number (scan_001.vdb), 'OVERWRITE' replaces, 'ERROR' refuses."""
+    if_exists: 'RENAME' adds a number (scan_001.vdb), 'OVERWRITE' replaces, 'ERROR' refuses.
+    The check here is early feedback only: the name is taken when the file is finished
+    (safe_write.publish), so with 'RENAME' two jobs that got the same name here end up
+    with two numbered files, and with 'ERROR' the second one fails."""
     path = os.path.join(out_dir, stem + ".vdb")
-    if not os.path.exists(path) or if_exists == "OVERWRITE":
-        return path
-    if if_exists == "ERROR":
+    if if_exists not in safe_write.IF_EXISTS:
+        raise ValueError(f"if_exists must be one of {safe_write.IF_EXISTS}")
+    if if_exists == "ERROR" and os.path.exists(path):
         raise ScanImportError(f"{path} exists; choose another name or allow overwriting")
-    for n in range(1, 10000):
-        candidate = os.path.join(out_dir, f"{stem}_{n:03d}.vdb")
-        if not os.path.exists(candidate):
-            return candidate
-    raise ScanImportError(f"too many files named {stem}_NNN.vdb in {out_dir}")
+    if if_exists == "RENAME":
+        path = next((p for p in safe_write.numbered_names(path) if not os.path.exists(p)), None)
+        if path is None:
+            raise ScanImportError(f"too many files named {stem}_NNN.vdb in {out_dir}")
+    return OutputPath(path, if_exists)
+
+
+def refuse_output_over_input(out_path, source):
+    """ScanImportError when the output would replace the scan being read: the source itself,
+    or (for a folder source) a file inside it, which the reader may be reading."""
+    if safe_write.same_file(out_path, source) or (
+            os.path.isdir(source) and os.path.lexists(out_path) and safe_write.inside(out_path, source)):
+        raise ScanImportError(f"the output {out_path} is part of the scan being imported; choose another name")
 
 
 def grid_name_for(modality):
@@ -84,10 +108,13 @@ def grid_name_for(modality):
 class ImportJob:
     """Import `source` into a VDB file, reporting progress (0..1) and honouring cancel()."""
 
-    def __init__(self, openvdb, source, out_path, options=None, fmt=None, on_progress=None):
+    def __init__(self, openvdb, source, out_path, options=None, fmt=None, on_progress=None, if_exists=None):
         self.openvdb = openvdb
         self.source = source
-        self.out_path = out_path
+        self.out_path = out_path            # after run(): the name the file got (numbered with 'RENAME')
+        # what to do when out_path is taken at the end: given, or carried by output_path's result;
+        # a plain path is never replaced
+        self.if_exists = if_exists or getattr(out_path, "if_exists", "ERROR")
         self.options = options or ReadOptions()
         self.fmt = fmt
         self.on_progress = on_progress      # called with the fraction done, in the job's thread
@@ -115,6 +142,7 @@ class ImportJob:
     # -- running --------------------------------------------------------------
     def run(self):
         """Run to the end in this thread; returns the ImportResult or raises ScanImportError/ImportCancelled."""
+        refuse_output_over_input(self.out_path, self.source)
         fmt = self.fmt or detect.detect_format(self.source)
         self.stage = "reading"
         scan = detect.read_scan(self.source, self.options, self._progress(0.0, READ_SHARE), fmt)
@@ -123,15 +151,17 @@ class ImportJob:
         grid_name = grid_name_for(scan.modality)
         self.stage = "writing"
         try:
-            vdb.write_scan(self.openvdb, self.out_path, scan, grid_name,
-                           progress=self._progress(READ_SHARE, 0.99), background=value_range[0])
-        except (ImportCancelled, MemoryError):
-            raise
-        except Exception as exc:   # openvdb raises plain RuntimeError/IOError
-            raise ScanImportError(f"cannot write {self.out_path}: {exc}") from None
-        self.fraction = 1.0
+            written = vdb.write_scan(self.openvdb, self.out_path, scan, grid_name,
+                                     progress=self._progress(READ_SHARE, WRITE_END), background=value_range[0],
+                                     if_exists=self.if_exists)
+        except safe_write.WriteError as exc:
+            raise ScanImportError(str(exc)) from None
+        self.out_path = written
+        self.fraction = 1.0     # no cancel check here: the file is written
+        if self.on_progress is not None:
+            self.on_progress(1.0)
         return ImportResult(
-            vdb_path=self.out_path, grid_name=grid_name, fmt=fmt, modality=scan.modality,
+            vdb_path=written, grid_name=grid_name, fmt=fmt, modality=scan.modality,
             units=scan.units, description=scan.description, shape=tuple(scan.shape),
             index_to_patient=np.array(scan.index_to_patient, dtype=np.float64),
             value_range=value_range,

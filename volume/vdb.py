@@ -10,6 +10,7 @@ import os
 
 import numpy as np
 
+from . import safe_write
 from .orientation import grid_axes
 
 SCALAR_GRID_TYPES = ("float", "double", "half")
@@ -83,6 +84,11 @@ def index_to_object_matrix(transform):
         unit[axis] = 1.0
         m[:3, axis] = np.asarray(transform.indexToWorld(unit), dtype=np.float64) - origin
     m[:3, 3] = origin
+    # a corrupt or hostile file: the renderer inverts this matrix and marches through it
+    if not np.all(np.isfinite(m)):
+        raise VolumeLoadError("grid has a non-finite transform (voxel size or position is inf or nan)")
+    if abs(np.linalg.det(m[:3, :3])) < 1e-300:
+        raise VolumeLoadError("grid has a degenerate transform (zero voxel size)")
     return m
 
 
@@ -161,6 +167,9 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None, reduction=None):
     index_to_object = index_to_object_matrix(grid.transform)
     lo, hi = grid.evalLeafBoundingBox()
     full_shape = tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi))
+    far = np.abs(index_to_object[:3, :3]) @ (np.abs(lo) + np.asarray(full_shape)) + np.abs(index_to_object[:3, 3])
+    if not np.all(np.isfinite(far)):
+        raise VolumeLoadError(f"grid {name!r} has a transform that puts its voxels at infinity")
     factor = max(1, int(reduction(full_shape))) if reduction is not None else 1
     shape = reduced_shape(full_shape, factor)
     count = shape[0] * shape[1] * shape[2]
@@ -188,16 +197,51 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None, reduction=None):
 
 
 def write_dense(openvdb, path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0),
-                name="density", metadata=None, save_as_half=False, background=0.0):
-    """Write a dense [i, j, k] array as a FloatGrid with an axis-aligned linear transform."""
+                name="density", metadata=None, save_as_half=False, background=0.0, if_exists="OVERWRITE"):
+    """Write a dense [i, j, k] array as a FloatGrid with an axis-aligned linear transform.
+    Like numpy.save it replaces an existing file by default (atomically, once verified)."""
     index_to_world = np.diag([*voxel_size, 1.0]).astype(float)
     index_to_world[:3, 3] = origin
-    return write_grid(openvdb, path, values, index_to_world, name, metadata, save_as_half, background)
+    return write_grid(openvdb, path, values, index_to_world, name, metadata, save_as_half, background,
+                      if_exists=if_exists)
+
+
+def _dense_to_grid(openvdb, values, background, progress):
+    grid = openvdb.FloatGrid(float(background))
+    ni = values.shape[0]
+    for i0 in range(0, ni, SLAB):
+        slab = np.ascontiguousarray(values[i0:i0 + SLAB], dtype=np.float32)
+        grid.copyFromArray(slab, ijk=(i0, 0, 0), tolerance=0.0)
+        del slab
+        if progress is not None:
+            progress(min(ni, i0 + SLAB), ni)
+    return grid
+
+
+def _grid_summary(grid):
+    """What a read-back must reproduce: name, active voxel count and bounding box."""
+    count = int(grid.activeVoxelCount())
+    box = tuple(map(tuple, grid.evalActiveVoxelBoundingBox())) if count else None
+    return grid.name, count, box
+
+
+def verify_written(openvdb, path, expected):
+    """Read the file back whole (openvdb does not report failed writes, e.g. on a full disk,
+    and a truncated file still has readable metadata) and compare it with `expected`
+    (_grid_summary of the grid written); raises VolumeLoadError naming the difference."""
+    metas = openvdb.readAllGridMetadata(path)
+    if [m.name for m in metas] != [expected[0]]:
+        raise VolumeLoadError(f"expected the one grid {expected[0]!r}, found {len(metas)}")
+    got = _grid_summary(openvdb.read(path, expected[0]))
+    if got != expected:
+        raise VolumeLoadError(f"grid {expected[0]!r} has {got[1]} active voxels in {got[2]}, "
+                              f"expected {expected[1]} in {expected[2]}")
 
 
 def write_grid(openvdb, path, values, index_to_world, name="density", metadata=None,
-               save_as_half=False, background=0.0, progress=None):
-    """Write a dense [i, j, k] array (any strides) as a FloatGrid with a linear transform.
+               save_as_half=False, background=0.0, progress=None, if_exists="ERROR"):
+    """Write a dense [i, j, k] array (any strides) as a FloatGrid with a linear transform;
+    returns the path written (with if_exists='RENAME', the numbered name taken).
 
     `index_to_world` is the 4x4 matrix (column vectors) from voxel index to VDB
     world space. Voxels equal to `background` are stored as inactive (sparse),
@@ -205,35 +249,41 @@ def write_grid(openvdb, path, values, index_to_world, name="density", metadata=N
     bounding box. The array goes to openvdb in slabs along axis 0: a slab of a
     C-contiguous array is passed as it is (no copy), any other is copied slab by
     slab, so no full-size contiguous copy is made. Pass arrays in memory order
-    (orientation.memory_order) to avoid the copies. The file is written to a temporary
-    name and renamed, so a failure leaves no partial file. `progress(done, total)`
-    is called per slab and may raise to cancel.
-    """
-    grid = openvdb.FloatGrid(float(background))
-    ni = values.shape[0]
-    for i0 in range(0, ni, SLAB):
-        slab = np.ascontiguousarray(values[i0:i0 + SLAB], dtype=np.float32)
-        grid.copyFromArray(slab, ijk=(i0, 0, 0), tolerance=0.0)
-        if progress is not None:
-            progress(min(ni, i0 + SLAB), ni)
-    del slab
+    (orientation.memory_order) to avoid the copies. `progress(done, total)` is
+    called per slab and may raise to cancel.
+
+    The file is written whole or not at all (safe_write.write_file): an exclusive
+    temporary file, read back and compared before it takes its name; an existing
+    file is replaced only with if_exists='OVERWRITE'. Failures raise
+    safe_write.WriteError with one line."""
+    held = [_dense_to_grid(openvdb, values, background, progress)]
+    grid = held[0]
     grid.name = name
     # openvdb takes the matrix for row vectors: the transpose of ours
     grid.transform = openvdb.createLinearTransform(np.asarray(index_to_world, dtype=float).T.tolist())
     grid.saveFloatAsHalf = bool(save_as_half)
     for key, value in (metadata or {}).items():
         grid[key] = value
-    tmp = f"{path}.part"
+    expected = _grid_summary(grid)
+    del grid
+
+    def write(target):
+        openvdb.write(target, grids=held)
+        held.clear()        # free the grid before the read-back loads its copy
+
+    def verify(target):
+        verify_written(openvdb, target, expected)
+
     try:
-        openvdb.write(tmp, grids=[grid])
-        os.replace(tmp, path)
+        return safe_write.write_file(path, write, verify, if_exists)
+    except (OSError, RuntimeError, ValueError) as exc:  # openvdb raises plain RuntimeError/IOError
+        raise safe_write.WriteError(f"cannot write {path}: {exc}") from None
     finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-    return path
+        held.clear()
 
 
-def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None, background=None):
+def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None, background=None,
+               if_exists="ERROR"):
     """Write an imported Scan: the voxels on orientation.grid_axes (memory order, a
     view, so each slab is a contiguous piece of the reader's buffer, or that piece with
     its planes in reverse order where the grid would otherwise be left-handed), the grid transform
@@ -257,4 +307,4 @@ def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None
     }
     meta.update(metadata or {})
     return write_grid(openvdb, path, values, index_to_patient, name, meta, progress=progress,
-                      background=background)
+                      background=background, if_exists=if_exists)
