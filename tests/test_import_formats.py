@@ -557,7 +557,7 @@ def test_metaimage_bad_inputs(tmp_path):
     (tmp_path / "noise.mha").write_bytes(noise(300))
     refuses(metaimage.read, tmp_path / "noise.mha", "noise.mha")
     (tmp_path / "type.mha").write_bytes(mha_header(data.shape, "MET_STRANGE"))
-    refuses(metaimage.read, tmp_path / "type.mha", "type.mha: ElementType MET_STRANGE is not supported")
+    refuses(metaimage.read, tmp_path / "type.mha", "type.mha: its ElementType is not supported")
 
 
 # ---------------------------------------------------------------- raw

@@ -12,6 +12,7 @@ import os
 import numpy as np
 
 from . import Scan, ScanImportError, allocate_values, no_progress
+from .references import require_memory
 from .streams import DTYPES, ByteStream, Segment, guarded, name_of, repair_non_finite, require_volume, stream_volume
 
 
@@ -48,8 +49,9 @@ def read(path, options, progress=no_progress):
     warnings = []
     if size > needed:
         warnings.append(f"{size - needed} bytes after the voxels were ignored (check dimensions and type)")
-    values = allocate_values(shape)
-    with ByteStream([Segment(path, voxel_bytes, offset=header)], path) as stream:
+    require_memory(shape, path)
+    with ByteStream([Segment(path, voxel_bytes, offset=header, exact=False)], path) as stream:
+        values = allocate_values(shape)
         stream_volume(values, stream, dtype, shape, progress=progress)
     scan = Scan(values=values, index_to_patient=np.diag(spacing + (1.0,)), source=path,
                 description=f"raw {layout.dtype} {layout.byte_order}-endian", warnings=warnings)

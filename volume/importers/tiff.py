@@ -11,6 +11,12 @@ What is read:
   in a warning;
 - one single-page file of such a numbered series: the whole series in its folder.
   A single 2D image that is no part of a series is refused: it is not a volume.
+  The slices of a folder must be regular files in it (references.folder_file: a
+  symlink out of the folder, a fifo or a device is refused; ReadOptions.
+  allow_external_files lifts the folder rule).
+
+Every page's data must lie inside its file (a truncated file is refused, not
+read as zeros), and a file must hold all the pages its description promises.
 
 Axes: page row r, column c of slice k -> values[c, r, k] (i = column, j = row,
 k = page/slice order). Patient geometry: identity LPS with the spacing, first
@@ -22,7 +28,9 @@ the top) lands as DICOM's identity orientation would put it.
 Spacing: ImageJ metadata (unit, and "spacing" between slices) with the
 resolution tags (pixels per unit); otherwise the resolution tags with their unit
 (inch, centimetre, or millimetre/micrometre); else 1 mm. Without a slice spacing
-the pixel width is used for it; every assumption is reported as a warning.
+the pixel width is used for it; every assumption is reported as a warning. A
+negative ImageJ spacing mirrors the slice axis (with a warning); voxel sizes
+must be finite and positive (streams.check_axes).
 """
 
 import math
@@ -31,8 +39,10 @@ import re
 
 import numpy as np
 
-from . import Scan, ScanImportError, allocate_values, no_progress, streams
-from .streams import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
+from . import ImportCancelled, Scan, ScanImportError, allocate_values, no_progress, streams
+from .references import folder_file, open_regular, require_memory
+from .streams import (check_axes, guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume,
+                      warn_negative)
 
 SUFFIXES = (".tif", ".tiff")
 NUMBERED = re.compile(r"^(.*?)(\d+)(\D*)$")      # the last run of digits in a file stem
@@ -57,7 +67,7 @@ def _pattern(filename):
     return (match.group(1), match.group(3) + ext.lower()), int(match.group(2))
 
 
-def _series_files(folder, chosen=None, warnings=None):
+def _series_files(folder, chosen=None, warnings=None, allow_external=False):
     """The numbered series in folder (containing `chosen`, or the largest), sorted by number."""
     names = sorted((n for n in os.listdir(folder)
                     if n.lower().endswith(SUFFIXES) and not n.startswith(".")), key=natural_key)
@@ -85,7 +95,7 @@ def _series_files(folder, chosen=None, warnings=None):
         where = ", ".join(f"{a} to {b}" for a, b in gaps[:5])
         warnings.append(f"slice numbers are not consecutive (they jump from {where}); "
                         "missing slices were not filled in")
-    return [os.path.join(folder, n) for _, n in members]
+    return [folder_file(folder, n, allow_external) for _, n in members]
 
 
 def _unit_factor(unit):
@@ -113,8 +123,11 @@ def _spacing(tif, page, warnings):
     z = None
     if factor is not None and imagej.get("spacing"):
         try:
-            z = abs(float(imagej["spacing"])) * factor or None
+            z = float(imagej["spacing"]) * factor
         except (TypeError, ValueError):
+            z = math.nan
+        if not math.isfinite(z) or z == 0:
+            warnings.append("the ImageJ slice spacing is not a finite, non-zero number; it was ignored")
             z = None
     if inplane is None and z is None:
         warnings.append("the TIFF gives no voxel size; 1 mm spacing was assumed")
@@ -126,6 +139,15 @@ def _spacing(tif, page, warnings):
         z = inplane[0]
         warnings.append(f"the TIFF gives no slice spacing; the pixel width ({z:g} mm) was assumed")
     return inplane[0], inplane[1], z
+
+
+def _check_data(page, path, size):
+    """The page's data lies inside the file (tifffile would read a cut file's missing
+    strips as zeros, or fail with a message quoting the file)."""
+    ends = [o + n for o, n in zip(page.dataoffsets, page.databytecounts) if n]
+    if ends and max(ends) > size:
+        raise ScanImportError(f"{name_of(path)} is truncated: page {page.index} needs data up to byte "
+                              f"{max(ends)}, the file has {size} bytes")
 
 
 def _check_page(page, path):
@@ -202,15 +224,24 @@ def _read_file(tif, path, options, progress, warnings):
     _check_page(keyframe, path)
     rows, columns = keyframe.shape
     spacing = _spacing(tif, keyframe, warnings)
-    require_volume((columns, rows, len(pages)), path)
-    values = allocate_values((columns, rows, len(pages)))
-    slabs = _Slabs(values, keyframe.dtype, progress)
+    shape = require_volume((columns, rows, len(pages)), path)
+    require_memory(shape, path)
+    size = tif.filehandle.size
     stored = list(series.pages)
-    if len(stored) == math.prod(n for a, n in zip(series.axes, series.shape) if a not in "YXS") \
-            and all(p is not None for p in stored):
+    planes = math.prod(n for a, n in zip(series.axes, series.shape) if a not in "YXS")
+    if len(stored) == planes and all(p is not None for p in stored):
+        values = allocate_values(shape)
+        slabs = _Slabs(values, keyframe.dtype, progress)
         for p in pages:
+            _check_data(stored[p], path, size)
             slabs.add(stored[p].asarray())
     else:       # pages tifffile does not index one by one (e.g. ImageJ files over 4 GB)
+        end = (series.dataoffset or 0) + planes * rows * columns * keyframe.dtype.itemsize
+        if series.dataoffset is None or end > size:
+            raise ScanImportError(f"{name_of(path)} is truncated: its description promises {planes} pages of "
+                                  f"{columns} x {rows} pixels, the file holds {len(tif.pages)}")
+        values = allocate_values(shape)
+        slabs = _Slabs(values, keyframe.dtype, progress)
         data = series.asarray().reshape(-1, rows, columns)
         for p in pages:
             slabs.add(data[p])
@@ -222,7 +253,7 @@ def _read_slices(files, path, progress, warnings):
     values = None
     for f in files:
         try:
-            with tifffile.TiffFile(f) as tif:
+            with open_regular(f, name_of(path)) as handle, tifffile.TiffFile(handle, name=name_of(f)) as tif:
                 if len(tif.pages) != 1:
                     raise ScanImportError(f"{name_of(f)} has {len(tif.pages)} pages; a slice series needs "
                                           "one image per file (open a multi-page file on its own)")
@@ -232,18 +263,21 @@ def _read_slices(files, path, progress, warnings):
                     rows, columns = page.shape
                     spacing = _spacing(tif, page, warnings)
                     dtype = page.dtype
-                    values = allocate_values(require_volume((columns, rows, len(files)), path))
+                    shape = require_volume((columns, rows, len(files)), path)
+                    require_memory(shape, path)
+                    values = allocate_values(shape)
                     slabs = _Slabs(values, dtype, progress)
                 elif page.shape != (rows, columns):
                     raise ScanImportError(
                         f"{name_of(f)} is {page.shape[1]} x {page.shape[0]} pixels but {name_of(files[0])} is "
                         f"{columns} x {rows}: slices of different sizes cannot form a volume")
+                _check_data(page, f, tif.filehandle.size)
                 slabs.add(page.asarray())
-        except ScanImportError:
+        except (ScanImportError, ImportCancelled):
             raise
-        except Exception as error:
+        except Exception as error:      # the library's text may quote the file
             raise ScanImportError(f"{name_of(f)}: cannot be read as TIFF (corrupt or unsupported file: "
-                                  f"{error})") from error
+                                  f"{type(error).__name__})") from None
     return values, spacing, dtype
 
 
@@ -251,18 +285,20 @@ def _read_slices(files, path, progress, warnings):
 def read(path, options, progress=no_progress):
     import tifffile
     warnings = []
+    allow = options.allow_external_files
     if os.path.isdir(path):
-        files = _series_files(path, warnings=warnings)
+        files = _series_files(path, warnings=warnings, allow_external=allow)
         if len(files) == 1:
             return read(files[0], options, progress)
         result = _read_slices(files, path, progress, warnings)
         description = f"{len(files)} TIFF slices"
     else:
-        with tifffile.TiffFile(path) as tif:
+        with open_regular(path) as handle, tifffile.TiffFile(handle, name=name_of(path)) as tif:
             result = _read_file(tif, path, options, progress, warnings)
         description = "multi-page TIFF"
         if result is None:
-            files = _series_files(os.path.dirname(os.path.abspath(path)), os.path.basename(path), warnings)
+            files = _series_files(os.path.dirname(os.path.abspath(path)), os.path.basename(path), warnings,
+                                  allow)
             if len(files) < 2:
                 raise ScanImportError(
                     f"{name_of(path)}: a single image is not a volume; choose a multi-page TIFF, a folder "
@@ -270,6 +306,8 @@ def read(path, options, progress=no_progress):
             result = _read_slices(files, path, progress, warnings)
             description = f"{len(files)} TIFF slices"
     values, spacing, dtype = result
+    warn_negative(spacing, "the ImageJ slice spacing", warnings)
+    check_axes(np.diag(spacing), path, "the resolution tags and ImageJ spacing")
     scan = Scan(values=values, index_to_patient=np.diag(tuple(spacing) + (1.0,)), source=path,
                 description=description, warnings=warnings)
     if np.dtype(dtype).kind == "f":
