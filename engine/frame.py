@@ -10,9 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import gpu_shaders
+from .. import gpu_shaders, modes
 from ..envelope import field
-from ..reference.mida import FAR_DEPTH, field_search_step
+from ..gpu_shaders.constants import FAR_DEPTH, MAX_SCREEN_STROKES, PEEL_LAYERS
+from ..reference.mida import field_search_step
 from . import envelope_gpu, meshes, status, volume_cache
 
 
@@ -61,14 +62,9 @@ def march_parameters(index_to_world, sample_rate):
     return step, step / voxel_edge
 
 
-def _pack_style(style, data_range):
-    color = style.compensated_color(*data_range)
-    return ([style.low, style.high, style.inverse_width(), style.gamma],
-            [color[0], color[1], color[2], style.opacity])
-
-
 def visible_box(entry, dims, styles):
-    """Index-space box [lo, hi] of the macro cells some style can see; lo > hi when none.
+    """Index-space box [lo, hi] of the macro cells some style can see (a value of their [min, max]
+    lies in one of its mode's visible intervals); lo > hi when none.
 
     Cell lookups clamp positions into [0, n - 1], so the outermost cells reach
     to the box faces, as in the shader's cell_of.
@@ -76,8 +72,8 @@ def visible_box(entry, dims, styles):
     cells = entry.cells
     mask = np.zeros(cells.shape[:3], bool)
     for style in styles:
-        if style.visible:
-            mask |= (cells[..., 1] >= style.low) & (cells[..., 0] <= style.high)
+        for low, high in modes.of_style(style).visible_intervals(style):
+            mask |= (cells[..., 1] >= low) & (cells[..., 0] <= high)
     if not mask.any():
         return [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
     size = entry.cell_size
@@ -92,10 +88,10 @@ def visible_box(entry, dims, styles):
 
 
 def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
-    strokes = np.zeros((gpu_shaders.MAX_SCREEN_STROKES, 4))
+    strokes = np.zeros((MAX_SCREEN_STROKES, 4))
     if screen is None or camera_view_proj is None:
         return np.eye(4), [0.0, 0.0, aspect, 0.0], [0.0] * 4, [0.0] * 4, strokes
-    n = min(len(screen.strokes), gpu_shaders.MAX_SCREEN_STROKES)
+    n = min(len(screen.strokes), MAX_SCREEN_STROKES)
     strokes[:n] = screen.strokes[:n]
     return (camera_view_proj, [float(n), screen.threshold, aspect, 1.0 if last_pass else 0.0],
             [*screen.color, screen.opacity], [1.0 if screen.show_edges else 0.0, 0.0, 0.0, 0.0], strokes)
@@ -115,8 +111,6 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
     diagonal = float(np.linalg.norm(vol.index_to_world[:3, :3] @ dims))
     max_steps = int(np.ceil(diagonal / step)) + 2
     data_range = (grid.value_min, grid.value_max)
-    out_range, out_color = _pack_style(vol.outside, data_range)
-    in_range, in_color = _pack_style(vol.inside, data_range)
     env = vol.draw.envelope
     field_march = [1.0, 0.0, 0.0, 0.0]
     if env is not None and field_shape is not None:
@@ -133,13 +127,13 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
     return gpu_shaders.pack_block(_LAYOUT, dict(
+        **modes.pack_region("outside", vol.outside, data_range), **modes.pack_region("inside", vol.inside, data_range),
         ndc_to_world=ndc_to_world, world_to_index=world_to_index, world_to_camera=world_to_camera,
         view_z_row=view.view[2], dims=[*dims, max_steps],
         march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
         pixels=[x, y, view.full_size[0], view.full_size[1]],
         cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
         visible_lo=box[0], visible_hi=box[1],
-        outside_range=out_range, outside_color=out_color, inside_range=in_range, inside_color=in_color,
         envelope=envelope, envelope_color=envelope_color, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
@@ -159,6 +153,16 @@ def _mesh_only_uniforms(view, snapshot, mesh_layers):
                   cells=[8.0, 1.0, 1.0, 1.0], visible_lo=[1.0, 1.0, 1.0, 0.0], envelope=[1.0, 1.0, 1.0, 0.0],
                   meshes=[mesh_layers, 1.0, 0.0, 1.0])
     return gpu_shaders.pack_block(_LAYOUT, values)
+
+
+def march_defines(vol, baked):
+    """The define set of the ray march variant a pass needs (vol None: a pass for the meshes alone).
+    llvmpipe pays for code in the march loop even where no pixel runs it: compile in only what
+    this volume needs."""
+    if vol is None:
+        return gpu_shaders.raymarch_defines()
+    return gpu_shaders.raymarch_defines(vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
+                                        with_surface=baked is not None and vol.draw.envelope.opacity > 0.0)
 
 
 def _depth_order(resolved, view):
@@ -225,20 +229,13 @@ class FrameRenderer:
             return targets[0]
         mesh_textures = self._mesh_samplers(layers, width, height)
 
-        plain = gpu_shaders.get("mida_raymarch")
-        batch = batch_for_shader(plain, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
+        batch = batch_for_shader(gpu_shaders.get("mida_raymarch"), 'TRIS',
+                                 {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
         ordered = _depth_order(resolved, view) or [None]      # None: a pass for the meshes alone
         src = 0
         for number, vol in enumerate(ordered):
             baked = envelope_field(vol) if vol is not None else None
-            # llvmpipe pays for code in the march loop even where no pixel runs it: compile
-            # in only what this volume needs
-            if baked is None:
-                shader = plain
-            elif vol.draw.envelope.opacity > 0.0:
-                shader = gpu_shaders.get("mida_raymarch_surface")
-            else:
-                shader = gpu_shaders.get("mida_raymarch_envelope")
+            shader = gpu_shaders.get("mida_raymarch", march_defines(vol, baked))
             if vol is not None:
                 texture = volume_cache.texture(vol.entry, snapshot.texture_format)
                 cells = volume_cache.cells_texture(vol.entry)
@@ -281,7 +278,7 @@ class FrameRenderer:
             colors, depths, opaque = layers.layer_colors, layers.layer_depths, (layers.opaque_color,
                                                                                  layers.opaque_depth)
         out = [("opaque_color", opaque[0]), ("opaque_depth", opaque[1])]
-        for i in range(meshes.PEEL_LAYERS):
+        for i in range(PEEL_LAYERS):
             out.append((f"layer_color{i}", colors[i] if i < len(colors) else
                         _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (1, 1))))
             out.append((f"layer_depth{i}", depths[i] if i < len(depths) else _placeholder('R32F', (1.0,), (1, 1))))

@@ -1,20 +1,25 @@
 """GLSL sources and their GPUShaderCreateInfo builders.
 
-Shaders are compiled on first use inside a GPU context (never at import or
-register time) and kept for the session.
+A shader is a builder and a set of defines: `get(name, defines)` compiles each
+(name, define set) once, on first use inside a GPU context (never at import or
+register time), and keeps it for the session. Every shader also gets the shared
+constants (constants.py) as defines, so the GLSL never repeats them.
+
+The ray march is composed from modules, in the spirit of Inviwo's raycaster
+template and VTK's shader composer: raymarch_source() puts the common part,
+the regions' modes (modes/<mode>.glsl), a region dispatch written for those
+modes, the envelope and the mesh layers before main().
 """
 
 import os
+import re
+
+from . import constants
+from .constants import (FIELD_CHUNK, FIELD_GROUP, FIELD_LIST_WIDTH, FIELD_TILE,  # noqa: F401 (users' names)
+                        MAX_SCREEN_STROKES, PEEL_LAYERS)
 
 _DIR = os.path.dirname(__file__)
 _compiled = {}
-
-MAX_SCREEN_STROKES = 64        # size of MidaFrame.strokes in mida_frame.glsl
-FIELD_GROUP = 4                # local size of the field cell compute shaders
-FIELD_TILE = 8                 # texel columns per work group side of the batched field bake
-FIELD_CHUNK = 128              # field texels along i that one of its invocations sums privately
-FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list texture
-PEEL_LAYERS = 3                # transparent mesh layers the ray march reads (engine/meshes.py)
 
 
 def source(*names):
@@ -25,14 +30,27 @@ def source(*names):
     return "\n".join(parts)
 
 
+def glsl_literal(value):
+    """A Python number as a GLSL literal (floats keep a decimal point: 1e10 -> 10000000000.0)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"not a number: {value!r}")
+    return str(value) if isinstance(value, int) else repr(float(value))
+
+
+def constant_defines():
+    """The shared constants every shader is compiled with: {name: GLSL literal}."""
+    return {name: glsl_literal(getattr(constants, name)) for name in constants.SHARED}
+
+
 def frame_layout():
-    """(name, float count) of each MidaFrame member, in order, read from mida_frame.glsl."""
-    import re
+    """(name, float count) of each MidaFrame member, in order, read from mida_frame.glsl
+    (array sizes may name a shared constant)."""
     body = source("mida_frame.glsl")
     sizes = {"mat4": 16, "vec4": 4}
     fields = []
-    for kind, name, count in re.findall(r"^\s*(mat4|vec4)\s+(\w+)(?:\[(\d+)\])?;", body, re.M):
-        fields.append((name, sizes[kind] * (int(count) if count else 1)))
+    for kind, name, count in re.findall(r"^\s*(mat4|vec4)\s+(\w+)(?:\[(\w+)\])?;", body, re.M):
+        n = 1 if not count else int(count) if count.isdigit() else getattr(constants, count)
+        fields.append((name, sizes[kind] * n))
     return fields
 
 
@@ -53,13 +71,65 @@ def pack_block(layout, values):
     return np.concatenate(parts).astype(np.float32)
 
 
-def _mida_raymarch(with_envelope, with_surface=False):
-    import gpu
-    info = gpu.types.GPUShaderCreateInfo()
-    if with_envelope:
-        info.define("WITH_ENVELOPE")
+# The functions a mode's GLSL file defines, prefixed by its name (gpu_shaders/modes/mida.glsl):
+# (return type, name, parameters after the region flag, arguments)
+MODE_FUNCTIONS = (
+    ("bool", "sees", "Style s, vec2 min_max", "s, min_max"),
+    ("bool", "visible", "Style s, float v", "s, v"),
+    ("float", "accumulate", "inout Composite acc, Style s, float v, float exponent", "acc, s, v, exponent"),
+    ("bool", "stops_on_opacity", "Style s", "s"),
+)
+
+
+def region_dispatch(outside_mode, inside_mode):
+    """GLSL that sends each region's samples to its mode: region_<function>(bool inside, ...)
+    for each of MODE_FUNCTIONS, and regions_finish() calling each mode's finish once."""
+    lines = [f"/* region dispatch (gpu_shaders.region_dispatch): outside {outside_mode}, inside {inside_mode} */"]
+    for kind, name, params, args in MODE_FUNCTIONS:
+        if outside_mode == inside_mode:
+            body = f"{outside_mode}_{name}({args})"
+        else:
+            body = f"inside ? {inside_mode}_{name}({args}) : {outside_mode}_{name}({args})"
+        lines.append(f"{kind} region_{name}(bool inside, {params})\n{{\n  return {body};\n}}")
+    finishes = "".join(f"  {mode}_finish(acc);\n" for mode in dict.fromkeys((outside_mode, inside_mode)))
+    lines.append(f"void regions_finish(inout Composite acc)\n{{\n{finishes}}}")
+    return "\n\n".join(lines) + "\n"
+
+
+def raymarch_source(outside_mode="mida", inside_mode="mida"):
+    """The ray march's fragment source for the regions' modes."""
+    modes = [f"modes/{mode}.glsl" for mode in dict.fromkeys((outside_mode, inside_mode))]
+    return "\n".join([source("march_common.glsl", *modes), region_dispatch(outside_mode, inside_mode),
+                      source("envelope.glsl", "layers.glsl", "mida_raymarch.frag")])
+
+
+def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False):
+    """The define set of a ray march variant (the key it is compiled and cached by)."""
+    defines = {"OUTSIDE_MODE": outside_mode, "INSIDE_MODE": inside_mode}
+    if with_envelope or with_surface:
+        defines["WITH_ENVELOPE"] = ""
     if with_surface:
-        info.define("WITH_SURFACE")
+        defines["WITH_SURFACE"] = ""
+    return defines
+
+
+def _create(info, defines):
+    import gpu
+    for name, value in {**constant_defines(), **defines}.items():
+        if value == "":
+            info.define(name)
+        else:
+            info.define(name, value)
+    return gpu.shader.create_from_info(info)
+
+
+def _info():
+    import gpu
+    return gpu.types.GPUShaderCreateInfo()
+
+
+def _mida_raymarch(defines):
+    info = _info()
     info.typedef_source(source("mida_frame.glsl"))
     info.uniform_buf(0, "MidaFrame", "frame")
     info.sampler(0, "FLOAT_3D", "volume_tex")
@@ -77,19 +147,12 @@ def _mida_raymarch(with_envelope, with_surface=False):
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
     info.vertex_source(source("fullscreen.vert"))
-    info.fragment_source(source("mida_raymarch.frag"))
-    return gpu.shader.create_from_info(info)
+    info.fragment_source(raymarch_source(defines["OUTSIDE_MODE"], defines["INSIDE_MODE"]))
+    return _create(info, defines)
 
 
-def _field_add(flatten):
-    import gpu
-    info = gpu.types.GPUShaderCreateInfo()
-    if flatten:
-        info.define("FLATTEN")
-    info.define("TILE", str(FIELD_TILE))
-    info.define("CHUNK", str(FIELD_CHUNK))
-    info.define("LIST_WIDTH", str(FIELD_LIST_WIDTH))
-    info.define("ENTRY_TEXELS", "6" if flatten else "4")
+def _field_add(defines):
+    info = _info()
     info.image(0, "R32F", "FLOAT_3D", "field_img", qualifiers={"READ", "WRITE"})
     info.sampler(0, "FLOAT_2D", "tile_tex")        # RG32F per tile and chunk: first entry, count
     info.sampler(1, "FLOAT_2D", "list_tex")        # RGBA32F entries, LIST_WIDTH a row
@@ -98,12 +161,12 @@ def _field_add(flatten):
                                                    # along i, 1 where the field is all zero
     info.local_group_size(FIELD_TILE, FIELD_TILE, 1)
     info.compute_source(source("field_add.comp"))
-    return gpu.shader.create_from_info(info)
+    return _create(info, {"TILE": str(FIELD_TILE), "CHUNK": str(FIELD_CHUNK),
+                          "LIST_WIDTH": str(FIELD_LIST_WIDTH), **defines})
 
 
 def _cells_info(images, main):
-    import gpu
-    info = gpu.types.GPUShaderCreateInfo()
+    info = _info()
     for slot, (fmt, name, qualifiers) in enumerate(images):
         info.image(slot, fmt, "FLOAT_3D", name, qualifiers=qualifiers)
     info.push_constant("IVEC4", "cell_count")
@@ -114,27 +177,26 @@ def _cells_info(images, main):
     info.push_constant("IVEC4", "last")
     info.local_group_size(FIELD_GROUP, FIELD_GROUP, FIELD_GROUP)
     info.compute_source(source("field_cells_common.glsl", main))
-    return gpu.shader.create_from_info(info)
+    return info
 
 
-def _field_planes():
-    return _cells_info([("R32F", "field_img", {"READ"}), ("RG32F", "planes_img", {"WRITE"})],
-                       "field_planes.comp")
+def _field_planes(defines):
+    return _create(_cells_info([("R32F", "field_img", {"READ"}), ("RG32F", "planes_img", {"WRITE"})],
+                               "field_planes.comp"), defines)
 
 
-def _field_cells():
-    return _cells_info([("RG32F", "planes_img", {"READ"}), ("RG32F", "cells_img", {"WRITE"})],
-                       "field_cells.comp")
+def _field_cells(defines):
+    return _create(_cells_info([("RG32F", "planes_img", {"READ"}), ("RG32F", "cells_img", {"WRITE"})],
+                               "field_cells.comp"), defines)
 
 
-def _mesh(peel):
+def _mesh(defines):
     import gpu
     iface = gpu.types.GPUStageInterfaceInfo("mida_mesh_iface")
     iface.smooth("VEC3", "world_pos")
     iface.smooth("VEC3", "world_nor")
-    info = gpu.types.GPUShaderCreateInfo()
-    if peel:
-        info.define("PEEL")
+    info = _info()
+    if "PEEL" in defines:
         info.sampler(0, "FLOAT_2D", "prev_layer_depth")
         info.sampler(1, "FLOAT_2D", "opaque_depth")
     info.vertex_in(0, "VEC3", "pos")
@@ -147,20 +209,26 @@ def _mesh(peel):
     info.fragment_out(1, "VEC4", "out_depth")
     info.vertex_source(source("mesh.vert"))
     info.fragment_source(source("mesh.frag"))
-    return gpu.shader.create_from_info(info)
+    return _create(info, defines)
 
 
-_BUILDERS = {"mesh_opaque": lambda: _mesh(False), "mesh_peel": lambda: _mesh(True),
-             "mida_raymarch": lambda: _mida_raymarch(False),
-             "mida_raymarch_envelope": lambda: _mida_raymarch(True),
-             "mida_raymarch_surface": lambda: _mida_raymarch(True, True), "field_add": lambda: _field_add(False),
-             "field_add_flatten": lambda: _field_add(True), "field_planes": _field_planes,
-             "field_cells": _field_cells}
+# name: (builder, the defines of that name); get() adds the caller's defines to these
+_SHADERS = {
+    "mida_raymarch": (_mida_raymarch, raymarch_defines()),
+    "mesh_opaque": (_mesh, {}), "mesh_peel": (_mesh, {"PEEL": ""}),
+    "field_add": (_field_add, {"ENTRY_TEXELS": "4"}),
+    "field_add_flatten": (_field_add, {"FLATTEN": "", "ENTRY_TEXELS": "6"}),
+    "field_planes": (_field_planes, {}), "field_cells": (_field_cells, {}),
+}
 
 
-def get(name):
-    """The compiled shader `name`; needs an active GPU context."""
-    shader = _compiled.get(name)
+def get(name, defines=None):
+    """The compiled shader `name` with `defines` ({name: value}, value "" for a flag) added to its
+    own; compiled once per define set. Needs an active GPU context."""
+    builder, own = _SHADERS[name]
+    merged = {**own, **(defines or {})}
+    key = (name, tuple(sorted(merged.items())))
+    shader = _compiled.get(key)
     if shader is None:
-        shader = _compiled[name] = _BUILDERS[name]()
+        shader = _compiled[key] = builder(merged)
     return shader

@@ -1,4 +1,6 @@
-/* Per volume pass uniforms (std140: vec4 and mat4 only). Packed by engine/frame.py pack_uniforms. */
+/* Per volume pass uniforms (std140: vec4 and mat4 only), the one source of the block's layout:
+ * gpu_shaders.frame_layout reads it, engine/frame.py pack_uniforms packs it by name. A region's
+ * <region>_range and <region>_color are packed by its mode (modes/<mode>.py pack). */
 struct MidaFrame {
   mat4 ndc_to_world;
   mat4 world_to_index;
@@ -10,8 +12,9 @@ struct MidaFrame {
   vec4 cells;             /* macro-cell edge in voxels; cell counts along i, j, k */
   vec4 visible_lo;        /* index-space box of the cells some style can see (xyz) */
   vec4 visible_hi;
-  vec4 outside_range;     /* low, high, 1 / (high - low) or 0 when invisible, gamma */
-  vec4 outside_color;     /* compensated base colour, opacity scale */
+  vec4 outside_range;     /* the region's style, packed by its mode; MIDA: low, high,
+                             1 / (high - low) or 0 when invisible, gamma */
+  vec4 outside_color;     /* MIDA: compensated base colour, opacity scale */
   vec4 inside_range;
   vec4 inside_color;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
@@ -22,5 +25,5 @@ struct MidaFrame {
   vec4 screen_flags;      /* show edges (1/0) */
   vec4 meshes;            /* transparent layers; 1 when this pass composites the meshes; 1 with a volume;
                              1 when the scene has meshes (the mesh textures are valid) */
-  vec4 strokes[64];         /* frame u, v, radius (frame heights), signed strength */
+  vec4 strokes[MAX_SCREEN_STROKES];  /* frame u, v, radius (frame heights), signed strength */
 };

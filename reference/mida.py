@@ -12,9 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .style import OPAQUE_ENOUGH
-
-FAR_DEPTH = 1.0e10
+from ..gpu_shaders.constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 
 
 def pcg_hash(v):
@@ -79,9 +77,6 @@ def trilinear(values, p):
                      * (frac[..., 2] if dk else 1 - frac[..., 2]))
                 out = out + w * values[idx[..., 0], idx[..., 1], idx[..., 2]]
     return out
-
-
-BISECTION_STEPS = 4
 
 
 def field_search_step(index_to_world, volume_shape, field_shape, step):

@@ -13,11 +13,6 @@ import numpy as np
 DEFAULT_COMPENSATION = 0.5
 DEFAULT_FLOOR = 1.0
 
-# Early ray termination threshold: once the running maximum reached the top
-# of the range no later sample can lower beta, and with A >= this value the
-# rest of the ray can add at most 1 - A < half a display step (1/512).
-OPAQUE_ENOUGH = 1.0 - 1.0 / 1024.0
-
 
 @dataclass
 class RegionStyle:
@@ -28,6 +23,7 @@ class RegionStyle:
     opacity: float = 1.0          # opacity scale
     compensation: float = DEFAULT_COMPENSATION
     compensation_floor: float = DEFAULT_FLOOR
+    mode: str = "mida"            # the mode that draws it: its entry in the registry (modes/)
 
     @property
     def visible(self):

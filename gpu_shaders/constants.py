@@ -1,0 +1,31 @@
+"""Numbers the shaders and the numpy twin (reference/) share, defined once (the metaball defaults,
+which the shaders get as uniforms, live in envelope/field.py).
+
+The GLSL never spells them: every shader gets them as defines (gpu_shaders.constant_defines),
+and tests/test_modes.py rejects a literal copy in a GLSL file. bpy-free.
+"""
+
+# View depth of a pixel where nothing is drawn (the depth pass's clear value).
+FAR_DEPTH = 1.0e10
+
+# Early ray termination: once the accumulated opacity reaches this, the rest of the ray can add
+# at most 1 - A < half a display step (1/512).
+OPAQUE_ENOUGH = 1.0 - 1.0 / 1024.0
+
+# Bisection steps that refine each envelope surface crossing after the search finds it.
+BISECTION_STEPS = 4
+
+# Transparent mesh layers the ray march reads (depth peeling, engine/meshes.py).
+PEEL_LAYERS = 3
+
+# 2D envelope strokes the uniform block holds (MidaFrame.strokes).
+MAX_SCREEN_STROKES = 64
+
+# The field bake's compute shaders (engine/envelope_gpu.py).
+FIELD_GROUP = 4                # local size of the field cell compute shaders
+FIELD_TILE = 8                 # texel columns per work group side of the batched field bake
+FIELD_CHUNK = 128              # field texels along i that one of its invocations sums privately
+FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list texture
+
+# What every shader is compiled with (the field bake's sizes are defined where they are used).
+SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES")

@@ -1,0 +1,156 @@
+/* The ray march's common part: the pixel's ray, volume sampling, macro cells, depth, and the
+ * colour accumulated along the ray. FAR_DEPTH, OPAQUE_ENOUGH and the other shared numbers are
+ * defines from gpu_shaders/constants.py. */
+
+#define NO_HIT 1.0e30            /* ray parameter of an event that does not happen */
+
+bool is_hit(float t)
+{
+  return t < 1.0e29;
+}
+
+uint pcg_hash(uint v)
+{
+  uint state = v * 747796405u + 2891336453u;
+  uint word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+  return (word >> 22u) ^ word;
+}
+
+float pixel_jitter(uvec2 px, uint frame_number)
+{
+  uint h = pcg_hash(px.x + pcg_hash(px.y + pcg_hash(frame_number)));
+  return float(h >> 8u) / 16777216.0;
+}
+
+/* The pixel's ray: t in world units from the near plane, the same t in world and index space. */
+struct Ray {
+  vec2 ndc;
+  vec3 origin;                   /* world, on the near plane */
+  vec3 dir;                      /* world, unit length */
+  vec3 o_i;                      /* the ray in index space */
+  vec3 d_i;
+  vec3 inv_d;
+  float t_enter;                 /* the voxel box [-0.5, n - 0.5], within the near and far planes */
+  float t_exit;
+};
+
+Ray pixel_ray(vec2 full_px)
+{
+  Ray r;
+  r.ndc = full_px / frame.pixels.zw * 2.0 - 1.0;
+  vec4 near_h = frame.ndc_to_world * vec4(r.ndc, -1.0, 1.0);
+  vec4 far_h = frame.ndc_to_world * vec4(r.ndc, 1.0, 1.0);
+  r.origin = near_h.xyz / near_h.w;
+  vec3 segment = far_h.xyz / far_h.w - r.origin;
+  float seg_len = length(segment);
+  r.dir = segment / seg_len;
+  r.o_i = (frame.world_to_index * vec4(r.origin, 1.0)).xyz;
+  r.d_i = (frame.world_to_index * vec4(r.dir, 0.0)).xyz;
+  r.inv_d = 1.0 / r.d_i;
+  vec3 t_a = (-0.5 - r.o_i) * r.inv_d;
+  vec3 t_b = (frame.dims.xyz - 0.5 - r.o_i) * r.inv_d;
+  vec3 t_lo = min(t_a, t_b);
+  vec3 t_hi = max(t_a, t_b);
+  r.t_enter = max(max(max(t_lo.x, t_lo.y), t_lo.z), 0.0);
+  r.t_exit = min(min(min(t_hi.x, t_hi.y), t_hi.z), seg_len);
+  if (frame.meshes.z < 0.5) {
+    r.t_exit = -1.0;     /* no volume: this pass only composites the meshes */
+  }
+  return r;
+}
+
+/* View depth of the ray's point at t (positive in front of the camera). */
+float view_depth(Ray r, float t)
+{
+  return -dot(frame.view_z_row, vec4(r.origin + t * r.dir, 1.0));
+}
+
+/* Ray parameter of a window depth in the rect (1 = nothing there). */
+float depth_to_t(float window_depth, Ray r)
+{
+  if (window_depth >= 1.0) {
+    return NO_HIT;
+  }
+  vec4 h = frame.ndc_to_world * vec4(r.ndc, window_depth * 2.0 - 1.0, 1.0);
+  return dot(h.xyz / h.w - r.origin, r.dir);
+}
+
+float sample_volume(vec3 p)
+{
+  vec3 n = frame.dims.xyz;
+  p = clamp(p, vec3(0.0), n - 1.0);
+  vec3 uvw = (p + 0.5) / n;
+  /* numpy [i, j, k] is C-ordered, so k is the texture's fastest (x) axis */
+  return texture(volume_tex, uvw.zyx).r;
+}
+
+/* Macro cell of a sample position (volume/macro.py): cells cover clamped positions
+ * [c B, (c + 1) B); the outermost cells reach to the box faces. */
+ivec3 cell_of(vec3 p)
+{
+  vec3 pc = clamp(p, vec3(0.0), frame.dims.xyz - 1.0);
+  return min(ivec3(pc / frame.cells.x), ivec3(frame.cells.yzw) - 1);
+}
+
+/* Ray parameter where the ray leaves the cell (cells are entered front to back). */
+float cell_exit(ivec3 cell, Ray r)
+{
+  vec3 lo = vec3(cell) * frame.cells.x;
+  vec3 hi = lo + frame.cells.x;
+  lo = mix(lo, vec3(-1.0e30), lessThanEqual(cell, ivec3(0)));
+  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(frame.cells.yzw) - 1));
+  vec3 t_far = max((lo - r.o_i) * r.inv_d, (hi - r.o_i) * r.inv_d);
+  return min(min(t_far.x, t_far.y), t_far.z);
+}
+
+/* The ray's part inside the box of the macro cells some style can see (x > y: none). */
+vec2 visible_interval(Ray r)
+{
+  vec3 v_a = (frame.visible_lo.xyz - r.o_i) * r.inv_d;
+  vec3 v_b = (frame.visible_hi.xyz - r.o_i) * r.inv_d;
+  vec3 v_lo = min(v_a, v_b);
+  vec3 v_hi = max(v_a, v_b);
+  float t_visible = max(max(max(v_lo.x, v_lo.y), v_lo.z), r.t_enter);
+  float t_visible_end = min(r.t_exit, min(min(v_hi.x, v_hi.y), v_hi.z));
+  if (frame.visible_lo.x > frame.visible_hi.x) {
+    t_visible_end = -1.0;   /* no cell is visible */
+  }
+  return vec2(t_visible, t_visible_end);
+}
+
+/* What the ray has gathered, front to back. The running maximum is MIDA's (and sets the early
+ * termination rule); it carries across regions, as the colour does. */
+struct Composite {
+  vec3 C;                        /* premultiplied colour */
+  float A;                       /* opacity */
+  float depth;                   /* view depth of the first visible sample, FAR_DEPTH until one */
+  float fmax;                    /* running maximum of the normalised value */
+  vec3 mip_c;                    /* colour of the sample that set it */
+  float mip_gamma;               /* and its region's MIP share (gamma > 0) */
+};
+
+Composite composite_empty()
+{
+  return Composite(vec3(0.0), 0.0, FAR_DEPTH, 0.0, vec3(0.0), 0.0);
+}
+
+/* Blend a premultiplied colour under what is in front of it (mesh layers), at ray parameter t. */
+void blend_under(inout Composite acc, vec4 rgba, Ray r, float t)
+{
+  acc.C += (1.0 - acc.A) * rgba.rgb;
+  acc.A += (1.0 - acc.A) * rgba.a;
+  if (acc.depth == FAR_DEPTH && rgba.a > 0.0) {
+    acc.depth = view_depth(r, t);
+  }
+}
+
+/* A region's style: two vec4 that its mode packs (modes/<mode>.py pack) and reads. */
+struct Style {
+  vec4 range;
+  vec4 color;
+};
+
+Style region_style(bool inside)
+{
+  return inside ? Style(frame.inside_range, frame.inside_color) : Style(frame.outside_range, frame.outside_color);
+}

@@ -1,0 +1,49 @@
+/* MIDA (Bruckner and Groeller 2009; DESIGN.md "MIDA"): gamma -1 is direct volume rendering, 0 MIDA,
+ * +1 maximum intensity projection. The numpy twin is reference/modes/mida.py; the style is packed
+ * by modes/mida.py:
+ *   range = (low, high, 1 / (high - low) or 0 when the range is empty, gamma)
+ *   color = (compensated base colour, opacity at the top of the range) */
+
+/* Classify a macro cell: can a value in [min_max.x, min_max.y] be visible? */
+bool mida_sees(Style s, vec2 min_max)
+{
+  return s.range.z != 0.0 && min_max.y >= s.range.x && min_max.x <= s.range.y;
+}
+
+/* Classify a sample value. */
+bool mida_visible(Style s, float v)
+{
+  return !(v < s.range.x || v > s.range.y || s.range.z == 0.0);
+}
+
+/* Accumulate a visible sample; returns its opacity. exponent: step / voxel edge. */
+float mida_accumulate(inout Composite acc, Style s, float v, float exponent)
+{
+  float f = (v - s.range.x) * s.range.z;
+  vec3 c = f * s.color.rgb;
+  float a = 1.0 - pow(max(1.0 - s.color.a * f, 0.0), exponent);
+  float delta = f > acc.fmax ? f - acc.fmax : 0.0;
+  float beta = 1.0 - delta * (1.0 + min(s.range.w, 0.0));
+  acc.C = beta * acc.C + (1.0 - beta * acc.A) * a * c;
+  acc.A = beta * acc.A + (1.0 - beta * acc.A) * a;
+  if (f > acc.fmax) {
+    acc.fmax = f;
+    acc.mip_c = c;
+    acc.mip_gamma = max(s.range.w, 0.0);
+  }
+  return a;
+}
+
+/* Only pure DVR (gamma -1, beta always 1) may stop on opacity alone; otherwise a later, higher
+ * sample can still lower beta until the running maximum reaches the top of the range. */
+bool mida_stops_on_opacity(Style s)
+{
+  return s.range.w <= -1.0;
+}
+
+/* After the march: blend the MIP of the ray once, with the gamma of the region that set the maximum. */
+void mida_finish(inout Composite acc)
+{
+  acc.C = mix(acc.C, acc.mip_c, acc.mip_gamma);
+  acc.A = mix(acc.A, acc.fmax, acc.mip_gamma);
+}

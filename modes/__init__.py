@@ -1,0 +1,40 @@
+"""The rendering modes of a region's style, one registry entry each. bpy-free.
+
+A mode is three files, named by the mode: its registry entry modes/<name>.py
+(MODE: the properties it reads, how it packs its style into the uniform block,
+the values it can see, its panel rows), its GLSL gpu_shaders/modes/<name>.glsl
+(classify and accumulate, see gpu_shaders.MODE_FUNCTIONS) and its numpy twin
+reference/modes/<name>.py (the same functions). Adding one adds its name to
+NAMES and touches no other mode: docs/modes.md.
+"""
+
+from dataclasses import dataclass
+import importlib
+from typing import Callable
+
+NAMES = ("mida",)          # the registered modes, in the order the UI lists them
+DEFAULT = "mida"
+
+
+@dataclass(frozen=True)
+class Mode:
+    name: str              # the files' name, the GLSL functions' prefix, RegionStyle.mode
+    label: str
+    description: str
+    properties: tuple      # the MIDA_RegionStyle properties the mode reads (props.py)
+    pack: Callable         # (RegionStyle, (data min, data max)) -> {"range": 4 floats, "color": 4 floats}
+    visible_intervals: Callable   # RegionStyle -> [(low, high)]: the data values it can ever draw
+    draw: Callable         # (layout, MIDA_RegionStyle) -> None: the mode's rows of the style panel
+
+
+MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NAMES}
+
+
+def of_style(style):
+    """The Mode that draws a RegionStyle."""
+    return MODES[style.mode]
+
+
+def pack_region(region, style, data_range):
+    """The uniform block members of a region ("outside", "inside"), as its mode packs them."""
+    return {f"{region}_{member}": value for member, value in of_style(style).pack(style, data_range).items()}

@@ -1,0 +1,35 @@
+"""MIDA (gamma -1 DVR, 0 MIDA, +1 MIP): the registry entry. GLSL: gpu_shaders/modes/mida.glsl;
+numpy twin: reference/modes/mida.py."""
+
+from . import Mode
+
+
+def pack(style, data_range):
+    color = style.compensated_color(*data_range)
+    return {"range": [style.low, style.high, style.inverse_width(), style.gamma],
+            "color": [color[0], color[1], color[2], style.opacity]}
+
+
+def visible_intervals(style):
+    """Values in [low, high] are drawn (opacity 0 still sets the running maximum); an empty range
+    draws nothing."""
+    return [(style.low, style.high)] if style.visible else []
+
+
+def draw(layout, style):
+    col = layout.column(align=True)
+    col.prop(style, "range_low", text="Range Low")
+    col.prop(style, "range_high", text="High")
+    layout.prop(style, "base_color")
+    layout.prop(style, "gamma", slider=True)
+    layout.prop(style, "opacity", slider=True)
+    col = layout.column(align=True)
+    col.prop(style, "brightness", text="Brightness")
+    col.prop(style, "brightness_floor", text="Floor")
+
+
+MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference accumulation: gamma -1 is "
+            "direct volume rendering, 0 MIDA, +1 maximum intensity projection",
+            properties=("range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
+                        "brightness_floor"),
+            pack=pack, visible_intervals=visible_intervals, draw=draw)
