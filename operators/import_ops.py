@@ -269,8 +269,10 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         if not os.access(folder, os.W_OK):
             raise ScanImportError(f"the VDB folder {folder} is not writable; choose another VDB Folder")
         stem = importing.safe_stem(self.vdb_name) if self.vdb_name.strip() else importing.scan_stem(source)
+        # early feedback only: the job takes the name when the file is finished, so two jobs that
+        # were given the same numbered name here end up with two files ('RENAME') or one error ('ERROR')
         out_path = importing.output_path(folder, stem, self.if_exists)
-        return importing.ImportJob(bundled_openvdb(), source, out_path, options, fmt)
+        return importing.ImportJob(bundled_openvdb(), source, out_path, options, fmt, if_exists=self.if_exists)
 
     def execute(self, context):
         self._note = ""

@@ -183,7 +183,7 @@ def test_vtk_like_head_is_upright_with_the_override_and_its_vdb_agrees(tmp_path,
     path, crown, chin = vtk_like_head(tmp_path)
     plain = detect.read_scan(path)
     assert patient(plain.index_to_patient, crown)[2] < patient(plain.index_to_patient, chin)[2], "the bug"
-    assert any("3D-left-handed" in w for w in plain.warnings)
+    assert any("3d-left-handed" in w.lower() for w in plain.warnings)
     scan = detect.read_scan(path, ReadOptions(orientation="LPI"))
     top, bottom = patient(scan.index_to_patient, crown), patient(scan.index_to_patient, chin)
     assert top[2] - bottom[2] == pytest.approx(2.0 * (chin[2] - crown[2])), "superior is +Z"
@@ -234,6 +234,36 @@ def test_operator_imports_with_the_override_and_passes_both_options(empty_scene,
     assert upright != upside_down and upright.data.filepath.endswith("headsq_001.vdb")
     assert world_of(upright, 3000)[2] - world_of(upright, 2000)[2] == pytest.approx(0.001 * 2.0 * 11)
     assert [(o.orientation, o.allow_external_files) for o in seen] == [("", False), ("LPI", True)]
+
+
+@pytest.mark.parametrize("if_exists", ['RENAME', 'ERROR'])
+def test_a_name_taken_while_the_dialog_job_runs_is_never_replaced(empty_scene, tmp_path, monkeypatch, if_exists):
+    """Two UI import jobs given the same numbered name: the other job's file appears after this
+    one was prepared; the mode reaches the job, which then takes the next free number or fails."""
+    import bpy
+    from mida_paint.volume import importing
+    path, _crown, _chin = vtk_like_head(tmp_path)
+    out = tmp_path / "out"
+    planted = []
+
+    class OtherJobFinishesFirst(importing.ImportJob):
+        def run(self):
+            planted.append((str(self.out_path), self.if_exists))
+            with open(self.out_path, "xb") as other:
+                other.write(b"the other job's scan")
+            return super().run()
+    monkeypatch.setattr(importing, "ImportJob", OtherJobFinishesFirst)
+    if if_exists == 'RENAME':
+        assert bpy.ops.mida.import_volume(filepath=path, output_dir=str(out), if_exists=if_exists) == {'FINISHED'}
+        assert bpy.path.abspath(bpy.context.active_object.data.filepath) == str(out / "headsq_001.vdb")
+    else:
+        before = scene_state()
+        with pytest.raises(RuntimeError, match="exists"):
+            bpy.ops.mida.import_volume(filepath=path, output_dir=str(out), if_exists=if_exists)
+        assert scene_state() == before
+    assert planted == [(str(out / "headsq.vdb"), if_exists)]
+    assert (out / "headsq.vdb").read_bytes() == b"the other job's scan"
+    assert sorted(os.listdir(out)) == ["headsq.vdb"] + (["headsq_001.vdb"] if if_exists == 'RENAME' else [])
 
 
 def test_allow_external_files_lets_a_header_reach_a_sibling_folder(empty_scene, tmp_path):
