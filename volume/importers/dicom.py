@@ -58,7 +58,8 @@ import warnings as pywarnings
 import numpy as np
 
 from . import (ImportCancelled, ReadOptions, Scan, ScanImportError, SeriesInfo,  # noqa: F401
-               allocate_values, no_progress)
+               allocate_values, no_progress, references)
+from .nifti import MAX_SPACING_MM, LibraryWarnings, library_text
 
 try:
     import pydicom
@@ -86,6 +87,8 @@ PIXEL_KEYWORDS = {0x7FE00010: "PixelData", 0x7FE00008: "FloatPixelData", 0x7FE00
 GRID_WARN = 0.02            # slice off its grid position by more than this fraction of the spacing: warn
 GRID_FAIL = 0.2             # ... by more than this: error (not a regular stack)
 MAX_FILL = 4.0              # the grid may hold at most this many times the slices present
+IOP_TOLERANCE = 1e-3        # |row|, |column| within this of 1 and their cosine within this of 0
+DEFLATE_RATIO = 1032        # zlib's best compression ratio: bounds what a deflated file can hold
 TS_DEFLATED = "1.2.840.10008.1.2.1.99"
 
 
@@ -107,6 +110,32 @@ def _need_pydicom():
 
 def _name(path):
     return os.path.basename(path) or path
+
+
+class _Bad(ValueError):
+    """A header value that is present but wrong; the message names the field, never its content."""
+
+
+def _why(exc):
+    """What went wrong, for a message: our own text, or a library's cleaned of header values."""
+    if isinstance(exc, _Bad):
+        return str(exc)
+    if isinstance(exc, (EOFError, struct.error)):
+        return "the file ends early"
+    return library_text(f"{type(exc).__name__}: {exc}")
+
+
+def _safe_text(value, limit=64):
+    """A short header string (SeriesDescription, Modality) fit to show: printable and at most
+    `limit` characters (the VR's maximum), else "": a corrupt length may have swallowed the
+    elements after it, patient name and ID included, and those carry unprintable tag bytes."""
+    text = "" if value is None else str(value).strip(" \x00")
+    return text if len(text) <= limit and text.isprintable() else ""
+
+
+def _safe_uid(value):
+    text = _safe_text(value)
+    return text if all(c.isdigit() or c == "." for c in text) else ""
 
 
 # ---------------------------------------------------------------------------
@@ -145,35 +174,51 @@ def _is_dicomdir(path):
 
 
 def _resolve_case(root, parts):
-    """Join a DICOMDIR ReferencedFileID to its folder, matching names case-insensitively
-    (file-set IDs are upper case; copies on Linux are often not)."""
-    path = root
+    """The parts of a DICOMDIR ReferencedFileID as they are named on disk, matched
+    case-insensitively (file-set IDs are upper case; copies on Linux are often not)."""
+    path, matched = root, []
     for part in parts:
+        name = part
         candidate = os.path.join(path, part)
-        if not os.path.exists(candidate) and os.path.isdir(path):
+        if not os.path.lexists(candidate) and os.path.isdir(path):
             lower = part.lower()
             for entry in os.listdir(path):
                 if entry.lower() == lower:
-                    candidate = os.path.join(path, entry)
+                    name = entry
                     break
-        path = candidate
-    return path
+        matched.append(name)
+        path = os.path.join(path, name)
+    return matched
 
 
-def _dicomdir_files(path, notes):
+def _dicomdir_files(path, notes, allow_external, progress):
+    """The files a DICOMDIR's records reference. One that is not a regular file inside the
+    DICOMDIR's folder (a '..' that climbs out, an absolute path, a symlink out, a fifo or
+    device) refuses the whole DICOMDIR: a hostile file set is not half read."""
     try:
-        ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
-        records = ds.DirectoryRecordSequence
+        with pywarnings.catch_warnings(record=True):
+            pywarnings.simplefilter("always")
+            ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
+            records = ds.DirectoryRecordSequence
     except Exception as exc:
-        raise ScanImportError(f"cannot read the DICOMDIR {path!r}: {exc}") from None
+        raise ScanImportError(f"{_name(path)}: cannot read the DICOMDIR ({_why(exc)})") from None
     root = os.path.dirname(os.path.abspath(path))
     files, missing = [], []
-    for rec in records:
-        fid = rec.get("ReferencedFileID")
+    for n, rec in enumerate(records):
+        if n % 256 == 0:
+            progress(0, 1)              # honours cancel while a large DICOMDIR resolves
+        try:
+            fid = rec.get("ReferencedFileID")
+        except Exception:
+            fid = None
         if not fid:
             continue
         parts = [fid] if isinstance(fid, str) else [str(p) for p in fid]
-        target = _resolve_case(root, parts)
+        if not all(_safe_text(p) for p in parts):
+            raise ScanImportError(f"{_name(path)}: directory record {n + 1} has a ReferencedFileID that is "
+                                  "not a file name (a corrupt DICOMDIR); nothing was read")
+        reference = os.path.join(*_resolve_case(root, parts))
+        target = references.referenced_file(path, reference, allow_external, must_exist=False)
         (files if os.path.isfile(target) else missing).append(target)
     if missing:
         notes.append(f"the DICOMDIR references {len(missing)} file(s) that are not there, "
@@ -181,8 +226,9 @@ def _dicomdir_files(path, notes):
     return sorted(set(files))
 
 
-def _collect(path, notes):
-    """(candidate files with their kind, the chosen file or None)."""
+def _collect(path, notes, options, progress):
+    """(candidate files, the chosen file or None). Only regular files: a fifo in a scan
+    folder must not block the import."""
     _need_pydicom()
     if not os.path.exists(path):
         raise ScanImportError(f"not found: {path!r}")
@@ -190,10 +236,12 @@ def _collect(path, notes):
     if os.path.isdir(path):
         files = []
         for root, dirs, names in os.walk(path):
+            progress(0, 1)
             dirs.sort()
-            files.extend(os.path.join(root, n) for n in sorted(names) if not _is_dicomdir(n))
+            files.extend(p for p in (os.path.join(root, n) for n in sorted(names) if not _is_dicomdir(n))
+                         if os.path.isfile(p))
     elif _is_dicomdir(path):
-        files = _dicomdir_files(path, notes)
+        files = _dicomdir_files(path, notes, options.allow_external_files, progress)
         if not files:
             raise ScanImportError(f"the DICOMDIR {path!r} references no files")
     else:
@@ -203,15 +251,7 @@ def _collect(path, notes):
                  if not _is_dicomdir(n) and os.path.isfile(os.path.join(folder, n))]
         if chosen not in files:
             files.append(chosen)
-    kinds = []
-    for f in files:
-        kind = _sniff(f)
-        if kind:
-            kinds.append((f, kind))
-    if not kinds:
-        where = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
-        raise ScanImportError(f"no DICOM files found in {where!r} ({len(files)} file(s) checked)")
-    return kinds, chosen
+    return files, chosen
 
 
 # ---------------------------------------------------------------------------
@@ -244,10 +284,17 @@ class _Series:
         self.samples = {}           # (samples per pixel, photometric) -> count
         self.syntaxes = {}          # transfer syntax uid -> first file
         self.first_header = None    # small values for the fallbacks (thickness, spacing)
+        self.problems = []          # why files of this series cannot be read (refused on import)
 
     @property
     def slice_count(self):
         return len(self.images)
+
+    @property
+    def label(self):
+        """How messages name the series: its description and a file of it."""
+        more = f" and {len(self.files) - 1} other file(s)" if len(self.files) > 1 else ""
+        return f"series {self.description!r} ({_name(self.files[0])}{more})"
 
     def info(self):
         (rows, cols), _ = max(self.shapes.items(), key=lambda kv: kv[1])
@@ -255,24 +302,41 @@ class _Series:
                           slice_count=self.slice_count, rows=int(rows), columns=int(cols))
 
 
-def _floats(value, n):
-    if value is None:
+def _checked(out, n, keyword, positive):
+    """out (a list of floats, or None where they could not be parsed) as n finite numbers
+    (positive ones, at most MAX_SPACING_MM, for a size); a wrong value is an error."""
+    if out is None or len(out) != n or not all(np.isfinite(out)):
+        raise _Bad(f"{keyword} is not {n} finite number(s)" if n > 1 else f"{keyword} is not a finite number")
+    out = np.asarray(out, dtype=np.float64)
+    if positive and (np.any(out <= 0) or np.any(out > MAX_SPACING_MM)):
+        raise _Bad(f"{keyword} {_fmt(out)} is wrong: a pixel size must be above 0 and at most "
+                   f"{MAX_SPACING_MM:g} mm")
+    return out
+
+
+def _floats(value, n, keyword, positive=False):
+    """n floats of a functional-group value; None when absent or empty, _Bad when wrong."""
+    if value is None or (hasattr(value, "__len__") and len(value) == 0):
         return None
     try:
         out = [float(v) for v in (value if n > 1 else [value])]
     except (TypeError, ValueError):
-        return None
-    if len(out) != n or not all(np.isfinite(out)):
-        return None
-    return np.asarray(out, dtype=np.float64)
+        out = None
+    return _checked(out, n, keyword, positive)
 
 
-def _number(value, default):
+def _number(value, default, keyword):
+    out = _floats(value, 1, keyword)
+    return default if out is None else float(out[0])
+
+
+def _order_number(value):
+    """A number that only orders frames (StackID, TemporalPositionIndex): 0 when unusable."""
     try:
         out = float(value)
     except (TypeError, ValueError):
-        return default
-    return out if np.isfinite(out) else default
+        return 0.0
+    return out if np.isfinite(out) else 0.0
 
 
 def _group_value(item_list, seq_name, attr):
@@ -322,6 +386,25 @@ class _Header:
         elem, raw = self._raw(tag)
         if elem is None:
             return None
+        out = self._parse(tag, elem, raw)
+        if out is None or len(out) != n or not all(np.isfinite(out)):
+            return None
+        return np.asarray(out, dtype=np.float64)
+
+    def checked(self, tag, n, keyword, positive=False):
+        """n floats of an element the geometry or the values depend on: None when absent or
+        empty, _Bad (naming the field) when present but wrong."""
+        elem, raw = self._raw(tag)
+        if elem is None or (raw is not None and not raw.strip(b" \x00")) or (
+                raw is None and self.ds[tag].is_empty):
+            return None
+        return _checked(self._parse(tag, elem, raw), n, keyword, positive)
+
+    def checked_number(self, tag, default, keyword):
+        out = self.checked(tag, 1, keyword)
+        return default if out is None else float(out[0])
+
+    def _parse(self, tag, elem, raw):
         try:
             if raw is not None and elem.VR in (None, "DS", "IS"):
                 parts = raw.decode("ascii").strip(" \x00").split("\\")
@@ -332,9 +415,7 @@ class _Header:
                                           and not isinstance(value, str) else [value])]
         except (TypeError, ValueError, UnicodeDecodeError):
             return None
-        if len(out) != n or not all(np.isfinite(out)):
-            return None
-        return np.asarray(out, dtype=np.float64)
+        return out
 
     def number(self, tag, default):
         out = self.numbers(tag, 1)
@@ -377,20 +458,28 @@ def _pixel_options(h, ts):
     return opts
 
 
-def _frames_of(h, path, pixels):
-    """The _Image records of one dataset (one per frame)."""
+def _frame_count(h):
+    """NumberOfFrames (1 when absent; 0, which some writers put for one frame, too)."""
+    n = h.checked_number(T_FRAMES, 1.0, "NumberOfFrames")
+    if n < 0 or n != int(n) or n > 2 ** 31 - 1:
+        raise _Bad(f"NumberOfFrames {n:g} is not a frame count")
+    return max(int(n), 1)
+
+
+def _frames_of(h, path, pixels, nframes):
+    """The _Image records of one dataset (one per frame). A geometry or rescale value that
+    is present but wrong (not finite, a pixel size of 0 or below) raises _Bad."""
     ds = h.ds
-    nframes = int(h.number(T_FRAMES, 1) or 1)
     sop = h.text(T_SOP) or path
-    top_ipp = h.numbers(T_IPP, 3)
-    top_iop = h.numbers(T_IOP, 6)
-    top_ps = h.numbers(T_PIXEL_SPACING, 2)
+    top_ipp = h.checked(T_IPP, 3, "ImagePositionPatient")
+    top_iop = h.checked(T_IOP, 6, "ImageOrientationPatient")
+    top_ps = h.checked(T_PIXEL_SPACING, 2, "PixelSpacing", positive=True)
     if top_ps is None:
-        top_ps = h.numbers(T_IMAGER_SPACING, 2)
-    slope = h.number(T_SLOPE, 1.0)
-    intercept = h.number(T_INTERCEPT, 0.0)
+        top_ps = h.checked(T_IMAGER_SPACING, 2, "ImagerPixelSpacing", positive=True)
+    slope = h.checked_number(T_SLOPE, 1.0, "RescaleSlope")
+    intercept = h.checked_number(T_INTERCEPT, 0.0, "RescaleIntercept")
     if T_DOSE_SCALING in ds:
-        slope = h.number(T_DOSE_SCALING, 1.0)
+        slope = h.checked_number(T_DOSE_SCALING, 1.0, "DoseGridScaling")
     base_order = (h.number(T_ACQUISITION, 0), h.number(T_TEMPORAL, 0), h.number(T_TRIGGER, 0),
                   h.number(T_ECHO, 0), h.number(T_INSTANCE, 0))
     per_frame = ds.get("PerFrameFunctionalGroupsSequence") if nframes > 1 else None
@@ -400,23 +489,29 @@ def _frames_of(h, path, pixels):
         images = []
         for f, item in enumerate(per_frame):
             groups = (item, shared)
-            ipp = _floats(_group_value(groups, "PlanePositionSequence", "ImagePositionPatient"), 3)
-            iop = _floats(_group_value(groups, "PlaneOrientationSequence", "ImageOrientationPatient"), 6)
-            ps = _floats(_group_value(groups, "PixelMeasuresSequence", "PixelSpacing"), 2)
-            s = _number(_group_value(groups, "PixelValueTransformationSequence", "RescaleSlope"), slope)
-            b = _number(_group_value(groups, "PixelValueTransformationSequence", "RescaleIntercept"), intercept)
+            ipp = _floats(_group_value(groups, "PlanePositionSequence", "ImagePositionPatient"), 3,
+                          "ImagePositionPatient")
+            iop = _floats(_group_value(groups, "PlaneOrientationSequence", "ImageOrientationPatient"), 6,
+                          "ImageOrientationPatient")
+            ps = _floats(_group_value(groups, "PixelMeasuresSequence", "PixelSpacing"), 2, "PixelSpacing",
+                         positive=True)
+            s = _number(_group_value(groups, "PixelValueTransformationSequence", "RescaleSlope"), slope,
+                        "RescaleSlope")
+            b = _number(_group_value(groups, "PixelValueTransformationSequence", "RescaleIntercept"), intercept,
+                        "RescaleIntercept")
             content = item.get("FrameContentSequence")
             order = base_order
             if content:
                 c = content[0]
                 idx = tuple(int(v) for v in (c.get("DimensionIndexValues") or []) if str(v).lstrip("-").isdigit())
-                order = (_number(c.get("TemporalPositionIndex"), 0), _number(c.get("StackID"), 0)) + idx + (f,)
+                order = (_order_number(c.get("TemporalPositionIndex")), _order_number(c.get("StackID"))) \
+                    + idx + (f,)
             images.append(_Image(path, f, nframes, ipp if ipp is not None else top_ipp,
                                  iop if iop is not None else top_iop, ps if ps is not None else top_ps,
                                  s, b, order, sop, pixels))
         return images
     if nframes > 1:
-        offsets = h.numbers(T_GRID_OFFSETS, nframes)
+        offsets = h.checked(T_GRID_OFFSETS, nframes, "GridFrameOffsetVector")
         if offsets is None:
             step = h.number(T_BETWEEN, 0.0) or h.number(T_THICKNESS, 0.0) or 1.0
             offsets = np.arange(nframes) * step
@@ -444,70 +539,129 @@ def _units(ds, modality):
     return ""
 
 
-def _scan_headers(kinds, progress, notes):
-    """{series uid: _Series} of the image files; notes collect what was skipped."""
+def _size_problem(h, kind, ts, rows, cols, nframes, available):
+    """Why the pixel data the header describes cannot be in the `available` bytes after it
+    (None when it can): absurd Rows, Columns or NumberOfFrames are refused here, from the
+    header, before anything is allocated."""
+    bits = h.us(T_BITS_ALLOCATED) or 1
+    need = (rows * cols * nframes * (h.us(T_SAMPLES, 1) or 1) * bits + 7) // 8
+    if ts == TS_DEFLATED:
+        least, how = need // DEFLATE_RATIO, "even deflated"
+    elif kind == "part10" and ts and _encapsulated(ts):
+        least, how = 8 * nframes, "compressed (8 bytes a frame at least)"     # one item per frame
+    else:
+        least, how = need, "uncompressed"
+    if least <= available:
+        return None
+    return (f"the file is truncated or corrupt: its Rows {rows} x Columns {cols} x NumberOfFrames {nframes} "
+            f"at {bits} bits need {least} bytes of pixel data {how}, only {available} follow the header "
+            "(the header is inconsistent with the file size)")
+
+
+def _encapsulated(ts):
+    uid = pydicom.uid.UID(ts)
+    return not uid.is_transfer_syntax or uid.is_compressed     # an unknown syntax: assume compressed
+
+
+def _series_of(series, h, ds, path, modality):
+    uid = _safe_uid(h.text(T_SERIES)) or f"(no valid series UID: {os.path.dirname(path)})"
+    s = series.get(uid)
+    if s is None:
+        s = series[uid] = _Series(uid)
+        s.modality = modality
+        desc = _safe_text(ds.get("SeriesDescription", ""))
+        if not desc:
+            number = h.number(0x00200011, None)          # SeriesNumber
+            desc = f"{modality or 'DICOM'} series {number:g}" if number is not None else (modality or "DICOM series")
+        s.description = desc
+        s.units = _units(ds, modality)
+        s.first_header = {"thickness": h.number(T_THICKNESS, 0.0), "between": h.number(T_BETWEEN, 0.0)}
+    return s
+
+
+def _read_header(path, kind, caught):
+    """(dataset, offset of the pixel data element, file size), or raise why it cannot be read."""
+    with caught.capture(path) as emitted, open(path, "rb") as fp:
+        ds = pydicom.dcmread(fp, stop_before_pixels=True, specific_tags=_header_tags(), force=(kind == "raw"))
+        offset = fp.tell()      # pydicom stops at the start of the pixel data element
+        size = os.fstat(fp.fileno()).st_size
+        if any("End of file" in str(w.message) for w in emitted):
+            del emitted[:]      # said by the 'could not be read' note instead
+            raise _Bad("the header is cut short")
+    if "SOPClassUID" not in ds and "Rows" not in ds and "Modality" not in ds:
+        raise _Bad("no DICOM elements could be read")
+    return ds, offset, size
+
+
+def _scan_headers(files, progress, notes, caught):
+    """{series uid: _Series} of the image files; notes collect what was skipped. A file
+    whose header is present but wrong (a geometry value, its size against the file's) is
+    recorded in its series' problems instead of its images."""
     series = {}
     unreadable, non_images = [], {}
-    total = len(kinds)
-    for n, (path, kind) in enumerate(kinds):
+    total, found = len(files), 0
+    for n, path in enumerate(files):
+        progress(n, total)
+        kind = _sniff(path)
+        if not kind:
+            continue
+        found += 1
         try:
-            with pywarnings.catch_warnings(record=True) as caught, open(path, "rb") as fp:
-                pywarnings.simplefilter("always")
-                ds = pydicom.dcmread(fp, stop_before_pixels=True, specific_tags=_header_tags(),
-                                     force=(kind == "raw"))
-                offset = fp.tell()      # pydicom stops at the start of the pixel data element
-            eof = [w for w in caught if "End of file" in str(w.message)]
-            if eof:
-                raise ValueError(f"the header is cut short ({eof[0].message})")
-            if "SOPClassUID" not in ds and "Rows" not in ds and "Modality" not in ds:
-                raise ValueError("no DICOM elements could be read")
+            ds, offset, size = _read_header(path, kind, caught)
         except ImportCancelled:
             raise
         except Exception as exc:
             unreadable.append((path, exc))
-            progress(n + 1, total)
             continue
         if "DirectoryRecordSequence" in ds:
-            progress(n + 1, total)
             continue
         h = _Header(ds)
         rows, cols = h.us(T_ROWS), h.us(T_COLUMNS)
-        modality = h.text(T_MODALITY)
+        modality = _safe_text(h.text(T_MODALITY), 16)
         if not rows or not cols:
             non_images[modality or "?"] = non_images.get(modality or "?", 0) + 1
-            progress(n + 1, total)
             continue
         meta = getattr(ds, "file_meta", None)
         ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
-        uid = h.text(T_SERIES) or f"(no series UID: {os.path.dirname(path)})"
-        s = series.get(uid)
-        if s is None:
-            s = series[uid] = _Series(uid)
-            s.modality = modality
-            desc = str(ds.get("SeriesDescription", "") or "").strip()
-            if not desc:
-                number = ds.get("SeriesNumber")
-                desc = f"{modality or 'DICOM'} series {number}" if number is not None else (modality or "DICOM series")
-            s.description = desc
-            s.units = _units(ds, modality)
-            s.first_header = {"thickness": h.number(T_THICKNESS, 0.0), "between": h.number(T_BETWEEN, 0.0)}
-        pixels = None
-        if kind == "part10" and ts not in ("", TS_DEFLATED):
-            pixels = (offset, _pixel_options(h, pydicom.uid.UID(ts)))
-        images = _frames_of(h, path, pixels)
-        s.images.extend(images)
+        try:
+            s = _series_of(series, h, ds, path, modality)
+        except Exception as exc:
+            unreadable.append((path, exc))
+            continue
         s.files.append(path)
         key = (int(rows), int(cols))
+        try:
+            if ts and not _safe_uid(ts):
+                raise _Bad("TransferSyntaxUID is not a UID")
+            nframes = _frame_count(h)
+            # deflated: pydicom inflates the whole file, so its position says nothing
+            available = size if ts == TS_DEFLATED else size - offset - 8      # 8: the element's tag and length
+            problem = _size_problem(h, kind, ts, rows, cols, nframes, available)
+            if problem:
+                raise _Bad(problem)
+            pixels = None
+            if kind == "part10" and ts not in ("", TS_DEFLATED):
+                pixels = (offset, _pixel_options(h, pydicom.uid.UID(ts)))
+            images = _frames_of(h, path, pixels, nframes)
+        except _Bad as exc:
+            s.problems.append(f"{_name(path)}: {exc}")
+            s.shapes.setdefault(key, 0)
+            continue
+        except Exception as exc:        # a value pydicom cannot convert
+            s.problems.append(f"{_name(path)}: the header is corrupt ({_why(exc)})")
+            s.shapes.setdefault(key, 0)
+            continue
+        s.images.extend(images)
         s.shapes[key] = s.shapes.get(key, 0) + len(images)
-        sk = (h.us(T_SAMPLES, 1), h.text(T_PHOTOMETRIC))
+        sk = (h.us(T_SAMPLES, 1), _safe_text(h.text(T_PHOTOMETRIC), 16))
         s.samples[sk] = s.samples.get(sk, 0) + len(images)
         s.syntaxes.setdefault(ts, path)
-        progress(n + 1, total)
+    progress(total, total)
     if unreadable:
         path, exc = unreadable[0]
         notes.append(f"{len(unreadable)} file(s) could not be read and were skipped "
-                     f"(truncated or corrupt?), e.g. {_name(path)}: {exc}")
-    return series, unreadable, non_images
+                     f"(truncated or corrupt?), e.g. {_name(path)}: {_why(exc)}")
+    return series, unreadable, non_images, found
 
 
 def _no_images_message(path, unreadable, non_images):
@@ -518,17 +672,20 @@ def _no_images_message(path, unreadable, non_images):
         parts.append(f"{sum(non_images.values())} DICOM file(s) without pixel data ({listed})")
     if unreadable:
         p, exc = unreadable[0]
-        parts.append(f"{len(unreadable)} unreadable file(s), e.g. {_name(p)}: {exc}")
+        parts.append(f"{len(unreadable)} unreadable file(s), e.g. {_name(p)}: {_why(exc)}")
     return "; ".join(parts) if len(parts) == 1 else parts[0] + " (" + "; ".join(parts[1:]) + ")"
 
 
-def _scan(path, progress, notes):
-    kinds, chosen = _collect(path, notes)
-    series, unreadable, non_images = _scan_headers(kinds, progress, notes)
+def _scan(path, options, progress, notes, caught):
+    files, chosen = _collect(path, notes, options, progress)
+    series, unreadable, non_images, found = _scan_headers(files, progress, notes, caught)
+    if not found:
+        where = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
+        raise ScanImportError(f"no DICOM files found in {where!r} ({len(files)} file(s) checked)")
     if not series:
         if len(unreadable) == 1 and not non_images:
             p, exc = unreadable[0]
-            raise ScanImportError(f"cannot read {_name(p)}: the file is truncated or corrupt ({exc})")
+            raise ScanImportError(f"cannot read {_name(p)}: the file is truncated or corrupt ({_why(exc)})")
         raise ScanImportError(_no_images_message(path, unreadable, non_images))
     ordered = sorted(series.values(), key=lambda s: (-s.slice_count, -_pixels(s), s.uid))
     chosen_uid = ""
@@ -545,10 +702,20 @@ def _pixels(s):
     return rows * cols
 
 
-def list_series(path, progress=no_progress):
-    """The image series under `path`, largest first."""
-    notes = []
-    ordered, _ = _scan(path, progress, notes)
+def _refuse_problems(s):
+    if s.problems:
+        more = f" (and {len(s.problems) - 1} more file(s) like it)" if len(s.problems) > 1 else ""
+        raise ScanImportError(f"{s.problems[0]}{more}")
+
+
+def list_series(path, progress=no_progress, options=None):
+    """The image series under `path`, largest first, from their headers alone (no pixel
+    data is read or allocated). A series with a file whose header is wrong is refused,
+    as its import would be."""
+    caught = LibraryWarnings()
+    ordered, _ = _scan(path, options or ReadOptions(), progress, [], caught)
+    for s in ordered:
+        _refuse_problems(s)
     return [s.info() for s in ordered]
 
 
@@ -560,25 +727,25 @@ def _check_consistent(s):
     if colour:
         spp, photo = colour[0]
         raise ScanImportError(
-            f"series {s.description!r} holds colour images ({photo or 'RGB'}, {spp} samples per pixel); "
+            f"{s.label} holds colour images ({photo or 'RGB'}, {spp} samples per pixel); "
             "only grey-scale scans (one sample per pixel) can be imported as a volume")
     for _, photo in s.samples:
         if photo and photo not in ("MONOCHROME1", "MONOCHROME2"):
-            raise ScanImportError(f"series {s.description!r} holds {photo} images; only grey-scale "
+            raise ScanImportError(f"{s.label} holds {photo} images; only grey-scale "
                                   "(MONOCHROME1/2) scans can be imported as a volume")
     if len(s.shapes) > 1:
         listed = ", ".join(f"{c} image(s) of {r}x{k}" for (r, k), c in sorted(s.shapes.items(), key=lambda kv: -kv[1]))
-        raise ScanImportError(f"series {s.description!r} mixes image sizes (rows x columns): {listed}")
+        raise ScanImportError(f"{s.label} mixes image sizes (rows x columns): {listed}")
     iops = [im.orientation for im in s.images if im.orientation is not None]
     if iops and len(iops) != len(s.images):
-        raise ScanImportError(f"series {s.description!r}: {len(s.images) - len(iops)} of {len(s.images)} "
+        raise ScanImportError(f"{s.label}: {len(s.images) - len(iops)} of {len(s.images)} "
                               "images have no ImageOrientationPatient")
     if iops:
         ref = iops[0]
         bad = [im for im in s.images if np.max(np.abs(im.orientation - ref)) > 1e-3]
         if bad:
             raise ScanImportError(
-                f"series {s.description!r} mixes image orientations: {len(bad)} of {len(s.images)} images "
+                f"{s.label} mixes image orientations: {len(bad)} of {len(s.images)} images "
                 f"(e.g. {_name(bad[0].path)}: {_fmt(bad[0].orientation)}) differ from {_fmt(ref)}")
     spacings = [im.pixel_spacing for im in s.images if im.pixel_spacing is not None]
     if spacings:
@@ -588,7 +755,7 @@ def _check_consistent(s):
         if bad:
             other = bad[0].pixel_spacing
             raise ScanImportError(
-                f"series {s.description!r} has inconsistent pixel spacing: {len(bad)} of {len(s.images)} "
+                f"{s.label} has inconsistent pixel spacing: {len(bad)} of {len(s.images)} "
                 f"images (e.g. {_name(bad[0].path)}: {_fmt(other) if other is not None else 'none'}) "
                 f"differ from {_fmt(ref)} mm")
 
@@ -640,14 +807,14 @@ def _pick_volume(s, images, time_index, warnings):
         listed = ", ".join(f"{c} position(s) with {n} image(s)" for n, c in sorted(counts.items()))
         worst = max(groups, key=len)
         raise ScanImportError(
-            f"series {s.description!r} has several images at some slice positions but not at all "
+            f"{s.label} has several images at some slice positions but not at all "
             f"({listed}; e.g. {len(worst)} at {worst[0].z:.2f} mm along the slice normal: "
             f"{', '.join(_name(im.path) for im in worst[:3])}); cannot tell which belong together")
     n = sizes.pop()
     if not 0 <= time_index < n:
-        raise ScanImportError(f"series {s.description!r} holds {n} volumes (images per slice position); "
+        raise ScanImportError(f"{s.label} holds {n} volumes (images per slice position); "
                               f"volume {time_index} does not exist (choose 0 to {n - 1})")
-    warnings.append(f"series {s.description!r} holds {n} images at each slice position (echoes, phases "
+    warnings.append(f"{s.label} holds {n} images at each slice position (echoes, phases "
                     f"or time points); read volume {time_index} of {n} (ordered by acquisition, temporal "
                     "position, trigger time, echo, instance number)")
     return [sorted(g, key=lambda im: im.order)[time_index] for g in groups]
@@ -656,7 +823,7 @@ def _pick_volume(s, images, time_index, warnings):
 def _need_two(s, images):
     if len(images) < 2:
         where = "" if len(s.images) == 1 else f" (per slice position; {len(s.images)} images in all)"
-        raise ScanImportError(f"series {s.description!r} holds one 2D image{where}: a single image is not "
+        raise ScanImportError(f"{s.label} holds one 2D image{where}: a single image is not "
                               "a volume; import a series of slices or a multi-frame object")
 
 
@@ -668,9 +835,35 @@ def _fallback_order(s, images, warnings):
     for k, im in enumerate(images):
         im.k = k
     axial = "" if images[0].orientation is not None else ", orientation assumed axial"
-    warnings.append(f"series {s.description!r} has no ImagePositionPatient/ImageOrientationPatient: slices "
+    warnings.append(f"{s.label} has no ImagePositionPatient/ImageOrientationPatient: slices "
                     f"are ordered by InstanceNumber and spaced {step:g} mm (from the header){axial}")
     return images, step
+
+
+def _axes(s, iop):
+    """Row, column and slice-normal unit vectors of an ImageOrientationPatient, which must
+    be orthonormal within IOP_TOLERANCE (beyond rounding, it is a broken header: writing
+    it would shear the volume silently)."""
+    row, col = iop[:3], iop[3:]
+    nr, nc = float(np.linalg.norm(row)), float(np.linalg.norm(col))
+    cos = float(row @ col) / (nr * nc) if nr > 0 and nc > 0 else 1.0
+    if abs(nr - 1) > IOP_TOLERANCE or abs(nc - 1) > IOP_TOLERANCE or abs(cos) > IOP_TOLERANCE:
+        angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+        raise ScanImportError(
+            f"{s.label}: ImageOrientationPatient {_fmt(iop)} is not orthonormal: its row and column "
+            f"directions are {angle:.4g} degrees apart (must be 90) and {nr:.4g} and {nc:.4g} long (must be 1)")
+    row, col = row / nr, col / nc
+    normal = np.cross(row, col)
+    return row, col, normal / np.linalg.norm(normal)
+
+
+def _check_matrix(s, mat):
+    """The index -> patient matrix is finite, with voxel sizes above 0 and at most MAX_SPACING_MM."""
+    sizes = np.linalg.norm(mat[:3, :3], axis=0)
+    if not np.all(np.isfinite(mat)) or np.any(sizes <= 0) or np.any(sizes > MAX_SPACING_MM):
+        raise ScanImportError(f"{s.label}: the voxel geometry (voxel sizes {_fmt(sizes)} mm, origin "
+                              f"{_fmt(mat[:3, 3])}) is not finite or not a usable size")
+    return mat
 
 
 def _geometry(s, options, warnings):
@@ -680,24 +873,18 @@ def _geometry(s, options, warnings):
     ps = images[0].pixel_spacing
     if ps is None:
         ps = np.array([1.0, 1.0])
-        warnings.append(f"series {s.description!r} has no PixelSpacing: 1 mm pixels assumed")
+        warnings.append(f"{s.label} has no PixelSpacing: 1 mm pixels assumed")
     have_geometry = all(im.position is not None and im.orientation is not None for im in images)
     if not have_geometry:
         images, step = _fallback_order(s, images, warnings)
         iop = images[0].orientation if images[0].orientation is not None else np.array([1.0, 0, 0, 0, 1, 0])
-        row, col = iop[:3], iop[3:]
-        normal = np.cross(row, col)
+        row, col, normal = _axes(s, iop)
         origin = images[0].position if images[0].position is not None else np.zeros(3)
         m = np.eye(4)
         m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = row * ps[1], col * ps[0], normal * step, origin
-        return images, len(images), m
+        return images, len(images), _check_matrix(s, m)
 
-    iop = images[0].orientation
-    row, col = iop[:3] / np.linalg.norm(iop[:3]), iop[3:] / np.linalg.norm(iop[3:])
-    normal = np.cross(row, col)
-    if np.linalg.norm(normal) < 0.5:
-        raise ScanImportError(f"series {s.description!r}: ImageOrientationPatient {_fmt(iop)} is degenerate")
-    normal /= np.linalg.norm(normal)
+    row, col, normal = _axes(s, images[0].orientation)
     for im in images:
         im.z = float(im.position @ normal)
     images = _pick_volume(s, images, options.time_index, warnings)
@@ -707,7 +894,7 @@ def _geometry(s, options, warnings):
     steps = np.diff(z)
     m0 = float(np.median(steps))
     if m0 <= 0:
-        raise ScanImportError(f"series {s.description!r}: slice positions do not advance along the slice normal")
+        raise ScanImportError(f"{s.label}: slice positions do not advance along the slice normal")
     k = np.rint((z - z[0]) / m0).astype(np.int64)
     # least-squares fit of z = z0 + k * step, then of the full positions P = P0 + k * v
     step = float(np.polyfit(k, z, 1)[0]) if k[-1] > 0 else m0
@@ -723,24 +910,24 @@ def _geometry(s, options, warnings):
     if dev.max() > GRID_FAIL * step:
         raise ScanImportError(_irregular_message(s, z, steps))
     if dev.max() > GRID_WARN * step:
-        warnings.append(f"series {s.description!r}: slice positions deviate from a regular grid by up to "
+        warnings.append(f"{s.label}: slice positions deviate from a regular grid by up to "
                         f"{dev.max():.3g} mm ({100 * dev.max() / step:.0f}% of the {step:.4g} mm spacing); "
                         "each slice was placed at its nearest grid position")
     inplane = (pos - origin) - np.outer(k, v)
     off = float(np.max(np.linalg.norm(inplane, axis=1)))
     if off > 0.5 * min(float(ps.min()), step):
-        raise ScanImportError(f"series {s.description!r}: slice positions do not lie on a straight line "
+        raise ScanImportError(f"{s.label}: slice positions do not lie on a straight line "
                               f"(off by up to {off:.3g} mm); it is not one regular stack")
     shear = v - step * normal
     if np.linalg.norm(shear) > 0.01 * step:
         tilt = np.degrees(np.arctan2(np.linalg.norm(shear), step))
-        warnings.append(f"series {s.description!r}: slices are sheared by {tilt:.1f} degrees (gantry tilt); "
+        warnings.append(f"{s.label}: slices are sheared by {tilt:.1f} degrees (gantry tilt); "
                         "the volume keeps the true sheared geometry")
 
     count = int(k[-1]) + 1
     if count > MAX_FILL * len(images):
         raise ScanImportError(
-            f"series {s.description!r}: the {len(images)} slices spread over {count} slice positions "
+            f"{s.label}: the {len(images)} slices spread over {count} slice positions "
             f"({step:.4g} mm apart); too many are missing to make a volume")
     for im, kk in zip(images, k):
         im.k = int(kk)
@@ -750,12 +937,12 @@ def _geometry(s, options, warnings):
     mat[:3, 1] = col * ps[0]            # j: down a column (rows), PixelSpacing[0]
     mat[:3, 2] = v
     mat[:3, 3] = origin
-    return images, count, mat
+    return images, count, _check_matrix(s, mat)
 
 
 def _irregular_message(s, z, steps):
     lo, hi = float(steps.min()), float(steps.max())
-    return (f"series {s.description!r}: slice positions are not on a regular grid (steps between "
+    return (f"{s.label}: slice positions are not on a regular grid (steps between "
             f"{lo:.4g} and {hi:.4g} mm along the slice normal, from {z[0]:.2f} to {z[-1]:.2f} mm); "
             "it cannot be one volume without resampling")
 
@@ -771,7 +958,7 @@ def _gap_warnings(s, images, count, step, warnings):
                         f"{b.k - a.k - 1} missing)")
     missing = count - len(images)
     shown = "; ".join(gaps[:5]) + (f"; and {len(gaps) - 5} more gap(s)" if len(gaps) > 5 else "")
-    warnings.append(f"series {s.description!r} is missing {missing} slice(s) of {count} "
+    warnings.append(f"{s.label} is missing {missing} slice(s) of {count} "
                     f"(spacing {step:.4g} mm): {shown}. The volume keeps its true geometry: the missing "
                     "slices were filled by linear interpolation between the slices either side of each gap")
 
@@ -792,12 +979,12 @@ def _check_decoders(s):
             decoder = get_decoder(uid)
         except (NotImplementedError, ValueError):
             raise ScanImportError(
-                f"series {s.description!r} is compressed with {uid.name} ({ts}), which pydicom cannot "
+                f"{s.label} is compressed with {uid.name} ({ts}), which pydicom cannot "
                 "decode; convert it to uncompressed DICOM (e.g. dcmtk `dcmdjpeg`, gdcm `gdcmconv --raw`)") from None
         if not decoder.is_available:
             needs = "; ".join(decoder.missing_dependencies) or "a decoder plugin"
             raise ScanImportError(
-                f"series {s.description!r} is compressed with {uid.name}, and no decoder for it is "
+                f"{s.label} is compressed with {uid.name}, and no decoder for it is "
                 f"installed. Install one of: {needs} (into Blender's Python), or convert the series to "
                 "uncompressed DICOM (e.g. gdcm `gdcmconv --raw`, dcmtk `dcmdjpeg`/`dcmdjpls`)")
 
@@ -845,7 +1032,7 @@ def _decoded(im, decode):
     except Exception as exc:
         what = "the pixel data" if im.nframes == 1 else "a frame"
         raise ScanImportError(f"cannot read {what} of {_name(im.path)}: the file is truncated or "
-                              f"corrupt ({type(exc).__name__}: {exc})") from None
+                              f"corrupt ({_why(exc)})") from None
 
 
 NATIVE_LITTLE_ENDIAN = ("1.2.840.10008.1.2", "1.2.840.10008.1.2.1")   # Implicit / Explicit VR LE
@@ -919,7 +1106,7 @@ def _fill_gaps(buf, present, step_done):
         step_done()
 
 
-def _read_pixels(images, buf, rows, cols, progress, done, total):
+def _read_pixels(images, buf, rows, cols, progress, done, total, caught):
     """Decode every image into its slice buf[k] (buf: (count, rows, columns) float32)."""
     present = np.zeros(buf.shape[0], dtype=bool)
     by_file = {}
@@ -935,7 +1122,8 @@ def _read_pixels(images, buf, rows, cols, progress, done, total):
     handled = set()
     for im in images:
         if im.nframes == 1:
-            _store(buf[im.k], _decode(im, rows, cols), im.slope, im.intercept)
+            with caught.capture(im.path):
+                _store(buf[im.k], _decode(im, rows, cols), im.slope, im.intercept)
             present[im.k] = True
             tick()
             continue
@@ -943,12 +1131,13 @@ def _read_pixels(images, buf, rows, cols, progress, done, total):
             continue
         handled.add(im.path)
         wanted = {fim.frame: fim for fim in by_file[im.path]}
-        for f, pixels in _iter_frames(im, rows, cols):
-            fim = wanted.get(f)
-            if fim is not None:
-                _store(buf[fim.k], pixels, fim.slope, fim.intercept)
-                present[fim.k] = True
-                tick()
+        with caught.capture(im.path):
+            for f, pixels in _iter_frames(im, rows, cols):
+                fim = wanted.get(f)
+                if fim is not None:
+                    _store(buf[fim.k], pixels, fim.slope, fim.intercept)
+                    present[fim.k] = True
+                    tick()
     if not present.all():
         _fill_gaps(buf, present, tick)
 
@@ -1019,15 +1208,18 @@ def read(path, options=None, progress=no_progress):
         files[0] = total
         progress(done, 2 * total)
 
-    ordered, chosen_uid = _scan(path, header_progress, warnings)
+    caught = LibraryWarnings()      # pydicom's and numpy's warnings, as the scan's own
+    ordered, chosen_uid = _scan(path, options, header_progress, warnings, caught)
     s = _pick_series(ordered, chosen_uid, options, warnings)
+    _refuse_problems(s)
     _check_consistent(s)
     images, count, mat = _geometry(s, options, warnings)
     _check_decoders(s)
     rows, cols = next(iter(s.shapes))
+    references.require_memory((cols, rows, count), path)
     # slice-major: each decoded slice is one contiguous write; the [i, j, k] view's k
     # axis is the slowest in memory (vdb.write_scan writes the VDB in memory order)
     buf = allocate_values((count, rows, cols), order="C")
-    _read_pixels(images, buf, rows, cols, progress, files[0], files[0] + count)
+    _read_pixels(images, buf, rows, cols, progress, files[0], files[0] + count, caught)
     return Scan(values=buf.transpose(2, 1, 0), index_to_patient=mat, modality=s.modality, units=s.units,
-                source=str(path), description=s.description, warnings=warnings)
+                source=str(path), description=s.description, warnings=warnings + caught.lines())

@@ -3,28 +3,174 @@
 Geometry: nibabel's `img.affine`, i.e. the sform when sform_code > 0, else the
 qform when qform_code > 0, else nibabel's fallback from the voxel sizes (with a
 warning). NIfTI world space is RAS; index_to_patient = RAS_TO_LPS @ affine.
+The header's own values are checked first (nibabel repairs some silently: a zero
+pixdim becomes 1, a negative one its absolute value): the voxel data must start
+after the header (vox_offset), the file must hold all of it, and the geometry in
+use must be finite with voxel sizes above 0 and at most MAX_SPACING_MM.
 Values: `img.dataobj` slices, which apply scl_slope/scl_inter, read slab by slab
-along k so that only one slab of scaled data exists besides the output.
+along k so that only one slab of scaled data exists besides the output; the
+memory an import needs is checked before anything is allocated.
 4D (and 5D with one axis above 1) data: `options.time_index` picks the volume.
+
+Also here (shared with the DICOM reader): `library_text` and `LibraryWarnings`,
+the only ways a library's error or warning text reaches the user.
 """
+
+import contextlib
+import logging
+import os
+import re
+import warnings as pywarnings
 
 import numpy as np
 
-from . import RAS_TO_LPS, Scan, ScanImportError, allocate_values, no_progress, streams
+from . import RAS_TO_LPS, Scan, ScanImportError, allocate_values, no_progress, references, streams
 from .streams import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
 
+MAX_SPACING_MM = 1e6            # a voxel larger than a kilometre is a broken header, not a scan
 
-def _load(path):
+
+# -- library messages --------------------------------------------------------------
+_QUOTED = re.compile(r"""b?'[^']*'|b?"[^"]*"|<[^>]*>""")
+
+
+def library_text(message, limit=160):
+    """A library's error or warning text, safe to show: one line, quoted values (which may
+    be header contents: names, IDs, raw bytes) replaced by '...', at most `limit` characters."""
+    text = _QUOTED.sub("'...'", str(message))
+    text = " ".join("".join(c if c.isprintable() else " " for c in text).split())
+    return text if len(text) <= limit else text[:limit - 3].rstrip() + "..."
+
+
+class LibraryWarnings:
+    """Warnings a library emits while a file is read (the `warnings` module, and loggers
+    such as nibabel's 'nibabel.global'), kept as the scan's own warnings instead of
+    going unprefixed to stderr: one line per distinct message, prefixed with the file
+    name (and how many other files said the same), cleaned by `library_text`.
+
+    Warning filters and logger handlers are process-wide, so a warning another thread
+    emits during a read is collected too (Python 3.11 has no per-thread capture)."""
+
+    def __init__(self, loggers=()):
+        self._loggers = [logging.getLogger(name) for name in loggers]
+        self._seen = {}             # cleaned message -> [first file, number of files]
+
+    @contextlib.contextmanager
+    def capture(self, path):
+        """Collect what is emitted inside the block as coming from the file at `path`;
+        the block may empty the yielded list to drop what it has dealt with itself."""
+        records = []
+        handler = _ListHandler(records)
+        saved = [(lg, lg.handlers[:], lg.propagate) for lg in self._loggers]
+        for lg in self._loggers:
+            lg.handlers, lg.propagate = [handler], False
+        try:
+            with pywarnings.catch_warnings(record=True) as caught:
+                pywarnings.simplefilter("always")
+                yield caught
+        finally:
+            for lg, handlers, propagate in saved:
+                lg.handlers, lg.propagate = handlers, propagate
+            texts = [str(w.message) for w in caught if not issubclass(w.category, ResourceWarning)]
+            for text in dict.fromkeys(library_text(t) for t in texts + records):    # once per file
+                if text:
+                    self._seen.setdefault(text, [name_of(path), 0])[1] += 1
+
+    def lines(self):
+        return [f"{first if count == 1 else f'{first} and {count - 1} other file(s)'}: {text}"
+                for text, (first, count) in self._seen.items()]
+
+
+class _ListHandler(logging.Handler):
+    def __init__(self, records):
+        super().__init__(logging.WARNING)
+        self._records = records
+
+    def emit(self, record):
+        self._records.append(record.getMessage())
+
+
+# -- the reader --------------------------------------------------------------------
+def _load(path, caught):
     import nibabel as nib
-    try:
-        # keep_file_open: one (gzip) stream serves all slabs instead of reopening per slab
-        return nib.load(path, keep_file_open=True)
-    except FileNotFoundError:
-        raise
-    except TypeError:
-        return nib.load(path)       # formats whose loader takes no keep_file_open
-    except Exception as error:
-        raise ScanImportError(f"{name_of(path)}: not a readable NIfTI file ({error})") from error
+    with caught.capture(path):
+        try:
+            # keep_file_open: one (gzip) stream serves all slabs instead of reopening per slab
+            return nib.load(path, keep_file_open=True)
+        except FileNotFoundError:
+            raise
+        except TypeError:
+            return nib.load(path)       # formats whose loader takes no keep_file_open
+        except Exception as error:
+            raise ScanImportError(f"{name_of(path)}: not a readable NIfTI file ({library_text(error)})") from None
+
+
+def _raw_header(img):
+    """The header as stored, before nibabel's repairs (`check=False`)."""
+    from nibabel.openers import ImageOpener
+    holder = img.file_map.get("header") or img.file_map["image"]       # a .nii holds both
+    with ImageOpener(holder.filename) as f:
+        return type(img.header).from_fileobj(f, check=False)
+
+
+def _fmt(values):
+    return "[" + ", ".join(f"{float(v):g}" for v in values) + "]"
+
+
+def _check_data_offset(img, raw, path):
+    """A single-file NIfTI's voxels start after its header (vox_offset); the file holds them all."""
+    name = name_of(path)
+    offset = float(raw["vox_offset"])
+    single = bytes(raw["magic"]).rstrip(b"\0") == type(img.header).single_magic
+    minimum = type(img.header).single_vox_offset if single else 0
+    if not np.isfinite(offset) or offset < minimum:
+        raise ScanImportError(
+            f"{name}: vox_offset {offset:g} is wrong: the voxel data of a single-file NIfTI starts after "
+            f"its {minimum}-byte header, so header bytes would be read as voxels")
+    data_path = img.file_map["image"].filename
+    if data_path.lower().endswith(".gz"):
+        return          # the decompressed size is known only by inflating; nibabel's read checks it
+    need = int(offset) + int(np.prod(img.shape, dtype=np.float64)) * img.get_data_dtype().itemsize
+    size = os.path.getsize(data_path)
+    if need > size:
+        raise ScanImportError(
+            f"{name}: the file is truncated: its header (dim {' x '.join(map(str, img.shape))}, "
+            f"{img.get_data_dtype().name}, vox_offset {int(offset)}) needs {need} bytes, the file has {size}")
+
+
+def _check_sizes(sizes, field, name):
+    sizes = np.asarray(sizes, dtype=np.float64)
+    if not np.all(np.isfinite(sizes)) or np.any(sizes == 0) or np.any(np.abs(sizes) > MAX_SPACING_MM):
+        raise ScanImportError(
+            f"{name}: {field} {_fmt(sizes)} are not usable voxel sizes: each must be finite, not 0 "
+            f"and at most {MAX_SPACING_MM:g} mm")
+
+
+def _check_geometry(raw, affine, path, warnings):
+    """Refuse the header geometry nibabel would use when it is not finite or degenerate."""
+    name = name_of(path)
+    sform, qform = int(raw["sform_code"]), int(raw["qform_code"])
+    pixdim = np.asarray(raw["pixdim"][1:4], dtype=np.float64)
+    if sform > 0:
+        srows = np.stack([raw["srow_x"], raw["srow_y"], raw["srow_z"]]).astype(np.float64)
+        if not np.all(np.isfinite(srows)):
+            raise ScanImportError(f"{name}: the sform (srow_x/y/z {_fmt(srows.ravel())}) is not finite")
+        _check_sizes(np.linalg.norm(srows[:, :3], axis=0), "the sform's voxel sizes", name)
+    else:
+        _check_sizes(pixdim, "pixdim[1:4]", name)
+        if np.any(pixdim < 0):
+            warnings.append(f"{name}: pixdim[1:4] {_fmt(pixdim)} holds a negative voxel size; NIfTI sizes are "
+                            "positive (qfac, pixdim[0], mirrors the k axis): its absolute value was used")
+        if qform > 0:
+            quatern = np.array([raw["quatern_b"], raw["quatern_c"], raw["quatern_d"], raw["qoffset_x"],
+                                raw["qoffset_y"], raw["qoffset_z"]], dtype=np.float64)
+            if not np.all(np.isfinite(quatern)):
+                raise ScanImportError(f"{name}: the qform (quatern_b/c/d, qoffset_x/y/z {_fmt(quatern)}) "
+                                      "is not finite")
+    m = affine[:3, :3]
+    if not np.all(np.isfinite(affine)) or abs(np.linalg.det(m)) <= 1e-12 * np.prod(np.linalg.norm(m, axis=0)):
+        raise ScanImportError(f"{name}: the voxel geometry (affine {_fmt(affine[:3].ravel())}) is not finite "
+                              "or degenerate")
 
 
 def _description(header):
@@ -55,12 +201,27 @@ def _close(img):
         opener.close_if_mine()
 
 
+def _slab(img, index, path):
+    """One slab of scaled voxels; nibabel's read errors (a short or corrupt file) as one line."""
+    try:
+        return np.asanyarray(img.dataobj[index])
+    except (OSError, EOFError, ValueError) as error:
+        raise ScanImportError(f"{name_of(path)}: the voxel data cannot be read: the file is truncated or "
+                              f"corrupt ({library_text(error)})") from None
+
+
 @guarded("NIfTI")
 def read(path, options, progress=no_progress):
     name = name_of(path)
-    img = _load(path)
+    caught = LibraryWarnings(loggers=("nibabel.global",))
+    img = _load(path, caught)
+    warnings = []
     try:
-        shape = tuple(int(n) for n in img.shape)
+        raw = _raw_header(img)
+        shape = tuple(int(n) for n in raw["dim"][1:1 + int(raw["dim"][0])]) if 1 <= raw["dim"][0] <= 7 else ()
+        if not shape or min(shape) < 1:
+            raise ScanImportError(f"{name}: dim {_fmt(raw['dim'])} is not a valid image size "
+                                  "(dim[0] axes of at least 1 voxel each)")
         dtype = np.dtype(img.get_data_dtype())
         if dtype.fields is not None or dtype.kind == "c":
             kind = "colour (RGB)" if dtype.fields is not None else "complex"
@@ -75,21 +236,30 @@ def read(path, options, progress=no_progress):
         count = rest[big[0]] if big else 1
         t = pick_time(options.time_index, count, path)
         picked = tuple(t if big and d == big[0] else 0 for d in range(len(rest)))
-
+        _check_data_offset(img, raw, path)
         affine = np.asarray(img.affine, dtype=np.float64)
+        _check_geometry(raw, affine, path, warnings)
+        slope = np.array([raw["scl_slope"], raw["scl_inter"]], dtype=np.float64)
+        if np.any(np.isinf(slope)):
+            warnings.append(f"{name}: scl_slope/scl_inter {_fmt(slope)} are infinite; the values were read "
+                            "unscaled (as nibabel does)")
+
+        references.require_memory(spatial, path)
         values = allocate_values(spatial)
         ni, nj, nk = spatial
         step = max(1, min(nk, streams.SLAB_BYTES // (ni * nj * 8)))     # scaled slabs may be float64
         total = -(-nk // step)
         for done, k0 in enumerate(range(0, nk, step), start=1):
-            block = np.asanyarray(img.dataobj[(slice(None), slice(None), slice(k0, k0 + step)) + picked])
-            put_slab(values, k0, block)
+            with caught.capture(path):
+                block = _slab(img, (slice(None), slice(None), slice(k0, k0 + step)) + picked, path)
+                put_slab(values, k0, block)
             progress(done, total)
     finally:
         _close(img)
 
     scan = Scan(values=values, index_to_patient=RAS_TO_LPS @ affine, source=path,
-                description=_description(img.header), warnings=_geometry_warnings(img.header))
+                description=_description(img.header),
+                warnings=_geometry_warnings(img.header) + warnings + caught.lines())
     if dtype.kind == "f":       # scaled integers are always finite; stored floats may not be
         repair_non_finite(scan, path)
     return scan
