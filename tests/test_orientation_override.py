@@ -55,8 +55,7 @@ def test_every_valid_spec_parses_to_one_axis_each():
     for code in ALL_CODES:
         for spelled in (code, code.lower(), f"  {code}\n"):
             axes = orientation.parse_override(spelled)
-            assert sorted(a for a, _sign in axes) == [0, 1, 2], spelled
-            assert [np.array(LPS_OF[c]) @ np.eye(3)[a] * s for c, (a, s) in zip(code, axes)] == [1, 1, 1]
+            assert [tuple(s * np.eye(3, dtype=int)[a]) for a, s in axes] == [LPS_OF[c] for c in code], spelled
     assert orientation.parse_override("") is None and orientation.parse_override("  ") is None
     assert orientation.parse_override(None) is None
 

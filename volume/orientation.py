@@ -123,12 +123,17 @@ def parse_override(spec):
     return axes
 
 
-def axis_codes(index_to_patient):
-    """The patient direction each index axis points to most nearly, e.g. "LPS"
-    (nibabel's io_orientation: a tilt or shear of the axes is looked through)."""
+def _nearest_axes(index_to_patient):
+    """(patient axis, sign) each index axis points along most nearly (nibabel's
+    io_orientation: a tilt or shear of the axes is looked through)."""
     from nibabel.orientations import io_orientation
-    ornt = io_orientation(np.asarray(index_to_patient, dtype=np.float64))
-    return "".join(AXIS_LETTERS[int(axis)][int(sign > 0)] for axis, sign in ornt)
+    return [(int(axis), 1 if sign > 0 else -1)
+            for axis, sign in io_orientation(np.asarray(index_to_patient, dtype=np.float64))]
+
+
+def axis_codes(index_to_patient):
+    """The patient direction each index axis points to most nearly, e.g. "LPS"."""
+    return "".join(AXIS_LETTERS[axis][sign > 0] for axis, sign in _nearest_axes(index_to_patient))
 
 
 def override_matrix(index_to_patient, shape, spec):
@@ -142,10 +147,9 @@ def override_matrix(index_to_patient, shape, spec):
     target = parse_override(spec)
     if target is None:
         return m.copy()
-    from nibabel.orientations import io_orientation
     p = np.zeros((3, 3))
-    for (now, now_sign), (axis, sign) in zip(io_orientation(m), target):
-        p[axis, int(now)] = now_sign * sign
+    for (now, now_sign), (axis, sign) in zip(_nearest_axes(m), target):
+        p[axis, now] = now_sign * sign
     centre = patient_centre(m, shape)
     out = np.eye(4)
     out[:3, :3] = p @ m[:3, :3]
