@@ -71,6 +71,14 @@ def test_malformed_spec_is_one_line_that_echoes_nothing_long(spec):
     assert len(message) < 200 and "\x00" not in message and "AAAAAAAA" not in message
 
 
+def test_malformed_spec_is_refused_before_any_file_is_read(tmp_path, monkeypatch):
+    opened = []
+    monkeypatch.setattr(detect, "reader", lambda fmt: opened.append(fmt))
+    with pytest.raises(ScanImportError, match="orientation override 'LPX'"):
+        detect.read_scan(str(tmp_path / "missing.nrrd"), ReadOptions(orientation="LPX"))
+    assert opened == []
+
+
 # -- closed forms ---------------------------------------------------------------
 
 @pytest.fixture(scope="module")
@@ -321,8 +329,8 @@ def test_series_menu_lists_a_dicom_folder(addon, tmp_path):
     assert "(4 x 5 x 6)" in items[1][1]
 
 
-@pytest.mark.parametrize("case", ["garbage_dicom", "missing", "nul_in_path", "huge_folder", "slow", "raises",
-                                  "hostile_description"])
+@pytest.mark.parametrize("case", ["garbage_dicom", "frames_2_31", "missing", "nul_in_path", "huge_folder", "slow",
+                                  "raises", "hostile_description"])
 def test_series_menu_never_raises_and_stays_quick(addon, tmp_path, monkeypatch, case):
     from mida_paint.operators import import_ops
     from mida_paint.volume.importers import dicom
@@ -331,6 +339,15 @@ def test_series_menu_never_raises_and_stays_quick(addon, tmp_path, monkeypatch, 
         path.mkdir()
         (path / "IM1").write_bytes(b"\0" * 128 + b"DICM" + os.urandom(3000))
         (path / "IM2").write_bytes(b"\0" * 128 + b"DICM" + b"\xff" * 64)
+    elif case == "frames_2_31":     # a header asking for a 2^31-frame (128 GiB) volume
+        from pydicom.uid import generate_uid
+        path.mkdir()
+        ds = scan_files.dicom_dataset(8, 8, generate_uid())
+        ds.SOPInstanceUID = ds.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+        ds.NumberOfFrames = 2**31 - 1
+        ds.ImageOrientationPatient, ds.ImagePositionPatient, ds.PixelSpacing = [1, 0, 0, 0, 1, 0], [0, 0, 0], [1, 1]
+        ds.PixelData = b"\0" * 128
+        ds.save_as(path / "IM1", enforce_file_format=True)
     elif case == "nul_in_path":
         path = tmp_path / "sc\0an"
     elif case == "huge_folder":
