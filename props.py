@@ -5,7 +5,9 @@ Property paths (for scripts and keyframes):
   volume.mida.outside.<style>, volume.mida.inside.<style>
       style = range_low, range_high, base_color, gamma, opacity,
               brightness, brightness_floor
-  volume.mida.envelope (a MetaBall object), envelope_resolution, envelope_color, envelope_opacity
+  volume.mida.envelope_resolution, envelope_color, envelope_opacity
+  the envelope: engine.envelope_data.envelope_of(volume_object), a child MetaBall object whose
+      data has mida_envelope = True (volume.mida.envelope reads and sets it for scripts)
   scene.mida.texture_format, scene.mida.use_jitter
   scene.mida.screen_strokes[i].location / radius / use_negative, scene.mida.screen_threshold,
   scene.mida.show_envelope_edges, scene.mida.screen_color, scene.mida.screen_opacity
@@ -15,9 +17,9 @@ import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
                        IntProperty, PointerProperty, StringProperty)
 
+from .engine import envelope_data
+from .envelope import field
 from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
-
-
 
 
 def _tag_owner(self, context):
@@ -26,16 +28,25 @@ def _tag_owner(self, context):
     self.id_data.update_tag()
 
 
+def _range_chosen(self, context):
+    """Any edit of a range (panel, script, preset, copy) chooses it: without this the histogram
+    default silently wins in F12 and background renders."""
+    volume = self.id_data
+    if isinstance(volume, bpy.types.Volume) and not volume.is_evaluated and not volume.mida.ranges_initialized:
+        volume.mida.ranges_initialized = True
+    volume.update_tag()
+
+
 class MIDA_RegionStyle(bpy.types.PropertyGroup):
     """How the samples of one region (inside or outside the envelope) are drawn."""
 
     range_low: FloatProperty(
         name="Low", description="Lowest visible value, in data units (HU for CT)",
-        default=0.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_tag_owner)
+        default=0.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_range_chosen)
     range_high: FloatProperty(
         name="High", description="Highest visible value, in data units; values outside "
         "the range are invisible, an empty range hides the region",
-        default=1.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_tag_owner)
+        default=1.0, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_range_chosen)
     base_color: FloatVectorProperty(
         name="Base Color", subtype='COLOR', size=3, min=0.0, soft_max=1.0,
         default=(1.0, 0.93, 0.85), update=_tag_owner)
@@ -75,12 +86,9 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
         name="Samples per Voxel", description="Ray samples per voxel edge; the look stays the same, "
         "higher is smoother and slower", default=1.0, min=0.1, soft_max=4.0, max=16.0, update=_tag_owner)
     ranges_initialized: BoolProperty(
-        name="Ranges Initialized", description="The visible ranges were set from the histogram or by the user",
+        name="Ranges Initialized", description="The visible ranges were set from the histogram or by the user "
+        "(any edit of a range sets it); until then renders use the histogram range",
         default=False, options={'HIDDEN'}, update=_tag_owner)
-    envelope: PointerProperty(
-        type=bpy.types.Object, name="Envelope",
-        description="MetaBall object whose field decides what is inside (painted strokes are its elements)",
-        poll=lambda self, obj: obj.type == 'META', update=_tag_owner)
     envelope_resolution: IntProperty(
         name="Field Resolution", description="Texels of the baked envelope field along the volume's longest axis",
         default=128, min=8, max=512, update=_tag_owner)
@@ -101,6 +109,32 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     inside: PointerProperty(type=MIDA_RegionStyle, name="Inside",
                             description="Style of everything inside the envelope")
 
+    # Not a PointerProperty: see engine/envelope_data.py for why nothing points at the envelope.
+    @property
+    def envelope(self):
+        """The envelope of the first object that shows this volume, or None (for scripts;
+        envelope_data.envelope_of takes the object itself)."""
+        for obj in envelope_data.users_of(self.id_data.original):
+            env = envelope_data.envelope_of(obj)
+            if env is not None:
+                return env
+        return None
+
+    @envelope.setter
+    def envelope(self, env):
+        """None stops using the current envelope; a MetaBall object becomes the envelope of the
+        first object that shows this volume (marked and parented, keeping its world transform)."""
+        owners = envelope_data.users_of(self.id_data.original)
+        if not owners:
+            raise ValueError("no object shows this volume")
+        current = envelope_data.envelope_of(owners[0])
+        if current is not None and current != env:
+            envelope_data.detach(current)
+        if env is not None:
+            if env.type != 'META' or env.data is None:
+                raise ValueError(f"{env.name} is not a MetaBall object")
+            envelope_data.attach(env, owners[0])
+
 
 class MIDA_ScreenStroke(bpy.types.PropertyGroup):
     """One circle of the 2D screen-space envelope, in normalised camera-frame coordinates."""
@@ -109,7 +143,7 @@ class MIDA_ScreenStroke(bpy.types.PropertyGroup):
         default=(0.5, 0.5), update=_tag_owner)
     radius: FloatProperty(
         name="Radius", description="Radius in frame heights", default=0.1, min=0.0, soft_max=1.0, update=_tag_owner)
-    strength: FloatProperty(name="Strength", default=2.0, min=0.0, max=10.0, update=_tag_owner)
+    strength: FloatProperty(name="Strength", default=field.DEFAULT_STIFFNESS, min=0.0, max=10.0, update=_tag_owner)
     use_negative: BoolProperty(name="Negative", description="Erase instead of add", default=False,
                                update=_tag_owner)
 
@@ -122,13 +156,13 @@ class MIDA_BrushSettings(bpy.types.PropertyGroup):
                ('SURFACE', "Surface 3D", "Paint on the visible surface under the cursor"),
                ('SCREEN', "Screen 2D", "Paint the 2D screen-space envelope")],
         default='SURFACE')
-    radius: IntProperty(name="Radius", description="Brush radius in pixels", default=40, min=1, soft_max=500,
-                        subtype='PIXEL')
+    radius: IntProperty(name="Radius", description="Radius of the ball one click encloses, in pixels "
+                        "(the brush circle)", default=40, min=1, soft_max=500, subtype='PIXEL')
     use_scene_radius: BoolProperty(
         name="Lock Radius", description="Keep the radius in scene units instead of pixels (like sculpt's radius unit)",
         default=False)
-    scene_radius: FloatProperty(name="Radius", description="Brush radius in scene units", default=0.1, min=1e-5,
-                                soft_max=10.0, subtype='DISTANCE')
+    scene_radius: FloatProperty(name="Radius", description="Radius of the ball one click encloses, in scene units",
+                                default=0.1, min=1e-5, soft_max=10.0, subtype='DISTANCE')
     negative: BoolProperty(name="Erase", description="Paint negative elements that remove from the envelope",
                            default=False)
     flat: BoolProperty(name="Flat Brush", description="Flattened elements that follow the surface (surface mode)",
@@ -200,9 +234,25 @@ def register():
         bpy.utils.register_class(cls)
     bpy.types.Volume.mida = PointerProperty(type=MIDA_VolumeSettings)
     bpy.types.Scene.mida = PointerProperty(type=MIDA_SceneSettings)
+    bpy.types.MetaBall.mida_envelope = BoolProperty(
+        name="MIDA Envelope", description="The envelope of the volume its object is parented to",
+        default=False, update=_tag_owner)
+    bpy.app.handlers.load_post.append(_adopt_old_pointers)
+    try:
+        envelope_data.adopt_old_pointers()      # the file open while the add-on is enabled
+    except AttributeError:
+        pass                                    # Blender's start-up: no data yet, load_post follows
+
+
+@bpy.app.handlers.persistent
+def _adopt_old_pointers(*_args):
+    envelope_data.adopt_old_pointers()
 
 
 def unregister():
+    if _adopt_old_pointers in bpy.app.handlers.load_post:
+        bpy.app.handlers.load_post.remove(_adopt_old_pointers)
+    del bpy.types.MetaBall.mida_envelope
     del bpy.types.Scene.mida
     del bpy.types.Volume.mida
     for cls in reversed(classes):

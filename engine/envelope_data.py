@@ -1,5 +1,14 @@
-"""Reads envelope metaballs from Blender data into envelope.field.Elements."""
+"""The volume's envelope in Blender data, and its elements as envelope.field.Elements.
 
+A volume object's envelope is its child MetaBall object whose MetaBall data is marked
+`mida_envelope`. Nothing holds a pointer to it: Blender 5.0 does not clear an ID pointer
+stored on Volume (or other object) data when the pointed-to object or MetaBall is removed,
+and the next depsgraph update then reads freed memory and crashes. The parent link and the
+marker are Blender's own data, cleared or removed with the objects, so removing, deleting or
+undoing the envelope at worst leaves the volume without one.
+"""
+
+import bpy
 import numpy as np
 
 from ..envelope import field
@@ -10,9 +19,73 @@ def family_name(name):
     return name.split(".", 1)[0]
 
 
+def is_envelope(obj):
+    """True for a MetaBall object whose data carries the envelope marker."""
+    return obj.type == 'META' and obj.data is not None and obj.data.mida_envelope
+
+
+def envelope_of(volume_obj):
+    """The volume object's envelope MetaBall object, or None.
+
+    Several marked children (a duplicated envelope) are one metaball family when their names
+    share it; the family's basis (the first name) stands for them."""
+    volume_obj = volume_obj.original
+    children = sorted((c for c in volume_obj.children if is_envelope(c)), key=lambda c: c.name)
+    return children[0] if children else None
+
+
+def attach(env, volume_obj):
+    """Make the MetaBall object `env` the volume's envelope (mark it, parent it keeping its world
+    transform); raises ValueError for linked data, which cannot be edited here."""
+    if env.library is not None or env.data.library is not None:
+        raise ValueError(f"{env.name} is linked from a library and cannot become an envelope here")
+    env.data.mida_envelope = True
+    if env.parent != volume_obj:
+        world = env.matrix_world.copy()
+        env.parent = volume_obj
+        env.matrix_parent_inverse.identity()      # the envelope lives in the volume's space
+        env.matrix_world = world
+
+
+def detach(env):
+    """Stop using `env` as an envelope; the object stays as it is."""
+    env.data.mida_envelope = False
+
+
+def users_of(volume):
+    """The objects that show a Volume datablock."""
+    return [o for o in bpy.data.objects if o.type == 'VOLUME' and o.data == volume]
+
+
+OLD_POINTER = "envelope"     # volume.mida.envelope, an Object PointerProperty until issue 9
+
+
+def adopt_old_pointers():
+    """Files saved with the old volume.mida.envelope pointer: mark and parent the envelope it
+    names, then delete the raw pointer (left in the file, it still crashes on removal)."""
+    for volume in bpy.data.volumes:
+        if volume.library is not None:
+            continue        # linked: its properties cannot be edited here
+        settings = volume.mida
+        if OLD_POINTER not in settings.keys():
+            continue
+        env = settings.get(OLD_POINTER)
+        del settings[OLD_POINTER]
+        owners = users_of(volume)
+        if isinstance(env, bpy.types.Object) and env.type == 'META' and env.data is not None and owners:
+            owner = env.parent if env.parent in owners else owners[0]
+            try:
+                attach(env, owner)
+            except ValueError:
+                pass        # a linked envelope stays as it is, unused
+        volume.update_tag()
+
+
 def elements_of(obj):
     """World-space elements of one metaball object (evaluated or original); empty when it has none."""
     mb = obj.data
+    if mb is None:
+        return field.Elements.empty()
     elems = mb.elements
     n = len(elems)
     if n == 0:

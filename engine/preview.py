@@ -12,20 +12,21 @@ from ..envelope import field
 class PreviewElement:
     volume_name: str           # the volume object whose envelope it joins
     elements: field.Elements   # exactly one element, world space
+    radius: float              # the radius it encloses (what the tool draws)
 
 
 @dataclass
 class PreviewCircle:
     location: tuple            # normalised camera-frame coordinates
-    radius: float              # in frame heights
-    strength: float = 2.0
+    radius: float              # falloff radius, in frame heights
+    strength: float = field.DEFAULT_STIFFNESS
     negative: bool = False
 
 
 @dataclass
 class Cursor:
-    """What the tool draws: the mouse position and pixel radius, and in surface mode where the
-    tip meets the visible surface (footprint centre, normal, radius)."""
+    """What the tool draws: the mouse position and the pixel radius of the ball a click encloses,
+    and in surface mode where the tip meets the visible surface (footprint centre, normal, radius)."""
     mouse: tuple
     radius_px: float
     footprint: tuple = None       # (world centre, world normal, world radius) or None
@@ -40,15 +41,18 @@ cursor = None
 include_in_final_renders = False
 
 
-def set_element(volume_name, location, radius, stiffness=2.0, kind=field.BALL, rotation=(1, 0, 0, 0),
-                size=(1.0, 1.0, 1.0), negative=False):
-    """Preview one metaball element (world-space location, radius) in volume_name's envelope."""
+def set_element(volume_name, location, radius, stiffness=field.DEFAULT_STIFFNESS, kind=field.BALL,
+                rotation=(1, 0, 0, 0), size=(1.0, 1.0, 1.0), negative=False, threshold=field.DEFAULT_THRESHOLD):
+    """Preview one metaball element at a world location in volume_name's envelope, as large as
+    the element that encloses `radius` at the envelope's threshold (what a click would add)."""
     global _element
-    els = field.make_elements(np.eye(4), [location], [rotation], [radius], [stiffness], [kind], [size], [negative])
-    _element = PreviewElement(volume_name, els) if len(els) else None
+    element_radius = field.element_radius(radius, threshold, stiffness)
+    els = field.make_elements(np.eye(4), [location], [rotation], [element_radius], [stiffness], [kind], [size],
+                              [negative])
+    _element = PreviewElement(volume_name, els, float(radius)) if len(els) else None
 
 
-def set_circle(location, radius, strength=2.0, negative=False):
+def set_circle(location, radius, strength=field.DEFAULT_STIFFNESS, negative=False):
     global _circle
     _circle = PreviewCircle(tuple(location), float(radius), float(strength), bool(negative))
 

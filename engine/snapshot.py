@@ -60,18 +60,21 @@ class Snapshot:
     frame_aspect: float = 1.0           # camera frame width / height
 
 
-def envelope_of(settings, volume_name, depsgraph, final_render=False):
-    """The volume's envelope, read from the evaluated MetaBall (and its family); None without one."""
-    obj = settings.envelope
+def envelope_of(settings, volume_name, depsgraph, final_render=False, volume_obj=None):
+    """The envelope of the volume object named volume_name (or volume_obj), read from the evaluated
+    MetaBall (and its family); None without one."""
+    if volume_obj is None:
+        volume_obj = bpy.data.objects.get(volume_name)
+    env = envelope_data.envelope_of(volume_obj) if volume_obj is not None else None
     element_preview = preview.element_for(volume_name, final_render)
-    if obj is None and element_preview is None:
+    if env is None and element_preview is None:
         return None
-    elements, threshold, name = metaball_field.Elements.empty(), 0.6, ""
-    metas = {o.original.name: o for o in depsgraph.objects if o.type == 'META'}
-    # an envelope deleted from the scene (kept alive only by this pointer) is empty
-    obj = metas.get(obj.original.name) if obj is not None else None
+    elements, threshold, name = metaball_field.Elements.empty(), metaball_field.DEFAULT_THRESHOLD, ""
+    metas = [o for o in depsgraph.objects if o.type == 'META']
+    # an envelope outside the view layer (hidden, excluded) is empty
+    obj = next((o for o in metas if o.original == env), None) if env is not None else None
     if obj is not None:
-        elements = envelope_data.family_elements(obj, metas.values())
+        elements = envelope_data.family_elements(obj, metas)
         threshold = max(float(obj.data.threshold), 1e-6)
         name = obj.original.name
     if element_preview is not None:
@@ -136,7 +139,7 @@ def take(depsgraph, space_view3d=None):
             outside=settings.outside.to_style(),
             inside=settings.inside.to_style(),
             ranges_initialized=settings.ranges_initialized,
-            envelope=envelope_of(settings, obj.original.name, depsgraph, final_render),
+            envelope=envelope_of(settings, obj.original.name, depsgraph, final_render, obj.original),
         ))
     return snap
 

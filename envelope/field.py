@@ -15,6 +15,34 @@ import numpy as np
 BALL, CAPSULE, PLANE, ELLIPSOID, CUBE = 0, 4, 5, 6, 7
 TYPE_CODES = {"BALL": BALL, "CAPSULE": CAPSULE, "PLANE": PLANE, "ELLIPSOID": ELLIPSOID, "CUBE": CUBE}
 MAX_STIFFNESS = 10.0   # Blender clamps stiffness: larger values only look worse
+DEFAULT_STIFFNESS = 2.0   # Blender's MetaElement.stiffness default, and the brush's
+DEFAULT_THRESHOLD = 0.6   # Blender's MetaBall.threshold default, and new envelopes'
+
+
+def enclosed_fraction(threshold, stiffness):
+    """Surface radius / element radius of an isolated ball.
+
+    s d^3 = threshold at d = 1 - (r / R)^2, so r / R = sqrt(1 - (threshold / s)^(1/3));
+    0 when the ball's peak s does not exceed the threshold (it encloses nothing).
+    """
+    s = min(float(stiffness), MAX_STIFFNESS)
+    if s <= 0.0 or threshold >= s:
+        return 0.0
+    return float(np.sqrt(1.0 - (max(float(threshold), 0.0) / s) ** (1.0 / 3.0)))
+
+
+def element_radius(enclosed, threshold, stiffness):
+    """The element radius R whose isolated ball encloses radius `enclosed` (the brush size the user sees)."""
+    fraction = enclosed_fraction(threshold, stiffness)
+    if fraction == 0.0:
+        raise ValueError(f"a stiffness of {stiffness:g} encloses nothing at threshold {threshold:g}: "
+                         "raise the stiffness or lower the MetaBall's threshold")
+    return float(enclosed) / fraction
+
+
+def enclosed_radius(radius, threshold, stiffness):
+    """The radius an isolated ball of element radius `radius` encloses (inverse of element_radius)."""
+    return float(radius) * enclosed_fraction(threshold, stiffness)
 
 
 @dataclass

@@ -66,6 +66,12 @@ def world_radius(px, py, radius_px, depth, view, proj, width, height):
     return float(np.linalg.norm(b - a))
 
 
+def pixel_radius(px, py, radius, depth, view, proj, width, height):
+    """Pixels that a world radius covers at view depth `depth` (inverse of world_radius: the
+    screen-parallel plane is an affine image of the region, so the ratio is constant)."""
+    return float(radius) / world_radius(px, py, 1.0, depth, view, proj, width, height)
+
+
 def spaced_points(path, spacing):
     """Points every `spacing` along a polyline (its first point included): one stroke element each."""
     path = np.asarray(path, dtype=np.float64).reshape(-1, 3)

@@ -3,6 +3,7 @@
 import bpy
 
 from ..engine import envelope_data
+from ..envelope import field
 from .volume_ops import VolumeOperator, active_volume
 
 
@@ -21,7 +22,7 @@ def unique_family_name(base):
 def active_envelope(context):
     """The active volume's envelope object, or None."""
     obj = active_volume(context)
-    return obj.data.mida.envelope if obj is not None else None
+    return envelope_data.envelope_of(obj) if obj is not None else None
 
 
 def is_linked(env):
@@ -29,15 +30,20 @@ def is_linked(env):
     return env.library is not None or env.data.library is not None
 
 
+def envelope_threshold(volume_obj):
+    """The MetaBall threshold the volume's envelope has (or will have when first painted)."""
+    env = envelope_data.envelope_of(volume_obj)
+    return float(env.data.threshold) if env is not None else field.DEFAULT_THRESHOLD
+
+
 def ensure_envelope(volume_obj):
     """The volume's envelope MetaBall object, created (parented to the volume) when missing."""
-    settings = volume_obj.data.mida
-    env = settings.envelope
-    if env is not None and env.type == 'META':
+    env = envelope_data.envelope_of(volume_obj)
+    if env is not None:
         return env
     name = unique_family_name(f"{volume_obj.name}Envelope")
     mb = bpy.data.metaballs.new(name)
-    mb.threshold = 0.6
+    mb.threshold = field.DEFAULT_THRESHOLD
     # The envelope lives in the volume's object space (it is parented with an identity
     # inverse), so its polygonisation step is set in those units: a 48th of the box.
     corners = [tuple(c) for c in volume_obj.bound_box]
@@ -49,10 +55,8 @@ def ensure_envelope(volume_obj):
     env.display_type = 'WIRE'           # see the volume through it in Solid mode
     for collection in volume_obj.users_collection:
         collection.objects.link(env)
-    env.parent = volume_obj
-    env.matrix_parent_inverse.identity()
     env.matrix_world = volume_obj.matrix_world.copy()   # valid now, before any depsgraph update
-    settings.envelope = env
+    envelope_data.attach(env, volume_obj)
     return env
 
 

@@ -6,9 +6,9 @@ import bpy
 import numpy as np
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty
 
-from ..engine import framing, preview, snapshot, volume_cache
+from ..engine import envelope_data, framing, preview, snapshot, volume_cache
 from ..envelope import field, painting
-from .envelope_ops import EnvelopeOperator, active_envelope, ensure_envelope, is_linked
+from .envelope_ops import EnvelopeOperator, active_envelope, ensure_envelope, envelope_threshold, is_linked
 from .volume_ops import VolumeOperator, active_volume
 
 MODES = [('FREEHAND', "Free-hand 3D", ""), ('SURFACE', "Surface 3D", ""), ('SCREEN', "Screen 2D", "")]
@@ -19,7 +19,9 @@ class MIDA_StrokePoint(bpy.types.PropertyGroup):
     for the 2D envelope, the position in the camera frame."""
     location: FloatVectorProperty(name="Location", size=3, subtype='XYZ')
     normal: FloatVectorProperty(name="Normal", size=3, default=(0.0, 0.0, 1.0))
-    radius: FloatProperty(name="Radius", default=0.1, min=0.0)
+    radius: FloatProperty(name="Radius", default=0.1, min=0.0,
+                          description="Radius of the ball this point encloses, in world units "
+                          "(in frame heights for the 2D envelope); the element is made larger to match")
     frame: FloatVectorProperty(name="Frame Position", size=2, description="Camera-frame position (2D mode)")
 
 
@@ -48,12 +50,10 @@ def visibility_with_envelope(volume_obj, index_to_world):
     settings = volume_obj.data.mida
     outside, inside = settings.outside.to_style(), settings.inside.to_style()
     elements = field.Elements.empty()
-    threshold = 0.6
-    env = settings.envelope
-    if env is not None and env.type == 'META':
-        from ..engine import envelope_data
-        elements = envelope_data.elements_of(env)
-        threshold = env.data.threshold
+    threshold = envelope_threshold(volume_obj)
+    env = envelope_data.envelope_of(volume_obj)
+    if env is not None:
+        elements = envelope_data.family_elements(env, bpy.data.objects)
     from ..reference.mida import trilinear
 
     def visible(values, p):
@@ -100,7 +100,9 @@ def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
             normal = normal if normal is not None else -direction
             # depth cue: where the tip sphere cuts the surface (a circle in the tangent plane)
             footprint_r = float(np.sqrt(max(radius ** 2 - brush.penetration ** 2, 0.0)))
-            preview.cursor = preview.Cursor(tuple(mouse), brush.radius, (point, normal, footprint_r))
+            radius_px = painting.pixel_radius(px, py, radius, painting.view_depth(location, view),
+                                              view, proj, width, height)
+            preview.cursor = preview.Cursor(tuple(mouse), radius_px, (point, normal, footprint_r))
             return location, radius, normal
     # free-hand (and surface mode off the volume): the painting plane
     if brush.depth > 0:
@@ -109,18 +111,25 @@ def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
         nearest = min(painting.view_depth(c, view) for c in corners)
         depth = painting.default_depth(corners, view, proj, margin=radius_at(max(nearest, 1e-6)))
     location = painting.on_painting_plane(px, py, depth, view, proj, width, height)
-    preview.cursor = preview.Cursor(tuple(mouse), brush.radius)
-    return location, radius_at(depth), -direction
+    radius = radius_at(depth)
+    preview.cursor = preview.Cursor(tuple(mouse), painting.pixel_radius(px, py, radius, depth, view, proj,
+                                                                        width, height))
+    return location, radius, -direction
 
 
-def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spacing=0.25, stiffness=2.0):
-    """Add metaball elements along a stroke (points: world location, normal, radius) to the
-    volume's envelope; returns the number of elements added."""
+def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spacing=0.25,
+               stiffness=field.DEFAULT_STIFFNESS):
+    """Add metaball elements along a stroke to the volume's envelope; returns the number added.
+
+    points: (world location, normal, radius), radius that of the ball each point encloses (the
+    brush size); the element radius is larger by 1 / field.enclosed_fraction. Spacing is a
+    fraction of that enclosed radius."""
     env = ensure_envelope(volume_obj)
     if is_linked(env):
         raise ValueError("the envelope is linked from a library and cannot be painted")
     if not points:
         return 0
+    grow = field.element_radius(1.0, env.data.threshold, stiffness)     # ValueError: encloses nothing
     locations = np.array([p[0] for p in points], np.float64)
     radius = float(np.mean([p[2] for p in points]))
     placed = painting.spaced_points(locations, max(spacing * radius, 1e-9)) if len(points) > 1 else locations
@@ -133,7 +142,7 @@ def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spaci
         _, normal, r = points[nearest]
         element = env.data.elements.new(type='ELLIPSOID' if flat else 'BALL')
         element.co = tuple(to_local[:3, :3] @ location + to_local[:3, 3])
-        element.radius = r / scale
+        element.radius = r * grow / scale
         element.stiffness = stiffness
         element.use_negative = negative
         if flat:
@@ -147,18 +156,27 @@ def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spaci
 
 
 def add_screen_stroke(scene, frames, radius, negative=False, spacing=0.25):
-    """Add 2D envelope circles along a path of camera-frame positions."""
+    """Add 2D envelope circles along a path of camera-frame positions; radius is the enclosed one
+    (frame heights), the circles' falloff radius is larger to match."""
     path = np.array([[u, v, 0.0] for u, v in frames], np.float64)
     placed = painting.spaced_points(path, max(spacing * radius, 1e-9)) if len(path) > 1 else path
+    falloff_radius = screen_falloff_radius(scene, radius)
     for u, v, _ in placed:
         stroke = scene.mida.screen_strokes.add()
-        stroke.location, stroke.radius, stroke.use_negative = (u, v), radius, negative
+        stroke.location, stroke.radius, stroke.use_negative = (u, v), falloff_radius, negative
     scene.update_tag()
     return len(placed)
 
 
+def screen_falloff_radius(scene, enclosed):
+    """A 2D stroke's radius that encloses `enclosed` (the metaball falloff in 2D, at the strength
+    new strokes get)."""
+    return field.element_radius(enclosed, scene.mida.screen_threshold, field.DEFAULT_STIFFNESS)
+
+
 class MIDA_OT_paint_stroke(VolumeOperator, bpy.types.Operator):
-    """Add a brush stroke to the active volume's envelope (one undo step)"""
+    """Add a brush stroke to the active volume's envelope (one undo step); each point's radius is
+    the radius of the ball it encloses"""
     bl_idname = "mida.paint_stroke"
     bl_label = "Envelope Stroke"
 
@@ -168,15 +186,19 @@ class MIDA_OT_paint_stroke(VolumeOperator, bpy.types.Operator):
     flat: BoolProperty(name="Flat Brush", default=False)
     height: FloatProperty(name="Height", default=0.3, min=0.01, max=1.0)
     spacing: FloatProperty(name="Spacing", default=0.25, min=0.05, max=2.0)
-    stiffness: FloatProperty(name="Stiffness", default=2.0, min=0.1, max=10.0)
+    stiffness: FloatProperty(name="Stiffness", default=field.DEFAULT_STIFFNESS, min=0.1, max=10.0)
 
     def execute(self, context):
         if len(self.stroke) == 0:
             self.report({'ERROR'}, "the stroke has no points")
             return {'CANCELLED'}
         if self.mode == 'SCREEN':
-            add_screen_stroke(context.scene, [tuple(p.frame) for p in self.stroke],
-                              float(np.mean([p.radius for p in self.stroke])), self.negative, self.spacing)
+            try:
+                add_screen_stroke(context.scene, [tuple(p.frame) for p in self.stroke],
+                                  float(np.mean([p.radius for p in self.stroke])), self.negative, self.spacing)
+            except ValueError as exc:
+                self.report({'ERROR'}, str(exc))
+                return {'CANCELLED'}
             return {'FINISHED'}
         points = [(tuple(p.location), tuple(p.normal), p.radius) for p in self.stroke]
         try:
@@ -202,14 +224,23 @@ def camera_frame_position(context, mouse):
 
 
 def update_preview(context, volume_obj, mouse, negative=False):
-    """Show what the brush would enclose at this mouse position; returns the sample or None."""
+    """Show what the brush would enclose at this mouse position; returns the sample or None
+    (also when the threshold is so high that a brush element encloses nothing)."""
+    try:
+        return _update_preview(context, volume_obj, mouse, negative)
+    except ValueError:
+        preview.clear()
+        return None
+
+
+def _update_preview(context, volume_obj, mouse, negative):
     brush = context.scene.mida.brush
     if brush.mode == 'SCREEN':
         if context.scene.camera is None:
             return None
         frame = camera_frame_position(context, mouse)
         radius = brush.radius / max(context.region.height, 1)
-        preview.set_circle(frame, radius, negative=negative)
+        preview.set_circle(frame, screen_falloff_radius(context.scene, radius), negative=negative)
         preview.cursor = preview.Cursor(tuple(mouse), brush.radius)
         return (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), radius, frame
     tip = brush_tip(context, volume_obj, mouse, brush)
@@ -217,7 +248,8 @@ def update_preview(context, volume_obj, mouse, negative=False):
         return None
     location, radius, normal = tip
     flat = brush.flat and brush.mode == 'SURFACE'
-    preview.set_element(volume_obj.name, location, radius, kind=field.ELLIPSOID if flat else field.BALL,
+    preview.set_element(volume_obj.name, location, radius, threshold=envelope_threshold(volume_obj),
+                        kind=field.ELLIPSOID if flat else field.BALL,
                         negative=negative, size=(1.0, 1.0, brush.height),
                         rotation=painting.rotation_to(normal) if flat else (1, 0, 0, 0))
     return tuple(location), tuple(normal), radius, (0.0, 0.0)

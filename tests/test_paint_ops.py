@@ -23,6 +23,11 @@ def sphere_volume(empty_scene, tmp_path):
     return obj
 
 
+def envelope(volume_obj):
+    from mida_paint.engine import envelope_data
+    return envelope_data.envelope_of(volume_obj)
+
+
 def stroke(points):
     from mida_paint.operators.paint_ops import stroke_entry
     return [stroke_entry(location=p, radius=r) for p, r in points]
@@ -32,11 +37,13 @@ def test_stroke_operator_adds_elements_every_spacing(sphere_volume):
     import bpy
     path = [((x, 0.0, 0.0), 0.2) for x in np.linspace(-0.5, 0.5, 11)]       # 1.0 long, radius 0.2
     assert bpy.ops.mida.paint_stroke(mode='FREEHAND', stroke=stroke(path), spacing=0.25) == {'FINISHED'}
-    env = sphere_volume.data.mida.envelope
+    env = envelope(sphere_volume)
     assert len(env.data.elements) == 21                 # every 0.05 = a quarter of the radius
     world = [np.array(env.matrix_world) @ np.append(e.co, 1.0) for e in env.data.elements]
     assert np.allclose(world[0][:3], (-0.5, 0, 0)) and np.allclose(world[-1][:3], (0.5, 0, 0))
-    assert env.data.elements[0].radius * env.matrix_world.to_scale()[0] == pytest.approx(0.2)
+    # 0.2 is the enclosed radius: the element is larger by 1 / sqrt(1 - (threshold / stiffness)^(1/3))
+    expected = 0.2 / math.sqrt(1 - (0.6 / 2.0) ** (1 / 3))
+    assert env.data.elements[0].radius * env.matrix_world.to_scale()[0] == pytest.approx(expected, rel=1e-6)
     assert 'UNDO' in bpy.types.MIDA_OT_paint_stroke.bl_options   # each stroke is one undo step
 
 
@@ -45,7 +52,7 @@ def test_click_places_one_element_and_the_negative_brush_erases(sphere_volume):
     from mida_paint.engine import snapshot
     bpy.ops.mida.paint_stroke(mode='FREEHAND', stroke=stroke([((0.0, 0.0, 0.0), 0.4)]))
     bpy.ops.mida.paint_stroke(mode='FREEHAND', stroke=stroke([((0.0, 0.0, 0.0), 0.4)]), negative=True)
-    env = sphere_volume.data.mida.envelope
+    env = envelope(sphere_volume)
     assert len(env.data.elements) == 2 and env.data.elements[1].use_negative
     depsgraph = bpy.context.evaluated_depsgraph_get()
     els = snapshot.envelope_of(sphere_volume.evaluated_get(depsgraph).data.mida, sphere_volume.name,
@@ -61,7 +68,7 @@ def test_flat_brush_aligns_with_the_surface_normal(sphere_volume):
     sphere_volume.rotation_euler = (0.3, 0.0, 0.4)        # the envelope's space is rotated too
     bpy.context.view_layer.update()
     bpy.ops.mida.paint_stroke(mode='SURFACE', stroke=[point], flat=True, height=0.25)
-    env = sphere_volume.data.mida.envelope
+    env = envelope(sphere_volume)
     e = env.data.elements[0]
     assert e.type == 'ELLIPSOID' and e.size_z == pytest.approx(0.25)
     local_z = field.quaternion_matrix(np.array(tuple(e.rotation))) @ np.array([0, 0, 1.0])
@@ -107,8 +114,8 @@ def test_envelope_to_mesh_and_range_eyedropper(sphere_volume):
     assert bpy.ops.mida.envelope_to_mesh() == {'FINISHED'}
     mesh_obj = [o for o in bpy.data.objects if o.type == 'MESH'][0]
     verts = np.array([mesh_obj.matrix_world @ v.co for v in mesh_obj.data.vertices])
-    expected = 0.4 * math.sqrt(1 - (0.6 / 2.0) ** (1 / 3))     # isolated ball's surface radius
-    assert np.median(np.linalg.norm(verts, axis=1)) == pytest.approx(expected, rel=0.05)
+    # the stroke radius is what the ball encloses: Blender's own polygonised surface is there
+    assert np.median(np.linalg.norm(verts, axis=1)) == pytest.approx(0.4, rel=0.05)
     assert bpy.ops.mida.pick_range(location=(0.0, 0.0, 0.0)) == {'FINISHED'}
     style = sphere_volume.data.mida.outside
     assert style.range_low < 1.0 < style.range_high

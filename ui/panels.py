@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..engine import status
+from ..engine import envelope_data, status
 from ..operators.volume_ops import active_volume as _active_volume
 
 
@@ -132,12 +132,11 @@ class MIDA_PT_envelope(VolumeSubPanel, bpy.types.Panel):
         layout = self.layout
         layout.use_property_split = True
         settings = context.object.data.mida
-        row = layout.row(align=True)
-        row.prop(settings, "envelope", text="MetaBall")
-        if settings.envelope is None:
-            row.operator("mida.envelope_add", text="", icon='ADD')
+        env = envelope_data.envelope_of(context.object)
+        if env is None:
+            layout.operator("mida.envelope_add", icon='ADD')
             return
-        env = settings.envelope
+        layout.label(text=env.name, icon='OUTLINER_OB_META')
         layout.label(text=f"{len(env.data.elements)} elements, threshold {env.data.threshold:.2f}",
                      icon='META_BALL')
         layout.prop(settings, "envelope_color", text="Surface Color")

@@ -122,34 +122,43 @@ def _draw_lines(rings, color):
     gpu.state.blend_set('NONE')
 
 
-def _draw_tip_3d():
-    """The tip as a sphere in the scene, and its footprint where it enters the visible surface."""
+def tip_rings():
+    """World rings of the tip: the ball a click encloses (three great circles) and its footprint
+    where it enters the visible surface."""
     element = preview._element
-    color = tuple(bpy.context.scene.mida.brush.color)
     rings = []
     if element is not None and len(element.elements):
-        els = element.elements
-        local_to_world = np.linalg.inv(els.world_to_local[0])
-        centre, r = local_to_world[:3, 3], float(els.radius[0])
+        centre = np.linalg.inv(element.elements.world_to_local[0])[:3, 3]
         axes = np.eye(3)
-        rings += [_ring(centre, axes[a], axes[b], r) for a, b in ((0, 1), (1, 2), (0, 2))]
+        rings += [_ring(centre, axes[a], axes[b], element.radius) for a, b in ((0, 1), (1, 2), (0, 2))]
     if preview.cursor is not None and preview.cursor.footprint is not None:
         point, normal, r = preview.cursor.footprint
         n = np.asarray(normal) / np.linalg.norm(normal)
         a = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
         a /= np.linalg.norm(a)
         rings.append(_ring(point, a, np.cross(n, a), r))
+    return rings
+
+
+def cursor_ring():
+    """The brush circle on screen around the mouse (region pixels), or None."""
+    if preview.cursor is None:
+        return None
+    x, y = preview.cursor.mouse
+    ring = _ring((x, y, 0.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), preview.cursor.radius_px)[:, :2]
+    return np.ascontiguousarray(ring)
+
+
+def _draw_tip_3d():
+    rings = tip_rings()
     if rings:
-        _draw_lines(rings, color + (0.9,))
+        _draw_lines(rings, tuple(bpy.context.scene.mida.brush.color) + (0.9,))
 
 
 def _draw_tip_2d():
-    """The brush circle on screen, around the mouse."""
-    if preview.cursor is None:
-        return
-    x, y = preview.cursor.mouse
-    ring = _ring((x, y, 0.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), preview.cursor.radius_px)[:, :2]
-    _draw_lines([np.ascontiguousarray(ring)], tuple(bpy.context.scene.mida.brush.color) + (0.7,))
+    ring = cursor_ring()
+    if ring is not None:
+        _draw_lines([ring], tuple(bpy.context.scene.mida.brush.color) + (0.7,))
 
 
 classes = (MIDA_OT_brush_depth, MIDA_PT_brush)
