@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import modes
 from ..gpu_shaders.constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 
 
@@ -179,124 +180,149 @@ def _field_lookup(envelope, n):
     return lambda p: trilinear(grid, (p + 0.5) * f / n - 0.5)
 
 
-def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
-                  step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None):
-    """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
+@dataclass
+class Rays:
+    """The rays of a rect's pixels (the shader's Ray), with their sample grid's jitter."""
+    origin: np.ndarray                # (h, w, 3) world, on the near plane
+    direction: np.ndarray             # (h, w, 3) world, unit length
+    o_i: np.ndarray                   # the rays in index space (t in world units)
+    d_i: np.ndarray
+    t_enter: np.ndarray               # (h, w) the voxel box, within the near and far planes
+    t_exit: np.ndarray                # and the opaque meshes
+    jitter: np.ndarray
+    index_to_world: np.ndarray
+    world_to_index: np.ndarray
+    view_z: np.ndarray                # view-space z of a world point p is view_z . (p, 1)
 
-    style is the outside style, inside the inside style (default: the same). With an
-    envelope, each sample uses the style of the region it lies in. With its surface drawn
-    (opacity > 0), the regions are the ray's segments between the crossings of
-    envelope_crossings, and the surface is composited at each crossing with its colour, shaded
-    by the field gradient; without it, each sample is classified by the field at its position.
-    step defaults to the smallest world-space voxel edge divided by sample_rate;
-    the opacity exponent step / voxel_edge then equals 1 / sample_rate.
-    """
-    rect = rect or (0, 0, full_size[0], full_size[1])
-    inside = inside or style
-    values = np.asarray(values, dtype=np.float64)
-    voxel_edge = float(np.linalg.norm(np.asarray(index_to_world)[:3, :3], axis=0).min())
-    if step is None:
-        step = voxel_edge / sample_rate
-    exponent = step / voxel_edge
+    def depth(self, rows, t):
+        """View depth of the points at t on the rays of rows."""
+        world = self.origin[rows] + t[:, None] * self.direction[rows]
+        return -(world @ self.view_z[:3] + self.view_z[3])
+
+
+def _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, frame):
     ndc_to_world = np.linalg.inv(np.asarray(proj) @ np.asarray(view))
     world_to_index = np.linalg.inv(np.asarray(index_to_world))
     origin, direction, seg_len, px, py = pixel_rays(ndc_to_world, full_size, rect)
     o_i = origin @ world_to_index[:3, :3].T + world_to_index[:3, 3]
     d_i = direction @ world_to_index[:3, :3].T
-    n = np.array(values.shape, dtype=np.float64)
     t_enter, t_exit = box_interval(o_i, d_i, -0.5, n - 0.5)
     t_enter = np.maximum(t_enter, 0.0)
     t_exit = np.minimum(t_exit, seg_len)
     if meshes is not None:
         t_exit = np.minimum(t_exit, meshes.opaque_t)
-    jit = jitter(px, py, frame) if use_jitter else np.zeros(px.shape)
+    return Rays(origin, direction, o_i, d_i, t_enter, t_exit, jitter(px, py, frame) if use_jitter else np.zeros(px.shape),
+                np.asarray(index_to_world), world_to_index, np.asarray(view)[2])
 
-    shape = px.shape
-    layer_t = [l[0] for l in meshes.layers] if meshes is not None else []
-    layer_rgba = [l[1] for l in meshes.layers] if meshes is not None else []
-    next_layer = np.zeros(shape, int)
-    in_screen = np.zeros(shape, bool)
-    if screen is not None and len(screen.strokes):
-        in_screen = screen_values(screen, origin, direction) > 0
-    field_at = None
-    if envelope is not None:
-        field_at = _field_lookup(envelope, n)
-    surface_alpha = envelope.opacity if envelope is not None else 0.0
 
-    C = np.zeros(shape + (3,))
-    A = np.zeros(shape)
-    fmax = np.zeros(shape)
-    mip_c = np.zeros(shape + (3,))
-    mip_gamma = np.zeros(shape)
-    depth = np.full(shape, FAR_DEPTH)
-    alive = t_enter < t_exit
-    terminated = np.zeros(shape, bool)
-    # the envelope along each ray: start side and surface crossings (envelope_crossings)
-    start_in = in_screen.copy()
-    crossings = np.full(shape + (1,), np.inf)
-    # without its surface, the envelope classifies each sample by its own field lookup
-    per_sample = field_at is not None and surface_alpha <= 0.0
-    if field_at is not None and not per_sample:
-        rays = alive & ~in_screen
-        h = field_search_step(index_to_world, values.shape, envelope.field.shape, step)
-        g0, ts = envelope_crossings(field_at, envelope.threshold, o_i[rays], d_i[rays], t_enter[rays],
-                                    t_exit[rays], h)
-        start_in[rays] = g0
-        crossings = np.full(shape + (ts.shape[1],), np.inf)
-        crossings[rays] = ts
-    next_surface = np.zeros(shape, int)
-    regions = []
-    for s in (style, inside):
-        regions.append((s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity))
-    stop_on_opacity = style.gamma <= -1.0 and inside.gamma <= -1.0
-    view_z = np.asarray(view)[2]
-    to_world_normal = world_to_index[:3, :3].T
+@dataclass
+class Composite:
+    """What the rays have gathered, per pixel (the shader's Composite): premultiplied colour and
+    opacity, the first visible depth, and MIDA's running maximum, carried across regions."""
+    C: np.ndarray
+    A: np.ndarray
+    depth: np.ndarray
+    fmax: np.ndarray
+    mip_c: np.ndarray
+    mip_gamma: np.ndarray
 
-    def blend_layer(take):
-        i = next_layer[take]
-        lc = np.stack(layer_rgba)[i, take[0], take[1]] if len(take[0]) else np.zeros((0, 4))
-        lt = np.stack(layer_t)[i, take[0], take[1]]
-        A_t = A[take]
-        C[take] = C[take] + (1 - A_t)[:, None] * lc[:, :3]
-        A[take] = A_t + (1 - A_t) * lc[:, 3]
-        d = -(np.sum((origin[take] + lt[:, None] * direction[take]) * view_z[:3], -1) + view_z[3])
-        depth[take] = np.where((depth[take] == FAR_DEPTH) & (lc[:, 3] > 0), d, depth[take])
-        next_layer[take] += 1
+    @classmethod
+    def empty(cls, shape):
+        return cls(np.zeros(shape + (3,)), np.zeros(shape), np.full(shape, FAR_DEPTH), np.zeros(shape),
+                   np.zeros(shape + (3,)), np.zeros(shape))
 
-    def draw_surface(rows):
-        ts = crossings[rows + (next_surface[rows],)]
-        next_surface[rows] += 1
-        if surface_alpha <= 0.0:
+    def blend_under(self, rows, rgba, depth):
+        """Premultiplied rgba (m, 4) under what the rays of rows gathered, at view depth."""
+        A = self.A[rows]
+        self.C[rows] = self.C[rows] + (1 - A)[:, None] * rgba[:, :3]
+        self.A[rows] = A + (1 - A) * rgba[:, 3]
+        self.depth[rows] = np.where((self.depth[rows] == FAR_DEPTH) & (rgba[:, 3] > 0), depth, self.depth[rows])
+
+
+class Regions:
+    """Which region (outside, inside the envelopes) each sample lies in. With the 3D envelope's
+    surface drawn (opacity > 0), the regions are the ray's segments between the crossings of
+    envelope_crossings; without it, each sample is classified by the field at its position."""
+
+    def __init__(self, rays, alive, in_screen, envelope, field_at, volume_shape, step):
+        self.in_screen, self.envelope, self.field_at = in_screen, envelope, field_at
+        self.per_sample = field_at is not None and envelope.opacity <= 0.0
+        self.start_in = in_screen.copy()
+        self.crossings = np.full(in_screen.shape + (1,), np.inf)     # sorted, padded with inf
+        if field_at is not None and not self.per_sample:
+            rows = alive & ~in_screen
+            h = field_search_step(rays.index_to_world, volume_shape, envelope.field.shape, step)
+            g0, ts = envelope_crossings(field_at, envelope.threshold, rays.o_i[rows], rays.d_i[rows],
+                                        rays.t_enter[rows], rays.t_exit[rows], h)
+            self.start_in[rows] = g0
+            self.crossings = np.full(in_screen.shape + (ts.shape[1],), np.inf)
+            self.crossings[rows] = ts
+
+    def inside(self, rows, p, t):
+        """Whether the samples at index positions p, ray parameters t, of rows are inside."""
+        if self.per_sample:
+            return self.in_screen[rows] | (self.field_at(p) > self.envelope.threshold)
+        passed = np.sum(self.crossings[rows] < t[:, None], axis=-1)
+        return self.start_in[rows] ^ (passed % 2 == 1)
+
+
+class Events:
+    """The surface crossings and transparent mesh layers along the rays, blended in t order."""
+
+    def __init__(self, acc, rays, regions, envelope, meshes, volume_shape):
+        self.acc, self.rays, self.regions, self.envelope = acc, rays, regions, envelope
+        shape = rays.t_enter.shape
+        self.shape = shape
+        self.layer_t = [l[0] for l in meshes.layers] if meshes is not None else []
+        self.layer_rgba = [l[1] for l in meshes.layers] if meshes is not None else []
+        self.next_layer = np.zeros(shape, int)
+        self.next_surface = np.zeros(shape, int)
+        self.terminated = np.zeros(shape, bool)     # rays stopped early draw no crossing after it
+        self.n = np.array(volume_shape, np.float64)
+
+    def blend_layer(self, rows):
+        i = self.next_layer[rows]
+        lc = np.stack(self.layer_rgba)[i, rows[0], rows[1]] if len(rows[0]) else np.zeros((0, 4))
+        lt = np.stack(self.layer_t)[i, rows[0], rows[1]]
+        self.acc.blend_under(rows, lc, self.rays.depth(rows, lt))
+        self.next_layer[rows] += 1
+
+    def draw_surface(self, rows):
+        """The envelope surface at the rays' next crossing, shaded by the field gradient."""
+        crossings, env, rays, acc = self.regions.crossings, self.envelope, self.rays, self.acc
+        ts = crossings[rows + (self.next_surface[rows],)]
+        self.next_surface[rows] += 1
+        alpha = env.opacity
+        if alpha <= 0.0:
             return
-        ps = o_i[rows] + ts[:, None] * d_i[rows]
-        h = n / np.array(envelope.field.shape, np.float64)
+        ps = rays.o_i[rows] + ts[:, None] * rays.d_i[rows]
+        h = self.n / np.array(env.field.shape, np.float64)
         # forward differences over one field texel from the surface point, where the field is
         # the threshold
-        grad = np.stack([(field_at(ps + e * h[a]) - envelope.threshold) / h[a] for a, e in enumerate(np.eye(3))], -1)
-        normal = grad @ to_world_normal.T
+        field_at = self.regions.field_at
+        grad = np.stack([(field_at(ps + e * h[a]) - env.threshold) / h[a] for a, e in enumerate(np.eye(3))], -1)
+        normal = grad @ rays.world_to_index[:3, :3]
         normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
-        shade = 0.25 + 0.75 * np.abs(np.sum(normal * direction[rows], axis=-1))
-        c_s = np.asarray(envelope.color)[None, :] * shade[:, None]
-        A_r = A[rows]
-        C[rows] = C[rows] + ((1 - A_r) * surface_alpha)[:, None] * c_s
-        A[rows] = A_r + (1 - A_r) * surface_alpha
-        world = origin[rows] + ts[:, None] * direction[rows]
-        d = -(world @ view_z[:3] + view_z[3])
-        depth[rows] = np.where(depth[rows] == FAR_DEPTH, d, depth[rows])
+        shade = 0.25 + 0.75 * np.abs(np.sum(normal * rays.direction[rows], axis=-1))
+        c_s = np.asarray(env.color)[None, :] * shade[:, None]
+        A = acc.A[rows]
+        acc.C[rows] = acc.C[rows] + ((1 - A) * alpha)[:, None] * c_s
+        acc.A[rows] = A + (1 - A) * alpha
+        acc.depth[rows] = np.where(acc.depth[rows] == FAR_DEPTH, rays.depth(rows, ts), acc.depth[rows])
 
-    def events(before, mask, layers_before=None):
+    def run(self, before, mask, layers_before=None):
         """In t order, the surface crossings (not after early termination) in front of before and
         the transparent layers in front of layers_before (default: before), on the rays of mask;
         a crossing first where they tie."""
         layers_before = before if layers_before is None else layers_before
+        crossings, shape = self.regions.crossings, self.shape
         while True:
-            s_t = np.take_along_axis(crossings, np.minimum(next_surface, crossings.shape[-1] - 1)[..., None],
+            s_t = np.take_along_axis(crossings, np.minimum(self.next_surface, crossings.shape[-1] - 1)[..., None],
                                      -1)[..., 0]
-            s_t = np.where((next_surface < crossings.shape[-1]) & ~terminated, s_t, np.inf)
-            if layer_t:
-                l_t = np.stack(layer_t + [np.full(shape, np.inf)])
-                l_t = np.take_along_axis(l_t, next_layer[None], 0)[0]
+            s_t = np.where((self.next_surface < crossings.shape[-1]) & ~self.terminated, s_t, np.inf)
+            if self.layer_t:
+                l_t = np.stack(self.layer_t + [np.full(shape, np.inf)])
+                l_t = np.take_along_axis(l_t, self.next_layer[None], 0)[0]
             else:
                 l_t = np.full(shape, np.inf)
             s_ok, l_ok = s_t < before, l_t < layers_before
@@ -305,70 +331,83 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
                 return
             surface = take & s_ok & ((s_t <= l_t) | ~l_ok)
             if surface.any():
-                draw_surface(np.nonzero(surface))
+                self.draw_surface(np.nonzero(surface))
             layer = take & ~surface
             if layer.any():
-                blend_layer(np.nonzero(layer))
+                self.blend_layer(np.nonzero(layer))
+
+
+def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
+                  step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
+                  screen=None, meshes=None):
+    """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
+
+    style is the outside style, inside the inside style (default: the same); each draws its
+    samples with its mode (reference/modes/). With an envelope, each sample uses the style of the
+    region it lies in (Regions), and its surface, drawn when its opacity > 0, is composited at
+    each crossing (Events). step defaults to the smallest world-space voxel edge divided by
+    sample_rate; the opacity exponent step / voxel_edge then equals 1 / sample_rate.
+    """
+    rect = rect or (0, 0, full_size[0], full_size[1])
+    inside = inside or style
+    values = np.asarray(values, dtype=np.float64)
+    voxel_edge = float(np.linalg.norm(np.asarray(index_to_world)[:3, :3], axis=0).min())
+    if step is None:
+        step = voxel_edge / sample_rate
+    exponent = step / voxel_edge
+    n = np.array(values.shape, dtype=np.float64)
+    rays = _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, frame)
+    shape = rays.t_enter.shape
+    in_screen = np.zeros(shape, bool)
+    if screen is not None and len(screen.strokes):
+        in_screen = screen_values(screen, rays.origin, rays.direction) > 0
+    field_at = _field_lookup(envelope, n) if envelope is not None else None
+
+    acc = Composite.empty(shape)
+    alive = rays.t_enter < rays.t_exit
+    regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step)
+    events = Events(acc, rays, regions, envelope, meshes, values.shape)
+    # each region: its mode's twin and the style as that mode reads it
+    drawn = [(mode, mode.style(s, data_range)) for mode, s in ((modes.get(s.mode), s) for s in (style, inside))]
+    stop_on_opacity = all(mode.stops_on_opacity(s) for mode, s in drawn)
 
     k = 0
     while alive.any():
-        t = t_enter + (k + jit) * step
-        alive &= t <= t_exit
+        t = rays.t_enter + (k + rays.jitter) * step
+        alive &= t <= rays.t_exit
         if not alive.any():
             break
-        events(t, alive)
-        idx = np.nonzero(alive)
-        ti = t[idx]
-        p = o_i[idx] + ti[:, None] * d_i[idx]
-        if per_sample:
-            is_in = in_screen[idx] | (field_at(p) > envelope.threshold)
-        else:
-            passed = np.sum(crossings[idx] < ti[:, None], axis=-1)
-            is_in = start_in[idx] ^ (passed % 2 == 1)
-
+        events.run(t, alive)
+        rows = np.nonzero(alive)
+        ti = t[rows]
+        p = rays.o_i[rows] + ti[:, None] * rays.d_i[rows]
+        is_in = regions.inside(rows, p, ti)
         v = trilinear(values, p)
-        low = np.where(is_in, regions[1][0], regions[0][0])
-        high = np.where(is_in, regions[1][1], regions[0][1])
-        inv_w = np.where(is_in, regions[1][2], regions[0][2])
-        gamma = np.where(is_in, regions[1][3], regions[0][3])
-        color = np.where(is_in[:, None], regions[1][4], regions[0][4])
-        opacity = np.where(is_in, regions[1][5], regions[0][5])
-        visible = (v >= low) & (v <= high) & (inv_w != 0.0)
-        f = np.where(visible, (v - low) * inv_w, 0.0)
-        a = np.where(visible, 1.0 - np.power(np.maximum(1.0 - opacity * f, 0.0), exponent), 0.0)
-        c = f[:, None] * color
-        fm = fmax[idx]
-        delta = np.where(visible & (f > fm), f - fm, 0.0)
-        beta = 1.0 - delta * (1.0 + np.minimum(gamma, 0.0))
-        Ai, Ci = A[idx], C[idx]
-        C[idx] = np.where(visible[:, None], beta[:, None] * Ci + ((1 - beta * Ai) * a)[:, None] * c, Ci)
-        A[idx] = np.where(visible, beta * Ai + (1 - beta * Ai) * a, Ai)
-        rises = visible & (f > fm)
-        fmax[idx] = np.where(rises, f, fm)
-        mip_c[idx] = np.where(rises[:, None], c, mip_c[idx])
-        mip_gamma[idx] = np.where(rises, np.maximum(gamma, 0.0), mip_gamma[idx])
-        first = visible & (a > 0) & (depth[idx] == FAR_DEPTH)
-        world = origin[idx] + ti[:, None] * direction[idx]
-        d = -(world @ view_z[:3] + view_z[3])
-        depth[idx] = np.where(first, d, depth[idx])
-        done = ((fmax[idx] >= 1.0) | stop_on_opacity) & (A[idx] >= OPAQUE_ENOUGH)
-        alive[idx[0][done], idx[1][done]] = False
-        terminated[idx[0][done], idx[1][done]] = True
+        a = np.zeros(len(ti))
+        for region, (mode, s) in enumerate(drawn):
+            sel = np.flatnonzero(is_in == bool(region))
+            sel = sel[mode.visible(s, v[sel])]
+            a[sel] = mode.accumulate(acc, (rows[0][sel], rows[1][sel]), s, v[sel], exponent)
+        first = (a > 0) & (acc.depth[rows] == FAR_DEPTH)
+        acc.depth[rows] = np.where(first, rays.depth(rows, ti), acc.depth[rows])
+        done = ((acc.fmax[rows] >= 1.0) | stop_on_opacity) & (acc.A[rows] >= OPAQUE_ENOUGH)
+        alive[rows[0][done], rows[1][done]] = False
+        events.terminated[rows[0][done], rows[1][done]] = True
         k += 1
     # behind the last sample: the crossings up to t_exit (only those were kept) and the layers
-    # in front of t_exit, unless the ray stopped early; then the MIP, then the layers left
-    events(np.full(shape, np.inf), ~terminated, t_exit)
-    C = mip_gamma[..., None] * mip_c + (1 - mip_gamma[..., None]) * C
-    A = mip_gamma * fmax + (1 - mip_gamma) * A
+    # in front of t_exit, unless the ray stopped early; then each mode's finish, then the layers left
+    events.run(np.full(shape, np.inf), ~events.terminated, rays.t_exit)
+    for mode in dict.fromkeys(mode for mode, _ in drawn):
+        mode.finish(acc)
     if meshes is not None:
-        events(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
+        events.run(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
         opaque = np.isfinite(meshes.opaque_t)
-        C = C + (1 - A)[..., None] * meshes.opaque_rgba[..., :3]
-        A = A + (1 - A) * meshes.opaque_rgba[..., 3]
-        d = -(np.sum((origin + np.where(opaque, meshes.opaque_t, 0)[..., None] * direction) * view_z[:3], -1)
-              + view_z[3])
-        depth = np.where(opaque & (depth == FAR_DEPTH), d, depth)
-    return np.concatenate([C, A[..., None]], axis=-1), depth
+        acc.C = acc.C + (1 - acc.A)[..., None] * meshes.opaque_rgba[..., :3]
+        acc.A = acc.A + (1 - acc.A) * meshes.opaque_rgba[..., 3]
+        d = -(np.sum((rays.origin + np.where(opaque, meshes.opaque_t, 0)[..., None] * rays.direction)
+                     * rays.view_z[:3], -1) + rays.view_z[3])
+        acc.depth = np.where(opaque & (acc.depth == FAR_DEPTH), d, acc.depth)
+    return np.concatenate([acc.C, acc.A[..., None]], axis=-1), acc.depth
 
 
 def screen_overlay(rgba, screen, full_size, rect, view, proj):

@@ -1,0 +1,66 @@
+"""MIDA's numpy twin (gpu_shaders/modes/mida.glsl): gamma -1 DVR, 0 MIDA, +1 MIP.
+
+Equations: DESIGN.md "MIDA" (Bruckner and Groeller 2009). With f the sample's value
+normalised over the range, delta its rise over the running maximum and
+beta = 1 - delta (1 + min(gamma, 0)): C = beta C + (1 - beta A) a c,
+A = beta A + (1 - beta A) a; for gamma > 0 the ray's MIP is blended in at the end.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Style:
+    """What the shader's Style holds for MIDA, from the region's RegionStyle."""
+    low: float
+    high: float
+    inv_w: float                  # 1 / (high - low), 0 when the range is empty
+    gamma: float
+    color: np.ndarray             # compensated base colour
+    opacity: float
+
+
+def style(region_style, data_range):
+    s = region_style
+    return Style(s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity)
+
+
+def sees(s, lo, hi):
+    """Macro cells with values in [lo, hi]: may one of them be visible?"""
+    return (s.inv_w != 0.0) & (hi >= s.low) & (lo <= s.high)
+
+
+def visible(s, v):
+    return (v >= s.low) & (v <= s.high) & (s.inv_w != 0.0)
+
+
+def accumulate(acc, rows, s, v, exponent):
+    """Composite the visible samples v at acc's pixels rows; returns their opacity."""
+    f = (v - s.low) * s.inv_w
+    a = 1.0 - np.power(np.maximum(1.0 - s.opacity * f, 0.0), exponent)
+    c = f[:, None] * s.color
+    fm = acc.fmax[rows]
+    rises = f > fm
+    delta = np.where(rises, f - fm, 0.0)
+    beta = 1.0 - delta * (1.0 + min(s.gamma, 0.0))
+    A, C = acc.A[rows], acc.C[rows]
+    acc.C[rows] = beta[:, None] * C + ((1 - beta * A) * a)[:, None] * c
+    acc.A[rows] = beta * A + (1 - beta * A) * a
+    acc.fmax[rows] = np.where(rises, f, fm)
+    acc.mip_c[rows] = np.where(rises[:, None], c, acc.mip_c[rows])
+    acc.mip_gamma[rows] = np.where(rises, max(s.gamma, 0.0), acc.mip_gamma[rows])
+    return a
+
+
+def stops_on_opacity(s):
+    """Only pure DVR (beta always 1) may stop the ray on opacity alone."""
+    return s.gamma <= -1.0
+
+
+def finish(acc):
+    """Blend each ray's MIP once, with the gamma of the region that set its maximum."""
+    g = acc.mip_gamma
+    acc.C = g[..., None] * acc.mip_c + (1 - g[..., None]) * acc.C
+    acc.A = g * acc.fmax + (1 - g) * acc.A
