@@ -1,7 +1,11 @@
 """Command line: `blender --command mida_paint render ...` and `./mida render ...`.
 
-Both run `main(argv)`; it returns a process exit code and prints one line per
-problem instead of a traceback.
+Both run `main(argv)`; it returns a process exit code (0, or 1 for any failure)
+and prints one line per problem instead of a traceback. Every number is checked
+by the parser. Outputs are written whole or not at all (volume/safe_write.py):
+staged under exclusive temporary names, verified, then given their names; a
+failed run removes what it wrote and the folders it created, and no output may
+be one of the run's inputs.
 """
 
 import argparse
@@ -12,83 +16,164 @@ import sys
 import bpy
 import numpy as np
 
-from ..engine import framing, snapshot, volume_cache
-from ..volume import importing, orientation
+from ..engine import framing, snapshot, status, volume_cache
+from ..volume import importing, orientation, safe_write
 from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
 from .import_ops import add_volume_object
 
 FOV_DEG = 30.0
+MAX_IMAGE_SIDE = 16384          # pixels; larger images exceed GPU texture limits and render black
+DEFAULT_ORBIT = (30.0, 15.0)
 
 
 class CliError(Exception):
     pass
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        # one line and exit 1 like every other failure (argparse prints usage and exits 2)
+        command = self.prog.partition(" ")[2]
+        raise CliError(f"{command}: {message}" if command else message)
+
+
+def _shown(text):
+    text = str(text)
+    return text if len(text) <= 24 else text[:21] + "..."
+
+
+def _number(kind=float, low=-math.inf, high=math.inf, above=False):
+    """An argparse type: a finite `kind` in [low, high] (above=True: strictly above low)."""
+    def parse(text):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"expected {'a whole number' if kind is int else 'a number'}, got {_shown(text)!r}") from None
+        if not math.isfinite(value):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {_shown(text)!r}")
+        if value < low or value > high or (above and value == low):
+            bounds = (f"above {low:g}" if above else f"at least {low:g}") if high == math.inf else \
+                f"{'above' if above else 'from'} {low:g} {'and at most' if above else 'to'} {high:g}"
+            raise argparse.ArgumentTypeError(f"must be {bounds}, got {_shown(text)}")
+        return value
+    parse.__name__ = "int" if kind is int else "number"
+    return parse
+
+
+def _prop_range(owner, name):
+    """The hard limits of a registered property, so the parser refuses what Blender would clamp."""
+    prop = owner.bl_rna.properties[name]
+    return prop.hard_min, prop.hard_max
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog="mida_paint", description="MIDA Paint command line")
-    sub = parser.add_subparsers(dest="command", required=True)
-    render = sub.add_parser("render", help="render a .vdb or a .blend to PNG",
-                            description="Render a .vdb (framed by an orbit camera) or a .blend with the MIDA engine.")
+    from ..props import MIDA_RegionStyle, MIDA_VolumeSettings
+    opacity_max = _prop_range(MIDA_RegionStyle, "opacity")[1]
+    rate_min, rate_max = _prop_range(MIDA_VolumeSettings, "sample_rate")
+    parser = _Parser(prog="mida_paint", description="MIDA Paint command line")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    render = sub.add_parser(
+        "render", help="render a .vdb or a .blend to PNG",
+        description="Render a .vdb (framed by an orbit camera) or a .blend with the MIDA engine. Images "
+                    "are rendered to temporary files, checked and then renamed: an existing image of the "
+                    "same name is replaced (as Blender does) unless --no-overwrite, an input never is.")
     render.add_argument("input", help=".vdb volume or .blend scene")
     render.add_argument("-o", "--output", required=True,
                         help="PNG file; with --frames, '#' characters are replaced by the frame number "
                              "(default: '_####' is appended)")
-    render.add_argument("--size", nargs=2, type=int, metavar=("W", "H"), help="image size in pixels")
+    side = _number(int, 1, MAX_IMAGE_SIDE)
+    render.add_argument("--size", nargs=2, type=side, metavar=("W", "H"),
+                        help=f"image size in pixels, 1 to {MAX_IMAGE_SIDE} each")
     render.add_argument("--grid", default=None, help="grid name (default: the first scalar grid)")
-    render.add_argument("--range", nargs=2, type=float, metavar=("LO", "HI"),
-                        help="visible range in data units (default: from the histogram)")
-    render.add_argument("--gamma", type=float, help="-1 DVR, 0 MIDA, 1 MIP")
-    render.add_argument("--base-color", nargs=3, type=float, metavar=("R", "G", "B"))
-    render.add_argument("--opacity", type=float)
-    render.add_argument("--orbit", nargs=2, type=float, metavar=("AZIMUTH", "ELEVATION"),
+    render.add_argument("--range", nargs=2, type=_number(), metavar=("LO", "HI"),
+                        help="visible range in data units, LO below HI (default: from the histogram)")
+    render.add_argument("--gamma", type=_number(float, -1.0, 1.0), help="-1 DVR, 0 MIDA, 1 MIP")
+    render.add_argument("--base-color", nargs=3, type=_number(float, 0.0), metavar=("R", "G", "B"),
+                        help="colour of the top of the range, each at least 0")
+    render.add_argument("--opacity", type=_number(float, 0.0, opacity_max), help=f"0 to {opacity_max:g}")
+    render.add_argument("--orbit", nargs=2, type=_number(), metavar=("AZIMUTH", "ELEVATION"),
                         help="place the camera on an orbit framing the volume (degrees)")
-    render.add_argument("--frames", nargs=2, type=int, metavar=("START", "END"),
-                        help="render this frame range of a .blend (inclusive)")
-    render.add_argument("--samples-per-voxel", type=float)
+    render.add_argument("--frames", nargs=2, type=_number(int, -1048574, 1048574), metavar=("START", "END"),
+                        help="render this frame range of a .blend (inclusive, END not before START)")
+    render.add_argument("--samples-per-voxel", type=_number(float, rate_min, rate_max),
+                        help=f"ray samples per voxel edge, {rate_min:g} to {rate_max:g}")
     render.add_argument("--precision", choices=("R16F", "R32F"))
     render.add_argument("--transparent", action="store_true", help="transparent background")
     render.add_argument("--save-blend", help="also save the scene as this .blend")
+    render.add_argument("--no-overwrite", action="store_true",
+                        help="fail instead of replacing an existing image or .blend")
 
     imp = sub.add_parser("import", help="import a DICOM/NIfTI/NRRD/MetaImage/TIFF/raw scan into a .vdb",
                          description="Import a scan into a .vdb FloatGrid in physical units (HU for CT) with its "
-                                     "true spacing and orientation (patient LPS millimetres).")
+                                     "true spacing and orientation (patient LPS millimetres). The .vdb is "
+                                     "written to a temporary file, read back and only then renamed; an "
+                                     "existing file is never replaced without --overwrite.")
     imp.add_argument("input", help="DICOM folder, file or DICOMDIR; .nii/.nii.gz; .nrrd/.nhdr; .mha/.mhd; "
                                    "TIFF file or folder; raw file (with --raw-shape)")
     imp.add_argument("-o", "--output", help="the .vdb to write (default: next to the input)")
-    imp.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    imp.add_argument("--list-series", action="store_true", help="list the DICOM series found and exit")
+    imp.add_argument("--overwrite", action="store_true",
+                     help="replace an existing output file (never the scan itself)")
+    imp.add_argument("--list-series", action="store_true",
+                     help="list the DICOM series found and exit")
     imp.add_argument("--series", default="", help="DICOM SeriesInstanceUID (default: the one with most slices)")
-    imp.add_argument("--time", type=int, default=0, help="time point of a 4D file")
-    imp.add_argument("--raw-shape", nargs=3, type=int, metavar=("X", "Y", "Z"), help="raw: dimensions")
+    imp.add_argument("--time", type=_number(int, 0), default=0, help="time point of a 4D file (from 0)")
+    imp.add_argument("--raw-shape", nargs=3, type=_number(int, 1), metavar=("X", "Y", "Z"),
+                     help="raw: dimensions, each at least 1")
     imp.add_argument("--raw-type", default="uint16", help="raw: voxel type (uint8, int16, uint16, float32, ...)")
     imp.add_argument("--raw-big-endian", action="store_true", help="raw: big-endian voxels")
-    imp.add_argument("--raw-spacing", nargs=3, type=float, default=(1.0, 1.0, 1.0), metavar=("SX", "SY", "SZ"),
-                     help="raw: voxel size in millimetres")
-    imp.add_argument("--raw-header", type=int, default=0, help="raw: bytes to skip at the start")
+    imp.add_argument("--raw-spacing", nargs=3, type=_number(float, 0.0, above=True), default=(1.0, 1.0, 1.0),
+                     metavar=("SX", "SY", "SZ"), help="raw: voxel size in millimetres, each above 0")
+    imp.add_argument("--raw-header", type=_number(int, 0), default=0, help="raw: bytes to skip at the start")
     imp.add_argument("--allow-external-files", action="store_true",
                      help="let a detached header (NRRD, MetaImage, DICOMDIR) reference files outside its folder")
     imp.add_argument("--orientation", default="",
                      help="override the file's axes (see docs/importing.md, 'Orientation override')")
-    imp.add_argument("--save-blend", help="also save a .blend with the volume (VDB referenced by a relative path)")
-    imp.add_argument("--scale", type=float, default=orientation.DEFAULT_UNITS_PER_MM,
+    imp.add_argument("--save-blend", help="also save a .blend with the volume (VDB referenced by a relative "
+                                          "path) and the camera `render` would place")
+    imp.add_argument("--scale", type=_number(float, 0.0, above=True), default=orientation.DEFAULT_UNITS_PER_MM,
                      help="Blender units per millimetre for --save-blend (default 0.001: metres)")
     imp.add_argument("--scanner-position", action="store_true",
                      help="--save-blend: keep scanner coordinates instead of centring the volume at the origin")
     return parser
 
 
+def _check_pairs(args):
+    """What the per-number types cannot see: a range's order, a frame range's."""
+    if args.command != "render":
+        return
+    if args.range is not None and not args.range[0] < args.range[1]:
+        raise CliError(f"render: argument --range: LO must be below HI, got {args.range[0]:g} {args.range[1]:g}")
+    if args.frames is not None and args.frames[1] < args.frames[0]:
+        raise CliError(f"render: argument --frames: END is before START, got {args.frames[0]} {args.frames[1]}")
+
+
+def _one_line(exc):
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
 def main(argv):
     try:
         args = _parser().parse_args(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-    try:
+        _check_pairs(args)
         if args.command == "render":
             render(args)
         elif args.command == "import":
             import_scan(args)
-    except CliError as exc:
-        print(f"mida_paint: error: {exc}", file=sys.stderr)
+    except SystemExit as exc:       # --help
+        return 0 if exc.code in (0, None) else 1
+    except (CliError, ScanImportError, safe_write.WriteError) as exc:
+        print(f"mida_paint: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+    except MemoryError:
+        print("mida_paint: error: not enough memory", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("mida_paint: interrupted; nothing was written", file=sys.stderr)
+        return 1
+    except Exception as exc:        # last resort: a bug, still one line and no traceback
+        print(f"mida_paint: error: {type(exc).__name__}: {_one_line(exc)}", file=sys.stderr)
         return 1
     return 0
 
@@ -120,10 +205,13 @@ def loaded_volume(obj):
     return entry
 
 
-def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera"):
-    """Camera on an orbit around the volume's box, framing it; becomes the scene camera."""
-    entry = loaded_volume(obj)
-    corners = framing.box_corners(np.array(obj.matrix_world) @ entry.grid.index_to_object, entry.grid.shape)
+def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera", box=None):
+    """Camera on an orbit around the volume's box, framing it; becomes the scene camera.
+    box: (index_to_object, shape) of the voxels when known, else the file is loaded."""
+    if box is None:
+        entry = loaded_volume(obj)
+        box = (entry.grid.index_to_object, entry.grid.shape)
+    corners = framing.box_corners(np.array(obj.matrix_world) @ box[0], box[1])
     location, cam_to_world, clip = framing.orbit_camera(corners, azimuth, elevation, FOV_DEG)
     scene = bpy.context.scene
     cam = bpy.data.objects.get(name)
@@ -158,28 +246,174 @@ def apply_style_arguments(volume, args):
         volume.mida.grid_name = args.grid
 
 
+class Outputs:
+    """The files and folders one run writes: staged (verified temporary files), then published
+    together; on failure everything this run made is removed (rollback)."""
+
+    def __init__(self, inputs):
+        self.inputs = [os.path.abspath(p) for p in inputs]
+        self.folders = []           # created by this run
+        self.staged = []            # (tmp, final, if_exists)
+        self.published = []         # final names this run created or replaced
+
+    def check(self, path, what, if_exists="OVERWRITE"):
+        """Refuse, before any work, an output that is an input, a folder, or (if_exists 'ERROR')
+        an existing file; make its folder."""
+        if if_exists == "ERROR" and os.path.lexists(path):
+            raise CliError(f"{path} exists; choose another name or allow overwriting")
+        for source in self.inputs:
+            if safe_write.same_file(path, source) or (os.path.isdir(source) and safe_write.inside(path, source)
+                                                      and os.path.lexists(path)):
+                raise CliError(f"the {what} {path} is an input of this run; choose another name")
+        if os.path.isdir(path):
+            raise CliError(f"the {what} {path} is a folder")
+        folder = os.path.dirname(path)
+        self.folders += safe_write.ensure_folder(folder)
+        safe_write.check_writable(folder)
+
+    def stage(self, final, write, verify, if_exists, by_name=False):
+        self.staged.append((safe_write.stage(final, write, verify, by_name), final, if_exists))
+
+    def publish(self):
+        while self.staged:
+            tmp, final, if_exists = self.staged[0]
+            self.published.append(safe_write.publish(tmp, final, if_exists))
+            self.staged.pop(0)
+
+    def rollback(self):
+        for tmp, _final, _mode in self.staged:
+            safe_write.discard(tmp)
+        for path in self.published:
+            safe_write.discard(path)
+        safe_write.remove_folders(self.folders)
+        self.staged, self.published, self.folders = [], [], []
+
+
+def _render_size(render_settings):
+    scale = render_settings.resolution_percentage / 100.0
+    return (max(1, int(render_settings.resolution_x * scale)), max(1, int(render_settings.resolution_y * scale)))
+
+
+def _png_check(expected):
+    """A verifier: the PNG is complete and has the expected size (None: any size)."""
+    def verify(path):
+        size = safe_write.png_size(path)
+        if expected is not None and tuple(size) != tuple(expected):
+            raise safe_write.WriteError(f"the rendered image is {size[0]} x {size[1]}, expected "
+                                        f"{expected[0]} x {expected[1]}")
+    return verify
+
+
+def _blend_check(scene):
+    """A verifier: the saved .blend reads back with the scene's objects."""
+    wanted = {o.name for o in scene.objects}
+
+    def verify(path):
+        with bpy.data.libraries.load(path) as (saved, _):
+            missing = wanted - set(saved.objects)
+        if missing:
+            raise safe_write.WriteError(f"the saved .blend lacks {len(missing)} of its objects")
+    return verify
+
+
+def _blend_path(argument):
+    if not argument:
+        return None
+    if os.path.splitext(argument)[1].lower() != ".blend":
+        raise CliError(f"--save-blend must name a .blend file: {argument}")
+    return os.path.abspath(argument)
+
+
+def save_blend(outputs, path, scene, if_exists, relative_remap=True):
+    """Stage a copy of the open file at path; relative_remap: make relative paths relative to
+    its folder (the temporary file is in that folder)."""
+    prefs = bpy.context.preferences.filepaths
+    versions = prefs.save_version
+
+    def write(tmp):
+        prefs.save_version = 0      # no .blend1 backup of our empty temporary file
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, relative_remap=relative_remap)
+        finally:
+            prefs.save_version = versions
+    outputs.stage(path, write, _blend_check(scene), if_exists, by_name=True)
+
+
+def _check_volumes(volumes):
+    """Every volume that renders must load: a missing or unreadable file is an error, not a black image."""
+    for obj in volumes:
+        if not obj.hide_render:
+            loaded_volume(obj)
+
+
+def _render_to(outputs, scene, final, if_exists):
+    """Render the current frame to a temporary PNG, check it and stage it for final."""
+    expected = None if scene.render.use_border and scene.render.use_crop_to_border else _render_size(scene.render)
+
+    def write(target):
+        scene.render.filepath = target
+        scene.render.use_file_extension = False
+        status.begin_frame()
+        try:
+            bpy.ops.render.render(write_still=True)
+        except RuntimeError as exc:
+            raise CliError(f"render failed: {_one_line(exc)}") from None
+        errors = [f"{o.name}: {status.error_for(o.name)}" for o in scene.objects if status.error_for(o.name)]
+        if errors:
+            raise CliError(errors[0])
+    outputs.stage(final, write, _png_check(expected), if_exists)
+
+
 def render(args):
     path = os.path.abspath(args.input)
     if not os.path.isfile(path):
         raise CliError(f"input not found: {args.input}")
     ext = os.path.splitext(path)[1].lower()
-    if ext == ".vdb":
-        obj = new_volume_scene(path, args.grid or "")
-        volumes = [obj]
-    elif ext == ".blend":
-        try:
-            bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
-        except RuntimeError as exc:
-            raise CliError(f"cannot open {args.input}: {exc}") from None
-        volumes = [o for o in bpy.context.scene.objects if o.type == 'VOLUME']
-    else:
+    if ext not in (".vdb", ".blend"):
         raise CliError(f"unsupported input {args.input!r}: give a .vdb or a .blend")
     if args.frames and ext != ".blend":
         raise CliError("--frames needs a .blend input")
+    if ext == ".vdb":
+        obj = new_volume_scene(path, args.grid or "")
+        volumes = [obj]
+    else:
+        try:
+            bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
+        except RuntimeError as exc:
+            raise CliError(f"cannot open {args.input}: {_one_line(exc)}") from None
+        volumes = [o for o in bpy.context.scene.objects if o.type == 'VOLUME']
     scene = bpy.context.scene
+    outputs = Outputs([path] + [snapshot.volume_file(o.data) for o in volumes])
+    try:
+        _render(args, scene, volumes, ext, outputs)
+    except BaseException:
+        outputs.rollback()
+        raise
+
+
+def _render(args, scene, volumes, ext, outputs):
+    if_exists = "ERROR" if args.no_overwrite else "OVERWRITE"
     scene.render.engine = 'MIDA'
+    scene.render.image_settings.file_format = 'PNG'
+    output = os.path.abspath(args.output)
+    if args.frames:
+        base, _ = os.path.splitext(output)
+        scene.render.filepath = base if "#" in base else base + "_####"
+        scene.render.use_file_extension = True
+        finals = [(f, scene.render.frame_path(frame=f)) for f in range(args.frames[0], args.frames[1] + 1)]
+    else:
+        finals = [(scene.frame_current, output)]
+    for _frame, final in finals:
+        outputs.check(final, "output", if_exists)
+    blend = _blend_path(args.save_blend)
+    if blend:
+        if blend in {f for _, f in finals}:
+            raise CliError(f"--save-blend {args.save_blend} is also the image output")
+        outputs.check(blend, "--save-blend file", if_exists)
     for obj in volumes:
         apply_style_arguments(obj.data, args)
+    _check_volumes(volumes)
+    for obj in volumes:
         if not obj.data.mida.ranges_initialized:
             from .volume_ops import set_ranges_from_histogram
             error = set_ranges_from_histogram(obj.data)
@@ -188,6 +422,10 @@ def render(args):
     if args.size:
         scene.render.resolution_x, scene.render.resolution_y = args.size
         scene.render.resolution_percentage = 100
+    width, height = _render_size(scene.render)
+    if max(width, height) > MAX_IMAGE_SIDE:
+        raise CliError(f"the image would be {width} x {height} pixels; at most {MAX_IMAGE_SIDE} a side "
+                       "(use --size)")
     if args.precision:
         scene.mida.texture_format = args.precision
     if args.transparent:
@@ -195,94 +433,112 @@ def render(args):
     if args.orbit or (ext == ".vdb"):
         if not volumes:
             raise CliError("--orbit needs a volume in the scene")
-        place_orbit_camera(volumes[0], *(args.orbit or (30.0, 15.0)))
+        place_orbit_camera(volumes[0], *(args.orbit or DEFAULT_ORBIT))
     if scene.camera is None:
         raise CliError("the scene has no camera (use --orbit to place one)")
-    scene.render.image_settings.file_format = 'PNG'
     scene.render.image_settings.color_mode = 'RGBA' if scene.render.film_transparent else 'RGB'
-    output = os.path.abspath(args.output)
-    os.makedirs(os.path.dirname(output) or ".", exist_ok=True)
-    if args.save_blend:
-        bpy.ops.wm.save_as_mainfile(filepath=os.path.abspath(args.save_blend), relative_remap=True)
+    if blend:
+        save_blend(outputs, blend, scene, if_exists)
     if bpy.app.background:
         # Nobody sees a viewport here: keeping the volumes out of the viewport depsgraph
         # stops Blender loading its own copy of every grid (render visibility is unchanged).
         for obj in volumes:
             obj.hide_viewport = True
+    for frame, final in finals:
+        if args.frames:
+            scene.frame_set(frame)
+        _render_to(outputs, scene, final, if_exists)
+    outputs.publish()
     if args.frames:
-        start, end = args.frames
-        if end < start:
-            raise CliError("--frames END is before START")
-        base, _ = os.path.splitext(output)
-        scene.render.filepath = base if "#" in base else base + "_####"
-        scene.render.use_file_extension = True
-        scene.frame_start, scene.frame_end = start, end
-        bpy.ops.render.render(animation=True)
-        print(f"mida_paint: rendered frames {start}-{end} to {scene.render.filepath}")
+        print(f"mida_paint: rendered frames {args.frames[0]}-{args.frames[1]} to {finals[0][1]} ... "
+              f"{finals[-1][1]}")
     else:
-        scene.render.filepath = output
-        scene.render.use_file_extension = False
-        bpy.ops.render.render(write_still=True)
         print(f"mida_paint: wrote {output}")
+    if blend:
+        print(f"mida_paint: saved {blend}")
 
 
 def _print_progress():
-    """A progress callback printing every tenth of the way."""
+    """A progress callback printing every tenth of the way, 100% included."""
     last = [-1]
 
     def report(fraction):
-        if int(fraction * 10) > last[0]:
-            last[0] = int(fraction * 10)
-            print(f"mida_paint: {int(fraction * 100)}%", file=sys.stderr, flush=True)
+        step = int(fraction * 10 + 1e-9)
+        if step > last[0]:
+            last[0] = step
+            print(f"mida_paint: {step * 10}%", file=sys.stderr, flush=True)
     return report
+
+
+def list_series(source):
+    from ..volume.importers import dicom
+    for info in dicom.list_series(source):
+        print(f"{info.uid}\t{info.modality}\t{info.slice_count} x {info.rows} x {info.columns}\t"
+              f"{info.description}")
 
 
 def import_scan(args):
     source = os.path.abspath(args.input)
+    fmt = detect.detect_format(source)
+    if args.list_series:
+        if fmt != detect.DICOM:
+            raise CliError("--list-series is for DICOM input")
+        list_series(source)
+        return
+    if args.output:
+        if not args.output.lower().endswith(".vdb"):
+            raise CliError(f"the output must be a .vdb file: {args.output}")
+        folder, name = os.path.split(os.path.abspath(args.output))
+        stem = name[:-len(".vdb")]
+    else:
+        folder, stem = os.path.dirname(os.path.normpath(source)), importing.scan_stem(source)
+    if_exists = "OVERWRITE" if args.overwrite else "ERROR"
+    out_path = importing.output_path(folder, stem, if_exists)
+    outputs = Outputs([source])
     try:
-        fmt = detect.detect_format(source)
-        if args.list_series:
-            if fmt != detect.DICOM:
-                raise CliError("--list-series is for DICOM input")
-            from ..volume.importers import dicom
-            for info in dicom.list_series(source):
-                print(f"{info.uid}\t{info.modality}\t{info.slice_count} x {info.rows} x {info.columns}\t"
-                      f"{info.description}")
-            return
-        if args.output:
-            if not args.output.lower().endswith(".vdb"):
-                raise CliError(f"the output must be a .vdb file: {args.output}")
-            folder, name = os.path.split(os.path.abspath(args.output))
-            stem = name[:-len(".vdb")]
-        else:
-            folder, stem = os.path.dirname(os.path.normpath(source)), importing.scan_stem(source)
-        out_path = importing.output_path(folder, stem, "OVERWRITE" if args.overwrite else "ERROR")
-        os.makedirs(folder, exist_ok=True)
+        outputs.check(out_path, "output", if_exists)
+        blend = _blend_path(args.save_blend)
+        if blend:
+            if safe_write.same_file(blend, out_path) or blend == out_path:
+                raise CliError(f"--save-blend {args.save_blend} is also the .vdb output")
+            outputs.check(blend, "--save-blend file", if_exists)
         options = ReadOptions(series_uid=args.series, time_index=args.time, raw=RawLayout(
             tuple(args.raw_shape or (0, 0, 0)), args.raw_type, "big" if args.raw_big_endian else "little",
             tuple(args.raw_spacing), args.raw_header),
             allow_external_files=args.allow_external_files, orientation=args.orientation)
         job = importing.ImportJob(volume_cache.bundled_openvdb(), source, out_path, options, fmt,
-                                  on_progress=_print_progress())
+                                  on_progress=_print_progress(), if_exists=if_exists)
         result = job.run()
-    except ScanImportError as exc:
-        raise CliError(str(exc)) from None
+        outputs.published.append(result.vdb_path)
+        if blend:
+            _save_import_blend(outputs, result, blend, source, args)
+        outputs.publish()
+    except BaseException:
+        outputs.rollback()
+        raise
     for warning in result.warnings:
         print(f"mida_paint: warning: {warning}", file=sys.stderr)
+    units = f" {result.units}" if result.units else ""
     print(f"mida_paint: wrote {result.vdb_path} ({result.modality or 'unknown modality'}, "
           f"{' x '.join(map(str, result.shape))} voxels, {' x '.join(f'{s:.4g}' for s in result.spacing)} mm, "
-          f"values {result.value_range[0]:g} to {result.value_range[1]:g} {result.units})")
-    if args.save_blend:
-        bpy.ops.wm.read_homefile(use_empty=True)
-        scene = bpy.context.scene
-        scene.render.engine = 'MIDA'
-        add_volume_object(bpy.context, result, args.scale, args.scanner_position, source=source)
-        blend = os.path.abspath(args.save_blend)
-        os.makedirs(os.path.dirname(blend), exist_ok=True)
-        bpy.ops.wm.save_as_mainfile(filepath=blend)
-        bpy.ops.file.make_paths_relative()
-        bpy.ops.wm.save_mainfile()
+          f"values {result.value_range[0]:g} to {result.value_range[1]:g}{units})")
+    if blend:
         print(f"mida_paint: saved {blend}")
+
+
+def _save_import_blend(outputs, result, blend, source, args):
+    """The imported volume in a new scene, framed by the camera `render` places for a .vdb."""
+    bpy.ops.wm.read_homefile(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.engine = 'MIDA'
+    scene.view_settings.view_transform = 'Standard'
+    obj = add_volume_object(bpy.context, result, args.scale, args.scanner_position, source=source)
+    try:        # relative to the .blend, so the pair travels to a farm
+        obj.data.filepath = "//" + os.path.relpath(result.vdb_path, os.path.dirname(blend)).replace(os.sep, "/")
+    except ValueError:      # another drive on Windows
+        pass
+    place_orbit_camera(obj, *DEFAULT_ORBIT, box=(result.index_to_patient, result.shape))
+    save_blend(outputs, blend, scene, "OVERWRITE" if args.overwrite else "ERROR", relative_remap=False)
 
 
 _handle = None

@@ -168,30 +168,42 @@ def publish(tmp, final, if_exists="ERROR"):
     raise WriteError(f"{final} exists; choose another name or allow overwriting")
 
 
-def write_file(final, write, verify=None, if_exists="ERROR"):
-    """Write final whole or not at all; returns the name the file got (see publish).
+def stage(final, write, verify=None, by_name=False):
+    """Write the complete file under a new temporary name beside final and check it;
+    returns that name, for publish() (or discard()) once every output of a run is ready.
 
-    write(path) writes the complete file to path (an empty file of ours: open it
-    for writing, truncating, as openvdb and Blender do); verify(path) raises
-    WriteError (or any exception) when what was written is not what was meant.
-    Errors are one-line WriteErrors; the temporary file never survives them."""
+    write(path) writes the whole file to path, an empty file of ours (open it for
+    writing, truncating, as openvdb and Blender do). It is handed /proc/self/fd/N
+    where Linux has it, so a swap of the name cannot redirect it; by_name=True hands
+    the temporary name instead, for writers that write a sibling and rename it over
+    the given name (Blender's .blend save). verify(path) raises when what was written is
+    not what was meant. Errors are one-line WriteErrors; the temporary file never
+    survives them."""
     folder = os.path.dirname(os.path.abspath(final))
     check_writable(folder)
     try:
         fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(final) + ".", suffix=".part", dir=folder)
     except OSError as exc:
         raise WriteError(f"cannot write {final}: {_reason(exc)}") from None
-    open_fd = fd
     try:
-        os.fchmod(fd, 0o666 & ~_umask())
-        fd_path = f"/proc/self/fd/{fd}"
-        write(fd_path if os.path.exists(fd_path) else tmp)
-        ours, now = os.fstat(fd), os.lstat(tmp)
-        if (ours.st_dev, ours.st_ino) != (now.st_dev, now.st_ino):
-            raise WriteError(f"cannot write {final}: its temporary file was replaced while writing")
-        os.fsync(fd)
-        open_fd = None
-        os.close(fd)
+        try:
+            os.fchmod(fd, 0o666 & ~_umask())
+            fd_path = f"/proc/self/fd/{fd}"
+            if by_name or not os.path.exists(fd_path):
+                os.close(fd)
+                fd = None
+                write(tmp)
+                # the writer may have put a new file at the name: sync that one, never a link
+                fd = os.open(tmp, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0))
+            else:
+                write(fd_path)
+                ours, now = os.fstat(fd), os.lstat(tmp)
+                if (ours.st_dev, ours.st_ino) != (now.st_dev, now.st_ino):
+                    raise WriteError(f"cannot write {final}: its temporary file was replaced while writing")
+            os.fsync(fd)
+        finally:
+            if fd is not None:
+                os.close(fd)
         if verify is not None:
             try:
                 verify(tmp)
@@ -202,17 +214,31 @@ def write_file(final, write, verify=None, if_exists="ERROR"):
                     raise
                 raise WriteError(f"cannot write {final}: the written file does not read back "
                                  f"({_reason(exc)})") from None
-        return publish(tmp, final, if_exists)
+        return tmp
     except OSError as exc:
+        discard(tmp)
         raise WriteError(f"cannot write {final}: {_reason(exc)}") from None
+    except BaseException:
+        discard(tmp)
+        raise
+
+
+def discard(tmp):
+    """Remove a staged temporary file (no error if it is gone)."""
+    try:
+        os.unlink(tmp)
+    except FileNotFoundError:
+        pass
+
+
+def write_file(final, write, verify=None, if_exists="ERROR", by_name=False):
+    """Write final whole or not at all (stage, then publish); returns the name the file got."""
+    tmp = stage(final, write, verify, by_name)
+    try:
+        return publish(tmp, final, if_exists)
     finally:
-        if open_fd is not None:
-            try:
-                os.close(open_fd)
-            except OSError:
-                pass
         if os.path.lexists(tmp):
-            os.unlink(tmp)
+            discard(tmp)
 
 
 def png_size(path):
