@@ -58,7 +58,7 @@ def _series_items(self, context):
 
 def _listed_series(path):
     """Menu items of the DICOM series under path ([] when it holds none); ImportCancelled
-    when the folder is too big to list in SERIES_SECONDS."""
+    when the folder holds more than SERIES_FILE_LIMIT entries or takes over SERIES_SECONDS."""
     if os.path.isdir(path):
         entries = (len(dirs) + len(files) for _root, dirs, files in os.walk(path))
     else:       # the reader lists a file's own folder, not below it
