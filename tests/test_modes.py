@@ -1,0 +1,223 @@
+"""The mode registry (modes/), the shader's modules and variants, the shared constants as defines,
+and the uniform block a style packs itself into."""
+
+import os
+import re
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+import helpers
+from test_gpu_vs_reference import assert_close, smooth_random
+
+from mida_paint import gpu_shaders, modes
+from mida_paint.engine import frame
+from mida_paint.gpu_shaders import constants
+from mida_paint.reference import mida, modes as reference_modes
+from mida_paint.reference.style import RegionStyle
+
+SHADERS = os.path.dirname(gpu_shaders.__file__)
+W, H = 40, 32
+
+
+def glsl(name):
+    with open(os.path.join(SHADERS, name), encoding="utf-8") as fh:
+        return fh.read()
+
+
+def glsl_functions(text):
+    return set(re.findall(r"^\w+\s+(\w+)\s*\(", text, re.M))
+
+
+@pytest.mark.parametrize("name", modes.NAMES)
+def test_every_mode_has_its_glsl_numpy_twin_and_entry(name):
+    mode = modes.MODES[name]
+    assert mode.name == name and mode.label and mode.description
+    defined = glsl_functions(glsl(f"modes/{name}.glsl"))
+    wanted = {f"{name}_{function}" for _, function, _, _ in gpu_shaders.MODE_FUNCTIONS} | {f"{name}_finish"}
+    assert wanted <= defined, f"missing in modes/{name}.glsl: {sorted(wanted - defined)}"
+    twin = reference_modes.get(name)
+    missing = [f for f in reference_modes.FUNCTIONS if not callable(getattr(twin, f, None))]
+    assert not missing, f"reference/modes/{name}.py lacks {missing}"
+    for field in ("pack", "visible_intervals", "draw"):
+        assert callable(getattr(mode, field))
+
+
+@pytest.mark.parametrize("name", modes.NAMES)
+def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, name):
+    from mida_paint import props
+    mode = modes.MODES[name]
+    style_props = set(props.MIDA_RegionStyle.bl_rna.properties.keys())
+    assert set(mode.properties) <= style_props, set(mode.properties) - style_props
+
+    class Layout:
+        """Records the properties a draw callable puts on the panel."""
+        def __init__(self, drawn):
+            self.drawn = drawn
+
+        def prop(self, data, name, **kw):
+            assert data is style
+            self.drawn.append(name)
+
+        def column(self, **kw):
+            return self
+
+        row = column
+
+    style = object()
+    drawn = []
+    mode.draw(Layout(drawn), style)
+    assert sorted(drawn) == sorted(mode.properties)
+
+
+def test_common_shader_code_reaches_the_modes_only_through_the_region_dispatch():
+    """No mode's functions are called from the march, the envelope, the layers or the common part:
+    a new mode is its own file plus its registry entry."""
+    common = "".join(glsl(f) for f in ("march_common.glsl", "envelope.glsl", "layers.glsl", "mida_raymarch.frag"))
+    for name in modes.NAMES:
+        assert not re.search(rf"\b{name}_\w+\s*\(", common), name
+    dispatch = gpu_shaders.region_dispatch("mida", "mida")
+    called = set(re.findall(r"return (\w+)\(", dispatch))
+    assert called == {f"mida_{f}" for _, f, _, _ in gpu_shaders.MODE_FUNCTIONS}
+    assert dispatch.count("mida_finish(acc);") == 1
+
+
+def test_region_dispatch_sends_each_region_to_its_mode():
+    text = gpu_shaders.region_dispatch("mida", "iso")
+    assert "bool region_sees(bool inside, Style s, vec2 min_max)" in text
+    assert "return inside ? iso_sees(s, min_max) : mida_sees(s, min_max);" in text
+    assert text.count("mida_finish(acc);") == 1 and text.count("iso_finish(acc);") == 1
+    source = gpu_shaders.raymarch_source("mida", "mida")
+    # the order the modules need: common, mode, dispatch, envelope, layers, main
+    order = [source.index(s) for s in ("struct Composite", "float mida_accumulate", "region_accumulate(",
+                                       "float screen_field", "vec4 layer_color", "void main()")]
+    assert order == sorted(order)
+
+
+def test_constants_live_in_python_only():
+    """The GLSL gets the shared numbers as defines and never spells one itself."""
+    defines = gpu_shaders.constant_defines()
+    assert set(defines) == set(constants.SHARED)
+    for name, literal in defines.items():
+        assert float(literal) == getattr(constants, name)
+    assert defines["FAR_DEPTH"] == "10000000000.0" and defines["PEEL_LAYERS"] == "3"
+    sources = [f for f in os.listdir(SHADERS) if f.endswith((".glsl", ".frag", ".vert", ".comp"))]
+    sources += [f"modes/{f}" for f in os.listdir(os.path.join(SHADERS, "modes"))]
+    for name in sources:
+        text = glsl(name)
+        for constant in constants.SHARED:
+            assert not re.search(rf"#define\s+{constant}\b", text), f"{name} defines {constant}"
+        assert not re.search(r"1\.0e10|1e10|1024\.0|strokes\[\d", text), f"{name} spells a shared constant"
+    strokes = dict(gpu_shaders.frame_layout())["strokes"]
+    assert strokes == 4 * constants.MAX_SCREEN_STROKES
+
+
+def test_frame_layout_rejects_an_unknown_array_size(monkeypatch):
+    monkeypatch.setattr(gpu_shaders, "source", lambda *names: "struct F {\n  vec4 a[NOT_A_CONSTANT];\n};")
+    with pytest.raises(AttributeError):
+        gpu_shaders.frame_layout()
+
+
+def test_style_packs_itself_where_the_layout_says():
+    """pack_uniforms puts each region's packed style at its members' offsets, as float32."""
+    outside = RegionStyle(low=0.2, high=0.7, base_color=(1.0, 0.5, 0.25), gamma=0.3, opacity=0.8)
+    inside = RegionStyle(low=0.5, high=0.5)            # empty range: inverse width 0
+    grid = SimpleNamespace(shape=(8, 6, 4), value_min=0.0, value_max=2.0)
+    entry = SimpleNamespace(grid=grid, cell_size=8, cells=np.zeros((1, 1, 1, 2)))
+    vol = frame.ResolvedVolume(SimpleNamespace(sample_rate=1.0, envelope=None), entry, np.eye(4), outside, inside)
+    view = frame.FrameView(np.eye(4), np.eye(4), (10, 10), (0, 0, 10, 10))
+    snap = SimpleNamespace(screen=None, use_jitter=False, frame=1, frame_aspect=1.0)
+    block = frame.pack_uniforms(vol, view, snap)
+    layout = gpu_shaders.frame_layout()
+    assert block.dtype == np.float32 and block.size == sum(size for _, size in layout)
+    offsets, at = {}, 0
+    for name, size in layout:
+        offsets[name] = (at, at + size)
+        at += size
+    for region, style in (("outside", outside), ("inside", inside)):
+        packed = modes.pack_region(region, style, (0.0, 2.0))
+        assert set(packed) == {f"{region}_range", f"{region}_color"}
+        for member, value in packed.items():
+            lo, hi = offsets[member]
+            assert np.array_equal(block[lo:hi], np.asarray(value, np.float32)), member
+    gain = 0.5 * 0.5 / 2.0 + 1.0                       # compensation k r / R + floor
+    assert np.allclose(block[slice(*offsets["outside_color"])], [1.0 * gain, 0.5 * gain, 0.25 * gain, 0.8])
+    assert block[offsets["inside_range"][0] + 2] == 0.0
+    with pytest.raises(ValueError, match="not in the block"):
+        gpu_shaders.pack_block(layout, {**{n: np.zeros(s) for n, s in layout}, "outside_extra": [0.0] * 4})
+
+
+@pytest.mark.parametrize("name", modes.NAMES)
+def test_visible_intervals_and_cell_test_agree_with_the_sample_test(name):
+    """A cell the numpy twin's `sees` rejects holds no visible value, and `sees` is exactly
+    'the cell's [min, max] meets a visible interval' of the registry."""
+    rng = np.random.default_rng(5)
+    twin, mode = reference_modes.get(name), modes.MODES[name]
+    for low, high in ((0.2, 0.6), (0.5, 0.5), (0.7, 0.3)):
+        region = RegionStyle(low=low, high=high, mode=name)
+        s = twin.style(region, (0.0, 1.0))
+        lo = rng.random(2000)
+        hi = lo + rng.random(2000) * 0.3
+        meets = np.zeros(lo.shape, bool)
+        for a, b in mode.visible_intervals(region):
+            meets |= (hi >= a) & (lo <= b)
+        assert np.array_equal(twin.sees(s, lo, hi), meets)
+        v = lo + (hi - lo) * rng.random(2000)        # a value inside each cell
+        assert not np.any(twin.visible(s, v) & ~twin.sees(s, lo, hi))
+
+
+@pytest.fixture
+def fresh_shaders():
+    """Compile from scratch, and leave no shader built with patched constants behind."""
+    gpu_shaders._compiled.clear()
+    yield
+    gpu_shaders._compiled.clear()
+
+
+def volume_scene(tmp_path, **style):
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 8), 4), voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.25, high=0.9, **style)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    return obj, scene
+
+
+def test_changed_constants_reach_the_shader_and_the_reference_alike(empty_scene, tmp_path, monkeypatch,
+                                                                     fresh_shaders):
+    """OPAQUE_ENOUGH and FAR_DEPTH set in Python alone change the GPU frame as they change the
+    reference: the shader has no copy of its own."""
+    obj, scene = volume_scene(tmp_path, gamma=-1.0, opacity=1.0)
+    obj.data.mida.inside.gamma = -1.0                    # pure DVR: rays stop on opacity alone
+    before, _ = helpers.render_frame()
+    monkeypatch.setattr(constants, "OPAQUE_ENOUGH", 0.5)
+    monkeypatch.setattr(mida, "OPAQUE_ENOUGH", 0.5)        # the reference's imported name
+    monkeypatch.setattr(constants, "FAR_DEPTH", 4.0e9)
+    gpu_shaders._compiled.clear()
+    gpu, depth = helpers.render_frame()
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert np.abs(gpu - before).max() > 0.1             # rays stop at A >= 0.5 now
+    assert_close(gpu, ref)
+    missed = before[..., 3] == 0.0
+    assert missed.mean() > 0.05
+    assert np.all(depth[missed] == 4.0e9)                # the shader's FAR_DEPTH, below the clear value
+
+
+def test_variants_are_define_sets_compiled_once(empty_scene, tmp_path, fresh_shaders):
+    obj, scene = volume_scene(tmp_path)
+    helpers.render_frame()
+    plain = gpu_shaders.raymarch_defines()
+    assert set(gpu_shaders._compiled) == {("mida_raymarch", tuple(sorted(plain.items())))}
+    helpers.add_envelope(obj, [((0.0, 0.0, 0.0), 0.5)])
+    helpers.render_frame()
+    obj.data.mida.envelope_opacity = 0.5
+    helpers.render_frame()
+    helpers.render_frame()
+    marches = [dict(defines) for name, defines in gpu_shaders._compiled if name == "mida_raymarch"]
+    keys = {"WITH_SURFACE" in defines: defines for defines in marches if "WITH_ENVELOPE" in defines}
+    assert len(marches) == 3 and set(keys) == {False, True}
+    assert keys[True]["OUTSIDE_MODE"] == keys[True]["INSIDE_MODE"] == "mida"
+    shader = gpu_shaders.get("mida_raymarch", dict(gpu_shaders.raymarch_defines(with_surface=True)))
+    assert shader is gpu_shaders._compiled[("mida_raymarch", tuple(sorted(keys[True].items())))]
+    assert len([key for key in gpu_shaders._compiled if key[0] == "mida_raymarch"]) == 3
