@@ -30,7 +30,7 @@ def _name(path):
 
 def shown(reference):
     """A header's reference as a message may quote it: repr (no raw bytes, one line), short."""
-    text = reference if len(reference) <= 80 else reference[:80] + "..."
+    text = reference if len(reference) <= 80 else reference[:30] + "..." + reference[-47:]   # keep the name
     return repr(text)
 
 

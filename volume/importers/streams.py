@@ -479,11 +479,11 @@ def stream_volume(values, stream, dtype, sizes, extra=None, index=0, progress=no
     count = sizes[-1]
     step = max(1, min(count, SLAB_BYTES // max(plane, 1)))
     total = -(-count // step)
-    done = 0
+    done = 0        # slabs finished
     stream.on_step = lambda: progress(done, total)     # skips report (and so can be cancelled) too
     stream.skip(skip)
     buffer = bytearray(step * plane)
-    for done, k0 in enumerate(range(0, count, step), start=1):
+    for k0 in range(0, count, step):
         n = min(step, count - k0)
         view = memoryview(buffer)[:n * plane]
         stream.readinto(view)
@@ -491,6 +491,7 @@ def stream_volume(values, stream, dtype, sizes, extra=None, index=0, progress=no
         if extra is not None:
             block = block[(slice(None),) * extra + (index,)]
         put_slab(values, k0, block)
+        done += 1
         progress(done, total)
 
 
