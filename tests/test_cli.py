@@ -101,6 +101,7 @@ def test_readme_api_example_runs(tmp_path, volume_file):
                            str(volume_file), str(tmp_path / "api"), "3", "24"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "Not freed memory blocks" not in proc.stdout + proc.stderr   # GPU objects freed before Blender's check
     frames = sorted(os.listdir(tmp_path / "api"))
     assert frames == ["peel_0001.png", "peel_0002.png", "peel_0003.png"]
     blobs = {open(tmp_path / "api" / f, "rb").read() for f in frames}
