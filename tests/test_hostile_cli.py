@@ -368,3 +368,37 @@ def test_two_processes_importing_to_one_name_exactly_one_wins(tmp_path, empty_sc
     dense = vdb.read_dense(helpers.openvdb(), str(out))
     assert sorted(dense.full_shape) == sorted(values.shape) or dense.values.size >= values.size
     assert os.listdir(tmp_path / "tmpdir") == []
+
+
+def test_two_ui_jobs_given_the_same_numbered_name_write_two_files(tmp_path, nifti):
+    """The import dialog's 'Keep Both': two jobs prepared before either finished were both told
+    head_001.vdb; the name is taken when each file is finished, so the second gets head_002."""
+    from mida_paint.volume import importing
+    out = tmp_path / "vdb"
+    out.mkdir()
+    (out / "head.vdb").write_bytes(b"existing")
+    jobs = [importing.ImportJob(helpers.openvdb(), nifti, importing.output_path(str(out), "head", "RENAME"))
+            for _ in range(2)]
+    assert [os.path.basename(j.out_path) for j in jobs] == ["head_001.vdb", "head_001.vdb"]
+    results = [job.run() for job in jobs]
+    assert [os.path.basename(r.vdb_path) for r in results] == ["head_001.vdb", "head_002.vdb"]
+    assert sorted(os.listdir(out)) == ["head.vdb", "head_001.vdb", "head_002.vdb"]
+    assert (out / "head.vdb").read_bytes() == b"existing"
+    from mida_paint.volume import vdb
+    for r in results:
+        assert vdb.read_dense(helpers.openvdb(), r.vdb_path).full_shape is not None
+
+
+def test_import_job_removes_the_folders_it_created_when_it_fails_or_is_cancelled(tmp_path, nifti):
+    from mida_paint.volume import importing
+    from mida_paint.volume.importers import ImportCancelled
+    before = tree(tmp_path)
+    job = importing.ImportJob(helpers.openvdb(), nifti, str(tmp_path / "a" / "b" / "x.vdb"),
+                              on_progress=lambda fraction: job.cancel())
+    with pytest.raises(ImportCancelled):
+        job.run()
+    assert tree(tmp_path) == before
+    job = importing.ImportJob(helpers.openvdb(), nifti, str(tmp_path / "head.nii" / "x.vdb"))
+    job.run_and_record()
+    assert job.error == f"cannot create the folder {tmp_path / 'head.nii'}: {tmp_path / 'head.nii'} is not a folder"
+    assert tree(tmp_path) == before

@@ -67,12 +67,13 @@ def test_existing_file_is_never_replaced_unless_asked(tmp_path):
 def test_rename_takes_the_next_free_number_when_linking(tmp_path):
     (tmp_path / "scan.vdb").write_bytes(b"a")
     (tmp_path / "scan_001.vdb").write_bytes(b"b")
-    # two jobs that were both told scan_002 is free: the second gets scan_003
+    # two jobs that were both told scan_002 is free (output_path's answer): the second gets scan_003
     got = [safe_write.write_file(str(tmp_path / "scan_002.vdb"), write_bytes(b"c"), if_exists="RENAME"),
-           safe_write.write_file(str(tmp_path / "scan.vdb"), write_bytes(b"d"), if_exists="RENAME")]
-    assert [os.path.basename(p) for p in got] == ["scan_002.vdb", "scan_003.vdb"]
-    assert listing(tmp_path) == ["scan.vdb", "scan_001.vdb", "scan_002.vdb", "scan_003.vdb"]
-    assert (tmp_path / "scan.vdb").read_bytes() == b"a" and (tmp_path / "scan_003.vdb").read_bytes() == b"d"
+           safe_write.write_file(str(tmp_path / "scan_002.vdb"), write_bytes(b"d"), if_exists="RENAME"),
+           safe_write.write_file(str(tmp_path / "scan.vdb"), write_bytes(b"e"), if_exists="RENAME")]
+    assert [os.path.basename(p) for p in got] == ["scan_002.vdb", "scan_003.vdb", "scan_004.vdb"]
+    assert listing(tmp_path) == ["scan.vdb", "scan_001.vdb", "scan_002.vdb", "scan_003.vdb", "scan_004.vdb"]
+    assert [(tmp_path / n).read_bytes() for n in listing(tmp_path)] == [b"a", b"b", b"c", b"d", b"e"]
 
 
 def test_planted_symlinks_are_not_followed(tmp_path):

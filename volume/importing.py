@@ -141,8 +141,20 @@ class ImportJob:
 
     # -- running --------------------------------------------------------------
     def run(self):
-        """Run to the end in this thread; returns the ImportResult or raises ScanImportError/ImportCancelled."""
+        """Run to the end in this thread; returns the ImportResult or raises ScanImportError/ImportCancelled.
+        Missing folders of out_path are created, and removed again if the import fails."""
         refuse_output_over_input(self.out_path, self.source)
+        try:
+            created = safe_write.ensure_folder(os.path.dirname(os.path.abspath(self.out_path)))
+        except safe_write.WriteError as exc:
+            raise ScanImportError(str(exc)) from None
+        try:
+            return self._run()
+        except BaseException:
+            safe_write.remove_folders(created)  # a failed or cancelled import leaves no folder behind
+            raise
+
+    def _run(self):
         fmt = self.fmt or detect.detect_format(self.source)
         self.stage = "reading"
         scan = detect.read_scan(self.source, self.options, self._progress(0.0, READ_SHARE), fmt)

@@ -13,6 +13,7 @@ cannot redirect them. On any failure the temporary file is removed.
 
 import errno
 import os
+import re
 import struct
 import tempfile
 
@@ -114,10 +115,16 @@ def inside(path, folder):
 
 
 def numbered_names(path):
-    """path, then stem_001.ext, stem_002.ext, ... (the names if_exists='RENAME' tries)."""
+    """The names if_exists='RENAME' tries: path, then stem_001.ext, stem_002.ext, ...; a path
+    that is already numbered (stem_004.ext, as output_path hands out) goes on from its number,
+    so two jobs that were both told stem_004 end up with stem_004 and stem_005."""
     stem, ext = os.path.splitext(path)
+    numbered = re.fullmatch(r"(.*)_(\d{3,})", stem)
+    first = 1
+    if numbered:
+        stem, first = numbered.group(1), int(numbered.group(2)) + 1
     yield path
-    for n in range(1, MAX_NUMBERED + 1):
+    for n in range(first, MAX_NUMBERED + 1):
         yield f"{stem}_{n:03d}{ext}"
 
 
