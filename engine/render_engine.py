@@ -143,7 +143,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
 def _apply_histogram_ranges():
     from ..operators.volume_ops import set_ranges_from_histogram
     for volume in bpy.data.volumes:
-        if not volume.mida.ranges_initialized and volume.users:
+        if not snapshots.ranges_chosen(volume) and volume.users:
             set_ranges_from_histogram(volume)
     return None     # run once
 

@@ -97,6 +97,26 @@ def screen_envelope(scene, final_render=False):
                           tuple(settings.screen_color), settings.screen_opacity)
 
 
+RANGE_PATHS = {f"mida.{region}.{bound}" for region in ("outside", "inside") for bound in ("range_low", "range_high")}
+
+
+def ranges_chosen(volume):
+    """True once the visible ranges were chosen (edited, set from the histogram) or are animated:
+    F-curves and drivers write them without the update that marks an edit."""
+    volume = volume.original
+    if volume.mida.ranges_initialized:
+        return True
+    anim = volume.animation_data
+    if anim is None:
+        return False
+    from bpy_extras import anim_utils
+    paths = {d.data_path for d in anim.drivers}
+    channels = anim_utils.animdata_get_channelbag_for_assigned_slot(anim)
+    if channels is not None:
+        paths.update(fc.data_path for fc in channels.fcurves)
+    return not paths.isdisjoint(RANGE_PATHS)
+
+
 def volume_file(volume):
     """Absolute path of the file a (possibly evaluated) Volume datablock reads at this frame."""
     path = volume.filepath
@@ -138,7 +158,7 @@ def take(depsgraph, space_view3d=None):
             sample_rate=settings.sample_rate,
             outside=settings.outside.to_style(),
             inside=settings.inside.to_style(),
-            ranges_initialized=settings.ranges_initialized,
+            ranges_initialized=ranges_chosen(volume),
             envelope=envelope_of(settings, obj.original.name, depsgraph, final_render, obj.original),
         ))
     return snap

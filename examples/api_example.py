@@ -28,8 +28,7 @@ settings = obj.data.mida
 style = settings.outside
 style.range_low, style.range_high = 90.0, 220.0
 style.base_color = (0.95, 0.62, 0.52)
-style.gamma = -0.6
-settings.ranges_initialized = True
+style.gamma = -0.6            # setting a range chose it: the histogram default no longer applies
 cli.place_orbit_camera(obj, azimuth=30.0, elevation=15.0)
 
 scene = bpy.context.scene
