@@ -334,6 +334,8 @@ def save_blend(outputs, path, scene, if_exists, relative_remap=True):
         prefs.save_version = 0      # no .blend1 backup of our empty temporary file
         try:
             bpy.ops.wm.save_as_mainfile(filepath=tmp, copy=True, relative_remap=relative_remap)
+        except RuntimeError as exc:
+            raise CliError(f"cannot save {path}: {_one_line(exc)}") from None
         finally:
             prefs.save_version = versions
     outputs.stage(path, write, _blend_check(scene), if_exists, by_name=True)

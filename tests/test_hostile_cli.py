@@ -230,6 +230,12 @@ def test_render_to_a_full_disk_is_exit_1_and_leaves_nothing(capsys, tmp_path, vo
         assert_one_error(code, err, f"cannot write {tiny / 'x.png'}: no space left on device")
         assert "wrote" not in out
         assert os.listdir(tiny) == []
+        before = tree(tmp_path)
+        code, out, err = run_main(capsys, "render", volume, "-o", tmp_path / "ok.png", "--size", 8, 8,
+                                  "--save-blend", tiny / "x.blend")
+        assert_one_error(code, err, "x.blend")
+        assert "wrote" not in out and "saved" not in out
+        assert tree(tmp_path) == before and os.listdir(tiny) == []
     finally:
         subprocess.run(["umount", str(tiny)], check=True)
 
