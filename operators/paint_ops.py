@@ -26,7 +26,8 @@ class MIDA_StrokePoint(bpy.types.PropertyGroup):
 
 
 def stroke_entry(location=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), radius=0.1, frame=(0.0, 0.0)):
-    """One item of MIDA_OT_paint_stroke's `stroke` argument (Blender wants every key)."""
+    """One item of MIDA_OT_paint_stroke's `stroke` argument (Blender wants every key); radius is
+    that of the ball the point encloses."""
     return {"name": "", "location": tuple(location), "normal": tuple(normal), "radius": float(radius),
             "frame": tuple(frame)}
 

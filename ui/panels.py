@@ -2,7 +2,7 @@
 
 import bpy
 
-from ..engine import envelope_data, status
+from ..engine import envelope_data, snapshot, status
 from ..operators.volume_ops import active_volume as _active_volume
 
 
@@ -55,7 +55,7 @@ class MIDA_PT_volume(MidaPanel, bpy.types.Panel):
             box = layout.box()
             box.alert = True
             _draw_message(box, error, 'ERROR')
-        if not settings.ranges_initialized:
+        if not snapshot.ranges_chosen(volume):
             layout.label(text="Ranges: automatic (histogram)", icon='INFO')
         layout.operator("mida.range_from_histogram", icon='SEQ_HISTOGRAM')
 
