@@ -128,12 +128,12 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
         if not owners:
             raise ValueError("no object shows this volume")
         current = envelope_data.envelope_of(owners[0])
-        if current is not None and current != env:
-            envelope_data.detach(current)
         if env is not None:
             if env.type != 'META' or env.data is None:
                 raise ValueError(f"{env.name} is not a MetaBall object")
-            envelope_data.attach(env, owners[0])
+            envelope_data.attach(env, owners[0])        # raises for linked data: nothing changed
+        if current is not None and current != env:
+            envelope_data.detach(current)
 
 
 class MIDA_ScreenStroke(bpy.types.PropertyGroup):

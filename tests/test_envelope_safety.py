@@ -218,8 +218,11 @@ def test_script_assignment_marks_and_parents(empty_scene, vdb):
     assert envelope_data.envelope_of(obj) == ball == obj.data.mida.envelope
     assert ball.parent == obj and mb.mida_envelope
     np.testing.assert_allclose(np.array(ball.matrix_world)[:3, 3], (0.5, 0.0, 0.0), atol=1e-6)
+    other = bpy.data.objects.new("Other", bpy.data.metaballs.new("Other"))
+    obj.data.mida.envelope = other                  # replaces the first: one envelope at a time
+    assert envelope_data.envelope_of(obj) == other and not mb.mida_envelope
     obj.data.mida.envelope = None
-    assert envelope_data.envelope_of(obj) is None and not mb.mida_envelope
+    assert envelope_data.envelope_of(obj) is None and not other.data.mida_envelope
     mesh_obj = bpy.data.objects.new("Mesh", bpy.data.meshes.new("Mesh"))
     with pytest.raises(ValueError, match="not a MetaBall"):
         obj.data.mida.envelope = mesh_obj
