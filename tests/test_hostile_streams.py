@@ -666,9 +666,10 @@ def flipped_compressed_page(env):
 
 @case("tiff")
 def text_named_tif(env):
-    """a text file holding the patient name, named .tif: refused, nothing quoted"""
+    """a text file starting with the patient name, named .tif: refused, nothing quoted (tifffile's
+    own message quotes the first bytes)"""
     path = env.scan / "x.tif"
-    path.write_text(f"PatientName={SECRET}\n" * 20)
+    path.write_text(f"{SECRET}\n" * 20)
     return Case(path, refused=("x.tif", "cannot be read as TIFF"), fast=True)
 
 
@@ -815,6 +816,41 @@ def test_hostile_file(name, env, opened, monkeypatch, capfd):
 def test_every_format_has_ten_cases():
     counts = {fmt: sum(n.startswith(fmt + "-") for n in CASES) for fmt in ("nrrd", "mha", "raw", "tiff")}
     assert min(counts.values()) >= 10, counts
+
+
+# ---------------------------------------------------------------- library messages
+
+def test_library_warnings_of_other_threads_pass_through(env):
+    """While one thread reads, a warning raised by another thread is not taken into its scan."""
+    import threading
+    import warnings
+    from mida_paint.volume.importers import streams
+    inside, outside = threading.Event(), threading.Event()
+    seen = []
+
+    def reader():
+        with streams.library_messages() as notes:
+            warnings.warn("from the reading thread")
+            inside.set()
+            outside.wait(10)
+        seen.extend(notes)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        worker = threading.Thread(target=reader)
+        worker.start()
+        inside.wait(10)
+        warnings.warn("from the main thread")
+        outside.set()
+        worker.join(10)
+    assert seen == ["from the reading thread"]
+    assert [str(w.message) for w in caught] == ["from the main thread"]
+
+
+def test_library_notes_lose_quoted_bytes():
+    from mida_paint.volume.importers import streams
+    note = streams.library_note("/scans/x.tif", f"<tifffile.TiffFile 'x.tif'> header=b'{SECRET}' is odd\nmore")
+    assert note == "x.tif: header='...' is odd"
 
 
 # ---------------------------------------------------------------- progress and cancel inside skips

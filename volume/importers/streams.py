@@ -57,11 +57,13 @@ def name_of(path):
 # -- library warnings ---------------------------------------------------------------
 # warnings.catch_warnings is not thread-safe (imports run in worker threads, two at a
 # time): while any read runs, one dispatcher takes the warnings and log records of the
-# threads that are reading and passes every other thread's on as before.
+# threads that are reading and passes every other thread's on as before. Entering
+# (re)installs it, so code that restored the warnings state meanwhile cannot turn it off.
 _reading = threading.local()
 _lock = threading.Lock()
 _readers = 0
-_saved = None
+_previous = [_warnings.showwarning]
+_ALWAYS = ("always", None, Warning, None, 0)     # what simplefilter("always") adds
 
 
 class _LogFilter(logging.Filter):
@@ -79,21 +81,25 @@ _LOG_FILTER = _LogFilter()
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     notes = getattr(_reading, "notes", None)
     if notes is None:
-        return _saved[0](message, category, filename, lineno, file, line)
+        return _previous[0](message, category, filename, lineno, file, line)
     notes.append(str(message))
+
+
+def _filters_mutated():
+    getattr(_warnings, "_filters_mutated", lambda: None)()
 
 
 @contextlib.contextmanager
 def library_messages():
     """The warnings and log records (tifffile, nibabel) this thread causes inside the block."""
-    global _readers, _saved
+    global _readers
     with _lock:
-        if _readers == 0:
-            _saved = (_warnings.showwarning, list(_warnings.filters))
+        if _warnings.showwarning is not _show_warning:
+            _previous[0] = _warnings.showwarning
             _warnings.showwarning = _show_warning
-            _warnings.simplefilter("always")    # a repeat in the next file is news too
-            for logger in LIBRARY_LOGGERS:
-                logging.getLogger(logger).addFilter(_LOG_FILTER)
+        _warnings.simplefilter("always")    # a repeat in the next file is news too
+        for logger in LIBRARY_LOGGERS:
+            logging.getLogger(logger).addFilter(_LOG_FILTER)
         _readers += 1
     outer = getattr(_reading, "notes", None)
     notes = _reading.notes = []
@@ -104,9 +110,11 @@ def library_messages():
         with _lock:
             _readers -= 1
             if _readers == 0:
-                _warnings.showwarning = _saved[0]
-                _warnings.filters[:] = _saved[1]
-                getattr(_warnings, "_filters_mutated", lambda: None)()
+                if _warnings.showwarning is _show_warning:
+                    _warnings.showwarning = _previous[0]
+                if _ALWAYS in _warnings.filters:
+                    _warnings.filters.remove(_ALWAYS)
+                    _filters_mutated()
                 for logger in LIBRARY_LOGGERS:
                     logging.getLogger(logger).removeFilter(_LOG_FILTER)
 
