@@ -77,7 +77,8 @@ def _parser():
         "render", help="render a .vdb or a .blend to PNG",
         description="Render a .vdb (framed by an orbit camera) or a .blend with the MIDA engine. Images "
                     "are rendered to temporary files, checked and then renamed: an existing image of the "
-                    "same name is replaced (as Blender does) unless --no-overwrite, an input never is.")
+                    "same name is replaced (as Blender does) unless --no-overwrite, an input never is. "
+                    "Missing output folders are created, and removed again if the run fails.")
     render.add_argument("input", help=".vdb volume or .blend scene")
     render.add_argument("-o", "--output", required=True,
                         help="PNG file; with --frames, '#' characters are replaced by the frame number "
