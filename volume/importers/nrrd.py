@@ -304,7 +304,7 @@ def read(path, options, progress=no_progress):
             values = allocate_values(shape)
             stream_volume(values, stream, dtype, layout, extra_at, index, progress)
     scan = Scan(values=values, index_to_patient=index_to_patient, source=path,
-                description=str(_field(header, "content", default="")), warnings=warnings)
+                description=str(_field(header, "content", default=""))[:200], warnings=warnings)
     if dtype.kind == "f":
         repair_non_finite(scan, path)
     return scan
