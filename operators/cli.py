@@ -476,7 +476,8 @@ def _print_progress():
 def list_series(source):
     from ..volume.importers import dicom
     for info in dicom.list_series(source):
-        print(f"{info.uid}\t{info.modality}\t{info.slice_count} x {info.rows} x {info.columns}\t"
+        # columns x rows x slices: the [i, j, k] order the import's "wrote" line reports
+        print(f"{info.uid}\t{info.modality}\t{info.columns} x {info.rows} x {info.slice_count}\t"
               f"{info.description}")
 
 

@@ -81,7 +81,7 @@ def _listed_series(path):
         uid = str(info.uid)
         if uid == DEFAULT_SERIES or not (len(uid) <= 64 and uid.isascii() and uid.isprintable()):
             continue        # not a UID the Series UID field could name either
-        label = f"{info.modality} {info.description or 'series'} ({info.slice_count} x {info.rows} x {info.columns})"
+        label = f"{info.modality} {info.description or 'series'} ({info.columns} x {info.rows} x {info.slice_count})"
         items.append((uid, _printable(label.strip(), 80), f"SeriesInstanceUID {uid}"))
     return items
 
@@ -262,11 +262,8 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         source = source_path(self.filepath, self.directory)
         fmt = detect.detect_format(source)
         folder, self._note = resolve_output_dir(self.output_dir, source)
-        try:
-            os.makedirs(folder, exist_ok=True)
-        except OSError as exc:
-            raise ScanImportError(f"cannot create the VDB folder {folder}: {exc.strerror}") from None
-        if not os.access(folder, os.W_OK):
+        # a missing folder is made by the job, which removes it again if the import fails
+        if os.path.isdir(folder) and not os.access(folder, os.W_OK):
             raise ScanImportError(f"the VDB folder {folder} is not writable; choose another VDB Folder")
         stem = importing.safe_stem(self.vdb_name) if self.vdb_name.strip() else importing.scan_stem(source)
         # early feedback only: the job takes the name when the file is finished, so two jobs that

@@ -225,7 +225,7 @@ def test_command_line_import_and_blend(tmp_path):
     code, text = run(tmp_path / "nope", "-o", tmp_path / "x.vdb")
     assert code != 0 and "no such file" in text and not (tmp_path / "x.vdb").exists(), text
     code, text = run(folder, "--list-series")
-    assert code == 0 and "CT" in text and "12 x 18 x 20" in text, text
+    assert code == 0 and "CT" in text and "20 x 18 x 12" in text, text   # the import's [i, j, k] order
 
 
 def test_blend_from_command_line_refers_to_the_vdb_relatively(empty_scene, tmp_path):
@@ -274,7 +274,7 @@ def test_series_picker_lists_the_folders_series_and_imports_the_chosen_one(saved
         filepath, directory = str(tmp_path / "study"), ""
     items = import_ops._series_items(Props(), bpy.context)
     assert [i[0] for i in items][0] == import_ops.DEFAULT_SERIES
-    assert [i[1] for i in items[1:]] == ["CT phantom (9 x 10 x 12)", "CT phantom (5 x 8 x 8)"]
+    assert [i[1] for i in items[1:]] == ["CT phantom (12 x 10 x 9)", "CT phantom (8 x 8 x 5)"]   # columns x rows x slices
     assert import_scan(tmp_path / "study") == {'FINISHED'}                  # default: the largest
     assert imported_grid(bpy.context.active_object)[0].max() == big.max()
     assert import_scan(tmp_path / "study", series=items[2][0]) == {'FINISHED'}

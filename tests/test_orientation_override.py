@@ -256,6 +256,7 @@ def test_a_name_taken_while_the_dialog_job_runs_is_never_replaced(empty_scene, t
     class OtherJobFinishesFirst(importing.ImportJob):
         def run(self):
             planted.append((str(self.out_path), self.if_exists))
+            os.makedirs(os.path.dirname(self.out_path), exist_ok=True)   # the other job made the folder
             with open(self.out_path, "xb") as other:
                 other.write(b"the other job's scan")
             return super().run()
@@ -326,7 +327,7 @@ def test_series_menu_lists_a_dicom_folder(addon, tmp_path):
     folder = scan_files.write_dicom_series(tmp_path / "series", scan_files.phantom((6, 5, 4)), np.eye(4))
     items = series_menu(folder)
     assert [i[0] for i in items][:1] == ["DEFAULT"] and len(items) == 2
-    assert "(4 x 5 x 6)" in items[1][1]
+    assert "(6 x 5 x 4)" in items[1][1]      # columns x rows x slices, the import's [i, j, k]
 
 
 @pytest.mark.parametrize("case", ["garbage_dicom", "frames_2_31", "missing", "nul_in_path", "huge_folder", "slow",
