@@ -81,7 +81,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 for name, note in status.new_notes():
                     self.report({'WARNING'}, f"MIDA: {name}: {note}")
         except Exception as exc:   # never raise into the render loop
-            traceback.print_exc()
+            _debug_traceback()
             self.report({'ERROR'}, f"MIDA render failed: {exc}")
         # With a border, Blender's result covers only the border rect, addressed from (0, 0)
         result = self.begin_result(0, 0, w, h)
@@ -137,7 +137,14 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             self.unbind_display_space_shader()
             gpu.state.blend_set('NONE')
         except Exception:
-            traceback.print_exc()
+            _debug_traceback()
+
+
+def _debug_traceback():
+    """The traceback of a caught engine failure, for developers (blender --debug): users get the
+    one-line report, not a traceback above it."""
+    if bpy.app.debug:
+        traceback.print_exc()
 
 
 def _apply_histogram_ranges():

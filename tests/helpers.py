@@ -110,7 +110,7 @@ def reference_frame(obj, scene, frame=None, with_overlay=True):
         values = values.astype(np.float16).astype(np.float32)
     settings = obj.evaluated_get(depsgraph).data.mida
     outside, inside = settings.outside.to_style(), settings.inside.to_style()
-    if not settings.ranges_initialized:
+    if not snapshot.ranges_chosen(obj.data):     # as the engine decides (an animated range counts)
         outside.low = inside.low = entry.default_range[0]
         outside.high = inside.high = entry.default_range[1]
     index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object

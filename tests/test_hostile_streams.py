@@ -904,3 +904,20 @@ def test_gzip_member_written_by_gzip_module_reads(env):
     path = set_fields(nrrd_file(env, encoding="gzip"), data_file="y.raw.gz")
     (env.scan / "y.raw.gz").write_bytes(gzip.compress(env.raw_bytes))
     np.testing.assert_array_equal(nrrd_reader.read(str(path), ReadOptions()).values, env.data)
+
+
+def test_folder_detection_never_opens_a_fifo(tmp_path):
+    """A fifo among a folder's files is not sniffed (opening it would block): the TIFF stack
+    beside it is still found, and a folder holding only a fifo is refused, both at once."""
+    stack = tmp_path / "stack"
+    stack.mkdir()
+    os.mkfifo(stack / "aaa_notes")              # walked before the slices
+    for k in range(3):
+        tifffile.imwrite(stack / f"slice_{k}.tif", np.zeros((4, 4), np.uint16))
+    lone = tmp_path / "lone"
+    lone.mkdir()
+    os.mkfifo(lone / "IM0001")
+    started = time.monotonic()
+    assert detect.detect_format(str(stack)) == detect.TIFF
+    assert detect.detect_format(str(lone)) == detect.DICOM
+    assert time.monotonic() - started < 2.0

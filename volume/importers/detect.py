@@ -1,6 +1,7 @@
 """Which reader a path needs, and the checks every imported scan passes."""
 
 import os
+import stat
 
 import numpy as np
 
@@ -37,6 +38,14 @@ def _suffix_format(path):
     return None
 
 
+def _is_regular(path):
+    """Only regular files are sniffed: opening a fifo would block, a device could be endless."""
+    try:
+        return stat.S_ISREG(os.stat(path).st_mode)
+    except OSError:
+        return False
+
+
 def _folder_format(folder):
     """A folder is a TIFF stack when it holds TIFF files and no DICOM; otherwise DICOM."""
     from . import dicom
@@ -45,7 +54,7 @@ def _folder_format(folder):
         for name in files:
             if name.lower().endswith(TIFF_SUFFIXES):
                 has_tiff = True
-            elif dicom.is_dicom_file(os.path.join(root, name)):
+            elif _is_regular(os.path.join(root, name)) and dicom.is_dicom_file(os.path.join(root, name)):
                 return DICOM
         if has_tiff:
             return TIFF      # numbered slices sit side by side; no need to walk further
