@@ -51,15 +51,15 @@ decoder's own availability (`get_decoder(uid).is_available`) is checked
 before any voxel is read, and the error names the packages pydicom asks for.
 """
 
+import contextlib
 import os
 import struct
-import warnings as pywarnings
 
 import numpy as np
 
 from . import (ImportCancelled, ReadOptions, Scan, ScanImportError, SeriesInfo,  # noqa: F401
-               allocate_values, no_progress, references)
-from .nifti import MAX_SPACING_MM, LibraryWarnings, library_text
+               allocate_values, no_progress, references, streams)
+from .streams import MAX_SPACING_MM, library_note, name_of
 
 try:
     import pydicom
@@ -87,7 +87,8 @@ PIXEL_KEYWORDS = {0x7FE00010: "PixelData", 0x7FE00008: "FloatPixelData", 0x7FE00
 GRID_WARN = 0.02            # slice off its grid position by more than this fraction of the spacing: warn
 GRID_FAIL = 0.2             # ... by more than this: error (not a regular stack)
 MAX_FILL = 4.0              # the grid may hold at most this many times the slices present
-IOP_TOLERANCE = 1e-3        # |row|, |column| within this of 1 and their cosine within this of 0
+IOP_TOLERANCE = streams.AXIS_COSINE_TOLERANCE    # |row|, |column| this close to 1, their cosine to 0
+MIN_SPACING_MM = 1 / MAX_SPACING_MM     # a nanometre: as far below a millimetre as the largest is above
 DEFLATE_RATIO = 1032        # zlib's best compression ratio: bounds what a deflated file can hold
 TS_DEFLATED = "1.2.840.10008.1.2.1.99"
 
@@ -116,25 +117,55 @@ class _Bad(ValueError):
     """A header value that is present but wrong; the message names the field, never its content."""
 
 
+def _clean(path, text):
+    """A library's text, one short line without its quoted parts (header values)."""
+    return library_note(path, text)[len(name_of(path)) + 2:]
+
+
 def _why(exc):
     """What went wrong, for a message: our own text, or a library's cleaned of header values."""
     if isinstance(exc, _Bad):
         return str(exc)
     if isinstance(exc, (EOFError, struct.error)):
         return "the file ends early"
-    return library_text(f"{type(exc).__name__}: {exc}")
+    return _clean("", f"{type(exc).__name__}: {exc}")
 
 
-def _safe_text(value, limit=64):
-    """A short header string (SeriesDescription, Modality) fit to show: printable and at most
-    `limit` characters (the VR's maximum), else "": a corrupt length may have swallowed the
-    elements after it, patient name and ID included, and those carry unprintable tag bytes."""
+class _LibraryNotes:
+    """pydicom's and numpy's warnings during a read (`streams.library_messages`), kept as
+    the scan's own: one line per distinct message, naming the first file that gave it and
+    how many others did (a warning of every slice is one line, not hundreds)."""
+
+    def __init__(self):
+        self._seen = {}             # cleaned text -> [first file, number of files]
+
+    @contextlib.contextmanager
+    def capture(self, path):
+        """The block's notes (a list of texts it may empty) are counted as `path`'s."""
+        with streams.library_messages() as notes:
+            try:
+                yield notes
+            finally:
+                for text in dict.fromkeys(_clean(path, t) for t in notes):
+                    self._seen.setdefault(text, [_name(path), 0])[1] += 1
+
+    def lines(self):
+        return [f"{first if count == 1 else f'{first} and {count - 1} other file(s)'}: {text}"
+                for text, (first, count) in self._seen.items()]
+
+
+def _safe_text(value, limit=64, ascii=False):
+    """A short header string (SeriesDescription; Modality and other code strings, ASCII)
+    fit to show: printable, decoded without errors and at most `limit` characters (the
+    VR's maximum), else "": a corrupt length may have swallowed the elements after it,
+    patient name and ID included, and those carry unprintable tag bytes."""
     text = "" if value is None else str(value).strip(" \x00")
-    return text if len(text) <= limit and text.isprintable() else ""
+    ok = len(text) <= limit and text.isprintable() and "\ufffd" not in text and (text.isascii() or not ascii)
+    return text if ok else ""
 
 
 def _safe_uid(value):
-    text = _safe_text(value)
+    text = _safe_text(value, ascii=True)
     return text if all(c.isdigit() or c == "." for c in text) else ""
 
 
@@ -191,13 +222,12 @@ def _resolve_case(root, parts):
     return matched
 
 
-def _dicomdir_files(path, notes, allow_external, progress):
+def _dicomdir_files(path, notes, allow_external, progress, caught):
     """The files a DICOMDIR's records reference. One that is not a regular file inside the
     DICOMDIR's folder (a '..' that climbs out, an absolute path, a symlink out, a fifo or
     device) refuses the whole DICOMDIR: a hostile file set is not half read."""
     try:
-        with pywarnings.catch_warnings(record=True):
-            pywarnings.simplefilter("always")
+        with caught.capture(path):
             ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
             records = ds.DirectoryRecordSequence
     except Exception as exc:
@@ -214,7 +244,7 @@ def _dicomdir_files(path, notes, allow_external, progress):
         if not fid:
             continue
         parts = [fid] if isinstance(fid, str) else [str(p) for p in fid]
-        if not all(_safe_text(p) for p in parts):
+        if not all(_safe_text(p, 255) for p in parts):      # 255: a file name's longest
             raise ScanImportError(f"{_name(path)}: directory record {n + 1} has a ReferencedFileID that is "
                                   "not a file name (a corrupt DICOMDIR); nothing was read")
         reference = os.path.join(*_resolve_case(root, parts))
@@ -226,7 +256,7 @@ def _dicomdir_files(path, notes, allow_external, progress):
     return sorted(set(files))
 
 
-def _collect(path, notes, options, progress):
+def _collect(path, notes, options, progress, caught):
     """(candidate files, the chosen file or None). Only regular files: a fifo in a scan
     folder must not block the import."""
     _need_pydicom()
@@ -241,7 +271,7 @@ def _collect(path, notes, options, progress):
             files.extend(p for p in (os.path.join(root, n) for n in sorted(names) if not _is_dicomdir(n))
                          if os.path.isfile(p))
     elif _is_dicomdir(path):
-        files = _dicomdir_files(path, notes, options.allow_external_files, progress)
+        files = _dicomdir_files(path, notes, options.allow_external_files, progress, caught)
         if not files:
             raise ScanImportError(f"the DICOMDIR {path!r} references no files")
     else:
@@ -304,12 +334,12 @@ class _Series:
 
 def _checked(out, n, keyword, positive):
     """out (a list of floats, or None where they could not be parsed) as n finite numbers
-    (positive ones, at most MAX_SPACING_MM, for a size); a wrong value is an error."""
+    (from MIN_SPACING_MM to MAX_SPACING_MM, for a size); a wrong value is an error."""
     if out is None or len(out) != n or not all(np.isfinite(out)):
         raise _Bad(f"{keyword} is not {n} finite number(s)" if n > 1 else f"{keyword} is not a finite number")
     out = np.asarray(out, dtype=np.float64)
-    if positive and (np.any(out <= 0) or np.any(out > MAX_SPACING_MM)):
-        raise _Bad(f"{keyword} {_fmt(out)} is wrong: a pixel size must be above 0 and at most "
+    if positive and (np.any(out < MIN_SPACING_MM) or np.any(out > MAX_SPACING_MM)):
+        raise _Bad(f"{keyword} {_fmt(out)} is wrong: a pixel size must be from {MIN_SPACING_MM:g} to "
                    f"{MAX_SPACING_MM:g} mm")
     return out
 
@@ -553,6 +583,8 @@ def _size_problem(h, kind, ts, rows, cols, nframes, available):
         least, how = need, "uncompressed"
     if least <= available:
         return None
+    if available < 0:
+        return "the file is truncated or corrupt: its header runs past the end of the file"
     return (f"the file is truncated or corrupt: its Rows {rows} x Columns {cols} x NumberOfFrames {nframes} "
             f"at {bits} bits need {least} bytes of pixel data {how}, only {available} follow the header "
             "(the header is inconsistent with the file size)")
@@ -579,24 +611,60 @@ def _series_of(series, h, ds, path, modality):
     return s
 
 
-def _read_header(path, kind, caught):
-    """(dataset, offset of the pixel data element, file size), or raise why it cannot be read."""
-    with caught.capture(path) as emitted, open(path, "rb") as fp:
+def _read_file(series, non_images, path, kind, emitted):
+    """Add one file's images to its series. Raises for a header that cannot be read at all
+    (the file is skipped, with a note); a header value that is present but wrong (a
+    geometry value, the size against the file's) becomes a problem of its series."""
+    with open(path, "rb") as fp:
         ds = pydicom.dcmread(fp, stop_before_pixels=True, specific_tags=_header_tags(), force=(kind == "raw"))
         offset = fp.tell()      # pydicom stops at the start of the pixel data element
         size = os.fstat(fp.fileno()).st_size
-        if any("End of file" in str(w.message) for w in emitted):
-            del emitted[:]      # said by the 'could not be read' note instead
-            raise _Bad("the header is cut short")
+    if any("End of file" in text for text in emitted):
+        del emitted[:]          # said by the 'could not be read' note instead
+        raise _Bad("the header is cut short")
     if "SOPClassUID" not in ds and "Rows" not in ds and "Modality" not in ds:
         raise _Bad("no DICOM elements could be read")
-    return ds, offset, size
+    if "DirectoryRecordSequence" in ds:
+        return
+    h = _Header(ds)
+    rows, cols = h.us(T_ROWS), h.us(T_COLUMNS)
+    modality = _safe_text(h.text(T_MODALITY), 16, ascii=True)
+    if not rows or not cols:
+        non_images[modality or "?"] = non_images.get(modality or "?", 0) + 1
+        return
+    key = (int(rows), int(cols))
+    meta = getattr(ds, "file_meta", None)
+    ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
+    s = _series_of(series, h, ds, path, modality)
+    s.files.append(path)
+    try:
+        if ts and not _safe_uid(ts):
+            raise _Bad("TransferSyntaxUID is not a UID")
+        nframes = _frame_count(h)
+        # deflated: pydicom inflates the whole file, so its position says nothing
+        available = size if ts == TS_DEFLATED else size - offset - 8      # 8: the element's tag and length
+        problem = _size_problem(h, kind, ts, *key, nframes, available)
+        if problem:
+            raise _Bad(problem)
+        pixels = None
+        if kind == "part10" and ts not in ("", TS_DEFLATED):
+            pixels = (offset, _pixel_options(h, pydicom.uid.UID(ts)))
+        images = _frames_of(h, path, pixels, nframes)
+        samples = (h.us(T_SAMPLES, 1), _safe_text(h.text(T_PHOTOMETRIC), 16, ascii=True))
+    except Exception as exc:        # _Bad, or a value pydicom cannot convert
+        why = str(exc) if isinstance(exc, _Bad) else f"the header is corrupt ({_why(exc)})"
+        s.problems.append(f"{_name(path)}: {why}")
+        s.shapes.setdefault(key, 0)
+        return
+    s.images.extend(images)
+    s.shapes[key] = s.shapes.get(key, 0) + len(images)
+    s.samples[samples] = s.samples.get(samples, 0) + len(images)
+    s.syntaxes.setdefault(ts, path)
 
 
 def _scan_headers(files, progress, notes, caught):
-    """{series uid: _Series} of the image files; notes collect what was skipped. A file
-    whose header is present but wrong (a geometry value, its size against the file's) is
-    recorded in its series' problems instead of its images."""
+    """{series uid: _Series} of the image files, read from their headers one by one
+    (`_read_file`); notes collect what was skipped."""
     series = {}
     unreadable, non_images = [], {}
     total, found = len(files), 0
@@ -607,60 +675,20 @@ def _scan_headers(files, progress, notes, caught):
             continue
         found += 1
         try:
-            ds, offset, size = _read_header(path, kind, caught)
+            with caught.capture(path) as emitted:
+                _read_file(series, non_images, path, kind, emitted)
         except ImportCancelled:
             raise
         except Exception as exc:
             unreadable.append((path, exc))
-            continue
-        if "DirectoryRecordSequence" in ds:
-            continue
-        h = _Header(ds)
-        rows, cols = h.us(T_ROWS), h.us(T_COLUMNS)
-        modality = _safe_text(h.text(T_MODALITY), 16)
-        if not rows or not cols:
-            non_images[modality or "?"] = non_images.get(modality or "?", 0) + 1
-            continue
-        meta = getattr(ds, "file_meta", None)
-        ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
-        try:
-            s = _series_of(series, h, ds, path, modality)
-        except Exception as exc:
-            unreadable.append((path, exc))
-            continue
-        s.files.append(path)
-        key = (int(rows), int(cols))
-        try:
-            if ts and not _safe_uid(ts):
-                raise _Bad("TransferSyntaxUID is not a UID")
-            nframes = _frame_count(h)
-            # deflated: pydicom inflates the whole file, so its position says nothing
-            available = size if ts == TS_DEFLATED else size - offset - 8      # 8: the element's tag and length
-            problem = _size_problem(h, kind, ts, rows, cols, nframes, available)
-            if problem:
-                raise _Bad(problem)
-            pixels = None
-            if kind == "part10" and ts not in ("", TS_DEFLATED):
-                pixels = (offset, _pixel_options(h, pydicom.uid.UID(ts)))
-            images = _frames_of(h, path, pixels, nframes)
-        except _Bad as exc:
-            s.problems.append(f"{_name(path)}: {exc}")
-            s.shapes.setdefault(key, 0)
-            continue
-        except Exception as exc:        # a value pydicom cannot convert
-            s.problems.append(f"{_name(path)}: the header is corrupt ({_why(exc)})")
-            s.shapes.setdefault(key, 0)
-            continue
-        s.images.extend(images)
-        s.shapes[key] = s.shapes.get(key, 0) + len(images)
-        sk = (h.us(T_SAMPLES, 1), _safe_text(h.text(T_PHOTOMETRIC), 16))
-        s.samples[sk] = s.samples.get(sk, 0) + len(images)
-        s.syntaxes.setdefault(ts, path)
     progress(total, total)
     if unreadable:
         path, exc = unreadable[0]
         notes.append(f"{len(unreadable)} file(s) could not be read and were skipped "
                      f"(truncated or corrupt?), e.g. {_name(path)}: {_why(exc)}")
+    if non_images and series:       # a slice whose Rows were lost would otherwise vanish silently
+        listed = ", ".join(f"{c} {m}" for m, c in sorted(non_images.items()))
+        notes.append(f"{sum(non_images.values())} DICOM file(s) without an image were skipped ({listed})")
     return series, unreadable, non_images, found
 
 
@@ -677,7 +705,7 @@ def _no_images_message(path, unreadable, non_images):
 
 
 def _scan(path, options, progress, notes, caught):
-    files, chosen = _collect(path, notes, options, progress)
+    files, chosen = _collect(path, notes, options, progress, caught)
     series, unreadable, non_images, found = _scan_headers(files, progress, notes, caught)
     if not found:
         where = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
@@ -712,7 +740,7 @@ def list_series(path, progress=no_progress, options=None):
     """The image series under `path`, largest first, from their headers alone (no pixel
     data is read or allocated). A series with a file whose header is wrong is refused,
     as its import would be."""
-    caught = LibraryWarnings()
+    caught = _LibraryNotes()
     ordered, _ = _scan(path, options or ReadOptions(), progress, [], caught)
     for s in ordered:
         _refuse_problems(s)
@@ -858,9 +886,9 @@ def _axes(s, iop):
 
 
 def _check_matrix(s, mat):
-    """The index -> patient matrix is finite, with voxel sizes above 0 and at most MAX_SPACING_MM."""
+    """The index -> patient matrix is finite, with voxel sizes from MIN_SPACING_MM to MAX_SPACING_MM."""
     sizes = np.linalg.norm(mat[:3, :3], axis=0)
-    if not np.all(np.isfinite(mat)) or np.any(sizes <= 0) or np.any(sizes > MAX_SPACING_MM):
+    if not np.all(np.isfinite(mat)) or np.any(sizes < MIN_SPACING_MM) or np.any(sizes > MAX_SPACING_MM):
         raise ScanImportError(f"{s.label}: the voxel geometry (voxel sizes {_fmt(sizes)} mm, origin "
                               f"{_fmt(mat[:3, 3])}) is not finite or not a usable size")
     return mat
@@ -1208,7 +1236,7 @@ def read(path, options=None, progress=no_progress):
         files[0] = total
         progress(done, 2 * total)
 
-    caught = LibraryWarnings()      # pydicom's and numpy's warnings, as the scan's own
+    caught = _LibraryNotes()        # pydicom's and numpy's warnings, as the scan's own
     ordered, chosen_uid = _scan(path, options, header_progress, warnings, caught)
     s = _pick_series(ordered, chosen_uid, options, warnings)
     _refuse_problems(s)

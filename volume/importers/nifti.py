@@ -6,103 +6,37 @@ warning). NIfTI world space is RAS; index_to_patient = RAS_TO_LPS @ affine.
 The header's own values are checked first (nibabel repairs some silently: a zero
 pixdim becomes 1, a negative one its absolute value): the voxel data must start
 after the header (vox_offset), the file must hold all of it, and the geometry in
-use must be finite with voxel sizes above 0 and at most MAX_SPACING_MM.
+use must be finite with voxel sizes from MIN_SPACING_MM to MAX_SPACING_MM.
 Values: `img.dataobj` slices, which apply scl_slope/scl_inter, read slab by slab
 along k so that only one slab of scaled data exists besides the output; the
 memory an import needs is checked before anything is allocated.
 4D (and 5D with one axis above 1) data: `options.time_index` picks the volume.
-
-Also here (shared with the DICOM reader): `library_text` and `LibraryWarnings`,
-the only ways a library's error or warning text reaches the user.
+nibabel's warnings and log lines become the scan's own through `streams.guarded`.
 """
 
-import contextlib
-import logging
 import os
-import re
-import warnings as pywarnings
 
 import numpy as np
 
 from . import RAS_TO_LPS, Scan, ScanImportError, allocate_values, no_progress, references, streams
-from .streams import guarded, name_of, pick_time, put_slab, repair_non_finite, require_volume
+from .streams import MAX_SPACING_MM, guarded, library_note, name_of, pick_time, put_slab, repair_non_finite, \
+    require_volume
 
-MAX_SPACING_MM = 1e6            # a voxel larger than a kilometre is a broken header, not a scan
-
-
-# -- library messages --------------------------------------------------------------
-_QUOTED = re.compile(r"""b?'[^']*'|b?"[^"]*"|<[^>]*>""")
-
-
-def library_text(message, limit=160):
-    """A library's error or warning text, safe to show: one line, quoted values (which may
-    be header contents: names, IDs, raw bytes) replaced by '...', at most `limit` characters."""
-    text = _QUOTED.sub("'...'", str(message))
-    text = " ".join("".join(c if c.isprintable() else " " for c in text).split())
-    return text if len(text) <= limit else text[:limit - 3].rstrip() + "..."
-
-
-class LibraryWarnings:
-    """Warnings a library emits while a file is read (the `warnings` module, and loggers
-    such as nibabel's 'nibabel.global'), kept as the scan's own warnings instead of
-    going unprefixed to stderr: one line per distinct message, prefixed with the file
-    name (and how many other files said the same), cleaned by `library_text`.
-
-    Warning filters and logger handlers are process-wide, so a warning another thread
-    emits during a read is collected too (Python 3.11 has no per-thread capture)."""
-
-    def __init__(self, loggers=()):
-        self._loggers = [logging.getLogger(name) for name in loggers]
-        self._seen = {}             # cleaned message -> [first file, number of files]
-
-    @contextlib.contextmanager
-    def capture(self, path):
-        """Collect what is emitted inside the block as coming from the file at `path`;
-        the block may empty the yielded list to drop what it has dealt with itself."""
-        records = []
-        handler = _ListHandler(records)
-        saved = [(lg, lg.handlers[:], lg.propagate) for lg in self._loggers]
-        for lg in self._loggers:
-            lg.handlers, lg.propagate = [handler], False
-        try:
-            with pywarnings.catch_warnings(record=True) as caught:
-                pywarnings.simplefilter("always")
-                yield caught
-        finally:
-            for lg, handlers, propagate in saved:
-                lg.handlers, lg.propagate = handlers, propagate
-            texts = [str(w.message) for w in caught if not issubclass(w.category, ResourceWarning)]
-            for text in dict.fromkeys(library_text(t) for t in texts + records):    # once per file
-                if text:
-                    self._seen.setdefault(text, [name_of(path), 0])[1] += 1
-
-    def lines(self):
-        return [f"{first if count == 1 else f'{first} and {count - 1} other file(s)'}: {text}"
-                for text, (first, count) in self._seen.items()]
-
-
-class _ListHandler(logging.Handler):
-    def __init__(self, records):
-        super().__init__(logging.WARNING)
-        self._records = records
-
-    def emit(self, record):
-        self._records.append(record.getMessage())
+MIN_SPACING_MM = 1 / MAX_SPACING_MM     # a nanometre: as far below a millimetre as the largest is above
 
 
 # -- the reader --------------------------------------------------------------------
-def _load(path, caught):
+def _load(path):
     import nibabel as nib
-    with caught.capture(path):
-        try:
-            # keep_file_open: one (gzip) stream serves all slabs instead of reopening per slab
-            return nib.load(path, keep_file_open=True)
-        except FileNotFoundError:
-            raise
-        except TypeError:
-            return nib.load(path)       # formats whose loader takes no keep_file_open
-        except Exception as error:
-            raise ScanImportError(f"{name_of(path)}: not a readable NIfTI file ({library_text(error)})") from None
+    try:
+        # keep_file_open: one (gzip) stream serves all slabs instead of reopening per slab
+        return nib.load(path, keep_file_open=True)
+    except FileNotFoundError:
+        raise
+    except TypeError:
+        return nib.load(path)       # formats whose loader takes no keep_file_open
+    except Exception as error:      # nibabel's reason, cleaned of quoted header values
+        raise ScanImportError(f"{library_note(path, error)} (not a readable NIfTI header)") from None
 
 
 def _raw_header(img):
@@ -139,11 +73,11 @@ def _check_data_offset(img, raw, path):
 
 
 def _check_sizes(sizes, field, name):
-    sizes = np.asarray(sizes, dtype=np.float64)
-    if not np.all(np.isfinite(sizes)) or np.any(sizes == 0) or np.any(np.abs(sizes) > MAX_SPACING_MM):
+    sizes = np.abs(np.asarray(sizes, dtype=np.float64))
+    if not np.all(np.isfinite(sizes)) or np.any(sizes < MIN_SPACING_MM) or np.any(sizes > MAX_SPACING_MM):
         raise ScanImportError(
-            f"{name}: {field} {_fmt(sizes)} are not usable voxel sizes: each must be finite, not 0 "
-            f"and at most {MAX_SPACING_MM:g} mm")
+            f"{name}: {field} {_fmt(sizes)} are not usable voxel sizes: each must be finite and from "
+            f"{MIN_SPACING_MM:g} to {MAX_SPACING_MM:g} mm")
 
 
 def _check_geometry(raw, affine, path, warnings):
@@ -207,14 +141,13 @@ def _slab(img, index, path):
         return np.asanyarray(img.dataobj[index])
     except (OSError, EOFError, ValueError) as error:
         raise ScanImportError(f"{name_of(path)}: the voxel data cannot be read: the file is truncated or "
-                              f"corrupt ({library_text(error)})") from None
+                              f"corrupt ({type(error).__name__})") from None
 
 
 @guarded("NIfTI")
 def read(path, options, progress=no_progress):
     name = name_of(path)
-    caught = LibraryWarnings(loggers=("nibabel.global",))
-    img = _load(path, caught)
+    img = _load(path)
     warnings = []
     try:
         raw = _raw_header(img)
@@ -250,16 +183,15 @@ def read(path, options, progress=no_progress):
         step = max(1, min(nk, streams.SLAB_BYTES // (ni * nj * 8)))     # scaled slabs may be float64
         total = -(-nk // step)
         for done, k0 in enumerate(range(0, nk, step), start=1):
-            with caught.capture(path):
-                block = _slab(img, (slice(None), slice(None), slice(k0, k0 + step)) + picked, path)
-                put_slab(values, k0, block)
+            block = _slab(img, (slice(None), slice(None), slice(k0, k0 + step)) + picked, path)
+            put_slab(values, k0, block)
             progress(done, total)
     finally:
         _close(img)
 
     scan = Scan(values=values, index_to_patient=RAS_TO_LPS @ affine, source=path,
                 description=_description(img.header),
-                warnings=_geometry_warnings(img.header) + warnings + caught.lines())
+                warnings=_geometry_warnings(img.header) + warnings)
     if dtype.kind == "f":       # scaled integers are always finite; stored floats may not be
         repair_non_finite(scan, path)
     return scan
