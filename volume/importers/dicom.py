@@ -1,12 +1,27 @@
 """DICOM series -> `Scan` (bpy-free: pydicom and numpy).
 
-    list_series(path, progress) -> [SeriesInfo]     largest first
+    list_series(path, progress, options) -> [SeriesInfo]     largest first
     read(path, options, progress) -> Scan
     is_dicom_file(path) -> bool                     cheap test for format detection
 
-`path` is a folder (scanned recursively), a file inside a series folder (its
-folder is scanned, not recursively, and that file's series is the default) or
-a DICOMDIR file (the files its records reference).
+`path` is a folder (scanned recursively; regular files only), a file inside a
+series folder (its folder is scanned, not recursively, and that file's series
+is the default) or a DICOMDIR file (the files its records reference: each must
+be a regular file in the DICOMDIR's folder or below, `references.referenced_file`,
+else the whole DICOMDIR is refused; `options.allow_external_files` lifts the
+folder rule).
+
+Hostile headers. Every header is judged before anything is allocated: Rows x
+Columns x NumberOfFrames must fit in the bytes the file holds after its header
+(uncompressed exactly; compressed at least 8 bytes a frame), and the volume in
+memory (`references.require_memory`). A geometry or rescale value that is
+present but wrong (not finite, a pixel size outside 1 nm to 1 km, an
+ImageOrientationPatient that is not orthonormal) refuses its series with the
+file, the field and the numbers. Messages never quote header text: names come
+from the file names, and a description or code string that is not short and
+printable (a corrupt length swallows the elements after it, patient name
+included) is not shown. pydicom's and numpy's warnings become the scan's own
+(`_LibraryNotes`).
 
 How a series becomes a volume:
 
