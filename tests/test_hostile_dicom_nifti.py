@@ -236,6 +236,13 @@ def test_dicomdir_with_a_corrupt_file_id_names_no_content(tmp_path):
             "not a file name")
 
 
+@pytest.mark.parametrize("name", ["scan.dcm", "DICOMDIR", "scan.nii"])
+def test_fifo_given_as_the_scan_is_refused_without_blocking(tmp_path, opened, name):
+    os.makedirs(tmp_path / "scan")
+    os.mkfifo(tmp_path / "scan" / name)
+    refused(run_import(tmp_path / "scan" / name, tmp_path / "out"), tmp_path / "out", name, "not a regular file")
+
+
 # ---------------------------------------------------------------------------
 # DICOM: sizes from the header
 
@@ -288,6 +295,14 @@ def test_bits_allocated_larger_than_the_data(tmp_path):
     write_series(str(tmp_path / "scan"), lambda k, ds: setattr(ds, "BitsAllocated", 32))
     refused(run_import(tmp_path / "scan", tmp_path / "out"), tmp_path / "out", "at 32 bits",
             "inconsistent with the file size")
+
+
+def test_bits_allocated_smaller_than_the_data(tmp_path):
+    """8 bits allocated over 16-bit pixels: the file is long enough, but its pixel data
+    element holds twice what the header describes; half of it must not be read as all."""
+    write_series(str(tmp_path / "scan"), lambda k, ds: setattr(ds, "BitsAllocated", 8))
+    refused(run_import(tmp_path / "scan", tmp_path / "out"), tmp_path / "out", "pixel data holds 240 bytes",
+            "at 8 bits (BitsAllocated) make 120", "the header is wrong")
 
 
 # ---------------------------------------------------------------------------
@@ -419,6 +434,7 @@ NIFTI_REFUSED = [
     ("negative dim", dict(dim=[3, 6, -5, 4, 1, 1, 1, 1]), ["dim", "not a valid image size"]),
     ("dims beyond the data", dict(dim=[3, 600, 500, 400, 1, 1, 1, 1]), ["truncated", "needs", "the file has"]),
     ("unknown datatype", dict(datatype=1234), ["data code 1234"]),
+    ("datatype larger than the data", dict(datatype=64, bitpix=64), ["truncated", "float64", "needs 1312 bytes"]),
     ("two non-spatial axes", dict(dim=[5, 6, 5, 2, 2, 2, 1, 1]), ["more than one non-spatial axis"]),
 ]
 
@@ -432,6 +448,12 @@ def test_nifti_header_refused(tmp_path, case, fields, words):
 def _nifti(tmp_path, name="a.nii", **kwargs):
     os.makedirs(tmp_path / "scan", exist_ok=True)
     return write_nifti(tmp_path / "scan" / name, **kwargs)
+
+
+def test_nifti_datatype_smaller_than_the_data_warned(tmp_path):
+    path = patch_nifti(_nifti(tmp_path), datatype=2, bitpix=8)     # uint8 over int16 voxels
+    imported(run_import(path, tmp_path / "out"), tmp_path / "out", "a.nii: 120 bytes follow the voxel data",
+             "uint8", "check its dim and datatype")
 
 
 def test_nifti_truncated_voxels(tmp_path):

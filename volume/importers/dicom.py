@@ -277,6 +277,8 @@ def _collect(path, notes, options, progress, caught):
     _need_pydicom()
     if not os.path.exists(path):
         raise ScanImportError(f"not found: {path!r}")
+    if not os.path.isdir(path) and not os.path.isfile(path):        # opening a fifo would block
+        raise ScanImportError(f"{_name(path)}: not a regular file (a device, fifo or socket cannot be imported)")
     chosen = None
     if os.path.isdir(path):
         files = []
@@ -584,10 +586,12 @@ def _units(ds, modality):
     return ""
 
 
-def _size_problem(h, kind, ts, rows, cols, nframes, available):
+def _size_problem(h, kind, ts, rows, cols, nframes, available, length):
     """Why the pixel data the header describes cannot be in the `available` bytes after it
     (None when it can): absurd Rows, Columns or NumberOfFrames are refused here, from the
-    header, before anything is allocated."""
+    header, before anything is allocated. `length`: the uncompressed pixel data element's
+    own length where known, which must be what the header describes (a wrong
+    BitsAllocated would otherwise read part of the data as the whole)."""
     bits = h.us(T_BITS_ALLOCATED) or 1
     need = (rows * cols * nframes * (h.us(T_SAMPLES, 1) or 1) * bits + 7) // 8
     if ts == TS_DEFLATED:
@@ -597,12 +601,37 @@ def _size_problem(h, kind, ts, rows, cols, nframes, available):
     else:
         least, how = need, "uncompressed"
     if least <= available:
+        if length is not None and length not in (need, need + 1) and length <= available:    # + 1: even padding
+            return (f"its pixel data holds {length} bytes, but Rows {rows} x Columns {cols} x NumberOfFrames "
+                    f"{nframes} at {bits} bits (BitsAllocated) make {need}: the header is wrong")
         return None
     if available < 0:
         return "the file is truncated or corrupt: its header runs past the end of the file"
     return (f"the file is truncated or corrupt: its Rows {rows} x Columns {cols} x NumberOfFrames {nframes} "
             f"at {bits} bits need {least} bytes of pixel data {how}, only {available} follow the header "
             "(the header is inconsistent with the file size)")
+
+
+def _native_length(fp, offset, ts):
+    """The value length of the native (uncompressed) pixel data element at `offset`, or None."""
+    uid = pydicom.uid.UID(ts)
+    if not uid.is_transfer_syntax or uid.is_compressed:
+        return None
+    fp.seek(offset)
+    head = fp.read(12)
+    order = "<" if uid.is_little_endian else ">"
+    if len(head) < 8:
+        return None
+    group, element = struct.unpack(order + "HH", head[:4])
+    if (group << 16 | element) not in PIXEL_KEYWORDS:
+        return None
+    if uid.is_implicit_VR:
+        length = struct.unpack(order + "L", head[4:8])[0]
+    elif len(head) == 12:
+        length = struct.unpack(order + "L", head[8:12])[0]
+    else:
+        return None
+    return None if length == 0xFFFFFFFF else length
 
 
 def _encapsulated(ts):
@@ -634,6 +663,10 @@ def _read_file(series, non_images, path, kind, emitted):
         ds = pydicom.dcmread(fp, stop_before_pixels=True, specific_tags=_header_tags(), force=(kind == "raw"))
         offset = fp.tell()      # pydicom stops at the start of the pixel data element
         size = os.fstat(fp.fileno()).st_size
+        meta = getattr(ds, "file_meta", None)
+        ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
+        length = _native_length(fp, offset, ts) if kind == "part10" and _safe_uid(ts) and ts != TS_DEFLATED \
+            else None
     if any("End of file" in text for text in emitted):
         del emitted[:]          # said by the 'could not be read' note instead
         raise _Bad("the header is cut short")
@@ -648,8 +681,6 @@ def _read_file(series, non_images, path, kind, emitted):
         non_images[modality or "?"] = non_images.get(modality or "?", 0) + 1
         return
     key = (int(rows), int(cols))
-    meta = getattr(ds, "file_meta", None)
-    ts = str(meta.get("TransferSyntaxUID", "")) if meta is not None else ""
     s = _series_of(series, h, ds, path, modality)
     s.files.append(path)
     try:
@@ -658,7 +689,7 @@ def _read_file(series, non_images, path, kind, emitted):
         nframes = _frame_count(h)
         # deflated: pydicom inflates the whole file, so its position says nothing
         available = size if ts == TS_DEFLATED else size - offset - 8      # 8: the element's tag and length
-        problem = _size_problem(h, kind, ts, *key, nframes, available)
+        problem = _size_problem(h, kind, ts, *key, nframes, available, length)
         if problem:
             raise _Bad(problem)
         pixels = None

@@ -51,8 +51,9 @@ def _fmt(values):
     return "[" + ", ".join(f"{float(v):g}" for v in values) + "]"
 
 
-def _check_data_offset(img, raw, path):
-    """A single-file NIfTI's voxels start after its header (vox_offset); the file holds them all."""
+def _check_data_offset(img, raw, path, warnings):
+    """A single-file NIfTI's voxels start after its header (vox_offset); the file holds them
+    all, and more than them is said (a wrong datatype or dim reads the wrong bytes)."""
     name = name_of(path)
     offset = float(raw["vox_offset"])
     single = bytes(raw["magic"]).rstrip(b"\0") == type(img.header).single_magic
@@ -66,10 +67,13 @@ def _check_data_offset(img, raw, path):
         return          # the decompressed size is known only by inflating; nibabel's read checks it
     need = int(offset) + int(np.prod(img.shape, dtype=np.float64)) * img.get_data_dtype().itemsize
     size = os.path.getsize(data_path)
+    described = f"dim {' x '.join(map(str, img.shape))}, {img.get_data_dtype().name}, vox_offset {int(offset)}"
     if need > size:
-        raise ScanImportError(
-            f"{name}: the file is truncated: its header (dim {' x '.join(map(str, img.shape))}, "
-            f"{img.get_data_dtype().name}, vox_offset {int(offset)}) needs {need} bytes, the file has {size}")
+        raise ScanImportError(f"{name}: the file is truncated: its header ({described}) needs {need} bytes, "
+                              f"the file has {size}")
+    if need < size:
+        warnings.append(f"{name}: {size - need} bytes follow the voxel data its header describes ({described}); "
+                        "check its dim and datatype")
 
 
 def _check_sizes(sizes, field, name):
@@ -169,7 +173,7 @@ def read(path, options, progress=no_progress):
         count = rest[big[0]] if big else 1
         t = pick_time(options.time_index, count, path)
         picked = tuple(t if big and d == big[0] else 0 for d in range(len(rest)))
-        _check_data_offset(img, raw, path)
+        _check_data_offset(img, raw, path, warnings)
         affine = np.asarray(img.affine, dtype=np.float64)
         _check_geometry(raw, affine, path, warnings)
         slope = np.array([raw["scl_slope"], raw["scl_inter"]], dtype=np.float64)
