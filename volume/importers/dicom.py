@@ -515,7 +515,7 @@ def _frame_count(h):
 
 def _frames_of(h, path, pixels, nframes):
     """The _Image records of one dataset (one per frame). A geometry or rescale value that
-    is present but wrong (not finite, a pixel size of 0 or below) raises _Bad."""
+    is present but wrong (not finite, a pixel size outside 1 nm to 1 km) raises _Bad."""
     ds = h.ds
     sop = h.text(T_SOP) or path
     top_ipp = h.checked(T_IPP, 3, "ImagePositionPatient")
