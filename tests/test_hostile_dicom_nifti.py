@@ -366,7 +366,6 @@ def test_random_header_bit_flips_never_leak(tmp_path):
     """Bit flips anywhere in the header of every file: refused or imported, whichever
     it is, with one-line messages and no patient data."""
     rng = np.random.default_rng(11)
-    outcomes = set()
     for trial in range(8):
         paths = write_series(str(tmp_path / f"scan{trial}"))
         for path in paths:
@@ -377,14 +376,11 @@ def test_random_header_bit_flips_never_leak(tmp_path):
             open(path, "wb").write(data)
         out = tmp_path / f"out{trial}"
         job = run_import(tmp_path / f"scan{trial}", out)
-        if job.error:
+        if job.error:           # either outcome is fine; a leak, a reader bug or a second line is not
             refused(job, out)
-            outcomes.add("refused")
         else:
             for w in job.result.warnings:
                 clean(w)
-            outcomes.add("imported")
-    assert outcomes     # both outcomes are fine; a leak, a traceback or a second line is not
 
 
 def test_pydicom_warnings_become_the_scans_own(tmp_path, capfd):
