@@ -473,9 +473,9 @@ def _print_progress():
     return report
 
 
-def list_series(source):
+def list_series(source, allow_external_files=False):
     from ..volume.importers import dicom
-    for info in dicom.list_series(source):
+    for info in dicom.list_series(source, options=ReadOptions(allow_external_files=allow_external_files)):
         # columns x rows x slices: the [i, j, k] order the import's "wrote" line reports
         print(f"{info.uid}\t{info.modality}\t{info.columns} x {info.rows} x {info.slice_count}\t"
               f"{info.description}")
@@ -487,7 +487,7 @@ def import_scan(args):
     if args.list_series:
         if fmt != detect.DICOM:
             raise CliError("--list-series is for DICOM input")
-        list_series(source)
+        list_series(source, args.allow_external_files)
         return
     if args.output:
         if not args.output.lower().endswith(".vdb"):

@@ -38,15 +38,15 @@ def _series_items(self, context):
     the listing stops after SERIES_SECONDS (the Series UID field still picks any series)."""
     path = source_path(self.filepath, self.directory)
     try:
-        key = (path, os.stat(path).st_mtime_ns)
+        key = (path, os.stat(path).st_mtime_ns, self.allow_external_files)
     except (OSError, ValueError):
-        key = (path, None)
+        key = (path, None, self.allow_external_files)
     if key != _series_menu["key"]:
         default = "The chosen file's series; for a folder, the series with most slices"
         listed = []
         if key[1] is not None:
             try:
-                listed = _listed_series(path)
+                listed = _listed_series(path, ReadOptions(allow_external_files=self.allow_external_files))
             except ImportCancelled:
                 default += " (the folder is too big to list its series here: use Series UID)"
             except Exception as exc:    # noqa: BLE001 -- a hostile file must not break the dialog
@@ -56,7 +56,7 @@ def _series_items(self, context):
     return _series_menu["items"]
 
 
-def _listed_series(path):
+def _listed_series(path, options):
     """Menu items of the DICOM series under path ([] when it holds none); ImportCancelled
     when the folder holds more than SERIES_FILE_LIMIT entries or takes over SERIES_SECONDS."""
     if os.path.isdir(path):
@@ -77,7 +77,7 @@ def _listed_series(path):
         if time.monotonic() > deadline:
             raise ImportCancelled()
     items = []
-    for info in dicom.list_series(path, progress):
+    for info in dicom.list_series(path, progress, options):
         uid = str(info.uid)
         if uid == DEFAULT_SERIES or not (len(uid) <= 64 and uid.isascii() and uid.isprintable()):
             continue        # not a UID the Series UID field could name either

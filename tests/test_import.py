@@ -271,7 +271,7 @@ def test_series_picker_lists_the_folders_series_and_imports_the_chosen_one(saved
     scan_files.write_dicom_series(tmp_path / "study" / "b", small, np.eye(4), seed=2)
 
     class Props:            # what the file browser's sidebar hands the items callback
-        filepath, directory = str(tmp_path / "study"), ""
+        filepath, directory, allow_external_files = str(tmp_path / "study"), "", False
     items = import_ops._series_items(Props(), bpy.context)
     assert [i[0] for i in items][0] == import_ops.DEFAULT_SERIES
     assert [i[1] for i in items[1:]] == ["CT phantom (12 x 10 x 9)", "CT phantom (8 x 8 x 5)"]   # columns x rows x slices

@@ -117,7 +117,8 @@ def check_scan(scan):
         raise ScanImportError(f"internal error: reader returned {values.dtype} voxels, not float32")
     m = np.asarray(scan.index_to_patient, dtype=np.float64)
     if m.shape != (4, 4) or not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:3, :3])) < 1e-12:
-        raise ScanImportError("the file's voxel geometry (spacing and orientation) is degenerate")
+        raise ScanImportError(f"{os.path.basename(os.path.normpath(scan.source)) or 'the scan'}: its voxel geometry "
+                              "(spacing and orientation) is degenerate")
     replace_non_finite(scan)
 
 
