@@ -25,6 +25,21 @@ FOV_DEG = 30.0
 MAX_IMAGE_SIDE = 16384          # pixels; larger images exceed GPU texture limits and render black
 DEFAULT_ORBIT = (30.0, 15.0)
 
+# What the output's extension says, as Blender's output settings: (media_type, file_format).
+# A multilayer EXR holds every pass the engine registers (update_render_passes), so passes added
+# to the engine later reach it without a change here.
+OUTPUT_FORMATS = {
+    ".png": ('IMAGE', 'PNG'),
+    ".jpg": ('IMAGE', 'JPEG'),
+    ".jpeg": ('IMAGE', 'JPEG'),
+    ".exr": ('IMAGE', 'OPEN_EXR'),
+    ".tif": ('IMAGE', 'TIFF'),
+    ".tiff": ('IMAGE', 'TIFF'),
+    ".mp4": ('VIDEO', 'FFMPEG'),
+}
+MULTILAYER = ('MULTI_LAYER_IMAGE', 'OPEN_EXR_MULTILAYER')
+ALPHA_FORMATS = {'PNG', 'OPEN_EXR', 'OPEN_EXR_MULTILAYER', 'TIFF'}
+
 
 class CliError(Exception):
     pass
@@ -74,15 +89,26 @@ def _parser():
     parser = _Parser(prog="mida_paint", description="MIDA Paint command line")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     render = sub.add_parser(
-        "render", help="render a .vdb or a .blend to PNG",
+        "render", help="render a .vdb or a .blend to images (PNG, JPEG, EXR, TIFF) or an H.264 MP4",
         description="Render a .vdb (framed by an orbit camera) or a .blend with the MIDA engine. Images "
                     "are rendered to temporary files, checked and then renamed: an existing image of the "
                     "same name is replaced (as Blender does) unless --no-overwrite, an input never is. "
                     "Missing output folders are created, and removed again if the run fails.")
     render.add_argument("input", help=".vdb volume or .blend scene")
-    render.add_argument("-o", "--output", required=True,
-                        help="PNG file; with --frames, '#' characters are replaced by the frame number "
-                             "(default: '_####' is appended)")
+    render.add_argument("-o", "--output",
+                        help="image or video file; its extension picks the format: .png, .jpg/.jpeg, .exr "
+                             "(--multilayer: all passes), .tif/.tiff, .mp4 (H.264). With --frames or -a, '#' "
+                             "characters in an image name are replaced by the frame number (default: '_####' "
+                             "is appended). Without -o a .blend renders to its own output path and format")
+    render.add_argument("-a", "--animation", action="store_true",
+                        help="render the .blend's frame range (as blender -b -a)")
+    render.add_argument("--video", action="store_true",
+                        help="write an H.264 MP4 of the frames (an output without extension gets .mp4)")
+    render.add_argument("--multilayer", action="store_true",
+                        help="with an .exr output: one multilayer EXR with every render pass")
+    render.add_argument("--turntable", type=_number(int, 1, 100000), metavar="FRAMES",
+                        help="animate a turntable camera of FRAMES frames around the first volume (mida.flythrough) "
+                             "and render those frames")
     side = _number(int, 1, MAX_IMAGE_SIDE)
     render.add_argument("--size", nargs=2, type=side, metavar=("W", "H"),
                         help=f"image size in pixels, 1 to {MAX_IMAGE_SIDE} each")
@@ -147,6 +173,8 @@ def _check_pairs(args):
         raise CliError(f"render: argument --range: LO must be below HI, got {args.range[0]:g} {args.range[1]:g}")
     if args.frames is not None and args.frames[1] < args.frames[0]:
         raise CliError(f"render: argument --frames: END is before START, got {args.frames[0]} {args.frames[1]}")
+    if args.frames is not None and (args.animation or args.turntable):
+        raise CliError("render: --frames, -a and --turntable each choose the frames; give one of them")
 
 
 def _one_line(exc):
@@ -213,8 +241,11 @@ def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera", box=No
         entry = loaded_volume(obj)
         box = (entry.grid.index_to_object, entry.grid.shape)
     corners = framing.box_corners(np.array(obj.matrix_world) @ box[0], box[1])
-    location, cam_to_world, clip = framing.orbit_camera(corners, azimuth, elevation, FOV_DEG)
     scene = bpy.context.scene
+    render_settings = scene.render
+    aspect = (render_settings.resolution_x * render_settings.pixel_aspect_x) / \
+        max(render_settings.resolution_y * render_settings.pixel_aspect_y, 1e-9)
+    location, cam_to_world, clip = framing.orbit_camera(corners, azimuth, elevation, FOV_DEG, aspect=aspect)
     cam = bpy.data.objects.get(name)
     if cam is None or cam.type != 'CAMERA':
         cam = bpy.data.objects.new(name, bpy.data.cameras.new(name))
@@ -262,15 +293,18 @@ class Outputs:
         an existing file; make its folder."""
         if if_exists == "ERROR" and os.path.lexists(path):
             raise CliError(f"{path} exists; choose another name or allow overwriting")
-        for source in self.inputs:
-            if safe_write.same_file(path, source) or (os.path.isdir(source) and safe_write.inside(path, source)
-                                                      and os.path.lexists(path)):
-                raise CliError(f"the {what} {path} is an input of this run; choose another name")
+        self.refuse_input(path, what)
         if os.path.isdir(path):
             raise CliError(f"the {what} {path} is a folder")
         folder = os.path.dirname(path)
         self.folders += safe_write.ensure_folder(folder)
         safe_write.check_writable(folder)
+
+    def refuse_input(self, path, what):
+        for source in self.inputs:
+            if safe_write.same_file(path, source) or (os.path.isdir(source) and safe_write.inside(path, source)
+                                                      and os.path.lexists(path)):
+                raise CliError(f"the {what} {path} is an input of this run; choose another name")
 
     def stage(self, final, write, verify, if_exists, by_name=False):
         self.staged.append((safe_write.stage(final, write, verify, by_name), final, if_exists))
@@ -298,10 +332,55 @@ def _render_size(render_settings):
 def _png_check(expected):
     """A verifier: the PNG is complete and has the expected size (None: any size)."""
     def verify(path):
-        size = safe_write.png_size(path)
-        if expected is not None and tuple(size) != tuple(expected):
-            raise safe_write.WriteError(f"the rendered image is {size[0]} x {size[1]}, expected "
-                                        f"{expected[0]} x {expected[1]}")
+        _check_size(safe_write.png_size(path), expected)
+    return verify
+
+
+def _check_size(size, expected, what="image"):
+    if expected is not None and tuple(size) != tuple(expected):
+        raise safe_write.WriteError(f"the rendered {what} is {size[0]} x {size[1]}, expected "
+                                    f"{expected[0]} x {expected[1]}")
+
+
+def _image_check(expected, file_format):
+    """A verifier for any image format: every part (a multilayer EXR has one per pass) reads back
+    whole through OpenImageIO, Blender's own image library, at the expected size."""
+    if file_format == 'PNG':
+        return _png_check(expected)
+
+    def verify(path):
+        bpy.utils.expose_bundled_modules()
+        import OpenImageIO as oiio
+        image = oiio.ImageInput.open(path)
+        if image is None:
+            raise safe_write.WriteError(f"the written {file_format} file does not open: {_one_line(oiio.geterror())}")
+        try:
+            part = 0
+            while image.seek_subimage(part, 0):
+                spec = image.spec()
+                _check_size((spec.width, spec.height), expected)
+                if image.read_image(part, 0, 0, spec.nchannels, 'float') is None:
+                    raise safe_write.WriteError(f"the written {file_format} file is incomplete: "
+                                                f"{_one_line(image.geterror())}")
+                part += 1
+            if part == 0:
+                raise safe_write.WriteError(f"the written {file_format} file holds no image")
+        finally:
+            image.close()
+    return verify
+
+
+def _video_check(expected, frame_count):
+    """A verifier: Blender opens the movie and counts the frames it should hold, at the size."""
+    def verify(path):
+        clip = bpy.data.movieclips.load(path, check_existing=False)
+        try:
+            duration, size = clip.frame_duration, tuple(clip.size)
+        finally:
+            bpy.data.movieclips.remove(clip)
+        if duration != frame_count:
+            raise safe_write.WriteError(f"the written video holds {duration} frames, expected {frame_count}")
+        _check_size(size, expected, "video")
     return verify
 
 
@@ -349,10 +428,17 @@ def _check_volumes(volumes):
             loaded_volume(obj)
 
 
-def _render_to(outputs, scene, final, if_exists):
-    """Render the current frame to a temporary PNG, check it and stage it for final."""
-    expected = None if scene.render.use_border and scene.render.use_crop_to_border else _render_size(scene.render)
+def _expected_size(scene):
+    return None if scene.render.use_border and scene.render.use_crop_to_border else _render_size(scene.render)
 
+
+def _frame_errors(scene):
+    return [f"{o.name}: {status.error_for(o.name)}" for o in scene.objects if status.error_for(o.name)]
+
+
+def _render_to(outputs, scene, final, if_exists):
+    """Render the current frame to a temporary file in the scene's image format, check it and
+    stage it for final."""
     def write(target):
         scene.render.filepath = target
         scene.render.use_file_extension = False
@@ -361,10 +447,72 @@ def _render_to(outputs, scene, final, if_exists):
             bpy.ops.render.render(write_still=True)
         except RuntimeError as exc:
             raise CliError(f"render failed: {_one_line(exc)}") from None
-        errors = [f"{o.name}: {status.error_for(o.name)}" for o in scene.objects if status.error_for(o.name)]
+        errors = _frame_errors(scene)
+        if errors:
+            raise CliError(f"frame {scene.frame_current}: {errors[0]}")
+    outputs.stage(final, write, _image_check(_expected_size(scene), scene.render.image_settings.file_format),
+                  if_exists)
+
+
+def _render_video(outputs, scene, frames, final, if_exists):
+    """Render frames (start, end) as one movie through Blender's FFmpeg output, check it, stage it."""
+    start, end = frames
+    errors = []
+
+    def collect(scene_rendered, *_):
+        errors.extend(f"frame {scene_rendered.frame_current}: {e}" for e in _frame_errors(scene_rendered))
+
+    def write(target):
+        scene.render.filepath = target
+        scene.render.use_file_extension = False
+        scene.frame_start, scene.frame_end = start, end
+        status.begin_frame()
+        bpy.app.handlers.render_post.append(collect)
+        try:
+            bpy.ops.render.render(animation=True)
+        except RuntimeError as exc:
+            raise CliError(f"render failed: {_one_line(exc)}") from None
+        finally:
+            bpy.app.handlers.render_post.remove(collect)
         if errors:
             raise CliError(errors[0])
-    outputs.stage(final, write, _png_check(expected), if_exists)
+    outputs.stage(final, write, _video_check(_expected_size(scene), end - start + 1), if_exists, by_name=True)
+
+
+def output_format(path, video=False, multilayer=False):
+    """(media_type, file_format, path) for an output name; CliError (one line) for an unknown extension."""
+    ext = os.path.splitext(path)[1].lower()
+    if video:
+        if ext == "":
+            path, ext = path + ".mp4", ".mp4"
+        elif ext != ".mp4":
+            raise CliError(f"--video writes an .mp4 file, not {ext}: {path}")
+    if ext not in OUTPUT_FORMATS:
+        known = ", ".join(sorted(OUTPUT_FORMATS))
+        raise CliError(f"unknown output extension {ext or '(none)'!r} in {path}: use one of {known}")
+    if multilayer:
+        if ext != ".exr":
+            raise CliError(f"--multilayer needs an .exr output, not {path}")
+        return (*MULTILAYER, path)
+    return (*OUTPUT_FORMATS[ext], path)
+
+
+def set_output_format(scene, media_type, file_format):
+    """Switch the scene's output to this format; the scene's own settings (depth, quality, codec)
+    stay when it already writes this format. Video: H.264 in MP4."""
+    settings = scene.render.image_settings
+    if (settings.media_type, settings.file_format) != (media_type, file_format):
+        settings.media_type = media_type
+        settings.file_format = file_format
+    if file_format == 'FFMPEG':
+        ffmpeg = scene.render.ffmpeg
+        ffmpeg.format, ffmpeg.codec, ffmpeg.audio_codec = 'MPEG4', 'H264', 'NONE'
+
+
+def _apply_color_mode(scene):
+    settings = scene.render.image_settings
+    alpha = scene.render.film_transparent and settings.file_format in ALPHA_FORMATS
+    settings.color_mode = 'RGBA' if alpha else 'RGB'
 
 
 def render(args):
@@ -374,8 +522,8 @@ def render(args):
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".vdb", ".blend"):
         raise CliError(f"unsupported input {args.input!r}: give a .vdb or a .blend")
-    if args.frames and ext != ".blend":
-        raise CliError("--frames needs a .blend input")
+    if (args.frames or args.animation) and ext != ".blend":
+        raise CliError("--frames and -a need a .blend input (a .vdb: --turntable FRAMES)")
     if ext == ".vdb":
         obj = new_volume_scene(path, args.grid or "")
         volumes = [obj]
@@ -394,18 +542,66 @@ def render(args):
         raise
 
 
+def _plan_output(args, scene, ext, outputs):
+    """(is_video, frame range or None, output path or None): what the arguments and, for a .blend
+    without -o, the scene's output settings ask for. Sets the scene's output format."""
+    if args.output:
+        outputs.refuse_input(os.path.abspath(args.output), "output")
+        if os.path.isdir(args.output):
+            raise CliError(f"the output {os.path.abspath(args.output)} is a folder")
+        media_type, file_format, output = output_format(os.path.abspath(args.output), args.video, args.multilayer)
+        set_output_format(scene, media_type, file_format)
+    elif ext == ".blend":
+        if args.video:
+            set_output_format(scene, 'VIDEO', 'FFMPEG')
+        elif args.multilayer:
+            set_output_format(scene, *MULTILAYER)
+        output = None      # the scene's own output path (Blender's Output Properties)
+    else:
+        raise CliError("a .vdb needs -o OUTPUT")
+    settings = scene.render.image_settings
+    is_video = settings.media_type == 'VIDEO'
+    if is_video and settings.file_format != 'FFMPEG':
+        raise CliError("the scene's video output is not FFmpeg; use -o NAME.mp4")
+    if args.frames:
+        frames = tuple(args.frames)
+    elif args.turntable:
+        frames = (1, args.turntable)
+    elif args.animation or is_video:
+        if ext != ".blend":
+            raise CliError("a .vdb has no animation: use --turntable FRAMES")
+        frames = (scene.frame_start, scene.frame_end)
+    else:
+        frames = None
+    return is_video, frames, output
+
+
+def _image_finals(scene, output, frames):
+    """(frame, final path) of each image to write."""
+    if output is None:      # the scene's output path, numbered as Blender numbers it
+        scene.render.filepath = bpy.path.abspath(scene.render.filepath or "//")
+        if frames is None:
+            return [(scene.frame_current, scene.render.frame_path(frame=scene.frame_current))]
+        return [(f, scene.render.frame_path(frame=f)) for f in range(frames[0], frames[1] + 1)]
+    if frames is None:
+        return [(scene.frame_current, output)]
+    base, file_ext = os.path.splitext(output)
+    scene.render.filepath = (base if "#" in base else base + "_####") + file_ext
+    scene.render.use_file_extension = False
+    return [(f, scene.render.frame_path(frame=f)) for f in range(frames[0], frames[1] + 1)]
+
+
 def _render(args, scene, volumes, ext, outputs):
     if_exists = "ERROR" if args.no_overwrite else "OVERWRITE"
     scene.render.engine = 'MIDA'
-    scene.render.image_settings.file_format = 'PNG'
-    output = os.path.abspath(args.output)
-    if args.frames:
-        base, _ = os.path.splitext(output)
-        scene.render.filepath = base if "#" in base else base + "_####"
-        scene.render.use_file_extension = True
-        finals = [(f, scene.render.frame_path(frame=f)) for f in range(args.frames[0], args.frames[1] + 1)]
+    is_video, frames, output = _plan_output(args, scene, ext, outputs)
+    if is_video:
+        if output is None:
+            scene.render.filepath = bpy.path.abspath(scene.render.filepath or "//")
+            output = scene.render.frame_path(frame=frames[0])
+        finals = [(None, output)]
     else:
-        finals = [(scene.frame_current, output)]
+        finals = _image_finals(scene, output, frames)
     for _frame, final in finals:
         outputs.check(final, "output", if_exists)
     blend = _blend_path(args.save_blend)
@@ -429,17 +625,20 @@ def _render(args, scene, volumes, ext, outputs):
     if max(width, height) > MAX_IMAGE_SIDE:
         raise CliError(f"the image would be {width} x {height} pixels; at most {MAX_IMAGE_SIDE} a side "
                        "(use --size)")
+    if is_video and (width % 2 or height % 2):
+        raise CliError(f"H.264 needs an even width and height, got {width} x {height} (use --size)")
     if args.precision:
         scene.mida.texture_format = args.precision
     if args.transparent:
         scene.render.film_transparent = True
-    if args.orbit or (ext == ".vdb"):
-        if not volumes:
-            raise CliError("--orbit needs a volume in the scene")
-        place_orbit_camera(volumes[0], *(args.orbit or DEFAULT_ORBIT))
-    if scene.camera is None:
-        raise CliError("the scene has no camera (use --orbit to place one)")
-    scene.render.image_settings.color_mode = 'RGBA' if scene.render.film_transparent else 'RGB'
+    if settings_multilayer(scene) and ext == ".vdb":
+        for layer in scene.view_layers:     # every pass the engine has
+            layer.use_pass_z = True
+    _place_camera(args, scene, volumes, ext)
+    _apply_color_mode(scene)
+    if is_video and scene.render.film_transparent:
+        print("mida_paint: warning: H.264 has no alpha; the transparent background is written black",
+              file=sys.stderr)
     if blend:
         save_blend(outputs, blend, scene, if_exists)
     if bpy.app.background:
@@ -447,18 +646,46 @@ def _render(args, scene, volumes, ext, outputs):
         # stops Blender loading its own copy of every grid (render visibility is unchanged).
         for obj in volumes:
             obj.hide_viewport = True
-    for frame, final in finals:
-        if args.frames:
-            scene.frame_set(frame)
-        _render_to(outputs, scene, final, if_exists)
-    outputs.publish()
-    if args.frames:
-        print(f"mida_paint: rendered frames {args.frames[0]}-{args.frames[1]} to {finals[0][1]} ... "
-              f"{finals[-1][1]}")
+    if is_video:
+        _render_video(outputs, scene, frames, finals[0][1], if_exists)
     else:
-        print(f"mida_paint: wrote {output}")
+        for frame, final in finals:
+            if frames:
+                scene.frame_set(frame)
+            _render_to(outputs, scene, final, if_exists)
+    outputs.publish()
+    if is_video:
+        print(f"mida_paint: wrote {finals[0][1]} (H.264, frames {frames[0]}-{frames[1]})")
+    elif frames:
+        print(f"mida_paint: rendered frames {frames[0]}-{frames[1]} to {finals[0][1]} ... {finals[-1][1]}")
+    else:
+        print(f"mida_paint: wrote {finals[0][1]}")
     if blend:
         print(f"mida_paint: saved {blend}")
+
+
+def settings_multilayer(scene):
+    return scene.render.image_settings.media_type == 'MULTI_LAYER_IMAGE'
+
+
+def _place_camera(args, scene, volumes, ext):
+    """--turntable: a keyframed turntable (mida.flythrough); --orbit or a .vdb: one orbit camera."""
+    if args.turntable:
+        if not volumes:
+            raise CliError("--turntable needs a volume in the scene")
+        from .flythrough_ops import FlythroughError, make_flythrough
+        azimuth, elevation = args.orbit or DEFAULT_ORBIT
+        try:
+            make_flythrough(bpy.context, 'TURNTABLE', 1, args.turntable, volume=volumes[0].name, fov=FOV_DEG,
+                            elevation=elevation, start_angle=azimuth)
+        except FlythroughError as exc:
+            raise CliError(str(exc)) from None
+    elif args.orbit or ext == ".vdb":
+        if not volumes:
+            raise CliError("--orbit needs a volume in the scene")
+        place_orbit_camera(volumes[0], *(args.orbit or DEFAULT_ORBIT))
+    if scene.camera is None:
+        raise CliError("the scene has no camera (use --orbit to place one)")
 
 
 def _print_progress():
