@@ -4,6 +4,7 @@ Both call FrameRenderer.draw with a FrameView; nothing here may raise into
 Blender's render loop, so failures become reports and the frame still renders.
 """
 
+import time
 import traceback
 
 import bpy
@@ -20,6 +21,11 @@ BAND_ROWS = 256
 # Callables given (color, depth) float arrays of each finished final render;
 # tests use them to read the exact pass values.
 CAPTURE_HOOKS = []   # final renders are drawn in bands: progress, cancelling, no GPU timeouts
+
+# Seconds of the last final render's parts (snapshot, draw with read-back, render-result copy,
+# whole render()): what bench/bench_envelope.py and bench/soak_animation.py compare with the
+# render.render() call around it.
+last_frame_times = {}
 
 
 def update_volume_limits():
@@ -55,6 +61,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
 
     # -- final render -----------------------------------------------------
     def render(self, depsgraph):
+        started = time.perf_counter()
+        times = {"snapshot_s": 0.0, "draw_s": 0.0}
         scene = depsgraph.scene
         full_size, (x, y, w, h) = render_rect(scene.render)
         color = np.zeros((h, w, 4), np.float32)
@@ -66,12 +74,14 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             else:
                 view, proj = snapshots.camera_matrices(depsgraph, camera, *full_size)
                 snap = snapshots.take(depsgraph)
+                times["snapshot_s"] = time.perf_counter() - started
                 status.begin_frame()
                 update_volume_limits()
                 rows = list(range(0, h, BAND_ROWS))
                 for done, row in enumerate(rows):
                     if self.test_break():
                         break
+                    self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}")
                     band_h = min(BAND_ROWS, h - row)
                     frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h), proj @ view)
                     color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
@@ -83,6 +93,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         except Exception as exc:   # never raise into the render loop
             _debug_traceback()
             self.report({'ERROR'}, f"MIDA render failed: {exc}")
+        copy_started = time.perf_counter()
+        times["draw_s"] = copy_started - started - times["snapshot_s"]
         # With a border, Blender's result covers only the border rect, addressed from (0, 0)
         result = self.begin_result(0, 0, w, h)
         passes = result.layers[0].passes
@@ -91,6 +103,10 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         if depth_pass is not None:
             depth_pass.rect.foreach_set(depth.ravel())
         self.end_result(result)
+        finished = time.perf_counter()
+        times.update(result_s=finished - copy_started, render_s=finished - started)
+        last_frame_times.clear()
+        last_frame_times.update(times)
         for hook in CAPTURE_HOOKS:
             hook(color, depth[..., 0])
 

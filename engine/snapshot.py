@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 from ..envelope import field as metaball_field
-from . import envelope_data, meshes, preview
+from . import envelope_data, meshes, preview, volume_cache
 
 
 @dataclass
@@ -117,14 +117,27 @@ def ranges_chosen(volume):
     return not paths.isdisjoint(RANGE_PATHS)
 
 
-def volume_file(volume):
-    """Absolute path of the file a (possibly evaluated) Volume datablock reads at this frame."""
-    path = volume.filepath
-    if volume.is_sequence:
-        frame_path = volume.grids.frame_filepath
-        if frame_path:
-            path = frame_path
-    return bpy.path.abspath(path, library=volume.library)
+def frame_filepath(volume, scene_frame):
+    """Absolute path of the file a Volume reads at scene_frame: for a numbered sequence
+    (is_sequence) the frame's file, picked as Blender picks it (frame_start, frame_duration,
+    frame_offset, sequence_mode); None where a Clip sequence shows nothing. Computed from the
+    settings rather than read from volume.grids, which is empty until Blender loads the grids
+    (and background renders keep Blender from loading its own copy)."""
+    path = bpy.path.abspath(volume.filepath, library=volume.library)
+    if not volume.is_sequence:
+        return path
+    number = volume_cache.sequence_frame(scene_frame, volume.frame_start, volume.frame_duration,
+                                         volume.frame_offset, volume.sequence_mode)
+    return None if number is None else volume_cache.sequence_path(path, number)
+
+
+def volume_file(volume, scene_frame=None):
+    """Absolute path of the file a (possibly evaluated) Volume datablock reads at scene_frame (default:
+    the context scene's frame); a sequence outside its Clip range gives its first file's path."""
+    if scene_frame is None:
+        scene_frame = bpy.context.scene.frame_current
+    path = frame_filepath(volume, scene_frame)
+    return bpy.path.abspath(volume.filepath, library=volume.library) if path is None else path
 
 
 def take(depsgraph, space_view3d=None):
@@ -150,9 +163,12 @@ def take(depsgraph, space_view3d=None):
             continue
         volume = obj.data
         settings = volume.mida
+        path = frame_filepath(volume, scene.frame_current)
+        if path is None:        # a Clip sequence outside its frames: nothing to draw, as in Blender
+            continue
         snap.volumes.append(VolumeDraw(
             name=obj.original.name,
-            path=volume_file(volume),
+            path=path,
             grid_name=settings.grid_name,
             object_matrix=np.array(inst.matrix_world, dtype=np.float64),
             sample_rate=settings.sample_rate,

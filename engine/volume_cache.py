@@ -3,9 +3,17 @@
 Two layers: the CPU layer (numpy, for histograms and picking) can be filled
 without a GPU; the GPU layer is created inside the engine's GPU context. Both
 are dropped when no volume in the scene uses them any more (`retain`).
+
+Animations: an unchanged file keeps its entry, so its texture is uploaded once per
+animation, not per frame (`counters` count loads and uploads). A numbered sequence
+(name_0001.vdb ...; `sequence_frame`/`sequence_path` pick a frame's file as Blender does)
+is a new key each frame; `retain` frees the frames the drawn frame no longer uses, and
+outside drawing (histograms, picking) at most SEQUENCE_FRAMES_RESIDENT frames of one
+numbered family stay besides those the last drawn frame used.
 """
 
 import os
+import re
 import threading
 from dataclasses import dataclass, field
 
@@ -36,6 +44,80 @@ class CachedVolume:
 
 _entries = {}
 _lock = threading.Lock()
+_last_retained = set()
+SEQUENCE_FRAMES_RESIDENT = 2
+# Loads from disk and GPU uploads since start: what tests and the soak check "once per animation" with
+counters = {"loads": 0, "texture_uploads": 0, "cells_uploads": 0}
+
+_FRAME_DIGITS = re.compile(r"(\d+)(?!.*\d)")
+
+
+def sequence_frame(scene_frame, frame_start=1, frame_duration=0, frame_offset=0, mode='CLIP'):
+    """The file number a numbered sequence shows at scene_frame, as Blender's volume_sequence_frame
+    (Volume.frame_start/frame_duration/frame_offset/sequence_mode); None where CLIP shows nothing."""
+    if frame_duration <= 0:
+        return None
+    frame = int(scene_frame) - frame_start + 1
+    if mode == 'CLIP':
+        if frame < 1 or frame > frame_duration:
+            return None
+    elif mode == 'EXTEND':
+        frame = min(max(frame, 1), frame_duration)
+    elif mode == 'REPEAT':
+        frame %= frame_duration
+        if frame == 0:
+            frame = frame_duration
+    elif mode == 'PING_PONG':
+        period = frame_duration * 2 - 2
+        if period <= 0:
+            frame = 1
+        else:
+            frame %= period
+            if frame == 0:
+                frame = period
+            if frame > frame_duration:
+                frame = frame_duration * 2 - frame
+    return frame + frame_offset
+
+
+def sequence_path(path, number):
+    """path with the last run of digits in its file name (before the extension) replaced by number,
+    zero-padded to the same width (Blender's BLI_path_frame_get/BLI_path_frame); unchanged when the
+    name has no digits."""
+    folder, name = os.path.split(path)
+    stem, ext = os.path.splitext(name)
+    match = _FRAME_DIGITS.search(stem)
+    if match is None:
+        return path
+    digits = match.group(1)
+    stem = stem[:match.start(1)] + f"{number:0{len(digits)}d}" + stem[match.end(1):]
+    return os.path.join(folder, stem + ext)
+
+
+def _family(path):
+    """The numbered family of a file (its name with the last digit run masked), or None."""
+    folder, name = os.path.split(os.path.normpath(path))
+    stem, ext = os.path.splitext(name)
+    match = _FRAME_DIGITS.search(stem)
+    return None if match is None else (folder, stem[:match.start(1)] + "#" + stem[match.end(1):], ext)
+
+
+def _bound_family(new_key):
+    """Free the least recently loaded frames of new_key's family beyond SEQUENCE_FRAMES_RESIDENT
+    (never one the last drawn frame uses). Called with the lock held."""
+    family = _family(new_key[0])
+    if family is None:
+        return
+    same = [k for k in _entries if k != new_key and k not in _last_retained and _family(k[0]) == family]
+    for key in same[:max(0, len(same) - (SEQUENCE_FRAMES_RESIDENT - 1))]:
+        del _entries[key]
+
+
+def resident_keys(path):
+    """Cached keys of path's numbered family (path itself if it has no number)."""
+    family = _family(path)
+    with _lock:
+        return [k for k in _entries if (_family(k[0]) == family if family else k[0] == os.path.normpath(path))]
 
 
 # The 3D texture size every OpenGL 4.x GPU supports; the real limit is asked for
@@ -99,9 +181,11 @@ def get(path, grid_name="", with_gpu_buffer=False):
         if entry is not None:
             return entry
         entry = CachedVolume(key)
+        _bound_family(key)
         if key[2] is None:
             entry.error = f"volume file not found: {path}"
         else:
+            counters["loads"] += 1
             try:
                 allocate = _gpu_buffer_allocator if with_gpu_buffer else None
                 budget, max_size = key[3], key[4]
@@ -135,6 +219,7 @@ def texture(entry, fmt):
             entry.grid.owner = owner
             del values
         ni, nj, nk = entry.grid.shape
+        counters["texture_uploads"] += 1
         tex = entry.textures[fmt] = gpu.types.GPUTexture((nk, nj, ni), format=fmt, data=owner)
     return tex
 
@@ -144,6 +229,7 @@ def cells_texture(entry):
     if entry.cells_texture is None:
         import gpu
         ci, cj, ck, _ = entry.cells.shape
+        counters["cells_uploads"] += 1
         data = gpu.types.Buffer('FLOAT', entry.cells.size, entry.cells.ravel())
         entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F', data=data)
     return entry.cells_texture
@@ -154,6 +240,8 @@ def retain(keys):
     with _lock:
         for key in [k for k in _entries if k not in keys]:
             del _entries[key]
+        _last_retained.clear()
+        _last_retained.update(keys)
 
 
 def cached_keys():
@@ -164,3 +252,4 @@ def cached_keys():
 def clear():
     with _lock:
         _entries.clear()
+        _last_retained.clear()
