@@ -106,40 +106,30 @@ def orbit_dolly(corners, target, frames, start_deg=0.0, orbit_deg=90.0, elevatio
     return path
 
 
-def arc_length_points(points, count):
-    """`count` points spaced evenly by arc length along a polyline (the first and last included)."""
+def arc_length_points(points, fractions):
+    """Points at the given fractions (0..1) of a polyline's length, exactly on the polyline."""
     points = np.asarray(points, np.float64)
     if len(points) < 2:
         raise ValueError("the curve needs at least two points")
     lengths = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(points, axis=0), axis=1))])
     if lengths[-1] <= 0.0:
         raise ValueError("the curve has no length")
-    wanted = np.linspace(0.0, lengths[-1], count) if count > 1 else np.zeros(1)
+    wanted = np.clip(np.asarray(fractions, np.float64), 0.0, 1.0) * lengths[-1]
     return np.column_stack([np.interp(wanted, lengths, points[:, axis]) for axis in range(3)])
 
 
 def follow_curve(points, frames, target=None, easing="LINEAR", look_ahead=0.02):
     """Along a polyline (the evaluated curve) at even speed, eased; looking at target, or along the
-    path (at the point look_ahead of the length ahead) when target is None."""
-    points = np.asarray(points, np.float64)
-    fine = arc_length_points(points, 2048)
+    path (at the point look_ahead of the length ahead; behind, reversed, at the end) when target is None."""
     path = []
     for u in progress(frames, easing):
-        location = _along(fine, u)
+        location, ahead, behind = arc_length_points(points, [u, u + look_ahead, u - look_ahead])
         if target is not None:
             aim = np.asarray(target, np.float64)
         else:
-            ahead = min(u + look_ahead, 1.0)
-            aim = _along(fine, ahead) if ahead > u else location + (location - _along(fine, u - look_ahead))
+            aim = ahead if u + look_ahead <= 1.0 else 2 * location - behind
         path.append(look_at(location, aim))
     return path
-
-
-def _along(fine, u):
-    position = u * (len(fine) - 1)
-    i = min(int(position), len(fine) - 2)
-    w = position - i
-    return fine[i] * (1.0 - w) + fine[i + 1] * w
 
 
 def clip_range(path, corners):
