@@ -127,7 +127,8 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
     return gpu_shaders.pack_block(_LAYOUT, dict(
-        **modes.pack_region("outside", vol.outside, data_range), **modes.pack_region("inside", vol.inside, data_range),
+        **modes.pack_region("outside", vol.outside, data_range),
+        **modes.pack_region("inside", vol.inside, data_range),
         ndc_to_world=ndc_to_world, world_to_index=world_to_index, world_to_camera=world_to_camera,
         view_z_row=view.view[2], dims=[*dims, max_steps],
         march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],

@@ -211,8 +211,9 @@ def _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, fr
     t_exit = np.minimum(t_exit, seg_len)
     if meshes is not None:
         t_exit = np.minimum(t_exit, meshes.opaque_t)
-    return Rays(origin, direction, o_i, d_i, t_enter, t_exit, jitter(px, py, frame) if use_jitter else np.zeros(px.shape),
-                np.asarray(index_to_world), world_to_index, np.asarray(view)[2])
+    jit = jitter(px, py, frame) if use_jitter else np.zeros(px.shape)
+    return Rays(origin, direction, o_i, d_i, t_enter, t_exit, jit, np.asarray(index_to_world), world_to_index,
+                np.asarray(view)[2])
 
 
 @dataclass
