@@ -13,7 +13,7 @@ import numpy as np
 from .. import gpu_shaders, modes
 from ..envelope import field
 from ..gpu_shaders.constants import FAR_DEPTH, MAX_SCREEN_STROKES, PEEL_LAYERS
-from ..reference.mida import field_search_step
+from ..volume.sampling import field_search_step
 from . import envelope_gpu, meshes, status, volume_cache
 
 

@@ -131,14 +131,13 @@ def test_empty_space_skipping_is_exact_on_a_sparse_volume(empty_scene, tmp_path)
 
 
 def test_macro_cells_bound_every_trilinear_sample():
-    from mida_paint.volume import macro
+    from mida_paint.volume import macro, sampling
     rng = np.random.default_rng(3)
     vol = rng.random((19, 9, 26)).astype(np.float32)
     cells = macro.min_max_cells(vol, 8)
     assert cells.shape == (3, 1, 4, 2)
-    from mida_paint.reference import mida
     p = rng.random((5000, 3)) * (np.array(vol.shape) - 1)
-    v = mida.trilinear(vol.astype(np.float64), p)
+    v = sampling.trilinear(vol.astype(np.float64), p)
     c = np.minimum((p // 8).astype(int), np.array(cells.shape[:3]) - 1)
     lo, hi = cells[c[:, 0], c[:, 1], c[:, 2], 0], cells[c[:, 0], c[:, 1], c[:, 2], 1]
     assert np.all(v >= lo - 1e-6) and np.all(v <= hi + 1e-6)
