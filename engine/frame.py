@@ -127,8 +127,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
     return gpu_shaders.pack_block(_LAYOUT, dict(
-        **modes.pack_region("outside", vol.outside, data_range),
-        **modes.pack_region("inside", vol.inside, data_range),
+        **_region_members("outside", vol.outside, data_range), **_region_members("inside", vol.inside, data_range),
         ndc_to_world=ndc_to_world, world_to_index=world_to_index, world_to_camera=world_to_camera,
         view_z_row=view.view[2], dims=[*dims, max_steps],
         march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
@@ -142,6 +141,14 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
 
 
 _LAYOUT = gpu_shaders.frame_layout()
+
+
+def _region_members(region, style, data_range):
+    """The block members of a region ("outside", "inside"): what its mode packs, zeros in the
+    members its mode does not use (a member no mode declared is rejected by pack_block)."""
+    values = {name: np.zeros(size) for name, size in _LAYOUT if name.startswith(f"{region}_")}
+    values.update(modes.pack_region(region, style, data_range))
+    return values
 
 
 def _mesh_only_uniforms(view, snapshot, mesh_layers):

@@ -119,22 +119,32 @@ def test_frame_layout_rejects_an_unknown_array_size(monkeypatch):
         gpu_shaders.frame_layout()
 
 
-def test_style_packs_itself_where_the_layout_says():
-    """pack_uniforms puts each region's packed style at its members' offsets, as float32."""
-    outside = RegionStyle(low=0.2, high=0.7, base_color=(1.0, 0.5, 0.25), gamma=0.3, opacity=0.8)
-    inside = RegionStyle(low=0.5, high=0.5)            # empty range: inverse width 0
+def pack_arguments(outside, inside):
+    """pack_uniforms' arguments for a small volume (data range 0-2) with these region styles."""
     grid = SimpleNamespace(shape=(8, 6, 4), value_min=0.0, value_max=2.0)
     entry = SimpleNamespace(grid=grid, cell_size=8, cells=np.zeros((1, 1, 1, 2)))
     vol = frame.ResolvedVolume(SimpleNamespace(sample_rate=1.0, envelope=None), entry, np.eye(4), outside, inside)
     view = frame.FrameView(np.eye(4), np.eye(4), (10, 10), (0, 0, 10, 10))
-    snap = SimpleNamespace(screen=None, use_jitter=False, frame=1, frame_aspect=1.0)
-    block = frame.pack_uniforms(vol, view, snap)
-    layout = gpu_shaders.frame_layout()
-    assert block.dtype == np.float32 and block.size == sum(size for _, size in layout)
+    return vol, view, SimpleNamespace(screen=None, use_jitter=False, frame=1, frame_aspect=1.0)
+
+
+def block_offsets():
+    """(first, end) float of each member of the block."""
     offsets, at = {}, 0
-    for name, size in layout:
+    for name, size in gpu_shaders.frame_layout():
         offsets[name] = (at, at + size)
         at += size
+    return offsets
+
+
+def test_style_packs_itself_where_the_layout_says():
+    """pack_uniforms puts each region's packed style at its members' offsets, as float32."""
+    outside = RegionStyle(low=0.2, high=0.7, base_color=(1.0, 0.5, 0.25), gamma=0.3, opacity=0.8)
+    inside = RegionStyle(low=0.5, high=0.5)            # empty range: inverse width 0
+    block = frame.pack_uniforms(*pack_arguments(outside, inside))
+    layout = gpu_shaders.frame_layout()
+    assert block.dtype == np.float32 and block.size == sum(size for _, size in layout)
+    offsets = block_offsets()
     for region, style in (("outside", outside), ("inside", inside)):
         packed = modes.pack_region(region, style, (0.0, 2.0))
         assert set(packed) == {f"{region}_range", f"{region}_color"}
@@ -146,6 +156,23 @@ def test_style_packs_itself_where_the_layout_says():
     assert block[offsets["inside_range"][0] + 2] == 0.0
     with pytest.raises(ValueError, match="not in the block"):
         gpu_shaders.pack_block(layout, {**{n: np.zeros(s) for n, s in layout}, "outside_extra": [0.0] * 4})
+
+
+def test_a_mode_packs_only_its_members(monkeypatch):
+    """Members a region's mode does not pack are zeros; one the block does not have is refused."""
+    import dataclasses
+    mida_mode = modes.MODES["mida"]
+    monkeypatch.setitem(modes.MODES, "range_only", dataclasses.replace(
+        mida_mode, name="range_only", pack=lambda style, data_range: {"range": [1.0, 2.0, 3.0, 4.0]}))
+    block = frame.pack_uniforms(*pack_arguments(RegionStyle(mode="range_only"), RegionStyle()))
+    offsets = block_offsets()
+    assert np.array_equal(block[slice(*offsets["outside_range"])], [1.0, 2.0, 3.0, 4.0])
+    assert not block[slice(*offsets["outside_color"])].any()
+    assert block[slice(*offsets["inside_color"])].any()            # the inside region is still MIDA's
+    monkeypatch.setitem(modes.MODES, "extra", dataclasses.replace(
+        mida_mode, pack=lambda style, data_range: {"extra": [0.0] * 4}))
+    with pytest.raises(ValueError, match="outside_extra"):
+        frame.pack_uniforms(*pack_arguments(RegionStyle(mode="extra"), RegionStyle()))
 
 
 @pytest.mark.parametrize("name", modes.NAMES)
