@@ -13,7 +13,6 @@ import importlib
 from typing import Callable
 
 NAMES = ("mida",)          # the registered modes, in the order the UI lists them
-DEFAULT = "mida"
 
 
 @dataclass(frozen=True)

@@ -248,3 +248,49 @@ def test_variants_are_define_sets_compiled_once(empty_scene, tmp_path, fresh_sha
     shader = gpu_shaders.get("mida_raymarch", dict(gpu_shaders.raymarch_defines(with_surface=True)))
     assert shader is gpu_shaders._compiled[("mida_raymarch", tuple(sorted(keys[True].items())))]
     assert len([key for key in gpu_shaders._compiled if key[0] == "mida_raymarch"]) == 3
+
+
+def test_regions_with_different_modes(empty_scene, tmp_path, monkeypatch, fresh_shaders):
+    """Outside and inside drawn by two modes in one variant (the dispatch's two-mode path): a test
+    mode 'swap', MIDA with the colour's channels reversed and no finish of its own, draws the
+    inside; GPU and reference agree, and only the enclosed part changes."""
+    import dataclasses
+    import types
+    obj, scene = volume_scene(tmp_path, base_color=(1.0, 0.5, 0.1), gamma=0.5)
+    obj.data.mida.inside.base_color = (1.0, 0.5, 0.1)
+    obj.data.mida.inside.gamma = -0.5
+    helpers.add_envelope(obj, [((0.0, 0.0, 0.0), 0.7)])
+    single, _ = helpers.render_frame()
+
+    source = gpu_shaders.source
+
+    def swap_glsl():
+        text = re.sub(r"\bmida_", "swap_", source("modes/mida.glsl")).replace("f * s.color.rgb", "f * s.color.bgr")
+        return re.sub(r"(void swap_finish\(inout Composite acc\)\n\{).*?\n\}", r"\1\n}", text, flags=re.S)
+
+    def with_swap(*names):
+        return "\n".join(swap_glsl() if name == "modes/swap.glsl" else source(name) for name in names)
+
+    monkeypatch.setattr(gpu_shaders, "source", with_swap)
+    march_defines = frame.march_defines
+    monkeypatch.setattr(frame, "march_defines", lambda vol, baked: {**march_defines(vol, baked), "INSIDE_MODE": "swap"})
+    twin = reference_modes.get("mida")
+    swap = types.ModuleType("swap")
+    swap.__dict__.update({f: getattr(twin, f) for f in reference_modes.FUNCTIONS})
+    swap.style = lambda style, data_range: dataclasses.replace(twin.style(style, data_range),
+                                                               color=twin.style(style, data_range).color[::-1])
+    swap.finish = lambda acc: None
+    get = reference_modes.get
+    monkeypatch.setattr(reference_modes, "get", lambda name: swap if name == "swap" else get(name))
+    render_volume = mida.render_volume
+    monkeypatch.setattr(mida, "render_volume", lambda *a, inside=None, **k: render_volume(
+        *a, inside=dataclasses.replace(inside, mode="swap"), **k))
+
+    mixed, _ = helpers.render_frame()
+    assert any(dict(d).get("INSIDE_MODE") == "swap" for name, d in gpu_shaders._compiled)
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert_close(mixed, ref)
+    changed = np.abs(mixed - single).max(axis=-1) > 0.02
+    assert 0.02 < changed.mean() < 0.6                   # the enclosed part, not the whole volume
+    bluer = (mixed[..., 2] - mixed[..., 0]) > (single[..., 2] - single[..., 0]) + 0.05
+    assert np.array_equal(bluer, bluer & changed) and bluer.any()
