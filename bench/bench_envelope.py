@@ -670,6 +670,118 @@ def interpretation(args, frames, bakes):
     return out
 
 
+# ---------------------------------------------------------------------------
+# per-frame cost: where the time around the engine's work goes
+
+COST_MARK = "bench_envelope_frame_cost"
+COST_CONFIGS = (
+    ("no_metaball", "no envelope, MetaBall hidden from render"),
+    ("none_kept", "no envelope, MetaBall kept in the scene (the frame rounds' 'no envelope')"),
+    ("envelope_fine", "envelope, MetaBall render resolution as ensure_envelope sets it (box/96)"),
+    ("envelope_coarse", "envelope, MetaBall render resolution = the box (one cell)"),
+)
+
+
+def frame_cost_phase(bench, frames):
+    """render.render() against the engine's own work, per configuration: the engine's render()
+    (snapshot + bands + result copy, render_engine.last_frame_times) and its FrameRenderer.draw +
+    read_texture (EngineTimer). Then whole animations (render(animation=True), PNGs written) with
+    element 0 keyframed moving: frame-to-frame time against the engine's render()."""
+    from mida_paint.engine import render_engine
+    bpy, mb, env = bench.bpy, bench.env.data, bench.env
+    fine = mb.render_resolution
+    box = float(np.linalg.norm(bench.index_to_world[:3, :3] @ np.array(bench.shape, float)))
+    out = {"fine_render_resolution": fine, "coarse_render_resolution": box, "configs": {}, "animation": {}}
+
+    def configure(config):
+        env.hide_render = config == "no_metaball"
+        bench.configure("none" if config in ("no_metaball", "none_kept") else "surface50")
+        mb.render_resolution = box if config == "envelope_coarse" else fine
+
+    for config, _label in COST_CONFIGS:
+        configure(config)
+        calls, engine, draws = [], [], []
+        for i in range(frames + 2):
+            bench.mb.use_camera(i)
+            call, draw = bench.mb.render()
+            if i >= 2:          # warm-up: shader variants, first upload
+                calls.append(call)
+                draws.append(draw)
+                engine.append(render_engine.last_frame_times["render_s"])
+        med = {k: statistics.median(v) for k, v in (("call", calls), ("engine", engine), ("draw", draws))}
+        out["configs"][config] = {**{f"{k}_median_s": v for k, v in med.items()},
+                                  "call_over_draw": med["call"] / med["draw"],
+                                  "call_over_engine": med["call"] / med["engine"], "n": len(calls)}
+        print(f"  cost {config:16s}: render.render() {med['call'] * 1e3:.0f} ms, engine render() "
+              f"{med['engine'] * 1e3:.0f} ms, draw {med['draw'] * 1e3:.0f} ms, ratio {med['call'] / med['draw']:.2f}",
+              flush=True)
+    scene = bench.scene
+    element = mb.elements[0]
+    x0 = element.co.x
+    for config in ("envelope_fine", "envelope_coarse"):
+        configure(config)
+        bench.mb.use_camera(0)
+        element.co.x = x0
+        element.keyframe_insert("co", frame=1)
+        element.co.x = x0 + 20.0
+        element.keyframe_insert("co", frame=frames)
+        scene.frame_start, scene.frame_end = 1, frames
+        scene.render.filepath = os.path.join(bench.args.out, "cost_anim", f"{config}_")
+        stamps, engine = [], []
+
+        def post(*_):
+            stamps.append(time.perf_counter())
+            engine.append(render_engine.last_frame_times["render_s"])
+        bpy.app.handlers.render_post.append(post)
+        try:
+            bpy.ops.render.render(animation=True)
+        finally:
+            bpy.app.handlers.render_post.remove(post)
+            mb.animation_data_clear()
+            element.co.x = x0
+        gaps = np.diff(stamps)
+        frame_s, engine_s = float(np.median(gaps)), float(np.median(engine[1:]))
+        out["animation"][config] = {"frame_to_frame_median_s": frame_s, "engine_median_s": engine_s,
+                                    "ratio": frame_s / engine_s, "frames": len(stamps)}
+        print(f"  animation {config:16s}: frame to frame {frame_s * 1e3:.0f} ms, engine render() "
+              f"{engine_s * 1e3:.0f} ms, ratio {frame_s / engine_s:.2f}", flush=True)
+    env.hide_render = False
+    mb.render_resolution = fine
+    return out
+
+
+def cost_report(args, cost, command):
+    rows = ["## Per-frame cost: render.render() against the engine's work", "",
+            f"- Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
+            f"- Machine: {br.machine_line()}", f"- Command: `{command}`",
+            f"- Workload: bench_envelope's (the {args.n}^3 phantom, {args.size}x{args.size}, the same cameras and "
+            f"styles, {args.elements} BALL elements, surface 50%); {cost['configs']['no_metaball']['n']} frames a "
+            "configuration after 2 warm-up frames, medians.", "",
+            "| configuration | `render.render()` ms | engine `render()` ms | draw + read ms | "
+            "**render.render() / draw** | render.render() / engine render() |", "|---|---:|---:|---:|---:|---:|"]
+    for config, label in COST_CONFIGS:
+        r = cost["configs"][config]
+        rows.append(f"| {label} | {ms(r['call_median_s'])} | {ms(r['engine_median_s'])} | {ms(r['draw_median_s'])} | "
+                    f"**{r['call_over_draw']:.2f}** | {r['call_over_engine']:.2f} |")
+    rows += ["", "Animations (`render.render(animation=True)`, PNGs written, element 0 keyframed moving 20 voxels):", "",
+             "| MetaBall render resolution | frame to frame ms | engine `render()` ms | **ratio** |", "|---|---:|---:|---:|"]
+    for config, label in (("envelope_fine", "box/96 (ensure_envelope)"), ("envelope_coarse", "the box (one cell)")):
+        r = cost["animation"][config]
+        rows.append(f"| {label} | {ms(r['frame_to_frame_median_s'])} | {ms(r['engine_median_s'])} | **{r['ratio']:.2f}** |")
+    rows += ["", "*draw + read*: FrameRenderer.draw + read_texture of every band (the frame time of the rounds above); "
+             "*engine render()*: the engine's whole render() (snapshot, bands, render-result copy; "
+             "`render_engine.last_frame_times`).", "",
+             "Where the time went: Blender tessellates every visible MetaBall at its *render* resolution while it "
+             "evaluates the render depsgraph: once per `render.render()` call (each call builds a new depsgraph) and, "
+             "in an animation, on every frame where an element moves. ensure_envelope sets that resolution to box/96, "
+             "finer than the viewport's box/48, although the MIDA engine never uses the mesh (it bakes the field "
+             "itself). The 530 ms `render.render()` of the rounds above is that tessellation: its 'no envelope' "
+             "configuration keeps the MetaBall object in the scene. The snapshot, the render-result copy "
+             "(foreach_set) and PNG writing are a few ms. Fix: a MetaBall render resolution of the box "
+             "(ensure_envelope, requested; `mida render` sets it for its own renders)."]
+    return "\n".join(rows)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=256)
@@ -694,6 +806,9 @@ def main(argv=None) -> int:
     ap.add_argument("--bake-radius-factors", default="1,0.5", help="comma list of radius scale factors")
     ap.add_argument("--bake-size", type=int, default=64, help="image size of the bake frames")
     ap.add_argument("--skip-frames", action="store_true", help="bake timings only (no doc update)")
+    ap.add_argument("--cost-only", action="store_true",
+                    help="only the per-frame cost phase (render.render() against the engine's work)")
+    ap.add_argument("--cost-frames", type=int, default=8)
     ap.add_argument("--out", default=br.DEFAULT_OUT)
     ap.add_argument("--doc", default=br.DOC)
     ap.add_argument("--no-doc", action="store_true")
@@ -713,6 +828,11 @@ def main(argv=None) -> int:
     del vol
 
     bench = EnvelopeBench(args, vdb_path)
+    if args.cost_only:
+        cost = frame_cost_phase(bench, args.cost_frames)
+        br.write_results(os.path.join(args.out, "envelope_cost_results.json"), cost,
+                         None if args.no_doc else args.doc, COST_MARK, lambda: cost_report(args, cost, command))
+        return 0
     cpu = br.CpuMeter()
     frames = images = None
     if not args.skip_frames:

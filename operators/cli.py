@@ -641,6 +641,7 @@ def _render(args, scene, volumes, ext, outputs):
               file=sys.stderr)
     if blend:
         save_blend(outputs, blend, scene, if_exists)
+    _skip_envelope_tessellation(scene)
     if bpy.app.background:
         # Nobody sees a viewport here: keeping the volumes out of the viewport depsgraph
         # stops Blender loading its own copy of every grid (render visibility is unchanged).
@@ -662,6 +663,17 @@ def _render(args, scene, volumes, ext, outputs):
         print(f"mida_paint: wrote {finals[0][1]}")
     if blend:
         print(f"mida_paint: saved {blend}")
+
+
+def _skip_envelope_tessellation(scene):
+    """The engine bakes the envelope's field from its elements and never uses Blender's mesh of the
+    envelope MetaBall, which Blender tessellates at the render resolution on every render.render()
+    and on every frame where an element moves: 0.3-0.5 s a frame with 200 elements
+    (docs/benchmarks.md, per-frame cost). The coarsest resolution leaves nothing to tessellate;
+    the saved .blend (--save-blend, staged before) keeps the user's setting."""
+    for obj in scene.objects:
+        if obj.type == 'META' and getattr(obj.data, "mida_envelope", False):
+            obj.data.render_resolution = obj.data.bl_rna.properties["render_resolution"].hard_max
 
 
 def settings_multilayer(scene):
