@@ -7,7 +7,7 @@ a region size; pixel coordinates are Blender's region coordinates (origin bottom
 
 import numpy as np
 
-from ..reference.mida import box_interval, trilinear
+from ..volume.sampling import box_interval, trilinear
 
 
 def mouse_ray(px, py, view, proj, width, height):

@@ -55,7 +55,7 @@ def visibility_with_envelope(volume_obj, index_to_world):
     env = envelope_data.envelope_of(volume_obj)
     if env is not None:
         elements = envelope_data.family_elements(env, bpy.data.objects)
-    from ..reference.mida import trilinear
+    from ..volume.sampling import trilinear
 
     def visible(values, p):
         v = trilinear(values, p)
@@ -341,7 +341,7 @@ class MIDA_OT_envelope_to_mesh(EnvelopeOperator, bpy.types.Operator):
 def range_around(values, index_to_world, point, data_range, radius_voxels=2):
     """Visible range centred on the value at point, as wide as four local standard deviations
     (at least 2% of the data range)."""
-    from ..reference.mida import trilinear
+    from ..volume.sampling import trilinear
     world_to_index = np.linalg.inv(index_to_world)
     p = world_to_index[:3, :3] @ np.asarray(point) + world_to_index[:3, 3]
     centre = float(trilinear(values, p[None])[0])
