@@ -109,6 +109,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         last_frame_times.update(times)
         for hook in CAPTURE_HOOKS:
             hook(color, depth[..., 0])
+        _return_freed_memory()
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')
@@ -154,6 +155,24 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             gpu.state.blend_set('NONE')
         except Exception:
             _debug_traceback()
+
+
+_libc = []
+
+
+def _return_freed_memory():
+    """Hand the heap's freed pages back to the system after each final frame (glibc malloc_trim;
+    1.4 ms at 640x360). Without it a long background animation's resident memory grew by about
+    6 MiB every 100 frames at 640x360 with nothing leaked (bench/soak_animation.py): the frame's
+    large buffers, freed on the render thread, stayed in glibc's arenas."""
+    if not _libc:
+        try:
+            import ctypes
+            _libc.append(ctypes.CDLL("libc.so.6").malloc_trim)
+        except (OSError, AttributeError):     # not glibc (macOS, Windows, musl)
+            _libc.append(None)
+    if _libc[0] is not None:
+        _libc[0](0)
 
 
 def _debug_traceback():

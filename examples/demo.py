@@ -12,6 +12,9 @@
    white-matter range) and a 24-frame turntable at 400x400 into
    out/turntable/frame_0001.png ... frame_0024.png.
 5. Saves out/demo.blend, which reads the volume from its '//' relative path.
+6. Ends with a fly-through: out/flythrough.mp4 (H.264, 48 frames at 320x320), the camera
+   orbiting and dollying in (mida.flythrough) while the visible range sweeps from the cortex
+   to the white matter (keyframed), written and read back through the CLI's video output.
 
 The template is skull-stripped: its outer surface is the cortex, so the wide
 range shows the gyri and sulci, and the narrow range the white matter inside.
@@ -182,6 +185,30 @@ def add_turntable(obj, cli, frames=TURNTABLE_FRAMES):
         fcurve.modifiers.new('CYCLES')           # keeps turning when played past the end
     scene.frame_start, scene.frame_end = 1, frames
     scene.frame_set(1)
+    return cam
+
+
+def render_flythrough(path, size, frames):
+    """The closing shot: orbit and dolly in toward the brain's centre (mida.flythrough) while the
+    outside style sweeps from the cortex to the white matter, as an H.264 MP4 (cli.write_video:
+    staged, its frame count read back)."""
+    import bpy
+    from mida_paint.operators import cli, flythrough_ops
+    scene = bpy.context.scene
+    obj = next(o for o in scene.objects if o.type == 'VOLUME')
+    scene.render.resolution_x = scene.render.resolution_y = size
+    centre, _radius = visible_sphere(obj, CORTEX_STYLE["range_low"])
+    cam = flythrough_ops.make_flythrough(
+        bpy.context, 'ORBIT_DOLLY', 1, frames, volume=obj.name, camera="Fly-through Camera",
+        elevation=ELEVATION, start_angle=STILL_AZIMUTH - 40.0, orbit_angle=80.0, target=tuple(centre),
+        end_distance=0.6, easing='EASE_IN_OUT')
+    fit_fov(cam, obj, CORTEX_STYLE["range_low"])    # the box is mostly air: frame the brain at frame 1
+    style = obj.data.mida.outside
+    for frame, values in ((1, CORTEX_STYLE), (frames, WHITE_MATTER_STYLE)):
+        for name in ("range_low", "range_high", "base_color", "opacity"):
+            setattr(style, name, values[name])
+            style.keyframe_insert(name, frame=frame)
+    cli.write_video(scene, (1, frames), path)
     return cam
 
 
@@ -385,6 +412,11 @@ def main(argv=None):
 
     with timer("reopen out/demo.blend and render frame 7"):
         check_saved_blend(blend_path, frame=7, vdb_name=vdb_name)
+
+    fly_size, fly_frames = (160, 16) if args.quick else (320, 48)
+    with timer(f"render flythrough.mp4 {fly_frames} x {fly_size}x{fly_size}"):
+        render_flythrough(os.path.join(OUT, "flythrough.mp4"), fly_size, fly_frames)
+    print(f"demo: wrote {os.path.relpath(os.path.join(OUT, 'flythrough.mp4'))} ({fly_frames} frames, H.264)")
 
     for name, (mean, tissue, clipped) in numbers.items():
         print(f"demo: {name}: mean luminance {mean:.3f} (image), {tissue:.3f} (tissue), "

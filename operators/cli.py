@@ -479,6 +479,25 @@ def _render_video(outputs, scene, frames, final, if_exists):
     outputs.stage(final, write, _video_check(_expected_size(scene), end - start + 1), if_exists, by_name=True)
 
 
+def write_video(scene, frames, path, if_exists="OVERWRITE"):
+    """Render frames (start, end) of scene into the H.264 MP4 at path, staged and verified as the
+    CLI's outputs are (for scripts such as examples/demo.py); CliError/WriteError on failure, and
+    then nothing is left behind."""
+    set_output_format(scene, 'VIDEO', 'FFMPEG')
+    _apply_color_mode(scene)
+    width, height = _render_size(scene.render)
+    if width % 2 or height % 2:
+        raise CliError(f"H.264 needs an even width and height, got {width} x {height}")
+    outputs = Outputs([])
+    try:
+        outputs.check(path, "video", if_exists)
+        _render_video(outputs, scene, frames, path, if_exists)
+        outputs.publish()
+    except BaseException:
+        outputs.rollback()
+        raise
+
+
 def output_format(path, video=False, multilayer=False):
     """(media_type, file_format, path) for an output name; CliError (one line) for an unknown extension."""
     ext = os.path.splitext(path)[1].lower()
