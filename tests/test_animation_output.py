@@ -15,20 +15,10 @@ import pytest
 
 import helpers
 from conftest import ROOT
+from test_cli import png_pixels as _pixels
 from test_gpu_vs_reference import assert_close, smooth_random
 
 SIZE = (40, 32)
-
-
-def _pixels(path):
-    import bpy
-    image = bpy.data.images.load(str(path), check_existing=False)
-    try:
-        pixels = np.empty(image.size[0] * image.size[1] * image.channels, np.float32)
-        image.pixels.foreach_get(pixels)
-        return pixels.reshape(image.size[1], image.size[0], image.channels)
-    finally:
-        bpy.data.images.remove(image)
 
 
 def animated_scene(folder, frames=12, moving=True):
