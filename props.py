@@ -3,8 +3,8 @@
 Property paths (for scripts and keyframes):
   volume.mida.grid_name, volume.mida.sample_rate
   volume.mida.outside.<style>, volume.mida.inside.<style>
-      style = range_low, range_high, base_color, gamma, opacity,
-              brightness, brightness_floor
+      style = mode, range_low, range_high, base_color, gamma, opacity,
+              brightness, brightness_floor, iso_value, absorption
   volume.mida.envelope_resolution, envelope_color, envelope_opacity
   the envelope: engine.envelope_data.envelope_of(volume_object), a child MetaBall object whose
       data has mida_envelope = True (volume.mida.envelope reads and sets it for scripts)
@@ -19,6 +19,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 
 from .engine import envelope_data
 from .envelope import field
+from . import modes
 from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
 
 
@@ -38,7 +39,13 @@ def _range_chosen(self, context):
 
 
 class MIDA_RegionStyle(bpy.types.PropertyGroup):
-    """How the samples of one region (inside or outside the envelope) are drawn."""
+    """How the samples of one region (inside or outside the envelope) are drawn: by its mode (modes/),
+    which reads some of these properties (Mode.properties)."""
+
+    mode: EnumProperty(
+        name="Mode", description="How this region's samples are drawn",
+        items=[(m.name, m.label, m.description) for m in modes.MODES.values()], default="mida",
+        update=_tag_owner)
 
     range_low: FloatProperty(
         name="Low", description="Lowest visible value, in data units (HU for CT)",
@@ -64,11 +71,22 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         name="Brightness Floor", description="Colour gain for very narrow ranges",
         default=DEFAULT_FLOOR, min=0.0, soft_max=4.0, update=_tag_owner)
 
+    iso_value: FloatProperty(
+        name="Iso Value", description="Isosurface: the value of the surface, in data units",
+        default=0.5, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_tag_owner)
+    absorption: FloatProperty(
+        name="Absorption", description="DVR: absorption per unit of length (Blender units) where the ramp's "
+        "opacity is 1; a slab of thickness L lets exp(-absorption opacity L) through, whatever the voxel size "
+        "and sampling rate (1000 is 1/mm for scans imported at 0.001 units/mm)",
+        default=1000.0, min=0.0, soft_max=20000.0, update=_tag_owner)
+
     def to_style(self):
         return RegionStyle(self.range_low, self.range_high, tuple(self.base_color), self.gamma,
-                           self.opacity, self.brightness, self.brightness_floor)
+                           self.opacity, self.brightness, self.brightness_floor, mode=self.mode,
+                           iso_value=self.iso_value, absorption=self.absorption)
 
-    FIELDS = ("range_low", "range_high", "base_color", "gamma", "opacity", "brightness", "brightness_floor")
+    FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
+              "brightness_floor", "iso_value", "absorption")
 
     def values(self):
         return {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)

@@ -12,7 +12,7 @@ import numpy as np
 
 from .. import gpu_shaders, modes
 from ..envelope import field
-from ..gpu_shaders.constants import FAR_DEPTH, MAX_SCREEN_STROKES, PEEL_LAYERS
+from ..gpu_shaders.constants import FAR_DEPTH, LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume.sampling import field_search_step
 from . import envelope_gpu, meshes, status, volume_cache
 
@@ -50,6 +50,7 @@ def resolve(snapshot, report_error, with_gpu=True):
             lo, hi = entry.default_range
             outside.low = inside.low = lo
             outside.high = inside.high = hi
+            outside.iso_value = inside.iso_value = 0.5 * (lo + hi)
         resolved.append(ResolvedVolume(draw, entry, draw.object_matrix @ entry.grid.index_to_object,
                                        outside, inside))
     return resolved
@@ -198,6 +199,23 @@ def envelope_field(vol):
 
 
 _placeholders = {}
+_lut_textures = {}
+
+
+def _lut_texture(outside, inside):
+    """The pass's colour ramp texture (LUT_SIZE x 2: the outside style's row, the inside's), cached by
+    content: a ramp is baked and uploaded once while it does not change."""
+    import gpu
+    table = modes.lut_rows(outside, inside)
+    key = table.tobytes()
+    tex = _lut_textures.get(key)
+    if tex is None:
+        if len(_lut_textures) >= 16:
+            _lut_textures.clear()
+        size = table.shape[1], table.shape[0]
+        tex = _lut_textures[key] = gpu.types.GPUTexture(
+            size, format='RGBA32F', data=gpu.types.Buffer('FLOAT', table.size, table.ravel()))
+    return tex
 
 
 def _placeholder(fmt, value, size=(1, 1, 1)):
@@ -249,6 +267,8 @@ class FrameRenderer:
                 cells = volume_cache.cells_texture(vol.entry)
             else:
                 texture = cells = _placeholder('RG32F', (0.0, 0.0))
+            lut = _lut_texture(vol.outside, vol.inside) if vol is not None else \
+                _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (LUT_SIZE, 2))
             field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
             field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
             values = pack_uniforms(vol, view, snapshot, last_pass=number == len(ordered) - 1,
@@ -267,6 +287,7 @@ class FrameRenderer:
                 shader.uniform_sampler("cells_tex", cells)
                 shader.uniform_sampler("field_tex", field_tex)
                 shader.uniform_sampler("field_cells_tex", field_cells)
+                shader.uniform_sampler("lut_tex", lut)
                 shader.uniform_sampler("prev_color", targets[src][0])
                 shader.uniform_sampler("prev_depth", targets[src][1])
                 for name, tex in mesh_textures:

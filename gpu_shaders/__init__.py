@@ -76,7 +76,7 @@ def pack_block(layout, values):
 MODE_FUNCTIONS = (
     ("bool", "sees", "Style s, vec2 min_max", "s, min_max"),
     ("bool", "visible", "Style s, float v", "s, v"),
-    ("float", "accumulate", "inout Composite acc, Style s, float v, float exponent", "acc, s, v, exponent"),
+    ("float", "accumulate", "inout Composite acc, Style s, float v, Sample x", "acc, s, v, x"),
     ("bool", "stops_on_opacity", "Style s", "s"),
 )
 
@@ -143,6 +143,7 @@ def _mida_raymarch(defines):
     for layer in range(PEEL_LAYERS):
         info.sampler(8 + 2 * layer, "FLOAT_2D", f"layer_color{layer}")
         info.sampler(9 + 2 * layer, "FLOAT_2D", f"layer_depth{layer}")
+    info.sampler(8 + 2 * PEEL_LAYERS, "FLOAT_2D", "lut_tex")   # colour ramps: LUT_SIZE x 2 (outside, inside)
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")

@@ -15,6 +15,9 @@ OPAQUE_ENOUGH = 1.0 - 1.0 / 1024.0
 # Bisection steps that refine each envelope surface crossing after the search finds it.
 BISECTION_STEPS = 4
 
+# Texels of a style's colour ramp (1D transfer function) lookup texture, over its range.
+LUT_SIZE = 256
+
 # Transparent mesh layers the ray march reads (depth peeling, engine/meshes.py).
 PEEL_LAYERS = 3
 
@@ -28,4 +31,4 @@ FIELD_CHUNK = 128              # field texels along i that one of its invocation
 FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list texture
 
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
-SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES")
+SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE")

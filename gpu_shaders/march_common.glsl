@@ -119,19 +119,25 @@ vec2 visible_interval(Ray r)
 }
 
 /* What the ray has gathered, front to back. The running maximum is MIDA's (and sets the early
- * termination rule); it carries across regions, as the colour does. */
+ * termination rule); it carries across regions, as the colour does. Modes that composite once at
+ * the end (MIP, MinIP) and the isosurface keep their per-ray state here too. */
 struct Composite {
   vec3 C;                        /* premultiplied colour */
   float A;                       /* opacity */
   float depth;                   /* view depth of the first visible sample, FAR_DEPTH until one */
-  float fmax;                    /* running maximum of the normalised value */
+  float fmax;                    /* MIDA: running maximum of the normalised value */
   vec3 mip_c;                    /* colour of the sample that set it */
   float mip_gamma;               /* and its region's MIP share (gamma > 0) */
+  float peak;                    /* MIP: the highest normalised value */
+  vec3 peak_c;                   /* and its colour */
+  float fmin;                    /* MinIP: the lowest normalised value, 2 until one */
+  vec3 min_c;                    /* and its colour */
+  bool iso_hit;                  /* isosurface: the ray has hit it */
 };
 
 Composite composite_empty()
 {
-  return Composite(vec3(0.0), 0.0, FAR_DEPTH, 0.0, vec3(0.0), 0.0);
+  return Composite(vec3(0.0), 0.0, FAR_DEPTH, 0.0, vec3(0.0), 0.0, 0.0, vec3(0.0), 2.0, vec3(0.0), false);
 }
 
 /* Blend a premultiplied colour under what is in front of it (mesh layers), at ray parameter t. */
@@ -144,13 +150,62 @@ void blend_under(inout Composite acc, vec4 rgba, Ray r, float t)
   }
 }
 
-/* A region's style: two vec4 that its mode packs (modes/<mode>.py pack) and reads. */
+/* A region's style: two vec4 that its mode packs (modes/<mode>.py pack) and reads, and the row of
+ * the pass's lookup texture that holds the region's colour ramp (0 outside, 1 inside). */
 struct Style {
   vec4 range;
   vec4 color;
+  int lut_row;
 };
 
 Style region_style(bool inside)
 {
-  return inside ? Style(frame.inside_range, frame.inside_color) : Style(frame.outside_range, frame.outside_color);
+  return inside ? Style(frame.inside_range, frame.inside_color, 1)
+                : Style(frame.outside_range, frame.outside_color, 0);
+}
+
+/* One sample as a mode's accumulate sees it. */
+struct Sample {
+  vec3 p;                        /* index-space position */
+  vec3 dp;                       /* index-space step: the previous grid point is p - dp */
+  float t;                       /* ray parameter (world units) */
+  float step;                    /* step length, world units */
+  float exponent;                /* step / smallest voxel edge (opacity correction) */
+  vec3 origin;                   /* the ray, world (for depths and lighting) */
+  vec3 dir;
+};
+
+/* View depth of the point at ray parameter t of the sample's ray. */
+float sample_depth(Sample x, float t)
+{
+  return -dot(frame.view_z_row, vec4(x.origin + t * x.dir, 1.0));
+}
+
+/* The style's colour ramp at normalised value f in [0, 1]: LUT_SIZE texels over the range, linear
+ * between texel centres (read by hand, so the numpy twin interpolates exactly as here). */
+vec4 ramp_at(Style s, float f)
+{
+  float x = clamp(f, 0.0, 1.0) * float(LUT_SIZE - 1);
+  int i = min(int(x), LUT_SIZE - 2);
+  vec4 a = texelFetch(lut_tex, ivec2(i, s.lut_row), 0);
+  vec4 b = texelFetch(lut_tex, ivec2(i + 1, s.lut_row), 0);
+  return mix(a, b, x - float(i));
+}
+
+/* Unit world-space normal from the volume's gradient (central differences, one voxel apart, in
+ * index space), zero where the gradient vanishes. */
+vec3 gradient_normal(vec3 p)
+{
+  vec3 g = vec3(sample_volume(p + vec3(1.0, 0.0, 0.0)) - sample_volume(p - vec3(1.0, 0.0, 0.0)),
+                sample_volume(p + vec3(0.0, 1.0, 0.0)) - sample_volume(p - vec3(0.0, 1.0, 0.0)),
+                sample_volume(p + vec3(0.0, 0.0, 1.0)) - sample_volume(p - vec3(0.0, 0.0, 1.0)));
+  vec3 n = transpose(mat3(frame.world_to_index)) * g;
+  float len = length(n);
+  return len > 1.0e-20 ? n / len : vec3(0.0);
+}
+
+/* Two-sided headlight: ambient 0.25, diffuse 0.75 (the envelope surface's shading). */
+float headlight(vec3 p, vec3 dir)
+{
+  return 0.25 + 0.75 * abs(dot(gradient_normal(p), dir));
 }

@@ -72,7 +72,8 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       if (!region_visible(inside, style, v)) {
         continue;
       }
-      float a = region_accumulate(inside, acc, style, v, exponent);
+      Sample x = Sample(p, step_len * ray.d_i, t, step_len, exponent, ray.origin, ray.dir);
+      float a = region_accumulate(inside, acc, style, v, x);
       if (acc.depth == FAR_DEPTH && a > 0.0) {
         acc.depth = view_depth(ray, t);
       }

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import importlib
 from typing import Callable
 
-NAMES = ("mida",)          # the registered modes, in the order the UI lists them
+NAMES = ("mida", "dvr", "mip", "minip", "iso", "hidden")          # the registered modes, in the order the UI lists them
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,7 @@ class Mode:
     pack: Callable         # (RegionStyle, (data min, data max)) -> {"range": 4 floats, "color": 4 floats}
     visible_intervals: Callable   # RegionStyle -> [(low, high)]: the data values it can ever draw
     draw: Callable         # (layout, MIDA_RegionStyle) -> None: the mode's rows of the style panel
+    lut: Callable = None   # RegionStyle -> (LUT_SIZE, 4) float32: its colour ramp (modes/ramp.py), if it reads one
 
 
 MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NAMES}
@@ -32,6 +33,15 @@ MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NA
 def of_style(style):
     """The Mode that draws a RegionStyle."""
     return MODES[style.mode]
+
+
+def lut_rows(outside, inside):
+    """(2, LUT_SIZE, 4) float32: the pass's lookup texture, the outside style's ramp then the inside's
+    (zeros for a mode that reads none)."""
+    import numpy as np
+    from ..gpu_shaders.constants import LUT_SIZE
+    rows = [of_style(s).lut(s) if of_style(s).lut else np.zeros((LUT_SIZE, 4), np.float32) for s in (outside, inside)]
+    return np.stack(rows).astype(np.float32)
 
 
 def pack_region(region, style, data_range):

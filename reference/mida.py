@@ -190,11 +190,17 @@ class Composite:
     fmax: np.ndarray
     mip_c: np.ndarray
     mip_gamma: np.ndarray
+    peak: np.ndarray                  # MIP: the highest normalised value and its colour
+    peak_c: np.ndarray
+    fmin: np.ndarray                  # MinIP: the lowest, 2 until one, and its colour
+    min_c: np.ndarray
+    iso_hit: np.ndarray               # isosurface: the ray has hit it
 
     @classmethod
     def empty(cls, shape):
         return cls(np.zeros(shape + (3,)), np.zeros(shape), np.full(shape, FAR_DEPTH), np.zeros(shape),
-                   np.zeros(shape + (3,)), np.zeros(shape))
+                   np.zeros(shape + (3,)), np.zeros(shape), np.zeros(shape), np.zeros(shape + (3,)),
+                   np.full(shape, 2.0), np.zeros(shape + (3,)), np.zeros(shape, bool))
 
     def blend_under(self, rows, rgba, depth):
         """Premultiplied rgba (m, 4) under what the rays of rows gathered, at view depth."""
@@ -202,6 +208,29 @@ class Composite:
         self.C[rows] = self.C[rows] + (1 - A)[:, None] * rgba[:, :3]
         self.A[rows] = A + (1 - A) * rgba[:, 3]
         self.depth[rows] = np.where((self.depth[rows] == FAR_DEPTH) & (rgba[:, 3] > 0), depth, self.depth[rows])
+
+
+@dataclass
+class Samples:
+    """The samples a mode's accumulate gets (the shader's Sample), one row per sample."""
+    p: np.ndarray                     # (m, 3) index-space positions
+    dp: np.ndarray                    # (m, 3) index-space step: the previous grid point is p - dp
+    t: np.ndarray                     # (m,) ray parameters
+    step: float                       # world units
+    exponent: float                   # step / smallest voxel edge
+    direction: np.ndarray             # (m, 3) the rays' world directions
+    values: np.ndarray                # the volume (for gradients and bisection)
+    world_to_index: np.ndarray
+    rays: object                      # Rays, and the pixels of the samples
+    rows: tuple
+
+    def take(self, sel):
+        return Samples(self.p[sel], self.dp[sel], self.t[sel], self.step, self.exponent, self.direction[sel],
+                       self.values, self.world_to_index, self.rays, (self.rows[0][sel], self.rows[1][sel]))
+
+    def depth(self, t):
+        """View depth of the points at ray parameters t of the samples' rays."""
+        return self.rays.depth(self.rows, t)
 
 
 class Regions:
@@ -348,11 +377,13 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         p = rays.o_i[rows] + ti[:, None] * rays.d_i[rows]
         is_in = regions.inside(rows, p, ti)
         v = trilinear(values, p)
+        samples = Samples(p, step * rays.d_i[rows], ti, step, exponent, rays.direction[rows], values,
+                          rays.world_to_index, rays, rows)
         a = np.zeros(len(ti))
         for region, (mode, s) in enumerate(drawn):
             sel = np.flatnonzero(is_in == bool(region))
             sel = sel[mode.visible(s, v[sel])]
-            a[sel] = mode.accumulate(acc, (rows[0][sel], rows[1][sel]), s, v[sel], exponent)
+            a[sel] = mode.accumulate(acc, (rows[0][sel], rows[1][sel]), s, v[sel], samples.take(sel))
         first = (a > 0) & (acc.depth[rows] == FAR_DEPTH)
         acc.depth[rows] = np.where(first, rays.depth(rows, ti), acc.depth[rows])
         done = ((acc.fmax[rows] >= 1.0) | stop_on_opacity) & (acc.A[rows] >= OPAQUE_ENOUGH)

@@ -24,6 +24,10 @@ class RegionStyle:
     compensation: float = DEFAULT_COMPENSATION
     compensation_floor: float = DEFAULT_FLOOR
     mode: str = "mida"            # the mode that draws it: its entry in the registry (modes/)
+    iso_value: float = 0.5        # isosurface: the value of the surface, data units
+    absorption: float = 1000.0    # DVR: absorption per world unit at ramp opacity 1 (1/mm at 0.001 units/mm)
+    ramp: tuple = ()              # colour ramp: (position in [0, 1] over the range, r, g, b, opacity), sorted;
+                                  # empty: from transparent at low to base_color, opaque, at high
 
     @property
     def visible(self):
@@ -37,3 +41,10 @@ class RegionStyle:
         full = max(data_max - data_min, 1e-12)
         gain = self.compensation * max(self.high - self.low, 0.0) / full + self.compensation_floor
         return np.asarray(self.base_color, dtype=np.float64) * gain
+
+    def ramp_points(self):
+        """The colour ramp's points, (position, r, g, b, opacity), sorted by position."""
+        if self.ramp:
+            return tuple(sorted((tuple(map(float, p)) for p in self.ramp), key=lambda p: p[0]))
+        r, g, b = map(float, self.base_color)
+        return ((0.0, r, g, b, 0.0), (1.0, r, g, b, 1.0))

@@ -2,6 +2,7 @@
 
 import bpy
 
+from .. import modes
 from ..engine import envelope_data, snapshot, status
 from ..operators.volume_ops import active_volume as _active_volume
 
@@ -86,15 +87,8 @@ def _draw_style(layout, style):
     row.menu("MIDA_MT_window_presets", text=bpy.types.MIDA_MT_window_presets.bl_label)
     row.operator("mida.window_preset_add", text="", icon='ADD')
     row.operator("mida.window_preset_add", text="", icon='REMOVE').remove_active = True
-    col = layout.column(align=True)
-    col.prop(style, "range_low", text="Range Low")
-    col.prop(style, "range_high", text="High")
-    layout.prop(style, "base_color")
-    layout.prop(style, "gamma", slider=True)
-    layout.prop(style, "opacity", slider=True)
-    col = layout.column(align=True)
-    col.prop(style, "brightness", text="Brightness")
-    col.prop(style, "brightness_floor", text="Floor")
+    layout.prop(style, "mode")
+    modes.of_style(style).draw(layout, style)      # the mode's own rows (modes/<mode>.py)
 
 
 class _StylePanel(VolumeSubPanel):

@@ -16,9 +16,10 @@ bool mida_visible(Style s, float v)
   return !(v < s.range.x || v > s.range.y || s.range.z == 0.0);
 }
 
-/* Accumulate a visible sample; returns its opacity. exponent: step / voxel edge. */
-float mida_accumulate(inout Composite acc, Style s, float v, float exponent)
+/* Accumulate a visible sample; returns its opacity. x.exponent: step / voxel edge. */
+float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
 {
+  float exponent = x.exponent;
   float f = (v - s.range.x) * s.range.z;
   vec3 c = f * s.color.rgb;
   float a = 1.0 - pow(max(1.0 - s.color.a * f, 0.0), exponent);

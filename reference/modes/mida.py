@@ -36,8 +36,10 @@ def visible(s, v):
     return (v >= s.low) & (v <= s.high) & (s.inv_w != 0.0)
 
 
-def accumulate(acc, rows, s, v, exponent):
-    """Composite the visible samples v at acc's pixels rows; returns their opacity."""
+def accumulate(acc, rows, s, v, x):
+    """Composite the visible samples v at acc's pixels rows (x: reference.mida.Samples); returns
+    their opacity."""
+    exponent = x.exponent
     f = (v - s.low) * s.inv_w
     a = 1.0 - np.power(np.maximum(1.0 - s.opacity * f, 0.0), exponent)
     c = f[:, None] * s.color

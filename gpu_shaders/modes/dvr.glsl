@@ -1,0 +1,35 @@
+/* DVR with a 1D transfer function: the style's colour ramp (colour and opacity over its range,
+ * the pass's lookup texture row, ramp_at) and front-to-back compositing, opacity as absorption
+ * per unit length: a = 1 - exp(-mu ramp_opacity step), so a slab of constant value and thickness L
+ * lets exp(-mu opacity L) through whatever the voxel size and the sampling rate. The numpy twin is
+ * reference/modes/dvr.py; the style is packed by modes/dvr.py:
+ *   range = (low, high, 1 / (high - low) or 0 when the range is empty, mu per world unit)
+ *   color = (lowest and highest value where the ramp's opacity may be > 0 (hull), 0, 0) */
+
+bool dvr_sees(Style s, vec2 min_max)
+{
+  return s.range.z != 0.0 && min_max.y >= s.color.x && min_max.x <= s.color.y;
+}
+
+bool dvr_visible(Style s, float v)
+{
+  return !(v < s.color.x || v > s.color.y || s.range.z == 0.0);
+}
+
+float dvr_accumulate(inout Composite acc, Style s, float v, Sample x)
+{
+  vec4 rgba = ramp_at(s, (v - s.range.x) * s.range.z);
+  float a = 1.0 - exp(-s.range.w * rgba.a * x.step);
+  acc.C += (1.0 - acc.A) * a * rgba.rgb;
+  acc.A += (1.0 - acc.A) * a;
+  return a;
+}
+
+bool dvr_stops_on_opacity(Style s)
+{
+  return true;
+}
+
+void dvr_finish(inout Composite acc)
+{
+}

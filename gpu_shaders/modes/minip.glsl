@@ -1,0 +1,39 @@
+/* MinIP (minimum intensity projection): the lowest value of the range along the ray (airways,
+ * vessels in contrast CT), composited once at the end, opaque, under what the ray gathered in
+ * front. The numpy twin is reference/modes/minip.py; the style is packed by modes/minip.py:
+ *   range = (low, high, 1 / (high - low) or 0 when the range is empty, 0)
+ *   color = (base colour, 1) */
+
+bool minip_sees(Style s, vec2 min_max)
+{
+  return s.range.z != 0.0 && min_max.y >= s.range.x && min_max.x <= s.range.y;
+}
+
+bool minip_visible(Style s, float v)
+{
+  return !(v < s.range.x || v > s.range.y || s.range.z == 0.0);
+}
+
+/* Returns 1, so the first sample in range sets the depth. */
+float minip_accumulate(inout Composite acc, Style s, float v, Sample x)
+{
+  float f = (v - s.range.x) * s.range.z;
+  if (f < acc.fmin) {
+    acc.fmin = f;
+    acc.min_c = f * s.color.rgb;
+  }
+  return 1.0;
+}
+
+bool minip_stops_on_opacity(Style s)
+{
+  return true;
+}
+
+void minip_finish(inout Composite acc)
+{
+  if (acc.fmin <= 1.0) {
+    acc.C += (1.0 - acc.A) * acc.min_c;
+    acc.A = 1.0;
+  }
+}

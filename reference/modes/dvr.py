@@ -1,0 +1,73 @@
+"""DVR's numpy twin (gpu_shaders/modes/dvr.glsl): the colour ramp over the range, front-to-back
+compositing, a = 1 - exp(-mu ramp_opacity step)."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...gpu_shaders.constants import LUT_SIZE
+
+
+@dataclass
+class Style:
+    low: float
+    high: float
+    inv_w: float
+    absorption: float
+    table: np.ndarray             # (LUT_SIZE, 4): the ramp at the texel centres
+
+
+def style(region_style, data_range):
+    s = region_style
+    points = np.array(s.ramp_points(), np.float64)
+    x = np.linspace(0.0, 1.0, LUT_SIZE)
+    table = np.stack([np.interp(x, points[:, 0], points[:, 1 + c]) for c in range(4)], -1).astype(np.float32)
+    return Style(s.low, s.high, s.inverse_width(), s.absorption, table.astype(np.float64))
+
+
+def ramp(s, f):
+    """The texture's lookup: linear between texel centres, clamped."""
+    x = np.clip(f, 0.0, 1.0) * (LUT_SIZE - 1)
+    i = np.minimum(x.astype(np.int64), LUT_SIZE - 2)
+    w = (x - i)[:, None]
+    return (1 - w) * s.table[i] + w * s.table[i + 1]
+
+
+def _segments(s):
+    """The value segments [x_i, x_i+1] between texel centres where the opacity may be > 0."""
+    if s.inv_w == 0.0 or s.absorption <= 0.0:
+        return np.zeros(0), np.zeros(0)
+    x = s.low + np.arange(LUT_SIZE) / (LUT_SIZE - 1) * (s.high - s.low)
+    positive = s.table[:, 3] > 0
+    on = positive[:-1] | positive[1:]
+    return x[:-1][on], x[1:][on]
+
+
+def sees(s, lo, hi):
+    a, b = _segments(s)
+    lo, hi = np.asarray(lo), np.asarray(hi)
+    return np.any((hi[..., None] >= a) & (lo[..., None] <= b), axis=-1)
+
+
+def visible(s, v):
+    if s.inv_w == 0.0 or s.absorption <= 0.0:
+        return np.zeros(np.shape(v), bool)
+    inside = (v >= s.low) & (v <= s.high)
+    return inside & (ramp(s, (v - s.low) * s.inv_w)[:, 3] > 0)
+
+
+def accumulate(acc, rows, s, v, x):
+    rgba = ramp(s, (v - s.low) * s.inv_w)
+    a = 1.0 - np.exp(-s.absorption * rgba[:, 3] * x.step)
+    A = acc.A[rows]
+    acc.C[rows] = acc.C[rows] + ((1 - A) * a)[:, None] * rgba[:, :3]
+    acc.A[rows] = A + (1 - A) * a
+    return a
+
+
+def stops_on_opacity(s):
+    return True
+
+
+def finish(acc):
+    pass

@@ -1,0 +1,65 @@
+"""The isosurface's numpy twin (gpu_shaders/modes/iso.glsl): the first sample at or above the iso
+value, refined by bisection towards the grid point before it, headlight shaded."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ...gpu_shaders.constants import BISECTION_STEPS, FAR_DEPTH
+from ...volume.sampling import trilinear
+from .. import shading
+
+
+@dataclass
+class Style:
+    iso: float
+    color: np.ndarray
+    opacity: float
+
+
+def style(region_style, data_range):
+    s = region_style
+    return Style(s.iso_value, np.asarray(s.base_color, np.float64), s.opacity)
+
+
+def sees(s, lo, hi):
+    return np.asarray(hi) >= s.iso
+
+
+def visible(s, v):
+    return v >= s.iso
+
+
+def accumulate(acc, rows, s, v, x):
+    a = np.zeros(len(v))
+    fresh = np.flatnonzero(~acc.iso_hit[rows])
+    if not len(fresh):
+        return a
+    r = (rows[0][fresh], rows[1][fresh])
+    p, dp = x.p[fresh], x.dp[fresh]
+    back, ahead = np.full(len(fresh), -1.0), np.zeros(len(fresh))
+    for _ in range(BISECTION_STEPS):
+        mid = 0.5 * (back + ahead)
+        above = trilinear(x.values, p + mid[:, None] * dp) >= s.iso
+        ahead = np.where(above, mid, ahead)
+        back = np.where(above, back, mid)
+    hit = 0.5 * (back + ahead)
+    shade = shading.headlight(x.values, p + hit[:, None] * dp, x.direction[fresh], x.world_to_index)
+    alpha = s.opacity
+    A = acc.A[r]
+    acc.C[r] = acc.C[r] + ((1 - A) * alpha)[:, None] * (s.color[None, :] * shade[:, None])
+    acc.A[r] = A + (1 - A) * alpha
+    acc.iso_hit[r] = True
+    if alpha > 0:
+        depth = x.take(fresh).depth(x.t[fresh] + hit * x.step)
+        acc.depth[r] = np.where(acc.depth[r] == FAR_DEPTH, depth, acc.depth[r])
+    a[fresh] = alpha
+    return a
+
+
+def stops_on_opacity(s):
+    return True
+
+
+def finish(acc):
+    pass

@@ -1,0 +1,24 @@
+"""MinIP's numpy twin (gpu_shaders/modes/minip.glsl): the lowest value of the range along the ray,
+composited once at the end, opaque, under what the ray gathered."""
+
+import numpy as np
+
+from .mip import Style, sees, style, visible  # noqa: F401 (the same style and classification as MIP)
+
+
+def accumulate(acc, rows, s, v, x):
+    f = (v - s.low) * s.inv_w
+    falls = f < acc.fmin[rows]
+    acc.fmin[rows] = np.where(falls, f, acc.fmin[rows])
+    acc.min_c[rows] = np.where(falls[:, None], f[:, None] * s.color, acc.min_c[rows])
+    return np.ones(len(v))
+
+
+def stops_on_opacity(s):
+    return True
+
+
+def finish(acc):
+    seen = acc.fmin <= 1.0
+    acc.C = np.where(seen[..., None], acc.C + (1 - acc.A)[..., None] * acc.min_c, acc.C)
+    acc.A = np.where(seen, 1.0, acc.A)

@@ -1,0 +1,44 @@
+"""MIP's numpy twin (gpu_shaders/modes/mip.glsl): the highest value of the range along the ray,
+composited once at the end under what the ray gathered."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class Style:
+    low: float
+    high: float
+    inv_w: float
+    color: np.ndarray
+
+
+def style(region_style, data_range):
+    s = region_style
+    return Style(s.low, s.high, s.inverse_width(), np.asarray(s.base_color, np.float64))
+
+
+def sees(s, lo, hi):
+    return (s.inv_w != 0.0) & (hi >= s.low) & (lo <= s.high)
+
+
+def visible(s, v):
+    return (v >= s.low) & (v <= s.high) & (s.inv_w != 0.0)
+
+
+def accumulate(acc, rows, s, v, x):
+    f = (v - s.low) * s.inv_w
+    rises = f > acc.peak[rows]
+    acc.peak[rows] = np.where(rises, f, acc.peak[rows])
+    acc.peak_c[rows] = np.where(rises[:, None], f[:, None] * s.color, acc.peak_c[rows])
+    return f
+
+
+def stops_on_opacity(s):
+    return True
+
+
+def finish(acc):
+    acc.C = acc.C + (1 - acc.A)[..., None] * acc.peak_c
+    acc.A = acc.A + (1 - acc.A) * acc.peak
