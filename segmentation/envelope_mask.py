@@ -1,0 +1,55 @@
+"""The envelope's inside region on a volume's voxels: Blender's metaball field
+(envelope/field.py) evaluated at each voxel centre, inside where it exceeds the threshold.
+
+Only the voxels some positive element can reach are evaluated (the threshold is positive, so
+nothing else can be inside), and each element only inside its own reach, slab by slab."""
+
+import numpy as np
+
+from ..envelope import field
+
+SLAB_POINTS = 1 << 21      # voxel centres per field evaluation (about 50 MB of float64 temporaries)
+
+
+def _index_box(elements, i, world_to_index, shape):
+    lo_w, hi_w = field.world_bounds(elements, i)
+    corners = np.array([[x, y, z] for x in (lo_w[0], hi_w[0]) for y in (lo_w[1], hi_w[1])
+                        for z in (lo_w[2], hi_w[2])])
+    t = corners @ world_to_index[:3, :3].T + world_to_index[:3, 3]
+    lo = np.maximum(np.floor(t.min(axis=0)).astype(int), 0)
+    hi = np.minimum(np.ceil(t.max(axis=0)).astype(int), np.array(shape) - 1)
+    return (lo, hi) if np.all(lo <= hi) else None
+
+
+def inside_mask(elements, threshold, index_to_world, shape, progress=None):
+    """(box_lo, box_hi, inside) with inside a bool array over the inclusive index box that holds
+    every voxel where the field exceeds threshold; None when no voxel can be inside."""
+    index_to_world = np.asarray(index_to_world, np.float64)
+    world_to_index = np.linalg.inv(index_to_world)
+    boxes = [_index_box(elements, i, world_to_index, shape) for i in range(len(elements))]
+    positive = [b for b, s in zip(boxes, elements.strength) if b is not None and s > 0]
+    if not positive or threshold <= 0:
+        return None
+    box_lo = np.min([b[0] for b in positive], axis=0)
+    box_hi = np.max([b[1] for b in positive], axis=0)
+    total = np.zeros(tuple(box_hi - box_lo + 1), np.float32)
+    for n, box in enumerate(boxes):
+        if box is None:
+            continue
+        lo = np.maximum(box[0], box_lo)
+        hi = np.minimum(box[1], box_hi)
+        if np.any(lo > hi):
+            continue
+        plane = (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1)
+        step = max(1, SLAB_POINTS // plane)
+        for i0 in range(lo[0], hi[0] + 1, step):
+            i1 = min(hi[0], i0 + step - 1)
+            axes = [np.arange(i0, i1 + 1), np.arange(lo[1], hi[1] + 1), np.arange(lo[2], hi[2] + 1)]
+            idx = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float64)
+            world = idx @ index_to_world[:3, :3].T + index_to_world[:3, 3]
+            values = field.element_field(elements, n, world).reshape(tuple(len(a) for a in axes))
+            total[i0 - box_lo[0]:i1 - box_lo[0] + 1, lo[1] - box_lo[1]:hi[1] - box_lo[1] + 1,
+                  lo[2] - box_lo[2]:hi[2] - box_lo[2] + 1] += values
+        if progress is not None:
+            progress((n + 1) / len(elements))
+    return tuple(int(x) for x in box_lo), tuple(int(x) for x in box_hi), total > threshold
