@@ -753,7 +753,7 @@ def frame_cost_phase(bench, frames):
 def cost_report(args, cost, command):
     rows = ["## Per-frame cost: render.render() against the engine's work", "",
             f"- Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
-            f"- Machine: {br.machine_line()}", f"- Command: `{command}`",
+            f"- Machine: {br.machine_line()}", f"- Engine source: {br.source_state()}", f"- Command: `{command}`",
             f"- Workload: bench_envelope's (the {args.n}^3 phantom, {args.size}x{args.size}, the same cameras and "
             f"styles, {args.elements} BALL elements, surface 50%); {cost['configs']['no_metaball']['n']} frames a "
             "configuration after 2 warm-up frames, medians.", "",

@@ -15,7 +15,8 @@ memory and texture count after the first 10 frames.
 The envelope MetaBall renders with the coarsest render resolution (as `mida render` does, see
 the per-frame cost section of docs/benchmarks.md). If --frames would take longer than --budget
 seconds (estimated from 3 warm-up frames), fewer frames are rendered and the report says so.
-Writes out/soak/soak_log.csv and the <!-- soak_animation --> section of docs/benchmarks.md.
+Afterwards --plain-frames frames of the same shot without the envelope give the demo scan's
+per-frame ratio without one. Writes out/soak/soak_log.csv and the <!-- soak_animation --> section of docs/benchmarks.md.
 """
 
 import argparse
@@ -99,12 +100,13 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join(ROOT, "out", "soak"))
     ap.add_argument("--doc", default=br.DOC)
     ap.add_argument("--no-doc", action="store_true")
+    ap.add_argument("--plain-frames", type=int, default=60, help="frames of the same shot without the envelope "
+                    "afterwards (0: none)")
     args = ap.parse_args(argv)
     command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
     os.makedirs(args.out, exist_ok=True)
     br.load_addon()
     import bpy
-    from mida_paint.engine import render_engine, volume_cache
     bpy.context.preferences.filepaths.save_version = 0
     scene = build(args, args.out)
     scene.render.image_settings.file_format = 'PNG'
@@ -118,6 +120,34 @@ def main(argv=None):
     frames = max(10, min(args.frames, int(args.budget / max(per_frame, 1e-3))))
     print(f"soak: {per_frame:.2f} s a warm-up frame; rendering {frames} of {args.frames} frames", flush=True)
 
+    log, total = animate(scene, frames)
+    with open(os.path.join(args.out, "soak_log.csv"), "w") as f:
+        keys = list(log[0])
+        f.write(",".join(keys) + "\n")
+        for r in log:
+            f.write(",".join(f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + "\n")
+    summary = summarise(log, total)
+    for k, v in summary.items():
+        print(f"soak: {k}: {v}")
+    plain = None
+    if args.plain_frames:
+        # the same shot without the envelope: the demo scan's per-frame ratio with and without one
+        volume = next(o for o in scene.objects if o.type == 'VOLUME')
+        volume.data.mida.envelope = None
+        plain_log, plain_total = animate(scene, min(args.plain_frames, frames), quiet=True)
+        plain = summarise(plain_log, plain_total)
+        print(f"soak: without envelope: {plain['frames']} frames, frame {plain['frame_median_s'] * 1e3:.0f} ms, "
+              f"engine {plain['engine_median_s'] * 1e3:.0f} ms, ratio {plain['ratio']:.2f}")
+    if not args.no_doc:
+        br.update_doc_section(args.doc, MARK, report(args, frames, summary, command, plain))
+        print(f"updated {os.path.relpath(args.doc, ROOT)}")
+    br.exit_process(0)
+
+
+def animate(scene, frames, quiet=False):
+    """One render(animation=True) of frames 1..frames; the per-frame log and the total seconds."""
+    import bpy
+    from mida_paint.engine import render_engine, volume_cache
     log = []
     last = [time.perf_counter()]
 
@@ -128,33 +158,19 @@ def main(argv=None):
                     "rss_mib": resident_mib(), "gpu_textures": gpu_textures(),
                     "cache_entries": len(volume_cache.cached_keys()), **dict(volume_cache.counters)})
         last[0] = time.perf_counter()
-        if len(log) % 25 == 0:
+        if len(log) % 25 == 0 and not quiet:
             r = log[-1]
             print(f"  frame {r['frame']}: {r['wall_s'] * 1e3:.0f} ms, rss {r['rss_mib']:.0f} MiB, "
                   f"textures {r['gpu_textures']}", flush=True)
 
     scene.frame_start, scene.frame_end = 1, frames
     bpy.app.handlers.render_post.append(post)
-    last[0] = time.perf_counter()
-    started = time.perf_counter()
+    last[0] = started = time.perf_counter()
     try:
         bpy.ops.render.render(animation=True)
     finally:
         bpy.app.handlers.render_post.remove(post)
-    total = time.perf_counter() - started
-
-    with open(os.path.join(args.out, "soak_log.csv"), "w") as f:
-        keys = list(log[0])
-        f.write(",".join(keys) + "\n")
-        for r in log:
-            f.write(",".join(f"{r[k]:.6g}" if isinstance(r[k], float) else str(r[k]) for k in keys) + "\n")
-    summary = summarise(log, total)
-    for k, v in summary.items():
-        print(f"soak: {k}: {v}")
-    if not args.no_doc:
-        br.update_doc_section(args.doc, MARK, report(args, frames, summary, command))
-        print(f"updated {os.path.relpath(args.doc, ROOT)}")
-    br.exit_process(0)
+    return log, time.perf_counter() - started
 
 
 def summarise(log, total):
@@ -180,13 +196,13 @@ def summarise(log, total):
     }
 
 
-def report(args, frames, s, command):
+def report(args, frames, s, command, plain=None):
     shortened = "" if frames == args.frames else \
         f" ({frames} of the {args.frames} frames asked for: that many fit the {args.budget:.0f} s budget here)"
     return "\n".join([
         "## Soak: a long background animation", "",
         f"- Date: {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC",
-        f"- Machine: {br.machine_line()}", f"- Command: `{command}`",
+        f"- Machine: {br.machine_line()}", f"- Engine source: {br.source_state()}", f"- Command: `{command}`",
         f"- Shot: the demo's MNI T1 scan, {args.size[0]}x{args.size[1]}, cortex style, the demo's window envelope "
         "plus a ball keyframed growing (field re-baked every frame), a turntable camera (mida.flythrough) and a "
         f"keyframed range sweep to white matter; one `render.render(animation=True)` writing PNGs; "
@@ -194,7 +210,10 @@ def report(args, frames, s, command):
         "| per frame | median | note |", "|---|---:|---|",
         f"| wall time, frame to frame | {s['frame_median_s'] * 1e3:.0f} ms | PNG writing and Blender's frame change included |",
         f"| engine render() | {s['engine_median_s'] * 1e3:.0f} ms | |",
-        f"| **ratio** | **{s['ratio']:.2f}** | target 1.2 |", "",
+        f"| **ratio** | **{s['ratio']:.2f}** | target 1.2 |",
+        *([f"| the same shot without envelope ({plain['frames']} frames): frame to frame / engine render() | "
+           f"{plain['frame_median_s'] * 1e3:.0f} / {plain['engine_median_s'] * 1e3:.0f} ms | "
+           f"ratio **{plain['ratio']:.2f}** |"] if plain else []), "",
         "| resource | frame 1 | frame 10 | last | max | slope after frame 10 |", "|---|---:|---:|---:|---:|---:|",
         f"| resident memory MiB | {s['rss_first_mib']:.0f} | {s['rss_at_10_mib']:.0f} | {s['rss_last_mib']:.0f} | "
         f"{s['rss_max_mib']:.0f} | {s['rss_slope_mib_per_100_frames']:+.2f} MiB / 100 frames |",

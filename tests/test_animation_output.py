@@ -292,3 +292,31 @@ def test_video_has_its_frames(small_vdb, tmp_path, capsys):
     clip = bpy.data.movieclips.load(str(tmp_path / "movie_0001-0003.mp4"))
     assert clip.frame_duration == 3
     assert not [n for n in os.listdir(tmp_path) if n.endswith(".part")]
+
+
+def test_keyframed_transform_sampling_styles_and_2d_envelope_match_the_reference(empty_scene, tmp_path):
+    """Each frame of an animation of the volume's transform, its sample rate, the inside style and a
+    2D envelope stroke is the numpy reference of that frame."""
+    vdb = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((16, 16, 12), 7) * 1000.0)
+    obj = helpers.add_volume(vdb, low=250, high=850)
+    inside = obj.data.mida.inside
+    inside.range_low, inside.base_color = 550, (1.0, 0.4, 0.2)
+    scene = helpers.setup_render(32, 32)
+    helpers.add_camera((8, -45, 6), target=(8, 8, 6))
+    stroke = scene.mida.screen_strokes.add()
+    stroke.location = (0.5, 0.5)
+    keys = {1: ((0.0, 0.0, 0.0), 1.0, -1.0, 0.1), 3: ((2.0, 0.0, 1.0), 2.0, 0.5, 0.3)}
+    for frame, (location, rate, gamma, radius) in keys.items():
+        obj.location, obj.data.mida.sample_rate, inside.gamma, stroke.radius = location, rate, gamma, radius
+        obj.keyframe_insert("location", frame=frame)
+        obj.data.mida.keyframe_insert("sample_rate", frame=frame)
+        inside.keyframe_insert("gamma", frame=frame)
+        stroke.keyframe_insert("radius", frame=frame)
+    images = []
+    for frame in (1, 2, 3):
+        scene.frame_set(frame)
+        color, _ = helpers.render_frame()
+        reference, _ = helpers.reference_frame(obj, scene)
+        assert_close(color, reference)
+        images.append(color)
+    assert np.abs(images[0] - images[2]).mean() > 0.01
