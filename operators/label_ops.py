@@ -1,0 +1,426 @@
+"""Labels: grow a region from a seed (restricted to the envelope), keep it as a mask .vdb next to
+the scan's, extract a label (or the envelope's inside region) as a mesh. The numerics are in the
+bpy-free segmentation package; here only Blender data in and out.
+
+`volume.mida_labels` (and `volume.mida_active_label`) are registered here; they could later move
+into props.py's MIDA_VolumeSettings as `volume.mida.labels`."""
+
+import os
+import threading
+
+import bpy
+import numpy as np
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
+                       IntProperty, StringProperty)
+
+from ..engine import envelope_data, snapshot, volume_cache
+from ..segmentation import envelope_mask, grow as seg_grow, label_io, surface
+from ..volume import safe_write, vdb
+from .volume_ops import VolumeOperator, active_volume
+
+PALETTE = ((0.90, 0.85, 0.70), (0.85, 0.25, 0.20), (0.25, 0.55, 0.90), (0.35, 0.80, 0.40),
+           (0.95, 0.70, 0.20), (0.70, 0.40, 0.85))
+
+
+class MIDA_Label(bpy.types.PropertyGroup):
+    """A segmentation mask of the volume, stored in its own .vdb (grid 'mask', the scan's voxels)."""
+    name: StringProperty(name="Name", default="Label")
+    color: FloatVectorProperty(name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0, default=PALETTE[0],
+                               description="Colour of the label (its mesh's material)")
+    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'PATH_SUPPORTS_BLEND_RELATIVE'},
+                             description="The label's mask .vdb, relative ('//') where the .blend is saved")
+    voxel_count: IntProperty(name="Voxels", min=0, description="Voxels in the label")
+    range_low: FloatProperty(name="Low", description="Low end of the value range it was grown in")
+    range_high: FloatProperty(name="High", description="High end of the value range it was grown in")
+
+
+# ---------------------------------------------------------------- inputs and results (plain data)
+
+class LabelError(Exception):
+    """One line for the user."""
+
+
+def _grid_shape_from_metadata(openvdb, path, grid_name):
+    try:
+        metas = openvdb.readAllGridMetadata(path)
+    except Exception as exc:
+        raise LabelError(f"cannot read VDB file {path!r}: {exc}") from None
+    names = [(m.name, vdb._value_type(m)) for m in metas]
+    try:
+        name = vdb.choose_grid(names, grid_name)
+    except vdb.VolumeLoadError as exc:
+        raise LabelError(str(exc)) from None
+    meta = next(m for m in metas if m.name == name)
+    try:
+        lo, hi = meta["file_bbox_min"], meta["file_bbox_max"]
+    except (KeyError, TypeError):
+        return None
+    return tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi))
+
+
+def volume_data(obj):
+    """(cache entry, index_to_world) of a volume object at full resolution; raises LabelError."""
+    path = snapshot.volume_file(obj.data)
+    if not os.path.isfile(path):
+        raise LabelError(f"volume file not found: {path}")
+    shape = _grid_shape_from_metadata(volume_cache.bundled_openvdb(), path, obj.data.mida.grid_name)
+    if shape is not None:
+        try:
+            seg_grow.check_size(shape)
+        except seg_grow.GrowError as exc:
+            raise LabelError(str(exc)) from None
+    entry = volume_cache.get(path, obj.data.mida.grid_name)
+    if entry.error:
+        raise LabelError(entry.error)
+    if entry.grid.reduction > 1:
+        raise LabelError("the volume is loaded at reduced resolution (it exceeds the memory budget); "
+                         "labels need every voxel")
+    return entry, np.array(obj.matrix_world, np.float64) @ entry.grid.index_to_object
+
+
+def envelope_inside(obj, index_to_world, shape):
+    """(box_lo, box_hi, inside) of the volume's envelope on its voxels; None without an envelope
+    (then the whole volume counts); raises LabelError for an envelope that encloses no voxel."""
+    env = envelope_data.envelope_of(obj)
+    if env is None:
+        return None
+    elements = envelope_data.family_elements(env, bpy.data.objects)
+    if len(elements) == 0:
+        return None
+    inside = envelope_mask.inside_mask(elements, float(env.data.threshold), index_to_world, shape)
+    if inside is None or not inside[2].any():
+        raise LabelError("the envelope encloses no voxel of the volume")
+    return inside
+
+
+def style_range(obj):
+    style = obj.data.mida.inside
+    if not snapshot.ranges_chosen(obj.data):
+        entry = volume_cache.get(snapshot.volume_file(obj.data), obj.data.mida.grid_name)
+        if not entry.error:
+            return tuple(entry.default_range)
+    return float(style.range_low), float(style.range_high)
+
+
+def prepare_grow(obj, location, low, high, connectivity=6, use_envelope=True):
+    """Everything a grow needs, read from Blender data: a function of progress that grows."""
+    entry, index_to_world = volume_data(obj)
+    values = entry.grid.values
+    inside = envelope_inside(obj, index_to_world, values.shape) if use_envelope else None
+    seed = np.linalg.inv(index_to_world) @ np.array([*location, 1.0])
+
+    def run(progress=None):
+        try:
+            if inside is None:
+                return seg_grow.grow(values, seed[:3], low, high, connectivity, progress=progress)
+            return seg_grow.grow(values, seed[:3], low, high, connectivity, inside=inside[2],
+                                 inside_box=(inside[0], inside[1]), progress=progress)
+        except seg_grow.GrowError as exc:
+            raise LabelError(str(exc)) from None
+    return run, entry
+
+
+def commit_label(obj, entry, result, name, color, low, high):
+    """Write the mask next to the scan and add the label; returns it. Raises LabelError (and then
+    leaves no file and no label)."""
+    if result.count == 0:
+        raise LabelError("the grown region is empty")
+    scan_path = snapshot.volume_file(obj.data)
+    metadata = {"mida_label": name, "mida_scan": os.path.basename(scan_path),
+                "mida_range": f"{low:g} {high:g}"}
+    try:
+        written = label_io.write_label(volume_cache.bundled_openvdb(), label_io.label_path(scan_path, name),
+                                       result.mask, result.box_lo, result.box_hi, entry.grid.index_to_object,
+                                       metadata)
+    except (safe_write.WriteError, OSError) as exc:
+        raise LabelError(str(exc)) from None
+    labels = obj.data.mida_labels
+    label = labels.add()
+    label.name = name
+    label.color = color
+    label.filepath = _relative(written)
+    label.voxel_count = result.count
+    label.range_low, label.range_high = low, high
+    obj.data.mida_active_label = len(labels) - 1
+    return label
+
+
+def _relative(path):
+    if bpy.data.filepath:
+        try:
+            return bpy.path.relpath(path)
+        except ValueError:      # another drive
+            pass
+    return path
+
+
+def label_mask(obj, label, entry):
+    path = bpy.path.abspath(label.filepath, library=obj.data.library)
+    try:
+        return label_io.read_label(volume_cache.bundled_openvdb(), path, entry.grid.shape,
+                                   entry.grid.index_to_object)
+    except vdb.VolumeLoadError as exc:
+        raise LabelError(f"label {label.name!r}: {exc}") from None
+
+
+def _box(mask):
+    occupied = [np.flatnonzero(mask.any(axis=axes)) for axes in ((1, 2), (0, 2), (0, 1))]
+    if any(len(o) == 0 for o in occupied):
+        return None
+    return tuple(int(o[0]) for o in occupied), tuple(int(o[-1]) for o in occupied)
+
+
+def mesh_geometry(obj, source='LABEL', label_index=-1, surface_source='DATA', smooth_iterations=0):
+    """(vertices in the volume's object space, triangles, name, colour) of a label or of the
+    envelope's inside region under the inside style; raises LabelError."""
+    entry, index_to_world = volume_data(obj)
+    values = entry.grid.values
+    if source == 'LABEL':
+        labels = obj.data.mida_labels
+        if not 0 <= label_index < len(labels):
+            raise LabelError("no such label")
+        label = labels[label_index]
+        mask = label_mask(obj, label, entry)
+        low, name, color = label.range_low, label.name, tuple(label.color)
+    else:
+        low, high = style_range(obj)
+        inside = envelope_inside(obj, index_to_world, values.shape)
+        if inside is None:
+            raise LabelError("the volume has no envelope")
+        box_lo, box_hi, enclosed = inside
+        sl = tuple(slice(a, b + 1) for a, b in zip(box_lo, box_hi))
+        mask = np.zeros(values.shape, bool)
+        mask[sl] = enclosed & (values[sl] >= low) & (values[sl] <= high)
+        name, color = "Inside", tuple(obj.data.mida.inside.base_color)
+    box = _box(mask)
+    if box is None:
+        raise LabelError("the region is empty")
+    vertices, triangles = surface.extract(volume_cache.bundled_openvdb(), mask, box[0], box[1],
+                                          entry.grid.index_to_object, values, low, surface_source)
+    if len(triangles) == 0:
+        raise LabelError("the region has no surface")
+    vertices = surface.taubin_smooth(vertices, triangles, smooth_iterations)
+    return vertices, triangles, name, color
+
+
+def new_mesh_object(context, volume_obj, vertices, triangles, name, color, target_faces=0):
+    mesh = bpy.data.meshes.new(f"{volume_obj.name}_{name}")
+    mesh.vertices.add(len(vertices))
+    mesh.vertices.foreach_set("co", np.asarray(vertices, np.float32).ravel())
+    mesh.loops.add(triangles.size)
+    mesh.loops.foreach_set("vertex_index", np.asarray(triangles, np.int32).ravel())
+    mesh.polygons.add(len(triangles))
+    mesh.polygons.foreach_set("loop_start", np.arange(0, triangles.size, 3, dtype=np.int32))
+    mesh.update()
+    mesh.validate()
+    material = bpy.data.materials.new(f"{volume_obj.name}_{name}")
+    material.diffuse_color = (*color, 1.0)
+    if material.node_tree is None and hasattr(material, "use_nodes"):
+        material.use_nodes = True
+    bsdf = material.node_tree.nodes.get("Principled BSDF") if material.node_tree else None
+    if bsdf is not None:
+        bsdf.inputs["Base Color"].default_value = (*color, 1.0)
+    mesh.materials.append(material)
+    obj = bpy.data.objects.new(mesh.name, mesh)
+    obj.matrix_world = volume_obj.matrix_world
+    (volume_obj.users_collection[0] if volume_obj.users_collection else context.collection).objects.link(obj)
+    if 0 < target_faces < len(mesh.polygons):
+        decimate = obj.modifiers.new("Decimate", 'DECIMATE')
+        decimate.ratio = target_faces / len(mesh.polygons)
+        depsgraph = context.evaluated_depsgraph_get()
+        reduced = bpy.data.meshes.new_from_object(obj.evaluated_get(depsgraph))
+        obj.modifiers.remove(decimate)
+        obj.data = reduced
+        reduced.materials.clear()
+        reduced.materials.append(material)
+        bpy.data.meshes.remove(mesh)
+        reduced.name = obj.name
+    return obj
+
+
+# ---------------------------------------------------------------- operators
+
+def _progress(context):
+    wm = context.window_manager
+
+    def update(fraction):
+        wm.progress_update(int(100 * fraction))
+    return wm, update
+
+
+CONNECTIVITY_ITEMS = [('6', "6 (faces)", "Voxels sharing a face are connected"),
+                      ('26', "26 (faces, edges, corners)", "Voxels sharing a face, an edge or a corner are connected")]
+
+
+class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
+    """Grow a label from a seed: the connected voxels in the value range, inside the envelope"""
+    bl_idname = "mida.grow_label"
+    bl_label = "Grow Label"
+
+    location: FloatVectorProperty(name="Seed", size=3, subtype='XYZ',
+                                  description="World location of the seed (set by clicking)")
+    use_style_range: BoolProperty(name="Inside Style's Range", default=True,
+                                  description="Grow in the inside style's visible range; off: Low and High")
+    range_low: FloatProperty(name="Low", description="Low end of the value range (data units)")
+    range_high: FloatProperty(name="High", description="High end of the value range (data units)")
+    connectivity: EnumProperty(name="Connectivity", items=CONNECTIVITY_ITEMS, default='6')
+    use_envelope: BoolProperty(name="Inside Envelope", default=True,
+                               description="Grow only where the envelope encloses (the whole volume without one)")
+    label_name: StringProperty(name="Name", default="Label")
+    color: FloatVectorProperty(name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0, default=PALETTE[0])
+
+    def _inputs(self, context):
+        obj = active_volume(context)
+        low, high = style_range(obj) if self.use_style_range else (self.range_low, self.range_high)
+        run, entry = prepare_grow(obj, tuple(self.location), low, high, int(self.connectivity), self.use_envelope)
+        return obj, run, entry, low, high
+
+    def _finish(self, obj, entry, result, low, high):
+        name = self.label_name or "Label"
+        label = commit_label(obj, entry, result, name, tuple(self.color), low, high)
+        self.report({'INFO'}, f"{label.name}: {label.voxel_count} voxels")
+        obj.data.update_tag()
+
+    def execute(self, context):
+        wm, update = _progress(context)
+        wm.progress_begin(0, 100)
+        try:
+            obj, run, entry, low, high = self._inputs(context)
+            self._finish(obj, entry, run(update), low, high)
+        except LabelError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        finally:
+            wm.progress_end()
+        return {'FINISHED'}
+
+    # the UI path: the grow runs in a thread, Esc cancels it at its next progress step
+    def invoke(self, context, event):
+        try:
+            self._obj, run, self._entry, self._low, self._high = self._inputs(context)
+        except LabelError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        self._cancel = threading.Event()
+        self._state = {"fraction": 0.0}
+
+        def progress(fraction):
+            self._state["fraction"] = fraction
+            if self._cancel.is_set():
+                raise seg_grow.Cancelled()
+
+        def work():
+            try:
+                self._state["result"] = run(progress)
+            except (LabelError, seg_grow.Cancelled, MemoryError) as exc:
+                self._state["error"] = exc
+        self._thread = threading.Thread(target=work, daemon=True)
+        self._thread.start()
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        self._timer = wm.event_timer_add(0.1, window=context.window)
+        wm.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        wm = context.window_manager
+        if event.type == 'ESC':
+            self._cancel.set()
+        if event.type != 'TIMER':
+            return {'RUNNING_MODAL'}
+        wm.progress_update(int(100 * self._state["fraction"]))
+        if self._thread.is_alive():
+            return {'RUNNING_MODAL'}
+        wm.event_timer_remove(self._timer)
+        wm.progress_end()
+        error = self._state.get("error")
+        if isinstance(error, seg_grow.Cancelled):
+            self.report({'WARNING'}, "grow cancelled")
+            return {'CANCELLED'}
+        if error is not None:
+            self.report({'ERROR'}, str(error) or "not enough memory")
+            return {'CANCELLED'}
+        try:
+            self._finish(self._obj, self._entry, self._state["result"], self._low, self._high)
+        except LabelError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
+    """Make a mesh object of a label (or of the envelope's inside region), placed over the volume"""
+    bl_idname = "mida.extract_mesh"
+    bl_label = "Extract Mesh"
+
+    source: EnumProperty(name="Source", default='LABEL', items=[
+        ('LABEL', "Label", "The label at Label Index"),
+        ('INSIDE', "Inside Region", "The voxels inside the envelope in the inside style's range")])
+    label_index: IntProperty(name="Label Index", default=-1, description="-1: the active label")
+    surface: EnumProperty(name="Surface", default='DATA', items=[
+        ('DATA', "Data", "The data's isosurface at the range's low value, cut to the region (sub-voxel)"),
+        ('MASK', "Mask", "The mask's voxel surface (use smoothing)")])
+    smooth_iterations: IntProperty(name="Smoothing", default=0, min=0, max=200,
+                                   description="Iterations of volume-preserving (Taubin) smoothing")
+    target_faces: IntProperty(name="Target Faces", default=0, min=0,
+                              description="Decimate to about this many faces (0: keep all)")
+
+    def execute(self, context):
+        obj = active_volume(context)
+        index = obj.data.mida_active_label if self.label_index < 0 else self.label_index
+        try:
+            vertices, triangles, name, color = mesh_geometry(obj, self.source, index, self.surface,
+                                                             self.smooth_iterations)
+        except LabelError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        mesh_obj = new_mesh_object(context, obj, vertices, triangles, name, color, self.target_faces)
+        self.report({'INFO'}, f"{mesh_obj.name}: {len(mesh_obj.data.polygons)} faces")
+        return {'FINISHED'}
+
+
+class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
+    """Remove a label from the volume (and, optionally, its mask file)"""
+    bl_idname = "mida.remove_label"
+    bl_label = "Remove Label"
+
+    label_index: IntProperty(name="Label Index", default=-1, description="-1: the active label")
+    delete_file: BoolProperty(name="Delete File", default=False,
+                              description="Also delete the label's .vdb (not undoable)")
+
+    def execute(self, context):
+        volume = active_volume(context).data
+        labels = volume.mida_labels
+        index = volume.mida_active_label if self.label_index < 0 else self.label_index
+        if not 0 <= index < len(labels):
+            self.report({'ERROR'}, "no such label")
+            return {'CANCELLED'}
+        if self.delete_file:
+            path = bpy.path.abspath(labels[index].filepath, library=volume.library)
+            try:
+                os.remove(path)
+            except FileNotFoundError:
+                pass
+            except OSError as exc:
+                self.report({'ERROR'}, f"cannot delete {path}: {exc.strerror}")
+                return {'CANCELLED'}
+        labels.remove(index)
+        volume.mida_active_label = min(volume.mida_active_label, len(labels) - 1)
+        volume.update_tag()
+        return {'FINISHED'}
+
+
+classes = (MIDA_Label, MIDA_OT_grow_label, MIDA_OT_extract_mesh, MIDA_OT_remove_label)
+_register, _unregister = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register()
+    bpy.types.Volume.mida_labels = CollectionProperty(type=MIDA_Label, name="Labels")
+    bpy.types.Volume.mida_active_label = IntProperty(name="Active Label", default=0, min=-1)
+
+
+def unregister():
+    del bpy.types.Volume.mida_active_label
+    del bpy.types.Volume.mida_labels
+    _unregister()

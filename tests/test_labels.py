@@ -1,0 +1,194 @@
+"""The label operators through execute(): grow, keep (save and reopen), extract, remove, and
+bad input that must leave the scene and the folder as they were."""
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+import helpers
+from test_segmentation import CENTRES, R, SHAPE, rotated_anisotropic, sphere_volume, two_spheres
+
+SPACING = 0.5            # mm per voxel of the two-sphere volume
+
+
+@pytest.fixture
+def spheres(empty_scene, tmp_path):
+    import bpy
+    blend = tmp_path / "scene.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))          # so paths can be relative
+    path = helpers.write_vdb(tmp_path / "spheres.vdb", two_spheres(), voxel_size=(SPACING,) * 3)
+    obj = helpers.add_volume(path, low=50.0, high=150.0)
+    obj.data.filepath = "//spheres.vdb"
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    return obj
+
+
+def enclosing(radius):
+    """The element radius of a ball whose envelope surface has this radius."""
+    from mida_paint.envelope import field
+    return field.element_radius(radius, field.DEFAULT_THRESHOLD, field.DEFAULT_STIFFNESS)
+
+
+def world(obj, index):
+    """World location of a voxel of the file written with SPACING (not of the dense grid, which
+    starts at the leaf box)."""
+    m = np.array(obj.matrix_world) @ np.diag([SPACING, SPACING, SPACING, 1.0])
+    return tuple(m[:3, :3] @ np.asarray(index, float) + m[:3, 3])
+
+
+def scene_state(folder):
+    import bpy
+    return (sorted(o.name for o in bpy.data.objects), sorted(m.name for m in bpy.data.meshes),
+            sorted(m.name for m in bpy.data.materials),
+            [len(v.mida_labels) for v in bpy.data.volumes], sorted(os.listdir(folder)))
+
+
+def test_grow_keeps_a_label_that_survives_save_and_reopen(spheres, tmp_path):
+    import bpy
+    from mida_paint.operators import label_ops
+    from mida_paint.engine import volume_cache
+    helpers.add_envelope(spheres, [(world(spheres, CENTRES[0]), enclosing((R + 1.5) * SPACING))])
+    assert bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="Left",
+                                   color=(1.0, 0.2, 0.1)) == {'FINISHED'}
+    assert bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), use_envelope=False, label_name="Both",
+                                   connectivity='26') == {'FINISHED'}
+    labels = spheres.data.mida_labels
+    assert [l.name for l in labels] == ["Left", "Both"] and spheres.data.mida_active_label == 1
+    assert labels[0].voxel_count == pytest.approx(sphere_volume(R), rel=0.02)
+    assert labels[1].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
+    assert labels[0].filepath == "//spheres_label_Left.vdb"
+    assert os.path.isfile(tmp_path / "spheres_label_Left.vdb")
+    assert (labels[0].range_low, labels[0].range_high) == (50.0, 150.0)
+    assert 'UNDO' in bpy.types.MIDA_OT_grow_label.bl_options
+    bpy.ops.wm.save_mainfile()
+    bpy.ops.wm.read_homefile(use_empty=True)
+    volume_cache.clear()
+    bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "scene.blend"))
+    obj = bpy.data.objects["Volume"]
+    labels = obj.data.mida_labels
+    assert [l.name for l in labels] == ["Left", "Both"]
+    assert tuple(labels[0].color) == pytest.approx((1.0, 0.2, 0.1))
+    entry, _ = label_ops.volume_data(obj)
+    masks = [label_ops.label_mask(obj, l, entry) for l in labels]
+    assert [int(m.sum()) for m in masks] == [l.voxel_count for l in labels]
+    assert masks[0][tuple(int(c) for c in CENTRES[0])] and not masks[0][tuple(int(c) for c in CENTRES[1])]
+
+
+def test_extracted_mesh_lies_over_an_anisotropic_rotated_volume(empty_scene, tmp_path):
+    import bpy
+    from mathutils import Matrix
+    from mida_paint.segmentation import surface
+    from test_segmentation import ball_in_world
+    shape = (34, 26, 22)
+    m = rotated_anisotropic()
+    radius = 10.0
+    values, centre_object = ball_in_world(shape, m, np.array([16.0, 12.5, 10.5]), radius)
+    # the file's transform: spacing only (write_dense); the rotation and offset go to the object
+    path = helpers.write_vdb(tmp_path / "ball.vdb", values, voxel_size=(0.8, 1.1, 1.4))
+    obj = helpers.add_volume(path, low=50.0, high=150.0)
+    rest = np.eye(4)
+    rest[:3, :3] = m[:3, :3] @ np.diag([1 / 0.8, 1 / 1.1, 1 / 1.4])
+    rest[:3, 3] = m[:3, 3]
+    obj.matrix_world = Matrix(np.diag([2.0, 2.0, 2.0, 1.0]) @ rest)            # and a scale on top
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    centre_world = 2.0 * centre_object
+    assert bpy.ops.mida.grow_label(location=tuple(centre_world), label_name="Ball") == {'FINISHED'}
+    assert bpy.ops.mida.extract_mesh() == {'FINISHED'}
+    mesh_obj = next(o for o in bpy.data.objects if o.type == 'MESH')
+    mesh = mesh_obj.data
+    n = len(mesh.vertices)
+    co = np.zeros(n * 3, np.float32)
+    mesh.vertices.foreach_get("co", co)
+    mw = np.array(mesh_obj.matrix_world)
+    verts = co.reshape(n, 3) @ mw[:3, :3].T + mw[:3, 3]
+    tris = np.array([p.vertices[:] for p in mesh.polygons])
+    world_radius = 2.0 * radius
+    assert surface.area(verts, tris) == pytest.approx(4 * math.pi * world_radius ** 2, rel=0.02)
+    assert surface.enclosed_volume(verts, tris) == pytest.approx(sphere_volume(world_radius), rel=0.02)
+    assert np.abs(np.linalg.norm(verts - centre_world, axis=1) - world_radius).max() < 0.6
+    material = mesh.materials[0]
+    assert tuple(material.diffuse_color)[:3] == pytest.approx(tuple(obj.data.mida_labels[0].color))
+    # decimation to a target face count and smoothing
+    assert bpy.ops.mida.extract_mesh(target_faces=500, smooth_iterations=5) == {'FINISHED'}
+    small = [o for o in bpy.data.objects if o.type == 'MESH' and o != mesh_obj][0]
+    assert 400 <= len(small.data.polygons) <= 600 and small.data.materials[0] == small.data.materials[0]
+
+
+def test_extract_the_inside_region(spheres):
+    import bpy
+    helpers.add_envelope(spheres, [(world(spheres, CENTRES[1]), enclosing((R + 1.5) * SPACING))])
+    assert bpy.ops.mida.extract_mesh(source='INSIDE') == {'FINISHED'}
+    mesh_obj = next(o for o in bpy.data.objects if o.type == 'MESH')
+    co = np.array([mesh_obj.matrix_world @ v.co for v in mesh_obj.data.vertices])
+    assert co.mean(axis=0) == pytest.approx(world(spheres, CENTRES[1]), abs=0.3)
+
+
+def test_remove_label(spheres, tmp_path):
+    import bpy
+    bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="A")
+    bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="B", connectivity='26')
+    assert bpy.ops.mida.remove_label(label_index=0, delete_file=True) == {'FINISHED'}
+    assert [l.name for l in spheres.data.mida_labels] == ["B"]
+    assert not os.path.exists(tmp_path / "spheres_label_A.vdb") and os.path.exists(tmp_path / "spheres_label_B.vdb")
+    assert bpy.ops.mida.remove_label() == {'FINISHED'} and len(spheres.data.mida_labels) == 0
+    with pytest.raises(RuntimeError, match="no such label"):
+        bpy.ops.mida.remove_label()
+
+
+def test_bad_input_leaves_scene_and_folder_unchanged(spheres, tmp_path):
+    import bpy
+    from mida_paint.operators import label_ops
+    from mida_paint.segmentation import grow
+    helpers.add_envelope(spheres, [(world(spheres, CENTRES[0]), enclosing((R + 1.5) * SPACING))])
+    before = scene_state(tmp_path)
+    cases = [
+        (dict(location=world(spheres, (2, 20, 20))), "outside the range"),
+        (dict(location=world(spheres, CENTRES[1])), "outside the envelope"),
+        (dict(location=(100.0, 0.0, 0.0)), "outside the volume"),
+        (dict(location=world(spheres, CENTRES[0]), use_style_range=False, range_low=5.0, range_high=1.0),
+         "is empty"),
+    ]
+    for kwargs, message in cases:
+        with pytest.raises(RuntimeError, match=message):
+            bpy.ops.mida.grow_label(**kwargs)
+        assert scene_state(tmp_path) == before
+    # an empty region to extract: the inside style sees nothing
+    spheres.data.mida.inside.range_low, spheres.data.mida.inside.range_high = 500.0, 600.0
+    with pytest.raises(RuntimeError, match="empty"):
+        bpy.ops.mida.extract_mesh(source='INSIDE')
+    with pytest.raises(RuntimeError, match="no such label"):
+        bpy.ops.mida.extract_mesh(source='LABEL', label_index=3)
+    assert scene_state(tmp_path) == before
+    # a cancelled grow: the same path as the modal's thread, stopped by its progress callback
+    run, entry = label_ops.prepare_grow(spheres, world(spheres, CENTRES[0]), 50.0, 150.0)
+
+    def cancel(fraction):
+        if fraction > 0.0:
+            raise grow.Cancelled()
+    with pytest.raises(grow.Cancelled):
+        run(cancel)
+    assert scene_state(tmp_path) == before
+
+
+def test_a_huge_volume_is_refused_before_loading(empty_scene, tmp_path):
+    import bpy
+    openvdb = helpers.openvdb()
+    grid = openvdb.FloatGrid(0.0)
+    grid.name = "density"
+    accessor = grid.getAccessor()
+    accessor.setValueOn((0, 0, 0), 1.0)
+    accessor.setValueOn((1023, 1023, 1023), 1.0)          # a sparse file of 1024^3 voxels
+    openvdb.write(str(tmp_path / "huge.vdb"), grids=[grid])
+    obj = helpers.add_volume(tmp_path / "huge.vdb", low=0.5, high=2.0)
+    bpy.context.view_layer.objects.active = obj
+    before = scene_state(tmp_path)
+    with pytest.raises(RuntimeError, match="1024 x 1024 x 1024"):
+        bpy.ops.mida.grow_label(location=(0.0, 0.0, 0.0))
+    with pytest.raises(RuntimeError, match="1024 x 1024 x 1024"):
+        bpy.ops.mida.extract_mesh(source='INSIDE')
+    assert scene_state(tmp_path) == before
+
