@@ -197,6 +197,7 @@ def render_flythrough(path, size, frames):
     scene = bpy.context.scene
     obj = next(o for o in scene.objects if o.type == 'VOLUME')
     scene.render.resolution_x = scene.render.resolution_y = size
+    scene.render.resolution_percentage = 100
     centre, _radius = visible_sphere(obj, CORTEX_STYLE["range_low"])
     cam = flythrough_ops.make_flythrough(
         bpy.context, 'ORBIT_DOLLY', 1, frames, volume=obj.name, camera="Fly-through Camera",
