@@ -4,7 +4,9 @@ Property paths (for scripts and keyframes):
   volume.mida.grid_name, volume.mida.sample_rate
   volume.mida.outside.<style>, volume.mida.inside.<style>
       style = mode, range_low, range_high, base_color, gamma, opacity,
-              brightness, brightness_floor, iso_value, absorption
+              brightness, brightness_floor, iso_value, absorption, use_ramp,
+              ramp (a Texture whose color_ramp is the transfer function: ramp.color_ramp.elements[i].color,
+              .position, keyframed on the texture)
   volume.mida.envelope_resolution, envelope_color, envelope_opacity
   the envelope: engine.envelope_data.envelope_of(volume_object), a child MetaBall object whose
       data has mida_envelope = True (volume.mida.envelope reads and sets it for scripts)
@@ -20,6 +22,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from .engine import envelope_data
 from .envelope import field
 from . import modes
+from .gpu_shaders.constants import LUT_SIZE
 from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
 
 
@@ -80,20 +83,49 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         "and sampling rate (1000 is 1/mm for scans imported at 0.001 units/mm)",
         default=1000.0, min=0.0, soft_max=20000.0, update=_tag_owner)
 
+    use_ramp: BoolProperty(
+        name="Color Ramp", description="MIDA: colour by value from the style's colour ramp in place of the "
+        "base colour (the accumulation is unchanged)", default=False, update=_tag_owner)
+    # A PropertyGroup cannot hold a ColorRamp; a Texture datablock can (Blender's own home for a
+    # standalone ramp): saved with the .blend through this pointer, its elements keyframable on the
+    # texture, evaluated by the depsgraph with the volume that points at it.
+    ramp: PointerProperty(
+        type=bpy.types.Texture, name="Ramp Texture", description="The texture whose colour ramp is this "
+        "style's transfer function (colour and opacity over the range); DVR without one ramps the base "
+        "colour from transparent to opaque", update=_tag_owner)
+
+    def ramp_points(self):
+        """The ColorRamp sampled at the lookup texture's texel centres, as RegionStyle.ramp points
+        (position, r, g, b, opacity); () without a ramp texture."""
+        texture = self.ramp
+        if texture is None or texture.color_ramp is None:
+            return ()
+        ramp = texture.color_ramp
+        last = LUT_SIZE - 1
+        return tuple((i / last, *ramp.evaluate(i / last)) for i in range(LUT_SIZE))
+
     def to_style(self):
+        mode = modes.MODES[self.mode]
+        uses_ramp = "ramp" in mode.properties and (self.use_ramp or self.mode != "mida")
         return RegionStyle(self.range_low, self.range_high, tuple(self.base_color), self.gamma,
                            self.opacity, self.brightness, self.brightness_floor, mode=self.mode,
-                           iso_value=self.iso_value, absorption=self.absorption)
+                           iso_value=self.iso_value, absorption=self.absorption,
+                           use_ramp=self.use_ramp and self.ramp is not None,
+                           ramp=self.ramp_points() if uses_ramp else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
-              "brightness_floor", "iso_value", "absorption")
+              "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp")
 
     def values(self):
         return {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)
                 for name in self.FIELDS}
 
     def set_values(self, values):
+        """Set the style's properties; a ramp texture from another style is copied, so that editing
+        one style's ramp never changes another's."""
         for name, value in values.items():
+            if name == "ramp" and value is not None and value != self.ramp:
+                value = value.copy()
             setattr(self, name, value)
 
 

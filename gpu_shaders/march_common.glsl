@@ -151,17 +151,19 @@ void blend_under(inout Composite acc, vec4 rgba, Ray r, float t)
 }
 
 /* A region's style: two vec4 that its mode packs (modes/<mode>.py pack) and reads, and the row of
- * the pass's lookup texture that holds the region's colour ramp (0 outside, 1 inside). */
+ * the pass's lookup texture that holds the region's colour ramp (0 outside, 1 inside); params is
+ * a third vec4 for the modes that need more. */
 struct Style {
   vec4 range;
   vec4 color;
+  vec4 params;
   int lut_row;
 };
 
 Style region_style(bool inside)
 {
-  return inside ? Style(frame.inside_range, frame.inside_color, 1)
-                : Style(frame.outside_range, frame.outside_color, 0);
+  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, 1)
+                : Style(frame.outside_range, frame.outside_color, frame.outside_params, 0);
 }
 
 /* One sample as a mode's accumulate sees it. */

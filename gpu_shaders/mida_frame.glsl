@@ -15,8 +15,10 @@ struct MidaFrame {
   vec4 outside_range;     /* the region's style, packed by its mode; MIDA: low, high,
                              1 / (high - low) or 0 when invisible, gamma */
   vec4 outside_color;     /* MIDA: compensated base colour, opacity scale */
+  vec4 outside_params;    /* a mode's further numbers (MIDA: 1 with a colour ramp) */
   vec4 inside_range;
   vec4 inside_color;
+  vec4 inside_params;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */
   vec4 field_march;       /* crossing search step (world units), most search points on a ray */

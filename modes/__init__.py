@@ -24,7 +24,7 @@ class Mode:
     pack: Callable         # (RegionStyle, (data min, data max)) -> {"range": 4 floats, "color": 4 floats}
     visible_intervals: Callable   # RegionStyle -> [(low, high)]: the data values it can ever draw
     draw: Callable         # (layout, MIDA_RegionStyle) -> None: the mode's rows of the style panel
-    lut: Callable = None   # RegionStyle -> (LUT_SIZE, 4) float32: its colour ramp (modes/ramp.py), if it reads one
+    lut: Callable = None   # RegionStyle -> (LUT_SIZE, 4) float32 or None: its colour ramp (modes/ramp.py), if it reads one
 
 
 MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NAMES}
@@ -40,8 +40,8 @@ def lut_rows(outside, inside):
     (zeros for a mode that reads none)."""
     import numpy as np
     from ..gpu_shaders.constants import LUT_SIZE
-    rows = [of_style(s).lut(s) if of_style(s).lut else np.zeros((LUT_SIZE, 4), np.float32) for s in (outside, inside)]
-    return np.stack(rows).astype(np.float32)
+    rows = [of_style(s).lut(s) if of_style(s).lut else None for s in (outside, inside)]
+    return np.stack([np.zeros((LUT_SIZE, 4)) if row is None else row for row in rows]).astype(np.float32)
 
 
 def pack_region(region, style, data_range):

@@ -30,11 +30,11 @@ def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "range_low", text="Range Low")
     col.prop(style, "range_high", text="High")
-    layout.prop(style, "base_color")
+    ramp.draw(layout, style)
     layout.prop(style, "absorption")
 
 
 MODE = Mode(name="dvr", label="DVR (1D TF)", description="Direct volume rendering with a colour ramp over the "
             "range (colour and opacity); opacity as absorption per unit length",
-            properties=("range_low", "range_high", "base_color", "absorption"),
+            properties=("range_low", "range_high", "ramp", "base_color", "absorption"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut)

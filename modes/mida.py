@@ -1,13 +1,22 @@
 """MIDA (gamma -1 DVR, 0 MIDA, +1 MIP): the registry entry. GLSL: gpu_shaders/modes/mida.glsl;
 numpy twin: reference/modes/mida.py."""
 
-from . import Mode
+import numpy as np
+
+from . import Mode, ramp
 
 
 def pack(style, data_range):
     color = style.compensated_color(*data_range)
+    if style.use_ramp:           # the ramp gives the colour; the base colour's place holds the gain
+        color = style.compensation_gain(*data_range) * np.ones(3)
     return {"range": [style.low, style.high, style.inverse_width(), style.gamma],
-            "color": [color[0], color[1], color[2], style.opacity]}
+            "color": [color[0], color[1], color[2], style.opacity],
+            "params": [1.0 if style.use_ramp else 0.0, 0.0, 0.0, 0.0]}
+
+
+def lut(style):
+    return ramp.bake(style.ramp_points()) if style.use_ramp else None
 
 
 def visible_intervals(style):
@@ -20,7 +29,11 @@ def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "range_low", text="Range Low")
     col.prop(style, "range_high", text="High")
-    layout.prop(style, "base_color")
+    layout.prop(style, "use_ramp")
+    if style.use_ramp:
+        ramp.draw(layout, style)
+    else:
+        layout.prop(style, "base_color")
     layout.prop(style, "gamma", slider=True)
     layout.prop(style, "opacity", slider=True)
     col = layout.column(align=True)
@@ -31,5 +44,5 @@ def draw(layout, style):
 MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference accumulation: gamma -1 is "
             "direct volume rendering, 0 MIDA, +1 maximum intensity projection",
             properties=("range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
-                        "brightness_floor"),
-            pack=pack, visible_intervals=visible_intervals, draw=draw)
+                        "brightness_floor", "use_ramp", "ramp"),
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut)

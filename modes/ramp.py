@@ -42,3 +42,18 @@ def opaque_intervals(table, low, high):
             intervals.append((a, b))
         i = j + 1
     return intervals
+
+
+def draw(layout, style):
+    """The style's colour ramp on the panel: Blender's ColorRamp widget on the style's ramp texture
+    (MIDA_RegionStyle.ramp), over the range; without one, the base colour and a button that makes it."""
+    if style.ramp is None:
+        layout.prop(style, "base_color")
+        row = layout.row()
+        row.context_pointer_set("mida_style", style)
+        row.operator("mida.style_ramp_new", icon='ADD')
+        return
+    box = layout.box()
+    box.label(text=f"Ramp over {style.range_low:g} .. {style.range_high:g}")
+    box.template_color_ramp(style.ramp, "color_ramp", expand=True)
+    layout.prop(style, "ramp", text="Ramp")

@@ -1,7 +1,7 @@
 """Operators on the active volume's MIDA settings."""
 
 import bpy
-from bpy.props import EnumProperty
+from bpy.props import EnumProperty, StringProperty
 
 from ..engine import snapshot, volume_cache
 
@@ -66,6 +66,45 @@ class MIDA_OT_copy_style(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_range_from_histogram, MIDA_OT_copy_style)
+def new_style_ramp(style, name="MIDA Ramp"):
+    """Give a region style a colour ramp texture of its own, starting as the ramp it draws without one
+    (the base colour from transparent at the range's low end to opaque at its high end); returns it."""
+    texture = bpy.data.textures.new(name, type='BLEND')
+    texture.use_color_ramp = True
+    elements = texture.color_ramp.elements
+    r, g, b = style.base_color
+    elements[0].position, elements[0].color = 0.0, (r, g, b, 0.0)
+    elements[1].position, elements[1].color = 1.0, (r, g, b, 1.0)
+    style.ramp = texture
+    if style.mode == "mida":
+        style.use_ramp = True
+    return texture
+
+
+class MIDA_OT_style_ramp_new(bpy.types.Operator):
+    """Give this style a colour ramp (transfer function: colour and opacity over its range)"""
+    bl_idname = "mida.style_ramp_new"
+    bl_label = "New Color Ramp"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    volume: StringProperty(name="Volume", description="Volume datablock; empty: the panel's style or the "
+                           "active object's volume")
+    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
+
+    def execute(self, context):
+        style = getattr(context, "mida_style", None)
+        if style is None or self.volume:
+            volume = bpy.data.volumes.get(self.volume) if self.volume else None
+            if volume is None and not self.volume and active_volume(context) is not None:
+                volume = active_volume(context).data
+            if volume is None:
+                self.report({'ERROR'}, f"no volume {self.volume!r}" if self.volume else "no active volume")
+                return {'CANCELLED'}
+            style = getattr(volume.mida, self.region.lower())
+        new_style_ramp(style, f"MIDA Ramp {style.id_data.name} {style.path_from_id().rsplit('.', 1)[-1]}")
+        return {'FINISHED'}
+
+
+classes = (MIDA_OT_range_from_histogram, MIDA_OT_copy_style, MIDA_OT_style_ramp_new)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -26,6 +26,7 @@ class RegionStyle:
     mode: str = "mida"            # the mode that draws it: its entry in the registry (modes/)
     iso_value: float = 0.5        # isosurface: the value of the surface, data units
     absorption: float = 1000.0    # DVR: absorption per world unit at ramp opacity 1 (1/mm at 0.001 units/mm)
+    use_ramp: bool = False        # MIDA: the ramp's colour in place of the base colour
     ramp: tuple = ()              # colour ramp: (position in [0, 1] over the range, r, g, b, opacity), sorted;
                                   # empty: from transparent at low to base_color, opaque, at high
 
@@ -36,11 +37,14 @@ class RegionStyle:
     def inverse_width(self):
         return 1.0 / (self.high - self.low) if self.visible else 0.0
 
+    def compensation_gain(self, data_min, data_max):
+        """k * r / R + floor."""
+        full = max(data_max - data_min, 1e-12)
+        return self.compensation * max(self.high - self.low, 0.0) / full + self.compensation_floor
+
     def compensated_color(self, data_min, data_max):
         """base' = base * (k * r / R + floor)."""
-        full = max(data_max - data_min, 1e-12)
-        gain = self.compensation * max(self.high - self.low, 0.0) / full + self.compensation_floor
-        return np.asarray(self.base_color, dtype=np.float64) * gain
+        return np.asarray(self.base_color, dtype=np.float64) * self.compensation_gain(data_min, data_max)
 
     def ramp_points(self):
         """The colour ramp's points, (position, r, g, b, opacity), sorted by position."""

@@ -60,15 +60,29 @@ def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, na
             assert data is style
             self.drawn.append(name)
 
+        def template_color_ramp(self, data, name, **kw):
+            assert data is style.ramp and name == "color_ramp"
+
         def column(self, **kw):
             return self
 
-        row = column
+        def context_pointer_set(self, name, data):
+            assert data is style
 
-    style = object()
+        def operator(self, idname, **kw):
+            assert idname == "mida.style_ramp_new"
+
+        def label(self, **kw):
+            pass
+
+        row = box = column
+
     drawn = []
-    mode.draw(Layout(drawn), style)
-    assert sorted(drawn) == sorted(mode.properties)
+    # every state of the style's switches (a ramp on or off, a ramp texture or none)
+    for use_ramp, ramp in ((False, None), (True, None), (True, object()), (False, object())):
+        style = SimpleNamespace(use_ramp=use_ramp, ramp=ramp, range_low=0.0, range_high=1.0)
+        mode.draw(Layout(drawn), style)
+    assert sorted(set(drawn)) == sorted(mode.properties)
 
 
 def test_common_shader_code_reaches_the_modes_only_through_the_region_dispatch():
@@ -147,7 +161,7 @@ def test_style_packs_itself_where_the_layout_says():
     offsets = block_offsets()
     for region, style in (("outside", outside), ("inside", inside)):
         packed = modes.pack_region(region, style, (0.0, 2.0))
-        assert set(packed) == {f"{region}_range", f"{region}_color"}
+        assert {f"{region}_range", f"{region}_color"} <= set(packed)
         for member, value in packed.items():
             lo, hi = offsets[member]
             assert np.array_equal(block[lo:hi], np.asarray(value, np.float32)), member

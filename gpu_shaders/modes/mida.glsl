@@ -2,7 +2,9 @@
  * +1 maximum intensity projection. The numpy twin is reference/modes/mida.py; the style is packed
  * by modes/mida.py:
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, gamma)
- *   color = (compensated base colour, opacity at the top of the range) */
+ *   color = (compensated base colour, opacity at the top of the range); with a colour ramp the
+ *           base colour is the compensation gain, which multiplies the ramp's colour at f
+ *   params = (1 with a colour ramp, else 0; 0, 0, 0) */
 
 /* Classify a macro cell: can a value in [min_max.x, min_max.y] be visible? */
 bool mida_sees(Style s, vec2 min_max)
@@ -22,6 +24,9 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
   float exponent = x.exponent;
   float f = (v - s.range.x) * s.range.z;
   vec3 c = f * s.color.rgb;
+  if (s.params.x > 0.5) {        /* a style's choice: the same for every sample of the pass */
+    c *= ramp_at(s, f).rgb;
+  }
   float a = 1.0 - pow(max(1.0 - s.color.a * f, 0.0), exponent);
   float delta = f > acc.fmax ? f - acc.fmax : 0.0;
   float beta = 1.0 - delta * (1.0 + min(s.range.w, 0.0));

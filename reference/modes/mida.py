@@ -7,8 +7,11 @@ A = beta A + (1 - beta A) a; for gamma > 0 the ray's MIP is blended in at the en
 """
 
 from dataclasses import dataclass
+from types import SimpleNamespace
 
 import numpy as np
+
+from . import dvr
 
 
 @dataclass
@@ -20,10 +23,14 @@ class Style:
     gamma: float
     color: np.ndarray             # compensated base colour
     opacity: float
+    ramp: np.ndarray = None       # the colour ramp at LUT_SIZE texel centres, or None: the base colour
 
 
 def style(region_style, data_range):
     s = region_style
+    if s.use_ramp:
+        return Style(s.low, s.high, s.inverse_width(), s.gamma, np.full(3, s.compensation_gain(*data_range)),
+                     s.opacity, dvr.style(s, data_range).table)
     return Style(s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity)
 
 
@@ -43,6 +50,8 @@ def accumulate(acc, rows, s, v, x):
     f = (v - s.low) * s.inv_w
     a = 1.0 - np.power(np.maximum(1.0 - s.opacity * f, 0.0), exponent)
     c = f[:, None] * s.color
+    if s.ramp is not None:      # the ramp's colour at f (its lookup as DVR reads it)
+        c = c * dvr.ramp(SimpleNamespace(table=s.ramp), f)[:, :3]
     fm = acc.fmax[rows]
     rises = f > fm
     delta = np.where(rises, f - fm, 0.0)
