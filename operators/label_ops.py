@@ -296,6 +296,8 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
 
     # the UI path: the grow runs in a thread, Esc cancels it at its next progress step
     def invoke(self, context, event):
+        if context.window is None:          # background: no event loop to run the modal in
+            return self.execute(context)
         try:
             self._obj, run, self._entry, self._low, self._high = self._inputs(context)
         except LabelError as exc:
@@ -345,6 +347,64 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
         except LabelError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+def pick_seed(context, volume_obj, mouse_x, mouse_y):
+    """World point of the visible surface under window coordinates in the 3D view of context.area
+    (the Envelope Brush's surface pick, under each region's style); None where nothing is visible."""
+    from ..envelope import painting
+    from . import paint_ops
+    area = context.area
+    if area is None or area.type != 'VIEW_3D':
+        return None
+    region = next((r for r in area.regions if r.type == 'WINDOW'
+                   and r.x <= mouse_x < r.x + r.width and r.y <= mouse_y < r.y + r.height), None)
+    if region is None:
+        return None
+    rv3d = area.spaces.active.region_3d
+    try:
+        entry, index_to_world = volume_data(volume_obj)
+    except LabelError:
+        return None
+    origin, direction, length = painting.mouse_ray(mouse_x - region.x, mouse_y - region.y,
+                                                   np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
+                                                   region.width, region.height)
+    visible, _ = paint_ops.visibility_with_envelope(volume_obj, index_to_world)
+    hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
+    return None if hit is None else tuple(hit[0])
+
+
+class MIDA_OT_grow_label_pick(VolumeOperator, bpy.types.Operator):
+    """Click a structure in the 3D view to grow a label from it (Esc or right-click: cancel)"""
+    bl_idname = "mida.grow_label_pick"
+    bl_label = "Grow Label (click)"
+    bl_options = {'REGISTER'}        # the grow it starts is the undo step
+
+    connectivity: EnumProperty(name="Connectivity", items=CONNECTIVITY_ITEMS, default='6')
+    use_envelope: BoolProperty(name="Inside Envelope", default=True)
+
+    def invoke(self, context, event):
+        context.window.cursor_modal_set('EYEDROPPER')
+        context.window_manager.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type in {'ESC', 'RIGHTMOUSE'}:
+            context.window.cursor_modal_restore()
+            return {'CANCELLED'}
+        if event.type != 'LEFTMOUSE' or event.value != 'PRESS':
+            return {'RUNNING_MODAL'}
+        context.window.cursor_modal_restore()
+        obj = active_volume(context)
+        location = pick_seed(context, obj, event.mouse_x, event.mouse_y)
+        if location is None:
+            self.report({'WARNING'}, "nothing visible under the cursor")
+            return {'CANCELLED'}
+        labels = obj.data.mida_labels
+        bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=location, connectivity=self.connectivity,
+                                use_envelope=self.use_envelope, label_name=f"Label {len(labels) + 1}",
+                                color=PALETTE[len(labels) % len(PALETTE)])
         return {'FINISHED'}
 
 
@@ -410,7 +470,7 @@ class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_Label, MIDA_OT_grow_label, MIDA_OT_extract_mesh, MIDA_OT_remove_label)
+classes = (MIDA_Label, MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_remove_label)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 
 

@@ -192,3 +192,21 @@ def test_a_huge_volume_is_refused_before_loading(empty_scene, tmp_path):
         bpy.ops.mida.extract_mesh(source='INSIDE')
     assert scene_state(tmp_path) == before
 
+
+
+def test_a_seed_picked_on_the_visible_surface_grows_the_structure(spheres):
+    """What the eyedropper does with a click: the Envelope Brush's surface pick, then the grow
+    (INVOKE_DEFAULT without a window runs execute())."""
+    import bpy
+    from mida_paint.envelope import painting
+    from mida_paint.operators import label_ops, paint_ops
+    entry, index_to_world = label_ops.volume_data(spheres)
+    visible, _ = paint_ops.visibility_with_envelope(spheres, index_to_world)
+    target = np.array(world(spheres, CENTRES[1]))
+    origin = target + (0.0, 0.0, 30.0)
+    hit = painting.surface_pick(entry.grid.values, index_to_world, origin, np.array([0.0, 0.0, -1.0]), 60.0,
+                                visible)
+    assert hit is not None and hit[0][2] == pytest.approx(target[2] + R * SPACING, abs=SPACING)
+    assert bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=tuple(hit[0])) == {'FINISHED'}
+    assert spheres.data.mida_labels[0].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
+    assert bpy.types.MIDA_PT_labels.poll(bpy.context)

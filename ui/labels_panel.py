@@ -1,0 +1,41 @@
+"""View3D > Sidebar > MIDA > Labels: the active volume's labels (segmentation masks), grow, extract, remove."""
+
+import bpy
+
+from .panels import VolumeSubPanel
+
+
+class MIDA_UL_labels(bpy.types.UIList):
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        row.prop(item, "color", text="")
+        row.prop(item, "name", text="", emboss=False)
+        row.label(text=f"{item.voxel_count:,} vx")
+
+
+class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
+    bl_label = "Labels"
+    bl_options = {'DEFAULT_CLOSED'}
+
+    def draw(self, context):
+        layout = self.layout
+        volume = context.object.data
+        row = layout.row()
+        row.template_list("MIDA_UL_labels", "", volume, "mida_labels", volume, "mida_active_label", rows=3)
+        col = row.column(align=True)
+        col.operator("mida.grow_label_pick", text="", icon='EYEDROPPER')
+        col.operator("mida.remove_label", text="", icon='REMOVE')
+        layout.operator("mida.grow_label_pick", text="Grow Label (click a structure)", icon='EYEDROPPER')
+        labels = volume.mida_labels
+        if 0 <= volume.mida_active_label < len(labels):
+            label = labels[volume.mida_active_label]
+            layout.label(text=f"Range {label.range_low:g} to {label.range_high:g}", icon='INFO')
+            layout.prop(label, "filepath", text="File")
+        row = layout.row(align=True)
+        row.operator("mida.extract_mesh", text="Extract Label", icon='MESH_DATA').source = 'LABEL'
+        row.operator("mida.extract_mesh", text="Extract Inside", icon='META_BALL').source = 'INSIDE'
+
+
+classes = (MIDA_UL_labels, MIDA_PT_labels)
+
+register, unregister = bpy.utils.register_classes_factory(classes)
