@@ -83,6 +83,23 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         "and sampling rate (1000 is 1/mm for scans imported at 0.001 units/mm)",
         default=1000.0, min=0.0, soft_max=20000.0, update=_tag_owner)
 
+    shade: BoolProperty(
+        name="Shading", description="Blinn-Phong shading of the sample colour by the gradient's normal",
+        default=False, update=_tag_owner)
+    light_source: EnumProperty(
+        name="Light", description="What lights the shading",
+        items=[('HEADLIGHT', "Headlight", "A white light at the camera"),
+               ('SCENE', "Scene Lights", "The scene's sun, point and spot lights (keyframed lights animate); "
+                "the headlight when the scene has none")], default='HEADLIGHT', update=_tag_owner)
+    ambient: FloatProperty(name="Ambient", default=0.3, min=0.0, soft_max=1.0, update=_tag_owner)
+    diffuse: FloatProperty(name="Diffuse", default=0.7, min=0.0, soft_max=2.0, update=_tag_owner)
+    specular: FloatProperty(name="Specular", default=0.2, min=0.0, soft_max=2.0, update=_tag_owner)
+    shininess: FloatProperty(name="Shininess", description="Specular exponent", default=24.0, min=1.0,
+                             soft_max=256.0, update=_tag_owner)
+    gradient_opacity: FloatProperty(
+        name="Gradient Opacity", description="Opacity modulated by the gradient's magnitude: 0 off, 1 flat regions "
+        "are transparent and boundaries keep their opacity", default=0.0, min=0.0, max=1.0, subtype='FACTOR',
+        update=_tag_owner)
     use_ramp: BoolProperty(
         name="Color Ramp", description="MIDA: colour by value from the style's colour ramp in place of the "
         "base colour (the accumulation is unchanged)", default=False, update=_tag_owner)
@@ -110,11 +127,15 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         return RegionStyle(self.range_low, self.range_high, tuple(self.base_color), self.gamma,
                            self.opacity, self.brightness, self.brightness_floor, mode=self.mode,
                            iso_value=self.iso_value, absorption=self.absorption,
-                           use_ramp=self.use_ramp and self.ramp is not None,
+                           use_ramp=self.use_ramp and self.ramp is not None, shade=self.shade,
+                           light_source=self.light_source, ambient=self.ambient, diffuse=self.diffuse,
+                           specular=self.specular, shininess=self.shininess,
+                           gradient_opacity=self.gradient_opacity,
                            ramp=self.ramp_points() if uses_ramp else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
-              "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp")
+              "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp", "shade", "light_source", "ambient",
+              "diffuse", "specular", "shininess", "gradient_opacity")
 
     def values(self):
         return {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)

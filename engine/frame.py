@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .. import gpu_shaders, modes
+from ..modes import shading as mode_shading
 from ..envelope import field
 from ..gpu_shaders.constants import FAR_DEPTH, LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume.sampling import field_search_step
@@ -138,7 +139,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         envelope=envelope, envelope_color=envelope_color, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
-        strokes=strokes))
+        strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ()))))
 
 
 _LAYOUT = gpu_shaders.frame_layout()

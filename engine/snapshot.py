@@ -11,6 +11,7 @@ import bpy
 import numpy as np
 
 from ..envelope import field as metaball_field
+from ..reference.style import Light
 from . import envelope_data, meshes, preview, volume_cache
 
 
@@ -58,6 +59,7 @@ class Snapshot:
     screen: object = None               # ScreenEnvelope or None
     meshes: list = field(default_factory=list)   # meshes.MeshDraw of the scene's visible meshes
     frame_aspect: float = 1.0           # camera frame width / height
+    lights: list = field(default_factory=list)   # reference.style.Light of the scene's visible lights
 
 
 def envelope_of(settings, volume_name, depsgraph, final_render=False, volume_obj=None):
@@ -157,6 +159,11 @@ def take(depsgraph, space_view3d=None):
     snap.frame_aspect = (render.resolution_x * render.pixel_aspect_x) / max(render.resolution_y * render.pixel_aspect_y, 1e-9)
     for inst in depsgraph.object_instances:
         obj = inst.object
+        if obj.type == 'LIGHT':
+            light = scene_light(obj, inst.matrix_world, space_view3d)
+            if light is not None:
+                snap.lights.append(light)
+            continue
         if obj.type != 'VOLUME':
             continue
         if space_view3d is not None and not obj.original.visible_get(viewport=space_view3d):
@@ -178,6 +185,22 @@ def take(depsgraph, space_view3d=None):
             envelope=envelope_of(settings, obj.original.name, depsgraph, final_render, obj.original),
         ))
     return snap
+
+
+def scene_light(obj, matrix_world, space_view3d=None):
+    """A light object as the shading sees it (evaluated: keyframed lights animate), or None where it
+    is hidden or gives no light. Area lights light as points from their centre."""
+    if space_view3d is not None and not obj.original.visible_get(viewport=space_view3d):
+        return None
+    data = obj.data
+    if data.energy <= 0.0:
+        return None
+    matrix = np.array(matrix_world, dtype=np.float64)
+    axis = -matrix[:3, 2]
+    direction = axis / max(np.linalg.norm(axis), 1e-30)
+    kind = data.type if data.type in ('SUN', 'SPOT') else 'POINT'
+    return Light(kind, tuple(matrix[:3, 3]), tuple(direction), tuple(data.color), float(data.energy),
+                 float(getattr(data, "spot_size", 0.0)), float(getattr(data, "spot_blend", 0.0)))
 
 
 def camera_matrices(depsgraph, camera, width, height):

@@ -18,6 +18,14 @@ BISECTION_STEPS = 4
 # Texels of a style's colour ramp (1D transfer function) lookup texture, over its range.
 LUT_SIZE = 256
 
+# Scene lights the shading reads (MidaFrame.light_*); more are ignored, nearest first is not sorted:
+# the first MAX_LIGHTS visible lights in the depsgraph's order.
+MAX_LIGHTS = 4
+
+# Gradient-magnitude opacity modulation: a gradient of this fraction of the style's range per voxel
+# keeps the full opacity (weaker gradients, the inside of homogeneous tissue, fade).
+GRADIENT_FULL_OPACITY = 0.1
+
 # Transparent mesh layers the ray march reads (depth peeling, engine/meshes.py).
 PEEL_LAYERS = 3
 
@@ -31,4 +39,5 @@ FIELD_CHUNK = 128              # field texels along i that one of its invocation
 FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list texture
 
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
-SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE")
+SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
+          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY")

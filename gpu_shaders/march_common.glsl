@@ -157,13 +157,14 @@ struct Style {
   vec4 range;
   vec4 color;
   vec4 params;
+  vec4 shading;
   int lut_row;
 };
 
 Style region_style(bool inside)
 {
-  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, 1)
-                : Style(frame.outside_range, frame.outside_color, frame.outside_params, 0);
+  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, frame.inside_shading, 1)
+                : Style(frame.outside_range, frame.outside_color, frame.outside_params, frame.outside_shading, 0);
 }
 
 /* One sample as a mode's accumulate sees it. */
@@ -194,20 +195,76 @@ vec4 ramp_at(Style s, float f)
   return mix(a, b, x - float(i));
 }
 
-/* Unit world-space normal from the volume's gradient (central differences, one voxel apart, in
- * index space), zero where the gradient vanishes. */
-vec3 gradient_normal(vec3 p)
+/* The volume's gradient at p: central differences one voxel apart, index space (value per voxel x 2). */
+vec3 index_gradient(vec3 p)
 {
-  vec3 g = vec3(sample_volume(p + vec3(1.0, 0.0, 0.0)) - sample_volume(p - vec3(1.0, 0.0, 0.0)),
-                sample_volume(p + vec3(0.0, 1.0, 0.0)) - sample_volume(p - vec3(0.0, 1.0, 0.0)),
-                sample_volume(p + vec3(0.0, 0.0, 1.0)) - sample_volume(p - vec3(0.0, 0.0, 1.0)));
+  return vec3(sample_volume(p + vec3(1.0, 0.0, 0.0)) - sample_volume(p - vec3(1.0, 0.0, 0.0)),
+              sample_volume(p + vec3(0.0, 1.0, 0.0)) - sample_volume(p - vec3(0.0, 1.0, 0.0)),
+              sample_volume(p + vec3(0.0, 0.0, 1.0)) - sample_volume(p - vec3(0.0, 0.0, 1.0)));
+}
+
+/* Unit world-space normal of an index-space gradient, zero where it vanishes. */
+vec3 world_normal(vec3 g)
+{
   vec3 n = transpose(mat3(frame.world_to_index)) * g;
   float len = length(n);
   return len > 1.0e-20 ? n / len : vec3(0.0);
 }
 
-/* Two-sided headlight: ambient 0.25, diffuse 0.75 (the envelope surface's shading). */
-float headlight(vec3 p, vec3 dir)
+/* Gradient-magnitude opacity modulation: the factor on a sample's opacity, 1 at weight 0; at
+ * weight 1 it rises from 0 (flat) to 1 at GRADIENT_FULL_OPACITY of the range (inv_width) per voxel. */
+float gradient_opacity(vec3 g, float weight, float inv_width)
 {
-  return 0.25 + 0.75 * abs(dot(gradient_normal(p), dir));
+  float per_voxel = 0.5 * length(g) * inv_width;
+  return mix(1.0, min(per_voxel / GRADIENT_FULL_OPACITY, 1.0), weight);
+}
+
+/* Blinn-Phong, two-sided (the normal turned towards the viewer): k = (ambient, diffuse, specular,
+ * shininess); lit by the scene's lights (frame.light_*) when scene_lights and the scene has some,
+ * else by a white headlight of strength 1. */
+vec3 blinn_phong(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_lights)
+{
+  vec3 v = -ray_dir;
+  n = dot(n, v) < 0.0 ? -n : n;
+  vec3 result = k.x * c;
+  int count = scene_lights ? int(frame.lights.x) : 0;
+  if (count == 0) {
+    float nl = max(dot(n, v), 0.0);
+    result += k.y * nl * c + (nl > 0.0 ? k.z * pow(nl, k.w) : 0.0);
+  }
+  for (int i = 0; i < count; i++) {
+    vec4 lp = frame.light_pos[i];
+    vec4 lc = frame.light_color[i];
+    vec3 l = lp.xyz;
+    vec3 e = lc.rgb;
+    if (lp.w > 0.5) {
+      vec3 to_light = lp.xyz - pos;
+      float d2 = max(dot(to_light, to_light), 1.0e-12);
+      l = to_light * inversesqrt(d2);
+      e /= d2;
+      if (lp.w > 1.5) {
+        vec4 ld = frame.light_dir[i];
+        e *= smoothstep(0.0, 1.0, (dot(-l, ld.xyz) - lc.w) / ld.w);
+      }
+    }
+    float nl = max(dot(n, l), 0.0);
+    float nh = max(dot(n, normalize(l + v)), 0.0);
+    result += e * (k.y * nl * c + (nl > 0.0 ? k.z * pow(nh, k.w) : 0.0));
+  }
+  return result;
+}
+
+/* A shading mode's sample colour and opacity factor at x: params.y shades, params.z modulates the
+ * opacity by the gradient's magnitude (a uniform choice of the style, so every pixel takes the same
+ * branch). */
+vec3 shade_sample(Style s, Sample x, vec3 c, inout float alpha_factor)
+{
+  if (s.params.y > 0.5 || s.params.z > 0.0) {
+    vec3 g = index_gradient(x.p);
+    alpha_factor = gradient_opacity(g, s.params.z, s.range.z);
+    if (s.params.y > 0.5) {
+      c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.params.w > 0.5);
+    }
+  }
+  return c;
 }

@@ -15,10 +15,13 @@ struct MidaFrame {
   vec4 outside_range;     /* the region's style, packed by its mode; MIDA: low, high,
                              1 / (high - low) or 0 when invisible, gamma */
   vec4 outside_color;     /* MIDA: compensated base colour, opacity scale */
-  vec4 outside_params;    /* a mode's further numbers (MIDA: 1 with a colour ramp) */
+  vec4 outside_params;    /* a mode's further numbers (MIDA: 1 with a colour ramp); shading modes:
+                             y 1 when shaded, z gradient-opacity weight, w 1 for the scene's lights */
+  vec4 outside_shading;   /* Blinn-Phong ambient, diffuse, specular, shininess */
   vec4 inside_range;
   vec4 inside_color;
   vec4 inside_params;
+  vec4 inside_shading;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */
   vec4 field_march;       /* crossing search step (world units), most search points on a ray */
@@ -27,5 +30,9 @@ struct MidaFrame {
   vec4 screen_flags;      /* show edges (1/0) */
   vec4 meshes;            /* transparent layers; 1 when this pass composites the meshes; 1 with a volume;
                              1 when the scene has meshes (the mesh textures are valid) */
+  vec4 lights;            /* x: scene lights in light_* (0: the headlight) */
+  vec4 light_pos[MAX_LIGHTS];    /* sun: unit direction towards it, w 0; point, spot: world position, w 1, 2 */
+  vec4 light_color[MAX_LIGHTS];  /* colour x energy (sun strength; point, spot power / (4 pi^2)); w: spot cos(half angle) */
+  vec4 light_dir[MAX_LIGHTS];    /* spot: unit direction it shines in; w: the blend's width in cos units */
   vec4 strokes[MAX_SCREEN_STROKES];  /* frame u, v, radius (frame heights), signed strength */
 };

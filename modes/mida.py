@@ -3,7 +3,7 @@ numpy twin: reference/modes/mida.py."""
 
 import numpy as np
 
-from . import Mode, ramp
+from . import Mode, ramp, shading
 
 
 def pack(style, data_range):
@@ -12,7 +12,8 @@ def pack(style, data_range):
         color = style.compensation_gain(*data_range) * np.ones(3)
     return {"range": [style.low, style.high, style.inverse_width(), style.gamma],
             "color": [color[0], color[1], color[2], style.opacity],
-            "params": [1.0 if style.use_ramp else 0.0, 0.0, 0.0, 0.0]}
+            "params": shading.params(style, 1.0 if style.use_ramp else 0.0),
+            "shading": shading.coefficients(style)}
 
 
 def lut(style):
@@ -39,10 +40,11 @@ def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "brightness", text="Brightness")
     col.prop(style, "brightness_floor", text="Floor")
+    shading.draw(layout, style)
 
 
 MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference accumulation: gamma -1 is "
             "direct volume rendering, 0 MIDA, +1 maximum intensity projection",
             properties=("range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
-                        "brightness_floor", "use_ramp", "ramp"),
+                        "brightness_floor", "use_ramp", "ramp", *shading.PROPERTIES),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut)

@@ -223,10 +223,16 @@ class Samples:
     world_to_index: np.ndarray
     rays: object                      # Rays, and the pixels of the samples
     rows: tuple
+    lights: tuple = ()                # the scene's lights (reference.style.Light)
 
     def take(self, sel):
         return Samples(self.p[sel], self.dp[sel], self.t[sel], self.step, self.exponent, self.direction[sel],
-                       self.values, self.world_to_index, self.rays, (self.rows[0][sel], self.rows[1][sel]))
+                       self.values, self.world_to_index, self.rays, (self.rows[0][sel], self.rows[1][sel]),
+                       self.lights)
+
+    def world_position(self, t=None):
+        t = self.t if t is None else t
+        return self.rays.origin[self.rows] + t[:, None] * self.direction
 
     def depth(self, t):
         """View depth of the points at ray parameters t of the samples' rays."""
@@ -333,14 +339,15 @@ class Events:
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None):
+                  screen=None, meshes=None, lights=()):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same); each draws its
     samples with its mode (reference/modes/). With an envelope, each sample uses the style of the
     region it lies in (Regions), and its surface, drawn when its opacity > 0, is composited at
     each crossing (Events). step defaults to the smallest world-space voxel edge divided by
-    sample_rate; the opacity exponent step / voxel_edge then equals 1 / sample_rate.
+    sample_rate; the opacity exponent step / voxel_edge then equals 1 / sample_rate. lights: the
+    scene's lights (reference.style.Light) for styles lit by them.
     """
     rect = rect or (0, 0, full_size[0], full_size[1])
     inside = inside or style
@@ -378,7 +385,7 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         is_in = regions.inside(rows, p, ti)
         v = trilinear(values, p)
         samples = Samples(p, step * rays.d_i[rows], ti, step, exponent, rays.direction[rows], values,
-                          rays.world_to_index, rays, rows)
+                          rays.world_to_index, rays, rows, tuple(lights))
         a = np.zeros(len(ti))
         for region, (mode, s) in enumerate(drawn):
             sel = np.flatnonzero(is_in == bool(region))

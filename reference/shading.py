@@ -1,22 +1,91 @@
-"""Gradient shading as the shaders compute it (gpu_shaders/march_common.glsl gradient_normal,
-headlight), on arrays of samples."""
+"""Gradient shading as the shaders compute it (gpu_shaders/march_common.glsl index_gradient,
+world_normal, gradient_opacity, blinn_phong, shade_sample), on arrays of samples. Written from the
+formulas, not from modes/shading.py's packing: the lights come as reference.style.Light."""
+
+import math
 
 import numpy as np
 
+from ..gpu_shaders.constants import GRADIENT_FULL_OPACITY, MAX_LIGHTS
 from ..volume.sampling import trilinear
 
 
-def gradient_normal(values, p, world_to_index):
-    """Unit world-space normals at index positions p (m, 3): central differences one voxel apart in
-    index space, taken to world space by the transpose of world_to_index; zero where the gradient
-    vanishes."""
-    g = np.stack([trilinear(values, p + e) - trilinear(values, p - e) for e in np.eye(3)], -1)
+def index_gradient(values, p):
+    """Central differences one voxel apart at index positions p (m, 3), index space."""
+    return np.stack([trilinear(values, p + e) - trilinear(values, p - e) for e in np.eye(3)], -1)
+
+
+def world_normal(g, world_to_index):
+    """Unit world-space normals of index-space gradients (the transpose of world_to_index), zero where
+    they vanish."""
     n = g @ np.asarray(world_to_index)[:3, :3]
     length = np.linalg.norm(n, axis=-1, keepdims=True)
     return np.where(length > 1e-20, n / np.maximum(length, 1e-30), 0.0)
 
 
-def headlight(values, p, direction, world_to_index):
-    """Two-sided headlight: ambient 0.25, diffuse 0.75."""
-    n = gradient_normal(values, p, world_to_index)
-    return 0.25 + 0.75 * np.abs(np.sum(n * direction, axis=-1))
+def gradient_normal(values, p, world_to_index):
+    return world_normal(index_gradient(values, p), world_to_index)
+
+
+def gradient_opacity(g, weight, inv_width):
+    per_voxel = 0.5 * np.linalg.norm(g, axis=-1) * inv_width
+    return (1 - weight) + weight * np.minimum(per_voxel / GRADIENT_FULL_OPACITY, 1.0)
+
+
+def _smoothstep(t):
+    t = np.clip(t, 0.0, 1.0)
+    return t * t * (3 - 2 * t)
+
+
+def blinn_phong(c, n, pos, ray_dir, k, lights):
+    """Two-sided Blinn-Phong of colours c (m, 3); k = (ambient, diffuse, specular, shininess); lights:
+    the scene's Light list (at most MAX_LIGHTS used) or () for a white headlight of strength 1."""
+    ambient, diffuse, specular, shininess = k
+    v = -ray_dir
+    n = np.where(np.sum(n * v, -1, keepdims=True) < 0, -n, n)
+    result = ambient * c
+    if not lights:
+        nl = np.maximum(np.sum(n * v, -1), 0.0)
+        spec = np.where(nl > 0, specular * np.power(nl, shininess), 0.0)
+        return result + diffuse * nl[:, None] * c + spec[:, None]
+    for light in list(lights)[:MAX_LIGHTS]:
+        e = np.asarray(light.color, np.float64) * light.energy
+        d = np.asarray(light.direction, np.float64)
+        if light.kind == 'SUN':
+            l = np.broadcast_to(-d, pos.shape)
+            e = np.broadcast_to(e, pos.shape)
+        else:
+            to_light = np.asarray(light.position, np.float64) - pos
+            d2 = np.maximum(np.sum(to_light * to_light, -1, keepdims=True), 1e-12)
+            l = to_light / np.sqrt(d2)
+            e = e / (4 * math.pi ** 2) / d2
+            if light.kind == 'SPOT':
+                cos_half = math.cos(light.spot_size / 2)
+                width = max(light.spot_blend * (1 - cos_half), 1e-6)
+                e = e * _smoothstep((np.sum(-l * d, -1, keepdims=True) - cos_half) / width)
+        nl = np.maximum(np.sum(n * l, -1), 0.0)
+        h = l + v
+        h = h / np.maximum(np.linalg.norm(h, axis=-1, keepdims=True), 1e-30)
+        nh = np.maximum(np.sum(n * h, -1), 0.0)
+        spec = np.where(nl > 0, specular * np.power(nh, shininess), 0.0)
+        result = result + e * (diffuse * nl[:, None] * c + spec[:, None])
+    return result
+
+
+def shade_sample(style, x, c, inv_width):
+    """The shading modes' sample colours (m, 3) and opacity factors (m,) at the samples x
+    (reference.mida.Samples), for a RegionStyle-like style (shade, gradient_opacity, light_source,
+    ambient, diffuse, specular, shininess)."""
+    factor = np.ones(len(c))
+    if not (style.shade or style.gradient_opacity > 0):
+        return c, factor
+    g = index_gradient(x.values, x.p)
+    factor = gradient_opacity(g, style.gradient_opacity, inv_width)
+    if style.shade:
+        c = blinn_phong(c, world_normal(g, x.world_to_index), x.world_position(), x.direction,
+                        coefficients(style), x.lights if style.light_source == "SCENE" else ())
+    return c, factor
+
+
+def coefficients(style):
+    return style.ambient, style.diffuse, style.specular, max(style.shininess, 1.0)

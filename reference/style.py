@@ -26,6 +26,13 @@ class RegionStyle:
     mode: str = "mida"            # the mode that draws it: its entry in the registry (modes/)
     iso_value: float = 0.5        # isosurface: the value of the surface, data units
     absorption: float = 1000.0    # DVR: absorption per world unit at ramp opacity 1 (1/mm at 0.001 units/mm)
+    shade: bool = False           # MIDA, DVR: Blinn-Phong shading of the sample colour (the isosurface always)
+    light_source: str = "HEADLIGHT"   # or "SCENE": the scene's light objects (the headlight when it has none)
+    ambient: float = 0.3
+    diffuse: float = 0.7
+    specular: float = 0.2
+    shininess: float = 24.0
+    gradient_opacity: float = 0.0     # 0..1: opacity modulated by the gradient magnitude
     use_ramp: bool = False        # MIDA: the ramp's colour in place of the base colour
     ramp: tuple = ()              # colour ramp: (position in [0, 1] over the range, r, g, b, opacity), sorted;
                                   # empty: from transparent at low to base_color, opaque, at high
@@ -52,3 +59,15 @@ class RegionStyle:
             return tuple(sorted((tuple(map(float, p)) for p in self.ramp), key=lambda p: p[0]))
         r, g, b = map(float, self.base_color)
         return ((0.0, r, g, b, 0.0), (1.0, r, g, b, 1.0))
+
+
+@dataclass
+class Light:
+    """A scene light as the shading sees it (engine/snapshot.py reads them from the depsgraph)."""
+    kind: str                     # 'SUN', 'POINT' or 'SPOT'
+    position: tuple               # world
+    direction: tuple              # unit, the way it shines (the object's -Z axis)
+    color: tuple
+    energy: float                 # sun: strength; point, spot: power (W)
+    spot_size: float = 0.0        # spot: the cone's full angle (radians)
+    spot_blend: float = 0.0

@@ -1,6 +1,7 @@
 """The mode registry (modes/), the shader's modules and variants, the shared constants as defines,
 and the uniform block a style packs itself into."""
 
+import itertools
 import os
 import re
 from types import SimpleNamespace
@@ -78,9 +79,9 @@ def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, na
         row = box = column
 
     drawn = []
-    # every state of the style's switches (a ramp on or off, a ramp texture or none)
-    for use_ramp, ramp in ((False, None), (True, None), (True, object()), (False, object())):
-        style = SimpleNamespace(use_ramp=use_ramp, ramp=ramp, range_low=0.0, range_high=1.0)
+    # every state of the style's switches (a ramp on or off, a ramp texture or none, shading on or off)
+    for use_ramp, ramp, shade in itertools.product((False, True), (None, object()), (False, True)):
+        style = SimpleNamespace(use_ramp=use_ramp, ramp=ramp, shade=shade, range_low=0.0, range_high=1.0)
         mode.draw(Layout(drawn), style)
     assert sorted(set(drawn)) == sorted(mode.properties)
 

@@ -19,12 +19,13 @@ W, H = 32, 24
 STYLES = {
     "mida": dict(mode="mida", gamma=0.3, base_color=(1.0, 0.8, 0.6)),
     "dvr": dict(mode="dvr", absorption=6.0, base_color=(0.9, 0.5, 0.3)),
+    "shaded_dvr": dict(mode="dvr", absorption=6.0, base_color=(0.5, 0.8, 0.9), shade=True, specular=0.4),
     "mip": dict(mode="mip", base_color=(0.6, 0.9, 1.0)),
     "minip": dict(mode="minip", base_color=(0.7, 1.0, 0.6)),
     "iso": dict(mode="iso", iso_value=0.6, base_color=(1.0, 0.9, 0.7), opacity=0.9),
     "hidden": dict(mode="hidden"),
 }
-PAIRED = ("mida", "dvr", "mip", "iso", "hidden")
+PAIRED = ("mida", "dvr", "shaded_dvr", "mip", "iso", "hidden")
 
 
 def set_style(style, values):
@@ -151,8 +152,8 @@ def test_isosurface_of_a_linear_ramp_lies_on_its_plane():
     expected = 10.0 + k * voxel                    # view depth of world z = -k voxel
     inner = depth[2:6, 2:6]
     assert np.allclose(inner, expected, atol=voxel / 2 ** 4)
-    # the normal is the ray's direction: full headlight
-    assert np.allclose(rgba[2:6, 2:6, :3], 1.0, atol=1e-6)
+    # the normal is the ray's direction: full headlight, ambient + diffuse + specular
+    assert np.allclose(rgba[2:6, 2:6, :3], style.ambient + style.diffuse + style.specular, atol=1e-6)
 
 
 def test_hidden_draws_nothing_and_skips_every_cell():

@@ -4,7 +4,9 @@
  * lets exp(-mu opacity L) through whatever the voxel size and the sampling rate. The numpy twin is
  * reference/modes/dvr.py; the style is packed by modes/dvr.py:
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, mu per world unit)
- *   color = (lowest and highest value where the ramp's opacity may be > 0 (hull), 0, 0) */
+ *   color = (lowest and highest value where the ramp's opacity may be > 0 (hull), 0, 0)
+ *   params = (0; shaded, gradient-opacity weight, scene lights); shading = (ambient, diffuse,
+ *   specular, shininess) */
 
 bool dvr_sees(Style s, vec2 min_max)
 {
@@ -19,7 +21,9 @@ bool dvr_visible(Style s, float v)
 float dvr_accumulate(inout Composite acc, Style s, float v, Sample x)
 {
   vec4 rgba = ramp_at(s, (v - s.range.x) * s.range.z);
-  float a = 1.0 - exp(-s.range.w * rgba.a * x.step);
+  float alpha_factor = 1.0;
+  rgba.rgb = shade_sample(s, x, rgba.rgb, alpha_factor);
+  float a = 1.0 - exp(-s.range.w * rgba.a * alpha_factor * x.step);
   acc.C += (1.0 - acc.A) * a * rgba.rgb;
   acc.A += (1.0 - acc.A) * a;
   return a;

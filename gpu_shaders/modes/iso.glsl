@@ -1,9 +1,10 @@
 /* Isosurface: the first sample at or above the iso value, refined by BISECTION_STEPS bisection
- * steps towards the grid point before it, drawn in the base colour with the surface's opacity and
- * headlight shading from the gradient there. The numpy twin is reference/modes/iso.py; the style
- * is packed by modes/iso.py:
+ * steps towards the grid point before it, drawn in the base colour with the surface's opacity,
+ * always shaded (Blinn-Phong) by the gradient there. The numpy twin is reference/modes/iso.py; the
+ * style is packed by modes/iso.py:
  *   range = (iso value, 0, 0, 0)
- *   color = (base colour, surface opacity) */
+ *   color = (base colour, surface opacity)
+ *   params = (0, 0, 0, scene lights); shading = (ambient, diffuse, specular, shininess) */
 
 bool iso_sees(Style s, vec2 min_max)
 {
@@ -34,7 +35,8 @@ float iso_accumulate(inout Composite acc, Style s, float v, Sample x)
   }
   float hit = 0.5 * (back + ahead);
   float a = s.color.a;
-  vec3 c = s.color.rgb * headlight(x.p + hit * x.dp, x.dir);
+  vec3 c = blinn_phong(s.color.rgb, world_normal(index_gradient(x.p + hit * x.dp)),
+                       x.origin + (x.t + hit * x.step) * x.dir, x.dir, s.shading, s.params.w > 0.5);
   acc.C += (1.0 - acc.A) * a * c;
   acc.A += (1.0 - acc.A) * a;
   if (acc.depth == FAR_DEPTH && a > 0.0) {

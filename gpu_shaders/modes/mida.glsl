@@ -4,7 +4,9 @@
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, gamma)
  *   color = (compensated base colour, opacity at the top of the range); with a colour ramp the
  *           base colour is the compensation gain, which multiplies the ramp's colour at f
- *   params = (1 with a colour ramp, else 0; 0, 0, 0) */
+ *   params = (1 with a colour ramp, else 0; shaded, gradient-opacity weight, scene lights)
+ *   shading = (ambient, diffuse, specular, shininess)
+ * Shading changes the sample's colour c (and the gradient its opacity a); the accumulation is MIDA's. */
 
 /* Classify a macro cell: can a value in [min_max.x, min_max.y] be visible? */
 bool mida_sees(Style s, vec2 min_max)
@@ -27,7 +29,9 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
   if (s.params.x > 0.5) {        /* a style's choice: the same for every sample of the pass */
     c *= ramp_at(s, f).rgb;
   }
-  float a = 1.0 - pow(max(1.0 - s.color.a * f, 0.0), exponent);
+  float alpha_factor = 1.0;
+  c = shade_sample(s, x, c, alpha_factor);
+  float a = 1.0 - pow(max(1.0 - s.color.a * f * alpha_factor, 0.0), exponent);
   float delta = f > acc.fmax ? f - acc.fmax : 0.0;
   float beta = 1.0 - delta * (1.0 + min(s.range.w, 0.0));
   acc.C = beta * acc.C + (1.0 - beta * acc.A) * a * c;

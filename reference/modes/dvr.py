@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...gpu_shaders.constants import LUT_SIZE
+from .. import shading
 
 
 @dataclass
@@ -15,6 +16,7 @@ class Style:
     inv_w: float
     absorption: float
     table: np.ndarray             # (LUT_SIZE, 4): the ramp at the texel centres
+    shading: object = None        # the RegionStyle, for its shading (reference/shading.py)
 
 
 def style(region_style, data_range):
@@ -22,7 +24,7 @@ def style(region_style, data_range):
     points = np.array(s.ramp_points(), np.float64)
     x = np.linspace(0.0, 1.0, LUT_SIZE)
     table = np.stack([np.interp(x, points[:, 0], points[:, 1 + c]) for c in range(4)], -1).astype(np.float32)
-    return Style(s.low, s.high, s.inverse_width(), s.absorption, table.astype(np.float64))
+    return Style(s.low, s.high, s.inverse_width(), s.absorption, table.astype(np.float64), s)
 
 
 def ramp(s, f):
@@ -58,9 +60,10 @@ def visible(s, v):
 
 def accumulate(acc, rows, s, v, x):
     rgba = ramp(s, (v - s.low) * s.inv_w)
-    a = 1.0 - np.exp(-s.absorption * rgba[:, 3] * x.step)
+    c, factor = shading.shade_sample(s.shading, x, rgba[:, :3], s.inv_w)
+    a = 1.0 - np.exp(-s.absorption * rgba[:, 3] * factor * x.step)
     A = acc.A[rows]
-    acc.C[rows] = acc.C[rows] + ((1 - A) * a)[:, None] * rgba[:, :3]
+    acc.C[rows] = acc.C[rows] + ((1 - A) * a)[:, None] * c
     acc.A[rows] = A + (1 - A) * a
     return a
 

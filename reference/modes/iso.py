@@ -15,11 +15,12 @@ class Style:
     iso: float
     color: np.ndarray
     opacity: float
+    shading: object               # the RegionStyle, for its shading (reference/shading.py)
 
 
 def style(region_style, data_range):
     s = region_style
-    return Style(s.iso_value, np.asarray(s.base_color, np.float64), s.opacity)
+    return Style(s.iso_value, np.asarray(s.base_color, np.float64), s.opacity, s)
 
 
 def sees(s, lo, hi):
@@ -44,14 +45,18 @@ def accumulate(acc, rows, s, v, x):
         ahead = np.where(above, mid, ahead)
         back = np.where(above, back, mid)
     hit = 0.5 * (back + ahead)
-    shade = shading.headlight(x.values, p + hit[:, None] * dp, x.direction[fresh], x.world_to_index)
+    hits = x.take(fresh)
+    normal = shading.gradient_normal(x.values, p + hit[:, None] * dp, x.world_to_index)
+    lights = x.lights if s.shading.light_source == "SCENE" else ()
+    c = shading.blinn_phong(np.broadcast_to(s.color, p.shape), normal, hits.world_position(hits.t + hit * x.step),
+                            hits.direction, shading.coefficients(s.shading), lights)
     alpha = s.opacity
     A = acc.A[r]
-    acc.C[r] = acc.C[r] + ((1 - A) * alpha)[:, None] * (s.color[None, :] * shade[:, None])
+    acc.C[r] = acc.C[r] + ((1 - A) * alpha)[:, None] * c
     acc.A[r] = A + (1 - A) * alpha
     acc.iso_hit[r] = True
     if alpha > 0:
-        depth = x.take(fresh).depth(x.t[fresh] + hit * x.step)
+        depth = hits.depth(hits.t + hit * x.step)
         acc.depth[r] = np.where(acc.depth[r] == FAR_DEPTH, depth, acc.depth[r])
     a[fresh] = alpha
     return a

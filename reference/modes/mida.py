@@ -12,6 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import dvr
+from .. import shading
 
 
 @dataclass
@@ -24,14 +25,16 @@ class Style:
     color: np.ndarray             # compensated base colour
     opacity: float
     ramp: np.ndarray = None       # the colour ramp at LUT_SIZE texel centres, or None: the base colour
+    shading: object = None        # the RegionStyle, for its shading (reference/shading.py)
 
 
 def style(region_style, data_range):
     s = region_style
     if s.use_ramp:
         return Style(s.low, s.high, s.inverse_width(), s.gamma, np.full(3, s.compensation_gain(*data_range)),
-                     s.opacity, dvr.style(s, data_range).table)
-    return Style(s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity)
+                     s.opacity, dvr.style(s, data_range).table, s)
+    return Style(s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity,
+                 None, s)
 
 
 def sees(s, lo, hi):
@@ -48,10 +51,11 @@ def accumulate(acc, rows, s, v, x):
     their opacity."""
     exponent = x.exponent
     f = (v - s.low) * s.inv_w
-    a = 1.0 - np.power(np.maximum(1.0 - s.opacity * f, 0.0), exponent)
     c = f[:, None] * s.color
     if s.ramp is not None:      # the ramp's colour at f (its lookup as DVR reads it)
         c = c * dvr.ramp(SimpleNamespace(table=s.ramp), f)[:, :3]
+    c, factor = shading.shade_sample(s.shading, x, c, s.inv_w)
+    a = 1.0 - np.power(np.maximum(1.0 - s.opacity * f * factor, 0.0), exponent)
     fm = acc.fmax[rows]
     rises = f > fm
     delta = np.where(rises, f - fm, 0.0)
