@@ -210,3 +210,21 @@ def test_a_seed_picked_on_the_visible_surface_grows_the_structure(spheres):
     assert bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=tuple(hit[0])) == {'FINISHED'}
     assert spheres.data.mida_labels[0].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
     assert bpy.types.MIDA_PT_labels.poll(bpy.context)
+
+
+def test_the_mesh_exports_with_blenders_stl_exporter(spheres, tmp_path):
+    """README's export step: Blender's STL exporter, selection only, scaled to millimetres."""
+    import bpy
+    bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="A")
+    bpy.ops.mida.extract_mesh()
+    mesh_obj = next(o for o in bpy.data.objects if o.type == 'MESH')
+    for o in bpy.data.objects:
+        o.select_set(o == mesh_obj)
+    out = tmp_path / "a.stl"
+    assert bpy.ops.wm.stl_export(filepath=str(out), export_selected_objects=True, global_scale=10.0,
+                                 ascii_format=True) == {'FINISHED'}
+    coords = np.array([[float(x) for x in line.split()[1:]] for line in out.read_text().splitlines()
+                       if line.strip().startswith("vertex")])
+    assert len(coords) == 3 * len(mesh_obj.data.polygons)
+    # both touching spheres (no envelope): 4 R by 2 R by 2 R voxels of SPACING, times the export scale
+    assert np.ptp(coords, axis=0) == pytest.approx(np.array([4, 2, 2]) * R * SPACING * 10.0, rel=0.03)
