@@ -78,21 +78,6 @@ def volume_data(obj):
     return entry, np.array(obj.matrix_world, np.float64) @ entry.grid.index_to_object
 
 
-def envelope_inside(obj, index_to_world, shape):
-    """(box_lo, box_hi, inside) of the volume's envelope on its voxels; None without an envelope
-    (then the whole volume counts); raises LabelError for an envelope that encloses no voxel."""
-    env = envelope_data.envelope_of(obj)
-    if env is None:
-        return None
-    elements = envelope_data.family_elements(env, bpy.data.objects)
-    if len(elements) == 0:
-        return None
-    inside = envelope_mask.inside_mask(elements, float(env.data.threshold), index_to_world, shape)
-    if inside is None or not inside[2].any():
-        raise LabelError("the envelope encloses no voxel of the volume")
-    return inside
-
-
 def style_range(obj):
     style = obj.data.mida.inside
     if not snapshot.ranges_chosen(obj.data):
@@ -102,19 +87,35 @@ def style_range(obj):
     return float(style.range_low), float(style.range_high)
 
 
+def envelope_restriction(obj, index_to_world, shape):
+    """(box, restrict) for a grow inside the volume's envelope (segmentation.envelope_mask), or
+    (None, None) without an envelope; raises LabelError for an envelope that reaches no voxel."""
+    env = envelope_data.envelope_of(obj)
+    elements = envelope_data.family_elements(env, bpy.data.objects) if env is not None else None
+    if elements is None or len(elements) == 0:
+        return None, None
+    threshold = float(env.data.threshold)
+    box = envelope_mask.reach_box(elements, index_to_world, shape)
+    if box is None or threshold <= 0:
+        raise LabelError("the envelope encloses no voxel of the volume")
+
+    def restrict(candidate, box_lo):
+        return envelope_mask.restrict(elements, threshold, index_to_world, candidate, box_lo)
+    return box, restrict
+
+
 def prepare_grow(obj, location, low, high, connectivity=6, use_envelope=True):
-    """Everything a grow needs, read from Blender data: a function of progress that grows."""
+    """Everything a grow needs, read from Blender data: a function of progress that grows (numpy
+    only, so it may run in a thread)."""
     entry, index_to_world = volume_data(obj)
     values = entry.grid.values
-    inside = envelope_inside(obj, index_to_world, values.shape) if use_envelope else None
+    box, restrict = envelope_restriction(obj, index_to_world, values.shape) if use_envelope else (None, None)
     seed = np.linalg.inv(index_to_world) @ np.array([*location, 1.0])
 
     def run(progress=None):
         try:
-            if inside is None:
-                return seg_grow.grow(values, seed[:3], low, high, connectivity, progress=progress)
-            return seg_grow.grow(values, seed[:3], low, high, connectivity, inside=inside[2],
-                                 inside_box=(inside[0], inside[1]), progress=progress)
+            return seg_grow.grow(values, seed[:3], low, high, connectivity, inside_box=box, restrict=restrict,
+                                 progress=progress)
         except seg_grow.GrowError as exc:
             raise LabelError(str(exc)) from None
     return run, entry
@@ -184,13 +185,12 @@ def mesh_geometry(obj, source='LABEL', label_index=-1, surface_source='DATA', sm
         low, name, color = label.range_low, label.name, tuple(label.color)
     else:
         low, high = style_range(obj)
-        inside = envelope_inside(obj, index_to_world, values.shape)
-        if inside is None:
+        box, restrict = envelope_restriction(obj, index_to_world, values.shape)
+        if box is None:
             raise LabelError("the volume has no envelope")
-        box_lo, box_hi, enclosed = inside
-        sl = tuple(slice(a, b + 1) for a, b in zip(box_lo, box_hi))
+        sl = tuple(slice(a, b + 1) for a, b in zip(*box))
         mask = np.zeros(values.shape, bool)
-        mask[sl] = enclosed & (values[sl] >= low) & (values[sl] <= high)
+        mask[sl] = restrict((values[sl] >= low) & (values[sl] <= high), np.array(box[0]))
         name, color = "Inside", tuple(obj.data.mida.inside.base_color)
     box = _box(mask)
     if box is None:

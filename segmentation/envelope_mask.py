@@ -2,7 +2,9 @@
 (envelope/field.py) evaluated at each voxel centre, inside where it exceeds the threshold.
 
 Only the voxels some positive element can reach are evaluated (the threshold is positive, so
-nothing else can be inside), and each element only inside its own reach, slab by slab."""
+nothing else can be inside): `inside_mask` evaluates every voxel of that box, each element only
+inside its own reach, slab by slab; `restrict` evaluates only given candidate voxels (those in a
+grow's value range), which is what a grow needs and far fewer."""
 
 import numpy as np
 
@@ -19,6 +21,33 @@ def _index_box(elements, i, world_to_index, shape):
     lo = np.maximum(np.floor(t.min(axis=0)).astype(int), 0)
     hi = np.minimum(np.ceil(t.max(axis=0)).astype(int), np.array(shape) - 1)
     return (lo, hi) if np.all(lo <= hi) else None
+
+
+def reach_box(elements, index_to_world, shape):
+    """Inclusive index box (lo, hi) of the voxels positive elements reach; None when none."""
+    world_to_index = np.linalg.inv(np.asarray(index_to_world, np.float64))
+    boxes = [_index_box(elements, i, world_to_index, shape) for i in range(len(elements))
+             if elements.strength[i] > 0]
+    boxes = [b for b in boxes if b is not None]
+    if not boxes:
+        return None
+    return (tuple(int(x) for x in np.min([b[0] for b in boxes], axis=0)),
+            tuple(int(x) for x in np.max([b[1] for b in boxes], axis=0)))
+
+
+def restrict(elements, threshold, index_to_world, candidate, box_lo, progress=None):
+    """candidate (bool, over the box starting at index box_lo) and-ed, in place, with the
+    envelope's inside: the field is evaluated at the candidate voxels only."""
+    index_to_world = np.asarray(index_to_world, np.float64)
+    flat = np.flatnonzero(candidate)
+    for start in range(0, len(flat), SLAB_POINTS):
+        chunk = flat[start:start + SLAB_POINTS]
+        idx = np.stack(np.unravel_index(chunk, candidate.shape), axis=1).astype(np.float64) + box_lo
+        world = idx @ index_to_world[:3, :3].T + index_to_world[:3, 3]
+        candidate.reshape(-1)[chunk] = field.field(elements, world) > threshold
+        if progress is not None:
+            progress(min(1.0, (start + len(chunk)) / len(flat)))
+    return candidate
 
 
 def inside_mask(elements, threshold, index_to_world, shape, progress=None):

@@ -142,13 +142,16 @@ def seed_voxel(candidate, position):
     return tuple(int(x) for x in best)
 
 
-def grow(values, seed_position, low, high, connectivity=6, inside=None, inside_box=None, progress=None):
+def grow(values, seed_position, low, high, connectivity=6, inside=None, inside_box=None, restrict=None,
+         progress=None):
     """The connected region of voxels with low <= value <= high (and inside[...] where given)
     that holds the seed (a continuous index position).
 
     `inside` (bool, optional) restricts the region, e.g. to the envelope; `inside_box` (lo, hi,
     inclusive) is the index box outside of which `inside` is False everywhere, so only that box
-    is searched (`inside` then has the box's shape). `progress(fraction)` may raise Cancelled.
+    is searched (`inside` then has the box's shape). `restrict(candidate, box_lo)` instead (or as
+    well) narrows the candidate voxels of the box in place (envelope_mask.restrict evaluates the
+    envelope at those voxels only). `progress(fraction)` may raise Cancelled.
     Raises GrowError with a message naming what is wrong."""
     shape = values.shape
     check_size(shape)
@@ -173,6 +176,9 @@ def grow(values, seed_position, low, high, connectivity=6, inside=None, inside_b
     in_range = candidate
     if inside is not None:
         candidate = candidate & inside
+    if restrict is not None:
+        candidate = restrict(candidate.copy() if candidate is in_range else candidate, box_lo)
+    restricted = inside is not None or restrict is not None
     nearest = tuple(np.clip(np.round(p).astype(int), 0, np.array(shape) - 1))
     local = seed_voxel(candidate, p - box_lo)
     if local is None:
@@ -180,7 +186,7 @@ def grow(values, seed_position, low, high, connectivity=6, inside=None, inside_b
         in_box = np.all(np.array(nearest) >= box_lo) and np.all(np.array(nearest) <= box_hi)
         if not (low <= value <= high):
             raise GrowError(f"the seed's value {value:g} lies outside the range {low:g} to {high:g}")
-        if inside is not None and (not in_box or seed_voxel(in_range, p - box_lo) is not None):
+        if restricted and (not in_box or seed_voxel(in_range, p - box_lo) is not None):
             raise GrowError("the seed lies outside the envelope")
         raise GrowError("no voxel at the seed lies in the range")
     del in_range

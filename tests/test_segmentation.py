@@ -50,6 +50,11 @@ def test_the_envelope_stops_the_grow_at_the_touching_sphere(connectivity):
                                                        np.eye(4), SHAPE)
     one = grow.grow(values, CENTRES[0], 50.0, 150.0, connectivity, inside=inside, inside_box=(box_lo, box_hi))
     assert one.count == pytest.approx(sphere_volume(R), rel=0.02)
+    elements = ball_envelope(CENTRES[0], R + 1.5)       # the same, evaluating the field at candidates only
+    lazily = grow.grow(values, CENTRES[0], 50.0, 150.0, connectivity,
+                       inside_box=envelope_mask.reach_box(elements, np.eye(4), SHAPE),
+                       restrict=lambda c, lo: envelope_mask.restrict(elements, 0.6, np.eye(4), c, lo))
+    assert np.array_equal(lazily.mask, one.mask)
     idx = np.moveaxis(np.indices(SHAPE, dtype=np.float64), 0, -1)
     assert np.linalg.norm(idx[one.mask] - CENTRES[0], axis=1).max() <= R + 1.5      # none of the other sphere
     assert one.mask.sum() == one.count
@@ -102,6 +107,10 @@ def test_bad_seeds_and_ranges_are_refused_with_a_message():
                                                        np.eye(4), SHAPE)
     with pytest.raises(grow.GrowError, match="outside the envelope"):
         grow.grow(values, CENTRES[1], 50.0, 150.0, inside=inside, inside_box=(box_lo, box_hi))
+    elements = ball_envelope(CENTRES[0], R + 1.5)
+    with pytest.raises(grow.GrowError, match="outside the envelope"):
+        grow.grow(values, CENTRES[1], 50.0, 150.0, inside_box=envelope_mask.reach_box(elements, np.eye(4), SHAPE),
+                  restrict=lambda c, lo: envelope_mask.restrict(elements, 0.6, np.eye(4), c, lo))
     with pytest.raises(grow.GrowError, match="1024 x 1024 x 1024"):
         grow.check_size((1024, 1024, 1024))
 
@@ -145,6 +154,11 @@ def test_the_envelope_mask_is_the_field_at_every_voxel():
     full[tuple(slice(a, b + 1) for a, b in zip(box_lo, box_hi))] = inside
     assert np.array_equal(full, expected)
     assert envelope_mask.inside_mask(field.Elements.empty(), 0.6, index_to_world, shape) is None
+    # at candidate voxels only (a grow's value range), over the box the positive elements reach
+    assert envelope_mask.reach_box(elements, index_to_world, shape) == (box_lo, box_hi)
+    candidate = rng.random(inside.shape) < 0.5
+    restricted = envelope_mask.restrict(elements, 0.6, index_to_world, candidate.copy(), np.array(box_lo))
+    assert np.array_equal(restricted, candidate & inside)
 
 
 def rotated_anisotropic():
