@@ -158,13 +158,16 @@ struct Style {
   vec4 color;
   vec4 params;
   vec4 shading;
+  vec4 gains;
   int lut_row;
 };
 
 Style region_style(bool inside)
 {
-  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, frame.inside_shading, 1)
-                : Style(frame.outside_range, frame.outside_color, frame.outside_params, frame.outside_shading, 0);
+  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, frame.inside_shading,
+                        frame.inside_gains, 1)
+                : Style(frame.outside_range, frame.outside_color, frame.outside_params, frame.outside_shading,
+                        frame.outside_gains, 0);
 }
 
 /* One sample as a mode's accumulate sees it. */

@@ -18,10 +18,12 @@ struct MidaFrame {
   vec4 outside_params;    /* a mode's further numbers (MIDA: 1 with a colour ramp); shading modes:
                              y 1 when shaded, z gradient-opacity weight, w 1 for the scene's lights */
   vec4 outside_shading;   /* Blinn-Phong ambient, diffuse, specular, shininess */
+  vec4 outside_gains;     /* MIDA: x the MIP colour's gain over the accumulated colour's */
   vec4 inside_range;
   vec4 inside_color;
   vec4 inside_params;
   vec4 inside_shading;
+  vec4 inside_gains;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */
   vec4 field_march;       /* crossing search step (world units), most search points on a ray */

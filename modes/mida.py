@@ -13,7 +13,8 @@ def pack(style, data_range):
     return {"range": [style.low, style.high, style.inverse_width(), style.gamma],
             "color": [color[0], color[1], color[2], style.opacity],
             "params": shading.params(style, 1.0 if style.use_ramp else 0.0),
-            "shading": shading.coefficients(style)}
+            "shading": shading.coefficients(style),
+            "gains": [style.mip_ratio(*data_range), 0.0, 0.0, 0.0]}
 
 
 def lut(style):

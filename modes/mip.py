@@ -1,12 +1,14 @@
 """MIP (maximum intensity projection): the registry entry. GLSL: gpu_shaders/modes/mip.glsl;
 numpy twin: reference/modes/mip.py."""
 
+from ..reference.style import MIP_GAIN
 from . import Mode
 
 
 def pack(style, data_range):
+    """The top of the range is MIP_GAIN of the base colour (headroom below display white, as MIDA's MIP end)."""
     return {"range": [style.low, style.high, style.inverse_width(), 0.0],
-            "color": [*map(float, style.base_color), 0.0]}
+            "color": [*(MIP_GAIN * float(c) for c in style.base_color), 0.0]}
 
 
 def visible_intervals(style):

@@ -12,6 +12,14 @@ import numpy as np
 # thesis's correction for wide ranges without blowing them out.
 DEFAULT_COMPENSATION = 0.5
 DEFAULT_FLOOR = 1.0
+# The compensation is MIDA's (its accumulation dims as the range widens); a MIP does not dim, and at
+# gain 1.25 (k = 0.5 on a wide range) 86-90% of the MNI brain's pixels clip at 250/255 or more at
+# gamma +1 (range 90-220, white). So the compensation fades out over MIDA's MIP part (gamma > 0):
+# the MIP colour's gain goes from the compensation gain at gamma 0 to MIP_GAIN at gamma +1, where
+# the top of the range is 0.9 of the base colour (243/255 for white) and the MIP end keeps its
+# internal structure (0% of those pixels at 250/255; at gain 1 still 73%: the data's maxima
+# cluster at the top of the range). The MIP mode draws at MIP_GAIN too.
+MIP_GAIN = 0.9
 
 
 @dataclass
@@ -48,6 +56,13 @@ class RegionStyle:
         """k * r / R + floor."""
         full = max(data_max - data_min, 1e-12)
         return self.compensation * max(self.high - self.low, 0.0) / full + self.compensation_floor
+
+    def mip_ratio(self, data_min, data_max):
+        """The MIP colour's gain over the accumulated colour's: the compensation gain fading to
+        MIP_GAIN as gamma goes from 0 to +1."""
+        gain = max(self.compensation_gain(data_min, data_max), 1e-12)
+        share = min(max(self.gamma, 0.0), 1.0)
+        return ((1.0 - share) * gain + share * MIP_GAIN) / gain
 
     def compensated_color(self, data_min, data_max):
         """base' = base * (k * r / R + floor)."""

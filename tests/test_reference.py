@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from mida_paint.reference import mida
-from mida_paint.reference.style import RegionStyle
+from mida_paint.reference.style import MIP_GAIN, RegionStyle
 
 
 def ortho_down_k(n_i, n_j, n_k, pixels=4):
@@ -112,7 +112,7 @@ def test_single_bright_voxel_mip_and_dvr():
     rgba, _ = mida.render_volume(vol, np.eye(4), mip, (0.0, 1.0), view, proj, size, sample_rate=2.0)
     centre = rgba[2, 2]
     assert centre[3] == pytest.approx(1.0)          # MIP: fmax = 1
-    assert np.allclose(centre[:3], 1.0)
+    assert np.allclose(centre[:3], MIP_GAIN)        # the MIP end's colour: MIP_GAIN of the base colour
     assert np.allclose(rgba[0, 0], 0.0)             # rays that miss the voxel see only zeros (f = 0)
     dvr = RegionStyle(low=0.0, high=1.0, base_color=(1.0, 1.0, 1.0), gamma=-1.0, opacity=0.5,
                       compensation=0.0, compensation_floor=1.0)

@@ -123,7 +123,7 @@ def test_mip_mode_is_midas_mip_limit():
     kw["proj"][2, 3] = -1.0
     base = (0.9, 0.6, 0.3)
     limit = RegionStyle(low=0.2, high=0.9, base_color=base, gamma=1.0, compensation=0.0, compensation_floor=1.0)
-    mip = RegionStyle(low=0.2, high=0.9, base_color=base, mode="mip")
+    mip = RegionStyle(low=0.2, high=0.9, base_color=base, mode="mip")     # both at MIP_GAIN
     a, _ = mida.render_volume(values, np.diag([0.1, 0.1, 0.1, 1.0]), limit, (0.0, 1.0), kw["view"], kw["proj"], (8, 8))
     b, _ = mida.render_volume(values, np.diag([0.1, 0.1, 0.1, 1.0]), mip, (0.0, 1.0), kw["view"], kw["proj"], (8, 8))
     assert np.allclose(a, b) and a[..., 3].max() > 0.5

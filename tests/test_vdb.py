@@ -90,7 +90,8 @@ def test_default_range_percentiles():
     rng = np.random.default_rng(4)
     ct = np.concatenate([rng.normal(-1000, 20, 9000), rng.normal(40, 10, 800), rng.normal(1200, 80, 200)])
     lo, hi = stats.default_range(ct.astype(np.float32))
-    assert lo == pytest.approx(np.percentile(ct, 2.0), abs=1.0)
+    # the low end past the air peak (N(-1000, 20)): no haze box; soft tissue and bone stay in
+    assert -1000 + 3 * 20 < lo < 40 - 3 * 10
     assert hi == pytest.approx(np.percentile(ct, 99.5), abs=1.0)
     # a background of one exact value over most of the grid (masked MR) is left out
     masked = np.concatenate([np.zeros(9000), np.linspace(50, 250, 1000)]).astype(np.float32)

@@ -6,6 +6,7 @@
  *           base colour is the compensation gain, which multiplies the ramp's colour at f
  *   params = (1 with a colour ramp, else 0; shaded, gradient-opacity weight, scene lights)
  *   shading = (ambient, diffuse, specular, shininess)
+ *   gains = (the MIP colour's gain over the accumulated colour's: no compensation at the MIP end, 0, 0, 0)
  * Shading changes the sample's colour c (and the gradient its opacity a); the accumulation is MIDA's. */
 
 /* Classify a macro cell: can a value in [min_max.x, min_max.y] be visible? */
@@ -38,7 +39,7 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
   acc.A = beta * acc.A + (1.0 - beta * acc.A) * a;
   if (f > acc.fmax) {
     acc.fmax = f;
-    acc.mip_c = c;
+    acc.mip_c = c * s.gains.x;
     acc.mip_gamma = max(s.range.w, 0.0);
   }
   return a;

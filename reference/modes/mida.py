@@ -13,6 +13,7 @@ import numpy as np
 
 from . import dvr
 from .. import shading
+from ..style import MIP_GAIN
 
 
 @dataclass
@@ -26,15 +27,24 @@ class Style:
     opacity: float
     ramp: np.ndarray = None       # the colour ramp at LUT_SIZE texel centres, or None: the base colour
     shading: object = None        # the RegionStyle, for its shading (reference/shading.py)
+    mip_gain: float = 1.0         # the MIP colour over the accumulated one (see mip_gain)
+
+
+def mip_gain(s, data_range):
+    """The MIP colour's gain over the accumulated colour's: from the compensation gain at gamma 0 to
+    MIP_GAIN at gamma +1 (written from reference.style's rule, apart from RegionStyle.mip_ratio)."""
+    gain = max(s.compensation_gain(*data_range), 1e-12)
+    g = min(max(s.gamma, 0.0), 1.0)
+    return (gain + g * (MIP_GAIN - gain)) / gain
 
 
 def style(region_style, data_range):
     s = region_style
     if s.use_ramp:
         return Style(s.low, s.high, s.inverse_width(), s.gamma, np.full(3, s.compensation_gain(*data_range)),
-                     s.opacity, dvr.style(s, data_range).table, s)
+                     s.opacity, dvr.style(s, data_range).table, s, mip_gain(s, data_range))
     return Style(s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity,
-                 None, s)
+                 None, s, mip_gain(s, data_range))
 
 
 def sees(s, lo, hi):
@@ -64,7 +74,7 @@ def accumulate(acc, rows, s, v, x):
     acc.C[rows] = beta[:, None] * C + ((1 - beta * A) * a)[:, None] * c
     acc.A[rows] = beta * A + (1 - beta * A) * a
     acc.fmax[rows] = np.where(rises, f, fm)
-    acc.mip_c[rows] = np.where(rises[:, None], c, acc.mip_c[rows])
+    acc.mip_c[rows] = np.where(rises[:, None], c * s.mip_gain, acc.mip_c[rows])
     acc.mip_gamma[rows] = np.where(rises, max(s.gamma, 0.0), acc.mip_gamma[rows])
     return a
 

@@ -3,7 +3,12 @@ composited once at the end, opaque, under what the ray gathered."""
 
 import numpy as np
 
-from .mip import Style, sees, style, visible  # noqa: F401 (the same style and classification as MIP)
+from .mip import Style, sees, visible  # noqa: F401 (the same classification as MIP)
+
+
+def style(region_style, data_range):
+    s = region_style
+    return Style(s.low, s.high, s.inverse_width(), np.asarray(s.base_color, np.float64))
 
 
 def accumulate(acc, rows, s, v, x):

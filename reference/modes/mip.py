@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..style import MIP_GAIN
+
 
 @dataclass
 class Style:
@@ -15,8 +17,9 @@ class Style:
 
 
 def style(region_style, data_range):
+    """The top of the range is MIP_GAIN of the base colour."""
     s = region_style
-    return Style(s.low, s.high, s.inverse_width(), np.asarray(s.base_color, np.float64))
+    return Style(s.low, s.high, s.inverse_width(), MIP_GAIN * np.asarray(s.base_color, np.float64))
 
 
 def sees(s, lo, hi):
