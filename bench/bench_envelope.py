@@ -254,6 +254,11 @@ class EnvelopeBench:
         from mida_paint.operators import envelope_ops
         self.env = envelope_ops.ensure_envelope(self.obj)
         self.env_name = self.env.name
+        # The engine never uses Blender's tessellation of the envelope, which Blender redoes at the
+        # MetaBall's render resolution in every render.render() call: coarsest, so that the
+        # render.render() column times the engine's frame (the per-frame cost phase times both).
+        self.ensure_render_resolution = self.env.data.render_resolution
+        self.env.data.render_resolution = self.env.data.bl_rna.properties["render_resolution"].hard_max
         self.set_elements(n)
         # the envelope's coverage, measured on the engine's field grid from the Blender data
         grid = field.FieldGrid(self.shape, self.index_to_world, self.obj.data.mida.envelope_resolution)
@@ -689,7 +694,7 @@ def frame_cost_phase(bench, frames):
     element 0 keyframed moving: frame-to-frame time against the engine's render()."""
     from mida_paint.engine import render_engine
     bpy, mb, env = bench.bpy, bench.env.data, bench.env
-    fine = mb.render_resolution
+    fine, coarse = bench.ensure_render_resolution, mb.render_resolution
     box = float(np.linalg.norm(bench.index_to_world[:3, :3] @ np.array(bench.shape, float)))
     out = {"fine_render_resolution": fine, "coarse_render_resolution": box, "configs": {}, "animation": {}}
 
@@ -746,7 +751,7 @@ def frame_cost_phase(bench, frames):
         print(f"  animation {config:16s}: frame to frame {frame_s * 1e3:.0f} ms, engine render() "
               f"{engine_s * 1e3:.0f} ms, ratio {frame_s / engine_s:.2f}", flush=True)
     env.hide_render = False
-    mb.render_resolution = fine
+    mb.render_resolution = coarse
     return out
 
 
@@ -778,7 +783,8 @@ def cost_report(args, cost, command):
              "itself). The 530 ms `render.render()` of the rounds above is that tessellation: its 'no envelope' "
              "configuration keeps the MetaBall object in the scene. The snapshot, the render-result copy "
              "(foreach_set) and PNG writing are a few ms. Fix: a MetaBall render resolution of the box "
-             "(ensure_envelope, requested; `mida render` sets it for its own renders)."]
+             "(ensure_envelope, requested; `mida render` sets the coarsest for its own renders, and so does "
+             "this benchmark's frame rounds from now on: the rounds above were measured before)."]
     return "\n".join(rows)
 
 

@@ -16,7 +16,8 @@ The envelope MetaBall renders with the coarsest render resolution (as `mida rend
 the per-frame cost section of docs/benchmarks.md). If --frames would take longer than --budget
 seconds (estimated from 3 warm-up frames), fewer frames are rendered and the report says so.
 Afterwards --plain-frames frames of the same shot without the envelope give the demo scan's
-per-frame ratio without one. Writes out/soak/soak_log.csv and the <!-- soak_animation --> section of docs/benchmarks.md.
+per-frame ratio without one, and --crowd-frames frames with a new 200-ball envelope (one ball
+moving) its ratio with the MetaBall render resolution ensure_envelope sets and the coarsest. Writes out/soak/soak_log.csv and the <!-- soak_animation --> section of docs/benchmarks.md.
 """
 
 import argparse
@@ -100,6 +101,9 @@ def main(argv=None):
     ap.add_argument("--out", default=os.path.join(ROOT, "out", "soak"))
     ap.add_argument("--doc", default=br.DOC)
     ap.add_argument("--no-doc", action="store_true")
+    ap.add_argument("--crowd-elements", type=int, default=200, help="afterwards: a new envelope of this many balls "
+                    "inside the brain, one moving, with both MetaBall render resolutions (0: none)")
+    ap.add_argument("--crowd-frames", type=int, default=24)
     ap.add_argument("--plain-frames", type=int, default=60, help="frames of the same shot without the envelope "
                     "afterwards (0: none)")
     args = ap.parse_args(argv)
@@ -138,10 +142,50 @@ def main(argv=None):
         plain = summarise(plain_log, plain_total)
         print(f"soak: without envelope: {plain['frames']} frames, frame {plain['frame_median_s'] * 1e3:.0f} ms, "
               f"engine {plain['engine_median_s'] * 1e3:.0f} ms, ratio {plain['ratio']:.2f}")
+    crowd = crowd_runs(scene, args) if args.crowd_elements else None
     if not args.no_doc:
-        br.update_doc_section(args.doc, MARK, report(args, frames, summary, command, plain))
+        br.update_doc_section(args.doc, MARK, report(args, frames, summary, command, plain, crowd))
         print(f"updated {os.path.relpath(args.doc, ROOT)}")
     br.exit_process(0)
+
+
+def crowd_runs(scene, args):
+    """The demo scan with a crowded envelope: crowd_elements balls inside the brain, one of them
+    moving, rendered as animations with the MetaBall render resolution ensure_envelope sets and with
+    the coarsest one; frame-to-frame time against the engine's render()."""
+    import demo
+    from mathutils import Vector
+    from mida_paint.operators import envelope_ops
+    volume = next(o for o in scene.objects if o.type == 'VOLUME')
+    volume.data.mida.envelope = None
+    env = envelope_ops.ensure_envelope(volume)
+    fine = env.data.render_resolution
+    centre, radius = demo.visible_sphere(volume, demo.CORTEX_STYLE["range_low"])
+    rng = np.random.default_rng(1)
+    to_local = env.matrix_world.inverted()
+    scale = env.matrix_world.to_scale()[0]
+    for _ in range(args.crowd_elements):
+        direction = rng.normal(size=3)
+        point = centre + radius * 0.8 * rng.random() ** (1 / 3) * direction / np.linalg.norm(direction)
+        element = env.data.elements.new(type='BALL')
+        element.co = to_local @ Vector(point)
+        element.radius = radius * rng.uniform(0.06, 0.1) / scale
+    volume.data.mida.envelope_opacity = 0.3
+    mover = env.data.elements[0]
+    start = mover.co.copy()
+    for frame, shift in ((1, 0.0), (args.crowd_frames, 0.3 * radius / scale)):
+        mover.co = start + Vector((shift, 0.0, 0.0))
+        mover.keyframe_insert("co", frame=frame)
+    out = {"elements": args.crowd_elements}
+    for label, resolution in (("fine", fine), ("coarse", env.data.bl_rna.properties["render_resolution"].hard_max)):
+        env.data.render_resolution = resolution
+        log, total = animate(scene, args.crowd_frames, quiet=True)
+        out[label] = summarise(log, total)
+        out[label]["render_resolution"] = resolution
+        print(f"soak: {args.crowd_elements} elements, render resolution {resolution:g}: frame "
+              f"{out[label]['frame_median_s'] * 1e3:.0f} ms, engine {out[label]['engine_median_s'] * 1e3:.0f} ms, "
+              f"ratio {out[label]['ratio']:.2f}", flush=True)
+    return out
 
 
 def animate(scene, frames, quiet=False):
@@ -196,7 +240,7 @@ def summarise(log, total):
     }
 
 
-def report(args, frames, s, command, plain=None):
+def report(args, frames, s, command, plain=None, crowd=None):
     shortened = "" if frames == args.frames else \
         f" ({frames} of the {args.frames} frames asked for: that many fit the {args.budget:.0f} s budget here)"
     return "\n".join([
@@ -213,7 +257,12 @@ def report(args, frames, s, command, plain=None):
         f"| **ratio** | **{s['ratio']:.2f}** | target 1.2 |",
         *([f"| the same shot without envelope ({plain['frames']} frames): frame to frame / engine render() | "
            f"{plain['frame_median_s'] * 1e3:.0f} / {plain['engine_median_s'] * 1e3:.0f} ms | "
-           f"ratio **{plain['ratio']:.2f}** |"] if plain else []), "",
+           f"ratio **{plain['ratio']:.2f}** |"] if plain else []),
+        *([f"| {crowd['elements']} elements inside the brain, one moving ({crowd[k]['frames']} frames), MetaBall "
+           f"render resolution {'as ensure_envelope sets it' if k == 'fine' else 'coarsest'} "
+           f"({crowd[k]['render_resolution']:g}): frame to frame / engine render() | "
+           f"{crowd[k]['frame_median_s'] * 1e3:.0f} / {crowd[k]['engine_median_s'] * 1e3:.0f} ms | "
+           f"ratio **{crowd[k]['ratio']:.2f}** |" for k in ("fine", "coarse")] if crowd else []), "",
         "| resource | frame 1 | frame 10 | last | max | slope after frame 10 |", "|---|---:|---:|---:|---:|---:|",
         f"| resident memory MiB | {s['rss_first_mib']:.0f} | {s['rss_at_10_mib']:.0f} | {s['rss_last_mib']:.0f} | "
         f"{s['rss_max_mib']:.0f} | {s['rss_slope_mib_per_100_frames']:+.2f} MiB / 100 frames |",
