@@ -171,6 +171,19 @@ def test_missing_vdb_fails_its_volume_others_render(empty_scene, tmp_path, capsy
     assert not os.path.exists(tmp_path / "cli.png")
 
 
+def frames_against_reference(obj, scene, frames, after_each=None):
+    """Render each frame and compare it with the numpy reference of that frame; the frames' colours."""
+    images = []
+    for frame in frames:
+        scene.frame_set(frame)
+        color, _ = helpers.render_frame()
+        reference, _ = helpers.reference_frame(obj, scene)
+        assert_close(color, reference)
+        images.append(color)
+        assert after_each is None or after_each(), f"frame {frame}"
+    return images
+
+
 def test_sequence_frame_and_path_follow_blender(addon):
     from mida_paint.engine.volume_cache import sequence_frame, sequence_path
     assert [sequence_frame(f, 1, 3, 0, 'CLIP') for f in range(0, 5)] == [None, 1, 2, 3, None]
@@ -193,14 +206,9 @@ def test_numbered_vdb_sequence_plays_frame_by_frame(empty_scene, tmp_path):
     volume.is_sequence, volume.frame_start, volume.frame_duration, volume.sequence_mode = True, 1, 3, 'CLIP'
     scene = helpers.setup_render(32, 32)
     helpers.add_camera((8, -40, 6), target=(8, 7, 6))
-    images = []
-    for frame in (1, 2, 3):
-        scene.frame_set(frame)
-        color, _ = helpers.render_frame()
-        reference, _ = helpers.reference_frame(obj, scene)
-        assert_close(color, reference)
-        images.append(color)
-        assert len(volume_cache.resident_keys(str(tmp_path / "beat_0001.vdb"))) <= volume_cache.SEQUENCE_FRAMES_RESIDENT
+    resident = lambda: len(volume_cache.resident_keys(str(tmp_path / "beat_0001.vdb")))    # noqa: E731
+    images = frames_against_reference(obj, scene, (1, 2, 3),
+                                      lambda: resident() <= volume_cache.SEQUENCE_FRAMES_RESIDENT)
     assert np.abs(images[0] - images[1]).mean() > 0.01 and np.abs(images[1] - images[2]).mean() > 0.01
     scene.frame_set(4)                               # past the Clip range: nothing, as in Blender
     color, _ = helpers.render_frame()
@@ -312,11 +320,5 @@ def test_keyframed_transform_sampling_styles_and_2d_envelope_match_the_reference
         obj.data.mida.keyframe_insert("sample_rate", frame=frame)
         inside.keyframe_insert("gamma", frame=frame)
         stroke.keyframe_insert("radius", frame=frame)
-    images = []
-    for frame in (1, 2, 3):
-        scene.frame_set(frame)
-        color, _ = helpers.render_frame()
-        reference, _ = helpers.reference_frame(obj, scene)
-        assert_close(color, reference)
-        images.append(color)
+    images = frames_against_reference(obj, scene, (1, 2, 3))
     assert np.abs(images[0] - images[2]).mean() > 0.01
