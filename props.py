@@ -121,6 +121,28 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         last = LUT_SIZE - 1
         return tuple((i / last, *ramp.evaluate(i / last)) for i in range(LUT_SIZE))
 
+    def set_ramp(self, points):
+        """Set the style's colour ramp to points ((position, r, g, b, opacity), ...), linear, making
+        the style's ramp texture if it has none (presets call this; a ramp texture another style
+        shares is copied first, so that only this style changes)."""
+        texture = self.ramp
+        if texture is None or texture.users > 1:
+            texture = texture.copy() if texture is not None else bpy.data.textures.new(
+                f"MIDA Ramp {self.id_data.name}", type='BLEND')
+            texture.use_color_ramp = True
+            self.ramp = texture
+        ramp = texture.color_ramp
+        ramp.interpolation = 'LINEAR'
+        elements = ramp.elements
+        while len(elements) > len(points):
+            elements.remove(elements[-1])
+        while len(elements) < len(points):
+            elements.new(0.5)
+        for element, (position, r, g, b, a) in zip(elements, sorted(points)):
+            element.position, element.color = position, (r, g, b, a)
+        self.id_data.update_tag()
+        return texture
+
     def to_style(self):
         mode = modes.MODES[self.mode]
         uses_ramp = "ramp" in mode.properties and (self.use_ramp or self.mode != "mida")

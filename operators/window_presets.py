@@ -1,10 +1,13 @@
-"""Visible-range presets (CT windows in HU) through Blender's preset system.
+"""Style presets (CT windows in HU with their mode, colour ramp and shading; MR looks that keep
+the range) through Blender's preset system.
 
 Built-in presets ship in the extension's presets/windows/; users add their own
 with the + button, which Blender stores in its user presets folder
 (scripts/presets/mida_paint/windows). A preset is a small Python file that sets
 `bpy.context.mida_style`, the region style the menu was opened for (panels set
-it with layout.context_pointer_set).
+it with layout.context_pointer_set); either region's. A built-in preset sets the colour ramp
+with style.set_ramp(points); a preset the user saves stores the style's numbers, mode and
+shading, not its ramp (a texture is no literal), which it leaves as it is.
 """
 
 import os
@@ -61,13 +64,16 @@ class MIDA_MT_window_presets(bpy.types.Menu):
 
 
 class MIDA_OT_window_preset_add(AddPresetBase, bpy.types.Operator):
-    """Save the region's visible range as a window preset, or remove one"""
+    """Save the region's style (range, mode, colours, shading) as a preset, or remove one"""
     bl_idname = "mida.window_preset_add"
     bl_label = "Add Window Preset"
     preset_menu = "MIDA_MT_window_presets"
     preset_subdir = PRESET_SUBDIR
     preset_defines = ["style = bpy.context.mida_style"]
-    preset_values = ["style.range_low", "style.range_high"]
+    preset_values = [f"style.{name}" for name in ("range_low", "range_high", "mode", "base_color", "gamma",
+                                                  "opacity", "brightness", "brightness_floor", "iso_value",
+                                                  "absorption", "use_ramp", "shade", "light_source", "ambient",
+                                                  "diffuse", "specular", "shininess", "gradient_opacity")]
 
 
 classes = (MIDA_MT_window_presets, MIDA_OT_window_preset_add)
