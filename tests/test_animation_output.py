@@ -322,3 +322,13 @@ def test_keyframed_transform_sampling_styles_and_2d_envelope_match_the_reference
         stroke.keyframe_insert("radius", frame=frame)
     images = frames_against_reference(obj, scene, (1, 2, 3))
     assert np.abs(images[0] - images[2]).mean() > 0.01
+
+
+def test_a_video_that_does_not_read_back_leaves_nothing(small_vdb, tmp_path, capsys, monkeypatch):
+    from mida_paint.operators import cli
+    real = cli._video_check
+    monkeypatch.setattr(cli, "_video_check", lambda expected, count: real(expected, count + 1))
+    code, err = _cli(capsys, "render", small_vdb, "-o", tmp_path / "made" / "v.mp4", "--turntable", 3,
+                     "--size", 16, 16)
+    assert code == 1 and "holds 3 frames, expected 4" in err and len(err.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == ["in.vdb"]      # no video, no temporary file, no folder it made
