@@ -461,6 +461,7 @@ def _render_video(outputs, scene, frames, final, if_exists):
 
     def collect(scene_rendered, *_):
         errors.extend(f"frame {scene_rendered.frame_current}: {e}" for e in _frame_errors(scene_rendered))
+        _frame_progress(scene_rendered.frame_current, frames)
 
     def write(target):
         scene.render.filepath = target
@@ -496,6 +497,12 @@ def write_video(scene, frames, path, if_exists="OVERWRITE"):
     except BaseException:
         outputs.rollback()
         raise
+
+
+def _frame_progress(frame, frames):
+    """One stderr line a finished frame of a range, for farm logs and long runs."""
+    start, end = frames
+    print(f"mida_paint: frame {frame} done ({frame - start + 1}/{end - start + 1})", file=sys.stderr, flush=True)
 
 
 def output_format(path, video=False, multilayer=False):
@@ -673,6 +680,8 @@ def _render(args, scene, volumes, ext, outputs):
             if frames:
                 scene.frame_set(frame)
             _render_to(outputs, scene, final, if_exists)
+            if frames and frames[1] > frames[0]:
+                _frame_progress(frame, frames)
     outputs.publish()
     if is_video:
         print(f"mida_paint: wrote {finals[0][1]} (H.264, frames {frames[0]}-{frames[1]})")

@@ -330,5 +330,8 @@ def test_a_video_that_does_not_read_back_leaves_nothing(small_vdb, tmp_path, cap
     monkeypatch.setattr(cli, "_video_check", lambda expected, count: real(expected, count + 1))
     code, err = _cli(capsys, "render", small_vdb, "-o", tmp_path / "made" / "v.mp4", "--turntable", 3,
                      "--size", 16, 16)
-    assert code == 1 and "holds 3 frames, expected 4" in err and len(err.strip().splitlines()) == 1
+    errors = [line for line in err.splitlines() if line.startswith("mida_paint: error")]
+    assert code == 1 and len(errors) == 1 and "holds 3 frames, expected 4" in errors[0]
+    assert [line for line in err.splitlines() if " done " in line] == [
+        f"mida_paint: frame {n} done ({n}/3)" for n in (1, 2, 3)]       # progress, a line a frame
     assert sorted(os.listdir(tmp_path)) == ["in.vdb"]      # no video, no temporary file, no folder it made
