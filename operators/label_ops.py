@@ -290,6 +290,9 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
         except LabelError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
+        except MemoryError:
+            self.report({'ERROR'}, "not enough memory to grow in this volume")
+            return {'CANCELLED'}
         finally:
             wm.progress_end()
         return {'FINISHED'}
@@ -340,7 +343,8 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
             self.report({'WARNING'}, "grow cancelled")
             return {'CANCELLED'}
         if error is not None:
-            self.report({'ERROR'}, str(error) or "not enough memory")
+            self.report({'ERROR'}, "not enough memory to grow in this volume" if isinstance(error, MemoryError)
+                        else str(error))
             return {'CANCELLED'}
         try:
             self._finish(self._obj, self._entry, self._state["result"], self._low, self._high)
@@ -433,6 +437,9 @@ class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
                                                              self.smooth_iterations)
         except LabelError as exc:
             self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        except MemoryError:
+            self.report({'ERROR'}, "not enough memory to extract this region")
             return {'CANCELLED'}
         mesh_obj = new_mesh_object(context, obj, vertices, triangles, name, color, self.target_faces)
         self.report({'INFO'}, f"{mesh_obj.name}: {len(mesh_obj.data.polygons)} faces")

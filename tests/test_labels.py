@@ -163,6 +163,14 @@ def test_bad_input_leaves_scene_and_folder_unchanged(spheres, tmp_path):
     with pytest.raises(RuntimeError, match="no such label"):
         bpy.ops.mida.extract_mesh(source='LABEL', label_index=3)
     assert scene_state(tmp_path) == before
+    # a label whose mask file went missing
+    assert bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="Gone", use_style_range=False,
+                                   range_low=50.0, range_high=150.0) == {"FINISHED"}
+    os.remove(tmp_path / "spheres_label_Gone.vdb")
+    before = scene_state(tmp_path)
+    with pytest.raises(RuntimeError, match="label 'Gone': volume file not found"):
+        bpy.ops.mida.extract_mesh()
+    assert scene_state(tmp_path) == before
     # a cancelled grow: the same path as the modal's thread, stopped by its progress callback
     run, entry = label_ops.prepare_grow(spheres, world(spheres, CENTRES[0]), 50.0, 150.0)
 
