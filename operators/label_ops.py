@@ -248,6 +248,38 @@ def _progress(context):
     return wm, update
 
 
+class GrowJob:
+    """A grow (prepare_grow's run: numpy only, no Blender data) in a thread; cancel() stops it at
+    its next progress step. The modal operator polls it; tests drive it directly."""
+
+    def __init__(self, run):
+        self.fraction, self.result, self.error = 0.0, None, None
+        self._cancel = threading.Event()
+        self._thread = threading.Thread(target=self._work, args=(run,), daemon=True)
+        self._thread.start()
+
+    def _progress(self, fraction):
+        self.fraction = fraction
+        if self._cancel.is_set():
+            raise seg_grow.Cancelled()
+
+    def _work(self, run):
+        try:
+            self.result = run(self._progress)
+        except (LabelError, seg_grow.Cancelled, MemoryError) as exc:
+            self.error = exc
+
+    def cancel(self):
+        self._cancel.set()
+
+    def running(self):
+        return self._thread.is_alive()
+
+    def wait(self, timeout=None):
+        self._thread.join(timeout)
+        return not self.running()
+
+
 CONNECTIVITY_ITEMS = [('6', "6 (faces)", "Voxels sharing a face are connected"),
                       ('26', "26 (faces, edges, corners)", "Voxels sharing a face, an edge or a corner are connected")]
 
@@ -306,21 +338,7 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
         except LabelError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
-        self._cancel = threading.Event()
-        self._state = {"fraction": 0.0}
-
-        def progress(fraction):
-            self._state["fraction"] = fraction
-            if self._cancel.is_set():
-                raise seg_grow.Cancelled()
-
-        def work():
-            try:
-                self._state["result"] = run(progress)
-            except (LabelError, seg_grow.Cancelled, MemoryError) as exc:
-                self._state["error"] = exc
-        self._thread = threading.Thread(target=work, daemon=True)
-        self._thread.start()
+        self._job = GrowJob(run)
         wm = context.window_manager
         wm.progress_begin(0, 100)
         self._timer = wm.event_timer_add(0.1, window=context.window)
@@ -330,15 +348,15 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
     def modal(self, context, event):
         wm = context.window_manager
         if event.type == 'ESC':
-            self._cancel.set()
+            self._job.cancel()
         if event.type != 'TIMER':
             return {'RUNNING_MODAL'}
-        wm.progress_update(int(100 * self._state["fraction"]))
-        if self._thread.is_alive():
+        wm.progress_update(int(100 * self._job.fraction))
+        if self._job.running():
             return {'RUNNING_MODAL'}
         wm.event_timer_remove(self._timer)
         wm.progress_end()
-        error = self._state.get("error")
+        error = self._job.error
         if isinstance(error, seg_grow.Cancelled):
             self.report({'WARNING'}, "grow cancelled")
             return {'CANCELLED'}
@@ -347,7 +365,7 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
                         else str(error))
             return {'CANCELLED'}
         try:
-            self._finish(self._obj, self._entry, self._state["result"], self._low, self._high)
+            self._finish(self._obj, self._entry, self._job.result, self._low, self._high)
         except LabelError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}

@@ -180,6 +180,17 @@ def test_bad_input_leaves_scene_and_folder_unchanged(spheres, tmp_path):
     with pytest.raises(grow.Cancelled):
         run(cancel)
     assert scene_state(tmp_path) == before
+    # the modal's job: a thread, cancelled before its first step (Esc), then one that completes
+    import threading
+    escape_pressed = threading.Event()
+    job = label_ops.GrowJob(lambda progress: (escape_pressed.wait(5), run(progress))[1])
+    job.cancel()
+    escape_pressed.set()
+    assert job.wait(10) and isinstance(job.error, grow.Cancelled) and job.result is None
+    assert scene_state(tmp_path) == before
+    done = label_ops.GrowJob(run)
+    assert done.wait(10) and done.error is None and done.result.count == pytest.approx(sphere_volume(R), rel=0.02)
+    assert done.fraction == 1.0
 
 
 def test_a_huge_volume_is_refused_before_loading(empty_scene, tmp_path):
