@@ -233,12 +233,18 @@ class MIDA_OT_flythrough(bpy.types.Operator):
 
 # -- style sweep ----------------------------------------------------------------------------
 
-STYLE_PROPERTIES = ("range_low", "range_high", "base_color", "gamma", "opacity", "brightness", "brightness_floor")
+SWEPT_TYPES = {'FLOAT', 'INT', 'BOOLEAN', 'ENUM'}    # keyframable values; the ramp texture is handled apart
 
 
 def _style_values(style):
-    return {name: (tuple(getattr(style, name)) if name == "base_color" else getattr(style, name))
-            for name in STYLE_PROPERTIES}
+    """Every keyframable setting of a region style (mode, range, colours, shading ...), arrays as tuples."""
+    values = {}
+    for prop in style.bl_rna.properties:
+        if prop.identifier == "rna_type" or prop.is_readonly or prop.type not in SWEPT_TYPES:
+            continue
+        value = getattr(style, prop.identifier)
+        values[prop.identifier] = tuple(value) if getattr(prop, "is_array", False) else value
+    return values
 
 
 def _set_style(style, values):
@@ -246,34 +252,77 @@ def _set_style(style, values):
         setattr(style, name, value)
 
 
+def _ramp_points(style):
+    """(position, r, g, b, a) of the style's colour ramp, or None without a ramp texture."""
+    if style.ramp is None or style.ramp.color_ramp is None:
+        return None
+    return tuple((e.position, *e.color) for e in style.ramp.color_ramp.elements)
+
+
 def preset_values(style, name):
-    """The style values a window preset would give this style, without changing it."""
-    before = _style_values(style)
+    """(values, ramp points) that the window preset `name` gives this style, computed on a scratch
+    copy of it: presets may set the mode, the shading and the colour ramp, and nothing of the real
+    style (or its ramp texture) may change before the sweep is keyed."""
+    if window_presets.preset_path(name) is None:
+        raise FlythroughError(f"no window preset named {name!r}")
+    probe = bpy.data.volumes.new(".MIDA preset probe")
     try:
-        if not window_presets.apply_window_preset(style, name):
-            raise FlythroughError(f"no window preset named {name!r}")
-        return _style_values(style)
+        scratch = probe.mida.outside
+        _set_style(scratch, _style_values(style))        # presets that leave a value keep this style's
+        points = _ramp_points(style)
+        if points is not None:
+            scratch.set_ramp(points)
+        window_presets.apply_window_preset(scratch, name)
+        return _style_values(scratch), _ramp_points(scratch)
     finally:
-        _set_style(style, before)
+        texture = probe.mida.outside.ramp
+        bpy.data.volumes.remove(probe)
+        if texture is not None and texture.users == 0:
+            bpy.data.textures.remove(texture)
+
+
+_EASING_KEYS = {'LINEAR': ('LINEAR', 'AUTO'), 'EASE_IN': ('CUBIC', 'EASE_IN'), 'EASE_OUT': ('CUBIC', 'EASE_OUT'),
+                'EASE_IN_OUT': ('CUBIC', 'EASE_IN_OUT')}
 
 
 def _key_interpolation(owner, paths, frames, easing):
-    """Interpolation of the keys this sweep put at `frames` on owner's F-curves for `paths`."""
+    """Interpolation of the keys this sweep put at `frames` on owner's F-curves for `paths`
+    (booleans and enums stay stepped: they switch at the last frame)."""
     from bpy_extras import anim_utils
     channels = anim_utils.animdata_get_channelbag_for_assigned_slot(owner.animation_data)
-    kind = {'LINEAR': ('LINEAR', 'AUTO'), 'EASE_IN': ('CUBIC', 'EASE_IN'), 'EASE_OUT': ('CUBIC', 'EASE_OUT'),
-            'EASE_IN_OUT': ('CUBIC', 'EASE_IN_OUT')}[easing]
     for fcurve in channels.fcurves:
         if fcurve.data_path in paths:
             for key in fcurve.keyframe_points:
-                if round(key.co.x) in frames:
-                    key.interpolation, key.easing = kind
+                if round(key.co.x) in frames and key.interpolation != 'CONSTANT':
+                    key.interpolation, key.easing = _EASING_KEYS[easing]
+
+
+def _sweep_ramp(style, start, end, frames, easing):
+    """Key the ramp's points from start to end when both have a ramp of the same number of points;
+    otherwise the end's ramp is used throughout (a ramp's structure cannot be interpolated).
+    Returns the number of points keyed."""
+    if end is None:
+        return 0
+    if start is None or len(start) != len(end):
+        style.set_ramp(end)
+        return 0
+    texture = style.set_ramp(start)         # the style's own texture (a shared one is copied first)
+    elements = texture.color_ramp.elements
+    for frame, points in zip(frames, (start, end)):
+        for element, (position, r, g, b, a) in zip(elements, points):
+            element.position, element.color = position, (r, g, b, a)
+            element.keyframe_insert("position", frame=frame)
+            element.keyframe_insert("color", frame=frame)
+    _key_interpolation(texture, {f"color_ramp.elements[{i}].{p}" for i in range(len(end)) for p in ("position", "color")},
+                       set(frames), easing)
+    return len(end)
 
 
 def make_style_sweep(context, volume="", region='OUTSIDE', from_preset='CURRENT', to_preset="CT Bone", frame_start=1,
                      frames=48, easing='EASE_IN_OUT'):
     """Keyframe a region style from one preset (or its current values) to another over `frames` frames.
-    Only the properties that differ are keyed. Returns the number of properties keyed."""
+    Only what differs is keyed: numbers eased, modes and switches at the last frame, the colour
+    ramp's points when both ramps have as many. Returns the number of settings keyed."""
     if frames < 2:
         raise FlythroughError("a sweep needs at least two frames")
     obj = scene_volume(context, volume)
@@ -281,21 +330,22 @@ def make_style_sweep(context, volume="", region='OUTSIDE', from_preset='CURRENT'
     regions = ('outside', 'inside') if region == 'BOTH' else (region.lower(),)
     frame_end = frame_start + frames - 1
     plans = []
-    for name in regions:
+    for name in regions:        # everything computed before anything changes
         style = getattr(volume_data.mida, name)
-        start = _style_values(style) if from_preset == 'CURRENT' else preset_values(style, from_preset)
-        end = preset_values(style, to_preset)
-        plans.append((name, style, start, end))
+        start = (_style_values(style), _ramp_points(style)) if from_preset == 'CURRENT' else \
+            preset_values(style, from_preset)
+        plans.append((name, style, start, preset_values(style, to_preset)))
     keyed = 0
-    for name, style, start, end in plans:
-        changed = [p for p in STYLE_PROPERTIES if start[p] != end[p]]
+    for name, style, (start, start_ramp), (end, end_ramp) in plans:
+        changed = [p for p in end if start[p] != end[p]]
+        _set_style(style, {p: end[p] for p in end if p not in changed})     # the same at both ends: set, not keyed
         for frame, values in ((frame_start, start), (frame_end, end)):
             _set_style(style, {p: values[p] for p in changed})
             for prop in changed:
                 style.keyframe_insert(prop, frame=frame)
         if changed:
             _key_interpolation(volume_data, {f"mida.{name}.{p}" for p in changed}, {frame_start, frame_end}, easing)
-        keyed += len(changed)
+        keyed += len(changed) + _sweep_ramp(style, start_ramp, end_ramp, (frame_start, frame_end), easing)
     volume_data.mida.ranges_initialized = True
     scene = context.scene
     scene.frame_end = max(scene.frame_end, frame_end)

@@ -194,3 +194,25 @@ def test_style_sweep_keys_current_to_preset(volume_scene):
     assert values[1] == pytest.approx((275.0, 1450.0), rel=1e-3)    # linear: halfway
     assert volume_scene.data.mida.inside.range_high == pytest.approx(900.0)     # the other region untouched
     assert scene.frame_end >= 9
+
+
+def test_style_sweep_between_presets_keys_mode_shading_and_ramp(volume_scene):
+    import bpy
+    scene = bpy.context.scene
+    style = volume_scene.data.mida.outside
+    volumes, textures = len(bpy.data.volumes), len(bpy.data.textures)
+    with pytest.raises(RuntimeError):
+        bpy.ops.mida.style_sweep(from_preset="CT Skin", to_preset="Fog")
+    assert (len(bpy.data.volumes), len(bpy.data.textures)) == (volumes, textures)     # no probe left
+    assert style.ramp is None and style.mode == 'mida'
+    assert bpy.ops.mida.style_sweep(from_preset="CT Skin", to_preset="CT Bone", frame_start=1, frames=5,
+                                    easing='LINEAR') == {'FINISHED'}
+    assert len(bpy.data.volumes) == volumes and len(bpy.data.textures) == textures + 1     # the style's ramp
+    samples = {}
+    for frame in (1, 3, 5):
+        scene.frame_set(frame)
+        elements = style.ramp.color_ramp.elements
+        samples[frame] = (style.mode, style.range_low, style.absorption, elements[1].position, elements[2].color[3])
+    assert samples[1] == pytest.approx(('dvr', -400.0, 2000.0, 0.4, 0.7))     # presets/windows/CT Skin.py
+    assert samples[5] == pytest.approx(('dvr', 250.0, 3000.0, 0.06, 0.6))     # presets/windows/CT Bone.py
+    assert samples[3] == pytest.approx(('dvr', -75.0, 2500.0, 0.23, 0.65))    # linear: halfway
