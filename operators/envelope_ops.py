@@ -50,7 +50,11 @@ def ensure_envelope(volume_obj):
     extent = max(max(c[a] for c in corners) - min(c[a] for c in corners) for a in range(3))
     extent = extent if extent > 0 else 1.0
     mb.resolution = extent / 48.0       # Solid-mode preview fine enough to judge the shape
-    mb.render_resolution = extent / 96.0
+    # The engine bakes its field from the elements and never draws Blender's mesh of the envelope,
+    # which Blender would re-tessellate at render_resolution on every F12 and every animation frame
+    # where an element moves (0.3-0.5 s with 200 elements, docs/benchmarks.md): the coarsest
+    # setting leaves nothing to tessellate (the viewport and Convert to Mesh use `resolution`).
+    mb.render_resolution = mb.bl_rna.properties["render_resolution"].hard_max
     env = bpy.data.objects.new(name, mb)
     env.display_type = 'WIRE'           # see the volume through it in Solid mode
     for collection in volume_obj.users_collection:
