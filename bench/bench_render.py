@@ -227,11 +227,32 @@ class EngineTimer:
         self.engine_mod.CAPTURE_HOOKS.remove(self._capture)
 
 
+# The rendering modes' styles (modes/): each mode with the settings a user would pick on this phantom,
+# timed by MIDA alone (vtk_peer.py has no shading or MIP/MinIP blend modes yet)
+MODE_STYLES = {
+    "mida_shaded": dict(mode="mida", shade=True),
+    "dvr1d": dict(mode="dvr", absorption=0.05),
+    "dvr1d_shaded": dict(mode="dvr", absorption=0.05, shade=True),
+    "mip": dict(mode="mip"),
+    "minip": dict(mode="minip"),
+    "iso": dict(mode="iso"),
+}
+
+
 def set_style(volume, style: str, lo: float, hi: float) -> None:
     m = volume.mida
     for region in (m.outside, m.inside):
         region.range_low, region.range_high = lo, hi
-        if style == "dvr":   # VTK's transfer function: a = f, colour = f (grey)
+        for name in ("mode", "shade", "absorption", "iso_value"):
+            if name in region.bl_rna.properties:      # (so that the script also times older trees)
+                region.property_unset(name)
+        if style in MODE_STYLES:
+            for name in ("gamma", "base_color", "opacity", "brightness", "brightness_floor"):
+                region.property_unset(name)
+            region.iso_value = 0.5 * (lo + hi)
+            for name, value in MODE_STYLES[style].items():
+                setattr(region, name, value)
+        elif style == "dvr":   # VTK's transfer function: a = f, colour = f (grey)
             region.gamma = -1.0
             region.base_color = (1.0, 1.0, 1.0)
             region.opacity = 1.0
@@ -354,7 +375,10 @@ class MidaBench:
                 readback.append(timer.readback_s)
             run["readback_s"] = statistics.median(readback)
             png = os.path.join(self.out_dir, f"mida_{fmt}_{style}.png")
-            save_png(png, timer.last_color)
+            try:
+                save_png(png, timer.last_color)
+            except ImportError:         # Pillow comes with the VTK peer's requirements
+                png = None
             run["image"] = {"png": png,
                             "mean": round(float(np.clip(timer.last_color[..., :3], 0, 1).mean() * 255), 3)}
         e, c = run["engine_frame_times_s"][-args.frames:], run["call_frame_times_s"][-args.frames:]
@@ -657,7 +681,10 @@ def main(argv=None) -> int:
     ap.add_argument("--elevation", type=float, default=20.0)
     ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0), metavar=("LO", "HI"))
     ap.add_argument("--formats", default="R32F,R16F")
-    ap.add_argument("--styles", default="dvr,mida", help="comma list of: dvr (VTK's transfer function), mida")
+    ap.add_argument("--styles", default="dvr,mida", help="comma list of: dvr (VTK's transfer function), mida, "
+                    "or a mode style: " + ", ".join(MODE_STYLES))
+    ap.add_argument("--mida-only", action="store_true", help="no VTK peer: MIDA's frame times alone (a short "
+                    "table printed, docs untouched)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating MIDA / VTK rounds, frames pooled")
     ap.add_argument("--vtk-mappers", default="gpu,fixed")
     ap.add_argument("--out", default=DEFAULT_OUT)
@@ -695,9 +722,22 @@ def main(argv=None) -> int:
         with mida_cpu:
             for style, fmt in order:
                 bench.block(style, fmt)
+        if args.mida_only:
+            continue
         with vtk_cpu:
             vtk_rounds.append(run_vtk(args, npy_path, params_path, args.out if rnd == 0 else None))
     mida = bench.results()
+    if args.mida_only:
+        bench.timer.restore()
+        print(f"\nCPU: {cpu_model()}; {args.n}^3 phantom, {args.size}x{args.size}, range {args.range}")
+        plain = {r["format"]: r["engine_median_s"] for r in mida["runs"].values() if r["style"] == "mida"}
+        for key, r in mida["runs"].items():
+            base = plain.get(r["format"])
+            print(f"MIDA {key:20s}: engine median {r['engine_median_s'] * 1e3:7.1f} ms, render() median "
+                  f"{r['call_median_s'] * 1e3:7.1f} ms, x{r['engine_median_s'] / base if base else float('nan'):.2f} "
+                  f"of mida")
+        write_results(os.path.join(args.out, "results_modes.json"), {"mida": mida, "cpu": cpu_model()})
+        return 0
     try:
         mida["result_copy"] = bench.probe_result_copy()
     except Exception as exc:      # a probe only; the benchmark stands without it

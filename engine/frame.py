@@ -172,7 +172,8 @@ def march_defines(vol, baked):
     if vol is None:
         return gpu_shaders.raymarch_defines()
     return gpu_shaders.raymarch_defines(vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
-                                        with_surface=baked is not None and vol.draw.envelope.opacity > 0.0)
+                                        with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
+                                        features=modes.features((vol.outside, vol.inside)))
 
 
 def _depth_order(resolved, view):

@@ -103,9 +103,11 @@ def raymarch_source(outside_mode="mida", inside_mode="mida"):
                       source("envelope.glsl", "layers.glsl", "mida_raymarch.frag")])
 
 
-def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False):
-    """The define set of a ray march variant (the key it is compiled and cached by)."""
+def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=()):
+    """The define set of a ray march variant (the key it is compiled and cached by); features: the
+    flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP)."""
     defines = {"OUTSIDE_MODE": outside_mode, "INSIDE_MODE": inside_mode}
+    defines.update({name: "" for name in features})
     if with_envelope or with_surface:
         defines["WITH_ENVELOPE"] = ""
     if with_surface:

@@ -259,9 +259,10 @@ vec3 blinn_phong(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_ligh
 
 /* A shading mode's sample colour and opacity factor at x: params.y shades, params.z modulates the
  * opacity by the gradient's magnitude (a uniform choice of the style, so every pixel takes the same
- * branch). */
+ * branch; WITH_SHADING compiles it in). */
 vec3 shade_sample(Style s, Sample x, vec3 c, inout float alpha_factor)
 {
+#ifdef WITH_SHADING    /* compiled in only where a style shades: llvmpipe would pay for it at every sample */
   if (s.params.y > 0.5 || s.params.z > 0.0) {
     vec3 g = index_gradient(x.p);
     alpha_factor = gradient_opacity(g, s.params.z, s.range.z);
@@ -269,5 +270,6 @@ vec3 shade_sample(Style s, Sample x, vec3 c, inout float alpha_factor)
       c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.params.w > 0.5);
     }
   }
+#endif
   return c;
 }

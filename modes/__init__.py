@@ -25,6 +25,9 @@ class Mode:
     visible_intervals: Callable   # RegionStyle -> [(low, high)]: the data values it can ever draw
     draw: Callable         # (layout, MIDA_RegionStyle) -> None: the mode's rows of the style panel
     lut: Callable = None   # RegionStyle -> (LUT_SIZE, 4) float32 or None: its colour ramp (modes/ramp.py), if it reads one
+    features: Callable = None   # RegionStyle -> set of ray march defines the style needs compiled in
+                                # (WITH_SHADING, WITH_RAMP): llvmpipe pays for code in the loop even
+                                # where a uniform branch skips it
 
 
 MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NAMES}
@@ -42,6 +45,16 @@ def lut_rows(outside, inside):
     from ..gpu_shaders.constants import LUT_SIZE
     rows = [of_style(s).lut(s) if of_style(s).lut else None for s in (outside, inside)]
     return np.stack([np.zeros((LUT_SIZE, 4)) if row is None else row for row in rows]).astype(np.float32)
+
+
+def features(styles):
+    """The ray march defines (sorted) that these styles' modes need compiled in."""
+    names = set()
+    for style in styles:
+        mode = of_style(style)
+        if mode.features:
+            names |= set(mode.features(style))
+    return sorted(names)
 
 
 def pack_region(region, style, data_range):

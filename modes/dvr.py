@@ -38,4 +38,4 @@ def draw(layout, style):
 MODE = Mode(name="dvr", label="DVR (1D TF)", description="Direct volume rendering with a colour ramp over the "
             "range (colour and opacity); opacity as absorption per unit length",
             properties=("range_low", "range_high", "ramp", "base_color", "absorption", *shading.PROPERTIES),
-            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut)
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, features=shading.features)

@@ -48,4 +48,5 @@ MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference
             "direct volume rendering, 0 MIDA, +1 maximum intensity projection",
             properties=("range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
                         "brightness_floor", "use_ramp", "ramp", *shading.PROPERTIES),
-            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut)
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut,
+            features=lambda style: shading.features(style) | ({"WITH_RAMP"} if style.use_ramp else set()))

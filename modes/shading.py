@@ -11,6 +11,11 @@ from ..gpu_shaders.constants import MAX_LIGHTS
 PROPERTIES = ("shade", "light_source", "ambient", "diffuse", "specular", "shininess", "gradient_opacity")
 
 
+def features(style):
+    """WITH_SHADING where the style shades or modulates its opacity by the gradient."""
+    return {"WITH_SHADING"} if style.shade or style.gradient_opacity > 0.0 else set()
+
+
 def coefficients(style):
     return [style.ambient, style.diffuse, style.specular, max(style.shininess, 1.0)]
 

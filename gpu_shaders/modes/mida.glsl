@@ -27,9 +27,11 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
   float exponent = x.exponent;
   float f = (v - s.range.x) * s.range.z;
   vec3 c = f * s.color.rgb;
+#ifdef WITH_RAMP                 /* some MIDA style of the pass colours by its ramp */
   if (s.params.x > 0.5) {        /* a style's choice: the same for every sample of the pass */
     c *= ramp_at(s, f).rgb;
   }
+#endif
   float alpha_factor = 1.0;
   c = shade_sample(s, x, c, alpha_factor);
   float a = 1.0 - pow(max(1.0 - s.color.a * f * alpha_factor, 0.0), exponent);
