@@ -169,3 +169,15 @@ def test_dvr_visible_intervals_follow_the_ramp():
     (a, b), = modes.MODES["dvr"].visible_intervals(style)
     assert 139.0 < a <= 140.0 and 160.0 <= b < 161.0
     assert modes.MODES["dvr"].visible_intervals(RegionStyle(mode="dvr", absorption=0.0)) == []
+
+
+def test_shading_and_ramps_are_compiled_in_only_where_a_style_uses_them():
+    """llvmpipe pays for an if-body at every sample: the variant's define set says what is in it."""
+    plain = RegionStyle()
+    assert modes.features((plain, RegionStyle(mode="dvr"))) == []
+    assert modes.features((plain, RegionStyle(shade=True))) == ["WITH_SHADING"]
+    assert modes.features((RegionStyle(mode="dvr", gradient_opacity=0.5), plain)) == ["WITH_SHADING"]
+    assert modes.features((RegionStyle(use_ramp=True), plain)) == ["WITH_RAMP"]
+    from mida_paint import gpu_shaders
+    defines = gpu_shaders.raymarch_defines("mida", "dvr", features=["WITH_SHADING"])
+    assert defines["WITH_SHADING"] == "" and "WITH_RAMP" not in defines
