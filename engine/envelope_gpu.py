@@ -4,8 +4,15 @@ A volume's field lives in texel space of its box; elements are compared as
 texel-space rows (FieldGrid.element_rows), so moving the volume and its
 envelope together does not rebake, and painting one more element adds only
 that element's term over the texels it reaches.
+
+Final renders (final_bakes()) never use the incremental path: an incremental field differs from
+a fresh bake of the same elements by float round-off (~3e-8), which would make frame N of an
+animation depend on the frames before it. There every change rebakes from scratch, so a frame's
+field is a function of its own elements only.
 """
 
+import threading
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,9 +238,39 @@ def _update_cells(baked, volume_shape, cell_size, cell_counts, texel_box=None):
         gpu.compute.dispatch(shader, *(_groups(e) for e in extent))
 
 
+_mode = threading.local()     # the render thread's final renders and the viewport's draws may interleave
+
+
+@contextmanager
+def final_bakes():
+    """Bakes in this block (on this thread) are exact: a fresh bake whenever the elements differ
+    from those of a fresh bake (RenderEngine.render uses it; view_draw keeps incremental updates)."""
+    previous = getattr(_mode, "final", False)
+    _mode.final = True
+    try:
+        yield
+    finally:
+        _mode.final = previous
+
+
+_forced_viewport_bakes = []
+
+
+@contextmanager
+def viewport_bakes():
+    """Final renders in this block bake as the viewport does (incrementally): the way headless
+    tests, which cannot draw a viewport, reach the incremental path."""
+    _forced_viewport_bakes.append(True)
+    try:
+        yield
+    finally:
+        _forced_viewport_bakes.pop()
+
+
 def baked_field(key, volume_shape, grid, rows, cell_size, cell_counts):
     """The field texture and its cell ranges for these element rows (FieldGrid.element_rows);
     needs a GPU context."""
+    final = getattr(_mode, "final", False) and not _forced_viewport_bakes
     import gpu
     baked = _fields.get(key)
     if baked is None or baked.grid.shape != grid.shape:
@@ -247,11 +284,11 @@ def baked_field(key, volume_shape, grid, rows, cell_size, cell_counts):
         _update_cells(baked, volume_shape, cell_size, cell_counts)
     baked.grid = grid
     old = baked.rows
-    if len(rows) == len(old) and np.array_equal(rows, old):
+    if len(rows) == len(old) and np.array_equal(rows, old) and not (final and baked.increments):
         return baked
     common = _common_prefix(old, rows)
     removed, added = old[common:], rows[common:]
-    if len(removed) <= MAX_INCREMENTAL_REMOVALS and baked.increments < MAX_INCREMENTS:
+    if not final and len(removed) <= MAX_INCREMENTAL_REMOVALS and baked.increments < MAX_INCREMENTS:
         # strokes added (or the brush preview, always last, replaced): only their texels change
         undo = removed.copy()
         undo[:, 17] *= -1.0                         # subtract: add the same term with negated strength

@@ -1,6 +1,10 @@
 """Scene meshes composited with the volumes: opaque ones stop the rays, semi-transparent
 ones (viewport display alpha < 1) are depth-peeled into layers that the ray march
-blends in front-to-back order (thesis 3.3.5)."""
+blends in front-to-back order (thesis 3.3.5).
+
+Holdouts (Blender's Object.is_holdout, a view layer's collection marked Holdout, or every mesh
+where the view layer's MIDA settings say so) stop the rays like opaque meshes but are not drawn:
+they leave alpha 0, for compositing the volume over an EEVEE or Cycles render of the meshes."""
 
 from dataclasses import dataclass
 
@@ -18,6 +22,11 @@ class MeshDraw:
     positions: np.ndarray   # (3 t, 3) world-space triangle corners
     normals: np.ndarray     # (3 t, 3) world-space corner normals
     color: tuple            # viewport display colour RGBA (alpha < 1: semi-transparent)
+    holdout: bool = False   # stops the rays, not drawn (opaque whatever its alpha)
+
+    @property
+    def opaque(self):
+        return self.holdout or self.color[3] >= 1.0
 
 
 def display_color(obj):
@@ -49,8 +58,28 @@ def mesh_of(obj, matrix_world):
     return pos.astype(np.float32), nor.astype(np.float32)
 
 
+def holdout_objects(view_layer):
+    """Names of the objects in the view layer's collections marked Holdout (nested ones too)."""
+    names = set()
+
+    def walk(layer_collection, held):
+        held = held or layer_collection.holdout
+        if held:
+            names.update(o.name for o in layer_collection.collection.all_objects)
+            return
+        for child in layer_collection.children:
+            walk(child, held)
+
+    walk(view_layer.layer_collection, False)
+    return names
+
+
 def collect(depsgraph, space_view3d=None):
     """Visible mesh objects of the depsgraph as world-space triangles."""
+    view_layer = depsgraph.view_layer
+    settings = getattr(view_layer, "mida", None)
+    all_holdouts = bool(settings is not None and settings.meshes_as_holdouts)
+    held = holdout_objects(view_layer)
     out = []
     for inst in depsgraph.object_instances:
         obj = inst.object
@@ -60,7 +89,9 @@ def collect(depsgraph, space_view3d=None):
             continue
         tri = mesh_of(obj, inst.matrix_world)
         if tri is not None:
-            out.append(MeshDraw(obj.original.name, tri[0], tri[1], display_color(obj.original)))
+            original = obj.original
+            holdout = all_holdouts or original.is_holdout or original.name in held
+            out.append(MeshDraw(original.name, tri[0], tri[1], display_color(original), holdout))
     return out
 
 
@@ -113,7 +144,10 @@ def rasterize(meshes, view, proj, is_ortho, full_size, rect):
             shader.uniform_float("view_proj", view_proj)
             shader.uniform_float("eye", eye)
             for mesh in subset:
-                shader.uniform_float("color", (*mesh.color[:3], 1.0 if shader is opaque_shader else mesh.color[3]))
+                if mesh.holdout:     # depth only: the shader's premultiplied output is (0, 0, 0, 0)
+                    shader.uniform_float("color", (0.0, 0.0, 0.0, 0.0))
+                else:
+                    shader.uniform_float("color", (*mesh.color[:3], 1.0 if shader is opaque_shader else mesh.color[3]))
                 batch = batch_for_shader(shader, 'TRIS', {"pos": mesh.positions, "nor": mesh.normals})
                 batch.draw(shader)
             gpu.state.depth_test_set('NONE')
@@ -121,8 +155,8 @@ def rasterize(meshes, view, proj, is_ortho, full_size, rect):
 
     opaque_shader = gpu_shaders.get("mesh_opaque")
     peel_shader = gpu_shaders.get("mesh_peel")
-    opaque = [m for m in meshes if m.color[3] >= 1.0]
-    clear = [m for m in meshes if m.color[3] < 1.0]
+    opaque = [m for m in meshes if m.opaque]
+    clear = [m for m in meshes if not m.opaque]
     opaque_color, opaque_depth, depth = targets()
     if opaque:
         draw(opaque_shader, opaque, opaque_color, opaque_depth, depth)

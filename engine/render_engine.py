@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 from . import snapshot as snapshots
-from . import status, volume_cache
+from . import envelope_gpu, passes as render_passes, status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
 from ..props import gpu_memory_budget_bytes
 from ..reference.mida import FAR_DEPTH
@@ -21,6 +21,9 @@ BAND_ROWS = 256
 # Callables given (color, depth) float arrays of each finished final render;
 # tests use them to read the exact pass values.
 CAPTURE_HOOKS = []   # final renders are drawn in bands: progress, cancelling, no GPU timeouts
+# Callables given {pass name: float array (h, w, channels)} of the extra passes (engine/passes.py)
+# each finished final render wrote; empty when none is enabled.
+PASS_HOOKS = []
 
 # Seconds of the last final render's parts (snapshot, draw with read-back, render-result copy,
 # whole render()): what bench/bench_envelope.py and bench/soak_animation.py compare with the
@@ -67,6 +70,9 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         full_size, (x, y, w, h) = render_rect(scene.render)
         color = np.zeros((h, w, 4), np.float32)
         depth = np.full((h, w, 1), FAR_DEPTH, np.float32)
+        wanted = render_passes.enabled(depsgraph.view_layer)
+        variants = {render_passes.VARIANT_OF[p.name] for p in wanted}
+        variant_colors = {which: np.zeros((h, w, 4), np.float32) for which in variants}
         try:
             camera = scene.camera
             if camera is None:
@@ -74,20 +80,25 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             else:
                 view, proj = snapshots.camera_matrices(depsgraph, camera, *full_size)
                 snap = snapshots.take(depsgraph)
+                variant_snaps = {which: render_passes.variant(snap, which) for which in variants}
                 times["snapshot_s"] = time.perf_counter() - started
                 status.begin_frame()
                 update_volume_limits()
                 rows = list(range(0, h, BAND_ROWS))
-                for done, row in enumerate(rows):
-                    if self.test_break():
-                        break
-                    self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}")
-                    band_h = min(BAND_ROWS, h - row)
-                    frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h), proj @ view)
-                    color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
-                    color[row:row + band_h] = read_texture(color_tex, 4)
-                    depth[row:row + band_h] = read_texture(depth_tex, 1)
-                    self.update_progress((done + 1) / len(rows))
+                with envelope_gpu.final_bakes():     # frame N alone equals frame N of an animation
+                    for done, row in enumerate(rows):
+                        if self.test_break():
+                            break
+                        self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}")
+                        band_h = min(BAND_ROWS, h - row)
+                        frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h), proj @ view)
+                        color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
+                        color[row:row + band_h] = read_texture(color_tex, 4)
+                        depth[row:row + band_h] = read_texture(depth_tex, 1)
+                        for which, variant_snap in variant_snaps.items():
+                            variant_tex, _ = self.frame_renderer.draw(variant_snap, frame_view, self._report_volume)
+                            variant_colors[which][row:row + band_h] = read_texture(variant_tex, 4)
+                        self.update_progress((done + 1) / len(rows))
                 for name, note in status.new_notes():
                     self.report({'WARNING'}, f"MIDA: {name}: {note}")
         except Exception as exc:   # never raise into the render loop
@@ -96,12 +107,19 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         copy_started = time.perf_counter()
         times["draw_s"] = copy_started - started - times["snapshot_s"]
         # With a border, Blender's result covers only the border rect, addressed from (0, 0)
-        result = self.begin_result(0, 0, w, h)
-        passes = result.layers[0].passes
-        passes["Combined"].rect.foreach_set(color.ravel())     # 300x faster than assigning the array
-        depth_pass = passes.get("Depth")
+        result = self.begin_result(0, 0, w, h, layer=depsgraph.view_layer.name)
+        result_passes = result.layers[0].passes
+        result_passes["Combined"].rect.foreach_set(color.ravel())     # 300x faster than assigning the array
+        depth_pass = result_passes.get("Depth")
         if depth_pass is not None:
             depth_pass.rect.foreach_set(depth.ravel())
+        extra = {}
+        for render_pass in wanted:
+            values = variant_colors[render_passes.VARIANT_OF[render_pass.name]]
+            extra[render_pass.name] = values if render_pass.channels == 4 else values[..., 3:4]
+            target = result_passes.get(render_pass.name)
+            if target is not None:
+                target.rect.foreach_set(np.ascontiguousarray(extra[render_pass.name]).ravel())
         self.end_result(result)
         finished = time.perf_counter()
         times.update(result_s=finished - copy_started, render_s=finished - started)
@@ -109,12 +127,17 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         last_frame_times.update(times)
         for hook in CAPTURE_HOOKS:
             hook(color, depth[..., 0])
+        for hook in PASS_HOOKS:
+            hook(extra)
         _return_freed_memory()
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')
         if renderlayer.use_pass_z:
             self.register_pass(scene, renderlayer, "Depth", 1, "Z", 'VALUE')
+        for render_pass in render_passes.enabled(renderlayer):
+            self.register_pass(scene, renderlayer, render_pass.name, render_pass.channels,
+                               render_pass.chan_id, render_pass.kind)
 
     def _report_volume(self, name, message):
         if status.set_error(name, message):
@@ -215,6 +238,7 @@ def _compatible_panels():
 
 
 def register():
+    render_passes.register()
     for cls in classes:
         bpy.utils.register_class(cls)
     for panel in _compatible_panels():
@@ -226,3 +250,4 @@ def unregister():
         panel.COMPAT_ENGINES.discard(MIDA_RenderEngine.bl_idname)
     for cls in reversed(classes):
         bpy.utils.unregister_class(cls)
+    render_passes.unregister()

@@ -152,12 +152,13 @@ def test_gpu_bake_equals_numpy_field_and_adds_incrementally(empty_scene, tmp_pat
         read["shape"], read["adds"], read["full"] = baked.grid.shape, baked.element_adds, baked.full_bakes
     render_engine.CAPTURE_HOOKS.append(grab)
     try:
-        helpers.render_frame()
-        first_adds = read["adds"]
-        e = mb.elements.new(type='BALL')
-        e.co, e.radius = (0.1, 0.1, 0.1), 0.3
-        mb.update_tag()
-        helpers.render_frame()
+        with envelope_gpu.viewport_bakes():    # the viewport's path: final renders rebake exactly
+            helpers.render_frame()
+            first_adds = read["adds"]
+            e = mb.elements.new(type='BALL')
+            e.co, e.radius = (0.1, 0.1, 0.1), 0.3
+            mb.update_tag()
+            helpers.render_frame()
     finally:
         render_engine.CAPTURE_HOOKS.remove(grab)
     assert read["adds"] == first_adds + 1 and read["full"] == 0    # one element added, no rebake
