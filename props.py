@@ -41,6 +41,23 @@ def _range_chosen(self, context):
     volume.update_tag()
 
 
+class MIDA_TFRectangle(bpy.types.PropertyGroup):
+    """One primitive of a 2D transfer function: a rectangle in value x gradient magnitude."""
+    name: StringProperty(name="Name", default="Rectangle")
+    value_low: FloatProperty(name="Value Low", description="Lowest value, data units", default=0.0,
+                             soft_min=-4096.0, soft_max=65535.0, update=_tag_owner)
+    value_high: FloatProperty(name="Value High", default=1.0, soft_min=-4096.0, soft_max=65535.0, update=_tag_owner)
+    gradient_low: FloatProperty(
+        name="Gradient Low", description="Lowest gradient magnitude, in fractions of the style's range per voxel",
+        default=0.0, min=0.0, soft_max=1.0, update=_tag_owner)
+    gradient_high: FloatProperty(name="Gradient High", default=1.0, min=0.0, soft_max=1.0, update=_tag_owner)
+    color: FloatVectorProperty(name="Color", subtype='COLOR', size=4, min=0.0, max=1.0,
+                               default=(1.0, 0.9, 0.8, 0.5), update=_tag_owner)
+
+    def as_tuple(self):
+        return (self.value_low, self.value_high, self.gradient_low, self.gradient_high, *self.color)
+
+
 class MIDA_RegionStyle(bpy.types.PropertyGroup):
     """How the samples of one region (inside or outside the envelope) are drawn: by its mode (modes/),
     which reads some of these properties (Mode.properties)."""
@@ -100,6 +117,9 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         name="Gradient Opacity", description="Opacity modulated by the gradient's magnitude: 0 off, 1 flat regions "
         "are transparent and boundaries keep their opacity", default=0.0, min=0.0, max=1.0, subtype='FACTOR',
         update=_tag_owner)
+    tf2d: CollectionProperty(type=MIDA_TFRectangle, name="2D Transfer Function",
+                             description="DVR (2D TF): rectangles in value x gradient magnitude")
+    tf2d_index: IntProperty(name="Active Rectangle", default=0, min=0)
     use_ramp: BoolProperty(
         name="Color Ramp", description="MIDA: colour by value from the style's colour ramp in place of the "
         "base colour (the accumulation is unchanged)", default=False, update=_tag_owner)
@@ -153,20 +173,30 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
                            light_source=self.light_source, ambient=self.ambient, diffuse=self.diffuse,
                            specular=self.specular, shininess=self.shininess,
                            gradient_opacity=self.gradient_opacity,
-                           ramp=self.ramp_points() if uses_ramp else ())
+                           ramp=self.ramp_points() if uses_ramp else (),
+                           tf2d=tuple(r.as_tuple() for r in self.tf2d) if self.mode == "dvr2d" else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
               "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp", "shade", "light_source", "ambient",
               "diffuse", "specular", "shininess", "gradient_opacity")
 
     def values(self):
-        return {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)
-                for name in self.FIELDS}
+        values = {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)
+                  for name in self.FIELDS}
+        values["tf2d"] = [r.as_tuple() for r in self.tf2d]
+        return values
 
     def set_values(self, values):
         """Set the style's properties; a ramp texture from another style is copied, so that editing
         one style's ramp never changes another's."""
         for name, value in values.items():
+            if name == "tf2d":
+                self.tf2d.clear()
+                for v0, v1, g0, g1, *color in value:
+                    rect = self.tf2d.add()
+                    rect.value_low, rect.value_high, rect.gradient_low, rect.gradient_high = v0, v1, g0, g1
+                    rect.color = color
+                continue
             if name == "ramp" and value is not None and value != self.ramp:
                 value = value.copy()
             setattr(self, name, value)
@@ -319,7 +349,7 @@ def gpu_memory_budget_bytes(context=None):
     return int(mb) << 20
 
 
-classes = (MIDA_Preferences, MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
+classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
 
 
 def register():

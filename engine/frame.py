@@ -204,6 +204,21 @@ _placeholders = {}
 _lut_textures = {}
 
 
+def _tf2d_texture(outside, inside):
+    """The pass's 2D transfer function texture (TF2D_SIZE x 2 TF2D_SIZE: the outside style's, then the
+    inside's), cached by content."""
+    import gpu
+    table = modes.tf2d_rows(outside, inside)
+    key = ("tf2d", table.tobytes())
+    tex = _lut_textures.get(key)
+    if tex is None:
+        if len(_lut_textures) >= 16:
+            _lut_textures.clear()
+        data = gpu.types.Buffer('FLOAT', table.size, table.ravel())
+        tex = _lut_textures[key] = gpu.types.GPUTexture((table.shape[1], table.shape[0]), format='RGBA32F', data=data)
+    return tex
+
+
 def _lut_texture(outside, inside):
     """The pass's colour ramp texture (LUT_SIZE x 2: the outside style's row, the inside's), cached by
     content: a ramp is baked and uploaded once while it does not change."""
@@ -271,6 +286,9 @@ class FrameRenderer:
                 texture = cells = _placeholder('RG32F', (0.0, 0.0))
             lut = _lut_texture(vol.outside, vol.inside) if vol is not None else \
                 _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (LUT_SIZE, 2))
+            uses_tf2d = vol is not None and any(modes.of_style(s).lut2d for s in (vol.outside, vol.inside))
+            tf2d = _tf2d_texture(vol.outside, vol.inside) if uses_tf2d else \
+                _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (1, 1))
             field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
             field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
             values = pack_uniforms(vol, view, snapshot, last_pass=number == len(ordered) - 1,
@@ -290,6 +308,7 @@ class FrameRenderer:
                 shader.uniform_sampler("field_tex", field_tex)
                 shader.uniform_sampler("field_cells_tex", field_cells)
                 shader.uniform_sampler("lut_tex", lut)
+                shader.uniform_sampler("tf2d_tex", tf2d)
                 shader.uniform_sampler("prev_color", targets[src][0])
                 shader.uniform_sampler("prev_depth", targets[src][1])
                 for name, tex in mesh_textures:

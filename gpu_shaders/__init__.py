@@ -146,6 +146,7 @@ def _mida_raymarch(defines):
         info.sampler(8 + 2 * layer, "FLOAT_2D", f"layer_color{layer}")
         info.sampler(9 + 2 * layer, "FLOAT_2D", f"layer_depth{layer}")
     info.sampler(8 + 2 * PEEL_LAYERS, "FLOAT_2D", "lut_tex")   # colour ramps: LUT_SIZE x 2 (outside, inside)
+    info.sampler(9 + 2 * PEEL_LAYERS, "FLOAT_2D", "tf2d_tex")  # 2D TFs: TF2D_SIZE x 2 TF2D_SIZE (outside, inside)
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")

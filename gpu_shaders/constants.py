@@ -18,6 +18,11 @@ BISECTION_STEPS = 4
 # Texels of a style's colour ramp (1D transfer function) lookup texture, over its range.
 LUT_SIZE = 256
 
+# The 2D transfer function's lookup texture (value over the range x gradient magnitude): texels
+# along each axis; the gradient axis covers 0 .. TF2D_GRADIENT_MAX of the range per voxel.
+TF2D_SIZE = 64
+TF2D_GRADIENT_MAX = 1.0
+
 # Scene lights the shading reads (MidaFrame.light_*); more are ignored, nearest first is not sorted:
 # the first MAX_LIGHTS visible lights in the depsgraph's order.
 MAX_LIGHTS = 4
@@ -40,4 +45,5 @@ FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list te
 
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
-          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY")
+          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY",
+          "TF2D_SIZE", "TF2D_GRADIENT_MAX")

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import importlib
 from typing import Callable
 
-NAMES = ("mida", "dvr", "mip", "minip", "iso", "hidden")          # the registered modes, in the order the UI lists them
+NAMES = ("mida", "dvr", "dvr2d", "mip", "minip", "iso", "hidden")          # the registered modes, in the order the UI lists them
 
 
 @dataclass(frozen=True)
@@ -25,6 +25,7 @@ class Mode:
     visible_intervals: Callable   # RegionStyle -> [(low, high)]: the data values it can ever draw
     draw: Callable         # (layout, MIDA_RegionStyle) -> None: the mode's rows of the style panel
     lut: Callable = None   # RegionStyle -> (LUT_SIZE, 4) float32 or None: its colour ramp (modes/ramp.py), if it reads one
+    lut2d: Callable = None  # RegionStyle -> (TF2D_SIZE, TF2D_SIZE, 4) float32: its 2D transfer function (modes/tf2d.py)
     features: Callable = None   # RegionStyle -> set of ray march defines the style needs compiled in
                                 # (WITH_SHADING, WITH_RAMP): llvmpipe pays for code in the loop even
                                 # where a uniform branch skips it
@@ -45,6 +46,15 @@ def lut_rows(outside, inside):
     from ..gpu_shaders.constants import LUT_SIZE
     rows = [of_style(s).lut(s) if of_style(s).lut else None for s in (outside, inside)]
     return np.stack([np.zeros((LUT_SIZE, 4)) if row is None else row for row in rows]).astype(np.float32)
+
+
+def tf2d_rows(outside, inside):
+    """(2 TF2D_SIZE, TF2D_SIZE, 4) float32: the pass's 2D TF texture, the outside style's then the inside's."""
+    import numpy as np
+    from ..gpu_shaders.constants import TF2D_SIZE
+    rows = [of_style(s).lut2d(s) if of_style(s).lut2d else np.zeros((TF2D_SIZE, TF2D_SIZE, 4))
+            for s in (outside, inside)]
+    return np.concatenate(rows).astype(np.float32)
 
 
 def features(styles):

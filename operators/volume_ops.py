@@ -105,6 +105,75 @@ class MIDA_OT_style_ramp_new(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_range_from_histogram, MIDA_OT_copy_style, MIDA_OT_style_ramp_new)
+def _style_of(operator, context):
+    """The panel's style (context.mida_style), or the named volume's region style; None after an error report."""
+    style = getattr(context, "mida_style", None)
+    if style is None or operator.volume:
+        volume = bpy.data.volumes.get(operator.volume) if operator.volume else None
+        if volume is None and not operator.volume and active_volume(context) is not None:
+            volume = active_volume(context).data
+        if volume is None:
+            operator.report({'ERROR'}, f"no volume {operator.volume!r}" if operator.volume else "no active volume")
+            return None
+        style = getattr(volume.mida, operator.region.lower())
+    return style
+
+
+def add_tf_rectangle(style, value_low=None, value_high=None, gradient_low=0.0, gradient_high=1.0,
+                     color=(1.0, 0.9, 0.8, 0.5)):
+    """Add a 2D TF rectangle to a style (default: the middle third of its range, every gradient)."""
+    width = style.range_high - style.range_low
+    rect = style.tf2d.add()
+    rect.name = f"Rectangle {len(style.tf2d)}"
+    rect.value_low = style.range_low + width / 3 if value_low is None else value_low
+    rect.value_high = style.range_low + 2 * width / 3 if value_high is None else value_high
+    rect.gradient_low, rect.gradient_high, rect.color = gradient_low, gradient_high, color
+    style.tf2d_index = len(style.tf2d) - 1
+    style.id_data.update_tag()
+    return rect
+
+
+class MIDA_OT_tf_rectangle_add(bpy.types.Operator):
+    """Add a rectangle to the style's 2D transfer function"""
+    bl_idname = "mida.tf_rectangle_add"
+    bl_label = "Add Rectangle"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    volume: StringProperty(name="Volume", description="Volume datablock; empty: the panel's style or the active "
+                           "object's volume")
+    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
+
+    def execute(self, context):
+        style = _style_of(self, context)
+        if style is None:
+            return {'CANCELLED'}
+        add_tf_rectangle(style)
+        return {'FINISHED'}
+
+
+class MIDA_OT_tf_rectangle_remove(bpy.types.Operator):
+    """Remove the active rectangle of the style's 2D transfer function"""
+    bl_idname = "mida.tf_rectangle_remove"
+    bl_label = "Remove Rectangle"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    volume: StringProperty(name="Volume")
+    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
+
+    def execute(self, context):
+        style = _style_of(self, context)
+        if style is None:
+            return {'CANCELLED'}
+        if not len(style.tf2d):
+            self.report({'ERROR'}, "the 2D transfer function has no rectangle")
+            return {'CANCELLED'}
+        style.tf2d.remove(min(style.tf2d_index, len(style.tf2d) - 1))
+        style.tf2d_index = max(0, min(style.tf2d_index, len(style.tf2d) - 1))
+        style.id_data.update_tag()
+        return {'FINISHED'}
+
+
+classes = (MIDA_OT_range_from_histogram, MIDA_OT_copy_style, MIDA_OT_style_ramp_new, MIDA_OT_tf_rectangle_add,
+           MIDA_OT_tf_rectangle_remove)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

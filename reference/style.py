@@ -41,6 +41,7 @@ class RegionStyle:
     specular: float = 0.2
     shininess: float = 24.0
     gradient_opacity: float = 0.0     # 0..1: opacity modulated by the gradient magnitude
+    tf2d: tuple = ()              # 2D TF rectangles: (value low, high, gradient low, high, r, g, b, opacity)
     use_ramp: bool = False        # MIDA: the ramp's colour in place of the base colour
     ramp: tuple = ()              # colour ramp: (position in [0, 1] over the range, r, g, b, opacity), sorted;
                                   # empty: from transparent at low to base_color, opaque, at high

@@ -71,7 +71,11 @@ def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, na
             assert data is style
 
         def operator(self, idname, **kw):
-            assert idname == "mida.style_ramp_new"
+            assert idname in {"mida.style_ramp_new", "mida.tf_rectangle_add", "mida.tf_rectangle_remove"}
+
+        def template_list(self, list_type, list_id, data, name, active_data, active_name, **kw):
+            assert data is style and active_data is style
+            self.drawn.append(name)
 
         def label(self, **kw):
             pass

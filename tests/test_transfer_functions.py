@@ -129,3 +129,62 @@ def test_a_ramp_for_no_volume_is_refused_and_changes_nothing(empty_scene):
     else:
         assert result == {'CANCELLED'}
     assert len(bpy.data.textures) == textures
+
+
+# -- 2D transfer functions (value x gradient magnitude) --------------------------------------------
+
+def test_dvr2d_matches_the_reference_and_separates_boundaries(empty_scene, tmp_path):
+    obj, scene = ramp_scene(tmp_path, mode="dvr2d", absorption=8.0)
+    style = obj.data.mida.outside
+    for args in (("OUTSIDE",),):
+        assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name, region=args[0]) == {'FINISHED'}
+        assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name, region=args[0]) == {'FINISHED'}
+    flat, edge = style.tf2d
+    flat.value_low, flat.value_high, flat.gradient_low, flat.gradient_high = 0.4, 0.8, 0.0, 0.15
+    flat.color = (0.2, 0.4, 1.0, 0.6)
+    edge.value_low, edge.value_high, edge.gradient_low, edge.gradient_high = 0.3, 0.95, 0.15, 1.0
+    edge.color = (1.0, 0.6, 0.2, 0.9)
+    gpu, _ = helpers.render_frame()
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert_close(gpu, ref)
+    assert gpu[..., 3].max() > 0.3
+    edge.color = (1.0, 0.6, 0.2, 0.0)              # the boundaries' rectangle off: a different image
+    flat_only, _ = helpers.render_frame()
+    assert np.abs(flat_only - gpu).max() > 0.1
+    assert bpy.ops.mida.tf_rectangle_remove(volume=obj.data.name) == {'FINISHED'}
+    assert len(style.tf2d) == 1
+
+
+def test_dvr2d_constant_slab_closed_forms():
+    """A constant slab has no gradient: a rectangle at gradient >= 0.1 draws nothing, one at 0
+    lets exp(-mu opacity L) through."""
+    from test_render_modes import slab_render
+    from mida_paint.reference.style import RegionStyle
+    boundary = RegionStyle(low=0.0, high=1.0, mode="dvr2d", absorption=2.0,
+                           tf2d=((0.0, 1.0, 0.1, 1.0, 1.0, 1.0, 1.0, 1.0),))
+    assert slab_render(boundary).max() == 0.0
+    interior = RegionStyle(low=0.0, high=1.0, mode="dvr2d", absorption=2.0,
+                           tf2d=((0.0, 1.0, 0.0, 0.05, 1.0, 1.0, 1.0, 0.5),))
+    rgba = slab_render(interior)
+    expected = 1.0 - np.exp(-2.0 * 0.5 * 1.2)
+    assert np.all(np.abs(rgba[..., 3] - expected) <= 2.0 * 0.5 * 0.1)
+
+
+def test_dvr2d_rectangles_survive_a_saved_blend_and_bad_calls_change_nothing(empty_scene, tmp_path):
+    obj, scene = ramp_scene(tmp_path, mode="dvr2d", absorption=8.0)
+    assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name) == {'FINISHED'}
+    before, _ = helpers.render_frame()
+    path, name = str(tmp_path / "tf2d.blend"), obj.data.name
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    style = bpy.data.volumes[name].mida.outside
+    assert len(style.tf2d) == 1
+    after, _ = helpers.render_frame()
+    assert np.abs(after - before).max() < 1e-6
+    for call in (lambda: bpy.ops.mida.tf_rectangle_add(volume="nope"),
+                 lambda: bpy.ops.mida.tf_rectangle_remove(volume=name, region='INSIDE')):
+        try:
+            assert call() == {'CANCELLED'}
+        except RuntimeError:
+            pass
+    assert len(style.tf2d) == 1 and len(bpy.data.volumes[name].mida.inside.tf2d) == 0

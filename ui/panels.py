@@ -91,6 +91,18 @@ def _draw_style(layout, style):
     modes.of_style(style).draw(layout, style)      # the mode's own rows (modes/<mode>.py)
 
 
+class MIDA_UL_tf_rectangles(bpy.types.UIList):
+    """The rectangles of a style's 2D transfer function: colour, value and gradient spans."""
+
+    def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
+        row = layout.row(align=True)
+        row.prop(item, "color", text="")
+        row.prop(item, "value_low", text="")
+        row.prop(item, "value_high", text="")
+        row.prop(item, "gradient_low", text="")
+        row.prop(item, "gradient_high", text="")
+
+
 class _StylePanel(VolumeSubPanel):
     region = ""
 
@@ -155,6 +167,6 @@ class MIDA_PT_screen_envelope(MidaSubPanel, bpy.types.Panel):
         layout.operator("mida.screen_envelope_clear", icon='TRASH')
 
 
-classes = (MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside, MIDA_PT_envelope, MIDA_PT_screen_envelope)
+classes = (MIDA_UL_tf_rectangles, MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside, MIDA_PT_envelope, MIDA_PT_screen_envelope)
 
 register, unregister = bpy.utils.register_classes_factory(classes)
