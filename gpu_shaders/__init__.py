@@ -81,6 +81,14 @@ MODE_FUNCTIONS = (
 )
 
 
+FINISH_FIRST = ("iso",)
+
+
+def finish_order(outside_mode, inside_mode):
+    """The order of the regions' finishes (the numpy twin keeps the same)."""
+    return sorted(dict.fromkeys((outside_mode, inside_mode)), key=lambda mode: mode not in FINISH_FIRST)
+
+
 def region_dispatch(outside_mode, inside_mode):
     """GLSL that sends each region's samples to its mode: region_<function>(bool inside, ...)
     for each of MODE_FUNCTIONS, and regions_finish() calling each mode's finish once."""
@@ -91,7 +99,10 @@ def region_dispatch(outside_mode, inside_mode):
         else:
             body = f"inside ? {inside_mode}_{name}({args}) : {outside_mode}_{name}({args})"
         lines.append(f"{kind} region_{name}(bool inside, {params})\n{{\n  return {body};\n}}")
-    finishes = "".join(f"  {mode}_finish(acc);\n" for mode in dict.fromkeys((outside_mode, inside_mode)))
+    # modes whose finish completes a sample of the march (the isosurface's deferred hit) go first, so
+    # that the others' finishes (MIDA's MIP blend) see it as if it had been added during the march
+    order = finish_order(outside_mode, inside_mode)
+    finishes = "".join(f"  {mode}_finish(acc);\n" for mode in order)
     lines.append(f"void regions_finish(inout Composite acc)\n{{\n{finishes}}}")
     return "\n\n".join(lines) + "\n"
 

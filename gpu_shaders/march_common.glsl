@@ -132,12 +132,22 @@ struct Composite {
   vec3 peak_c;                   /* and its colour */
   float fmin;                    /* MinIP: the lowest normalised value, 2 until one */
   vec3 min_c;                    /* and its colour */
-  bool iso_hit;                  /* isosurface: the ray has hit it */
+  bool iso_hit;                  /* isosurface: the ray has hit it, at the sample below */
+  float deferred_w;              /* the weight in C of a colour a mode adds in its finish (the
+                                    isosurface's hit: (1 - A) a); whatever scales C scales it */
+  vec3 iso_p;                    /* the hit sample: index position, step, ray parameter, */
+  vec3 iso_dp;
+  float iso_t;
+  int iso_row;                   /* its region (Style.lut_row), */
+  bool iso_first;                /* whether it set the depth, */
+  vec3 iso_origin;               /* and the ray (world) */
+  vec3 iso_dir;
 };
 
 Composite composite_empty()
 {
-  return Composite(vec3(0.0), 0.0, FAR_DEPTH, 0.0, vec3(0.0), 0.0, 0.0, vec3(0.0), 2.0, vec3(0.0), false);
+  return Composite(vec3(0.0), 0.0, FAR_DEPTH, 0.0, vec3(0.0), 0.0, 0.0, vec3(0.0), 2.0, vec3(0.0), false,
+                   0.0, vec3(0.0), vec3(0.0), 0.0, 0, false, vec3(0.0), vec3(0.0));
 }
 
 /* Blend a premultiplied colour under what is in front of it (mesh layers), at ray parameter t. */

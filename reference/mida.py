@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import modes
+from ..gpu_shaders import finish_order
 from ..gpu_shaders.constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 # the runtime's sampling helpers, which the reference samples with (and its users import from here)
 from ..volume.sampling import box_interval, field_search_step, trilinear  # noqa: F401
@@ -400,8 +401,9 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     # behind the last sample: the crossings up to t_exit (only those were kept) and the layers
     # in front of t_exit, unless the ray stopped early; then each mode's finish, then the layers left
     events.run(np.full(shape, np.inf), ~events.terminated, rays.t_exit)
-    for mode in dict.fromkeys(mode for mode, _ in drawn):
-        mode.finish(acc)
+    twins = {s.mode: mode for (mode, _), s in zip(drawn, (style, inside))}
+    for name in finish_order(style.mode, inside.mode):    # the shader's order (the isosurface first)
+        twins[name].finish(acc)
     if meshes is not None:
         events.run(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
         opaque = np.isfinite(meshes.opaque_t)

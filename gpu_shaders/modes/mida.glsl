@@ -38,6 +38,7 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
   float delta = f > acc.fmax ? f - acc.fmax : 0.0;
   float beta = 1.0 - delta * (1.0 + min(s.range.w, 0.0));
   acc.C = beta * acc.C + (1.0 - beta * acc.A) * a * c;
+  acc.deferred_w *= beta;        /* a colour still to be added to C is part of C */
   acc.A = beta * acc.A + (1.0 - beta * acc.A) * a;
   if (f > acc.fmax) {
     acc.fmax = f;

@@ -1,5 +1,6 @@
 """The isosurface's numpy twin (gpu_shaders/modes/iso.glsl): the first sample at or above the iso
-value, refined by bisection towards the grid point before it, headlight shaded."""
+value, refined by bisection towards the grid point before it, shaded. The shader adds the hit's
+colour in its finish (first among the finishes), the twin at once: the same sum."""
 
 from dataclasses import dataclass
 
