@@ -170,3 +170,49 @@ def test_write_scan_writes_memory_order_and_keeps_patient_positions(ovdb, tmp_pa
     inside = np.all((source >= 0) & (source < np.array(values.shape)[:, None]), axis=0)
     assert inside.sum() == values.size
     np.testing.assert_array_equal(dense.values.reshape(-1)[inside], values[tuple(source[:, inside])])
+
+
+def _two_grid_file(ovdb, path):
+    rng = np.random.default_rng(7)
+    grids = []
+    for name, n in (("density", 20), ("mask", 9)):
+        grid = ovdb.FloatGrid()
+        grid.copyFromArray(rng.random((n, n, n), dtype=np.float32))
+        grid.name = name
+        grids.append(grid)
+    ovdb.write(str(path), grids=grids, metadata={"creator": "test"})
+    return path.read_bytes()
+
+
+def test_check_complete_accepts_whole_files_and_refuses_every_cut(ovdb, tmp_path):
+    """The grid offsets openvdb writes say where each grid ends: a file cut anywhere (as a
+    full disk leaves it, with openvdb reporting nothing) is refused, without reading voxels."""
+    path = tmp_path / "two.vdb"
+    data = _two_grid_file(ovdb, path)
+    vdb.check_complete(str(path))
+    cuts = sorted({1, 11, 60, 140, len(data) // 3, len(data) // 2, len(data) - 100, len(data) - 1})
+    for cut in cuts:
+        path.write_bytes(data[:cut])
+        with pytest.raises(vdb.VolumeLoadError):
+            vdb.check_complete(str(path))
+    path.write_bytes(data + b"\0" * 16)          # trailing bytes: not what openvdb wrote
+    with pytest.raises(vdb.VolumeLoadError, match="the grids end at byte"):
+        vdb.check_complete(str(path))
+    path.write_bytes(b"NOT A VDB" + data[9:])
+    with pytest.raises(vdb.VolumeLoadError, match="not a VDB"):
+        vdb.check_complete(str(path))
+
+
+def test_written_grid_is_verified_from_its_metadata(ovdb, tmp_path):
+    """write_grid's verification compares openvdb's stored voxel count and bounding box with
+    the grid written; a file whose content differs is refused and never takes the name."""
+    values = np.zeros((12, 10, 8), np.float32)
+    values[2:5, 3:7, 1:6] = 1.0
+    path = str(tmp_path / "g.vdb")
+    vdb.write_grid(ovdb, path, values, np.eye(4))
+    grid = ovdb.read(path, "density")
+    expected = vdb._grid_summary(grid)
+    assert expected[1] == 3 * 4 * 5 and expected[2] == ((2, 3, 1), (4, 6, 5))
+    vdb.verify_written(ovdb, path, expected)
+    with pytest.raises(vdb.VolumeLoadError, match="active voxels"):
+        vdb.verify_written(ovdb, path, (expected[0], expected[1] + 1, expected[2]))

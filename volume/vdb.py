@@ -7,6 +7,7 @@ without Blender.
 
 from dataclasses import dataclass
 import os
+import struct
 
 import numpy as np
 
@@ -225,14 +226,74 @@ def _grid_summary(grid):
     return grid.name, count, box
 
 
+VDB_MAGIC = 0x56444220
+MIN_VDB_VERSION = 222           # file format with the 36-character UUID and grid offsets
+
+
+def _exact(f, n):
+    data = f.read(n)
+    if len(data) != n:
+        raise VolumeLoadError("the file ends inside its header")
+    return data
+
+
+def _skip_string(f):
+    (n,) = struct.unpack("<I", _exact(f, 4))
+    if n > 1 << 20:
+        raise VolumeLoadError("the file's header is corrupt")
+    _exact(f, n)
+
+
+def check_complete(path):
+    """Raise VolumeLoadError unless the file holds every grid its header promises.
+
+    openvdb records in each grid's descriptor where the grid's data ends (written after the
+    data), and the next descriptor starts there; the last grid ends at the end of the file.
+    A write cut short (a full disk, which openvdb does not report) leaves a shorter file or
+    unwritten offsets. Reads only the header and the descriptors, not the voxels."""
+    size = os.path.getsize(path)
+    with open(path, "rb") as f:
+        magic, version = struct.unpack("<qI", _exact(f, 12))
+        if magic != VDB_MAGIC or version < MIN_VDB_VERSION:
+            raise VolumeLoadError("not a VDB file of a known version")
+        _exact(f, 8)                                # library version
+        if not _exact(f, 1)[0]:
+            raise VolumeLoadError("the file has no grid offsets")
+        _exact(f, 36)                               # UUID
+        (entries,) = struct.unpack("<I", _exact(f, 4))
+        for _ in range(entries):                    # file metadata: name, type, sized value
+            _skip_string(f)
+            _skip_string(f)
+            (n,) = struct.unpack("<I", _exact(f, 4))
+            _exact(f, n)
+        (grids,) = struct.unpack("<I", _exact(f, 4))
+        start = f.tell()
+        for index in range(grids):
+            f.seek(start)
+            for _ in range(3):                      # name, type, instance parent
+                _skip_string(f)
+            grid_pos, block_pos, end_pos = struct.unpack("<qqq", _exact(f, 24))
+            if not f.tell() <= grid_pos <= block_pos <= end_pos <= size:
+                raise VolumeLoadError(f"grid {index + 1} of {grids} is cut short ({size} bytes in the file)")
+            start = end_pos
+        if start != size:
+            raise VolumeLoadError(f"the grids end at byte {start}, the file has {size}")
+
+
 def verify_written(openvdb, path, expected):
-    """Read the file back whole (openvdb does not report failed writes, e.g. on a full disk,
-    and a truncated file still has readable metadata) and compare it with `expected`
-    (_grid_summary of the grid written); raises VolumeLoadError naming the difference."""
+    """Check a file just written against `expected` (_grid_summary of the grid written); raises
+    VolumeLoadError naming the difference. openvdb does not report failed writes (a full disk
+    leaves a truncated file whose metadata still reads), so completeness is checked from the
+    grid offsets (check_complete) and the content from the metadata openvdb stores per grid
+    (active voxel count and bounding box): no voxel is read back."""
+    check_complete(path)
     metas = openvdb.readAllGridMetadata(path)
     if [m.name for m in metas] != [expected[0]]:
         raise VolumeLoadError(f"expected the one grid {expected[0]!r}, found {len(metas)}")
-    got = _grid_summary(openvdb.read(path, expected[0]))
+    meta = dict(metas[0].metadata)
+    count = int(meta.get("file_voxel_count", -1))
+    box = (tuple(meta["file_bbox_min"]), tuple(meta["file_bbox_max"])) if count > 0 else None
+    got = (metas[0].name, count, box)
     if got != expected:
         raise VolumeLoadError(f"grid {expected[0]!r} has {got[1]} active voxels in {got[2]}, "
                               f"expected {expected[1]} in {expected[2]}")
