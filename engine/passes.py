@@ -73,10 +73,11 @@ def variant(snapshot, which):
 
 
 def _update_passes(settings, context):
-    """Blender asks the engine for its passes again (update_render_passes), as Cycles does."""
-    view_layer = getattr(context, "view_layer", None)
-    if view_layer is not None:
-        view_layer.update_render_passes()
+    """Blender asks the engine for the layer's passes again (update_render_passes), as Cycles does."""
+    scene = settings.id_data
+    for view_layer in getattr(scene, "view_layers", ()):
+        if view_layer.mida == settings:
+            view_layer.update_render_passes()
 
 
 class MIDA_ViewLayerSettings(bpy.types.PropertyGroup):
