@@ -1,6 +1,6 @@
-"""mida.setup_composite: the MIDA volume over a Cycles render of the meshes (EEVEE takes ~36 s a
-48x48 frame on llvmpipe here, mostly shader compilation, so the test uses Cycles on the CPU; the
-composite does not depend on which engine rendered the meshes)."""
+"""mida.setup_composite: the MIDA volume over an EEVEE or Cycles render of the meshes. EEVEE renders
+headless on Mesa's llvmpipe; the EEVEE case costs about 6 s with Mesa's shader cache warm and 18 s
+cold (shader compilation), Cycles on the CPU 0.2 s."""
 
 import numpy as np
 import pytest
@@ -72,7 +72,8 @@ def cube_pixels(obj, scene):
     return x & z       # row 0 at the bottom, like the render's rows
 
 
-def test_composite_over_cycles_equals_mida_alone_with_the_meshes_own_shading(empty_scene, tmp_path):
+@pytest.mark.parametrize("engine", ['CYCLES', 'BLENDER_EEVEE'])
+def test_composite_equals_mida_alone_with_the_meshes_own_shading(empty_scene, tmp_path, engine):
     import bpy
     from mida_paint.operators import composite_ops
     enable_cycles()
@@ -82,9 +83,9 @@ def test_composite_over_cycles_equals_mida_alone_with_the_meshes_own_shading(emp
     meshes_headlight, _ = helpers.render_frame()      # MIDA's own shading of the meshes
     volume.hide_render = False
 
-    assert bpy.ops.mida.setup_composite(engine='CYCLES', samples=4) == {'FINISHED'}
+    assert bpy.ops.mida.setup_composite(engine=engine, samples=4) == {'FINISHED'}
     mesh_scene = scene[composite_ops.MESH_SCENE_KEY]
-    assert mesh_scene.render.engine == 'CYCLES' and mesh_scene.camera == scene.camera
+    assert mesh_scene.render.engine == engine and mesh_scene.camera == scene.camera
     assert front.name in mesh_scene.objects and volume.name not in mesh_scene.objects
     assert scene.view_layers[0].mida.meshes_as_holdouts and scene.render.film_transparent
     mesh_scene.cycles.use_denoising = False
@@ -123,7 +124,7 @@ def test_composite_over_cycles_equals_mida_alone_with_the_meshes_own_shading(emp
     assert np.all(composite[in_front][:, 0] > 2.0 * composite[in_front][:, 2])
     assert np.abs(mida_alone[in_front][:, 0] - mida_alone[in_front][:, 2]).max() < 1e-3
     for name, image in (("mida_alone", mida_alone), ("composite", composite), ("cycles", cycles)):
-        save_png(f"/tmp/composite_{name}.png", image)
+        save_png(f"/tmp/composite_{engine.lower()}_{name}.png", image)
 
 
 def save_png(path, rgba):
