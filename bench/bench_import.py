@@ -215,7 +215,7 @@ def run(args):
     from mida_paint.volume.importers import dicom
 
     def ours_write(path, scan):
-        vdb.write_scan(openvdb, path, scan, name="density")
+        vdb.write_scan(openvdb, path, scan, name="density", if_exists="OVERWRITE")   # same file each round
 
     vdb_dir = os.path.join(ROOT, "out", "bench")
     plain_path, ours_path = os.path.join(vdb_dir, "import_plain.vdb"), os.path.join(vdb_dir, "import_ours.vdb")
