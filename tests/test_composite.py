@@ -159,3 +159,29 @@ def test_rerunning_the_setup_reuses_the_meshes_scene(empty_scene, tmp_path):
     bpy.ops.mida.setup_composite(engine='CYCLES')
     assert bpy.data.scenes[:] == first
     assert len([n for n in scene.compositing_node_group.nodes if n.bl_idname == "CompositorNodeRLayers"]) == 2
+
+
+@pytest.mark.parametrize("how", ["object", "collection", "view_layer"])
+def test_blender_holdouts_stop_the_rays_and_leave_alpha_zero(empty_scene, tmp_path, how):
+    import bpy
+    scene, volume, front, back = shot(tmp_path)
+    drawn, _ = helpers.render_frame()
+    if how == "object":
+        front.is_holdout = True
+    elif how == "collection":
+        collection = bpy.data.collections.new("Holdouts")
+        scene.collection.children.link(collection)
+        collection.objects.link(front)
+        scene.collection.objects.unlink(front)
+        scene.view_layers[0].layer_collection.children["Holdouts"].holdout = True
+    else:
+        scene.view_layers[0].mida.meshes_as_holdouts = True
+    held, _ = helpers.render_frame()
+    in_front, behind = cube_pixels(front, scene), cube_pixels(back, scene)
+    assert np.all(drawn[in_front][:, 3] == 1.0) and np.all(held[in_front] == 0.0)
+    # the back cube is drawn unless every mesh is a holdout
+    if how == "view_layer":      # where the back cube sticks out beside the volume, nothing is left
+        sticking_out = behind & ~in_front & (held[..., 3] == 0.0)
+        assert sticking_out.sum() > 20 and np.all(drawn[sticking_out][:, 3] == 1.0)
+    else:
+        np.testing.assert_array_equal(held[behind], drawn[behind])
