@@ -8,6 +8,8 @@ Property paths (for scripts and keyframes):
               ramp (a Texture whose color_ramp is the transfer function: ramp.color_ramp.elements[i].color,
               .position, keyframed on the texture)
   volume.mida.envelope_resolution, envelope_color, envelope_opacity
+  volume.mida.region_source ('ENVELOPE' or 'LABELS': what the inside style draws)
+  volume.mida.labels[i].name / color / filepath / show, volume.mida.active_label
   the envelope: engine.envelope_data.envelope_of(volume_object), a child MetaBall object whose
       data has mida_envelope = True (volume.mida.envelope reads and sets it for scripts)
   scene.mida.texture_format, scene.mida.use_jitter
@@ -202,6 +204,22 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
             setattr(self, name, value)
 
 
+class MIDA_Label(bpy.types.PropertyGroup):
+    """A segmentation mask of the volume, stored in its own .vdb (grid 'mask', the scan's voxels;
+    operators/label_ops.py grows, extracts and removes them)."""
+    name: StringProperty(name="Name", default="Label")
+    color: FloatVectorProperty(name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0, default=(0.90, 0.85, 0.70),
+                               description="Colour of the label (its mesh's material)")
+    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'PATH_SUPPORTS_BLEND_RELATIVE'},
+                             description="The label's mask .vdb, relative ('//') where the .blend is saved",
+                             update=_tag_owner)
+    voxel_count: IntProperty(name="Voxels", min=0, description="Voxels in the label")
+    range_low: FloatProperty(name="Low", description="Low end of the value range it was grown in")
+    range_high: FloatProperty(name="High", description="High end of the value range it was grown in")
+    show: BoolProperty(name="Show", default=True, update=_tag_owner,
+                       description="Part of the inside region where the volume's Region is Labels")
+
+
 class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     grid_name: StringProperty(
         name="Grid", description="Grid to render; empty picks the first scalar grid", update=_tag_owner)
@@ -231,6 +249,14 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
                              description="Style of everything outside the envelope")
     inside: PointerProperty(type=MIDA_RegionStyle, name="Inside",
                             description="Style of everything inside the envelope")
+    region_source: EnumProperty(
+        name="Inside Region", default='ENVELOPE', update=_tag_owner,
+        description="What the inside style draws: the envelope's inside, or the labels marked as shown",
+        items=[('ENVELOPE', "Envelope", "Inside the painted envelope (and the 2D screen envelope)"),
+               ('LABELS', "Labels", "Where a shown label's mask is set (and inside the 2D screen envelope); "
+                "the 3D envelope is not used")])
+    labels: CollectionProperty(type=MIDA_Label, name="Labels", description="Segmentation masks of this volume")
+    active_label: IntProperty(name="Active Label", default=0, min=-1)
 
     # Not a PointerProperty: see engine/envelope_data.py for why nothing points at the envelope.
     @property
@@ -349,7 +375,7 @@ def gpu_memory_budget_bytes(context=None):
     return int(mb) << 20
 
 
-classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
+classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_Label, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)
 
 
 def register():

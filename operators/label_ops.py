@@ -2,16 +2,15 @@
 the scan's, extract a label (or the envelope's inside region) as a mesh. The numerics are in the
 bpy-free segmentation package; here only Blender data in and out.
 
-`volume.mida_labels` (and `volume.mida_active_label`) are registered here; they could later move
-into props.py's MIDA_VolumeSettings as `volume.mida.labels`."""
+The labels are `volume.mida.labels` (props.MIDA_Label) and `volume.mida.active_label`."""
 
 import os
 import threading
 
 import bpy
 import numpy as np
-from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty,
-                       IntProperty, StringProperty)
+from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
+                       StringProperty)
 
 from ..engine import envelope_data, snapshot, volume_cache
 from ..segmentation import envelope_mask, grow as seg_grow, label_io, surface
@@ -20,18 +19,6 @@ from .volume_ops import VolumeOperator, active_volume
 
 PALETTE = ((0.90, 0.85, 0.70), (0.85, 0.25, 0.20), (0.25, 0.55, 0.90), (0.35, 0.80, 0.40),
            (0.95, 0.70, 0.20), (0.70, 0.40, 0.85))
-
-
-class MIDA_Label(bpy.types.PropertyGroup):
-    """A segmentation mask of the volume, stored in its own .vdb (grid 'mask', the scan's voxels)."""
-    name: StringProperty(name="Name", default="Label")
-    color: FloatVectorProperty(name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0, default=PALETTE[0],
-                               description="Colour of the label (its mesh's material)")
-    filepath: StringProperty(name="File", subtype='FILE_PATH', options={'PATH_SUPPORTS_BLEND_RELATIVE'},
-                             description="The label's mask .vdb, relative ('//') where the .blend is saved")
-    voxel_count: IntProperty(name="Voxels", min=0, description="Voxels in the label")
-    range_low: FloatProperty(name="Low", description="Low end of the value range it was grown in")
-    range_high: FloatProperty(name="High", description="High end of the value range it was grown in")
 
 
 # ---------------------------------------------------------------- inputs and results (plain data)
@@ -135,14 +122,14 @@ def commit_label(obj, entry, result, name, color, low, high):
                                        metadata)
     except (safe_write.WriteError, OSError) as exc:
         raise LabelError(str(exc)) from None
-    labels = obj.data.mida_labels
+    labels = obj.data.mida.labels
     label = labels.add()
     label.name = name
     label.color = color
     label.filepath = _relative(written)
     label.voxel_count = result.count
     label.range_low, label.range_high = low, high
-    obj.data.mida_active_label = len(labels) - 1
+    obj.data.mida.active_label = len(labels) - 1
     return label
 
 
@@ -177,7 +164,7 @@ def mesh_geometry(obj, source='LABEL', label_index=-1, surface_source='DATA', sm
     entry, index_to_world = volume_data(obj)
     values = entry.grid.values
     if source == 'LABEL':
-        labels = obj.data.mida_labels
+        labels = obj.data.mida.labels
         if not 0 <= label_index < len(labels):
             raise LabelError("no such label")
         label = labels[label_index]
@@ -423,7 +410,7 @@ class MIDA_OT_grow_label_pick(VolumeOperator, bpy.types.Operator):
         if location is None:
             self.report({'WARNING'}, "nothing visible under the cursor")
             return {'CANCELLED'}
-        labels = obj.data.mida_labels
+        labels = obj.data.mida.labels
         bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=location, connectivity=self.connectivity,
                                 use_envelope=self.use_envelope, label_name=f"Label {len(labels) + 1}",
                                 color=PALETTE[len(labels) % len(PALETTE)])
@@ -449,7 +436,7 @@ class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
 
     def execute(self, context):
         obj = active_volume(context)
-        index = obj.data.mida_active_label if self.label_index < 0 else self.label_index
+        index = obj.data.mida.active_label if self.label_index < 0 else self.label_index
         try:
             vertices, triangles, name, color = mesh_geometry(obj, self.source, index, self.surface,
                                                              self.smooth_iterations)
@@ -475,8 +462,8 @@ class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
 
     def execute(self, context):
         volume = active_volume(context).data
-        labels = volume.mida_labels
-        index = volume.mida_active_label if self.label_index < 0 else self.label_index
+        labels = volume.mida.labels
+        index = volume.mida.active_label if self.label_index < 0 else self.label_index
         if not 0 <= index < len(labels):
             self.report({'ERROR'}, "no such label")
             return {'CANCELLED'}
@@ -490,22 +477,10 @@ class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
                 self.report({'ERROR'}, f"cannot delete {path}: {exc.strerror}")
                 return {'CANCELLED'}
         labels.remove(index)
-        volume.mida_active_label = min(volume.mida_active_label, len(labels) - 1)
+        volume.mida.active_label = min(volume.mida.active_label, len(labels) - 1)
         volume.update_tag()
         return {'FINISHED'}
 
 
-classes = (MIDA_Label, MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_remove_label)
-_register, _unregister = bpy.utils.register_classes_factory(classes)
-
-
-def register():
-    _register()
-    bpy.types.Volume.mida_labels = CollectionProperty(type=MIDA_Label, name="Labels")
-    bpy.types.Volume.mida_active_label = IntProperty(name="Active Label", default=0, min=-1)
-
-
-def unregister():
-    del bpy.types.Volume.mida_active_label
-    del bpy.types.Volume.mida_labels
-    _unregister()
+classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_remove_label)
+register, unregister = bpy.utils.register_classes_factory(classes)

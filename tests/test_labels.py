@@ -43,7 +43,7 @@ def scene_state(folder):
     import bpy
     return (sorted(o.name for o in bpy.data.objects), sorted(m.name for m in bpy.data.meshes),
             sorted(m.name for m in bpy.data.materials),
-            [len(v.mida_labels) for v in bpy.data.volumes], sorted(os.listdir(folder)))
+            [len(v.mida.labels) for v in bpy.data.volumes], sorted(os.listdir(folder)))
 
 
 def test_grow_keeps_a_label_that_survives_save_and_reopen(spheres, tmp_path):
@@ -55,8 +55,8 @@ def test_grow_keeps_a_label_that_survives_save_and_reopen(spheres, tmp_path):
                                    color=(1.0, 0.2, 0.1)) == {'FINISHED'}
     assert bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), use_envelope=False, label_name="Both",
                                    connectivity='26') == {'FINISHED'}
-    labels = spheres.data.mida_labels
-    assert [l.name for l in labels] == ["Left", "Both"] and spheres.data.mida_active_label == 1
+    labels = spheres.data.mida.labels
+    assert [l.name for l in labels] == ["Left", "Both"] and spheres.data.mida.active_label == 1
     assert labels[0].voxel_count == pytest.approx(sphere_volume(R), rel=0.02)
     assert labels[1].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
     assert labels[0].filepath == "//spheres_label_Left.vdb"
@@ -68,7 +68,7 @@ def test_grow_keeps_a_label_that_survives_save_and_reopen(spheres, tmp_path):
     volume_cache.clear()
     bpy.ops.wm.open_mainfile(filepath=str(tmp_path / "scene.blend"))
     obj = bpy.data.objects["Volume"]
-    labels = obj.data.mida_labels
+    labels = obj.data.mida.labels
     assert [l.name for l in labels] == ["Left", "Both"]
     assert tuple(labels[0].color) == pytest.approx((1.0, 0.2, 0.1))
     entry, _ = label_ops.volume_data(obj)
@@ -111,7 +111,7 @@ def test_extracted_mesh_lies_over_an_anisotropic_rotated_volume(empty_scene, tmp
     assert surface.enclosed_volume(verts, tris) == pytest.approx(sphere_volume(world_radius), rel=0.02)
     assert np.abs(np.linalg.norm(verts - centre_world, axis=1) - world_radius).max() < 0.6
     material = mesh.materials[0]
-    assert tuple(material.diffuse_color)[:3] == pytest.approx(tuple(obj.data.mida_labels[0].color))
+    assert tuple(material.diffuse_color)[:3] == pytest.approx(tuple(obj.data.mida.labels[0].color))
     # decimation to a target face count and smoothing
     assert bpy.ops.mida.extract_mesh(target_faces=500, smooth_iterations=5) == {'FINISHED'}
     small = [o for o in bpy.data.objects if o.type == 'MESH' and o != mesh_obj][0]
@@ -132,9 +132,9 @@ def test_remove_label(spheres, tmp_path):
     bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="A")
     bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0]), label_name="B", connectivity='26')
     assert bpy.ops.mida.remove_label(label_index=0, delete_file=True) == {'FINISHED'}
-    assert [l.name for l in spheres.data.mida_labels] == ["B"]
+    assert [l.name for l in spheres.data.mida.labels] == ["B"]
     assert not os.path.exists(tmp_path / "spheres_label_A.vdb") and os.path.exists(tmp_path / "spheres_label_B.vdb")
-    assert bpy.ops.mida.remove_label() == {'FINISHED'} and len(spheres.data.mida_labels) == 0
+    assert bpy.ops.mida.remove_label() == {'FINISHED'} and len(spheres.data.mida.labels) == 0
     with pytest.raises(RuntimeError, match="no such label"):
         bpy.ops.mida.remove_label()
 
@@ -227,7 +227,7 @@ def test_a_seed_picked_on_the_visible_surface_grows_the_structure(spheres):
                                 visible)
     assert hit is not None and hit[0][2] == pytest.approx(target[2] + R * SPACING, abs=SPACING)
     assert bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=tuple(hit[0])) == {'FINISHED'}
-    assert spheres.data.mida_labels[0].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
+    assert spheres.data.mida.labels[0].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
     assert bpy.types.MIDA_PT_labels.poll(bpy.context)
 
 

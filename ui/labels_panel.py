@@ -8,6 +8,7 @@ from .panels import VolumeSubPanel
 class MIDA_UL_labels(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
+        row.prop(item, "show", text="", emboss=False, icon='HIDE_OFF' if item.show else 'HIDE_ON')
         row.prop(item, "color", text="")
         row.prop(item, "name", text="", emboss=False)
         row.label(text=f"{item.voxel_count:,} vx")
@@ -20,15 +21,16 @@ class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
     def draw(self, context):
         layout = self.layout
         volume = context.object.data
+        layout.prop(volume.mida, "region_source", expand=True)
         row = layout.row()
-        row.template_list("MIDA_UL_labels", "", volume, "mida_labels", volume, "mida_active_label", rows=3)
+        row.template_list("MIDA_UL_labels", "", volume.mida, "labels", volume.mida, "active_label", rows=3)
         col = row.column(align=True)
         col.operator("mida.grow_label_pick", text="", icon='EYEDROPPER')
         col.operator("mida.remove_label", text="", icon='REMOVE')
         layout.operator("mida.grow_label_pick", text="Grow Label (click a structure)", icon='EYEDROPPER')
-        labels = volume.mida_labels
-        if 0 <= volume.mida_active_label < len(labels):
-            label = labels[volume.mida_active_label]
+        labels = volume.mida.labels
+        if 0 <= volume.mida.active_label < len(labels):
+            label = labels[volume.mida.active_label]
             layout.label(text=f"Range {label.range_low:g} to {label.range_high:g}", icon='INFO')
             layout.prop(label, "filepath", text="File")
         row = layout.row(align=True)
