@@ -59,13 +59,14 @@ def mesh_of(obj, matrix_world):
 
 
 def holdout_objects(view_layer):
-    """Names of the objects in the view layer's collections marked Holdout (nested ones too)."""
+    """session_uid of the objects in the view layer's collections marked Holdout (nested ones too):
+    names can repeat across linked libraries."""
     names = set()
 
     def walk(layer_collection, held):
         held = held or layer_collection.holdout
         if held:
-            names.update(o.name for o in layer_collection.collection.all_objects)
+            names.update(o.session_uid for o in layer_collection.collection.all_objects)
             return
         for child in layer_collection.children:
             walk(child, held)
@@ -90,7 +91,7 @@ def collect(depsgraph, space_view3d=None):
         tri = mesh_of(obj, inst.matrix_world)
         if tri is not None:
             original = obj.original
-            holdout = all_holdouts or original.is_holdout or original.name in held
+            holdout = all_holdouts or original.is_holdout or original.session_uid in held
             out.append(MeshDraw(original.name, tri[0], tri[1], display_color(original), holdout))
     return out
 
