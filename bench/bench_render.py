@@ -25,8 +25,13 @@ One run:
 Styles: "dvr" is the MIDA engine with gamma -1 (direct volume rendering),
 white base colour, no brightness compensation and opacity 1, which is exactly
 VTK's transfer function of the peer (opacity and grey ramp 0 -> 1 over
-[lo, hi], nothing above hi), so both images should match; "mida" is the
-add-on's default style (gamma 0, MIDA accumulation) on the same range.
+[lo, hi], nothing above hi), so both images should match; "dvr_shaded" is the
+same with Blinn-Phong shading by the headlight, against VTK's mappers with
+ShadeOn and the same ambient, diffuse, specular and shininess; "mida" is the
+add-on's default style (gamma 0, MIDA accumulation) on the same range; the mode
+styles (MODE_STYLES) are the modes with the settings a user would pick. Each
+style is held against the VTK blend mode that does the same work (PEER_OF):
+composite, composite shaded, MAXIMUM_INTENSITY, MINIMUM_INTENSITY.
 """
 
 from __future__ import annotations
@@ -227,8 +232,7 @@ class EngineTimer:
         self.engine_mod.CAPTURE_HOOKS.remove(self._capture)
 
 
-# The rendering modes' styles (modes/): each mode with the settings a user would pick on this phantom,
-# timed by MIDA alone (vtk_peer.py has no shading or MIP/MinIP blend modes yet)
+# The rendering modes' styles (modes/): each mode with the settings a user would pick on this phantom
 MODE_STYLES = {
     "mida_shaded": dict(mode="mida", shade=True),
     "dvr1d": dict(mode="dvr", absorption=0.05),
@@ -237,6 +241,20 @@ MODE_STYLES = {
     "minip": dict(mode="minip"),
     "iso": dict(mode="iso"),
 }
+
+# The VTK variant (vtk_peer.VARIANTS, after "gpu" / "fixed") doing the same work as a style: the same
+# transfer function for dvr and dvr_shaded, the same blend for the others (dvr1d_shaded's ramp differs
+# from VTK's grey ramp: a timing peer only). Styles without one (iso) are timed alone.
+PEER_OF = {"dvr": "", "mida": "", "dvr1d": "", "dvr_shaded": "_shaded", "mida_shaded": "_shaded",
+           "dvr1d_shaded": "_shaded", "mip": "_mip", "minip": "_minip"}
+# Blinn-Phong coefficients of the shaded styles, handed to VTK (SetAmbient, SetDiffuse, SetSpecular,
+# SetSpecularPower); the add-on's defaults
+SHADING = {"ambient": 0.3, "diffuse": 0.7, "specular": 0.2, "shininess": 24.0}
+
+
+def peer_variants(styles, mappers=("gpu", "fixed")) -> list:
+    """The vtk_peer variants the styles are held against, in order, each once."""
+    return list(dict.fromkeys(m + PEER_OF[s] for s in styles if s in PEER_OF for m in mappers))
 
 
 def set_style(volume, style: str, lo: float, hi: float) -> None:
@@ -252,12 +270,17 @@ def set_style(volume, style: str, lo: float, hi: float) -> None:
             region.iso_value = 0.5 * (lo + hi)
             for name, value in MODE_STYLES[style].items():
                 setattr(region, name, value)
-        elif style == "dvr":   # VTK's transfer function: a = f, colour = f (grey)
+        elif style in ("dvr", "dvr_shaded"):   # VTK's transfer function: a = f, colour = f (grey)
             region.gamma = -1.0
             region.base_color = (1.0, 1.0, 1.0)
             region.opacity = 1.0
             region.brightness = 0.0
             region.brightness_floor = 1.0
+            if style == "dvr_shaded":
+                region.shade = True
+                region.light_source = 'HEADLIGHT'
+                for name, value in SHADING.items():
+                    setattr(region, name, value)
         else:                # the add-on's defaults
             for name in ("gamma", "base_color", "opacity", "brightness", "brightness_floor"):
                 region.property_unset(name)
@@ -299,6 +322,7 @@ class MidaBench:
         load_addon()
         from mida_paint.operators import cli
         from mida_paint.engine import framing
+        from mida_paint.reference.style import MIP_GAIN     # MIP's grey at the range's top
         self.bpy, self.cli, self.args, self.out_dir = bpy, cli, args, out_dir
 
         self.obj = obj = cli.new_volume_scene(vdb_path)
@@ -329,6 +353,9 @@ class MidaBench:
             "width": args.size, "height": args.size,
             "spacing": [1.0, 1.0, 1.0], "sample_distance": 1.0,
             "range": list(args.range),
+            "shading": {"ambient": SHADING["ambient"], "diffuse": SHADING["diffuse"],
+                        "specular": SHADING["specular"], "specular_power": SHADING["shininess"]},
+            "mip_gain": MIP_GAIN,
             "clipping_range": [float(c) for c in clips[0]],
             "camera": cams,
         }
@@ -550,8 +577,6 @@ def ratio(a, b):
 def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
     gpu_r = vtk["results"].get("gpu")
     fix_r = vtk["results"].get("fixed")
-    gpu_m = gpu_r and gpu_r["median_s"]
-    fix_m = fix_r and fix_r["median_s"]
     gl = mida["gl"] or {}
     runs = mida["runs"]
     first = next(iter(runs.values()))
@@ -580,26 +605,41 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
              f"(steal {100 * mc.get('steal_frac', 0):.0f}% / {100 * vc.get('steal_frac', 0):.0f}%).")
     L.append("")
     L.append("| renderer | texture | style | frame median ms | min | max | per-round medians ms "
-             "| `render.render()` median ms | frame / VTK GPU | frame / VTK fixed |")
-    L.append("|---|---|---|---:|---:|---:|---|---:|---:|---:|")
+             "| `render.render()` median ms | VTK peer (same blend) | frame / VTK GPU | frame / VTK fixed |")
+    L.append("|---|---|---|---:|---:|---:|---|---:|---|---:|---:|")
     for key, r in runs.items():
         rm = "/".join(ms(t) for t in round_medians(r["engine_frame_times_s"], args.frames))
+        gpu_p, fix_p = peer_results(vtk, r["style"])
         L.append(f"| MIDA | {r['format']} | {r['style']} | {ms(r['engine_median_s'])} | {ms(r['engine_min_s'])} "
                  f"| {ms(r['engine_max_s'])} | {rm} | {ms(r['call_median_s'])} "
-                 f"| {ratio(r['engine_median_s'], gpu_m)} | {ratio(r['engine_median_s'], fix_m)} |")
-    for name, r in (("VTK GPU ray cast", gpu_r), ("VTK fixed point (CPU)", fix_r)):
-        if r:
-            rm = "/".join(ms(t) for t in r.get("round_medians_s", []))
-            L.append(f"| {name} | uint16 | dvr | {ms(r['median_s'])} | {ms(r['min_s'])} | {ms(r['max_s'])} "
-                     f"| {rm} | - | {ratio(r['median_s'], gpu_m)} | {ratio(r['median_s'], fix_m)} |")
+                 f"| {BLEND_LABEL.get(PEER_OF.get(r['style']), '-')} "
+                 f"| {ratio(r['engine_median_s'], gpu_p and gpu_p['median_s'])} "
+                 f"| {ratio(r['engine_median_s'], fix_p and fix_p['median_s'])} |")
+    for variant, r in vtk["results"].items():
+        kind, _, suffix = variant.partition("_")
+        name = {"gpu": "VTK GPU ray cast", "fixed": "VTK fixed point (CPU)"}.get(kind, kind)
+        suffix = f"_{suffix}" if suffix else ""
+        gpu_p, fix_p = vtk["results"].get("gpu" + suffix), vtk["results"].get("fixed" + suffix)
+        rm = "/".join(ms(t) for t in r.get("round_medians_s", []))
+        L.append(f"| {name} | uint16 | {variant} | {ms(r['median_s'])} | {ms(r['min_s'])} | {ms(r['max_s'])} "
+                 f"| {rm} | - | {BLEND_LABEL.get(suffix, '-')} | {ratio(r['median_s'], gpu_p and gpu_p['median_s'])} "
+                 f"| {ratio(r['median_s'], fix_p and fix_p['median_s'])} |")
     L.append("")
     L.append(f"*Frame*: for MIDA the engine's own work, FrameRenderer.draw + read_texture of each of the "
              f"{first['bands_per_frame']} bands of a frame (the read waits for the GPU; the readback copy alone "
              f"is {statistics.median(r['readback_s'] for r in runs.values()) * 1e3:.1f} ms), for VTK "
              "Render() + WaitForCompletion(). `render.render()` is the whole Blender operator call (depsgraph, "
              "snapshot, render result, colour management). Style *dvr* = MIDA engine with gamma -1, white, no "
-             "brightness compensation: VTK's transfer function exactly; *mida* = the add-on's default style "
-             "(gamma 0) on the same range.")
+             "brightness compensation: VTK's transfer function exactly; *dvr_shaded* = the same, shaded by the "
+             f"headlight (ambient {SHADING['ambient']:g}, diffuse {SHADING['diffuse']:g}, specular "
+             f"{SHADING['specular']:g}, shininess {SHADING['shininess']:g}), against VTK's ShadeOn with the same "
+             "coefficients and its headlight; *mida* = the add-on's default style (gamma 0) on the same range; "
+             "*dvr1d*, *mida_shaded*, *dvr1d_shaded*, *mip*, *minip*, *iso* = the modes (`MODE_STYLES` in the "
+             "script: the default ramp, absorption 0.05 a voxel); *mip* / *minip* against VTK's "
+             "MAXIMUM_INTENSITY / MINIMUM_INTENSITY blend with a grey ramp over the range, opaque inside it. "
+             "The ratio columns divide by the VTK peer doing the same work (column *VTK peer*); "
+             "*dvr1d* / *dvr1d_shaded* / *mida_shaded* have a different transfer function from VTK's, so "
+             "theirs are timing ratios only.")
     if gpu_r:
         L.append("")
         L.append(f"First frame (texture upload + shader compile; MIDA read the VDB before, for the camera framing, "
@@ -608,14 +648,56 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
                  f"{gpu_r['first_frame_s']:.2f} s, VTK fixed {fix_r['first_frame_s']:.2f} s." if fix_r else "")
     if images:
         L.append("")
-        L.append("Same-view check (first camera; `out/bench/mida_*_dvr.png` vs `out/bench/vtk_*.png`, "
-                 "non-black silhouettes):")
+        L.append("Same-view check (first camera; `out/bench/mida_<format>_<style>.png` vs "
+                 "`out/bench/vtk_<peer>.png`, non-black silhouettes):")
         L.append("")
         for k, v in images.items():
             L.append(f"- {k}: IoU {v.get('iou')}, bbox {v.get('bbox_mida')} vs {v.get('bbox_vtk')}, "
                      f"mean |diff| {v.get('mean_abs_diff')}/255")
     L += bullets("Interpretation", interpretation(mida, vtk))
     return "\n".join(L) + "\n"
+
+
+BLEND_LABEL = {"": "composite", "_shaded": "composite, shaded", "_mip": "MAXIMUM_INTENSITY",
+               "_minip": "MINIMUM_INTENSITY"}
+
+
+def peer_results(vtk: dict, style: str):
+    """(VTK GPU result, VTK fixed-point result) of the variant doing a style's work, None where not run."""
+    suffix = PEER_OF.get(style)
+    if suffix is None:
+        return None, None
+    return vtk["results"].get("gpu" + suffix), vtk["results"].get("fixed" + suffix)
+
+
+def peer_lines(mida: dict, vtk: dict) -> list:
+    """The shaded, MIP and MinIP comparisons, with the issue's target for shaded DVR."""
+    out = []
+    by = {(r["style"], r["format"]): r["engine_median_s"] for r in mida["runs"].values()}
+    for (style, fmt), t in by.items():
+        if PEER_OF.get(style) in (None, ""):
+            continue
+        gpu_p, fix_p = peer_results(vtk, style)
+        parts = [f"{t / p['median_s']:.2f}x VTK {name}'s frame time ({ms(p['median_s'])} ms)"
+                 for name, p in (("GPU", gpu_p), ("fixed-point", fix_p)) if p]
+        if not parts:
+            continue
+        line = f"{style}/{fmt} ({ms(t)} ms) against {BLEND_LABEL[PEER_OF[style]]}: " + ", ".join(parts)
+        if style == "dvr_shaded" and gpu_p:
+            q = t / gpu_p["median_s"]
+            line += (f"; target at most 0.5x VTK GPU shaded: {'met' if q <= 0.5 else 'NOT met'}")
+        out.append(line + ".")
+    for fmt in dict.fromkeys(f for _, f in by):
+        if ("dvr_shaded", fmt) in by and ("dvr", fmt) in by:
+            g, gs = vtk["results"].get("gpu"), vtk["results"].get("gpu_shaded")
+            f, fs = vtk["results"].get("fixed"), vtk["results"].get("fixed_shaded")
+            line = f"Shading costs MIDA {by[('dvr_shaded', fmt)] / by[('dvr', fmt)]:.2f}x ({fmt}, dvr_shaded / dvr)"
+            if g and gs:
+                line += f", VTK GPU {gs['median_s'] / g['median_s']:.2f}x"
+            if f and fs:
+                line += f", VTK fixed point {fs['median_s'] / f['median_s']:.2f}x"
+            out.append(line + " (medians of this run).")
+    return out
 
 
 def interpretation(mida: dict, vtk: dict) -> list:
@@ -632,17 +714,19 @@ def interpretation(mida: dict, vtk: dict) -> list:
                "both march every ray through the whole box at 1 sample per voxel")
         out.append(f"With the same transfer function (dvr, R32F) the MIDA engine is {word} VTK's GPU ray caster "
                    f"on this renderer ({q:.2f}x its frame time); {how}.")
-    if fix_r and by:
-        q = min(by.values()) / fix_r["median_s"]
-        out.append(f"VTK's CPU fixed-point mapper is the fastest here (best MIDA configuration {q:.1f}x its time): "
+    composite = [t for (s, _), t in by.items() if PEER_OF.get(s) == ""]
+    if fix_r and composite:
+        q = min(composite) / fix_r["median_s"]
+        out.append(f"VTK's CPU fixed-point mapper is the fastest here (best unshaded composite MIDA configuration {q:.1f}x its time): "
                    "it skips empty space with its min/max volume and uses both cores directly, while the GPU "
                    "peers pay for llvmpipe's emulated texture sampling at every step.")
     mins = {(r["style"], r["format"]): r["engine_min_s"] for r in runs.values()}
-    if gpu_r and fix_r and mins:
+    composite_mins = {k: t for k, t in mins.items() if PEER_OF.get(k[0]) == ""}
+    if gpu_r and fix_r and composite_mins:
         out.append("On the fastest frames (least disturbed by other work; llvmpipe splits a frame over both cores, "
                    "so a busy core can double a frame's time): "
                    + ", ".join(f"{s}/{f} {ms(t)} ms = {t / gpu_r['min_s']:.2f}x VTK GPU, {t / fix_r['min_s']:.2f}x "
-                               "VTK fixed" for (s, f), t in mins.items())
+                               "VTK fixed" for (s, f), t in composite_mins.items())
                    + f" (VTK minima {ms(gpu_r['min_s'])} / {ms(fix_r['min_s'])} ms).")
     # Format and style comparisons on the minima: the medians move by tens of percent between runs here.
     per_round = len(mida["params"]["camera"])
@@ -667,6 +751,7 @@ def interpretation(mida: dict, vtk: dict) -> list:
                  f"{probe['assign_s'] * 1e3:.0f} ms for {probe['size']}x{probe['size']} RGBA, "
                  f"`rect.foreach_set(array.ravel())` {probe['foreach_set_s'] * 1e3:.1f} ms (same values).")
     out.append(line)
+    out += peer_lines(mida, vtk)
     out.append("Both peers run on the same Mesa llvmpipe software rasteriser (no GPU on this machine), so the "
                "'GPU' numbers are CPU numbers; the ratios carry over to real GPUs only roughly.")
     return out
@@ -681,12 +766,13 @@ def main(argv=None) -> int:
     ap.add_argument("--elevation", type=float, default=20.0)
     ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0), metavar=("LO", "HI"))
     ap.add_argument("--formats", default="R32F,R16F")
-    ap.add_argument("--styles", default="dvr,mida", help="comma list of: dvr (VTK's transfer function), mida, "
+    ap.add_argument("--styles", default="dvr,mida,dvr_shaded,dvr1d_shaded,mip,minip", help="comma list of: dvr (VTK's transfer function), dvr_shaded, mida, "
                     "or a mode style: " + ", ".join(MODE_STYLES))
     ap.add_argument("--mida-only", action="store_true", help="no VTK peer: MIDA's frame times alone (a short "
                     "table printed, docs untouched)")
     ap.add_argument("--rounds", type=int, default=3, help="alternating MIDA / VTK rounds, frames pooled")
-    ap.add_argument("--vtk-mappers", default="gpu,fixed")
+    ap.add_argument("--vtk-mappers", default=None, help="vtk_peer variants (default: the peers of the styles, "
+                    "PEER_OF)")
     ap.add_argument("--out", default=DEFAULT_OUT)
     ap.add_argument("--doc", default=DOC)
     ap.add_argument("--no-doc", action="store_true", help="do not touch docs/benchmarks.md")
@@ -694,6 +780,8 @@ def main(argv=None) -> int:
     args.formats = [f.strip() for f in args.formats.split(",") if f.strip()]
     args.styles = [s.strip() for s in args.styles.split(",") if s.strip()]
     args.range = tuple(args.range)
+    if args.vtk_mappers is None:
+        args.vtk_mappers = ",".join(peer_variants(args.styles))
     command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
     os.makedirs(args.out, exist_ok=True)
 
@@ -748,12 +836,12 @@ def main(argv=None) -> int:
 
     images = {}
     for key, r in mida["runs"].items():
-        if r["style"] != "dvr":
+        if PEER_OF.get(r["style"]) is None or not (r.get("image") or {}).get("png"):
             continue
-        for mapper in vtk["results"]:
-            png = vtk["results"][mapper].get("image", {}).get("png")
+        for mapper, p in zip(("gpu", "fixed"), peer_results(vtk, r["style"])):
+            png = (p or {}).get("image", {}).get("png")
             if png and os.path.exists(png):
-                images[f"{key} vs VTK {mapper}"] = compare_images(r["image"]["png"], png)
+                images[f"{key} vs VTK {mapper}{PEER_OF[r['style']]}"] = compare_images(r["image"]["png"], png)
 
     gl = mida["gl"] or {}
     print()
@@ -763,9 +851,9 @@ def main(argv=None) -> int:
     for name, r in vtk["results"].items():
         print(f"VTK {name:5s} ({r['mapper']}): median {r['median_s'] * 1e3:.1f} ms "
               f"[{r['min_s'] * 1e3:.1f}, {r['max_s'] * 1e3:.1f}] first {r['first_frame_s']:.2f} s image {r['image']}")
-    gpu_m = vtk["results"].get("gpu", {}).get("median_s")
-    fix_m = vtk["results"].get("fixed", {}).get("median_s")
     for key, r in mida["runs"].items():
+        gpu_p, fix_p = peer_results(vtk, r["style"])
+        gpu_m, fix_m = gpu_p and gpu_p["median_s"], fix_p and fix_p["median_s"]
         print(f"MIDA {key:10s}: engine median {r['engine_median_s'] * 1e3:.1f} ms "
               f"[{r['engine_min_s'] * 1e3:.1f}, {r['engine_max_s'] * 1e3:.1f}], render() median "
               f"{r['call_median_s'] * 1e3:.1f} ms, readback {r['readback_s'] * 1e3:.1f} ms | "

@@ -4,7 +4,13 @@ Runs in its own process (VTK and bpy must not share one) and prints a single
 JSON line with per-mapper frame timings:
 
     python bench/vtk_peer.py --volume phantom.npy --json params.json \
-        [--frames 20] [--warmup 3] [--mappers gpu,fixed] [--save-png DIR]
+        [--frames 20] [--warmup 3] [--mappers gpu,fixed,gpu_shaded,...] [--save-png DIR]
+
+Mappers (--mappers, see VARIANTS): gpu / fixed = vtkGPUVolumeRayCastMapper /
+vtkFixedPointVolumeRayCastMapper compositing unshaded; <mapper>_shaded the same
+with ShadeOn (the renderer's headlight, params' shading coefficients);
+<mapper>_mip / <mapper>_minip the MAXIMUM_INTENSITY / MINIMUM_INTENSITY blend
+modes.
 
 params.json (see bench/vtk_params_example.json):
     width, height            render size in pixels
@@ -12,6 +18,8 @@ params.json (see bench/vtk_params_example.json):
     sample_distance          ray step in world units (auto adjustment disabled)
     range [lo, hi]           opacity 0 at lo -> 1 at hi, 0 above hi; grey ramp
     epsilon (optional)       width of the drop above hi, default 1e-3*(hi-lo)
+    shading (optional)       {ambient, diffuse, specular, specular_power} for *_shaded
+    mip_gain (optional)      grey of the range's top in *_mip and *_minip, default 1
     clipping_range [n, f]    camera near/far
     camera [ {eye, center, up, view_angle_deg (vertical)}, ... ]  one per frame
                              (other keys, e.g. azimuth_deg, are ignored)
@@ -64,6 +72,14 @@ MAPPERS = {
     "fixed": "vtkFixedPointVolumeRayCastMapper",
 }
 
+# name -> (mapper, blend mode, shaded)
+VARIANTS = {}
+for _kind in MAPPERS:
+    VARIANTS[_kind] = (_kind, "composite", False)
+    VARIANTS[f"{_kind}_shaded"] = (_kind, "composite", True)
+    VARIANTS[f"{_kind}_mip"] = (_kind, "max", False)
+    VARIANTS[f"{_kind}_minip"] = (_kind, "min", False)
+
 
 def load_image(path: str, spacing) -> vtkImageData:
     vol = np.load(path)
@@ -85,26 +101,45 @@ def load_image(path: str, spacing) -> vtkImageData:
     return img
 
 
-def make_property(params: dict) -> vtkVolumeProperty:
+def make_property(params: dict, blend: str = "composite", shaded: bool = False) -> vtkVolumeProperty:
+    """Composite: opacity and grey 0 -> 1 over [lo, hi], nothing above hi (MIDA's dvr style).
+    MIP / MinIP: the projected value's grey rises 0 -> mip_gain over [lo, hi], opaque inside the
+    range, transparent outside it (MIDA's mip / minip styles, which see only the range)."""
     lo, hi = map(float, params["range"])
     eps = float(params.get("epsilon", 1e-3 * (hi - lo)))
     opacity = vtkPiecewiseFunction()
-    opacity.AddPoint(lo, 0.0)
-    opacity.AddPoint(hi, 1.0)
-    opacity.AddPoint(hi + eps, 0.0)
     color = vtkColorTransferFunction()
+    if blend == "composite":
+        opacity.AddPoint(lo, 0.0)
+        opacity.AddPoint(hi, 1.0)
+        opacity.AddPoint(hi + eps, 0.0)
+        top = 1.0
+    else:
+        opacity.AddPoint(lo - eps, 0.0)
+        opacity.AddPoint(lo, 1.0)
+        opacity.AddPoint(hi, 1.0)
+        opacity.AddPoint(hi + eps, 0.0)
+        top = float(params.get("mip_gain", 1.0))
     color.AddRGBPoint(lo, 0.0, 0.0, 0.0)
-    color.AddRGBPoint(hi, 1.0, 1.0, 1.0)
+    color.AddRGBPoint(hi, top, top, top)
     prop = vtkVolumeProperty()
     prop.SetScalarOpacity(opacity)
     prop.SetColor(color)
     prop.SetScalarOpacityUnitDistance(float(min(params["spacing"])))
     prop.SetInterpolationTypeToLinear()
-    prop.ShadeOff()
+    if shaded:
+        k = params.get("shading", {})
+        prop.ShadeOn()
+        prop.SetAmbient(float(k.get("ambient", 0.3)))
+        prop.SetDiffuse(float(k.get("diffuse", 0.7)))
+        prop.SetSpecular(float(k.get("specular", 0.2)))
+        prop.SetSpecularPower(float(k.get("specular_power", 24.0)))
+    else:
+        prop.ShadeOff()
     return prop
 
 
-def make_mapper(kind: str, sample_distance: float):
+def make_mapper(kind: str, sample_distance: float, blend: str = "composite"):
     if kind == "gpu":
         m = vtkGPUVolumeRayCastMapper()
         m.UseJitteringOff()
@@ -113,7 +148,8 @@ def make_mapper(kind: str, sample_distance: float):
         # Without these the mapper renders at a coarser image/ray resolution.
         m.SetImageSampleDistance(1.0)
         m.SetInteractiveSampleDistance(sample_distance)
-    m.SetBlendModeToComposite()
+    {"composite": m.SetBlendModeToComposite, "max": m.SetBlendModeToMaximumIntensity,
+     "min": m.SetBlendModeToMinimumIntensity}[blend]()
     m.SetAutoAdjustSampleDistances(0)
     m.SetLockSampleDistanceToInputSpacing(0)
     m.SetSampleDistance(sample_distance)
@@ -163,7 +199,8 @@ def grab(rw: vtkRenderWindow, png_path: str | None) -> dict:
     }
 
 
-def bench_mapper(kind, img, params, frames, warmup, png_dir) -> dict:
+def bench_mapper(variant, img, params, frames, warmup, png_dir) -> dict:
+    kind, blend, shaded = VARIANTS[variant]
     rw = vtkRenderWindow()
     rw.SetOffScreenRendering(1)
     rw.SetMultiSamples(0)
@@ -175,11 +212,11 @@ def bench_mapper(kind, img, params, frames, warmup, png_dir) -> dict:
     ren.SetActiveCamera(cam)
     rw.AddRenderer(ren)
 
-    mapper = make_mapper(kind, float(params["sample_distance"]))
+    mapper = make_mapper(kind, float(params["sample_distance"]), blend)
     mapper.SetInputData(img)
     volume = vtkVolume()
     volume.SetMapper(mapper)
-    volume.SetProperty(make_property(params))
+    volume.SetProperty(make_property(params, blend, shaded))
     ren.AddVolume(volume)
 
     cams = params["camera"]
@@ -199,6 +236,8 @@ def bench_mapper(kind, img, params, frames, warmup, png_dir) -> dict:
     info = parse_capabilities(rw.ReportCapabilities())
     res = {
         "mapper": mapper.GetClassName(),
+        "blend": blend,
+        "shaded": shaded,
         "frames": frames,
         "median_s": statistics.median(times),
         "min_s": min(times),
@@ -215,7 +254,7 @@ def bench_mapper(kind, img, params, frames, warmup, png_dir) -> dict:
 
     # Outside the timed loop: one check frame from the first camera.
     apply_camera(cam, cams[0], clip)
-    png = os.path.join(png_dir, f"vtk_{kind}.png") if png_dir else None
+    png = os.path.join(png_dir, f"vtk_{variant}.png") if png_dir else None
     res["image"] = grab(rw, png)
     if png:
         res["image"]["png"] = png
@@ -231,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", required=True, help="params JSON")
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--warmup", type=int, default=3)
-    ap.add_argument("--mappers", default="gpu,fixed", help="comma list of: " + ",".join(MAPPERS))
+    ap.add_argument("--mappers", default="gpu,fixed", help="comma list of: " + ",".join(VARIANTS))
     ap.add_argument("--save-png", metavar="DIR", help="write vtk_<mapper>.png of the first camera frame")
     args = ap.parse_args(argv)
 
@@ -242,7 +281,7 @@ def main(argv: list[str] | None = None) -> int:
         params = json.load(f)
     kinds = [k.strip() for k in args.mappers.split(",") if k.strip()]
     for k in kinds:
-        if k not in MAPPERS:
+        if k not in VARIANTS:
             ap.error(f"unknown mapper {k!r}")
     if args.save_png:
         os.makedirs(args.save_png, exist_ok=True)
