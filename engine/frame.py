@@ -34,6 +34,7 @@ class ResolvedVolume:
     index_to_world: np.ndarray
     outside: object
     inside: object
+    labels: object = None     # volume_cache.LabelRegion where the shown labels are the inside region
 
 
 def resolve(snapshot, report_error, with_gpu=True):
@@ -52,8 +53,14 @@ def resolve(snapshot, report_error, with_gpu=True):
             outside.low = inside.low = lo
             outside.high = inside.high = hi
             outside.iso_value = inside.iso_value = 0.5 * (lo + hi)
+        labels = None
+        if getattr(draw, "labels", ()):
+            labels = volume_cache.label_region(entry, draw.labels)
+            if labels.error:
+                report_error(draw.name, labels.error)      # drawn without the labels' region
+                labels = None
         resolved.append(ResolvedVolume(draw, entry, draw.object_matrix @ entry.grid.index_to_object,
-                                       outside, inside))
+                                       outside, inside, labels))
     return resolved
 
 
@@ -173,7 +180,8 @@ def march_defines(vol, baked):
         return gpu_shaders.raymarch_defines()
     return gpu_shaders.raymarch_defines(vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
                                         with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
-                                        features=modes.features((vol.outside, vol.inside)))
+                                        features=modes.features((vol.outside, vol.inside)),
+                                        with_labels=baked is None and vol.labels is not None)
 
 
 def _depth_order(resolved, view):
@@ -278,7 +286,8 @@ class FrameRenderer:
         src = 0
         for number, vol in enumerate(ordered):
             baked = envelope_field(vol) if vol is not None else None
-            shader = gpu_shaders.get("mida_raymarch", march_defines(vol, baked))
+            defines = march_defines(vol, baked)
+            shader = gpu_shaders.get("mida_raymarch", defines)
             if vol is not None:
                 texture = volume_cache.texture(vol.entry, snapshot.texture_format)
                 cells = volume_cache.cells_texture(vol.entry)
@@ -305,8 +314,13 @@ class FrameRenderer:
                 shader.uniform_block("frame", ubo)
                 shader.uniform_sampler("volume_tex", texture)
                 shader.uniform_sampler("cells_tex", cells)
-                shader.uniform_sampler("field_tex", field_tex)
-                shader.uniform_sampler("field_cells_tex", field_cells)
+                if "WITH_LABELS" in defines:
+                    label_tex, label_cells = volume_cache.label_textures(vol.labels)
+                    shader.uniform_sampler("label_tex", label_tex)
+                    shader.uniform_sampler("label_cells_tex", label_cells)
+                else:
+                    shader.uniform_sampler("field_tex", field_tex)
+                    shader.uniform_sampler("field_cells_tex", field_cells)
                 shader.uniform_sampler("lut_tex", lut)
                 shader.uniform_sampler("tf2d_tex", tf2d)
                 shader.uniform_sampler("prev_color", targets[src][0])

@@ -26,6 +26,7 @@ class VolumeDraw:
     inside: object        # RegionStyle
     ranges_initialized: bool
     envelope: object = None            # Envelope or None
+    labels: tuple = ()                 # absolute paths of the shown labels where they are the inside region
 
 
 @dataclass
@@ -142,6 +143,12 @@ def volume_file(volume, scene_frame=None):
     return bpy.path.abspath(volume.filepath, library=volume.library) if path is None else path
 
 
+def shown_labels(volume):
+    """Absolute paths of a (possibly evaluated) Volume's labels marked as shown."""
+    return tuple(bpy.path.abspath(label.filepath, library=volume.library)
+                 for label in volume.mida.labels if label.show and label.filepath)
+
+
 def take(depsgraph, space_view3d=None):
     """Snapshot of the depsgraph; space_view3d restricts to what that viewport shows."""
     scene = depsgraph.scene
@@ -173,6 +180,7 @@ def take(depsgraph, space_view3d=None):
         path = frame_filepath(volume, scene.frame_current)
         if path is None:        # a Clip sequence outside its frames: nothing to draw, as in Blender
             continue
+        use_labels = settings.region_source == 'LABELS'     # the labels, not the envelope, are inside
         snap.volumes.append(VolumeDraw(
             name=obj.original.name,
             path=path,
@@ -182,7 +190,9 @@ def take(depsgraph, space_view3d=None):
             outside=settings.outside.to_style(),
             inside=settings.inside.to_style(),
             ranges_initialized=ranges_chosen(volume),
-            envelope=envelope_of(settings, obj.original.name, depsgraph, final_render, obj.original),
+            envelope=None if use_labels else envelope_of(settings, obj.original.name, depsgraph, final_render,
+                                                         obj.original),
+            labels=shown_labels(volume) if use_labels else (),
         ))
     return snap
 

@@ -235,11 +235,78 @@ def cells_texture(entry):
     return entry.cells_texture
 
 
+@dataclass
+class LabelRegion:
+    """The union of a volume's shown labels on its voxels, for labels as the inside region."""
+    key: tuple
+    mask: np.ndarray = None                         # bool, the volume's shape
+    cells: np.ndarray = None                        # macro-cell [min, max] of the mask (0 or 1)
+    error: str = ""
+    texture: object = None                          # R8 3D texture of the mask
+    cells_texture: object = None
+
+
+_label_regions = {}
+
+
+def _mtime(path):
+    try:
+        return os.stat(path).st_mtime_ns
+    except OSError:
+        return None
+
+
+def label_region(entry, paths):
+    """The cached LabelRegion of the label files `paths` (absolute) on the volume `entry`'s voxels;
+    read on first use, keyed by the files' modification times like the scan. Never raises: a label
+    that cannot be read (missing, not lined up with the voxels the volume is drawn with) gives the
+    region's error and no mask."""
+    from ..segmentation import label_io
+    key = (entry.key, tuple((os.path.normpath(p), _mtime(p)) for p in paths))
+    with _lock:
+        region = _label_regions.get(key)
+        if region is not None:
+            return region
+        region = LabelRegion(key)
+        try:
+            mask = np.zeros(entry.grid.shape, bool)
+            for path in paths:
+                mask |= label_io.read_label(bundled_openvdb(), path, entry.grid.shape, entry.grid.index_to_object)
+            region.mask = mask
+            region.cells = macro.min_max_cells(mask.astype(np.float32), entry.cell_size)
+        except vdb.VolumeLoadError as exc:
+            region.error = str(exc)
+        except MemoryError:
+            region.error = "not enough memory to read the labels"
+        for old in [k for k in _label_regions if k[0] == entry.key]:
+            del _label_regions[old]         # one set of labels per volume: a toggled label replaces it
+        _label_regions[key] = region
+        return region
+
+
+def label_textures(region):
+    """(mask, cells) 3D textures of a LabelRegion: the mask as R8 (0 or 1, uploaded from a FLOAT
+    buffer, which is what GPUTexture takes), the cells as RG32F; needs a GPU context."""
+    if region.texture is None:
+        import gpu
+        ni, nj, nk = region.mask.shape
+        values = region.mask.astype(np.float32).ravel()
+        region.texture = gpu.types.GPUTexture((nk, nj, ni), format='R8',
+                                              data=gpu.types.Buffer('FLOAT', values.size, values))
+        ci, cj, ck, _ = region.cells.shape
+        region.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
+                                                    data=gpu.types.Buffer('FLOAT', region.cells.size,
+                                                                          region.cells.ravel()))
+    return region.texture, region.cells_texture
+
+
 def retain(keys):
     """Free every entry whose key is not in keys (called inside a GPU context)."""
     with _lock:
         for key in [k for k in _entries if k not in keys]:
             del _entries[key]
+        for key in [k for k in _label_regions if k[0] not in keys]:
+            del _label_regions[key]
         _last_retained.clear()
         _last_retained.update(keys)
 
@@ -252,4 +319,5 @@ def cached_keys():
 def clear():
     with _lock:
         _entries.clear()
+        _label_regions.clear()
         _last_retained.clear()

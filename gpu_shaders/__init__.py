@@ -111,13 +111,19 @@ def raymarch_source(outside_mode="mida", inside_mode="mida"):
     """The ray march's fragment source for the regions' modes."""
     modes = [f"modes/{mode}.glsl" for mode in dict.fromkeys((outside_mode, inside_mode))]
     return "\n".join([source("march_common.glsl", *modes), region_dispatch(outside_mode, inside_mode),
-                      source("envelope.glsl", "layers.glsl", "mida_raymarch.frag")])
+                      source("envelope.glsl", "labels.glsl", "layers.glsl", "mida_raymarch.frag")])
 
 
-def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=()):
+def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=(),
+                     with_labels=False):
     """The define set of a ray march variant (the key it is compiled and cached by); features: the
-    flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP)."""
+    flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP); with_labels: the labels
+    are the inside region (labels.glsl), in place of the 3D envelope."""
+    if with_labels and (with_envelope or with_surface):
+        raise ValueError("the inside region is the labels or the 3D envelope, not both")
     defines = {"OUTSIDE_MODE": outside_mode, "INSIDE_MODE": inside_mode}
+    if with_labels:
+        defines["WITH_LABELS"] = ""
     defines.update({name: "" for name in features})
     if with_envelope or with_surface:
         defines["WITH_ENVELOPE"] = ""
@@ -147,8 +153,12 @@ def _mida_raymarch(defines):
     info.uniform_buf(0, "MidaFrame", "frame")
     info.sampler(0, "FLOAT_3D", "volume_tex")
     info.sampler(1, "FLOAT_3D", "cells_tex")
-    info.sampler(2, "FLOAT_3D", "field_tex")
-    info.sampler(3, "FLOAT_3D", "field_cells_tex")
+    if "WITH_LABELS" in defines:     # the labels take the 3D envelope's slots (a variant has one or the other)
+        info.sampler(2, "FLOAT_3D", "label_tex")
+        info.sampler(3, "FLOAT_3D", "label_cells_tex")
+    else:
+        info.sampler(2, "FLOAT_3D", "field_tex")
+        info.sampler(3, "FLOAT_3D", "field_cells_tex")
     info.sampler(4, "FLOAT_2D", "prev_color")
     info.sampler(5, "FLOAT_2D", "prev_depth")
     info.sampler(6, "FLOAT_2D", "opaque_color")

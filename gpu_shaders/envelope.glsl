@@ -83,6 +83,16 @@ struct Envelope {
 };
 #endif
 
+#if defined(PER_SAMPLE_REGIONS) || defined(WITH_LABELS)
+/* Can either region's style see a value of the cell, in the region(s) the cell holds? */
+bool cell_sees(int region, vec2 values)
+{
+  bool sees_out = region_sees(false, region_style(false), values);
+  bool sees_in = region_sees(true, region_style(true), values);
+  return !(region == OUTSIDE ? !sees_out : region == INSIDE ? !sees_in : (!sees_out && !sees_in));
+}
+#endif
+
 #ifdef PER_SAMPLE_REGIONS
 /* OUTSIDE, INSIDE, or STRADDLE where the cell's field spans the threshold. */
 int cell_region(Envelope env, ivec3 cell, bool in_screen_envelope)
@@ -92,14 +102,6 @@ int cell_region(Envelope env, ivec3 cell, bool in_screen_envelope)
     return field_range.x > env.threshold ? INSIDE : (field_range.y <= env.threshold ? OUTSIDE : STRADDLE);
   }
   return in_screen_envelope ? INSIDE : OUTSIDE;
-}
-
-/* Can either region's style see a value of the cell, in the region(s) the cell holds? */
-bool cell_sees(int region, vec2 values)
-{
-  bool sees_out = region_sees(false, region_style(false), values);
-  bool sees_in = region_sees(true, region_style(true), values);
-  return !(region == OUTSIDE ? !sees_out : region == INSIDE ? !sees_in : (!sees_out && !sees_in));
 }
 
 bool sample_inside(Envelope env, int region, vec3 p)

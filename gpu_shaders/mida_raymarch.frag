@@ -1,10 +1,11 @@
 /* Ray march of one volume, composited over the passes behind it (prev_*).
  * gpu_shaders.raymarch_source puts it together, in this order: march_common.glsl (ray, sampling,
  * cells, depth, the Composite), the modes of the two regions (modes/<mode>.glsl), the region
- * dispatch it writes for them (region_sees, region_visible, region_accumulate, ...), envelope.glsl
- * and layers.glsl, then this file. Its defines pick the variant: WITH_ENVELOPE compiles the 3D
+ * dispatch it writes for them (region_sees, region_visible, region_accumulate, ...), envelope.glsl,
+ * labels.glsl and layers.glsl, then this file. Its defines pick the variant: WITH_ENVELOPE compiles the 3D
  * envelope in, WITH_SURFACE its surface as well (llvmpipe pays for code in the loop even where
- * it is skipped), OUTSIDE_MODE and INSIDE_MODE the regions' modes.
+ * it is skipped), WITH_LABELS the labels as the inside region instead of the 3D envelope
+ * (labels.glsl), OUTSIDE_MODE and INSIDE_MODE the regions' modes.
  * Samples are classified inside or outside the envelopes and drawn with that region's style and
  * mode; the Composite (the colour, MIDA's running maximum) carries across regions.
  * The numpy twin is reference/mida.py. */
@@ -37,7 +38,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     Style style = region_style(inside);
     ivec3 current_cell = ivec3(-1);
     bool cell_empty = false;
-#ifdef PER_SAMPLE_REGIONS
+#if defined(PER_SAMPLE_REGIONS) || defined(WITH_LABELS)
     int region = OUTSIDE;
 #endif
     for (; iteration < max_steps; iteration++) {
@@ -50,7 +51,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       if (cell != current_cell) {
         current_cell = cell;
         vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
-#ifdef PER_SAMPLE_REGIONS
+#if defined(WITH_LABELS)
+        region = label_cell_region(cell, in_screen_envelope);
+        cell_empty = !cell_sees(region, values);
+#elif defined(PER_SAMPLE_REGIONS)
         region = cell_region(env, cell, in_screen_envelope);
         cell_empty = !cell_sees(region, values);
 #else
@@ -64,7 +68,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
         continue;
       }
       k++;
-#ifdef PER_SAMPLE_REGIONS
+#if defined(WITH_LABELS)
+      inside = label_sample_inside(region, p);
+      style = region_style(inside);
+#elif defined(PER_SAMPLE_REGIONS)
       inside = sample_inside(env, region, p);
       style = region_style(inside);
 #endif

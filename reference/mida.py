@@ -240,13 +240,26 @@ class Samples:
         return self.rays.depth(self.rows, t)
 
 
+def label_lookup(labels):
+    """label(p) for index-space positions p (m, 3): the mask at the nearest voxel (clamped), > 0.5,
+    as gpu_shaders/labels.glsl reads it."""
+    mask = np.asarray(labels, np.float64)
+    top = np.array(mask.shape) - 1
+
+    def label_at(p):
+        v = np.floor(np.clip(p, 0.0, top) + 0.5).astype(np.int64)
+        return mask[v[:, 0], v[:, 1], v[:, 2]] > 0.5
+    return label_at
+
+
 class Regions:
     """Which region (outside, inside the envelopes) each sample lies in. With the 3D envelope's
     surface drawn (opacity > 0), the regions are the ray's segments between the crossings of
-    envelope_crossings; without it, each sample is classified by the field at its position."""
+    envelope_crossings; without it, each sample is classified by the field at its position. With
+    labels (label_at, in place of the envelope), a sample is inside where the label mask is set."""
 
-    def __init__(self, rays, alive, in_screen, envelope, field_at, volume_shape, step):
-        self.in_screen, self.envelope, self.field_at = in_screen, envelope, field_at
+    def __init__(self, rays, alive, in_screen, envelope, field_at, volume_shape, step, label_at=None):
+        self.in_screen, self.envelope, self.field_at, self.label_at = in_screen, envelope, field_at, label_at
         self.per_sample = field_at is not None and envelope.opacity <= 0.0
         self.start_in = in_screen.copy()
         self.crossings = np.full(in_screen.shape + (1,), np.inf)     # sorted, padded with inf
@@ -261,6 +274,8 @@ class Regions:
 
     def inside(self, rows, p, t):
         """Whether the samples at index positions p, ray parameters t, of rows are inside."""
+        if self.label_at is not None:
+            return self.in_screen[rows] | self.label_at(p)
         if self.per_sample:
             return self.in_screen[rows] | (self.field_at(p) > self.envelope.threshold)
         passed = np.sum(self.crossings[rows] < t[:, None], axis=-1)
@@ -340,7 +355,7 @@ class Events:
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=()):
+                  screen=None, meshes=None, lights=(), labels=None):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same); each draws its
@@ -348,8 +363,12 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
     region it lies in (Regions), and its surface, drawn when its opacity > 0, is composited at
     each crossing (Events). step defaults to the smallest world-space voxel edge divided by
     sample_rate; the opacity exponent step / voxel_edge then equals 1 / sample_rate. lights: the
-    scene's lights (reference.style.Light) for styles lit by them.
+    scene's lights (reference.style.Light) for styles lit by them. labels: a mask of the volume's
+    shape (the union of the shown labels), the inside region in place of the envelope: a sample is
+    inside where the mask at its nearest voxel exceeds 0.5 (label_lookup).
     """
+    if labels is not None and envelope is not None:
+        raise ValueError("the inside region is the labels or the envelope, not both")
     rect = rect or (0, 0, full_size[0], full_size[1])
     inside = inside or style
     values = np.asarray(values, dtype=np.float64)
@@ -367,7 +386,8 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
 
     acc = Composite.empty(shape)
     alive = rays.t_enter < rays.t_exit
-    regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step)
+    label_at = label_lookup(labels) if labels is not None else None
+    regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step, label_at)
     events = Events(acc, rays, regions, envelope, meshes, values.shape)
     # each region: its mode's twin and the style as that mode reads it
     drawn = [(mode, mode.style(s, data_range)) for mode, s in ((modes.get(s.mode), s) for s in (style, inside))]
