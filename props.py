@@ -303,8 +303,16 @@ class MIDA_BrushSettings(bpy.types.PropertyGroup):
         name="Mode",
         items=[('FREEHAND', "Free-hand 3D", "Paint on a plane parallel to the screen at the brush depth"),
                ('SURFACE', "Surface 3D", "Paint on the visible surface under the cursor"),
-               ('SCREEN', "Screen 2D", "Paint the 2D screen-space envelope")],
+               ('SCREEN', "Screen 2D", "Paint the 2D screen-space envelope"),
+               ('GROW', "Grow Label", "Eyedropper: click a structure to grow a label from the visible surface "
+                "under the cursor (mida.grow_label)")],
         default='SURFACE')
+    grow_connectivity: EnumProperty(
+        name="Connectivity", default='6', description="Connectivity of the grown label (Grow Label mode)",
+        items=[('6', "6", "Voxels sharing a face are connected"),
+               ('26', "26", "Voxels sharing a face, an edge or a corner are connected")])
+    grow_use_envelope: BoolProperty(name="Inside Envelope", default=True,
+                                    description="Grow only where the envelope encloses (Grow Label mode)")
     radius: IntProperty(name="Radius", description="Radius of the ball one click encloses, in pixels "
                         "(the brush circle)", default=40, min=1, soft_max=500, subtype='PIXEL')
     use_scene_radius: BoolProperty(

@@ -359,11 +359,25 @@ class MIDA_OT_grow_label(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-def pick_seed(context, volume_obj, mouse_x, mouse_y):
-    """World point of the visible surface under window coordinates in the 3D view of context.area
-    (the Envelope Brush's surface pick, under each region's style); None where nothing is visible."""
+def seed_in_view(volume_obj, mouse, view, proj, width, height):
+    """World point of the visible surface under region pixel `mouse` of a view (world->view `view`,
+    projection `proj`, width x height pixels): the Envelope Brush's surface pick, under each region's
+    style; None where nothing is visible."""
     from ..envelope import painting
     from . import paint_ops
+    try:
+        entry, index_to_world = volume_data(volume_obj)
+    except LabelError:
+        return None
+    origin, direction, length = painting.mouse_ray(mouse[0], mouse[1], np.asarray(view, np.float64),
+                                                   np.asarray(proj, np.float64), width, height)
+    visible, _ = paint_ops.visibility_with_envelope(volume_obj, index_to_world)
+    hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
+    return None if hit is None else tuple(hit[0])
+
+
+def pick_seed(context, volume_obj, mouse_x, mouse_y):
+    """seed_in_view under window coordinates in the 3D view of context.area."""
     area = context.area
     if area is None or area.type != 'VIEW_3D':
         return None
@@ -372,16 +386,17 @@ def pick_seed(context, volume_obj, mouse_x, mouse_y):
     if region is None:
         return None
     rv3d = area.spaces.active.region_3d
-    try:
-        entry, index_to_world = volume_data(volume_obj)
-    except LabelError:
-        return None
-    origin, direction, length = painting.mouse_ray(mouse_x - region.x, mouse_y - region.y,
-                                                   np.array(rv3d.view_matrix), np.array(rv3d.window_matrix),
-                                                   region.width, region.height)
-    visible, _ = paint_ops.visibility_with_envelope(volume_obj, index_to_world)
-    hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
-    return None if hit is None else tuple(hit[0])
+    return seed_in_view(volume_obj, (mouse_x - region.x, mouse_y - region.y), np.array(rv3d.view_matrix),
+                        np.array(rv3d.window_matrix), region.width, region.height)
+
+
+def grow_at(volume_obj, location, connectivity='6', use_envelope=True):
+    """mida.grow_label at a world location with the next label's name and colour; in a window the
+    threaded grow with progress and cancel (INVOKE_DEFAULT), without one execute()."""
+    count = len(volume_obj.data.mida.labels)
+    return bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=location, connectivity=connectivity,
+                                   use_envelope=use_envelope, label_name=f"Label {count + 1}",
+                                   color=PALETTE[count % len(PALETTE)])
 
 
 class MIDA_OT_grow_label_pick(VolumeOperator, bpy.types.Operator):
@@ -410,10 +425,7 @@ class MIDA_OT_grow_label_pick(VolumeOperator, bpy.types.Operator):
         if location is None:
             self.report({'WARNING'}, "nothing visible under the cursor")
             return {'CANCELLED'}
-        labels = obj.data.mida.labels
-        bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=location, connectivity=self.connectivity,
-                                use_envelope=self.use_envelope, label_name=f"Label {len(labels) + 1}",
-                                color=PALETTE[len(labels) % len(PALETTE)])
+        grow_at(obj, location, self.connectivity, self.use_envelope)
         return {'FINISHED'}
 
 

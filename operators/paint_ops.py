@@ -1,5 +1,6 @@
 """Painting the envelope: the stroke operator (explicit arguments, one undo step), the modal
-tool operator that gathers mouse input, conversion to a mesh and the range eyedropper.
+tool operator that gathers mouse input (or, in the brush's Grow Label mode, grows a label where
+it is clicked: grow_click), conversion to a mesh and the range eyedropper.
 Geometry lives in envelope/painting.py."""
 
 import bpy
@@ -47,20 +48,32 @@ def region_view(context):
 
 
 def visibility_with_envelope(volume_obj, index_to_world):
-    """visible(values, index_positions) under the style of the region each position lies in."""
+    """visible(values, index_positions) under the style of the region each position lies in (the
+    envelope's, or the shown labels' where they are the inside region, read as the renderer reads them)."""
     settings = volume_obj.data.mida
     outside, inside = settings.outside.to_style(), settings.inside.to_style()
     elements = field.Elements.empty()
     threshold = envelope_threshold(volume_obj)
-    env = envelope_data.envelope_of(volume_obj)
-    if env is not None:
-        elements = envelope_data.family_elements(env, bpy.data.objects)
+    label_at = None
+    if settings.region_source == 'LABELS':
+        entry, _ = _volume_geometry(volume_obj)
+        paths = snapshot.shown_labels(volume_obj.data)
+        region = volume_cache.label_region(entry, paths) if entry is not None and paths else None
+        if region is not None and region.mask is not None:
+            from ..reference.mida import label_lookup
+            label_at = label_lookup(region.mask)
+    else:
+        env = envelope_data.envelope_of(volume_obj)
+        if env is not None:
+            elements = envelope_data.family_elements(env, bpy.data.objects)
     from ..volume.sampling import trilinear
 
     def visible(values, p):
         v = trilinear(values, p)
         is_in = np.zeros(len(p), bool)
-        if len(elements):
+        if label_at is not None:
+            is_in = label_at(p)
+        elif len(elements):
             world = p @ index_to_world[:3, :3].T + index_to_world[:3, 3]
             is_in = field.field(elements, world) > threshold
         low = np.where(is_in, inside.low, outside.low)
@@ -236,6 +249,9 @@ def update_preview(context, volume_obj, mouse, negative=False):
 
 def _update_preview(context, volume_obj, mouse, negative):
     brush = context.scene.mida.brush
+    if brush.mode == 'GROW':        # an eyedropper: nothing to preview
+        preview.clear()
+        return None
     if brush.mode == 'SCREEN':
         if context.scene.camera is None:
             return None
@@ -254,6 +270,24 @@ def _update_preview(context, volume_obj, mouse, negative):
                         negative=negative, size=(1.0, 1.0, brush.height),
                         rotation=painting.rotation_to(normal) if flat else (1, 0, 0, 0))
     return tuple(location), tuple(normal), radius, (0.0, 0.0)
+
+
+def grow_click(context, volume_obj, mouse, view=None):
+    """The Envelope Brush's Grow Label mode: one click picks the visible surface under region pixel
+    `mouse` and grows a label there (mida.grow_label, the brush's connectivity and Inside Envelope).
+    view: (world->view, projection, width, height), default the context's 3D view region.
+    Returns (the grow's result, a message for the user, empty where it ran)."""
+    from . import label_ops
+    view, proj, width, height = region_view(context) if view is None else view
+    location = label_ops.seed_in_view(volume_obj, mouse, view, proj, width, height)
+    if location is None:
+        return {'CANCELLED'}, "nothing visible under the cursor"
+    brush = context.scene.mida.brush
+    try:
+        result = label_ops.grow_at(volume_obj, location, brush.grow_connectivity, brush.grow_use_envelope)
+    except RuntimeError as exc:     # without a window, bpy.ops raises what the grow reported
+        return {'CANCELLED'}, str(exc).removeprefix("Error: ").strip()
+    return result, ""
 
 
 class MIDA_OT_brush_hover(bpy.types.Operator):
@@ -289,6 +323,12 @@ class MIDA_OT_paint(bpy.types.Operator):
 
     def invoke(self, context, event):
         self.volume = active_volume(context)
+        if context.scene.mida.brush.mode == 'GROW':
+            result, message = grow_click(context, self.volume, (event.mouse_region_x, event.mouse_region_y))
+            if message:
+                self.report({'WARNING'}, message)
+            # the grow runs on as its own modal operator (and undo step)
+            return {'FINISHED'} if result & {'FINISHED', 'RUNNING_MODAL'} else {'CANCELLED'}
         self.points = []
         self._sample(context, event)
         context.window_manager.modal_handler_add(self)

@@ -247,3 +247,63 @@ def test_the_mesh_exports_with_blenders_stl_exporter(spheres, tmp_path):
     assert len(coords) == 3 * len(mesh_obj.data.polygons)
     # both touching spheres (no envelope): 4 R by 2 R by 2 R voxels of SPACING, times the export scale
     assert np.ptp(coords, axis=0) == pytest.approx(np.array([4, 2, 2]) * R * SPACING * 10.0, rel=0.03)
+
+
+def top_view(target, size=30.0, pixels=64):
+    """An orthographic view looking down -Z at a world point, centred on it: (view, proj, w, h)."""
+    view = np.eye(4)
+    view[:3, 3] = -(np.asarray(target, float) + (0.0, 0.0, 40.0))
+    near, far = 0.1, 100.0
+    proj = np.diag([2.0 / size, 2.0 / size, -2.0 / (far - near), 1.0])
+    proj[2, 3] = -(far + near) / (far - near)
+    return view, proj, pixels, pixels
+
+
+def test_the_brush_grow_mode_grows_where_it_is_clicked(spheres, tmp_path):
+    """The Envelope Brush's Grow Label mode, through the functions its click runs."""
+    import bpy
+    from mida_paint.engine import preview
+    from mida_paint.operators import paint_ops
+    brush = bpy.context.scene.mida.brush
+    brush.mode = 'GROW'
+    target = world(spheres, CENTRES[1])
+    view = top_view(target)
+    helpers.add_envelope(spheres, [(target, enclosing((R + 1.5) * SPACING))])
+    assert paint_ops.update_preview(bpy.context, spheres, (32, 32)) is None and preview.element_for(
+        spheres.name) is None                                 # an eyedropper: no envelope preview
+    result, message = paint_ops.grow_click(bpy.context, spheres, (32, 32), view)
+    assert result == {'FINISHED'} and message == ""
+    labels = spheres.data.mida.labels
+    assert labels[0].voxel_count == pytest.approx(sphere_volume(R), rel=0.02)     # the envelope stops it
+    brush.grow_use_envelope, brush.grow_connectivity = False, '26'
+    assert paint_ops.grow_click(bpy.context, spheres, (32, 32), view)[0] == {'FINISHED'}
+    assert labels[1].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
+    assert [l.name for l in labels] == ["Label 1", "Label 2"] and tuple(labels[0].color) != tuple(labels[1].color)
+    # nothing under the cursor: a message, no label, no file
+    before = scene_state(tmp_path)
+    result, message = paint_ops.grow_click(bpy.context, spheres, (1, 1), view)
+    assert result == {'CANCELLED'} and message == "nothing visible under the cursor"
+    assert scene_state(tmp_path) == before
+
+
+def test_the_brush_header_draws_the_grow_mode():
+    from mida_paint.ui import tool
+
+    class Layout:
+        def __init__(self):
+            self.props = []
+            self.use_property_split = False
+
+        def prop(self, data, name, **kw):
+            self.props.append(name)
+
+        def row(self, **kw):
+            return self
+
+        column = row
+
+    brush = type("Brush", (), dict(mode='GROW'))
+    for header in (True, False):
+        layout = Layout()
+        tool.draw_brush_settings(layout, brush, header=header)
+        assert layout.props == ["mode", "grow_connectivity", "grow_use_envelope"]

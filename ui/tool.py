@@ -12,7 +12,22 @@ from ..operators.volume_ops import active_volume
 from .panels import MidaSubPanel
 
 
+def draw_grow_settings(layout, brush):
+    """The Grow Label mode: an eyedropper, so no radius or erase."""
+    layout.prop(brush, "grow_connectivity", expand=True)
+    layout.prop(brush, "grow_use_envelope", toggle=True)
+
+
 def draw_brush_settings(layout, brush, header=False):
+    if brush.mode == 'GROW':
+        if header:
+            layout.prop(brush, "mode", text="")
+            draw_grow_settings(layout.row(align=True), brush)
+        else:
+            layout.use_property_split = True
+            layout.prop(brush, "mode")
+            draw_grow_settings(layout.column(), brush)
+        return
     if header:
         layout.prop(brush, "mode", text="")
         row = layout.row(align=True)
@@ -46,7 +61,8 @@ class MIDA_WT_envelope_brush(bpy.types.WorkSpaceTool):
     bl_idname = "mida.envelope_brush"
     bl_label = "Envelope Brush"
     bl_description = ("Paint the active volume's envelope: click or drag to add, Ctrl to erase, "
-                      "F for the radius, Shift+Wheel for the free-hand depth")
+                      "F for the radius, Shift+Wheel for the free-hand depth; in Grow Label mode a click "
+                      "grows a label from the structure under it")
     bl_icon = "ops.generic.select_circle"
     bl_keymap = (
         ("mida.brush_hover", {"type": 'MOUSEMOVE', "value": 'ANY', "any": True}, None),
