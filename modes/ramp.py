@@ -10,6 +10,10 @@ import numpy as np
 
 from ..gpu_shaders.constants import LUT_SIZE
 
+# (layout, style) -> None: the data's histogram over the style's range, drawn above the ramp; set by
+# ui/histogram_images.py while the add-on is registered (this module stays free of bpy and the UI)
+draw_histogram = None
+
 
 def bake(points, size=LUT_SIZE):
     """(size, 4) float32 RGBA of the ramp at the texel centres."""
@@ -46,7 +50,8 @@ def opaque_intervals(table, low, high):
 
 def draw(layout, style):
     """The style's colour ramp on the panel: Blender's ColorRamp widget on the style's ramp texture
-    (MIDA_RegionStyle.ramp), over the range; without one, the base colour and a button that makes it."""
+    (MIDA_RegionStyle.ramp), over the range, the data's histogram over the same range above it; without
+    a ramp, the base colour and a button that makes one."""
     if style.ramp is None:
         layout.prop(style, "base_color")
         row = layout.row()
@@ -55,5 +60,7 @@ def draw(layout, style):
         return
     box = layout.box()
     box.label(text=f"Ramp over {style.range_low:g} .. {style.range_high:g}")
+    if draw_histogram is not None:
+        draw_histogram(box, style)
     box.template_color_ramp(style.ramp, "color_ramp", expand=True)
     layout.prop(style, "ramp", text="Ramp")

@@ -3,6 +3,7 @@
 import bpy
 
 from .. import modes
+from . import histogram_images
 from ..engine import envelope_data, snapshot, status
 from ..operators.volume_ops import active_volume as _active_volume
 
@@ -89,6 +90,9 @@ def _draw_style(layout, style):
     row.operator("mida.window_preset_add", text="", icon='REMOVE').remove_active = True
     layout.prop(style, "mode")
     modes.of_style(style).draw(layout, style)      # the mode's own rows (modes/<mode>.py)
+    if style.mode == "dvr2d":
+        # under the rectangles' list: the data in the 2D TF's axes, the rectangles laid over it
+        histogram_images.draw_value_gradient_histogram(layout, style)
 
 
 class MIDA_UL_tf_rectangles(bpy.types.UIList):
@@ -169,4 +173,14 @@ class MIDA_PT_screen_envelope(MidaSubPanel, bpy.types.Panel):
 
 classes = (MIDA_UL_tf_rectangles, MIDA_PT_volume, MIDA_PT_outside, MIDA_PT_inside, MIDA_PT_envelope, MIDA_PT_screen_envelope)
 
-register, unregister = bpy.utils.register_classes_factory(classes)
+_register_classes, _unregister_classes = bpy.utils.register_classes_factory(classes)
+
+
+def register():
+    _register_classes()
+    histogram_images.register()
+
+
+def unregister():
+    histogram_images.unregister()
+    _unregister_classes()

@@ -1,4 +1,4 @@
-"""Value statistics of dense volumes."""
+"""Value statistics of dense volumes: the default range, and the histograms the style panel shows."""
 
 import numpy as np
 
@@ -56,3 +56,76 @@ def default_range(values, percentiles=DEFAULT_PERCENTILES):
         if not hi > lo:
             hi = lo + 1.0
     return lo, hi
+
+
+# Histograms shown in the style panel (ui/histogram_images.py): a subsample is enough for a picture.
+HISTOGRAM_BINS = 128
+_GRADIENT_SAMPLE_TARGET = 1 << 18
+
+
+def value_sample(values, target=_SAMPLE_TARGET):
+    """Every k-th voxel in memory order, at most about `target` of them (float64)."""
+    flat = np.ravel(values, order="K")
+    return flat[::max(1, flat.size // target)].astype(np.float64)
+
+
+def value_histogram(sample, low, high, bins=HISTOGRAM_BINS):
+    """Counts of the sample's values in `bins` equal bins over [low, high] (values outside left out)."""
+    if not high > low:
+        return np.zeros(bins, np.int64)
+    counts, _ = np.histogram(sample, bins=bins, range=(low, high))
+    return counts
+
+
+def gradient_sample(values, target=_GRADIENT_SAMPLE_TARGET):
+    """(value, gradient magnitude) at a regular subset of the interior voxels, about `target` of them:
+    the magnitude of central differences along the index axes, 0.5 * |v(i+1) - v(i-1)| per axis, in data
+    units per voxel, as the shaders' index_gradient (the 2D transfer function's gradient axis)."""
+    v = np.asarray(values)
+    if v.ndim != 3 or min(v.shape) < 3:
+        return np.zeros(0), np.zeros(0)
+    interior = np.prod([n - 2 for n in v.shape])
+    k = max(1, int(round((interior / target) ** (1.0 / 3.0))))
+    centre = (slice(1, -1, k),) * 3
+
+    def shifted(axis, offset):
+        index = list(centre)
+        n = v.shape[axis]
+        index[axis] = slice(1 + offset, n - 1 + offset, k)
+        return v[tuple(index)].astype(np.float64)
+
+    squared = sum((0.5 * (shifted(a, 1) - shifted(a, -1))) ** 2 for a in range(3))
+    return v[centre].astype(np.float64).ravel(), np.sqrt(squared).ravel()
+
+
+def value_gradient_histogram(sample_values, sample_gradients, low, high, gradient_max, bins=HISTOGRAM_BINS):
+    """(bins, bins) counts, [gradient row, value column]: the value over [low, high], the gradient
+    magnitude as a fraction of the range's width per voxel over [0, gradient_max] (the axes of the 2D
+    transfer function, modes/tf2d.py); samples outside either axis left out."""
+    if not high > low or not gradient_max > 0:
+        return np.zeros((bins, bins), np.int64)
+    counts, _, _ = np.histogram2d(np.asarray(sample_gradients) / (high - low), sample_values, bins=bins,
+                                  range=((0.0, gradient_max), (low, high)))
+    return counts.astype(np.int64)
+
+
+def peak_clipped(counts, quantile=0.98):
+    """Counts mapped to [0, 1] linearly, 1 at the `quantile` of the bins' counts (clipped above it): one
+    tall bin (a background peak at the range's edge) does not flatten the rest, and a histogram of
+    similar counts keeps its shape (a log scale flattens that one)."""
+    counts = np.asarray(counts, np.float64)
+    top = np.quantile(counts, quantile) if counts.size else 0.0
+    if top <= 0:
+        top = counts.max() if counts.size else 0.0
+    if top <= 0:
+        return np.zeros_like(counts)
+    return np.minimum(counts / top, 1.0)
+
+
+def log_scaled(counts):
+    """Counts mapped to [0, 1] by log(1 + n) / log(1 + max): a background peak does not flatten the rest."""
+    counts = np.asarray(counts, np.float64)
+    top = counts.max() if counts.size else 0.0
+    if top <= 0:
+        return np.zeros_like(counts)
+    return np.log1p(counts) / np.log1p(top)
