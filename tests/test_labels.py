@@ -307,3 +307,24 @@ def test_the_brush_header_draws_the_grow_mode():
         layout = Layout()
         tool.draw_brush_settings(layout, brush, header=header)
         assert layout.props == ["mode", "grow_connectivity", "grow_use_envelope"]
+
+
+def test_the_surface_pick_sees_the_labels_where_they_are_the_inside_region(spheres):
+    """With Region = Labels, the pick (and so the brush's Grow Label click) classifies as the
+    renderer does: the inside style inside the shown labels, the outside style elsewhere."""
+    import bpy
+    from mida_paint.operators import label_ops
+    settings = spheres.data.mida
+    settings.outside.range_low, settings.outside.range_high = 500.0, 600.0     # the outside sees nothing
+    views = [top_view(world(spheres, c)) for c in CENTRES]
+    assert all(label_ops.seed_in_view(spheres, (32, 32), *v) is None for v in views)
+    helpers.add_envelope(spheres, [(world(spheres, CENTRES[0]), enclosing((R + 1.5) * SPACING))])
+    assert bpy.ops.mida.grow_label(location=world(spheres, CENTRES[0])) == {'FINISHED'}
+    found = [label_ops.seed_in_view(spheres, (32, 32), *v) is not None for v in views]
+    assert found == [True, False]                      # the envelope holds sphere 0
+    settings.region_source = 'LABELS'
+    helpers.add_envelope(spheres, [(world(spheres, CENTRES[1]), enclosing((R + 1.5) * SPACING))])
+    found = [label_ops.seed_in_view(spheres, (32, 32), *v) is not None for v in views]
+    assert found == [True, False]                      # the label, not the envelope (now both spheres)
+    settings.labels[0].show = False
+    assert all(label_ops.seed_in_view(spheres, (32, 32), *v) is None for v in views)
