@@ -151,3 +151,22 @@ def test_labels_and_envelope_are_one_or_the_other():
     assert "WITH_LABELS" in gpu_shaders.raymarch_defines(with_labels=True)
     with pytest.raises(ValueError):
         gpu_shaders.raymarch_defines(with_envelope=True, with_labels=True)
+
+
+def test_the_inside_passes_hold_the_labels(empty_scene, tmp_path):
+    """Render passes with labels as the region: Inside Only is the labels under the inside style
+    alone (the reference with the outside hidden), Outside Only the rest, Envelope empty."""
+    import test_passes
+    obj, scene, mask = label_scene(tmp_path)
+    test_passes.enable_passes(scene)
+    _, extra = test_passes.render_with_passes()
+    settings = obj.data.mida
+    settings.outside.mode = "hidden"
+    inside_ref = reference_with_labels(obj, scene, mask)
+    settings.outside.mode, settings.inside.mode = "mida", "hidden"
+    outside_ref = reference_with_labels(obj, scene, mask)
+    assert inside_ref[..., 3].max() > 0.3 and outside_ref[..., 3].max() > 0.3
+    assert_close(extra["Inside Only"], inside_ref, tol=TOL)
+    assert_close(extra["Inside Mask"][..., 0], inside_ref[..., 3], tol=TOL)
+    assert_close(extra["Outside Only"], outside_ref, tol=TOL)
+    assert not extra["Envelope"].any()
