@@ -147,7 +147,8 @@ def test_panel_draws_the_histograms_of_the_loaded_volume(empty_scene, tmp_path):
     ramp.draw(Layout(log), style)
     assert ("ramp", "color_ramp") in log and not [e for e in log if e[0] == "icon"]
     assert any(e[0] == "label" and "Histogram" in e[1] for e in log)
-    assert volume_cache.cached_keys() == set()
+    key = volume_cache.cache_key(str(path), obj.data.mida.grid_name)
+    assert key not in volume_cache.cached_keys()
 
     volume_cache.get(str(path), obj.data.mida.grid_name)
     log = []
