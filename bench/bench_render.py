@@ -697,6 +697,15 @@ def peer_lines(mida: dict, vtk: dict) -> list:
             if f and fs:
                 line += f", VTK fixed point {fs['median_s'] / f['median_s']:.2f}x"
             out.append(line + " (medians of this run).")
+    if any(s == "minip" for s, _ in by):
+        out.append("MinIP's images differ by definition: VTK's MINIMUM_INTENSITY takes the minimum of every sample "
+                   "along the ray, which is the air around the phantom (below the range, transparent: a black "
+                   "image), MIDA's MinIP the minimum within the range; the timing compares the same loop.")
+    if any(s == "mip" for s, _ in by):
+        out.append("MIP's images match in shape; MIDA's is tinted by the add-on's default base colour (the mode "
+                   "style keeps it), VTK's grey.")
+    out.append("All ratios are from this one run: the machine is shared with other engineers, and absolute "
+               "times move by up to 2x between runs.")
     return out
 
 
