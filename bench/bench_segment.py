@@ -132,11 +132,11 @@ def main(argv=None):
     results = {"shape": values.shape, "seed": seed_file.tolist(), "range": RANGE}
 
     def grow_op():
-        for i in range(len(obj.data.mida_labels)):
+        for i in range(len(obj.data.mida.labels)):
             bpy.ops.mida.remove_label(label_index=0, delete_file=True)
         assert bpy.ops.mida.grow_label(location=tuple(seed_world), label_name="Bone") == {'FINISHED'}
     results["op_grow"], results["op_grow_all"], _ = median_time(grow_op, args.rounds)
-    label = obj.data.mida_labels[0]
+    label = obj.data.mida.labels[0]
     results["voxels"] = label.voxel_count
 
     def extract_op():

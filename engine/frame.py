@@ -146,6 +146,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         envelope=envelope, envelope_color=envelope_color, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
+        background=background_rgba(snapshot) if last_pass else (0.0, 0.0, 0.0, 0.0),
         strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ()))))
 
 
@@ -168,8 +169,13 @@ def _mesh_only_uniforms(view, snapshot, mesh_layers):
                   world_to_camera=np.eye(4), view_z_row=view.view[2], dims=[1.0, 1.0, 1.0, 1.0],
                   march=[1.0, 1.0, 0.0, 0.0], pixels=[x, y, view.full_size[0], view.full_size[1]],
                   cells=[8.0, 1.0, 1.0, 1.0], visible_lo=[1.0, 1.0, 1.0, 0.0], envelope=[1.0, 1.0, 1.0, 0.0],
-                  meshes=[mesh_layers, 1.0, 0.0, 1.0])
+                  meshes=[mesh_layers, 1.0, 0.0, 1.0], background=background_rgba(snapshot))
     return gpu_shaders.pack_block(_LAYOUT, values)
+
+
+def background_rgba(snapshot):
+    """The world colour, premultiplied: nothing with a transparent film."""
+    return (0.0, 0.0, 0.0, 0.0) if snapshot.transparent else (*snapshot.background[:3], 1.0)
 
 
 def march_defines(vol, baked):
@@ -271,12 +277,14 @@ class FrameRenderer:
         _, _, width, height = view.rect
         targets = [(gpu.types.GPUTexture((width, height), format='RGBA32F'),
                     gpu.types.GPUTexture((width, height), format='R32F')) for _ in range(2)]
-        bg = (0.0, 0.0, 0.0, 0.0) if snapshot.transparent else (*snapshot.background[:3], 1.0)
-        targets[0][0].clear(format='FLOAT', value=bg)
+        # the world colour goes under everything on the last pass (over_behind), where the opaque
+        # meshes can hide it; the passes start from transparent
+        targets[0][0].clear(format='FLOAT', value=(0.0, 0.0, 0.0, 0.0))
         targets[0][1].clear(format='FLOAT', value=(FAR_DEPTH,))
         is_ortho = abs(view.proj[3, 3] - 1.0) < 1e-9
         layers = meshes.rasterize(snapshot.meshes, view.view, view.proj, is_ortho, view.full_size, view.rect)
         if not resolved and layers is None:
+            targets[0][0].clear(format='FLOAT', value=background_rgba(snapshot))
             return targets[0]
         mesh_textures = self._mesh_samplers(layers, width, height)
 

@@ -64,17 +64,22 @@ void blend_layers_behind(inout Composite acc, inout Meshes m, Ray r)
 }
 
 /* The ray's colour over what lies behind it: the passes behind (prev_color) and, on the nearest
- * pass, the opaque meshes, which lie behind every volume they clipped. */
+ * pass, the opaque meshes, which lie behind every volume they clipped, and under everything the
+ * world colour, which opaque meshes and holdouts (colour 0, alpha 0, yet opaque) hide. */
 vec4 over_behind(inout Composite acc, Meshes m, Ray r)
 {
   vec4 behind = texelFetch(prev_color, m.texel, 0);
+  bool covered = false;
   if (m.composite && m.present) {
-    vec4 opaque = texelFetch(opaque_color, m.texel, 0);
-    vec4 back = behind + (1.0 - behind.a) * opaque;
-    if (acc.depth == FAR_DEPTH && is_hit(m.t_opaque)) {
+    behind += (1.0 - behind.a) * texelFetch(opaque_color, m.texel, 0);
+    covered = is_hit(m.t_opaque);
+    if (acc.depth == FAR_DEPTH && covered) {
       acc.depth = view_depth(r, m.t_opaque);
     }
-    return vec4(acc.C, acc.A) + (1.0 - acc.A) * back;
   }
-  return vec4(acc.C, acc.A) + (1.0 - acc.A) * behind;
+  vec4 result = vec4(acc.C, acc.A) + (1.0 - acc.A) * behind;
+  if (m.composite && !covered) {
+    result += (1.0 - result.a) * frame.background;
+  }
+  return result;
 }

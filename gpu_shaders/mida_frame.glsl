@@ -32,6 +32,7 @@ struct MidaFrame {
   vec4 screen_flags;      /* show edges (1/0) */
   vec4 meshes;            /* transparent layers; 1 when this pass composites the meshes; 1 with a volume;
                              1 when the scene has meshes (the mesh textures are valid) */
+  vec4 background;        /* premultiplied world colour, under everything on the last pass (0: film transparent) */
   vec4 lights;            /* x: scene lights in light_* (0: the headlight) */
   vec4 light_pos[MAX_LIGHTS];    /* sun: unit direction towards it, w 0; point, spot: world position, w 1, 2 */
   vec4 light_color[MAX_LIGHTS];  /* colour x energy (sun strength; point, spot power / (4 pi^2)); w: spot cos(half angle) */

@@ -142,3 +142,27 @@ def test_meshes_without_volumes_still_render(empty_scene, tmp_path):
     inner = interior(hit)
     assert np.allclose(gpu[inner][:, 3], 1.0) and gpu[inner][:, 1].min() > 0.1
     assert np.allclose(gpu[~hit & ~np.roll(hit, 1, 0) & ~np.roll(hit, -1, 0)], 0.0)
+
+
+def test_opaque_cube_hides_the_world_background(empty_scene, tmp_path):
+    """With an opaque film the world colour lies under everything: under the opaque meshes it
+    does not show at all, elsewhere every pixel is the transparent render over the world colour."""
+    import bpy
+    obj, scene = scene_with_volume(tmp_path)
+    centre, size, rgba = (1.4, -1.3, 0.9), 0.3, (0.2, 0.6, 1.0, 1.0)
+    add_cube(centre, size, rgba)
+    add_cube((0.0, 0.0, 0.0), 0.6, (0.9, 0.9, 0.2, 1.0))     # inside the volume: volume in front of it
+    clear, _ = helpers.render_frame()
+    world = (0.2, 0.3, 0.4)
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    scene.world.color = world
+    scene.render.film_transparent = False
+    over, _ = helpers.render_frame()
+    expected = clear.copy()
+    expected[..., :3] += (1.0 - clear[..., 3:4]) * np.array(world)
+    expected[..., 3] = 1.0
+    assert np.abs(over - expected).max() < 1e-4
+    _, hit = cube_layers(scene, centre, size, rgba)
+    inner = interior(hit)
+    assert inner.sum() > 4 and np.allclose(over[inner], clear[inner], atol=1e-5)   # the cube, not the world
