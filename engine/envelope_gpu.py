@@ -314,5 +314,10 @@ def retain(keys):
         del _fields[key]
 
 
+def release():
+    """Forget every baked field (render_engine.release_gpu_resources)."""
+    _fields.clear()
+
+
 def cached():
     return dict(_fields)

@@ -218,6 +218,12 @@ _placeholders = {}
 _lut_textures = {}
 
 
+def release_textures():
+    """Forget the placeholder and lookup-table textures (render_engine.release_gpu_resources)."""
+    _placeholders.clear()
+    _lut_textures.clear()
+
+
 def _tf2d_texture(outside, inside):
     """The pass's 2D transfer function texture (TF2D_SIZE x 2 TF2D_SIZE: the outside style's, then the
     inside's), cached by content."""

@@ -14,7 +14,7 @@ from . import snapshot as snapshots
 from . import envelope_gpu, passes as render_passes, status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
 from ..props import gpu_memory_budget_bytes
-from ..reference.mida import FAR_DEPTH
+from ..gpu_shaders.constants import FAR_DEPTH
 
 BAND_ROWS = 256
 
@@ -245,7 +245,20 @@ def register():
         panel.COMPAT_ENGINES.add(MIDA_RenderEngine.bl_idname)
 
 
+def release_gpu_resources():
+    """Drop every cached GPU object (textures, baked fields, compiled shaders): Blender reports
+    what is still allocated when it exits ("Not freed memory blocks"), and a disabled add-on
+    should hold nothing. The caches refill lazily on the next frame."""
+    from .. import gpu_shaders
+    from . import envelope_gpu, frame, volume_cache
+    frame.release_textures()
+    envelope_gpu.release()
+    volume_cache.clear()
+    gpu_shaders.release()
+
+
 def unregister():
+    release_gpu_resources()
     for panel in _compatible_panels():
         panel.COMPAT_ENGINES.discard(MIDA_RenderEngine.bl_idname)
     for cls in reversed(classes):

@@ -22,6 +22,11 @@ _DIR = os.path.dirname(__file__)
 _compiled = {}
 
 
+def release():
+    """Forget the compiled shaders (engine.render_engine.release_gpu_resources)."""
+    _compiled.clear()
+
+
 def source(*names):
     parts = []
     for name in names:
