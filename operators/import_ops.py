@@ -297,8 +297,8 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
             self.report({'WARNING'}, warning)
         dims = " x ".join(map(str, result.shape))
         spacing = " x ".join(f"{s:.3g}" for s in result.spacing)
-        self.report({'INFO'}, f"Imported {obj.name}: {detect.FORMAT_LABELS[result.fmt]} "
-                              f"{result.modality or ''} {dims} voxels of {spacing} mm -> {result.vdb_path}")
+        kind = " ".join(filter(None, (detect.FORMAT_LABELS[result.fmt], result.modality)))
+        self.report({'INFO'}, f"Imported {obj.name}: {kind} {dims} voxels of {spacing} mm -> {result.vdb_path}")
         return {'FINISHED'}
 
     # -- UI: worker thread, progress, Esc ------------------------------------------
