@@ -31,6 +31,18 @@ class Mode:
                                 # where a uniform branch skips it
 
 
+def range_intervals(style):
+    """The visible values of a mode that draws its whole range (an empty range draws nothing)."""
+    return [(style.low, style.high)] if style.visible else []
+
+
+def draw_range(layout, style):
+    """The range rows every mode with a visible range starts its panel with."""
+    col = layout.column(align=True)
+    col.prop(style, "range_low", text="Range Low")
+    col.prop(style, "range_high", text="High")
+
+
 MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NAMES}
 
 

@@ -3,7 +3,7 @@ numpy twin: reference/modes/mida.py."""
 
 import numpy as np
 
-from . import Mode, ramp, shading
+from . import Mode, draw_range, ramp, range_intervals, shading
 
 
 def pack(style, data_range):
@@ -24,13 +24,11 @@ def lut(style):
 def visible_intervals(style):
     """Values in [low, high] are drawn (opacity 0 still sets the running maximum); an empty range
     draws nothing."""
-    return [(style.low, style.high)] if style.visible else []
+    return range_intervals(style)
 
 
 def draw(layout, style):
-    col = layout.column(align=True)
-    col.prop(style, "range_low", text="Range Low")
-    col.prop(style, "range_high", text="High")
+    draw_range(layout, style)
     layout.prop(style, "use_ramp")
     if style.use_ramp:
         ramp.draw(layout, style)

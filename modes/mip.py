@@ -2,7 +2,7 @@
 numpy twin: reference/modes/mip.py."""
 
 from ..reference.style import MIP_GAIN
-from . import Mode
+from . import Mode, draw_range, range_intervals
 
 
 def pack(style, data_range):
@@ -11,17 +11,11 @@ def pack(style, data_range):
             "color": [*(MIP_GAIN * float(c) for c in style.base_color), 0.0]}
 
 
-def visible_intervals(style):
-    return [(style.low, style.high)] if style.visible else []
-
-
 def draw(layout, style):
-    col = layout.column(align=True)
-    col.prop(style, "range_low", text="Range Low")
-    col.prop(style, "range_high", text="High")
+    draw_range(layout, style)
     layout.prop(style, "base_color")
 
 
 MODE = Mode(name="mip", label="MIP", description="Maximum intensity projection: the highest value of the "
             "range along the ray, in the base colour", properties=("range_low", "range_high", "base_color"),
-            pack=pack, visible_intervals=visible_intervals, draw=draw)
+            pack=pack, visible_intervals=range_intervals, draw=draw)

@@ -92,15 +92,9 @@ class MIDA_OT_style_ramp_new(bpy.types.Operator):
     region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
 
     def execute(self, context):
-        style = getattr(context, "mida_style", None)
-        if style is None or self.volume:
-            volume = bpy.data.volumes.get(self.volume) if self.volume else None
-            if volume is None and not self.volume and active_volume(context) is not None:
-                volume = active_volume(context).data
-            if volume is None:
-                self.report({'ERROR'}, f"no volume {self.volume!r}" if self.volume else "no active volume")
-                return {'CANCELLED'}
-            style = getattr(volume.mida, self.region.lower())
+        style = _style_of(self, context)
+        if style is None:
+            return {'CANCELLED'}
         new_style_ramp(style, f"MIDA Ramp {style.id_data.name} {style.path_from_id().rsplit('.', 1)[-1]}")
         return {'FINISHED'}
 
