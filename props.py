@@ -345,6 +345,10 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
     use_jitter: BoolProperty(
         name="Jitter", description="Offset each ray's start per pixel and frame to avoid wood-grain rings",
         default=True, update=_tag_owner)
+    render_samples: IntProperty(
+        name="Render Samples", description="Jittered frames averaged per pixel in a final render: more "
+        "samples remove the jitter grain (the noise falls as 1 / sqrt(samples)), each costs a frame",
+        default=8, min=1, soft_max=64, max=4096, update=_tag_owner)
     brush: PointerProperty(type=MIDA_BrushSettings, name="Envelope Brush")
     screen_strokes: CollectionProperty(type=MIDA_ScreenStroke, name="Screen Envelope")
     screen_threshold: FloatProperty(

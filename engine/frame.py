@@ -25,6 +25,7 @@ class FrameView:
     full_size: tuple          # (width, height) of the whole image
     rect: tuple               # (x, y, width, height) of the part drawn now
     camera_view_proj: np.ndarray = None   # scene camera, for the 2D envelope; None: no 2D envelope
+    sample: int = 0           # index of this frame in an accumulation of jittered frames (its jitter)
 
 
 @dataclass
@@ -140,6 +141,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         ndc_to_world=ndc_to_world, world_to_index=world_to_index, world_to_camera=world_to_camera,
         view_z_row=view.view[2], dims=[*dims, max_steps],
         march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
+        sampling=[float(view.sample), 0.0, 0.0, 0.0],
         pixels=[x, y, view.full_size[0], view.full_size[1]],
         cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
         visible_lo=box[0], visible_hi=box[1],

@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 from . import snapshot as snapshots
-from . import envelope_gpu, passes as render_passes, status, volume_cache
+from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
 from ..props import gpu_memory_budget_bytes
 from ..gpu_shaders.constants import FAR_DEPTH
@@ -85,19 +85,20 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 status.begin_frame()
                 update_volume_limits()
                 rows = list(range(0, h, BAND_ROWS))
+                # without jitter every sample would be the same frame
+                samples = scene.mida.render_samples if snap.use_jitter else 1
                 with envelope_gpu.final_bakes():     # frame N alone equals frame N of an animation
                     for done, row in enumerate(rows):
                         if self.test_break():
                             break
                         self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}")
                         band_h = min(BAND_ROWS, h - row)
-                        frame_view = FrameView(view, proj, full_size, (x, y + row, w, band_h), proj @ view)
-                        color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
-                        color[row:row + band_h] = read_texture(color_tex, 4)
-                        depth[row:row + band_h] = read_texture(depth_tex, 1)
+                        band = (x, y + row, w, band_h)
+                        color[row:row + band_h], depth[row:row + band_h] = self._band_mean(
+                            snap, view, proj, full_size, band, samples)
                         for which, variant_snap in variant_snaps.items():
-                            variant_tex, _ = self.frame_renderer.draw(variant_snap, frame_view, self._report_volume)
-                            variant_colors[which][row:row + band_h] = read_texture(variant_tex, 4)
+                            variant_colors[which][row:row + band_h], _ = self._band_mean(
+                                variant_snap, view, proj, full_size, band, samples)
                         self.update_progress((done + 1) / len(rows))
                 for name, note in status.new_notes():
                     self.report({'WARNING'}, f"MIDA: {name}: {note}")
@@ -130,6 +131,14 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         for hook in PASS_HOOKS:
             hook(extra)
         _return_freed_memory()
+
+    def _band_mean(self, snap, view, proj, full_size, band, samples):
+        """(colour, depth) arrays of a band: the mean of its jittered samples (progressive.SampleMean)."""
+        def draw_sample(index):
+            frame_view = FrameView(view, proj, full_size, band, proj @ view, sample=index)
+            color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
+            return read_texture(color_tex, 4), read_texture(depth_tex, 1)
+        return progressive.mean_of_samples(draw_sample, samples)
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')

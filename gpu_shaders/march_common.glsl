@@ -16,9 +16,14 @@ uint pcg_hash(uint v)
   return (word >> 22u) ^ word;
 }
 
+/* The ray start offset in [0, 1) of a pixel, frame and sample (frame.sampling.x): sample 0 is the
+ * frame's own jitter, so a one-sample frame is unchanged; later samples of an accumulation get
+ * independent offsets, still a function of the frame alone (frame N alone equals frame N of an
+ * animation). reference/mida.py jitter is the twin. */
 float pixel_jitter(uvec2 px, uint frame_number)
 {
-  uint h = pcg_hash(px.x + pcg_hash(px.y + pcg_hash(frame_number)));
+  uint seed = frame_number ^ (uint(frame.sampling.x) * 2654435769u);
+  uint h = pcg_hash(px.x + pcg_hash(px.y + pcg_hash(seed)));
   return float(h >> 8u) / 16777216.0;
 }
 

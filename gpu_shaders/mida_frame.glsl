@@ -8,6 +8,7 @@ struct MidaFrame {
   vec4 view_z_row;        /* view-space z of a world point is dot(view_z_row, vec4(p, 1)) */
   vec4 dims;              /* voxel counts ni, nj, nk; w: maximum number of steps */
   vec4 march;             /* step (world units), opacity exponent, jitter on, frame */
+  vec4 sampling;          /* x: the sample index of this pass in an accumulation (the jitter's seed) */
   vec4 pixels;            /* rect offset x, y in the full frame; full width, height */
   vec4 cells;             /* macro-cell edge in voxels; cell counts along i, j, k */
   vec4 visible_lo;        /* index-space box of the cells some style can see (xyz) */

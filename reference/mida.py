@@ -28,10 +28,12 @@ def pcg_hash(v):
         return (word >> np.uint32(22)) ^ word
 
 
-def jitter(px, py, frame):
-    """Per-pixel, per-frame ray start offset in [0, 1)."""
+def jitter(px, py, frame, sample=0):
+    """Per-pixel ray start offset in [0, 1) of a frame and a sample index of its accumulation
+    (the shader's pixel_jitter): sample 0 is the frame's own offset."""
     with np.errstate(over="ignore"):
-        h = pcg_hash(np.asarray(px, np.uint32) + pcg_hash(np.asarray(py, np.uint32) + pcg_hash(np.uint32(frame & 0xFFFFFFFF))))
+        seed = np.uint32(frame & 0xFFFFFFFF) ^ (np.uint32(sample) * np.uint32(2654435769))
+        h = pcg_hash(np.asarray(px, np.uint32) + pcg_hash(np.asarray(py, np.uint32) + pcg_hash(seed)))
     return (h >> np.uint32(8)).astype(np.float64) / float(1 << 24)
 
 
@@ -165,7 +167,7 @@ class Rays:
         return -(world @ self.view_z[:3] + self.view_z[3])
 
 
-def _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, frame):
+def _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, frame, sample=0):
     ndc_to_world = np.linalg.inv(np.asarray(proj) @ np.asarray(view))
     world_to_index = np.linalg.inv(np.asarray(index_to_world))
     origin, direction, seg_len, px, py = pixel_rays(ndc_to_world, full_size, rect)
@@ -176,7 +178,7 @@ def _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, fr
     t_exit = np.minimum(t_exit, seg_len)
     if meshes is not None:
         t_exit = np.minimum(t_exit, meshes.opaque_t)
-    jit = jitter(px, py, frame) if use_jitter else np.zeros(px.shape)
+    jit = jitter(px, py, frame, sample) if use_jitter else np.zeros(px.shape)
     return Rays(origin, direction, o_i, d_i, t_enter, t_exit, jit, np.asarray(index_to_world), world_to_index,
                 np.asarray(view)[2])
 
@@ -355,7 +357,19 @@ class Events:
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None):
+                  screen=None, meshes=None, lights=(), labels=None, samples=1):
+    """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background: the mean
+    of samples jittered frames (sample indices 0 .. samples - 1; RGBA averaged, the depth sample
+    0's, as engine/progressive.py SampleMean). The arguments are render_sample's."""
+    frames = [render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect, step,
+                            sample_rate, use_jitter, frame, inside, envelope, screen, meshes, lights, labels,
+                            sample) for sample in range(max(1, samples) if use_jitter else 1)]
+    return np.mean([rgba for rgba, _ in frames], axis=0), frames[0][1]
+
+
+def render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
+                  step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
+                  screen=None, meshes=None, lights=(), labels=None, sample=0):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same); each draws its
@@ -377,7 +391,7 @@ def render_volume(values, index_to_world, style, data_range, view, proj, full_si
         step = voxel_edge / sample_rate
     exponent = step / voxel_edge
     n = np.array(values.shape, dtype=np.float64)
-    rays = _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, frame)
+    rays = _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, frame, sample)
     shape = rays.t_enter.shape
     in_screen = np.zeros(shape, bool)
     if screen is not None and len(screen.strokes):

@@ -34,7 +34,9 @@ def add_volume(path, name="Volume", low=None, high=None, **style):
     return obj
 
 
-def setup_render(width, height, transparent=True, jitter=False, fmt='R32F'):
+def setup_render(width, height, transparent=True, jitter=False, fmt='R32F', samples=1):
+    """The scene set up for a MIDA final render; samples: render_samples (1 keeps tests fast: the
+    default averages many jittered frames)."""
     import bpy
     scene = bpy.context.scene
     scene.render.engine = 'MIDA'
@@ -42,6 +44,7 @@ def setup_render(width, height, transparent=True, jitter=False, fmt='R32F'):
     scene.render.resolution_percentage = 100
     scene.render.film_transparent = transparent
     scene.mida.use_jitter = jitter
+    scene.mida.render_samples = samples
     scene.mida.texture_format = fmt
     scene.view_settings.view_transform = 'Standard'
     return scene
@@ -129,6 +132,7 @@ def reference_frame(obj, scene, frame=None, with_overlay=True):
                                      (entry.grid.value_min, entry.grid.value_max), view, proj, full, rect,
                                      sample_rate=obj.data.mida.sample_rate,
                                      use_jitter=scene.mida.use_jitter,
+                                     samples=scene.mida.render_samples,
                                      frame=scene.frame_current if frame is None else frame,
                                      inside=inside, envelope=envelope, screen=screen)
     if screen is not None and with_overlay and not scene.mida.show_envelope_edges:

@@ -51,6 +51,9 @@ class MIDA_PT_volume(MidaPanel, bpy.types.Panel):
         layout.prop(settings, "sample_rate")
         layout.prop(context.scene.mida, "texture_format")
         layout.prop(context.scene.mida, "use_jitter")
+        row = layout.row()
+        row.active = context.scene.mida.use_jitter      # without jitter every sample is the same frame
+        row.prop(context.scene.mida, "render_samples")
         _draw_message(layout, status.note_for(obj.name), 'INFO')
         error = status.error_for(obj.name)
         if error:

@@ -1,0 +1,91 @@
+"""Sample accumulation (render_samples): the running mean, the GPU against the numpy reference's
+same accumulation, and the noise falling as 1 / sqrt(samples)."""
+
+import numpy as np
+
+import helpers
+from test_gpu_vs_reference import assert_close, scene_with_volume
+from test_passes import enable_passes, render_with_passes
+
+W, H = 40, 32
+
+
+def test_sample_mean_is_the_mean_of_the_samples_and_keeps_the_first_depth():
+    from mida_paint.engine import progressive
+    rng = np.random.default_rng(4)
+    colors = rng.random((5, 3, 2, 4)).astype(np.float32)
+    depths = rng.random((5, 3, 2, 1)).astype(np.float32)
+    mean = progressive.SampleMean()
+    for color, depth in zip(colors, depths):
+        mean.add(color, depth)
+    assert mean.count == 5
+    np.testing.assert_allclose(mean.color, colors.mean(axis=0), atol=1e-6)
+    assert np.array_equal(mean.depth, depths[0])
+    mean.reset()
+    mean.add(colors[3], depths[3])
+    assert mean.count == 1 and np.array_equal(mean.color, colors[3]) and np.array_equal(mean.depth, depths[3])
+    # a sample of another size (the viewport resized) starts again
+    mean.add(colors[0][:2], depths[0][:2])
+    assert mean.count == 1 and mean.color.shape == (2, 2, 4)
+    color, depth = progressive.mean_of_samples(lambda i: (colors[i], depths[i]), 3)
+    np.testing.assert_allclose(color, colors[:3].mean(axis=0), atol=1e-6)
+    assert np.array_equal(depth, depths[0])
+
+
+def jittered_scene(tmp_path, samples):
+    obj = scene_with_volume(tmp_path, gamma=0.0)
+    obj.location = (-0.8, -0.8, -0.4)
+    scene = helpers.setup_render(W, H, jitter=True, samples=samples)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    return obj, scene
+
+
+def test_accumulated_frames_match_the_reference_accumulation(empty_scene, tmp_path):
+    obj, scene = jittered_scene(tmp_path, samples=4)
+    enable_passes(scene, ("Outside Only",))
+    gpu, extra = render_with_passes()
+    _, gpu_depth = helpers.render_frame()
+    ref, ref_depth = helpers.reference_frame(obj, scene)
+    assert ref[..., 3].max() > 0.3, "the volume should show"
+    assert_close(gpu, ref)
+    # no envelope: every sample is outside, so Outside Only is the same average (passes average alike)
+    assert_close(extra["Outside Only"], ref)
+    # the depth is the first sample's: the one-sample frame's
+    scene.mida.render_samples = 1
+    one, one_depth = helpers.render_frame()
+    assert np.array_equal(gpu_depth, one_depth)
+    hit = np.abs(ref_depth - gpu_depth) < 1e-3
+    assert hit.mean() > 0.99
+    # and the average really is a different image from its first sample
+    assert np.abs(one - gpu).max() > 4 / 255
+
+
+def test_accumulation_noise_falls_as_one_over_sqrt_samples(empty_scene, tmp_path):
+    """The error against a many-sample reference (other frame seeds, so independent jitter): about
+    halved for 4x the samples. With a 64-sample truth the expected ratios are sqrt(1 + 1/64) /
+    sqrt(1/n + 1/64): 1.97 for 4 samples, 3.6 for 16."""
+    obj, scene = jittered_scene(tmp_path, samples=64)
+    truth, _ = helpers.reference_frame(obj, scene, frame=1000)
+    errors = {}
+    for samples in (1, 4, 16):
+        scene.mida.render_samples = samples
+        gpu, _ = helpers.render_frame()
+        errors[samples] = float(np.sqrt(np.mean((gpu - truth) ** 2)))
+    assert errors[1] > 2e-3, f"one sample should show grain (rms {errors[1]:.4f})"
+    assert 1.5 < errors[1] / errors[4] < 2.6, errors
+    assert 2.6 < errors[1] / errors[16] < 5.0, errors
+
+
+def test_without_jitter_one_frame_is_drawn_whatever_the_samples(empty_scene, tmp_path, monkeypatch):
+    from mida_paint.engine import frame
+    obj, scene = jittered_scene(tmp_path, samples=8)
+    scene.mida.use_jitter = False
+    draws = []
+    original = frame.FrameRenderer.draw
+    monkeypatch.setattr(frame.FrameRenderer, "draw", lambda self, *a: draws.append(a[1].sample) or original(self, *a))
+    helpers.render_frame()
+    assert draws == [0]
+    scene.mida.use_jitter = True
+    draws.clear()
+    helpers.render_frame()
+    assert draws == list(range(8))
