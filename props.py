@@ -349,6 +349,10 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
         name="Render Samples", description="Jittered frames averaged per pixel in a final render: more "
         "samples remove the jitter grain (the noise falls as 1 / sqrt(samples)), each costs a frame",
         default=8, min=1, soft_max=64, max=4096, update=_tag_owner)
+    viewport_samples: IntProperty(
+        name="Viewport Samples", description="Jittered frames the Rendered viewport averages while nothing "
+        "changes, one per redraw (0: keep refining)", default=16, min=0, soft_max=64, max=4096,
+        update=_tag_owner)
     brush: PointerProperty(type=MIDA_BrushSettings, name="Envelope Brush")
     screen_strokes: CollectionProperty(type=MIDA_ScreenStroke, name="Screen Envelope")
     screen_threshold: FloatProperty(

@@ -46,3 +46,39 @@ def mean_of_samples(draw_sample, samples):
         color, depth = draw_sample(index)
         mean.add(color, depth)
     return mean.color, mean.depth
+
+
+class ViewportAccumulation:
+    """What the Rendered viewport draws next while it refines, and the running mean it shows.
+
+    A frame is identified by its key (view and projection matrices, region size: what the
+    viewport passes); invalidate() is view_update's (any depsgraph change). A new key or an
+    invalidation starts again from sample 0; otherwise each redraw adds the next jittered sample
+    until target samples are averaged (target 0: refine without end). view_draw asks
+    next_sample(), draws that sample, add()s it, shows the mean and tags a redraw while
+    wants_more().
+    """
+
+    def __init__(self):
+        self.mean = SampleMean()
+        self.key = None
+
+    def invalidate(self):
+        self.key = None
+        self.mean.reset()
+
+    def next_sample(self, key, target):
+        """The sample index to draw for this key, or None when the mean already has target samples."""
+        if key != self.key:
+            self.key = key
+            self.mean.reset()
+        if target > 0 and self.mean.count >= target:
+            return None
+        return self.mean.count
+
+    def add(self, color):
+        """Fold in the drawn sample; returns the mean to show."""
+        return self.mean.add(color)
+
+    def wants_more(self, target):
+        return target <= 0 or self.mean.count < target

@@ -61,6 +61,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.frame_renderer = FrameRenderer()
+        self.accumulation = progressive.ViewportAccumulation()     # the viewport's refinement
+        self._shown = None          # the viewport's last drawn texture (the finished mean)
 
     # -- final render -----------------------------------------------------
     def render(self, depsgraph):
@@ -154,6 +156,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
 
     # -- viewport ---------------------------------------------------------
     def view_update(self, context, depsgraph):
+        self.accumulation.invalidate()      # any data change starts the refinement again
         self.tag_redraw()
 
     def view_draw(self, context, depsgraph):
@@ -172,19 +175,35 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             view = FrameView(np.array(rv3d.view_matrix, dtype=np.float64),
                              np.array(rv3d.window_matrix, dtype=np.float64), size, (0, 0, *size),
                              camera_view_proj)
-            snap = snapshots.take(depsgraph, context.space_data)
-            if any(not vol.ranges_initialized for vol in snap.volumes):
-                _schedule_histogram_ranges()
-            status.begin_frame()
-            update_volume_limits()
-            viewport = gpu.state.viewport_get()
-            color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
-            gpu.state.viewport_set(*viewport)
+            # refine while nothing changes: one more jittered sample per redraw, averaged; a
+            # finished mean is shown again without drawing
+            target = scene.mida.viewport_samples if scene.mida.use_jitter else 1
+            key = (view.view.tobytes(), view.proj.tobytes(), size,
+                   None if camera_view_proj is None else camera_view_proj.tobytes())
+            sample = self.accumulation.next_sample(key, target)
+            if sample is not None or self._shown is None:
+                view.sample = sample or 0
+                snap = snapshots.take(depsgraph, context.space_data)
+                if any(not vol.ranges_initialized for vol in snap.volumes):
+                    _schedule_histogram_ranges()
+                status.begin_frame()
+                update_volume_limits()
+                viewport = gpu.state.viewport_get()
+                color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
+                gpu.state.viewport_set(*viewport)
+                mean = self.accumulation.add(read_texture(color_tex, 4))
+                if self.accumulation.mean.count > 1:
+                    color_tex = gpu.types.GPUTexture(size, format='RGBA32F',
+                                                     data=gpu.types.Buffer('FLOAT', mean.size, mean.ravel()))
+                self._shown = color_tex
+            color_tex = self._shown
             gpu.state.blend_set('ALPHA_PREMULT')
             self.bind_display_space_shader(depsgraph.scene)
             draw_texture_2d(color_tex, (0, 0), size[0], size[1])
             self.unbind_display_space_shader()
             gpu.state.blend_set('NONE')
+            if self.accumulation.wants_more(target):
+                self.tag_redraw()
         except Exception:
             _debug_traceback()
 

@@ -89,3 +89,86 @@ def test_without_jitter_one_frame_is_drawn_whatever_the_samples(empty_scene, tmp
     draws.clear()
     helpers.render_frame()
     assert draws == list(range(8))
+
+
+def test_viewport_accumulation_refines_to_the_target_and_restarts_on_any_change():
+    from mida_paint.engine import progressive
+    rng = np.random.default_rng(7)
+    acc = progressive.ViewportAccumulation()
+    key = ("view", "proj", (4, 3))
+    drawn = []
+    for _ in range(6):                       # six redraws with nothing changing, target 4
+        index = acc.next_sample(key, 4)
+        if index is None:
+            assert not acc.wants_more(4)
+            continue
+        drawn.append(rng.random((3, 4, 4)).astype(np.float32))
+        shown = acc.add(drawn[-1])
+        assert index == len(drawn) - 1       # sample indices 0, 1, 2, 3: each a new jitter
+    assert len(drawn) == 4
+    np.testing.assert_allclose(shown, np.mean(drawn, axis=0), atol=1e-6)
+    # the view moved: from sample 0 again
+    assert acc.next_sample(("moved", "proj", (4, 3)), 4) == 0 and acc.wants_more(4)
+    acc.add(drawn[0])
+    assert acc.next_sample(("moved", "proj", (4, 3)), 4) == 1
+    # a depsgraph update (view_update) restarts at the same view too
+    acc.invalidate()
+    assert acc.next_sample(("moved", "proj", (4, 3)), 4) == 0
+    # a region resize is a new key, and a sample of the new size replaces the old mean
+    assert acc.next_sample(("moved", "proj", (8, 3)), 4) == 0
+    assert acc.add(rng.random((3, 8, 4))).shape == (3, 8, 4)
+    # target 0 refines without end; target 1 (no jitter) draws once
+    acc.invalidate()
+    for index in range(20):
+        assert acc.next_sample(key, 0) == index
+        acc.add(drawn[0])
+        assert acc.wants_more(0)
+    acc.invalidate()
+    assert acc.next_sample(key, 1) == 0
+    acc.add(drawn[0])
+    assert acc.next_sample(key, 1) is None and not acc.wants_more(1)
+
+
+def test_sample_settings_are_keyframable_scene_data(empty_scene):
+    scene = empty_scene
+    assert scene.mida.viewport_samples == 16 and scene.mida.render_samples == 8
+    scene.mida.keyframe_insert("render_samples", frame=1)   # keyframable like every setting
+
+
+def test_view_draw_refines_one_sample_per_redraw(empty_scene, tmp_path, monkeypatch):
+    """view_draw never runs headless; here it is called from inside a final render (which has the
+    GPU context) with a stand-in context: the samples it draws, and the mean it shows (equal to a
+    3-sample final render's: the same accumulation)."""
+    from types import SimpleNamespace
+    from mida_paint.engine import frame, render_engine
+    obj, scene = jittered_scene(tmp_path, samples=1)
+    scene.mida.viewport_samples = 3
+    drawn, shown, wants = [], [], []
+    original = frame.FrameRenderer.draw
+    monkeypatch.setattr(frame.FrameRenderer, "draw", lambda self, snap, view, rep: drawn.append(view.sample) or
+                        original(self, snap, view, rep))
+
+    def fake_render(self, depsgraph):
+        from mida_paint.engine import snapshot
+        view, proj = snapshot.camera_matrices(depsgraph, depsgraph.scene.camera, W, H)
+        context = SimpleNamespace(region=SimpleNamespace(width=W, height=H), space_data=None,
+                                  region_data=SimpleNamespace(view_perspective='PERSP', view_matrix=view,
+                                                              window_matrix=proj))
+        for _ in range(5):
+            self.view_draw(context, depsgraph)
+            shown.append(frame.read_texture(self._shown, 4))
+            wants.append(self.accumulation.wants_more(3))
+        self.view_update(context, depsgraph)
+        self.view_draw(context, depsgraph)
+
+    monkeypatch.setattr(render_engine, "_debug_traceback", lambda: (_ for _ in ()).throw(AssertionError("view_draw failed")))
+    monkeypatch.setattr(render_engine.MIDA_RenderEngine, "render", fake_render)
+    import bpy
+    bpy.ops.render.render()
+    assert drawn == [0, 1, 2, 0]             # three samples, two redraws that draw nothing, a restart
+    assert wants == [True, True, False, False, False]     # redraws are tagged while samples remain
+    assert np.array_equal(shown[2], shown[4]) and not np.array_equal(shown[0], shown[2])
+    monkeypatch.undo()
+    scene.mida.render_samples = 3
+    final, _ = helpers.render_frame()
+    np.testing.assert_allclose(shown[2], final, atol=1e-6)

@@ -51,9 +51,10 @@ class MIDA_PT_volume(MidaPanel, bpy.types.Panel):
         layout.prop(settings, "sample_rate")
         layout.prop(context.scene.mida, "texture_format")
         layout.prop(context.scene.mida, "use_jitter")
-        row = layout.row()
+        row = layout.row(align=True)
         row.active = context.scene.mida.use_jitter      # without jitter every sample is the same frame
-        row.prop(context.scene.mida, "render_samples")
+        row.prop(context.scene.mida, "render_samples", text="Render Samples")
+        row.prop(context.scene.mida, "viewport_samples", text="Viewport")
         _draw_message(layout, status.note_for(obj.name), 'INFO')
         error = status.error_for(obj.name)
         if error:
