@@ -369,6 +369,7 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
 
 
 DEFAULT_GPU_MEMORY_MB = 4096
+DEFAULT_NAVIGATION_FPS = 30
 
 
 class MIDA_Preferences(bpy.types.AddonPreferences):
@@ -379,8 +380,22 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
         "(or exceed the GPU's 3D texture size) render through a downsampled copy; the file keeps full resolution",
         default=DEFAULT_GPU_MEMORY_MB, min=1, soft_max=65536, subtype='NONE')
 
+    navigation_fps: IntProperty(
+        name="Navigation Frame Rate", description="While the view or a setting changes, the Rendered "
+        "viewport draws at a reduced resolution (1/2 to 1/4 per axis) chosen from the measured frame times "
+        "to hold this rate; full resolution as soon as nothing changes", default=DEFAULT_NAVIGATION_FPS,
+        min=1, soft_max=120, max=1000)
+
     def draw(self, context):
         self.layout.prop(self, "gpu_memory_mb", text="Volume Memory Budget (MB)")
+        self.layout.prop(self, "navigation_fps", text="Navigation Frame Rate (FPS)")
+
+
+def navigation_fps(context=None):
+    """The navigation frame rate preference (its default without Blender's add-on system)."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(__package__)
+    return addon.preferences.navigation_fps if addon is not None and addon.preferences else DEFAULT_NAVIGATION_FPS
 
 
 def gpu_memory_budget_bytes(context=None):

@@ -331,6 +331,10 @@ class MidaBench:
         scene.render.resolution_percentage = 100
         scene.render.film_transparent = False
         scene.frame_current = 1
+        if "render_samples" in scene.mida.bl_rna.properties:
+            # one jittered pass per pixel, as the VTK peers cast one ray per pixel (the default
+            # Render Samples would average 8 frames)
+            scene.mida.render_samples = 1
         grid = cli.loaded_volume(obj).grid
         assert grid.shape == (args.n,) * 3, grid.shape
         assert np.allclose(grid.index_to_object, np.eye(4)), grid.index_to_object

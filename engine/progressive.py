@@ -67,6 +67,10 @@ class ViewportAccumulation:
         self.key = None
         self.mean.reset()
 
+    def is_new(self, key):
+        """Whether a frame with this key would start again (the view or the data changed)."""
+        return key != self.key
+
     def next_sample(self, key, target):
         """The sample index to draw for this key, or None when the mean already has target samples."""
         if key != self.key:
@@ -82,3 +86,49 @@ class ViewportAccumulation:
 
     def wants_more(self, target):
         return target <= 0 or self.mean.count < target
+
+
+NAVIGATION_DIVISORS = (1, 2, 3, 4)     # navigation frames: 1/d of the pixels per axis
+
+
+class NavigationResolution:
+    """The resolution of the viewport's frames while the view or the data change: the least
+    reduction whose measured frame time holds the target frame rate.
+
+    record() keeps the recent times of frames drawn at each divisor; a divisor never drawn is
+    estimated from the nearest one drawn, the time scaling with the pixel count (1 / d^2: an
+    under-estimate where a frame has fixed costs, corrected once that divisor has been drawn and
+    measured). With no measurement yet, frames are drawn at full resolution (and measured).
+    """
+
+    def __init__(self, history=4):
+        self.history = history
+        self.times = {}              # divisor -> recent frame seconds
+
+    def record(self, seconds, divisor):
+        recent = self.times.setdefault(divisor, [])
+        recent.append(float(seconds))
+        del recent[:-self.history]
+
+    def estimate(self, divisor):
+        """Expected seconds of a frame at this divisor, or None before any frame was measured."""
+        if divisor in self.times:
+            return float(np.median(self.times[divisor]))
+        if not self.times:
+            return None
+        nearest = min(self.times, key=lambda d: abs(d - divisor))
+        return float(np.median(self.times[nearest])) * (nearest / divisor) ** 2
+
+    def divisor(self, target_fps):
+        """The smallest divisor expected to hold target_fps (the largest when none does)."""
+        budget = 1.0 / max(float(target_fps), 1e-3)
+        for divisor in NAVIGATION_DIVISORS:
+            expected = self.estimate(divisor)
+            if expected is None or expected <= budget:
+                return divisor
+        return NAVIGATION_DIVISORS[-1]
+
+
+def reduced_size(size, divisor):
+    """The pixel size of a navigation frame of a (width, height) region."""
+    return max(1, -(-size[0] // divisor)), max(1, -(-size[1] // divisor))

@@ -13,7 +13,7 @@ import numpy as np
 from . import snapshot as snapshots
 from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
-from ..props import gpu_memory_budget_bytes
+from ..props import gpu_memory_budget_bytes, navigation_fps
 from ..gpu_shaders.constants import FAR_DEPTH
 
 BAND_ROWS = 256
@@ -63,6 +63,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         self.frame_renderer = FrameRenderer()
         self.accumulation = progressive.ViewportAccumulation()     # the viewport's refinement
         self._shown = None          # the viewport's last drawn texture (the finished mean)
+        self.navigation = progressive.NavigationResolution()      # measured viewport frame times
 
     # -- final render -----------------------------------------------------
     def render(self, depsgraph):
@@ -180,21 +181,32 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             target = scene.mida.viewport_samples if scene.mida.use_jitter else 1
             key = (view.view.tobytes(), view.proj.tobytes(), size,
                    None if camera_view_proj is None else camera_view_proj.tobytes())
+            changed = self.accumulation.is_new(key)
             sample = self.accumulation.next_sample(key, target)
-            if sample is not None or self._shown is None:
+            divisor = self.navigation.divisor(navigation_fps()) if changed else 1
+            if sample is not None or self._shown is None or divisor > 1:
                 view.sample = sample or 0
                 snap = snapshots.take(depsgraph, context.space_data)
                 if any(not vol.ranges_initialized for vol in snap.volumes):
                     _schedule_histogram_ranges()
                 status.begin_frame()
                 update_volume_limits()
+                if divisor > 1:
+                    # navigating: a reduced frame, drawn upscaled (linear filtering) and not
+                    # accumulated; the redraw tagged below draws full resolution once the view rests
+                    small = progressive.reduced_size(size, divisor)
+                    view = FrameView(view.view, view.proj, small, (0, 0, *small), camera_view_proj)
                 viewport = gpu.state.viewport_get()
+                started = time.perf_counter()
                 color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
+                color = read_texture(color_tex, 4)      # the read waits for the GPU: an honest time
+                self.navigation.record(time.perf_counter() - started, divisor)
                 gpu.state.viewport_set(*viewport)
-                mean = self.accumulation.add(read_texture(color_tex, 4))
-                if self.accumulation.mean.count > 1:
-                    color_tex = gpu.types.GPUTexture(size, format='RGBA32F',
-                                                     data=gpu.types.Buffer('FLOAT', mean.size, mean.ravel()))
+                if divisor == 1:
+                    mean = self.accumulation.add(color)
+                    if self.accumulation.mean.count > 1:
+                        color_tex = gpu.types.GPUTexture(size, format='RGBA32F',
+                                                         data=gpu.types.Buffer('FLOAT', mean.size, mean.ravel()))
                 self._shown = color_tex
             color_tex = self._shown
             gpu.state.blend_set('ALPHA_PREMULT')
@@ -202,7 +214,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             draw_texture_2d(color_tex, (0, 0), size[0], size[1])
             self.unbind_display_space_shader()
             gpu.state.blend_set('NONE')
-            if self.accumulation.wants_more(target):
+            if divisor > 1 or self.accumulation.wants_more(target):
                 self.tag_redraw()
         except Exception:
             _debug_traceback()

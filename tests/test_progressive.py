@@ -145,8 +145,9 @@ def test_view_draw_refines_one_sample_per_redraw(empty_scene, tmp_path, monkeypa
     scene.mida.viewport_samples = 3
     drawn, shown, wants = [], [], []
     original = frame.FrameRenderer.draw
+    sizes = []
     monkeypatch.setattr(frame.FrameRenderer, "draw", lambda self, snap, view, rep: drawn.append(view.sample) or
-                        original(self, snap, view, rep))
+                        sizes.append(view.full_size) or original(self, snap, view, rep))
 
     def fake_render(self, depsgraph):
         from mida_paint.engine import snapshot
@@ -160,15 +161,49 @@ def test_view_draw_refines_one_sample_per_redraw(empty_scene, tmp_path, monkeypa
             wants.append(self.accumulation.wants_more(3))
         self.view_update(context, depsgraph)
         self.view_draw(context, depsgraph)
+        # navigating at a rate no frame holds: the next change draws at the smallest resolution,
+        # the redraw after it (nothing changed) at full resolution again
+        render_engine.navigation_fps = lambda: 1e6
+        self.view_update(context, depsgraph)
+        self.view_draw(context, depsgraph)
+        self.view_draw(context, depsgraph)
 
     monkeypatch.setattr(render_engine, "_debug_traceback", lambda: (_ for _ in ()).throw(AssertionError("view_draw failed")))
     monkeypatch.setattr(render_engine.MIDA_RenderEngine, "render", fake_render)
+    monkeypatch.setattr(render_engine, "navigation_fps", lambda: 1e-3)    # any frame holds it: full frames
     import bpy
     bpy.ops.render.render()
-    assert drawn == [0, 1, 2, 0]             # three samples, two redraws that draw nothing, a restart
+    assert drawn == [0, 1, 2, 0, 0, 0]       # three samples, two redraws that draw nothing, restarts
+    assert sizes == [(W, H)] * 4 + [(W // 4, H // 4), (W, H)]
     assert wants == [True, True, False, False, False]     # redraws are tagged while samples remain
     assert np.array_equal(shown[2], shown[4]) and not np.array_equal(shown[0], shown[2])
     monkeypatch.undo()
     scene.mida.render_samples = 3
     final, _ = helpers.render_frame()
     np.testing.assert_allclose(shown[2], final, atol=1e-6)
+
+
+def test_navigation_resolution_holds_the_target_from_measured_times():
+    from mida_paint.engine import progressive
+    nav = progressive.NavigationResolution()
+    assert nav.divisor(30) == 1                      # nothing measured: full resolution, measured
+    nav.record(0.020, 1)                             # 20 ms full frames hold 30 FPS
+    assert nav.divisor(30) == 1
+    nav.record(0.100, 1)
+    nav.record(0.100, 1)                             # median 100 ms: 1/4 of the pixels -> 25 ms
+    assert nav.estimate(2) == 0.025 and nav.divisor(30) == 2
+    # the reduced frame measured slower than the pixel count says (fixed costs): go lower
+    for _ in range(4):
+        nav.record(0.040, 2)
+    assert nav.estimate(2) == 0.040
+    assert abs(nav.estimate(3) - 0.040 * 4 / 9) < 1e-12 and nav.divisor(30) == 3
+    # only the recent frames count: the view got cheap again
+    for _ in range(4):
+        nav.record(0.010, 1)
+    assert nav.divisor(30) == 1
+    # no divisor holds the rate: the smallest frames
+    slow = progressive.NavigationResolution()
+    slow.record(2.0, 1)
+    assert slow.divisor(30) == progressive.NAVIGATION_DIVISORS[-1] == 4
+    assert progressive.reduced_size((400, 301), 3) == (134, 101)
+    assert progressive.reduced_size((1, 1), 4) == (1, 1)
