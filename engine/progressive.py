@@ -38,11 +38,13 @@ class SampleMean:
         return self.color
 
 
-def mean_of_samples(draw_sample, samples):
+def mean_of_samples(draw_sample, samples, should_stop=None):
     """(mean colour, first depth) of draw_sample(index) -> (color, depth) over sample indices
-    0 .. samples - 1."""
+    0 .. samples - 1; should_stop() (a cancelled render) ends it early, after one sample at least."""
     mean = SampleMean()
     for index in range(max(1, int(samples))):
+        if index and should_stop is not None and should_stop():
+            break
         color, depth = draw_sample(index)
         mean.add(color, depth)
     return mean.color, mean.depth

@@ -94,7 +94,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     for done, row in enumerate(rows):
                         if self.test_break():
                             break
-                        self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}")
+                        self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}"
+                                              f" | {samples} samples")
                         band_h = min(BAND_ROWS, h - row)
                         band = (x, y + row, w, band_h)
                         color[row:row + band_h], depth[row:row + band_h] = self._band_mean(
@@ -141,7 +142,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             frame_view = FrameView(view, proj, full_size, band, proj @ view, sample=index)
             color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
             return read_texture(color_tex, 4), read_texture(depth_tex, 1)
-        return progressive.mean_of_samples(draw_sample, samples)
+        return progressive.mean_of_samples(draw_sample, samples, self.test_break)
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')

@@ -30,6 +30,12 @@ def test_sample_mean_is_the_mean_of_the_samples_and_keeps_the_first_depth():
     color, depth = progressive.mean_of_samples(lambda i: (colors[i], depths[i]), 3)
     np.testing.assert_allclose(color, colors[:3].mean(axis=0), atol=1e-6)
     assert np.array_equal(depth, depths[0])
+    # a cancelled render stops between samples (after the first)
+    asked = []
+    color, _ = progressive.mean_of_samples(lambda i: asked.append(i) or (colors[i], depths[i]), 5,
+                                           should_stop=lambda: len(asked) >= 2)
+    assert asked == [0, 1]
+    np.testing.assert_allclose(color, colors[:2].mean(axis=0), atol=1e-6)
 
 
 def jittered_scene(tmp_path, samples):
