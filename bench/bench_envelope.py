@@ -219,6 +219,7 @@ class EnvelopeBench:
         inside.range_low, inside.range_high = args.inside_range
         inside.base_color = INSIDE_COLOR
         self.scene.mida.texture_format = args.format
+        self.scene.mida.render_samples = 1  # one jittered sample a pixel, as the figures in docs/benchmarks.md were measured
         self.field_timer = FieldTimer()
         self.configs = CONFIGS + (() if args.no_blind else BLIND_CONFIGS)
         self.runs = {c: {"engine": [], "call": [], "envelope_field": [], "warmup": [], "keys": []}

@@ -239,6 +239,7 @@ def still(args, obj, mesh_obj, results, entry, grown):
     scene.render.resolution_percentage = 100
     mesh_obj.hide_render = True
     scene.render.engine = 'MIDA'
+    scene.mida.render_samples = 1  # one jittered sample a pixel, as the figures in docs/benchmarks.md were measured
     scene.render.filepath = os.path.join(OUT, "segment_mida.png")
     t = time.perf_counter()
     bpy.ops.render.render(write_still=True)

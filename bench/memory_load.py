@@ -165,6 +165,7 @@ def render_once(vdb_path: str, fmt: str, scenario: str, size: int) -> dict:
     scene.render.resolution_x = scene.render.resolution_y = size
     scene.render.resolution_percentage = 100
     scene.mida.texture_format = fmt
+    scene.mida.render_samples = 1  # one jittered sample a pixel, as the figures in docs/benchmarks.md were measured
     phases = Phases()
     baseline = proc_status()["VmRSS"]
     reset_peak()

@@ -72,6 +72,7 @@ def build(args, out):
     demo.build_scene(obj)
     scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y = args.size
+    scene.mida.render_samples = 1  # one jittered sample a pixel, as the figures in docs/benchmarks.md were measured
     cam = cli.place_orbit_camera(obj, demo.STILL_AZIMUTH, demo.ELEVATION, name="Window Camera")
     demo.add_window_envelope(obj, cam)
     env = obj.data.mida.envelope
