@@ -91,6 +91,10 @@ class Timer:
 
 # -- data ------------------------------------------------------------------
 
+# Jittered samples a pixel for moving shots (turntable, fly-through): grain that changes every
+# frame reads as film noise and the video encoder smooths it; stills keep the scene default (8).
+MOTION_SAMPLES = 2
+
 def import_scan(nifti_path, blend_path):
     """The scan through the add-on's importer (File > Import > Medical Volume): NIfTI (RAS) ->
     out/mni_t1.vdb in LPS millimetres -> a Volume object, MM units per millimetre, centred at
@@ -198,6 +202,7 @@ def render_flythrough(path, size, frames):
     obj = next(o for o in scene.objects if o.type == 'VOLUME')
     scene.render.resolution_x = scene.render.resolution_y = size
     scene.render.resolution_percentage = 100
+    scene.mida.render_samples = MOTION_SAMPLES
     centre, _radius = visible_sphere(obj, CORTEX_STYLE["range_low"])
     cam = flythrough_ops.make_flythrough(
         bpy.context, 'ORBIT_DOLLY', 1, frames, volume=obj.name, camera="Fly-through Camera",
@@ -274,7 +279,10 @@ def render_turntable(directory, size):
     scene.render.resolution_x = scene.render.resolution_y = size
     scene.render.filepath = os.path.join(directory, "frame_####")
     scene.render.use_file_extension = True
+    samples = scene.mida.render_samples
+    scene.mida.render_samples = MOTION_SAMPLES
     bpy.ops.render.render(animation=True)
+    scene.mida.render_samples = samples
 
 
 def compensation_table(obj, capture, size=200):
