@@ -40,7 +40,8 @@ class SampleMean:
 
 def mean_of_samples(draw_sample, samples, should_stop=None):
     """(mean colour, first depth) of draw_sample(index) -> (color, depth) over sample indices
-    0 .. samples - 1; should_stop() (a cancelled render) ends it early, after one sample at least."""
+    0 .. samples - 1; should_stop() (a cancelled render) ends it early, after one sample at least.
+    Only sample 0's depth is kept, so draw_sample may return None as the depth of the others."""
     mean = SampleMean()
     for index in range(max(1, int(samples))):
         if index and should_stop is not None and should_stop():

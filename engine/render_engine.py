@@ -141,7 +141,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         def draw_sample(index):
             frame_view = FrameView(view, proj, full_size, band, proj @ view, sample=index)
             color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
-            return read_texture(color_tex, 4), read_texture(depth_tex, 1)
+            # the mean keeps the first sample's depth: read the others' colour only
+            return read_texture(color_tex, 4), read_texture(depth_tex, 1) if index == 0 else None
         return progressive.mean_of_samples(draw_sample, samples, self.test_break)
 
     def update_render_passes(self, scene=None, renderlayer=None):

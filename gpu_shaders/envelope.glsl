@@ -204,8 +204,7 @@ void draw_surface(inout Composite acc, Envelope env, Ray r, float t)
   vec3 normal = normalize(transpose(mat3(frame.world_to_index)) * field_gradient(r.o_i + t * r.d_i, env.threshold));
   float shade = 0.25 + 0.75 * abs(dot(normal, r.dir));
   vec3 c_s = frame.envelope_color.rgb * shade;
-  acc.C += (1.0 - acc.A) * env.surface_alpha * c_s;
-  acc.A += (1.0 - acc.A) * env.surface_alpha;
+  composite_sample(acc, c_s, env.surface_alpha);
   if (acc.depth == FAR_DEPTH) {
     acc.depth = view_depth(r, t);
   }

@@ -155,6 +155,13 @@ Composite composite_empty()
                    0.0, vec3(0.0), vec3(0.0), 0.0, 0, false, vec3(0.0), vec3(0.0));
 }
 
+/* Composite a sample of colour c and opacity a front to back (DVR's step, the envelope surface). */
+void composite_sample(inout Composite acc, vec3 c, float a)
+{
+  acc.C += (1.0 - acc.A) * a * c;
+  acc.A += (1.0 - acc.A) * a;
+}
+
 /* Blend a premultiplied colour under what is in front of it (mesh layers), at ray parameter t. */
 void blend_under(inout Composite acc, vec4 rgba, Ray r, float t)
 {
@@ -176,6 +183,19 @@ struct Style {
   vec4 gains;
   int lut_row;
 };
+
+/* The classify test of the modes that see one interval of values (MIDA, MIP and MinIP their range,
+ * DVR the span of its ramp's non-zero opacity): a macro cell's [min, max] meets it, a sample's value
+ * lies in it. An empty range, packed with 1 / width = 0, sees nothing. */
+bool interval_sees(vec2 interval, float inverse_width, vec2 min_max)
+{
+  return inverse_width != 0.0 && min_max.y >= interval.x && min_max.x <= interval.y;
+}
+
+bool interval_visible(vec2 interval, float inverse_width, float v)
+{
+  return !(v < interval.x || v > interval.y || inverse_width == 0.0);
+}
 
 Style region_style(bool inside)
 {

@@ -81,36 +81,39 @@ def new_style_ramp(style, name="MIDA Ramp"):
     return texture
 
 
-class MIDA_OT_style_ramp_new(bpy.types.Operator):
+class StyleOperand:
+    """The region style an operator works on: the panel's (context.mida_style), or the named
+    volume's (or the active object's) region style for scripts."""
+    volume: StringProperty(name="Volume", description="Volume datablock; empty: the panel's style or the "
+                           "active object's volume")
+    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
+
+    def target_style(self, context):
+        """The style, or None after reporting the error."""
+        style = getattr(context, "mida_style", None)
+        if style is None or self.volume:
+            volume = bpy.data.volumes.get(self.volume) if self.volume else None
+            if volume is None and not self.volume and active_volume(context) is not None:
+                volume = active_volume(context).data
+            if volume is None:
+                self.report({'ERROR'}, f"no volume {self.volume!r}" if self.volume else "no active volume")
+                return None
+            style = getattr(volume.mida, self.region.lower())
+        return style
+
+
+class MIDA_OT_style_ramp_new(StyleOperand, bpy.types.Operator):
     """Give this style a colour ramp (transfer function: colour and opacity over its range)"""
     bl_idname = "mida.style_ramp_new"
     bl_label = "New Color Ramp"
     bl_options = {'REGISTER', 'UNDO'}
 
-    volume: StringProperty(name="Volume", description="Volume datablock; empty: the panel's style or the "
-                           "active object's volume")
-    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
-
     def execute(self, context):
-        style = _style_of(self, context)
+        style = self.target_style(context)
         if style is None:
             return {'CANCELLED'}
         new_style_ramp(style, f"MIDA Ramp {style.id_data.name} {style.path_from_id().rsplit('.', 1)[-1]}")
         return {'FINISHED'}
-
-
-def _style_of(operator, context):
-    """The panel's style (context.mida_style), or the named volume's region style; None after an error report."""
-    style = getattr(context, "mida_style", None)
-    if style is None or operator.volume:
-        volume = bpy.data.volumes.get(operator.volume) if operator.volume else None
-        if volume is None and not operator.volume and active_volume(context) is not None:
-            volume = active_volume(context).data
-        if volume is None:
-            operator.report({'ERROR'}, f"no volume {operator.volume!r}" if operator.volume else "no active volume")
-            return None
-        style = getattr(volume.mida, operator.region.lower())
-    return style
 
 
 def add_tf_rectangle(style, value_low=None, value_high=None, gradient_low=0.0, gradient_high=1.0,
@@ -127,35 +130,28 @@ def add_tf_rectangle(style, value_low=None, value_high=None, gradient_low=0.0, g
     return rect
 
 
-class MIDA_OT_tf_rectangle_add(bpy.types.Operator):
+class MIDA_OT_tf_rectangle_add(StyleOperand, bpy.types.Operator):
     """Add a rectangle to the style's 2D transfer function"""
     bl_idname = "mida.tf_rectangle_add"
     bl_label = "Add Rectangle"
     bl_options = {'REGISTER', 'UNDO'}
 
-    volume: StringProperty(name="Volume", description="Volume datablock; empty: the panel's style or the active "
-                           "object's volume")
-    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
-
     def execute(self, context):
-        style = _style_of(self, context)
+        style = self.target_style(context)
         if style is None:
             return {'CANCELLED'}
         add_tf_rectangle(style)
         return {'FINISHED'}
 
 
-class MIDA_OT_tf_rectangle_remove(bpy.types.Operator):
+class MIDA_OT_tf_rectangle_remove(StyleOperand, bpy.types.Operator):
     """Remove the active rectangle of the style's 2D transfer function"""
     bl_idname = "mida.tf_rectangle_remove"
     bl_label = "Remove Rectangle"
     bl_options = {'REGISTER', 'UNDO'}
 
-    volume: StringProperty(name="Volume")
-    region: EnumProperty(name="Region", items=[('OUTSIDE', "Outside", ""), ('INSIDE', "Inside", "")])
-
     def execute(self, context):
-        style = _style_of(self, context)
+        style = self.target_style(context)
         if style is None:
             return {'CANCELLED'}
         if not len(style.tf2d):

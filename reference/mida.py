@@ -205,6 +205,12 @@ class Composite:
                    np.zeros(shape + (3,)), np.zeros(shape), np.zeros(shape), np.zeros(shape + (3,)),
                    np.full(shape, 2.0), np.zeros(shape + (3,)), np.zeros(shape, bool))
 
+    def composite_sample(self, rows, c, a):
+        """Samples of colour c (m, 3) and opacity a (m,) composited front to back on the rays of rows."""
+        A = self.A[rows]
+        self.C[rows] = self.C[rows] + ((1 - A) * a)[:, None] * c
+        self.A[rows] = A + (1 - A) * a
+
     def blend_under(self, rows, rgba, depth):
         """Premultiplied rgba (m, 4) under what the rays of rows gathered, at view depth."""
         A = self.A[rows]
@@ -323,9 +329,7 @@ class Events:
         normal /= np.maximum(np.linalg.norm(normal, axis=-1, keepdims=True), 1e-30)
         shade = 0.25 + 0.75 * np.abs(np.sum(normal * rays.direction[rows], axis=-1))
         c_s = np.asarray(env.color)[None, :] * shade[:, None]
-        A = acc.A[rows]
-        acc.C[rows] = acc.C[rows] + ((1 - A) * alpha)[:, None] * c_s
-        acc.A[rows] = A + (1 - A) * alpha
+        acc.composite_sample(rows, c_s, alpha)
         acc.depth[rows] = np.where(acc.depth[rows] == FAR_DEPTH, rays.depth(rows, ts), acc.depth[rows])
 
     def run(self, before, mask, layers_before=None):

@@ -10,12 +10,12 @@
 
 bool dvr_sees(Style s, vec2 min_max)
 {
-  return s.range.z != 0.0 && min_max.y >= s.color.x && min_max.x <= s.color.y;
+  return interval_sees(s.color.xy, s.range.z, min_max);
 }
 
 bool dvr_visible(Style s, float v)
 {
-  return !(v < s.color.x || v > s.color.y || s.range.z == 0.0);
+  return interval_visible(s.color.xy, s.range.z, v);
 }
 
 float dvr_accumulate(inout Composite acc, Style s, float v, Sample x)
@@ -24,8 +24,7 @@ float dvr_accumulate(inout Composite acc, Style s, float v, Sample x)
   float alpha_factor = 1.0;
   rgba.rgb = shade_sample(s, x, rgba.rgb, alpha_factor);
   float a = 1.0 - exp(-s.range.w * rgba.a * alpha_factor * x.step);
-  acc.C += (1.0 - acc.A) * a * rgba.rgb;
-  acc.A += (1.0 - acc.A) * a;
+  composite_sample(acc, rgba.rgb, a);
   return a;
 }
 

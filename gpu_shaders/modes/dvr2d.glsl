@@ -9,12 +9,12 @@
 
 bool dvr2d_sees(Style s, vec2 min_max)
 {
-  return s.range.z != 0.0 && min_max.y >= s.color.x && min_max.x <= s.color.y;
+  return interval_sees(s.color.xy, s.range.z, min_max);
 }
 
 bool dvr2d_visible(Style s, float v)
 {
-  return !(v < s.color.x || v > s.color.y || s.range.z == 0.0);
+  return interval_visible(s.color.xy, s.range.z, v);
 }
 
 /* Bilinear between texel centres, read by hand (the twin interpolates the same way). */
@@ -40,8 +40,7 @@ float dvr2d_accumulate(inout Composite acc, Style s, float v, Sample x)
     c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.params.w > 0.5);
   }
   float a = 1.0 - exp(-s.range.w * rgba.a * x.step);
-  acc.C += (1.0 - acc.A) * a * c;
-  acc.A += (1.0 - acc.A) * a;
+  composite_sample(acc, c, a);
   return a;
 }
 

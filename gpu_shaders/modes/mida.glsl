@@ -12,13 +12,13 @@
 /* Classify a macro cell: can a value in [min_max.x, min_max.y] be visible? */
 bool mida_sees(Style s, vec2 min_max)
 {
-  return s.range.z != 0.0 && min_max.y >= s.range.x && min_max.x <= s.range.y;
+  return interval_sees(s.range.xy, s.range.z, min_max);
 }
 
 /* Classify a sample value. */
 bool mida_visible(Style s, float v)
 {
-  return !(v < s.range.x || v > s.range.y || s.range.z == 0.0);
+  return interval_visible(s.range.xy, s.range.z, v);
 }
 
 /* Accumulate a visible sample; returns its opacity. x.exponent: step / voxel edge. */

@@ -6,12 +6,12 @@
 
 bool minip_sees(Style s, vec2 min_max)
 {
-  return s.range.z != 0.0 && min_max.y >= s.range.x && min_max.x <= s.range.y;
+  return interval_sees(s.range.xy, s.range.z, min_max);
 }
 
 bool minip_visible(Style s, float v)
 {
-  return !(v < s.range.x || v > s.range.y || s.range.z == 0.0);
+  return interval_visible(s.range.xy, s.range.z, v);
 }
 
 /* Returns 1, so the first sample in range sets the depth. */

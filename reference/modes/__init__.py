@@ -7,5 +7,15 @@ import importlib
 FUNCTIONS = ("style", "sees", "visible", "accumulate", "stops_on_opacity", "finish")
 
 
+def range_sees(s, lo, hi):
+    """Macro cells with values in [lo, hi] may hold a visible sample of a style that sees its range."""
+    return (s.inv_w != 0.0) & (hi >= s.low) & (lo <= s.high)
+
+
+def range_visible(s, v):
+    """Samples in the range of a style that sees its range (an empty range sees nothing)."""
+    return (v >= s.low) & (v <= s.high) & (s.inv_w != 0.0)
+
+
 def get(name):
     return importlib.import_module(f"{__name__}.{name}")

@@ -62,9 +62,7 @@ def accumulate(acc, rows, s, v, x):
     rgba = ramp(s, (v - s.low) * s.inv_w)
     c, factor = shading.shade_sample(s.shading, x, rgba[:, :3], s.inv_w)
     a = 1.0 - np.exp(-s.absorption * rgba[:, 3] * factor * x.step)
-    A = acc.A[rows]
-    acc.C[rows] = acc.C[rows] + ((1 - A) * a)[:, None] * c
-    acc.A[rows] = A + (1 - A) * a
+    acc.composite_sample(rows, c, a)
     return a
 
 

@@ -83,9 +83,7 @@ def accumulate(acc, rows, s, v, x):
         c = shading.blinn_phong(c, shading.world_normal(g, x.world_to_index), x.world_position(), x.direction,
                                 shading.coefficients(st), x.lights if st.light_source == "SCENE" else ())
     a = 1.0 - np.exp(-s.absorption * rgba[:, 3] * x.step)
-    A = acc.A[rows]
-    acc.C[rows] = acc.C[rows] + ((1 - A) * a)[:, None] * c
-    acc.A[rows] = A + (1 - A) * a
+    acc.composite_sample(rows, c, a)
     return a
 
 

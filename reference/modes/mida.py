@@ -12,6 +12,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from . import dvr
+from . import range_sees as sees, range_visible as visible  # noqa: F401 (the mode's classify)
 from .. import shading
 from ..style import MIP_GAIN
 
@@ -45,15 +46,6 @@ def style(region_style, data_range):
                      s.opacity, dvr.style(s, data_range).table, s, mip_gain(s, data_range))
     return Style(s.low, s.high, s.inverse_width(), s.gamma, s.compensated_color(*data_range), s.opacity,
                  None, s, mip_gain(s, data_range))
-
-
-def sees(s, lo, hi):
-    """Macro cells with values in [lo, hi]: may one of them be visible?"""
-    return (s.inv_w != 0.0) & (hi >= s.low) & (lo <= s.high)
-
-
-def visible(s, v):
-    return (v >= s.low) & (v <= s.high) & (s.inv_w != 0.0)
 
 
 def accumulate(acc, rows, s, v, x):

@@ -3,7 +3,8 @@ composited once at the end, opaque, under what the ray gathered."""
 
 import numpy as np
 
-from .mip import Style, sees, visible  # noqa: F401 (the same classification as MIP)
+from . import range_sees as sees, range_visible as visible  # noqa: F401 (the mode's classify)
+from .mip import Style
 
 
 def style(region_style, data_range):

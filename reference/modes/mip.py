@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..style import MIP_GAIN
+from . import range_sees as sees, range_visible as visible  # noqa: F401 (the mode's classify)
 
 
 @dataclass
@@ -20,14 +21,6 @@ def style(region_style, data_range):
     """The top of the range is MIP_GAIN of the base colour."""
     s = region_style
     return Style(s.low, s.high, s.inverse_width(), MIP_GAIN * np.asarray(s.base_color, np.float64))
-
-
-def sees(s, lo, hi):
-    return (s.inv_w != 0.0) & (hi >= s.low) & (lo <= s.high)
-
-
-def visible(s, v):
-    return (v >= s.low) & (v <= s.high) & (s.inv_w != 0.0)
 
 
 def accumulate(acc, rows, s, v, x):
