@@ -25,15 +25,42 @@ def _paint(vol: np.ndarray, mask: np.ndarray, value: float) -> None:
 
 def make_phantom(n: int = 256, seed: int = 0) -> np.ndarray:
     """Return an (n, n, n) uint16 phantom; ``seed`` only drives the noise."""
+    return _phantom_slab(n, 0, n, np.random.default_rng(seed))
+
+
+def phantom_slabs(n: int = 256, seed: int = 0, slab: int = 32):
+    """Yield (i0, uint16 array [i0:i0+slab, :, :]) of make_phantom(n, seed), in order.
+
+    The same voxels as make_phantom (the formulas are evaluated on the slab's
+    x values and the noise is drawn from one generator in the same order), with
+    temporaries of one slab: what a 1024^3 phantom needs (make_phantom's
+    float32 temporaries would take several times the volume's 2 GiB).
+    """
+    rng = np.random.default_rng(seed)
+    for i0 in range(0, n, slab):
+        yield i0, _phantom_slab(n, i0, min(n, i0 + slab), rng)
+
+
+def save_phantom_npy(path: str, n: int = 256, seed: int = 0, slab: int = 32) -> None:
+    """Write make_phantom(n, seed) as a uint16 .npy slab by slab (peak memory: one slab)."""
+    out = np.lib.format.open_memmap(path, mode="w+", dtype=np.uint16, shape=(n, n, n))
+    for i0, block in phantom_slabs(n, seed, slab):
+        out[i0:i0 + block.shape[0]] = block
+    out.flush()
+    del out
+
+
+def _phantom_slab(n: int, i0: int, i1: int, rng: np.random.Generator) -> np.ndarray:
+    """Voxels [i0:i1, :, :] of the n^3 phantom; draws their noise from rng."""
     # Voxel centres in normalised [-1, 1] coordinates, as broadcastable axes:
     # every full-size temporary is then a single float32/bool array.
     c = ((np.arange(n, dtype=np.float32) + 0.5) / n) * 2.0 - 1.0
-    x = c[:, None, None]
+    x = c[i0:i1, None, None]
     y = c[None, :, None]
     z = c[None, None, :]
     x2, y2, z2 = x * x, y * y, z * z
 
-    vol = np.zeros((n, n, n), dtype=np.float32)
+    vol = np.zeros((i1 - i0, n, n), dtype=np.float32)
 
     # Body: ellipsoid, skin shell ~1100 on its outer 7%.
     r2 = x2 / 0.80**2 + y2 / 0.62**2 + z2 / 0.92**2
@@ -100,8 +127,7 @@ def make_phantom(n: int = 256, seed: int = 0) -> np.ndarray:
     del helix
 
     # Mild acquisition noise; the seed makes it reproducible.
-    rng = np.random.default_rng(seed)
-    noise = rng.standard_normal((n, n, n), dtype=np.float32)
+    noise = rng.standard_normal(vol.shape, dtype=np.float32)
     noise *= np.float32(12.0)
     vol += noise
     del noise
