@@ -1,0 +1,668 @@
+"""Frame time, memory peak and time to first frame against volume size: MIDA vs VTK.
+
+    .venv/bin/python bench/bench_sizes.py [--sizes 64,128,256,512,1024] [--size 400] [--frames 12]
+        [--large-frames 6] [--warmup 2] [--rounds 2] [--styles mida,dvr] [--rebuild] [--fresh]
+        [--no-memory] [--no-doc]
+
+For each edge n of --sizes, on the phantom of bench/phantom.py at n^3 (uint16; the same
+normalised anatomy at every size, built slab by slab and reused from out/bench/sizes/):
+
+ 1. Frame time at SIZE x SIZE, sample distance 1 voxel, the transfer function and orbit
+    cameras of bench/bench_render.py: the MIDA engine (styles mida and dvr, the scene's default
+    texture format) in a fresh bpy process per round (bench_render.MidaBench's timed blocks:
+    FrameRenderer.draw + read_texture), then VTK's GPU ray caster and CPU fixed-point mapper
+    (bench/vtk_peer.py, each in its own process, on the same cameras); --rounds rounds
+    alternating MIDA and VTK, frames pooled, medians. Whether MIDA drew the volume at full
+    resolution is recorded from the cached entry (grid.reduction, its note).
+ 2. Time to first frame and memory, in a fresh process per size: bench/memory_load.py's
+    render_once (scene for the .vdb, camera from the file's header, the first SIZE x SIZE
+    bpy.ops.render.render(), peak resident size over the baseline from VmHWM reset through
+    /proc/self/clear_refs), timed from cli.new_volume_scene to the end of that render; against
+    the time openvdb alone takes to read the same file (openvdb.read in a fresh process, run
+    before and after, the faster kept).
+ 3. Writes out/bench/sizes/results.json (sizes not run this time are kept from earlier runs,
+    each with its own date and commit, unless --fresh), the plot docs/images/bench_sizes.png
+    and the <!-- bench_sizes --> section of docs/benchmarks.md.
+
+1024^3 needs about 12 GiB of memory for MIDA (check `free -g`) and minutes for VTK: run it on
+its own (--sizes 1024) and it joins the earlier sizes' results.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+BENCH = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(BENCH)
+sys.path.insert(0, BENCH)
+
+from bench_render import (  # noqa: E402
+    DOC, CpuMeter, EngineTimer, MidaBench, camera_params, compare_images, cpu_model, exit_process,
+    load_addon, machine_line, merge_vtk, run_vtk, source_state, update_doc_section, write_vdb)
+
+MARK = "bench_sizes"
+OUT = os.path.join(ROOT, "out", "bench", "sizes")
+PLOT = os.path.join(ROOT, "docs", "images", "bench_sizes.png")
+MiB = 2**20
+VTK_MAPPERS = ("gpu", "fixed")
+LARGE = 1024        # edges from here on time --large-frames frames (VTK's frames take seconds)
+# Run from an export of a commit (git archive), so that others' uncommitted engine work is not timed,
+# the commit the export was made from, which git cannot tell there
+SOURCE_ENV = "MIDA_BENCH_COMMIT"
+
+
+def engine_source() -> str:
+    exported = os.environ.get(SOURCE_ENV)
+    return f"commit {exported} (clean export of it)" if exported else source_state()
+
+
+def volume_paths(out: str, n: int):
+    return os.path.join(out, f"phantom{n}.npy"), os.path.join(out, f"phantom{n}.vdb")
+
+
+def commit() -> str:
+    if os.environ.get(SOURCE_ENV):
+        return os.environ[SOURCE_ENV]
+    try:
+        return subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], capture_output=True,
+                              text=True, timeout=10).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def frames_for(args, n: int) -> int:
+    return args.large_frames if n >= LARGE else args.frames
+
+
+# ---------------------------------------------------------------------------
+# children (each in its own process)
+
+def child_build(args, n: int) -> dict:
+    """uint16 .npy for VTK, then the float32 .vdb for MIDA written from it slab by slab."""
+    import phantom
+    npy, vdb_path = volume_paths(args.out, n)
+    t0 = time.perf_counter()
+    tmp = npy[:-4] + ".part.npy"
+    phantom.save_phantom_npy(tmp, n)
+    os.replace(tmp, npy)
+    build_s = time.perf_counter() - t0
+    load_addon()
+    t0 = time.perf_counter()
+    # A read-only memory map: write_grid converts it to float32 one slab at a time.
+    write_vdb(vdb_path, np.load(npy, mmap_mode="r"))
+    return {"n": n, "build_s": round(build_s, 2), "write_s": round(time.perf_counter() - t0, 2),
+            "npy_bytes": os.path.getsize(npy), "vdb_bytes": os.path.getsize(vdb_path)}
+
+
+class SizeBench(MidaBench):
+    """bench_render's MIDA side on a volume that may load reduced (block means of a grid over the
+    texture size or memory budget), so MidaBench's full-resolution assertions do not hold: the
+    cameras frame the loaded box (the same world box either way) and the reduction is recorded."""
+
+    def __init__(self, args, vdb_path: str, out_dir: str):
+        import bpy
+        load_addon()
+        from mida_paint.operators import cli
+        from mida_paint.engine import framing
+        from mida_paint.reference.style import MIP_GAIN
+        self.bpy, self.cli, self.args, self.out_dir = bpy, cli, args, out_dir
+        self.obj = obj = cli.new_volume_scene(vdb_path)
+        self.scene = scene = bpy.context.scene
+        scene.render.resolution_x = scene.render.resolution_y = args.size
+        scene.render.resolution_percentage = 100
+        scene.render.film_transparent = False
+        scene.frame_current = 1
+        scene.mida.render_samples = 1       # one jittered ray a pixel, as VTK casts
+        self.texture_format = scene.mida.texture_format     # the scene's default
+        self.entry = cli.loaded_volume(obj)
+        grid = self.entry.grid
+        self.grid_range = [grid.value_min, grid.value_max]
+        corners = framing.box_corners(np.array(obj.matrix_world) @ grid.index_to_object, grid.shape)
+        centre = (corners.min(axis=0) + corners.max(axis=0)) / 2
+        self.azimuths = [i * 360.0 / args.frames for i in range(args.frames)]
+        cams, clips = [], []
+        for az in self.azimuths:
+            cam = cli.place_orbit_camera(obj, az, args.elevation)
+            p = camera_params(scene, cam, centre)
+            p.update(azimuth_deg=round(az, 4), elevation_deg=args.elevation)
+            cams.append(p)
+            clips.append((cam.data.clip_start, cam.data.clip_end))
+        self.params = {"width": args.size, "height": args.size, "spacing": [1.0, 1.0, 1.0],
+                       "sample_distance": 1.0, "range": list(args.range), "mip_gain": MIP_GAIN,
+                       "clipping_range": [float(c) for c in clips[0]], "camera": cams}
+        self.timer = EngineTimer()
+        self.runs = {}
+
+    def resolution(self) -> dict:
+        """How the engine holds the volume: the loaded grid's reduction and shape, the textures it
+        made, and the notes and errors of the last frame (engine/status.py)."""
+        from mida_paint.engine import status
+        grid = self.entry.grid
+        return {"reduction": int(getattr(grid, "reduction", 1)), "shape": list(grid.shape),
+                "full_shape": list(getattr(grid, "full_shape", None) or grid.shape),
+                "note": self.entry.note or status.note_for(self.obj.name),
+                "error": status.error_for(self.obj.name),
+                "textures": sorted(getattr(self.entry, "textures", {}) or {})}
+
+
+def child_frames(args, n: int, rnd: int) -> dict:
+    """One MIDA round: a timed block per style (order rotated by the round), in a fresh process."""
+    _, vdb_path = volume_paths(args.out, n)
+    out_dir = os.path.join(args.out, str(n))
+    os.makedirs(out_dir, exist_ok=True)
+    args.frames = frames_for(args, n)
+    bench = SizeBench(args, vdb_path, out_dir)
+    if rnd == 0:
+        with open(os.path.join(out_dir, "vtk_params.json"), "w") as f:
+            json.dump(bench.params, f, indent=1)
+    order = args.styles[rnd % len(args.styles):] + args.styles[:rnd % len(args.styles)]
+    meter = CpuMeter()
+    with meter:
+        for style in order:
+            bench.block(style, bench.texture_format)
+    out = bench.results()
+    out.pop("params")
+    out.update(texture_format=bench.texture_format, resolution=bench.resolution(), cpu_meter=meter.summary())
+    bench.timer.restore()
+    return out
+
+
+def child_first_frame(args, n: int) -> dict:
+    """memory_load.render_once on the size's .vdb, timed from the scene's creation to the first frame."""
+    import bpy
+    import memory_load
+    load_addon()
+    from mida_paint.engine import status, volume_cache
+    from mida_paint.operators import cli
+    _, vdb_path = volume_paths(args.out, n)
+    made = {}
+    new_volume_scene = cli.new_volume_scene
+
+    def timed_new_volume_scene(*a, **k):
+        t0 = time.perf_counter()
+        obj = new_volume_scene(*a, **k)
+        made.update(scene_s=time.perf_counter() - t0, name=obj.name)
+        return obj
+
+    cli.new_volume_scene = timed_new_volume_scene
+    fmt = bpy.types.Scene.bl_rna.properties["mida"].fixed_type.properties["texture_format"].default
+    t0 = time.perf_counter()
+    r = memory_load.render_once(vdb_path, fmt, "engine", args.size)
+    total = time.perf_counter() - t0
+    entries = list(volume_cache._entries.values())
+    grid = entries[0].grid if entries else None
+    r.update(ttff_s=total - r["import_s"], scene_s=made.get("scene_s"),
+             reduction=int(getattr(grid, "reduction", 1)) if grid is not None else None,
+             note=(entries[0].note if entries else "") or status.note_for(made.get("name", "")),
+             error=status.error_for(made.get("name", "")),
+             dense_float32_bytes=n ** 3 * 4)
+    r.pop("phases", None)
+    return r
+
+
+def child_openvdb(args, n: int) -> dict:
+    """openvdb alone: read the size's grid (fresh process); seconds and peak over the baseline."""
+    import bpy
+    from memory_load import proc_status, reset_peak
+    bpy.utils.expose_bundled_modules()
+    import openvdb
+    _, vdb_path = volume_paths(args.out, n)
+    name = openvdb.readAllGridMetadata(vdb_path)[0].name
+    base = proc_status()["VmRSS"]
+    reset_peak()
+    t0 = time.perf_counter()
+    grid = openvdb.read(vdb_path, name)
+    seconds = time.perf_counter() - t0
+    peak = proc_status()["VmHWM"]
+    return {"read_s": seconds, "peak_over_baseline": peak - base, "active_voxels": int(grid.activeVoxelCount())}
+
+
+def run_child(flag: str, args, n: int, extra=()) -> dict:
+    cmd = [sys.executable, os.path.abspath(__file__), flag, str(n), "--size", str(args.size),
+           "--frames", str(args.frames), "--large-frames", str(args.large_frames), "--warmup",
+           str(args.warmup), "--styles", ",".join(args.styles), "--range", *map(str, args.range),
+           "--out", args.out, *extra]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode != 0 or not lines:
+        sys.stderr.write(proc.stderr[-3000:])
+        return {"failed": f"exit {proc.returncode}: {(proc.stderr.strip().splitlines() or ['no output'])[-1]}"}
+    return json.loads(lines[-1])
+
+
+# ---------------------------------------------------------------------------
+# one size
+
+def ensure_volume(args, n: int) -> dict:
+    npy, vdb_path = volume_paths(args.out, n)
+    if not args.rebuild and os.path.exists(npy) and os.path.exists(vdb_path):
+        shape = np.load(npy, mmap_mode="r").shape
+        if shape == (n, n, n):
+            return {"n": n, "reused": True, "npy_bytes": os.path.getsize(npy),
+                    "vdb_bytes": os.path.getsize(vdb_path)}
+    print(f"  building the {n}^3 phantom", flush=True)
+    built = run_child("--child-build", args, n)
+    if "failed" in built:
+        raise SystemExit(f"building the {n}^3 phantom failed: {built['failed']}")
+    return built
+
+
+def run_vtk_mapper(args, n: int, mapper: str, png_dir) -> dict:
+    """One vtk_peer process for one mapper (so that one failing does not lose the other)."""
+    npy, _ = volume_paths(args.out, n)
+    peer_args = argparse.Namespace(frames=frames_for(args, n), warmup=args.warmup, vtk_mappers=mapper)
+    try:
+        return run_vtk(peer_args, npy, os.path.join(args.out, str(n), "vtk_params.json"), png_dir)
+    except SystemExit as exc:
+        return {"failed": str(exc)}
+
+
+def bench_size(args, n: int) -> dict:
+    print(f"{n}^3:", flush=True)
+    rec = {"n": n, "voxels": n ** 3, "date": datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+           "commit": commit(), "engine_source": engine_source(), "frames": frames_for(args, n),
+           "rounds": args.rounds, "warmup": args.warmup}
+    rec["volume"] = ensure_volume(args, n)
+    if not args.no_memory:
+        reads = [run_child("--child-openvdb", args, n)]
+        rec["first_frame"] = run_child("--child-first", args, n)
+        reads.append(run_child("--child-openvdb", args, n))
+        rec["openvdb_reads"] = reads
+        ok = [r["read_s"] for r in reads if "read_s" in r]
+        rec["openvdb_read_s"] = min(ok) if ok else None
+        ff = rec["first_frame"]
+        if "failed" not in ff:
+            print(f"  first frame {ff['ttff_s']:.2f} s (openvdb read {rec['openvdb_read_s']:.2f} s), peak over "
+                  f"baseline {(ff['peak_since_baseline'] - ff['baseline_rss']) / MiB:.0f} MiB", flush=True)
+        else:
+            print(f"  first frame FAILED: {ff['failed']}", flush=True)
+    mida_rounds, vtk_rounds = [], {m: [] for m in VTK_MAPPERS}
+    vtk_meter = CpuMeter()
+    for rnd in range(args.rounds):
+        m = run_child("--child-frames", args, n, ["--round", str(rnd)])
+        mida_rounds.append(m)
+        if "failed" in m:
+            print(f"  MIDA round {rnd + 1} FAILED: {m['failed']}", flush=True)
+            break
+        for style, r in m["runs"].items():
+            print(f"  MIDA {style}: {statistics.median(r['engine_frame_times_s']) * 1e3:.1f} ms", flush=True)
+        with vtk_meter:
+            for mapper in VTK_MAPPERS:
+                vtk_rounds[mapper].append(run_vtk_mapper(args, n, mapper, os.path.join(args.out, str(n))
+                                                         if rnd == 0 else None))
+    rec["mida"] = pool_mida(mida_rounds)
+    rec["vtk"] = {}
+    for mapper, rounds in vtk_rounds.items():
+        good = [r for r in rounds if "failed" not in r]
+        rec["vtk"][mapper] = (merge_vtk(good)["results"][mapper] if good and len(good) == len(rounds)
+                              else {"failed": next((r["failed"] for r in rounds if "failed" in r), "not run")})
+        if good:
+            rec["vtk_version"] = good[0]["vtk_version"]
+            rec["vtk_renderer"] = good[0].get("renderer")
+            rec["vtk_command"] = good[0].get("command")
+    rec["vtk_cpu_meter"] = vtk_meter.summary()
+    rec["images"] = same_view(args, n, rec)
+    return rec
+
+
+def pool_mida(rounds: list) -> dict:
+    """The rounds' frame times pooled per style; the rest from the first round."""
+    good = [r for r in rounds if "failed" not in r]
+    if not good or len(good) < len(rounds):
+        return {"failed": next((r["failed"] for r in rounds if "failed" in r), "not run")}
+    out = {k: v for k, v in good[0].items() if k != "runs"}
+    out["styles"] = {}
+    for key in good[0]["runs"]:
+        e = [t for r in good for t in r["runs"][key]["engine_frame_times_s"]]
+        c = [t for r in good for t in r["runs"][key]["call_frame_times_s"]]
+        first = good[0]["runs"][key]
+        out["styles"][first["style"]] = {
+            "format": first["format"], "frames": len(e), "median_s": statistics.median(e), "min_s": min(e),
+            "max_s": max(e), "call_median_s": statistics.median(c),
+            "round_medians_s": [r["runs"][key]["engine_median_s"] for r in good],
+            "first_call_s": first["first_call_s"], "image": first.get("image"), "engine_frame_times_s": e}
+    out["cpu_meters"] = [r["cpu_meter"] for r in good]
+    return out
+
+
+def same_view(args, n: int, rec: dict) -> dict:
+    """MIDA dvr against each VTK mapper's image of the first camera (silhouette IoU, mean difference)."""
+    d = os.path.join(args.out, str(n))
+    fmt = (rec["mida"].get("texture_format") or "R32F")
+    mida_png = os.path.join(d, f"mida_{fmt}_dvr.png")
+    out = {}
+    for mapper in VTK_MAPPERS:
+        vtk_png = os.path.join(d, f"vtk_{mapper}.png")
+        if os.path.exists(mida_png) and os.path.exists(vtk_png) and "failed" not in rec["vtk"].get(mapper, {}):
+            out[mapper] = compare_images(mida_png, vtk_png)
+    return out
+
+
+# ---------------------------------------------------------------------------
+# report
+
+def median_ms(rec: dict, renderer: str):
+    """Median frame time (ms) of 'mida' / 'dvr' (MIDA styles) or 'gpu' / 'fixed' (VTK); None if missing."""
+    if renderer in VTK_MAPPERS:
+        r = rec.get("vtk", {}).get(renderer, {})
+    else:
+        r = rec.get("mida", {}).get("styles", {}).get(renderer, {})
+    return r["median_s"] * 1e3 if "median_s" in r else None
+
+
+def full_resolution(rec: dict):
+    """True / False from the MIDA frame rounds' cached entry (None when they failed)."""
+    res = rec.get("mida", {}).get("resolution")
+    if not res:
+        return None
+    return res["reduction"] == 1 and not res.get("error")
+
+
+RENDERERS = [("mida", "MIDA, mida style"), ("dvr", "MIDA, dvr style (VTK's transfer function)"),
+             ("gpu", "VTK GPU ray cast"), ("fixed", "VTK fixed point (CPU)")]
+STYLE = {"mida": dict(color="tab:red", marker="o"), "dvr": dict(color="tab:orange", marker="s"),
+         "gpu": dict(color="tab:blue", marker="^"), "fixed": dict(color="tab:green", marker="v")}
+
+
+def size_axis(ax, results: list) -> None:
+    """Log voxel axis ticked at the sizes, labelled n^3."""
+    ax.set_xscale("log")
+    ax.set_xticks([r["voxels"] for r in results], [f"{r['n']}^3" for r in results])
+    ax.minorticks_off()
+    ax.set_xlabel("volume size (voxels, log)")
+
+
+def plot(results: list, path: str, size: int) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (ax1, ax2, ax3) = plt.subplots(1, 3, figsize=(16, 5.2))
+    for key, label in RENDERERS:
+        pts = [(r["voxels"], median_ms(r, key), r) for r in results if median_ms(r, key) is not None]
+        if not pts:
+            continue
+        ax1.plot([p[0] for p in pts], [p[1] for p in pts], label=label, lw=1.8, **STYLE[key])
+        if key in ("mida", "dvr"):
+            for v, t, r in pts:
+                if full_resolution(r) is False:
+                    red = r["mida"]["resolution"]["reduction"]
+                    ax1.annotate(f"1/{red} res.", (v, t), textcoords="offset points", xytext=(-38, 6),
+                                 fontsize=8, color=STYLE[key]["color"])
+    # a cost proportional to the edge (samples per ray), through the first MIDA point
+    base = next(((r["voxels"], median_ms(r, "mida")) for r in results if median_ms(r, "mida")), None)
+    if base:
+        vs = np.array([r["voxels"] for r in results], dtype=float)
+        ax1.plot(vs, base[1] * (vs / base[0]) ** (1 / 3), "k:", lw=1, label="∝ edge (voxels^1/3)")
+    ax1.set(yscale="log", ylabel="frame time, median ms (log)", title=f"Frame time at {size}x{size}, step 1 voxel")
+    size_axis(ax1, results)
+    ax1.grid(True, which="both", alpha=0.3)
+    ax1.legend(fontsize=8)
+    mem = [r for r in results if "ttff_s" in r.get("first_frame", {})]
+    if mem:
+        vs = [r["voxels"] for r in mem]
+        ax2.plot(vs, [r["first_frame"]["ttff_s"] for r in mem], label="MIDA: scene to first frame",
+                 color="tab:red", marker="o")
+        ax2.plot(vs, [r["first_frame"]["first_frame_s"] for r in mem], label="MIDA: first render.render()",
+                 color="tab:red", marker="o", ls="--", alpha=0.6)
+        ax2.plot(vs, [r["openvdb_read_s"] for r in mem], label="openvdb alone: read the file",
+                 color="tab:gray", marker="D")
+        ax2.set(yscale="log", ylabel="seconds (log)", title="Time to first frame (fresh process per size)")
+        size_axis(ax2, mem)
+        ax2.grid(True, which="both", alpha=0.3)
+        ax2.legend(fontsize=8)
+        ax3.plot(vs, [(r["first_frame"]["peak_since_baseline"] - r["first_frame"]["baseline_rss"]) / MiB
+                      for r in mem], label="MIDA: peak over baseline, first frame", color="tab:red", marker="o")
+        ax3.plot(vs, [r["voxels"] * 4 / MiB for r in mem], label="dense float32 size", color="k", ls=":")
+        ax3.plot(vs, [r["voxels"] * 4 * 2.5 / MiB for r in mem], label="2.5x dense (issue 12 target)",
+                 color="k", ls="--", lw=0.8)
+        reads = [(r["voxels"], min(x["peak_over_baseline"] for x in r["openvdb_reads"] if "read_s" in x) / MiB)
+                 for r in mem if any("read_s" in x for x in r["openvdb_reads"])]
+        ax3.plot([p[0] for p in reads], [p[1] for p in reads], label="openvdb alone: peak of the read",
+                 color="tab:gray", marker="D")
+        ax3.set(yscale="log", ylabel="MiB (log)", title="Memory peak (VmHWM over baseline)")
+        size_axis(ax3, mem)
+        ax3.grid(True, which="both", alpha=0.3)
+        ax3.legend(fontsize=8)
+    fig.tight_layout()
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def slopes(results: list, key: str) -> list:
+    """Local exponents of time against voxels between neighbouring sizes: t ~ voxels^a."""
+    pts = [(r["voxels"], median_ms(r, key)) for r in results if median_ms(r, key)]
+    return [(a[0], b[0], math.log(b[1] / a[1]) / math.log(b[0] / a[0])) for a, b in zip(pts, pts[1:])]
+
+
+def fmt_ms(t):
+    return f"{t:.0f}" if t is not None and t >= 10 else (f"{t:.1f}" if t is not None else "-")
+
+
+def ratio(a, b):
+    return f"{a / b:.2f}" if a is not None and b else "-"
+
+
+def report(args, results: list, command: str) -> str:
+    L = ["## Frame time, memory and first frame against volume size (`bench/bench_sizes.py`)", ""]
+    first = results[0]
+    gl = next((r["mida"].get("gl") for r in results if r.get("mida", {}).get("gl")), None) or {}
+    runs = sorted({(r["date"], r["commit"]) for r in results})
+    L.append("- Date: " + "; ".join(f"{d} (commit {c}: {', '.join(str(r['n']) + '^3' for r in results if (r['date'], r['commit']) == (d, c))})"
+                                    for d, c in runs))
+    L.append(f"- Machine: {machine_line()}")
+    L.append("- Engine source: " + "; ".join(sorted({f"{r['n']}^3 {r['engine_source']}" for r in results})))
+    L.append(f"- Blender (bpy) {first.get('mida', {}).get('blender', '?')}, OpenGL `{gl.get('renderer')}` "
+             f"`{gl.get('version')}`; VTK {first.get('vtk_version', '?')} on `{first.get('vtk_renderer')}`")
+    L.append(f"- Command: `{command}`" + (" (the sizes run at other times: the commands in their runs' "
+                                          "results.json)" if len(runs) > 1 else ""))
+    L.append(f"- Workload: the phantom of `bench/phantom.py` at n^3 (uint16 .npy for VTK, float32 .vdb for "
+             f"MIDA, voxel size 1, the same world box), {args.size}x{args.size} px, range "
+             f"[{args.range[0]:g}, {args.range[1]:g}], step 1 voxel (sample_rate 1 / sample distance 1), "
+             f"VTK's transfer function of bench_render (opacity and grey 0 -> 1 over the range); orbit cameras "
+             f"of bench_render (elevation {args.elevation:g} deg, one azimuth per frame); per size and renderer "
+             f"{first['rounds']} rounds x the frames in the table, each round after {first['warmup']} warm-up "
+             "frames, MIDA and VTK rounds alternating, frames pooled, medians. MIDA: a fresh process per "
+             "round, one jittered sample a pixel; its frame = FrameRenderer.draw + read_texture (as in "
+             "bench_render). VTK: each mapper in its own process per round, Render() + WaitForCompletion().")
+    fmts = sorted({r["mida"].get("texture_format") for r in results if r.get("mida", {}).get("texture_format")})
+    L.append(f"- MIDA texture format: {', '.join(fmts) or '-'}, the scene's default (Volume Precision), at every "
+             "size" + (": the engine picks no other format for large data on this tree." if fmts == ["R32F"] else "."))
+    L.append("")
+    L.append(f"![frame time, first frame and memory against volume size]"
+             f"({os.path.relpath(args.plot, os.path.dirname(args.doc))})")
+    L.append("")
+    L.append("| n^3 | voxels | MIDA resolution | frames | MIDA mida ms | MIDA dvr ms | VTK GPU ms | VTK fixed ms "
+             "| mida / VTK GPU | dvr / VTK GPU | mida / VTK fixed | dvr / VTK fixed | other CPU use |")
+    L.append("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+    for r in results:
+        t = {k: median_ms(r, k) for k, _ in RENDERERS}
+        res = r.get("mida", {}).get("resolution")
+        if res is None:
+            shown = "failed: " + r.get("mida", {}).get("failed", "?")
+        elif res.get("error"):
+            shown = "error: " + res["error"]
+        elif res["reduction"] == 1:
+            shown = "full"
+        else:
+            shown = f"**1/{res['reduction']}** ({'x'.join(map(str, res['shape']))})"
+        other = [m.get("other_cpu_frac", 0) for m in r.get("mida", {}).get("cpu_meters", [])]
+        other.append(r.get("vtk_cpu_meter", {}).get("other_cpu_frac", 0))
+        vtk_failed = [f"VTK {k}: {v['failed']}" for k, v in r.get("vtk", {}).items() if "failed" in v]
+        L.append(f"| {r['n']}^3 | {r['voxels']:.3g} | {shown} | {r['frames']} x {r['rounds']} | {fmt_ms(t['mida'])} "
+                 f"| {fmt_ms(t['dvr'])} | {fmt_ms(t['gpu'])} | {fmt_ms(t['fixed'])} | {ratio(t['mida'], t['gpu'])} "
+                 f"| {ratio(t['dvr'], t['gpu'])} | {ratio(t['mida'], t['fixed'])} | {ratio(t['dvr'], t['fixed'])} "
+                 f"| {100 * max(other):.0f}% |" + (f" {'; '.join(vtk_failed)}" if vtk_failed else ""))
+    L.append("")
+    L.append("*MIDA resolution*: how the engine held the volume for the timed frames (the cached entry's "
+             "grid.reduction; 1/k = block means of k^3 voxels, with the engine's note in the render report). "
+             "*Other CPU use*: the largest share of the 2 CPUs that other processes took during a size's MIDA "
+             "or VTK rounds (the machine is shared).")
+    mem = [r for r in results if "ttff_s" in r.get("first_frame", {})]
+    if mem:
+        L.append("")
+        L.append("| n^3 | .vdb MiB | dense float32 MiB | openvdb read s | MIDA scene to first frame s "
+                 "| of which `render.render()` s | **first frame / openvdb read** | MIDA first frame resolution "
+                 "| peak over baseline MiB | **peak / dense** | openvdb read peak MiB |")
+        L.append("|---|---:|---:|---:|---:|---:|---:|---|---:|---:|---:|")
+        for r in mem:
+            ff = r["first_frame"]
+            peak = ff["peak_since_baseline"] - ff["baseline_rss"]
+            dense = r["voxels"] * 4
+            read_peak = min(x["peak_over_baseline"] for x in r["openvdb_reads"] if "read_s" in x)
+            res = "full" if ff.get("reduction") == 1 and not ff.get("error") else (
+                f"error: {ff['error']}" if ff.get("error") else f"**1/{ff.get('reduction')}**")
+            L.append(f"| {r['n']}^3 | {r['volume']['vdb_bytes'] / MiB:.0f} | {dense / MiB:.0f} "
+                     f"| {r['openvdb_read_s']:.3f} | {ff['ttff_s']:.2f} | {ff['first_frame_s']:.2f} "
+                     f"| **{ff['ttff_s'] / r['openvdb_read_s']:.2f}** | {res} | {peak / MiB:.0f} "
+                     f"| **{peak / dense:.2f}** | {read_peak / MiB:.0f} |")
+        L.append("")
+        L.append(f"First frame: a fresh process per size runs `bench/memory_load.py`'s `render_once` (scenario "
+                 f"*engine*: the scene for the .vdb, the camera from the file's header, the range set, then one "
+                 f"{args.size}x{args.size} `bpy.ops.render.render()` at one sample a pixel, in the scene's default "
+                 "texture format), timed from `cli.new_volume_scene` to the end of that render (bpy already "
+                 "imported). Peak: VmHWM over the resident size after the scene was made, reset there through "
+                 "`/proc/self/clear_refs` (as memory_load.py). openvdb read: `openvdb.read` of the same file in "
+                 "a fresh process, before and after the MIDA process, the faster kept (the file in the page "
+                 "cache both times).")
+    for r in results:
+        note = r.get("mida", {}).get("resolution", {}).get("note")
+        if note:
+            L.append("")
+            L.append(f"Engine note at {r['n']}^3: \"{note}\"")
+    L += bullets_findings(results)
+    return "\n".join(L) + "\n"
+
+
+def bullets_findings(results: list) -> list:
+    from bench_render import bullets
+    out = []
+    for key, label in RENDERERS:
+        s = slopes(results, key)
+        if s:
+            out.append(f"{label}: time ~ voxels^a with a = " + ", ".join(
+                f"{a:.2f} ({round(v0 ** (1 / 3))}^3 -> {round(v1 ** (1 / 3))}^3)" for v0, v1, a in s)
+                + f"; {median_ms(results[0], key) and fmt_ms(median_ms(results[0], key))} ms at "
+                f"{results[0]['n']}^3 to {fmt_ms(median_ms([r for r in results if median_ms(r, key)][-1], key))} ms "
+                f"at {[r for r in results if median_ms(r, key)][-1]['n']}^3.")
+    out.append("a = 1/3 is a ray caster's ideal at a fixed image size (the samples a ray takes grow with the "
+               "edge, the rays do not); a = 1 would be a cost proportional to the voxels (uploads, "
+               "per-voxel passes, or texture caches that no longer hold the working set).")
+    for r in results:
+        t = {k: median_ms(r, k) for k, _ in RENDERERS}
+        if t["mida"] and t["gpu"] and t["fixed"]:
+            out.append(f"{r['n']}^3: MIDA mida {ratio(t['mida'], t['gpu'])}x / dvr {ratio(t['dvr'], t['gpu'])}x "
+                       f"VTK GPU's frame time, mida {ratio(t['mida'], t['fixed'])}x / dvr "
+                       f"{ratio(t['dvr'], t['fixed'])}x VTK fixed point's"
+                       + ("" if full_resolution(r) else " (MIDA at reduced resolution: not the same work)") + ".")
+    small = results[0]
+    if median_ms(small, "mida"):
+        out.append(f"At {small['n']}^3 the frame is nearly all fixed cost ({fmt_ms(median_ms(small, 'mida'))} ms "
+                   f"for MIDA, {fmt_ms(median_ms(small, 'fixed'))} ms for VTK fixed point): the {small.get('mida', {}).get('styles', {}).get('mida', {}).get('format', '')} "
+                   "frame's passes over the 400x400 image and its read-back, which do not grow with the volume.")
+    mem = [r for r in results if "ttff_s" in r.get("first_frame", {})]
+    for r in mem:
+        if r["n"] not in (512, 1024):
+            continue
+        ff = r["first_frame"]
+        peak = (ff["peak_since_baseline"] - ff["baseline_rss"]) / (r["voxels"] * 4)
+        out.append(f"{r['n']}^3 first frame: {ff['ttff_s']:.2f} s from the scene's creation, "
+                   f"{ff['ttff_s'] / r['openvdb_read_s']:.2f}x openvdb's read of the file "
+                   f"({r['openvdb_read_s']:.2f} s; issue 12 asks at most 1.5x, there from opening a .blend); "
+                   f"VDB read {ff.get('vdb_read_s') or 0:.2f} s and texture upload {ff.get('texture_upload_s') or 0:.2f} s "
+                   f"inside the first render.render() of {ff['first_frame_s']:.2f} s; memory peak {peak:.2f}x the "
+                   "dense float32 size (issue 12 asks at most 2.5x at 512^3).")
+    if len(mem) > 1:
+        fixed = (mem[0]["first_frame"]["peak_since_baseline"] - mem[0]["first_frame"]["baseline_rss"]) / MiB
+        out.append(f"The small sizes' memory peaks are the render set-up (GPU context, render result: about "
+                   f"{fixed:.0f} MiB at {mem[0]['n']}^3), not the volume; their first frames are shader "
+                   "compilation and set-up.")
+    for r in results:
+        for mapper, v in (r.get("images") or {}).items():
+            out.append(f"Same view {r['n']}^3 (first camera, MIDA dvr vs VTK {mapper}): silhouette IoU "
+                       f"{v.get('iou')}, mean |diff| {v.get('mean_abs_diff')}/255.")
+    out.append("Both VTK mappers and the MIDA engine run on the CPU here (Mesa llvmpipe for the 'GPU' ones), "
+               "one run on a shared 2-CPU machine: ratios within a size are from the same minutes, absolute "
+               "times move by up to 2x between runs.")
+    return bullets("Findings", out)
+
+
+# ---------------------------------------------------------------------------
+
+def parse(argv):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sizes", default="64,128,256,512,1024", help="volume edges, comma separated; an empty "
+                    "list rewrites the plot and the section from results.json")
+    ap.add_argument("--size", type=int, default=400, help="square image size in pixels")
+    ap.add_argument("--frames", type=int, default=12, help="timed frames a round (one azimuth each)")
+    ap.add_argument("--large-frames", type=int, default=6, help=f"timed frames a round from {LARGE}^3 on")
+    ap.add_argument("--warmup", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=2, help="alternating MIDA / VTK rounds, frames pooled")
+    ap.add_argument("--elevation", type=float, default=20.0)
+    ap.add_argument("--styles", default="mida,dvr")
+    ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0), metavar=("LO", "HI"))
+    ap.add_argument("--out", default=OUT)
+    ap.add_argument("--rebuild", action="store_true", help="rebuild the phantom files even if present")
+    ap.add_argument("--fresh", action="store_true", help="forget the results of sizes not run this time")
+    ap.add_argument("--no-memory", action="store_true", help="skip the first-frame / memory processes")
+    ap.add_argument("--no-doc", action="store_true", help="do not touch docs/ (results.json only)")
+    ap.add_argument("--doc", default=DOC)
+    ap.add_argument("--plot", default=PLOT)
+    for flag in ("--child-build", "--child-frames", "--child-first", "--child-openvdb"):
+        ap.add_argument(flag, type=int, metavar="N", help=argparse.SUPPRESS)
+    ap.add_argument("--round", type=int, default=0, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    args.styles = [s.strip() for s in args.styles.split(",") if s.strip()]
+    args.range = tuple(args.range)
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse(argv)
+    for flag, fn in (("child_build", child_build), ("child_first", child_first_frame),
+                     ("child_openvdb", child_openvdb)):
+        if getattr(args, flag) is not None:
+            print(json.dumps(fn(args, getattr(args, flag)), default=str), flush=True)
+            return 0
+    if args.child_frames is not None:
+        print(json.dumps(child_frames(args, args.child_frames, args.round), default=str), flush=True)
+        return 0
+
+    command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
+    os.makedirs(args.out, exist_ok=True)
+    path = os.path.join(args.out, "results.json")
+    kept = {}
+    if not args.fresh and os.path.exists(path):
+        with open(path) as f:
+            kept = {r["n"]: r for r in json.load(f)["sizes"]}
+    for n in [int(s) for s in args.sizes.split(",") if s.strip()]:
+        rec = bench_size(args, n)
+        rec["command"] = command
+        kept[n] = rec
+        with open(path, "w") as f:        # after each size: a late failure keeps the earlier ones
+            json.dump({"cpu": cpu_model(), "sizes": [kept[k] for k in sorted(kept)]}, f, indent=1, default=str)
+    results = [kept[k] for k in sorted(kept)]
+    print(f"\n{'n':>5} {'mida':>8} {'dvr':>8} {'gpu':>8} {'fixed':>8}  (median ms)  full res")
+    for r in results:
+        print(f"{r['n']:>5} " + " ".join(f"{fmt_ms(median_ms(r, k)):>8}" for k, _ in RENDERERS)
+              + f"  {full_resolution(r)}")
+    if not args.no_doc:
+        plot(results, args.plot, args.size)
+        print(f"wrote {args.plot}")
+        update_doc_section(args.doc, MARK, report(args, results, command))
+        print(f"updated {args.doc}")
+    return 0
+
+
+if __name__ == "__main__":
+    exit_process(main())
