@@ -369,6 +369,7 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
 
 
 DEFAULT_GPU_MEMORY_MB = 4096
+DEFAULT_TEXTURE_MB = 1024       # volume/bricks.py TEXTURE_BYTES_LIMIT
 DEFAULT_NAVIGATION_FPS = 30
 
 
@@ -380,6 +381,12 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
         "(or exceed the GPU's 3D texture size) render through a downsampled copy; the file keeps full resolution",
         default=DEFAULT_GPU_MEMORY_MB, min=1, soft_max=65536, subtype='NONE')
 
+    texture_mb: IntProperty(
+        name="Largest Volume Texture", description="A volume whose one 3D texture would be larger than this "
+        "(or exceed the GPU's 3D texture size) is uploaded as bricks, up to 8, and still renders at full "
+        "resolution; raise it on GPUs that take larger textures", default=DEFAULT_TEXTURE_MB, min=1,
+        soft_max=16384, subtype='NONE')
+
     navigation_fps: IntProperty(
         name="Navigation Frame Rate", description="While the view or a setting changes, the Rendered "
         "viewport draws at a reduced resolution (1/2 to 1/4 per axis) chosen from the measured frame times "
@@ -388,6 +395,7 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
 
     def draw(self, context):
         self.layout.prop(self, "gpu_memory_mb", text="Volume Memory Budget (MB)")
+        self.layout.prop(self, "texture_mb", text="Largest Volume Texture (MB)")
         self.layout.prop(self, "navigation_fps", text="Navigation Frame Rate (FPS)")
 
 
@@ -396,6 +404,14 @@ def navigation_fps(context=None):
     context = context or bpy.context
     addon = context.preferences.addons.get(__package__)
     return addon.preferences.navigation_fps if addon is not None and addon.preferences else DEFAULT_NAVIGATION_FPS
+
+
+def largest_texture_bytes(context=None):
+    """The Largest Volume Texture preference in bytes (its default without Blender's add-on system)."""
+    context = context or bpy.context
+    addon = context.preferences.addons.get(__package__)
+    mb = addon.preferences.texture_mb if addon is not None and addon.preferences else DEFAULT_TEXTURE_MB
+    return int(mb) << 20
 
 
 def gpu_memory_budget_bytes(context=None):

@@ -15,7 +15,7 @@ from ..modes import shading as mode_shading
 from ..envelope import field
 from ..gpu_shaders.constants import FAR_DEPTH, LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume.sampling import field_search_step
-from . import envelope_gpu, meshes, status, volume_cache
+from . import envelope_gpu, meshes, status, volume_bricks, volume_cache
 
 
 @dataclass
@@ -36,6 +36,7 @@ class ResolvedVolume:
     outside: object
     inside: object
     labels: object = None     # volume_cache.LabelRegion where the shown labels are the inside region
+    bricks: object = None     # volume.bricks.BrickPlan: the textures the voxels are uploaded as
 
 
 def resolve(snapshot, report_error, with_gpu=True):
@@ -46,8 +47,6 @@ def resolve(snapshot, report_error, with_gpu=True):
         if entry.error:
             report_error(draw.name, entry.error)
             continue
-        if entry.note:
-            status.set_note(draw.name, entry.note)
         outside, inside = draw.outside, draw.inside
         if not draw.ranges_initialized:
             lo, hi = entry.default_range
@@ -60,8 +59,16 @@ def resolve(snapshot, report_error, with_gpu=True):
             if labels.error:
                 report_error(draw.name, labels.error)      # drawn without the labels' region
                 labels = None
+        plan = volume_bricks.plan_for(entry, snapshot.texture_format)
+        if plan is None:
+            report_error(draw.name, f"{' x '.join(map(str, entry.grid.shape))} voxels need more than "
+                                    f"{volume_bricks.bricks.MAX_BRICKS} textures")
+            continue
+        notes = [n for n in (entry.note, volume_bricks.note(entry, plan, snapshot.texture_format)) if n]
+        if notes:
+            status.set_note(draw.name, " ".join(notes))
         resolved.append(ResolvedVolume(draw, entry, draw.object_matrix @ entry.grid.index_to_object,
-                                       outside, inside, labels))
+                                       outside, inside, labels, plan))
     return resolved
 
 
@@ -144,7 +151,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         sampling=[float(view.sample), 0.0, 0.0, 0.0],
         pixels=[x, y, view.full_size[0], view.full_size[1]],
         cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
-        visible_lo=box[0], visible_hi=box[1],
+        visible_lo=box[0], visible_hi=box[1], **_brick_members(vol.bricks, dims),
         envelope=envelope, envelope_color=envelope_color, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
@@ -153,6 +160,12 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
 
 
 _LAYOUT = gpu_shaders.frame_layout()
+
+
+def _brick_members(plan, dims):
+    if plan is None:        # one texture
+        return dict(bricks=[*dims, 0.0], brick_counts=[1.0, 1.0, 1.0, 1.0])
+    return dict(bricks=[*plan.stride, 0.0], brick_counts=[*plan.counts, plan.count])
 
 
 def _region_members(region, style, data_range):
@@ -189,7 +202,8 @@ def march_defines(vol, baked):
     return gpu_shaders.raymarch_defines(vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
                                         with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
                                         features=modes.features((vol.outside, vol.inside)),
-                                        with_labels=baked is None and vol.labels is not None)
+                                        with_labels=baked is None and vol.labels is not None,
+                                        bricks=vol.bricks.count if vol.bricks is not None else 1)
 
 
 def _depth_order(resolved, view):
@@ -279,6 +293,13 @@ class FrameRenderer:
         from gpu_extras.batch import batch_for_shader
 
         resolved = resolve(snapshot, report_error)
+        volume_textures = {}
+        for vol in list(resolved):
+            try:
+                volume_textures[id(vol)] = volume_bricks.textures(vol.entry, snapshot.texture_format, vol.bricks)
+            except volume_bricks.BrickUploadError as exc:
+                report_error(vol.draw.name, str(exc))
+                resolved.remove(vol)
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})
@@ -305,10 +326,11 @@ class FrameRenderer:
             defines = march_defines(vol, baked)
             shader = gpu_shaders.get("mida_raymarch", defines)
             if vol is not None:
-                texture = volume_cache.texture(vol.entry, snapshot.texture_format)
+                brick_textures = volume_textures[id(vol)]
                 cells = volume_cache.cells_texture(vol.entry)
             else:
-                texture = cells = _placeholder('RG32F', (0.0, 0.0))
+                cells = _placeholder('RG32F', (0.0, 0.0))
+                brick_textures = [cells]
             lut = _lut_texture(vol.outside, vol.inside) if vol is not None else \
                 _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (LUT_SIZE, 2))
             uses_tf2d = vol is not None and any(modes.of_style(s).lut2d for s in (vol.outside, vol.inside))
@@ -328,7 +350,9 @@ class FrameRenderer:
                 gpu.state.depth_test_set('NONE')
                 shader.bind()
                 shader.uniform_block("frame", ubo)
-                shader.uniform_sampler("volume_tex", texture)
+                shader.uniform_sampler("volume_tex", brick_textures[0])
+                for number_in_plan, brick in enumerate(brick_textures[1:], 1):
+                    shader.uniform_sampler(f"brick{number_in_plan}_tex", brick)
                 shader.uniform_sampler("cells_tex", cells)
                 if "WITH_LABELS" in defines:
                     label_tex, label_cells = volume_cache.label_textures(vol.labels)

@@ -11,9 +11,9 @@ import bpy
 import numpy as np
 
 from . import snapshot as snapshots
-from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
+from . import envelope_gpu, passes as render_passes, progressive, status, volume_bricks, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
-from ..props import gpu_memory_budget_bytes, navigation_fps
+from ..props import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
 from ..gpu_shaders.constants import FAR_DEPTH
 
 BAND_ROWS = 256
@@ -32,10 +32,12 @@ last_frame_times = {}
 
 
 def update_volume_limits():
-    """The memory budget preference for the volume cache (read each frame: the user may change it).
+    """The memory budget and largest texture preferences for the volume cache (read each frame: the
+    user may change them).
     The 3D texture size stays volume_cache's guaranteed one: Blender 5.0's gpu.capabilities
     does not report the real limit."""
     volume_cache.set_limits(gpu_memory_budget_bytes())
+    volume_bricks.set_texture_limit(largest_texture_bytes())
 
 
 def render_rect(render):

@@ -17,6 +17,7 @@ import re
 from . import constants
 from .constants import (FIELD_CHUNK, FIELD_GROUP, FIELD_LIST_WIDTH, FIELD_TILE,  # noqa: F401 (users' names)
                         MAX_SCREEN_STROKES, PEEL_LAYERS)
+from ..volume.bricks import MAX_BRICKS
 
 _DIR = os.path.dirname(__file__)
 _compiled = {}
@@ -112,21 +113,37 @@ def region_dispatch(outside_mode, inside_mode):
     return "\n\n".join(lines) + "\n"
 
 
-def raymarch_source(outside_mode="mida", inside_mode="mida"):
-    """The ray march's fragment source for the regions' modes."""
+def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
+    """The ray march's fragment source for the regions' modes and the volume's bricks."""
     modes = [f"modes/{mode}.glsl" for mode in dict.fromkeys((outside_mode, inside_mode))]
     return "\n".join([source("march_common.glsl", *modes), region_dispatch(outside_mode, inside_mode),
+                      brick_dispatch(bricks),
                       source("envelope.glsl", "labels.glsl", "layers.glsl", "mida_raymarch.frag")])
 
 
+def brick_dispatch(bricks):
+    """sample_brick(brick, uvw), which march_common.glsl's bricked sample_volume reads a brick's
+    texture with (brick 0 is volume_tex, the others brick<n>_tex); empty for one texture."""
+    if bricks == 1:
+        return ""
+    names = ["volume_tex"] + [f"brick{n}_tex" for n in range(1, bricks)]
+    cases = "\n".join(f"    case {n}: return textureLod({name}, uvw, 0.0).r;" for n, name in enumerate(names))
+    return f"float sample_brick(int brick, vec3 uvw)\n{{\n  switch (brick) {{\n{cases}\n  }}\n  return 0.0;\n}}\n"
+
+
 def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=(),
-                     with_labels=False):
+                     with_labels=False, bricks=1):
     """The define set of a ray march variant (the key it is compiled and cached by); features: the
     flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP); with_labels: the labels
-    are the inside region (labels.glsl), in place of the 3D envelope."""
+    are the inside region (labels.glsl), in place of the 3D envelope; bricks: the textures the
+    volume is split into (volume/bricks.py)."""
     if with_labels and (with_envelope or with_surface):
         raise ValueError("the inside region is the labels or the 3D envelope, not both")
+    if not 1 <= bricks <= MAX_BRICKS:
+        raise ValueError(f"a pass samples 1 to {MAX_BRICKS} bricks, not {bricks}")
     defines = {"OUTSIDE_MODE": outside_mode, "INSIDE_MODE": inside_mode}
+    if bricks > 1:
+        defines["BRICKS"] = str(bricks)
     if with_labels:
         defines["WITH_LABELS"] = ""
     defines.update({name: "" for name in features})
@@ -173,11 +190,14 @@ def _mida_raymarch(defines):
         info.sampler(9 + 2 * layer, "FLOAT_2D", f"layer_depth{layer}")
     info.sampler(8 + 2 * PEEL_LAYERS, "FLOAT_2D", "lut_tex")   # colour ramps: LUT_SIZE x 2 (outside, inside)
     info.sampler(9 + 2 * PEEL_LAYERS, "FLOAT_2D", "tf2d_tex")  # 2D TFs: TF2D_SIZE x 2 TF2D_SIZE (outside, inside)
+    for brick in range(1, int(defines.get("BRICKS", 1))):      # brick 0 is volume_tex
+        info.sampler(9 + 2 * PEEL_LAYERS + brick, "FLOAT_3D", f"brick{brick}_tex")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
     info.vertex_source(source("fullscreen.vert"))
-    info.fragment_source(raymarch_source(defines["OUTSIDE_MODE"], defines["INSIDE_MODE"]))
+    info.fragment_source(raymarch_source(defines["OUTSIDE_MODE"], defines["INSIDE_MODE"],
+                                         int(defines.get("BRICKS", 1))))
     return _create(info, defines)
 
 

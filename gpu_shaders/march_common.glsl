@@ -80,6 +80,23 @@ float depth_to_t(float window_depth, Ray r)
   return dot(h.xyz / h.w - r.origin, r.dir);
 }
 
+#ifdef BRICKS
+float sample_brick(int brick, vec3 uvw);
+
+/* A volume split into BRICKS textures (volume/bricks.py): brick b along an axis holds voxels
+ * b S .. b S + S, so the trilinear footprint of a sample lies in the one brick it is read from. */
+float sample_volume(vec3 p)
+{
+  vec3 n = frame.dims.xyz;
+  p = clamp(p, vec3(0.0), n - 1.0);
+  vec3 stride = frame.bricks.xyz;
+  ivec3 counts = ivec3(frame.brick_counts.xyz);
+  ivec3 b = min(ivec3(p / stride), counts - 1);
+  vec3 first = vec3(b) * stride;
+  vec3 uvw = ((p - first + 0.5) / min(stride + 1.0, n - first)).zyx;
+  return sample_brick((b.x * counts.y + b.y) * counts.z + b.z, uvw);   /* gpu_shaders.brick_dispatch */
+}
+#else
 float sample_volume(vec3 p)
 {
   vec3 n = frame.dims.xyz;
@@ -88,6 +105,7 @@ float sample_volume(vec3 p)
   /* numpy [i, j, k] is C-ordered, so k is the texture's fastest (x) axis */
   return texture(volume_tex, uvw.zyx).r;
 }
+#endif
 
 /* Macro cell of a sample position (volume/macro.py): cells cover clamped positions
  * [c B, (c + 1) B); the outermost cells reach to the box faces. */

@@ -13,6 +13,8 @@ struct MidaFrame {
   vec4 cells;             /* macro-cell edge in voxels; cell counts along i, j, k */
   vec4 visible_lo;        /* index-space box of the cells some style can see (xyz) */
   vec4 visible_hi;
+  vec4 bricks;            /* with BRICKS: the bricks' stride in voxels along i, j, k (volume/bricks.py) */
+  vec4 brick_counts;      /* bricks along i, j, k; w: all of them */
   vec4 outside_range;     /* the region's style, packed by its mode; MIDA: low, high,
                              1 / (high - low) or 0 when invisible, gamma */
   vec4 outside_color;     /* MIDA: compensated base colour, opacity scale */

@@ -155,3 +155,20 @@ def add_envelope(volume_obj, balls, opacity=0.0):
         e.use_negative = bool(ball[2]) if len(ball) > 2 else False
     volume_obj.data.mida.envelope_opacity = opacity
     return env
+
+
+def save_png_if_asked(name, rgba):
+    """With MIDA_TEST_IMAGES=<folder>, save a rendered frame (row 0 at the bottom) there as
+    <name>.png for looking at; otherwise nothing."""
+    import os
+    folder = os.environ.get("MIDA_TEST_IMAGES")
+    if not folder:
+        return
+    import bpy
+    height, width = rgba.shape[:2]
+    image = bpy.data.images.new(name, width, height, alpha=True, float_buffer=True)
+    image.pixels.foreach_set(np.ascontiguousarray(rgba, dtype=np.float32).ravel())
+    image.filepath_raw = os.path.join(folder, name + ".png")
+    image.file_format = 'PNG'
+    image.save()
+    bpy.data.images.remove(image)
