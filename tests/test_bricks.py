@@ -172,3 +172,14 @@ def test_largest_texture_preference_splits_a_volume_over_it(empty_scene, tmp_pat
         note = status.note_for(obj.name)
     assert "Full resolution from 2 R32F bricks of up to 37 x 64 x 64 voxels" in note, note
     np.testing.assert_allclose(color, one_color, atol=2e-3)
+
+
+def test_volumes_are_reduced_only_beyond_the_memory_budget_or_eight_bricks():
+    from mida_paint.volume import bricks
+    assert bricks.reduction_for((1024, 1024, 1024), 4096 << 20, 2048) == 1        # 5 R32F bricks
+    assert bricks.reduction_for((4000, 300, 300), 4096 << 20, 2048) == 1          # 2 bricks along i
+    assert bricks.reduction_for((512, 512, 300), 100 << 20, 2048) == 2            # 300 MiB -> 75 MiB
+    assert bricks.reduction_for((20000, 64, 64), 4096 << 20, 2048) == 2          # 10 bricks of 2048
+    f = bricks.reduction_for((700, 650, 600), 64 << 20, 16384)
+    dims = [-(-n // f) for n in (700, 650, 600)]
+    assert np.prod(dims) * 4 <= 64 << 20 and np.prod([-(-n // (f - 1)) for n in (700, 650, 600)]) * 4 > 64 << 20

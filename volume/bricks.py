@@ -78,3 +78,16 @@ def plan(shape, bytes_per_texel, max_3d_size, texture_bytes=TEXTURE_BYTES_LIMIT,
         if best is None or key < best[0]:
             best = (key, BrickPlan(tuple(shape), stride, real))
     return None if best is None else best[1]
+
+
+def reduction_for(shape, budget_bytes, max_3d_size, texture_bytes=TEXTURE_BYTES_LIMIT, cpu_bytes_per_voxel=4):
+    """The smallest block-mean factor (1: full resolution) whose grid fits the memory budget (its
+    float32 copy) and some brick plan in either texture format; the level of detail a volume is
+    loaded at. A volume larger than one texture is bricked, not reduced."""
+    factor = 1
+    while True:
+        dims = [-(-n // factor) for n in shape]
+        if (dims[0] * dims[1] * dims[2] * cpu_bytes_per_voxel <= budget_bytes
+                and plan(dims, max(TEXEL_BYTES.values()), max_3d_size, texture_bytes) is not None):
+            return factor
+        factor += 1
