@@ -144,15 +144,26 @@ class SizeBench(MidaBench):
         self.runs = {}
 
     def resolution(self) -> dict:
-        """How the engine holds the volume: the loaded grid's reduction and shape, the textures it
-        made, and the notes and errors of the last frame (engine/status.py)."""
+        """How the engine holds the volume: the loaded grid's reduction and shape, its bricks, and
+        the notes and errors of the last frame (engine/status.py)."""
         from mida_paint.engine import status
         grid = self.entry.grid
         return {"reduction": int(getattr(grid, "reduction", 1)), "shape": list(grid.shape),
                 "full_shape": list(getattr(grid, "full_shape", None) or grid.shape),
-                "note": self.entry.note or status.note_for(self.obj.name),
-                "error": status.error_for(self.obj.name),
-                "textures": sorted(getattr(self.entry, "textures", {}) or {})}
+                "note": status.note_for(self.obj.name) or self.entry.note,
+                "error": status.error_for(self.obj.name), **brick_layout(self.entry, self.texture_format)}
+
+
+def brick_layout(entry, texture_format) -> dict:
+    """The textures the engine splits the volume into (engine/volume_bricks.py; one where it has none)."""
+    try:
+        from mida_paint.engine import volume_bricks
+    except ImportError:          # a tree from before bricking: one texture
+        return {"bricks": 1}
+    plan = volume_bricks.plan_for(entry, texture_format)
+    if plan is None:
+        return {"bricks": None}
+    return {"bricks": plan.count, "brick_sizes": [list(size) for _, size in plan.bricks()]}
 
 
 def child_frames(args, n: int, rnd: int) -> dict:
@@ -195,13 +206,18 @@ def child_first_frame(args, n: int) -> dict:
         return obj
 
     cli.new_volume_scene = timed_new_volume_scene
+    # the bricked upload has its own phase (one texture: volume_cache.texture, already one)
+    memory_load.PHASES.append(("mida_paint.engine.volume_bricks", "_upload", "brick_upload"))
     fmt = bpy.types.Scene.bl_rna.properties["mida"].fixed_type.properties["texture_format"].default
     t0 = time.perf_counter()
     r = memory_load.render_once(vdb_path, fmt, "engine", args.size)
     total = time.perf_counter() - t0
     entries = list(volume_cache._entries.values())
     grid = entries[0].grid if entries else None
+    bricked = r["phases"].get("brick_upload")
     r.update(ttff_s=total - r["import_s"], scene_s=made.get("scene_s"),
+             upload_s=(bricked or {}).get("seconds") or r.get("texture_upload_s"),
+             bricks=(bricked or {}).get("calls") or 1,
              reduction=int(getattr(grid, "reduction", 1)) if grid is not None else None,
              note=(entries[0].note if entries else "") or status.note_for(made.get("name", "")),
              error=status.error_for(made.get("name", "")),
@@ -445,6 +461,16 @@ def slopes(results: list, key: str) -> list:
     return [(a[0], b[0], math.log(b[1] / a[1]) / math.log(b[0] / a[0])) for a, b in zip(pts, pts[1:])]
 
 
+def with_rounds(rec: dict, renderer: str) -> str:
+    """The median, and the rounds' medians after it: "258 (205/330)"."""
+    r = (rec.get("vtk", {}).get(renderer) if renderer in VTK_MAPPERS
+         else rec.get("mida", {}).get("styles", {}).get(renderer)) or {}
+    if "median_s" not in r:
+        return "-"
+    rounds = "/".join(fmt_ms(t * 1e3) for t in r.get("round_medians_s", []))
+    return f"{fmt_ms(r['median_s'] * 1e3)}" + (f" ({rounds})" if rounds else "")
+
+
 def fmt_ms(t):
     return f"{t:.0f}" if t is not None and t >= 10 else (f"{t:.1f}" if t is not None else "-")
 
@@ -493,19 +519,21 @@ def report(args, results: list, command: str) -> str:
         elif res.get("error"):
             shown = "error: " + res["error"]
         elif res["reduction"] == 1:
-            shown = "full"
+            shown = "full" + (f" ({res['bricks']} bricks)" if (res.get("bricks") or 1) > 1 else "")
         else:
             shown = f"**1/{res['reduction']}** ({'x'.join(map(str, res['shape']))})"
         other = [m.get("other_cpu_frac", 0) for m in r.get("mida", {}).get("cpu_meters", [])]
         other.append(r.get("vtk_cpu_meter", {}).get("other_cpu_frac", 0))
         vtk_failed = [f"VTK {k}: {v['failed']}" for k, v in r.get("vtk", {}).items() if "failed" in v]
-        L.append(f"| {r['n']}^3 | {r['voxels']:.3g} | {shown} | {r['frames']} x {r['rounds']} | {fmt_ms(t['mida'])} "
-                 f"| {fmt_ms(t['dvr'])} | {fmt_ms(t['gpu'])} | {fmt_ms(t['fixed'])} | {ratio(t['mida'], t['gpu'])} "
+        L.append(f"| {r['n']}^3 | {r['voxels']:.3g} | {shown} | {r['frames']} x {r['rounds']} | {with_rounds(r, 'mida')} "
+                 f"| {with_rounds(r, 'dvr')} | {with_rounds(r, 'gpu')} | {with_rounds(r, 'fixed')} | {ratio(t['mida'], t['gpu'])} "
                  f"| {ratio(t['dvr'], t['gpu'])} | {ratio(t['mida'], t['fixed'])} | {ratio(t['dvr'], t['fixed'])} "
                  f"| {100 * max(other):.0f}% |" + (f" {'; '.join(vtk_failed)}" if vtk_failed else ""))
     L.append("")
-    L.append("*MIDA resolution*: how the engine held the volume for the timed frames (the cached entry's "
-             "grid.reduction; 1/k = block means of k^3 voxels, with the engine's note in the render report). "
+    L.append("Frame times: median of the pooled frames, the rounds' medians in brackets. "
+             "*MIDA resolution*: how the engine held the volume for the timed frames (the cached entry's "
+             "grid.reduction, 1/k = block means of k^3 voxels, and its brick plan, engine/volume_bricks.py; "
+             "the engine's note in the render report is quoted below). "
              "*Other CPU use*: the largest share of the 2 CPUs that other processes took during a size's MIDA "
              "or VTK rounds (the machine is shared).")
     mem = [r for r in results if "ttff_s" in r.get("first_frame", {})]
@@ -520,7 +548,7 @@ def report(args, results: list, command: str) -> str:
             peak = ff["peak_since_baseline"] - ff["baseline_rss"]
             dense = r["voxels"] * 4
             read_peak = min(x["peak_over_baseline"] for x in r["openvdb_reads"] if "read_s" in x)
-            res = "full" if ff.get("reduction") == 1 and not ff.get("error") else (
+            res = ("full" + (f" ({ff['bricks']} bricks)" if (ff.get("bricks") or 1) > 1 else ""))                    if ff.get("reduction") == 1 and not ff.get("error") else (
                 f"error: {ff['error']}" if ff.get("error") else f"**1/{ff.get('reduction')}**")
             L.append(f"| {r['n']}^3 | {r['volume']['vdb_bytes'] / MiB:.0f} | {dense / MiB:.0f} "
                      f"| {r['openvdb_read_s']:.3f} | {ff['ttff_s']:.2f} | {ff['first_frame_s']:.2f} "
@@ -579,7 +607,7 @@ def bullets_findings(results: list) -> list:
         out.append(f"{r['n']}^3 first frame: {ff['ttff_s']:.2f} s from the scene's creation, "
                    f"{ff['ttff_s'] / r['openvdb_read_s']:.2f}x openvdb's read of the file "
                    f"({r['openvdb_read_s']:.2f} s; issue 12 asks at most 1.5x, there from opening a .blend); "
-                   f"VDB read {ff.get('vdb_read_s') or 0:.2f} s and texture upload {ff.get('texture_upload_s') or 0:.2f} s "
+                   f"VDB read {ff.get('vdb_read_s') or 0:.2f} s and texture upload {ff.get('upload_s') or 0:.2f} s "
                    f"inside the first render.render() of {ff['first_frame_s']:.2f} s; memory peak {peak:.2f}x the "
                    "dense float32 size (issue 12 asks at most 2.5x at 512^3).")
     if len(mem) > 1:
