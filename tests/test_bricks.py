@@ -183,3 +183,17 @@ def test_volumes_are_reduced_only_beyond_the_memory_budget_or_eight_bricks():
     f = bricks.reduction_for((700, 650, 600), 64 << 20, 16384)
     dims = [-(-n // f) for n in (700, 650, 600)]
     assert np.prod(dims) * 4 <= 64 << 20 and np.prod([-(-n // (f - 1)) for n in (700, 650, 600)]) * 4 > 64 << 20
+
+
+def test_bricked_navigation_sized_frame_matches_the_reference(empty_scene, tmp_path):
+    """A navigation frame is the same view drawn at 1/2 to 1/4 of the pixels per axis
+    (engine/progressive.py): bricked, at half the resolution, with the cubes' split."""
+    shape, limit, _ = SPLITS["cubes"]
+    obj, scene = _scene(tmp_path, shape, [[12], [16], [20]], mode='dvr', shade=True, absorption=30.0)
+    scene.render.resolution_percentage = 50
+    with largest_texture(texture_bytes=limit):
+        color, _ = helpers.render_frame()
+    assert color.shape[:2] == (H // 2, W // 2)
+    ref_color, _ = helpers.reference_frame(obj, scene)
+    assert ref_color[..., 3].max() > 0.2
+    assert_close(color, ref_color)
