@@ -61,8 +61,7 @@ def resolve(snapshot, report_error, with_gpu=True):
                 labels = None
         plan = volume_bricks.plan_for(entry, snapshot.texture_format)
         if plan is None:
-            report_error(draw.name, f"{' x '.join(map(str, entry.grid.shape))} voxels need more than "
-                                    f"{volume_bricks.bricks.MAX_BRICKS} textures")
+            report_error(draw.name, volume_bricks.too_many_bricks(entry, snapshot.texture_format))
             continue
         notes = [n for n in (entry.note, volume_bricks.note(entry, plan, snapshot.texture_format)) if n]
         if notes:

@@ -29,6 +29,13 @@ def plan_for(entry, texture_format):
                        volume_cache.GUARANTEED_3D_TEXTURE_SIZE, _limit["texture_bytes"])
 
 
+def too_many_bricks(entry, texture_format):
+    """The error for a volume that even MAX_BRICKS bricks of the largest texture cannot hold."""
+    return (f"{' x '.join(map(str, entry.grid.shape))} {texture_format} voxels need more than "
+            f"{bricks.MAX_BRICKS} textures of at most {_limit['texture_bytes'] / 2**20:.0f} MiB: raise "
+            "Largest Volume Texture in Preferences > Add-ons > MIDA Paint")
+
+
 def note(entry, plan, texture_format):
     """What the panel and the render report say of a bricked volume ("" for one texture)."""
     if plan.count == 1:

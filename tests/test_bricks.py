@@ -197,3 +197,12 @@ def test_bricked_navigation_sized_frame_matches_the_reference(empty_scene, tmp_p
     ref_color, _ = helpers.reference_frame(obj, scene)
     assert ref_color[..., 3].max() > 0.2
     assert_close(color, ref_color)
+
+
+def test_a_volume_beyond_eight_bricks_of_the_limit_is_reported_not_drawn(empty_scene, tmp_path):
+    from mida_paint.engine import status
+    obj, scene = _scene(tmp_path, (24, 32, 40), [[], [], []])
+    with largest_texture(texture_bytes=1000):
+        color, _ = helpers.render_frame()
+    assert "need more than 8 textures of at most" in status.error_for(obj.name)
+    assert color[..., 3].max() == 0.0
