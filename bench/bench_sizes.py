@@ -367,13 +367,14 @@ def same_view(args, n: int, rec: dict) -> dict:
 # ---------------------------------------------------------------------------
 # report
 
-def median_ms(rec: dict, renderer: str):
-    """Median frame time (ms) of 'mida' / 'dvr' (MIDA styles) or 'gpu' / 'fixed' (VTK); None if missing."""
+def median_ms(rec: dict, renderer: str, stat: str = "median_s"):
+    """Median (stat="min_s": fastest) frame time in ms of 'mida' / 'dvr' (MIDA styles) or 'gpu' /
+    'fixed' (VTK); None if missing."""
     if renderer in VTK_MAPPERS:
         r = rec.get("vtk", {}).get(renderer, {})
     else:
         r = rec.get("mida", {}).get("styles", {}).get(renderer, {})
-    return r["median_s"] * 1e3 if "median_s" in r else None
+    return r[stat] * 1e3 if stat in r else None
 
 
 def full_resolution(rec: dict):
@@ -391,7 +392,10 @@ STYLE = {"mida": dict(color="tab:red", marker="o"), "dvr": dict(color="tab:orang
 
 
 def size_axis(ax, results: list) -> None:
-    """Log voxel axis ticked at the sizes, labelled n^3."""
+    """Log voxel axis ticked at the sizes, labelled n^3; log y axis ticked at 1, 2, 5 x 10^k."""
+    from matplotlib.ticker import FuncFormatter, LogLocator
+    ax.yaxis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     ax.set_xscale("log")
     ax.set_xticks([r["voxels"] for r in results], [f"{r['n']}^3" for r in results])
     ax.minorticks_off()
@@ -408,6 +412,9 @@ def plot(results: list, path: str, size: int) -> None:
         if not pts:
             continue
         ax1.plot([p[0] for p in pts], [p[1] for p in pts], label=label, lw=1.8, **STYLE[key])
+        fastest = [(r["voxels"], median_ms(r, key, "min_s")) for _, _, r in pts]
+        ax1.plot([p[0] for p in fastest], [p[1] for p in fastest], lw=0.8, ls="--", alpha=0.6,
+                 color=STYLE[key]["color"])
         if key in ("mida", "dvr"):
             for v, t, r in pts:
                 if full_resolution(r) is False:
@@ -419,6 +426,7 @@ def plot(results: list, path: str, size: int) -> None:
     if base:
         vs = np.array([r["voxels"] for r in results], dtype=float)
         ax1.plot(vs, base[1] * (vs / base[0]) ** (1 / 3), "k:", lw=1, label="∝ edge (voxels^1/3)")
+    ax1.plot([], [], lw=0.8, ls="--", color="gray", label="fastest frame (thin dashed)")
     ax1.set(yscale="log", ylabel="frame time, median ms (log)", title=f"Frame time at {size}x{size}, step 1 voxel")
     size_axis(ax1, results)
     ax1.grid(True, which="both", alpha=0.3)
@@ -455,10 +463,12 @@ def plot(results: list, path: str, size: int) -> None:
     plt.close(fig)
 
 
-def slopes(results: list, key: str) -> list:
-    """Local exponents of time against voxels between neighbouring sizes: t ~ voxels^a."""
-    pts = [(r["voxels"], median_ms(r, key)) for r in results if median_ms(r, key)]
-    return [(a[0], b[0], math.log(b[1] / a[1]) / math.log(b[0] / a[0])) for a, b in zip(pts, pts[1:])]
+def slopes(results: list, key: str, stat: str = "median_s") -> list:
+    """Local exponents of time against voxels between neighbouring sizes (t ~ voxels^a), and the
+    whole range's last."""
+    pts = [(r["voxels"], median_ms(r, key, stat)) for r in results if median_ms(r, key, stat)]
+    pairs = list(zip(pts, pts[1:])) + ([(pts[0], pts[-1])] if len(pts) > 2 else [])
+    return [(a[0], b[0], math.log(b[1] / a[1]) / math.log(b[0] / a[0])) for a, b in pairs]
 
 
 def with_rounds(rec: dict, renderer: str) -> str:
@@ -509,8 +519,9 @@ def report(args, results: list, command: str) -> str:
              f"({os.path.relpath(args.plot, os.path.dirname(args.doc))})")
     L.append("")
     L.append("| n^3 | voxels | MIDA resolution | frames | MIDA mida ms | MIDA dvr ms | VTK GPU ms | VTK fixed ms "
-             "| mida / VTK GPU | dvr / VTK GPU | mida / VTK fixed | dvr / VTK fixed | other CPU use |")
-    L.append("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|")
+             "| mida / VTK GPU | dvr / VTK GPU | mida / VTK fixed | dvr / VTK fixed "
+             "| fastest frames ms: mida / dvr / GPU / fixed | other CPU use |")
+    L.append("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
     for r in results:
         t = {k: median_ms(r, k) for k, _ in RENDERERS}
         res = r.get("mida", {}).get("resolution")
@@ -528,6 +539,7 @@ def report(args, results: list, command: str) -> str:
         L.append(f"| {r['n']}^3 | {r['voxels']:.3g} | {shown} | {r['frames']} x {r['rounds']} | {with_rounds(r, 'mida')} "
                  f"| {with_rounds(r, 'dvr')} | {with_rounds(r, 'gpu')} | {with_rounds(r, 'fixed')} | {ratio(t['mida'], t['gpu'])} "
                  f"| {ratio(t['dvr'], t['gpu'])} | {ratio(t['mida'], t['fixed'])} | {ratio(t['dvr'], t['fixed'])} "
+                 f"| {' / '.join(fmt_ms(median_ms(r, k, 'min_s')) for k, _ in RENDERERS)} "
                  f"| {100 * max(other):.0f}% |" + (f" {'; '.join(vtk_failed)}" if vtk_failed else ""))
     L.append("")
     L.append("Frame times: median of the pooled frames, the rounds' medians in brackets. "
@@ -578,8 +590,10 @@ def bullets_findings(results: list) -> list:
     for key, label in RENDERERS:
         s = slopes(results, key)
         if s:
+            fastest = slopes(results, key, "min_s")
             out.append(f"{label}: time ~ voxels^a with a = " + ", ".join(
                 f"{a:.2f} ({round(v0 ** (1 / 3))}^3 -> {round(v1 ** (1 / 3))}^3)" for v0, v1, a in s)
+                + " on the medians (on the fastest frames: " + ", ".join(f"{a:.2f}" for _, _, a in fastest) + ")"
                 + f"; {median_ms(results[0], key) and fmt_ms(median_ms(results[0], key))} ms at "
                 f"{results[0]['n']}^3 to {fmt_ms(median_ms([r for r in results if median_ms(r, key)][-1], key))} ms "
                 f"at {[r for r in results if median_ms(r, key)][-1]['n']}^3.")
@@ -615,10 +629,14 @@ def bullets_findings(results: list) -> list:
         out.append(f"The small sizes' memory peaks are the render set-up (GPU context, render result: about "
                    f"{fixed:.0f} MiB at {mem[0]['n']}^3), not the volume; their first frames are shader "
                    "compilation and set-up.")
-    for r in results:
-        for mapper, v in (r.get("images") or {}).items():
-            out.append(f"Same view {r['n']}^3 (first camera, MIDA dvr vs VTK {mapper}): silhouette IoU "
-                       f"{v.get('iou')}, mean |diff| {v.get('mean_abs_diff')}/255.")
+    views = [(r["n"], r["images"]) for r in results if r.get("images")]
+    if views:
+        diffs = [v.get("mean_abs_diff") for _, im in views for v in im.values() if v.get("mean_abs_diff") is not None]
+        out.append("Same view (the first camera, MIDA dvr against VTK GPU / VTK fixed point, "
+                   f"`{os.path.relpath(OUT, ROOT)}/<n>/*.png`): silhouette IoU "
+                   + ", ".join(f"{n}^3 " + " / ".join(str(im[m].get("iou")) if m in im else "-" for m in VTK_MAPPERS)
+                               for n, im in views)
+                   + (f"; mean |difference| {min(diffs):.2f} to {max(diffs):.2f} of 255." if diffs else "."))
     out.append("Both VTK mappers and the MIDA engine run on the CPU here (Mesa llvmpipe for the 'GPU' ones), "
                "one run on a shared 2-CPU machine: ratios within a size are from the same minutes, absolute "
                "times move by up to 2x between runs.")
