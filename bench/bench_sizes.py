@@ -493,15 +493,19 @@ def report(args, results: list, command: str) -> str:
     L = ["## Frame time, memory and first frame against volume size (`bench/bench_sizes.py`)", ""]
     first = results[0]
     gl = next((r["mida"].get("gl") for r in results if r.get("mida", {}).get("gl")), None) or {}
-    runs = sorted({(r["date"], r["commit"]) for r in results})
-    L.append("- Date: " + "; ".join(f"{d} (commit {c}: {', '.join(str(r['n']) + '^3' for r in results if (r['date'], r['commit']) == (d, c))})"
-                                    for d, c in runs))
+    runs = {}
+    for r in results:       # the invocations the sizes come from, in order
+        key = (r.get("run_started", r["date"]), r["engine_source"], r.get("command", command))
+        runs.setdefault(key, []).append(f"{r['n']}^3")
+    for (started, source, cmd), sizes in sorted(runs.items()):
+        L.append(f"- Run of {', '.join(sizes)}: started {started}; engine source {source}; command `{cmd}`")
     L.append(f"- Machine: {machine_line()}")
-    L.append("- Engine source: " + "; ".join(sorted({f"{r['n']}^3 {r['engine_source']}" for r in results})))
     L.append(f"- Blender (bpy) {first.get('mida', {}).get('blender', '?')}, OpenGL `{gl.get('renderer')}` "
              f"`{gl.get('version')}`; VTK {first.get('vtk_version', '?')} on `{first.get('vtk_renderer')}`")
-    L.append(f"- Command: `{command}`" + (" (the sizes run at other times: the commands in their runs' "
-                                          "results.json)" if len(runs) > 1 else ""))
+    if os.environ.get(SOURCE_ENV) or any("clean export" in source for _, source, _ in runs):
+        L.append(f"- Run from a `git archive` export of the commit (so that uncommitted work of others in the "
+                 f"checkout is not timed), with {SOURCE_ENV}=<commit> naming it and --out / --doc / --plot "
+                 "pointing into the checkout.")
     L.append(f"- Workload: the phantom of `bench/phantom.py` at n^3 (uint16 .npy for VTK, float32 .vdb for "
              f"MIDA, voxel size 1, the same world box), {args.size}x{args.size} px, range "
              f"[{args.range[0]:g}, {args.range[1]:g}], step 1 voxel (sample_rate 1 / sample distance 1), "
@@ -685,6 +689,7 @@ def main(argv=None) -> int:
         return 0
 
     command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
+    started = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, "results.json")
     kept = {}
@@ -693,7 +698,7 @@ def main(argv=None) -> int:
             kept = {r["n"]: r for r in json.load(f)["sizes"]}
     for n in [int(s) for s in args.sizes.split(",") if s.strip()]:
         rec = bench_size(args, n)
-        rec["command"] = command
+        rec.update(command=command, run_started=started)
         kept[n] = rec
         with open(path, "w") as f:        # after each size: a late failure keeps the earlier ones
             json.dump({"cpu": cpu_model(), "sizes": [kept[k] for k in sorted(kept)]}, f, indent=1, default=str)
