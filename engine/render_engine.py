@@ -85,6 +85,9 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             else:
                 view, proj = snapshots.camera_matrices(depsgraph, camera, *full_size)
                 snap = snapshots.take(depsgraph)
+                if bpy.app.background and any(volume_cache.cache_key(d.path, d.grid_name)
+                                              not in volume_cache.cached_keys() for d in snap.volumes):
+                    release_blender_volume_trees()      # before this frame reads its own copy
                 variant_snaps = {which: render_passes.variant(snap, which) for which in variants}
                 times["snapshot_s"] = time.perf_counter() - started
                 status.begin_frame()
@@ -222,6 +225,23 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 self.tag_redraw()
         except Exception:
             _debug_traceback()
+
+
+def release_blender_volume_trees():
+    """Free Blender's own copies of the volume grids, in background renders (farms, `blender -b`).
+
+    Opening a file evaluates the viewport depsgraph, which reads every grid of a visible Volume
+    object to compute its bounds and keeps the trees in Blender's global memory cache (Preferences >
+    System > Memory Cache Limit): about 1.08x the dense float32 size, beside the engine's own copy.
+    `VolumeGrid.unload()`, removing the datablock or reading another file do not free them (Blender
+    5.0.1); lowering the cache limit evicts them, and restoring it keeps the user's setting. The
+    object keeps its bounds. Interactive sessions keep the trees: every edit of a volume's
+    properties re-evaluates its geometry, which would read the file again."""
+    prefs = bpy.context.preferences
+    limit, dirty = prefs.system.memory_cache_limit, prefs.is_dirty
+    prefs.system.memory_cache_limit = 0
+    prefs.system.memory_cache_limit = limit
+    prefs.is_dirty = dirty
 
 
 _libc = []

@@ -34,12 +34,23 @@ class CachedVolume:
     key: tuple
     grid: vdb.DenseGrid = None
     error: str = ""
-    default_range: tuple = (0.0, 1.0)
     cells: np.ndarray = None                        # macro-cell [min, max] (volume/macro.py)
     cell_size: int = macro.CELL_SIZE
     textures: dict = field(default_factory=dict)   # format -> GPUTexture
     cells_texture: object = None
     note: str = ""                                  # e.g. rendered through a downsampled copy
+    _default_range: tuple = None
+
+    @property
+    def default_range(self):
+        """The histogram's visible range (stats.default_range), computed on first use: a volume whose
+        ranges are already set (any saved file the viewport has shown) never pays for it, which is
+        0.3 s of the first frame of a 512^3 volume (bench/ttff.py)."""
+        if self._default_range is None:
+            if self.grid is None:
+                return (0.0, 1.0)
+            self._default_range = stats.default_range(self.grid.values)
+        return self._default_range
 
 
 _entries = {}
@@ -193,7 +204,6 @@ def get(path, grid_name="", with_gpu_buffer=False):
                                             lambda shape: reduction_for(shape, budget, max_size))
                 if entry.grid.reduction > 1:
                     entry.note = _reduction_note(entry.grid, budget, max_size)
-                entry.default_range = stats.default_range(entry.grid.values)
                 entry.cells = macro.min_max_cells(entry.grid.values, entry.cell_size)
             except vdb.VolumeLoadError as exc:
                 entry.error = str(exc)
