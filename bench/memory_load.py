@@ -1,4 +1,9 @@
-"""Host memory and upload time of a 512^3 float32 volume through the MIDA engine.
+"""Host memory and upload time of a 512^3 float32 volume through the MIDA engine, per phase.
+
+bench/ttff.py is the benchmark of record for the memory peak and the time to first frame (a saved
+.blend opened in a fresh process, F12 and interactive, against openvdb.read); it writes the
+<!-- memory_load --> section of docs/benchmarks.md. This script is the older diagnostic (scene
+built in the process, per-phase peaks, the _novp variant) and writes <!-- memory_load_phases -->.
 
     .venv/bin/python bench/memory_load.py [--n 512] [--formats R16F,R32F] [--scenarios engine,cli]
         [--reuse] [--no-doc]
@@ -42,7 +47,7 @@ BENCH = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(BENCH)
 sys.path.insert(0, BENCH)
 
-MARK = "memory_load"
+MARK = "memory_load_phases"
 TARGET = 2.5
 MiB = 2**20
 
