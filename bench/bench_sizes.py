@@ -66,6 +66,19 @@ def engine_source() -> str:
     return f"commit {exported} (clean export of it)" if exported else source_state()
 
 
+# The largest 3D texture the VTK GPU mapper gets here: llvmpipe refuses a 2 GiB one (the engine's
+# bricks default to 1 GiB too, volume/bricks.py); beyond it vtk_peer splits the volume (SetPartitions).
+VTK_TEXTURE_BYTES = 1 << 30
+
+
+def vtk_partitions(n: int):
+    """[k, k, k] blocks for VTK's GPU mapper so that each uint16 block fits VTK_TEXTURE_BYTES; None: one."""
+    k = 1
+    while n ** 3 * 2 / k ** 3 > VTK_TEXTURE_BYTES:
+        k *= 2
+    return [k, k, k] if k > 1 else None
+
+
 def volume_paths(out: str, n: int):
     return os.path.join(out, f"phantom{n}.npy"), os.path.join(out, f"phantom{n}.vdb")
 
@@ -174,6 +187,8 @@ def child_frames(args, n: int, rnd: int) -> dict:
     args.frames = frames_for(args, n)
     bench = SizeBench(args, vdb_path, out_dir)
     if rnd == 0:
+        if vtk_partitions(n):
+            bench.params["gpu_partitions"] = vtk_partitions(n)
         with open(os.path.join(out_dir, "vtk_params.json"), "w") as f:
             json.dump(bench.params, f, indent=1)
     order = args.styles[rnd % len(args.styles):] + args.styles[:rnd % len(args.styles)]
@@ -546,8 +561,12 @@ def report(args, results: list, command: str) -> str:
                  f"| {' / '.join(fmt_ms(median_ms(r, k, 'min_s')) for k, _ in RENDERERS)} "
                  f"| {100 * max(other):.0f}% |" + (f" {'; '.join(vtk_failed)}" if vtk_failed else ""))
     L.append("")
+    split = [f"{r['n']}^3 as {'x'.join(map(str, r['vtk']['gpu']['partitions']))} blocks" for r in results
+             if (r.get("vtk", {}).get("gpu", {}).get("partitions") or [1])[0] > 1]
     L.append("Frame times: median of the pooled frames, the rounds' medians in brackets. "
-             "*MIDA resolution*: how the engine held the volume for the timed frames (the cached entry's "
+             + (f"VTK's GPU mapper gets the volume {', '.join(split)} (`SetPartitions`; llvmpipe refuses one "
+                "2 GiB 3D texture), all other sizes as one texture. " if split else "")
+             + "*MIDA resolution*: how the engine held the volume for the timed frames (the cached entry's "
              "grid.reduction, 1/k = block means of k^3 voxels, and its brick plan, engine/volume_bricks.py; "
              "the engine's note in the render report is quoted below). "
              "*Other CPU use*: the largest share of the 2 CPUs that other processes took during a size's MIDA "

@@ -5,12 +5,15 @@ JSON line with per-mapper frame timings:
 
     python bench/vtk_peer.py --volume phantom.npy --json params.json \
         [--frames 20] [--warmup 3] [--mappers gpu,fixed,gpu_shaded,...] [--save-png DIR]
+        [--partitions X,Y,Z]
 
 Mappers (--mappers, see VARIANTS): gpu / fixed = vtkGPUVolumeRayCastMapper /
 vtkFixedPointVolumeRayCastMapper compositing unshaded; <mapper>_shaded the same
 with ShadeOn (the renderer's headlight, params' shading coefficients);
 <mapper>_mip / <mapper>_minip the MAXIMUM_INTENSITY / MINIMUM_INTENSITY blend
-modes.
+modes. --partitions splits the GPU mapper's volume texture into X*Y*Z blocks
+(vtkGPUVolumeRayCastMapper.SetPartitions), VTK's way to render a volume larger
+than the driver's largest 3D texture (llvmpipe refuses 2 GiB).
 
 params.json (see bench/vtk_params_example.json):
     width, height            render size in pixels
@@ -20,6 +23,7 @@ params.json (see bench/vtk_params_example.json):
     epsilon (optional)       width of the drop above hi, default 1e-3*(hi-lo)
     shading (optional)       {ambient, diffuse, specular, specular_power} for *_shaded
     mip_gain (optional)      grey of the range's top in *_mip and *_minip, default 1
+    gpu_partitions (optional) [X, Y, Z] as --partitions (the command line's wins)
     clipping_range [n, f]    camera near/far
     camera [ {eye, center, up, view_angle_deg (vertical)}, ... ]  one per frame
                              (other keys, e.g. azimuth_deg, are ignored)
@@ -199,7 +203,7 @@ def grab(rw: vtkRenderWindow, png_path: str | None) -> dict:
     }
 
 
-def bench_mapper(variant, img, params, frames, warmup, png_dir) -> dict:
+def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None) -> dict:
     kind, blend, shaded = VARIANTS[variant]
     rw = vtkRenderWindow()
     rw.SetOffScreenRendering(1)
@@ -213,6 +217,8 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir) -> dict:
     rw.AddRenderer(ren)
 
     mapper = make_mapper(kind, float(params["sample_distance"]), blend)
+    if partitions and kind == "gpu":
+        mapper.SetPartitions(*partitions)
     mapper.SetInputData(img)
     volume = vtkVolume()
     volume.SetMapper(mapper)
@@ -248,6 +254,7 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir) -> dict:
         **info,
     }
     if kind == "gpu":
+        res["partitions"] = list(partitions) if partitions else [1, 1, 1]
         res["render_supported"] = bool(mapper.IsRenderSupported(rw, volume.GetProperty()))
     else:
         res["threads"] = mapper.GetNumberOfThreads()
@@ -272,6 +279,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--mappers", default="gpu,fixed", help="comma list of: " + ",".join(VARIANTS))
     ap.add_argument("--save-png", metavar="DIR", help="write vtk_<mapper>.png of the first camera frame")
+    ap.add_argument("--partitions", default=None, metavar="X,Y,Z",
+                    help="the GPU mapper's volume as X*Y*Z texture blocks (default: one texture)")
     args = ap.parse_args(argv)
 
     # Keep stdout for the single JSON result line.
@@ -290,7 +299,11 @@ def main(argv: list[str] | None = None) -> int:
     img = load_image(args.volume, params["spacing"])
     load_s = time.perf_counter() - t0
 
-    results = {k: bench_mapper(k, img, params, args.frames, args.warmup, args.save_png) for k in kinds}
+    partitions = ([int(v) for v in args.partitions.split(",")] if args.partitions else
+                  params.get("gpu_partitions"))
+    if partitions is not None and (len(partitions) != 3 or min(partitions) < 1):
+        ap.error("--partitions wants three positive integers, e.g. 1,1,2")
+    results = {k: bench_mapper(k, img, params, args.frames, args.warmup, args.save_png, partitions) for k in kinds}
     first = next(iter(results.values()), {})
     out = {
         "peer": "vtk",
