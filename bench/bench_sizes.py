@@ -430,12 +430,14 @@ def plot(results: list, path: str, size: int) -> None:
         fastest = [(r["voxels"], median_ms(r, key, "min_s")) for _, _, r in pts]
         ax1.plot([p[0] for p in fastest], [p[1] for p in fastest], lw=0.8, ls="--", alpha=0.6,
                  color=STYLE[key]["color"])
-        if key in ("mida", "dvr"):
+        if key == "mida":       # how the engine held the volume, where not as one full-resolution texture
             for v, t, r in pts:
-                if full_resolution(r) is False:
-                    red = r["mida"]["resolution"]["reduction"]
-                    ax1.annotate(f"1/{red} res.", (v, t), textcoords="offset points", xytext=(-38, 6),
-                                 fontsize=8, color=STYLE[key]["color"])
+                res = r["mida"]["resolution"]
+                text = (f"1/{res['reduction']} res." if full_resolution(r) is False else
+                        f"{res['bricks']} bricks" if (res.get("bricks") or 1) > 1 else "")
+                if text:
+                    ax1.annotate(text, (v, t), textcoords="offset points", xytext=(-50, 8), fontsize=8,
+                                 color=STYLE[key]["color"])
     # a cost proportional to the edge (samples per ray), through the first MIDA point
     base = next(((r["voxels"], median_ms(r, "mida")) for r in results if median_ms(r, "mida")), None)
     if base:
@@ -541,6 +543,7 @@ def report(args, results: list, command: str) -> str:
              "| mida / VTK GPU | dvr / VTK GPU | mida / VTK fixed | dvr / VTK fixed "
              "| fastest frames ms: mida / dvr / GPU / fixed | other CPU use |")
     L.append("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|")
+    failures = []
     for r in results:
         t = {k: median_ms(r, k) for k, _ in RENDERERS}
         res = r.get("mida", {}).get("resolution")
@@ -554,13 +557,16 @@ def report(args, results: list, command: str) -> str:
             shown = f"**1/{res['reduction']}** ({'x'.join(map(str, res['shape']))})"
         other = [m.get("other_cpu_frac", 0) for m in r.get("mida", {}).get("cpu_meters", [])]
         other.append(r.get("vtk_cpu_meter", {}).get("other_cpu_frac", 0))
-        vtk_failed = [f"VTK {k}: {v['failed']}" for k, v in r.get("vtk", {}).items() if "failed" in v]
+        failures += [f"{r['n']}^3 VTK {k}: {v['failed']}" for k, v in r.get("vtk", {}).items() if "failed" in v]
         L.append(f"| {r['n']}^3 | {r['voxels']:.3g} | {shown} | {r['frames']} x {r['rounds']} | {with_rounds(r, 'mida')} "
                  f"| {with_rounds(r, 'dvr')} | {with_rounds(r, 'gpu')} | {with_rounds(r, 'fixed')} | {ratio(t['mida'], t['gpu'])} "
                  f"| {ratio(t['dvr'], t['gpu'])} | {ratio(t['mida'], t['fixed'])} | {ratio(t['dvr'], t['fixed'])} "
                  f"| {' / '.join(fmt_ms(median_ms(r, k, 'min_s')) for k, _ in RENDERERS)} "
-                 f"| {100 * max(other):.0f}% |" + (f" {'; '.join(vtk_failed)}" if vtk_failed else ""))
+                 f"| {100 * max(other):.0f}% |")
     L.append("")
+    if failures:
+        L.append("Failed: " + "; ".join(failures) + ".")
+        L.append("")
     split = [f"{r['n']}^3 as {'x'.join(map(str, r['vtk']['gpu']['partitions']))} blocks" for r in results
              if (r.get("vtk", {}).get("gpu", {}).get("partitions") or [1])[0] > 1]
     L.append("Frame times: median of the pooled frames, the rounds' medians in brackets. "
@@ -590,6 +596,11 @@ def report(args, results: list, command: str) -> str:
                      f"| **{ff['ttff_s'] / r['openvdb_read_s']:.2f}** | {res} | {peak / MiB:.0f} "
                      f"| **{peak / dense:.2f}** | {read_peak / MiB:.0f} |")
         L.append("")
+        failed = [f"{r['n']}^3 ({r['first_frame']['failed']})" for r in results
+                  if "failed" in r.get("first_frame", {})]
+        if failed:
+            L.append(f"First frame failed: {'; '.join(failed)}.")
+            L.append("")
         L.append(f"First frame: a fresh process per size runs `bench/memory_load.py`'s `render_once` (scenario "
                  f"*engine*: the scene for the .vdb, the camera from the file's header, the range set, then one "
                  f"{args.size}x{args.size} `bpy.ops.render.render()` at one sample a pixel, in the scene's default "
