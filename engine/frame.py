@@ -13,7 +13,8 @@ import numpy as np
 from .. import gpu_shaders, modes
 from ..modes import shading as mode_shading
 from ..envelope import field
-from ..gpu_shaders.constants import FAR_DEPTH, LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
+from ..gpu_shaders import constants
+from ..gpu_shaders.constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume.sampling import field_search_step
 from . import envelope_gpu, meshes, status, volume_bricks, volume_cache
 
@@ -103,6 +104,35 @@ def visible_box(entry, dims, styles):
     return [*lo, 0.0], [*hi, 0.0]
 
 
+def march_rect(index_to_world, box_lo, box_hi, view):
+    """The part of view.rect (x, y, width, height, in the rect's pixels) whose rays can meet the
+    index-space box [box_lo, box_hi]: the bounding rectangle of its projected corners with a
+    margin of 2 pixels; (0, 0, 0, 0) for an empty box; None (the whole rect) where a corner lies
+    behind the eye, as its projection then bounds nothing."""
+    lo, hi = np.asarray(box_lo, float)[:3], np.asarray(box_hi, float)[:3]
+    if np.any(lo > hi):
+        return (0, 0, 0, 0)
+    corners = np.array([[(lo, hi)[(c >> a) & 1][a] for a in range(3)] + [1.0] for c in range(8)])
+    clip = corners @ (view.proj @ view.view @ index_to_world).T
+    if np.any(clip[:, 3] <= 1e-9):
+        return None
+    # pixel p's ray goes through its centre, full-image coordinate p + 0.5
+    centres = (clip[:, :2] / clip[:, 3:4] + 1.0) * 0.5 * np.asarray(view.full_size, float) - 0.5
+    x, y, width, height = view.rect
+    first = np.maximum(np.floor(centres.min(axis=0)) - 2 - (x, y), 0).astype(int)
+    last = np.minimum(np.ceil(centres.max(axis=0)) + 2 - (x, y), (width - 1, height - 1)).astype(int)
+    if np.any(last < first):
+        return (0, 0, 0, 0)
+    return (int(first[0]), int(first[1]), int(last[0] - first[0] + 1), int(last[1] - first[1] + 1))
+
+
+def screen_stroke_count(snapshot, view):
+    """Strokes of the 2D envelope this view draws (none without the scene camera's frame)."""
+    if snapshot.screen is None or view.camera_view_proj is None:
+        return 0
+    return min(len(snapshot.screen.strokes), MAX_SCREEN_STROKES)
+
+
 def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
     strokes = np.zeros((MAX_SCREEN_STROKES, 4))
     if screen is None or camera_view_proj is None:
@@ -113,8 +143,10 @@ def screen_uniforms(screen, camera_view_proj, aspect, last_pass):
             [*screen.color, screen.opacity], [1.0 if screen.show_edges else 0.0, 0.0, 0.0, 0.0], strokes)
 
 
-def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_layers=0, has_meshes=False):
-    """The MidaFrame uniform block (gpu_shaders/mida_frame.glsl) as float32.
+def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_layers=0, has_meshes=False,
+                  box=None):
+    """The MidaFrame uniform block (gpu_shaders/mida_frame.glsl) as float32; box: the volume's
+    visible_box when the caller has it.
 
     vol None: a pass without a volume, which only composites the meshes."""
     if vol is None:
@@ -138,7 +170,8 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         envelope, envelope_color = [1.0, 1.0, 1.0, 0.0], [0.0] * 4
     # samples only where some style sees something; the envelope's crossings (and so its surface)
     # are searched along the whole ray independently of this box
-    box = visible_box(vol.entry, dims, (vol.outside, vol.inside))
+    if box is None:
+        box = visible_box(vol.entry, dims, (vol.outside, vol.inside))
     world_to_camera, screen, screen_color, screen_flags, strokes = screen_uniforms(
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
@@ -284,10 +317,27 @@ def _placeholder(fmt, value, size=(1, 1, 1)):
 
 
 class FrameRenderer:
-    """Draws frames; holds no GPU state between frames except the module caches."""
+    """Draws frames; between frames it keeps only its two pairs of render targets (reused while the
+    size stays) and the module caches."""
+
+    def __init__(self):
+        self._targets = {}          # (width, height) -> two (RGBA32F colour, R32F depth) pairs
+
+    def _targets_of(self, width, height):
+        """This renderer's ping-pong targets of the size: what draw returns is valid until its next call."""
+        import gpu
+        key = (width, height)
+        targets = self._targets.get(key)
+        if targets is None:
+            if len(self._targets) >= 4:     # the viewport's navigation sizes and a final render's bands
+                self._targets.clear()
+            targets = self._targets[key] = [(gpu.types.GPUTexture(key, format='RGBA32F'),
+                                             gpu.types.GPUTexture(key, format='R32F')) for _ in range(2)]
+        return targets
 
     def draw(self, snapshot, view, report_error):
-        """Render view.rect; returns (color, depth) GPU textures of the rect's size."""
+        """Render view.rect; returns (color, depth) GPU textures of the rect's size, valid until the
+        next draw of this renderer."""
         import gpu
         from gpu_extras.batch import batch_for_shader
 
@@ -303,30 +353,35 @@ class FrameRenderer:
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})
         _, _, width, height = view.rect
-        targets = [(gpu.types.GPUTexture((width, height), format='RGBA32F'),
-                    gpu.types.GPUTexture((width, height), format='R32F')) for _ in range(2)]
+        targets = self._targets_of(width, height)
         # the world colour goes under everything on the last pass (over_behind), where the opaque
         # meshes can hide it; the passes start from transparent
         targets[0][0].clear(format='FLOAT', value=(0.0, 0.0, 0.0, 0.0))
-        targets[0][1].clear(format='FLOAT', value=(FAR_DEPTH,))
+        # the shader's far depth: it is compiled with constants' value at the time (a test changes it)
+        targets[0][1].clear(format='FLOAT', value=(constants.FAR_DEPTH,))
         is_ortho = abs(view.proj[3, 3] - 1.0) < 1e-9
         layers = meshes.rasterize(snapshot.meshes, view.view, view.proj, is_ortho, view.full_size, view.rect)
         if not resolved and layers is None:
             targets[0][0].clear(format='FLOAT', value=background_rgba(snapshot))
             return targets[0]
         mesh_textures = self._mesh_samplers(layers, width, height)
+        strokes = screen_stroke_count(snapshot, view)
+        scene_defines = gpu_shaders.raymarch_defines(with_screen=strokes > 0, with_meshes=layers is not None)
 
         batch = batch_for_shader(gpu_shaders.get("mida_raymarch"), 'TRIS',
                                  {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
         ordered = _depth_order(resolved, view) or [None]      # None: a pass for the meshes alone
         src = 0
         for number, vol in enumerate(ordered):
+            last_pass = number == len(ordered) - 1
             baked = envelope_field(vol) if vol is not None else None
-            defines = march_defines(vol, baked)
+            defines = {**scene_defines, **march_defines(vol, baked)}
             shader = gpu_shaders.get("mida_raymarch", defines)
+            box = None
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]
                 cells = volume_cache.cells_texture(vol.entry)
+                box = visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside))
             else:
                 cells = _placeholder('RG32F', (0.0, 0.0))
                 brick_textures = [cells]
@@ -337,14 +392,28 @@ class FrameRenderer:
                 _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (1, 1))
             field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
             field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
-            values = pack_uniforms(vol, view, snapshot, last_pass=number == len(ordered) - 1,
+            values = pack_uniforms(vol, view, snapshot, last_pass=last_pass,
                                    field_shape=baked.grid.shape if baked else None,
-                                   mesh_layers=layers.count if layers else 0, has_meshes=layers is not None)
-            ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
+                                   mesh_layers=layers.count if layers else 0, has_meshes=layers is not None,
+                                   box=box)
             dst = 1 - src
+            rect = self._pass_rect(vol, box, view, number, defines)
+            if rect is not None:
+                # outside the rect no ray meets what the pass draws, and the pass behind is empty:
+                # its pixels are what the march would write there, the world colour or nothing
+                targets[dst][0].clear(format='FLOAT', value=background_rgba(snapshot) if last_pass
+                                      else (0.0, 0.0, 0.0, 0.0))
+                targets[dst][1].clear(format='FLOAT', value=(constants.FAR_DEPTH,))
+                if rect[2] == 0 or rect[3] == 0:
+                    src = dst
+                    continue
+            ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=targets[dst])
             with framebuffer.bind():
                 gpu.state.viewport_set(0, 0, width, height)
+                if rect is not None:
+                    gpu.state.scissor_set(*rect)
+                    gpu.state.scissor_test_set(True)
                 gpu.state.blend_set('NONE')
                 gpu.state.depth_test_set('NONE')
                 shader.bind()
@@ -367,8 +436,25 @@ class FrameRenderer:
                 for name, tex in mesh_textures:
                     shader.uniform_sampler(name, tex)
                 batch.draw(shader)
+                if rect is not None:
+                    gpu.state.scissor_test_set(False)
             src = dst
         return targets[src]
+
+    @staticmethod
+    def _pass_rect(vol, box, view, number, defines):
+        """The rect (in the band's pixels) a pass needs to march, or None for all of it.
+
+        Only the first pass with no meshes and no 2D envelope is limited: there the pixels whose
+        rays miss its box keep the cleared background, exactly what its march would write. The
+        box is the visible one, or the whole volume's where the envelope's surface is drawn (its
+        crossings are searched along the whole ray)."""
+        if vol is None or number > 0 or "WITH_MESHES" in defines or "WITH_SCREEN" in defines:
+            return None
+        if "WITH_SURFACE" in defines:
+            dims = np.array(vol.entry.grid.shape, float)
+            box = ([-0.5, -0.5, -0.5], dims - 0.5)
+        return march_rect(vol.index_to_world, box[0], box[1], view)
 
     @staticmethod
     def _mesh_samplers(layers, width, height):

@@ -38,6 +38,7 @@ struct ScreenEnvelope {
 ScreenEnvelope screen_envelope(Ray r)
 {
   ScreenEnvelope s = ScreenEnvelope(0.0, false, 0.0);
+#ifdef WITH_SCREEN    /* compiled in only with strokes: llvmpipe runs an if-body even where its test fails */
   if (frame.screen.x > 0.0) {
     vec4 cam = frame.world_to_camera * vec4(r.origin + r.dir, 1.0);
     vec2 uv = cam.xy / cam.w * 0.5 + 0.5;
@@ -45,12 +46,14 @@ ScreenEnvelope screen_envelope(Ray r)
     s.inside = s.value > 0.0;
   }
   s.edge = fwidth(s.value);
+#endif
   return s;
 }
 
 /* The 2D envelope drawn over the frame, once, on the nearest volume's pass. */
 vec4 screen_overlay(vec4 result, ScreenEnvelope s)
 {
+#ifdef WITH_SCREEN
   if (frame.screen.w > 0.5 && frame.screen.x > 0.0) {
     bool draw = frame.screen_flags.x > 0.5 ? abs(s.value) < s.edge : s.inside;
     if (draw) {
@@ -58,6 +61,7 @@ vec4 screen_overlay(vec4 result, ScreenEnvelope s)
       result = vec4(frame.screen_color.rgb * alpha, alpha) + (1.0 - alpha) * result;
     }
   }
+#endif
   return result;
 }
 

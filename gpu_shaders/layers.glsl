@@ -27,18 +27,26 @@ struct Meshes {
   float t_next;                  /* its ray parameter, NO_HIT when none */
 };
 
-/* The meshes on this pixel's ray; the opaque ones clip the ray. */
+/* The meshes on this pixel's ray; the opaque ones clip the ray. Without WITH_MESHES (a scene with
+ * no meshes) none: their lookups are compiled out, as llvmpipe would run them for every pixel. */
 Meshes meshes_on_ray(ivec2 texel, inout Ray r)
 {
   Meshes m;
   m.texel = texel;
+  m.composite = frame.meshes.y > 0.5;
+  m.next = 0;
+#ifdef WITH_MESHES
   m.present = frame.meshes.w > 0.5;
   m.t_opaque = m.present ? depth_to_t(texelFetch(opaque_depth, texel, 0).r, r) : NO_HIT;
   r.t_exit = min(r.t_exit, m.t_opaque);
-  m.composite = frame.meshes.y > 0.5;
   m.layers = m.composite ? int(frame.meshes.x) : 0;
-  m.next = 0;
   m.t_next = m.layers > 0 ? depth_to_t(layer_depth(0, texel), r) : NO_HIT;
+#else
+  m.present = false;
+  m.t_opaque = NO_HIT;
+  m.layers = 0;
+  m.t_next = NO_HIT;
+#endif
   return m;
 }
 

@@ -102,8 +102,9 @@ float sample_volume(vec3 p)
   vec3 n = frame.dims.xyz;
   p = clamp(p, vec3(0.0), n - 1.0);
   vec3 uvw = (p + 0.5) / n;
-  /* numpy [i, j, k] is C-ordered, so k is the texture's fastest (x) axis */
-  return texture(volume_tex, uvw.zyx).r;
+  /* numpy [i, j, k] is C-ordered, so k is the texture's fastest (x) axis; level 0 named (the
+   * texture has no other), so llvmpipe computes no derivatives for a level of detail */
+  return textureLod(volume_tex, uvw.zyx, 0.0).r;
 }
 #endif
 

@@ -5,7 +5,8 @@
  * labels.glsl and layers.glsl, then this file. Its defines pick the variant: WITH_ENVELOPE compiles the 3D
  * envelope in, WITH_SURFACE its surface as well (llvmpipe pays for code in the loop even where
  * it is skipped), WITH_LABELS the labels as the inside region instead of the 3D envelope
- * (labels.glsl), OUTSIDE_MODE and INSIDE_MODE the regions' modes.
+ * (labels.glsl), WITH_SCREEN the 2D envelope (strokes), WITH_MESHES the scene's mesh layers,
+ * OUTSIDE_MODE and INSIDE_MODE the regions' modes.
  * Samples are classified inside or outside the envelopes and drawn with that region's style and
  * mode; the Composite (the colour, MIDA's running maximum) carries across regions.
  * The numpy twin is reference/mida.py. */
@@ -98,10 +99,12 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       continue;
     }
 #endif
+#ifdef WITH_MESHES
     if (meshes.t_next < ray.t_exit) {
       blend_next_layer(acc, meshes, ray);   /* then march on behind it */
       continue;
     }
+#endif
     break;
   }
 }

@@ -1,0 +1,196 @@
+"""The frame's speed-ups change no pixel: the march limited to the rect whose rays can meet the
+visible box (engine/frame.py march_rect), the variants without the 2D envelope's and the meshes'
+code, the render targets kept between draws."""
+
+import numpy as np
+import pytest
+
+import helpers
+from test_gpu_vs_reference import assert_close, smooth_random
+
+W, H = 64, 48
+
+
+class View:
+    def __init__(self, view, proj, full_size, rect):
+        self.view, self.proj, self.full_size, self.rect = view, proj, full_size, rect
+
+
+def look_at(eye, target=(0.0, 0.0, 0.0)):
+    eye, target = np.asarray(eye, float), np.asarray(target, float)
+    f = target - eye
+    f /= np.linalg.norm(f)
+    r = np.cross(f, (0.0, 0.0, 1.0))
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    view = np.eye(4)
+    view[0, :3], view[1, :3], view[2, :3] = r, u, -f
+    view[:3, 3] = -view[:3, :3] @ eye
+    return view
+
+
+def perspective(fov_y, aspect, near=0.1, far=100.0):
+    t = 1.0 / np.tan(fov_y / 2)
+    return np.array([[t / aspect, 0, 0, 0], [0, t, 0, 0],
+                     [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]])
+
+
+def rays_meeting_box(view, proj, full, lo, hi, index_to_world):
+    """(h, w) pixels whose centre ray meets the index-space box: a slab test per pixel, in numpy."""
+    ndc_to_world = np.linalg.inv(proj @ view)
+    world_to_index = np.linalg.inv(index_to_world)
+    ys, xs = np.mgrid[0:full[1], 0:full[0]]
+    ndc = np.stack([(xs + 0.5) / full[0] * 2 - 1, (ys + 0.5) / full[1] * 2 - 1], -1)
+
+    def unproject(z):
+        h = np.concatenate([ndc, np.full(ndc.shape[:2] + (1,), z), np.ones(ndc.shape[:2] + (1,))], -1) @ ndc_to_world.T
+        return (np.concatenate([h[..., :3] / h[..., 3:], np.ones(ndc.shape[:2] + (1,))], -1) @ world_to_index.T)[..., :3]
+    near, far = unproject(-1.0), unproject(1.0)
+    d = far - near
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0, t1 = (np.asarray(lo) - near) / d, (np.asarray(hi) - near) / d
+    t_in = np.maximum(np.nanmax(np.minimum(t0, t1), -1), 0.0)
+    t_out = np.minimum(np.nanmin(np.maximum(t0, t1), -1), 1.0)
+    return t_in <= t_out
+
+
+@pytest.mark.parametrize("eye, rect", [((3.0, -2.5, 1.5), (0, 0, W, H)), ((0.5, -4.0, -1.0), (0, 0, W, H)),
+                                       ((3.0, -2.5, 1.5), (5, 20, 40, 17))])
+def test_march_rect_holds_every_ray_that_meets_the_box(eye, rect):
+    from mida_paint.engine import frame
+    index_to_world = np.diag([0.05, 0.07, 0.04, 1.0])
+    index_to_world[:3, 3] = (-0.4, -0.3, 0.2)
+    lo, hi = (-0.5, 2.0, 1.0), (13.5, 11.0, 7.5)
+    view = View(look_at(eye), perspective(0.7, W / H), (W, H), rect)
+    got = frame.march_rect(index_to_world, lo, hi, view)
+    x, y, w, h = got
+    meets = rays_meeting_box(view.view, view.proj, (W, H), lo, hi, index_to_world)
+    meets = meets[rect[1]:rect[1] + rect[3], rect[0]:rect[0] + rect[2]]
+    assert meets.any() and not meets.all()
+    inside = np.zeros_like(meets)
+    inside[y:y + h, x:x + w] = True
+    assert not np.any(meets & ~inside)                  # no ray that meets the box is left out
+    assert inside.sum() < 0.6 * inside.size             # and most of the rest is
+    assert 0 <= x and 0 <= y and x + w <= rect[2] and y + h <= rect[3]
+
+
+def test_march_rect_of_an_empty_box_and_of_a_box_behind_the_eye():
+    from mida_paint.engine import frame
+    view = View(look_at((3.0, -2.5, 1.5)), perspective(0.7, W / H), (W, H), (0, 0, W, H))
+    assert frame.march_rect(np.eye(4), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), view) == (0, 0, 0, 0)
+    # the eye inside the box: some corners lie behind it, so every pixel may see the box
+    assert frame.march_rect(np.eye(4), (-5.0, -5.0, -5.0), (5.0, 5.0, 5.0), view) is None
+    # a box in front of the eye, wholly beside the view (79 degrees off its axis): nothing to march
+    eye, right, forward = np.array((3.0, -2.5, 1.5)), view.view[0, :3], -view.view[2, :3]
+    centre = eye + 10.0 * right + 2.0 * forward
+    assert frame.march_rect(np.eye(4), centre - 0.5, centre + 0.5, view) == (0, 0, 0, 0)
+
+
+def small_volume_scene(tmp_path, transparent, world=(0.2, 0.3, 0.4)):
+    """A volume covering a small part of the frame, in front of a coloured world."""
+    import bpy
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((12, 10, 8), 3), voxel_size=(0.05,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=0.9)
+    obj.location = (-0.3, -0.25, -0.2)
+    scene = helpers.setup_render(W, H, transparent=transparent, jitter=True)
+    if scene.world is None:
+        scene.world = bpy.data.worlds.new("World")
+    scene.world.color = world
+    helpers.add_camera((2.4, -2.0, 1.4))
+    return obj, scene
+
+
+def render_unlimited(monkeypatch):
+    """The frame with every pass marched over the whole rect (the speed-up turned off)."""
+    from mida_paint.engine import frame
+    with monkeypatch.context() as patch:
+        patch.setattr(frame.FrameRenderer, "_pass_rect", staticmethod(lambda *args: None))
+        return helpers.render_frame()
+
+
+@pytest.mark.parametrize("transparent", [True, False])
+def test_limited_march_changes_no_pixel(empty_scene, tmp_path, monkeypatch, transparent):
+    from mida_paint.engine import frame
+    obj, scene = small_volume_scene(tmp_path, transparent)
+    rects = []
+    pass_rect = frame.FrameRenderer._pass_rect
+
+    def recorded(*args):
+        rects.append(pass_rect(*args))
+        return rects[-1]
+    monkeypatch.setattr(frame.FrameRenderer, "_pass_rect", staticmethod(recorded))
+    color, depth = helpers.render_frame()
+    x, y, w, h = rects[0]
+    assert 0 < w * h < 0.5 * W * H                      # the march ran on a part of the frame
+    full_color, full_depth = render_unlimited(monkeypatch)
+    assert np.array_equal(color, full_color) and np.array_equal(depth, full_depth)
+    background = np.zeros(4) if transparent else np.array([*scene.world.color, 1.0])
+    drawn = np.any(np.abs(color - background) > 1e-6, axis=-1)
+    assert drawn.sum() > 20                             # the volume is in the picture ...
+    outside = np.ones((H, W), bool)
+    outside[y:y + h, x:x + w] = False
+    assert not np.any(drawn & outside)                  # ... and within the rect
+    ref, _ = helpers.reference_frame(obj, scene)
+    ref = ref + (1.0 - ref[..., 3:4]) * background      # the reference renders over nothing
+    assert_close(color, ref)
+    helpers.save_png_if_asked("limited_march", color)
+
+
+def test_invisible_styles_draw_nothing_and_keep_the_world(empty_scene, tmp_path, monkeypatch):
+    obj, scene = small_volume_scene(tmp_path, transparent=False)
+    for region in (obj.data.mida.outside, obj.data.mida.inside):
+        region.range_low = region.range_high = 0.5       # lo == hi: nothing visible, nothing marched
+    color, depth = helpers.render_frame()
+    assert np.allclose(color, (*scene.world.color, 1.0), atol=1e-6)
+    full_color, full_depth = render_unlimited(monkeypatch)
+    assert np.array_equal(color, full_color) and np.array_equal(depth, full_depth)
+
+
+def test_two_volumes_and_a_mesh_match_the_unlimited_frame(empty_scene, tmp_path, monkeypatch):
+    """Only a first pass without meshes is limited; with a second volume and a cube the frame
+    still equals the one marched everywhere."""
+    import bpy
+    obj, scene = small_volume_scene(tmp_path, transparent=False)
+    second = helpers.add_volume(obj.data.filepath, name="Second", low=0.2, high=0.8)
+    second.location = (0.2, 0.3, 0.1)
+    color, depth = helpers.render_frame()
+    full_color, full_depth = render_unlimited(monkeypatch)
+    assert np.array_equal(color, full_color) and np.array_equal(depth, full_depth)
+    bpy.ops.mesh.primitive_cube_add(size=0.3, location=(0.4, -0.4, 0.0))
+    with_cube, _ = helpers.render_frame()
+    assert np.abs(with_cube - color).max() > 0.05       # the cube shows
+    full_cube, _ = render_unlimited(monkeypatch)
+    assert np.array_equal(with_cube, full_cube)
+
+
+def test_variants_compile_the_screen_and_mesh_code_only_where_used(empty_scene, tmp_path):
+    import bpy
+    from mida_paint import gpu_shaders
+    obj, scene = small_volume_scene(tmp_path, transparent=True)
+    gpu_shaders._compiled.clear()
+    helpers.render_frame()
+    bpy.ops.mesh.primitive_cube_add(size=0.3, location=(0.4, -0.4, 0.0))
+    helpers.render_frame()
+    variants = [dict(defines) for name, defines in gpu_shaders._compiled if name == "mida_raymarch"]
+    assert [("WITH_MESHES" in d, "WITH_SCREEN" in d) for d in variants] == [(False, False), (True, False)]
+    gpu_shaders._compiled.clear()
+
+
+def test_targets_are_kept_between_draws_of_one_size(empty_scene, tmp_path, monkeypatch):
+    """Two samples of a frame draw into the same two targets (no new textures per draw), and
+    the second sample's frame is not the first's."""
+    from mida_paint.engine import frame
+    small_volume_scene(tmp_path, transparent=True)
+    helpers.setup_render(W, H, jitter=True, samples=2)
+    returned = []
+    draw = frame.FrameRenderer.draw
+
+    def recorded(renderer, *args):
+        color, depth = draw(renderer, *args)
+        returned.append((color, depth, frame.read_texture(color, 4)))
+        return color, depth
+    monkeypatch.setattr(frame.FrameRenderer, "draw", recorded)
+    helpers.render_frame()
+    assert len(returned) == 2
+    assert returned[0][0] is returned[1][0] and returned[0][1] is returned[1][1]
+    assert np.abs(returned[0][2] - returned[1][2]).max() > 1e-3     # other jitter, drawn anew
