@@ -47,27 +47,7 @@ MiB = 2**20
 RANGE = (1150.0, 3100.0)
 
 
-# ---------------------------------------------------------------------------
-# /proc helpers
-
-def proc_status() -> dict:
-    out = {}
-    with open("/proc/self/status") as f:
-        for line in f:
-            key = line.split(":", 1)[0]
-            if key in ("VmRSS", "VmHWM", "RssAnon", "RssFile"):
-                out[key] = int(line.split()[1]) * 1024
-    return out
-
-
-def reset_peak() -> bool:
-    """Reset VmHWM to the current RSS (Linux >= 4.0); False where not allowed."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
+from memory_load import mib, proc_status, reset_peak   # noqa: E402  (VmHWM, reset at a phase's start)
 
 
 # ---------------------------------------------------------------------------
@@ -279,11 +259,7 @@ def phase_median(rows, label, field="seconds"):
     return statistics.median(values) if values else float("nan")
 
 
-def mib(b):
-    return f"{b / MiB:.0f}"
-
-
-def report(args, built, peers, cases, command) -> str:
+def report(args, built, peers, cases, command, cpu) -> str:
     from bench_render import machine_line, source_state
     dense = args.n ** 3 * 4
     read = median(peers, "read_s")
@@ -295,7 +271,9 @@ def report(args, built, peers, cases, command) -> str:
     L.append(f"- Command: `{command}`")
     L.append(f"- Volume: {args.n}^3 phantom as float32 .vdb ({built['file_bytes'] / MiB:.0f} MiB file, every voxel "
              f"active); dense float32 size {mib(dense)} MiB. Frame {args.size}x{args.size}, 1 render sample, "
-             f"range {RANGE[0]:.0f}-{RANGE[1]:.0f}; {args.rounds} rounds, medians; every figure a new process.")
+             f"range {RANGE[0]:.0f}-{RANGE[1]:.0f}; {args.rounds} rounds, medians; every figure a new process. "
+             f"Other processes used {100 * cpu.get('other_cpu_frac', 0):.0f}% of the CPUs during the rounds "
+             "(the machine is shared).")
     L.append("- *TTFF*: from `bpy.ops.wm.open_mainfile` to the end of `bpy.ops.render.render()` (bpy import and add-on "
              "registration before it are not counted). *F12*: open, render (as `blender -b file.blend -f 1`). "
              "*interactive*: open, the viewport depsgraph evaluated as when the file opens with the object "
@@ -337,12 +315,44 @@ def report(args, built, peers, cases, command) -> str:
     L.append("*vdb read* is the engine's whole load (openvdb.read + *copy to dense*, which it contains); "
              "*engine render* contains *frame draw*, which contains the load steps of its first call.")
     L.append("")
+    L.append("Targets:")
+    L.append("")
     for fmt, case, t, m in verdicts:
-        mem = "" if case != "interactive" and case != "F12" else \
-            f"peak {m:.2f}x dense ({'met' if m <= MEMORY_TARGET else 'missed'}, target {MEMORY_TARGET}x)"
-        L.append(f"- {fmt} {case}: TTFF {t:.2f}x openvdb.read ({'met' if t <= TIME_TARGET else 'missed'}, "
-                 f"target {TIME_TARGET}x); {mem}")
+        L.append(f"- {fmt} {case}: TTFF {t:.2f}x openvdb.read (target {TIME_TARGET}x: "
+                 f"{'met' if t <= TIME_TARGET else 'missed'}); peak {m:.2f}x dense (target {MEMORY_TARGET}x"
+                 f"{'' if case == 'interactive' else ', set for the interactive case'}: "
+                 f"{'met' if m <= MEMORY_TARGET else 'missed'})")
+    L += findings(peers, cases, dense)
     return "\n".join(L) + "\n"
+
+
+def findings(peers, cases, dense) -> list:
+    """Where the time and the memory go, from the medians (units of the dense size)."""
+    read = median(peers, "read_s")
+    L = ["", "Where it goes:", ""]
+    for (fmt, case), rows in cases.items():
+        opened = median(rows, "after_open_over_baseline") / dense
+        peak = median(rows, "peak_over_baseline") / dense
+        load = phase_median(rows, "vdb_read")
+        copy = phase_median(rows, "copy_to_dense")
+        cells = phase_median(rows, "macro_cells")
+        upload = phase_median(rows, "texture_upload")
+        draw = phase_median(rows, "frame_draw")
+        rest = draw - load - cells - upload - (phase_median(rows, "default_range") if "default_range" in
+                                                 rows[0]["phases"] else 0.0)
+        L.append(f"- {fmt} {case}: `open_mainfile` {median(rows, 'open_s'):.2f} s, after which Blender holds "
+                 f"{opened:.2f}x (its own read of the grid, for the object's bounds); the engine's read "
+                 f"{load:.2f} s (openvdb.read {load - copy:.2f} s + copy to the dense array {copy:.2f} s), macro "
+                 f"cells {cells:.2f} s, texture upload {upload:.2f} s, the rest of the first frame {rest:.2f} s; "
+                 f"peak {peak:.2f}x" + (", Blender's trees released before the engine's read (background render)"
+                                       if case == "F12" else ", Blender's trees kept (an interactive session)"))
+    rows = next(iter(cases.values()))
+    floor = median(rows, "open_s") + phase_median(rows, "vdb_read")
+    if TIME_TARGET * read < floor:
+        L.append(f"- The time target, {TIME_TARGET}x openvdb.read = {TIME_TARGET * read:.2f} s, is less than "
+                 f"Blender's own read at open plus the engine's read alone ({floor:.2f} s): both read the whole "
+                 "file, and bpy gives no access to Blender's voxels.")
+    return L
 
 
 def main(argv=None) -> int:
@@ -382,24 +392,29 @@ def main(argv=None) -> int:
     print(f"built {built}", flush=True)
     peers, cases = [], {}
     case_names = [c.strip() for c in args.cases.split(",") if c.strip()]
+    from bench_render import CpuMeter
+    meter = CpuMeter()
     for round_index in range(args.rounds):
-        peers.append(run_child(["--child-peer", path]))
-        print(f"round {round_index + 1}: peer openvdb.read {peers[-1]['read_s']:.2f} s", flush=True)
-        for fmt in formats:
-            for case in case_names:
-                png = os.path.join(os.path.dirname(path), f"ttff_{fmt}_{case}.png") if round_index == 0 else ""
-                r = run_child(["--child-case", blend_path(path, fmt), "--case", case, "--png", png])
-                assert r["grid_shape"] == [args.n] * 3, r["grid_shape"]
-                cases.setdefault((fmt, case), []).append(r)
-                dense = args.n ** 3 * 4
-                print(f"  {fmt} {case}: TTFF {r['ttff_s']:.2f} s (open {r['open_s']:.2f}, viewport eval "
-                      f"{r['viewport_eval_s']:.2f}, render {r['render_s']:.2f}); peak {r['peak_over_baseline'] / dense:.2f}x "
-                      f"dense; phases " + ", ".join(f"{k} {v['seconds']:.2f} s +{v['growth'] / dense:.2f}"
-                                                    for k, v in r["phases"].items()), flush=True)
+        with meter:
+            peers.append(run_child(["--child-peer", path]))
+            print(f"round {round_index + 1}: peer openvdb.read {peers[-1]['read_s']:.2f} s", flush=True)
+            for fmt in formats:
+                for case in case_names:
+                    png = os.path.join(os.path.dirname(path), f"ttff_{fmt}_{case}.png") if round_index == 0 else ""
+                    r = run_child(["--child-case", blend_path(path, fmt), "--case", case, "--png", png])
+                    assert r["grid_shape"] == [args.n] * 3, r["grid_shape"]
+                    cases.setdefault((fmt, case), []).append(r)
+                    dense = args.n ** 3 * 4
+                    print(f"  {fmt} {case}: TTFF {r['ttff_s']:.2f} s (open {r['open_s']:.2f}, viewport eval "
+                          f"{r['viewport_eval_s']:.2f}, render {r['render_s']:.2f}); peak {r['peak_over_baseline'] / dense:.2f}x "
+                          f"dense; phases " + ", ".join(f"{k} {v['seconds']:.2f} s +{v['growth'] / dense:.2f}"
+                                                        for k, v in r["phases"].items()), flush=True)
     from bench_render import write_results
     write_results(os.path.join(os.path.dirname(path), "ttff.json"),
-                  {"built": built, "peers": peers, "cases": {f"{k[0]} {k[1]}": v for k, v in cases.items()}},
-                  None if args.no_doc else args.doc, MARK, lambda: report(args, built, peers, cases, command))
+                  {"built": built, "peers": peers, "cpu": meter.summary(),
+                   "cases": {f"{k[0]} {k[1]}": v for k, v in cases.items()}},
+                  None if args.no_doc else args.doc, MARK,
+                  lambda: report(args, built, peers, cases, command, meter.summary()))
     return 0
 
 

@@ -39,6 +39,15 @@ def write_ramp(tmp_path):
     return helpers.write_vdb(tmp_path / "ramp.vdb", values, background=float(values.min()) - 1.0), values
 
 
+def ramp_scene(path, size=32, **range_):
+    """A fresh cache and a MIDA scene of the ramp volume seen by a camera; returns the object."""
+    volume_cache.clear()
+    helpers.setup_render(size, size)
+    obj = helpers.add_volume(path, opacity=1.0, **range_)
+    helpers.add_camera((10.0, -40.0, 25.0), target=(11.5, 7.5, 7.5))
+    return obj
+
+
 @pytest.fixture
 def count_default_range(monkeypatch):
     class Calls(list):
@@ -69,10 +78,7 @@ def test_default_range_is_computed_on_first_use_only(empty_scene, tmp_path, coun
 
 def test_frame_with_ranges_set_never_computes_the_default_range(empty_scene, tmp_path, count_default_range):
     path, _ = write_ramp(tmp_path)
-    volume_cache.clear()
-    helpers.setup_render(32, 32)
-    helpers.add_volume(path, low=100.0, high=900.0, opacity=1.0)
-    helpers.add_camera((10.0, -40.0, 25.0), target=(11.5, 7.5, 7.5))
+    ramp_scene(path, low=100.0, high=900.0)
     color, _ = helpers.render_frame()
     assert color[..., 3].max() > 0.1, "the volume is drawn"
     assert count_default_range == []
@@ -82,10 +88,7 @@ def test_unset_ranges_still_draw_the_default_range(empty_scene, tmp_path):
     """The frame of a volume whose ranges were never set equals the frame with its ranges set to
     stats.default_range of the voxels: the lazy range is the same range."""
     path, values = write_ramp(tmp_path)
-    volume_cache.clear()
-    helpers.setup_render(32, 32)
-    obj = helpers.add_volume(path, opacity=1.0)
-    helpers.add_camera((10.0, -40.0, 25.0), target=(11.5, 7.5, 7.5))
+    obj = ramp_scene(path)
     assert not obj.data.mida.ranges_initialized
     unset, _ = helpers.render_frame()
     lo, hi = stats.default_range(values)
@@ -140,10 +143,7 @@ def test_background_render_releases_blenders_tree_before_loading(empty_scene, tm
 
     monkeypatch.setattr(render_engine, "release_blender_volume_trees", counted)
     path, _ = write_ramp(tmp_path)
-    volume_cache.clear()
-    helpers.setup_render(24, 24)
-    helpers.add_volume(path, low=100.0, high=900.0, opacity=1.0)
-    helpers.add_camera((10.0, -40.0, 25.0), target=(11.5, 7.5, 7.5))
+    ramp_scene(path, size=24, low=100.0, high=900.0)
     first, _ = helpers.render_frame()
     second, _ = helpers.render_frame()
     assert len(calls) == 1 and calls[0] == set(), "once, before the volume was loaded"
