@@ -642,7 +642,7 @@ def bullets_findings(results: list) -> list:
                        f"{ratio(t['dvr'], t['fixed'])}x VTK fixed point's"
                        + ("" if full_resolution(r) else " (MIDA at reduced resolution: not the same work)") + ".")
     small = results[0]
-    if median_ms(small, "mida"):
+    if median_ms(small, "mida") and small["n"] <= 128:
         out.append(f"At {small['n']}^3 the frame is nearly all fixed cost ({fmt_ms(median_ms(small, 'mida'))} ms "
                    f"for MIDA, {fmt_ms(median_ms(small, 'fixed'))} ms for VTK fixed point): the {small.get('mida', {}).get('styles', {}).get('mida', {}).get('format', '')} "
                    "frame's passes over the 400x400 image and its read-back, which do not grow with the volume.")
