@@ -43,30 +43,42 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     int region = OUTSIDE;
 #endif
     for (; iteration < max_steps; iteration++) {
-      float t = ray.t_enter + (float(k) + jit) * step_len;
-      if (t > t_stop) {
-        break;
-      }
-      vec3 p = ray.o_i + t * ray.d_i;
-      ivec3 cell = cell_of(p);
-      if (cell != current_cell) {
-        current_cell = cell;
-        vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
+      /* the next sample in a cell some style can see: the cells it cannot see are skipped in a
+       * loop of their own, so that a ray skipping them does not hold up the others' samples
+       * (llvmpipe runs a loop's body for its 8 pixels while any of them needs it) */
+      float t;
+      vec3 p;
+      bool found = false;
+      for (; iteration < max_steps; iteration++) {
+        t = ray.t_enter + (float(k) + jit) * step_len;
+        if (t > t_stop) {
+          break;
+        }
+        p = ray.o_i + t * ray.d_i;
+        ivec3 cell = cell_of(p);
+        if (cell != current_cell) {
+          current_cell = cell;
+          vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
 #if defined(WITH_LABELS)
-        region = label_cell_region(cell, in_screen_envelope);
-        cell_empty = !cell_sees(region, values);
+          region = label_cell_region(cell, in_screen_envelope);
+          cell_empty = !cell_sees(region, values);
 #elif defined(PER_SAMPLE_REGIONS)
-        region = cell_region(env, cell, in_screen_envelope);
-        cell_empty = !cell_sees(region, values);
+          region = cell_region(env, cell, in_screen_envelope);
+          cell_empty = !cell_sees(region, values);
 #else
-        cell_empty = !region_sees(inside, style, values);
+          cell_empty = !region_sees(inside, style, values);
 #endif
-      }
-      if (cell_empty) {
+        }
+        if (!cell_empty) {
+          found = true;
+          break;
+        }
         /* every sample left in this cell (up to the event) is invisible: jump past them */
         float t_leave = min(cell_exit(cell, ray), t_stop);
         k = max(k + 1, int(ceil((t_leave - ray.t_enter) / step_len - jit - 1.0e-4)));
-        continue;
+      }
+      if (!found) {
+        break;
       }
       k++;
 #if defined(WITH_LABELS)
