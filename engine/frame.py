@@ -235,7 +235,8 @@ def march_defines(vol, baked):
                                         with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
                                         features=modes.features((vol.outside, vol.inside)),
                                         with_labels=baked is None and vol.labels is not None,
-                                        bricks=vol.bricks.count if vol.bricks is not None else 1)
+                                        bricks=vol.bricks.count if vol.bricks is not None else 1,
+                                        opacity_exponent=march_parameters(vol.index_to_world, vol.draw.sample_rate)[1])
 
 
 def _depth_order(resolved, view):
@@ -368,8 +369,7 @@ class FrameRenderer:
         strokes = screen_stroke_count(snapshot, view)
         scene_defines = gpu_shaders.raymarch_defines(with_screen=strokes > 0, with_meshes=layers is not None)
 
-        batch = batch_for_shader(gpu_shaders.get("mida_raymarch"), 'TRIS',
-                                 {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
+        batch = None
         ordered = _depth_order(resolved, view) or [None]      # None: a pass for the meshes alone
         src = 0
         for number, vol in enumerate(ordered):
@@ -377,6 +377,8 @@ class FrameRenderer:
             baked = envelope_field(vol) if vol is not None else None
             defines = {**scene_defines, **march_defines(vol, baked)}
             shader = gpu_shaders.get("mida_raymarch", defines)
+            if batch is None:       # every variant reads the same vertex input
+                batch = batch_for_shader(shader, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
             box = None
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]

@@ -132,12 +132,13 @@ def brick_dispatch(bricks):
 
 
 def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=(),
-                     with_labels=False, bricks=1, with_screen=False, with_meshes=False):
+                     with_labels=False, bricks=1, with_screen=False, with_meshes=False, opacity_exponent=1.0):
     """The define set of a ray march variant (the key it is compiled and cached by); features: the
     flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP); with_labels: the labels
     are the inside region (labels.glsl), in place of the 3D envelope; bricks: the textures the
     volume is split into (volume/bricks.py); with_screen: the 2D envelope has strokes; with_meshes:
-    the scene has meshes to composite."""
+    the scene has meshes to composite; opacity_exponent: MIDA's step-size correction (step / voxel
+    edge), compiled in where it is not 1."""
     if with_labels and (with_envelope or with_surface):
         raise ValueError("the inside region is the labels or the 3D envelope, not both")
     if not 1 <= bricks <= MAX_BRICKS:
@@ -156,6 +157,8 @@ def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=Fals
         defines["WITH_SCREEN"] = ""
     if with_meshes:
         defines["WITH_MESHES"] = ""
+    if opacity_exponent != 1.0:
+        defines["OPACITY_EXPONENT"] = ""
     return defines
 
 

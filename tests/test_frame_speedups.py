@@ -173,6 +173,7 @@ def test_variants_compile_the_screen_and_mesh_code_only_where_used(empty_scene, 
     helpers.render_frame()
     variants = [dict(defines) for name, defines in gpu_shaders._compiled if name == "mida_raymarch"]
     assert [("WITH_MESHES" in d, "WITH_SCREEN" in d) for d in variants] == [(False, False), (True, False)]
+    assert variants[0] == gpu_shaders.raymarch_defines()    # the scene without meshes: the plain variant
     gpu_shaders._compiled.clear()
 
 
@@ -194,3 +195,20 @@ def test_targets_are_kept_between_draws_of_one_size(empty_scene, tmp_path, monke
     assert len(returned) == 2
     assert returned[0][0] is returned[1][0] and returned[0][1] is returned[1][1]
     assert np.abs(returned[0][2] - returned[1][2]).max() > 1e-3     # other jitter, drawn anew
+
+
+@pytest.mark.parametrize("sample_rate", [1.0, 2.0, 0.5])
+def test_opacity_exponent_is_compiled_in_where_the_rate_is_not_one(empty_scene, tmp_path, sample_rate):
+    """One sample per voxel needs no pow (exponent 1); other rates compile the step-size
+    correction in; either way the GPU matches the reference."""
+    from mida_paint import gpu_shaders
+    obj, scene = small_volume_scene(tmp_path, transparent=True)
+    obj.data.mida.sample_rate = sample_rate
+    gpu_shaders._compiled.clear()
+    color, _ = helpers.render_frame()
+    variants = [dict(defines) for name, defines in gpu_shaders._compiled if name == "mida_raymarch"]
+    assert [("OPACITY_EXPONENT" in d) for d in variants] == [sample_rate != 1.0]
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert color[..., 3].max() > 0.3
+    assert_close(color, ref)
+    gpu_shaders._compiled.clear()

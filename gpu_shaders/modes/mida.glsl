@@ -34,7 +34,11 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
 #endif
   float alpha_factor = 1.0;
   c = shade_sample(s, x, c, alpha_factor);
+#ifdef OPACITY_EXPONENT          /* samples per voxel other than 1: the step-size correction */
   float a = 1.0 - pow(max(1.0 - s.color.a * f * alpha_factor, 0.0), exponent);
+#else                            /* the exponent is 1 (llvmpipe's pow was a sixth of the frame) */
+  float a = 1.0 - max(1.0 - s.color.a * f * alpha_factor, 0.0);
+#endif
   float delta = f > acc.fmax ? f - acc.fmax : 0.0;
   float beta = 1.0 - delta * (1.0 + min(s.range.w, 0.0));
   acc.C = beta * acc.C + (1.0 - beta * acc.A) * a * c;
