@@ -72,6 +72,23 @@ def resolve(snapshot, report_error, with_gpu=True):
     return resolved
 
 
+_inverses = {}
+
+
+def inverse(matrix):
+    """np.linalg.inv of a 4x4 matrix, remembered for the few matrices of the last frames: the bands
+    and samples of a frame share their view and volume matrices, and a LAPACK call costs more than
+    the lookup (1 ms each on llvmpipe's busy cores)."""
+    key = (matrix.dtype.str, matrix.shape, matrix.tobytes())
+    found = _inverses.get(key)
+    if found is None:
+        if len(_inverses) >= 16:
+            _inverses.clear()
+        found = _inverses[key] = np.linalg.inv(matrix)
+        found.flags.writeable = False
+    return found
+
+
 def march_parameters(index_to_world, sample_rate):
     """World step and opacity exponent: the step is the smallest voxel edge / rate."""
     voxel_edge = float(np.linalg.norm(index_to_world[:3, :3], axis=0).min())
@@ -153,8 +170,8 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         return _mesh_only_uniforms(view, snapshot, mesh_layers)
     grid = vol.entry.grid
     step, exponent = march_parameters(vol.index_to_world, vol.draw.sample_rate)
-    world_to_index = np.linalg.inv(vol.index_to_world)
-    ndc_to_world = np.linalg.inv(view.proj @ view.view)
+    world_to_index = inverse(vol.index_to_world)
+    ndc_to_world = inverse(view.proj @ view.view)
     dims = np.array(grid.shape, dtype=np.float64)
     diagonal = float(np.linalg.norm(vol.index_to_world[:3, :3] @ dims))
     max_steps = int(np.ceil(diagonal / step)) + 2
@@ -212,7 +229,7 @@ def _mesh_only_uniforms(view, snapshot, mesh_layers):
     """A pass with no volume: an empty march that composites the meshes over the background."""
     values = {name: np.zeros(size) for name, size in _LAYOUT}
     x, y, _, _ = view.rect
-    values.update(ndc_to_world=np.linalg.inv(view.proj @ view.view), world_to_index=np.eye(4),
+    values.update(ndc_to_world=inverse(view.proj @ view.view), world_to_index=np.eye(4),
                   world_to_camera=np.eye(4), view_z_row=view.view[2], dims=[1.0, 1.0, 1.0, 1.0],
                   march=[1.0, 1.0, 0.0, 0.0], pixels=[x, y, view.full_size[0], view.full_size[1]],
                   cells=[8.0, 1.0, 1.0, 1.0], visible_lo=[1.0, 1.0, 1.0, 0.0], envelope=[1.0, 1.0, 1.0, 0.0],
