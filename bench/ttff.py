@@ -259,15 +259,17 @@ def phase_median(rows, label, field="seconds"):
     return statistics.median(values) if values else float("nan")
 
 
-def report(args, built, peers, cases, command, cpu) -> str:
+def report(args, built, peers, cases, command, cpu, stamp=None) -> str:
+    """stamp: (date, engine source) of the run; now and the tree as it is when not given."""
     from bench_render import machine_line, source_state
+    date, source = stamp or (datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z'), source_state())
     dense = args.n ** 3 * 4
     read = median(peers, "read_s")
     L = [f"## Memory peak and time to first frame: a saved .blend with a {args.n}^3 volume (`bench/ttff.py`)", ""]
-    L.append(f"- Date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}")
+    L.append(f"- Date: {date}")
     L.append(f"- Machine: {machine_line()}; Mesa llvmpipe (textures live in host memory, so they count "
              "in the peak)")
-    L.append(f"- Engine source: {source_state()}")
+    L.append(f"- Engine source: {source}")
     L.append(f"- Command: `{command}`")
     L.append(f"- Volume: {args.n}^3 phantom as float32 .vdb ({built['file_bytes'] / MiB:.0f} MiB file, every voxel "
              f"active); dense float32 size {mib(dense)} MiB. Frame {args.size}x{args.size}, 1 render sample, "
@@ -323,7 +325,37 @@ def report(args, built, peers, cases, command, cpu) -> str:
                  f"{'' if case == 'interactive' else ', set for the interactive case'}: "
                  f"{'met' if m <= MEMORY_TARGET else 'missed'})")
     L += findings(peers, cases, dense)
+    L += bullets("Blender's own copy (Blender 5.0.1; tests/test_memory_ttff.py measures it through the process's "
+                 "anonymous memory, since `VolumeGrid.is_loaded` reads False even after `load()`)", BLENDER_COPY)
     return "\n".join(L) + "\n"
+
+
+BLENDER_COPY = [
+    "Evaluating the viewport (active) depsgraph with a visible Volume object reads every grid of its file whole, "
+    "for the object's bounds (`BKE_volume_min_max` in `BKE_object_handle_data_update`); `open_mainfile` does it "
+    "before any script runs (*after open* above). The trees stay in Blender's global memory cache, whose limit is "
+    "Preferences > System > Memory Cache Limit (4096 MiB by default).",
+    "`VolumeGrid.unload()`, `VolumeGrids.unload()` (original or evaluated), removing the datablock and "
+    "`read_homefile` free nothing; display settings (wireframe, density) do not take part in the depsgraph's "
+    "bounds; hiding the object in viewports keeps the depsgraph from reading it but takes the object out of the "
+    "viewport. Lowering the cache limit evicts the trees at once and the object keeps its bounds.",
+    "Every edit of a volume's properties (the add-on's properties tag the Volume datablock, the only `update_tag` "
+    "a Volume takes) re-evaluates its geometry and so its bounds, which find the trees in the cache; once evicted, "
+    "they are read from disk again (measured once on this 512^3 file: 0.69 s for the first edit after the eviction, 1 ms with the trees cached). So the engine evicts them "
+    "only in background renders, before it reads a volume it has not loaded "
+    "(`render_engine.release_blender_volume_trees`): the F12 rows. An interactive session keeps them.",
+    "What stays in an interactive session besides Blender's 1.07x: the GPU context and render result (about "
+    "0.18x), the engine's dense float32 copy (1x, for histograms, picking and labels) and its texture (R32F 1x, "
+    "R16F 0.5x, in host memory on llvmpipe), both alive during the upload; a texture streamed slab by slab from "
+    "the file without the dense copy (a compute pass writing each slab into the 3D texture) would bring the peak "
+    "to about Blender's copy + the engine's openvdb grid (about 2.35x), but every CPU user of the voxels "
+    "(histogram panel, surface picking, labels) would then need its own sample or a second read.",
+]
+
+
+def bullets(title, lines):
+    from bench_render import bullets as titled
+    return titled(title, lines)
 
 
 def findings(peers, cases, dense) -> list:
@@ -366,6 +398,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reuse", action="store_true", help="keep an existing .vdb instead of rebuilding it")
     ap.add_argument("--doc", default=os.path.join(ROOT, "docs", "benchmarks.md"))
     ap.add_argument("--no-doc", action="store_true")
+    ap.add_argument("--from-json", action="store_true", help="rewrite the doc section from the last run's ttff.json")
     ap.add_argument("--child-build", metavar="VDB", help=argparse.SUPPRESS)
     ap.add_argument("--child-case", metavar="BLEND", help=argparse.SUPPRESS)
     ap.add_argument("--child-peer", metavar="VDB", help=argparse.SUPPRESS)
@@ -384,8 +417,19 @@ def main(argv=None) -> int:
         print(json.dumps(run_peer(args.child_peer)), flush=True)
         return 0
 
-    command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
     path = args.vdb or os.path.join(ROOT, "out", "bench", f"ttff{args.n}.vdb")
+    if args.from_json:
+        # rewrite the report of a finished run (its own command line, date and source are not re-measured)
+        from bench_render import update_doc_section
+        with open(os.path.join(os.path.dirname(path), "ttff.json")) as f:
+            data = json.load(f)
+        cases = {tuple(k.split(" ", 1)): v for k, v in data["cases"].items()}
+        update_doc_section(args.doc, MARK, report(args, data["built"], data["peers"], cases, data["command"],
+                                                  data["cpu"], (data["date"], data["source"])))
+        return 0
+    command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
+    from bench_render import source_state
+    stamp = (datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z'), source_state())
     os.makedirs(os.path.dirname(path), exist_ok=True)
     build_args = ["--child-build", path, "--n", str(args.n), "--size", str(args.size), "--formats", args.formats]
     built = run_child(build_args + (["--reuse"] if args.reuse else []))
@@ -411,10 +455,11 @@ def main(argv=None) -> int:
                                                         for k, v in r["phases"].items()), flush=True)
     from bench_render import write_results
     write_results(os.path.join(os.path.dirname(path), "ttff.json"),
-                  {"built": built, "peers": peers, "cpu": meter.summary(),
+                  {"built": built, "peers": peers, "cpu": meter.summary(), "command": command,
+                   "date": stamp[0], "source": stamp[1],
                    "cases": {f"{k[0]} {k[1]}": v for k, v in cases.items()}},
                   None if args.no_doc else args.doc, MARK,
-                  lambda: report(args, built, peers, cases, command, meter.summary()))
+                  lambda: report(args, built, peers, cases, command, meter.summary(), stamp))
     return 0
 
 
