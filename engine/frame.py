@@ -347,8 +347,8 @@ class FrameRenderer:
         key = (width, height)
         targets = self._targets.get(key)
         if targets is None:
-            if len(self._targets) >= 4:     # the viewport's navigation sizes and a final render's bands
-                self._targets.clear()
+            if len(self._targets) >= 2:     # a final render's two band heights; the viewport's one size
+                self._targets.clear()       # (GPU memory: 40 MB a pair at 1920x1080)
             targets = self._targets[key] = [(gpu.types.GPUTexture(key, format='RGBA32F'),
                                              gpu.types.GPUTexture(key, format='R32F')) for _ in range(2)]
         return targets
