@@ -85,9 +85,9 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             else:
                 view, proj = snapshots.camera_matrices(depsgraph, camera, *full_size)
                 snap = snapshots.take(depsgraph)
-                if bpy.app.background and any(volume_cache.cache_key(d.path, d.grid_name)
-                                              not in volume_cache.cached_keys() for d in snap.volumes):
-                    release_blender_volume_trees()      # before this frame reads its own copy
+                if bpy.app.background and volume_cache.first_final_render(
+                        [volume_cache.cache_key(d.path, d.grid_name) for d in snap.volumes]):
+                    release_blender_volume_trees()      # once a volume, before its first final frame
                 variant_snaps = {which: render_passes.variant(snap, which) for which in variants}
                 times["snapshot_s"] = time.perf_counter() - started
                 status.begin_frame()

@@ -56,6 +56,7 @@ class CachedVolume:
 _entries = {}
 _lock = threading.Lock()
 _last_retained = set()
+_final_rendered = set()     # keys a final render has drawn (or was about to) since they were cached
 SEQUENCE_FRAMES_RESIDENT = 2
 # Loads from disk and GPU uploads since start: what tests and the soak check "once per animation" with
 counters = {"loads": 0, "texture_uploads": 0, "cells_uploads": 0}
@@ -122,6 +123,7 @@ def _bound_family(new_key):
     same = [k for k in _entries if k != new_key and k not in _last_retained and _family(k[0]) == family]
     for key in same[:max(0, len(same) - (SEQUENCE_FRAMES_RESIDENT - 1))]:
         del _entries[key]
+        _final_rendered.discard(key)
 
 
 def resident_keys(path):
@@ -319,6 +321,17 @@ def retain(keys):
             del _label_regions[key]
         _last_retained.clear()
         _last_retained.update(keys)
+        _final_rendered.intersection_update(keys)
+
+
+def first_final_render(keys):
+    """True when a final render is about to draw one of these volumes (cache keys) for the first time
+    since it was loaded, or before it is: when background renders free Blender's own copy of the
+    grids (render_engine.release_blender_volume_trees), once per volume and not on every frame."""
+    with _lock:
+        new = set(keys) - _final_rendered
+        _final_rendered.update(keys)
+        return bool(new)
 
 
 def cached_keys():
@@ -331,3 +344,4 @@ def clear():
         _entries.clear()
         _label_regions.clear()
         _last_retained.clear()
+        _final_rendered.clear()

@@ -129,11 +129,9 @@ def test_blender_keeps_its_own_tree_until_released(empty_scene, tmp_path):
     np.testing.assert_allclose(corners.max(axis=0), np.array(shape) - 0.5)
 
 
-def test_background_render_releases_blenders_tree_before_loading(empty_scene, tmp_path, monkeypatch):
-    """Final renders in background mode (the bpy module, farms) free Blender's trees when they are
-    about to read a volume they have not loaded yet, not on every frame."""
-    import bpy
-    assert bpy.app.background
+@pytest.fixture
+def count_releases(monkeypatch):
+    """The cache keys loaded at each call of render_engine.release_blender_volume_trees."""
     calls = []
     original = render_engine.release_blender_volume_trees
 
@@ -142,10 +140,29 @@ def test_background_render_releases_blenders_tree_before_loading(empty_scene, tm
         original()
 
     monkeypatch.setattr(render_engine, "release_blender_volume_trees", counted)
+    return calls
+
+
+def test_background_render_releases_blenders_tree_before_loading(empty_scene, tmp_path, count_releases):
+    """Final renders in background mode (the bpy module, farms) free Blender's trees before they first
+    draw a volume, not on every frame."""
+    import bpy
+    assert bpy.app.background
     path, _ = write_ramp(tmp_path)
     ramp_scene(path, size=24, low=100.0, high=900.0)
     first, _ = helpers.render_frame()
     second, _ = helpers.render_frame()
-    assert len(calls) == 1 and calls[0] == set(), "once, before the volume was loaded"
+    assert count_releases == [set()], "once, before the volume was loaded"
     np.testing.assert_array_equal(first, second)
     assert first[..., 3].max() > 0.1
+
+
+def test_volume_loaded_before_its_first_final_frame_still_releases(empty_scene, tmp_path, count_releases):
+    """As `mida render X.vdb` does: the volume is loaded for the histogram and the camera first, and
+    Blender evaluates its own copy after that; the first final frame frees it, the next does not."""
+    path, _ = write_ramp(tmp_path)
+    ramp_scene(path, size=24, low=100.0, high=900.0)
+    entry = volume_cache.get(str(path))
+    helpers.render_frame()
+    helpers.render_frame()
+    assert count_releases == [{entry.key}]
