@@ -342,7 +342,7 @@ BLENDER_COPY = [
     "Every edit of a volume's properties (the add-on's properties tag the Volume datablock, the only `update_tag` "
     "a Volume takes) re-evaluates its geometry and so its bounds, which find the trees in the cache; once evicted, "
     "they are read from disk again (measured once on this 512^3 file: 0.69 s for the first edit after the eviction, 1 ms with the trees cached). So the engine evicts them "
-    "only in background renders, before it reads a volume it has not loaded "
+    "only in background renders, once a volume, before its first final frame "
     "(`render_engine.release_blender_volume_trees`): the F12 rows. An interactive session keeps them.",
     "What stays in an interactive session besides Blender's 1.07x: the GPU context and render result (about "
     "0.18x), the engine's dense float32 copy (1x, for histograms, picking and labels) and its texture (R32F 1x, "
