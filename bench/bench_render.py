@@ -730,9 +730,28 @@ def interpretation(mida: dict, vtk: dict) -> list:
     composite = [t for (s, _), t in by.items() if PEER_OF.get(s) == ""]
     if fix_r and composite:
         q = min(composite) / fix_r["median_s"]
-        out.append(f"VTK's CPU fixed-point mapper is the fastest here (best unshaded composite MIDA configuration {q:.1f}x its time): "
-                   "it skips empty space with its min/max volume and uses both cores directly, while the GPU "
-                   "peers pay for llvmpipe's emulated texture sampling at every step.")
+        if q > 1.0:
+            out.append(f"VTK's CPU fixed-point mapper is the fastest here (best unshaded composite MIDA configuration "
+                       f"{q:.2f}x its time): it skips empty space with its min/max volume and uses both cores "
+                       "directly, while the GPU peers pay for llvmpipe's emulated texture sampling at every step.")
+        else:
+            out.append(f"The fastest unshaded composite MIDA configuration takes {q:.2f}x the frame time of VTK's CPU "
+                       "fixed-point mapper, which skips empty space with its min/max volume and uses both cores "
+                       "directly; the GPU peers pay for llvmpipe's emulated texture sampling at every step.")
+    for style in ("mida", "dvr"):
+        t = by.get((style, "R32F"))
+        if t is None:
+            continue
+        parts = []
+        if fix_r:
+            q = t / fix_r["median_s"]
+            parts.append(f"{q:.2f}x VTK fixed point (target <= 1.0: **{'met' if q <= 1.0 else 'missed'}**)")
+        if gpu_r:
+            q = t / gpu_r["median_s"]
+            parts.append(f"{q:.2f}x VTK GPU (target <= 0.5: **{'met' if q <= 0.5 else 'missed'}**)")
+        if parts:
+            out.append(f"Issue 12 item 5, {style}/R32F frame median {ms(t)} ms: " + ", ".join(parts)
+                       + "; medians of this run, the peers measured in it.")
     mins = {(r["style"], r["format"]): r["engine_min_s"] for r in runs.values()}
     composite_mins = {k: t for k, t in mins.items() if PEER_OF.get(k[0]) == ""}
     if gpu_r and fix_r and composite_mins:
@@ -760,9 +779,11 @@ def interpretation(mida: dict, vtk: dict) -> list:
             "VTK's timing has no such layer.")
     probe = mida.get("result_copy")
     if probe:
-        line += (f" Most of it is the copy into the render result: `passes['Combined'].rect = array` takes "
-                 f"{probe['assign_s'] * 1e3:.0f} ms for {probe['size']}x{probe['size']} RGBA, "
-                 f"`rect.foreach_set(array.ravel())` {probe['foreach_set_s'] * 1e3:.1f} ms (same values).")
+        line += (f" The copy into the render result is not most of it: the engine writes with "
+                 f"`rect.foreach_set(array.ravel())`, {probe['foreach_set_s'] * 1e3:.1f} ms for "
+                 f"{probe['size']}x{probe['size']} RGBA (assigning `passes['Combined'].rect = array` would take "
+                 f"{probe['assign_s'] * 1e3:.0f} ms, same values); the rest lies outside the engine's draws and read-backs (the scene "
+                 "snapshot, the render result, Blender's render job; not broken down here).")
     out.append(line)
     out += peer_lines(mida, vtk)
     out.append("Both peers run on the same Mesa llvmpipe software rasteriser (no GPU on this machine), so the "
