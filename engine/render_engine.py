@@ -11,7 +11,7 @@ import bpy
 import numpy as np
 
 from . import snapshot as snapshots
-from . import envelope_gpu, passes as render_passes, progressive, status, volume_bricks, volume_cache
+from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
 from ..props import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
 from ..gpu_shaders.constants import FAR_DEPTH
@@ -36,8 +36,7 @@ def update_volume_limits():
     user may change them).
     The 3D texture size stays volume_cache's guaranteed one: Blender 5.0's gpu.capabilities
     does not report the real limit."""
-    volume_cache.set_limits(gpu_memory_budget_bytes())
-    volume_bricks.set_texture_limit(largest_texture_bytes())
+    volume_cache.set_limits(gpu_memory_budget_bytes(), texture_bytes=largest_texture_bytes())
 
 
 def render_rect(render):

@@ -14,25 +14,18 @@ class BrickUploadError(RuntimeError):
     """The GPU refused a brick's texture (out of memory, or a size the driver does not take)."""
 
 
-_limit = {"texture_bytes": bricks.TEXTURE_BYTES_LIMIT}
-
-
-def set_texture_limit(texture_bytes):
-    """The Largest Volume Texture preference: a volume's texture beyond it is split into bricks."""
-    _limit["texture_bytes"] = int(texture_bytes)
-
-
 def plan_for(entry, texture_format):
     """The brick plan of a cached volume's voxels in texture_format (None: more bricks than a pass
     samples; the cache reduces such a volume when it loads it)."""
-    return bricks.plan(entry.grid.shape, bricks.TEXEL_BYTES[texture_format],
-                       volume_cache.GUARANTEED_3D_TEXTURE_SIZE, _limit["texture_bytes"])
+    limits = volume_cache.limits()
+    return bricks.plan(entry.grid.shape, bricks.TEXEL_BYTES[texture_format], limits["max_3d_size"],
+                       limits["texture_bytes"])
 
 
 def too_many_bricks(entry, texture_format):
     """The error for a volume that even MAX_BRICKS bricks of the largest texture cannot hold."""
     return (f"{' x '.join(map(str, entry.grid.shape))} {texture_format} voxels need more than "
-            f"{bricks.MAX_BRICKS} textures of at most {_limit['texture_bytes'] / 2**20:.0f} MiB: raise "
+            f"{bricks.MAX_BRICKS} textures of at most {volume_cache.limits()['texture_bytes'] / 2**20:.0f} MiB: raise "
             "Largest Volume Texture in Preferences > Add-ons > MIDA Paint")
 
 

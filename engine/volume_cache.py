@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..volume import macro, stats, vdb
+from ..volume import bricks, macro, stats, vdb
 
 
 def bundled_openvdb():
@@ -133,43 +133,41 @@ def resident_keys(path):
         return [k for k in _entries if (_family(k[0]) == family if family else k[0] == os.path.normpath(path))]
 
 
-# The 3D texture size every OpenGL 4.x GPU supports; the real limit is asked for
-# inside the engine's GPU context (set_gpu_limits).
+# The 3D texture size every OpenGL 4.x GPU supports; Blender 5.0's gpu.capabilities does not
+# report the real one. Larger volumes are bricked (volume/bricks.py).
 GUARANTEED_3D_TEXTURE_SIZE = 2048
 BYTES_PER_VOXEL = 4     # float32, the CPU copy (and the R32F texture)
 
-_limits = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": 4096 << 20}
+_limits = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": 4096 << 20,
+           "texture_bytes": bricks.TEXTURE_BYTES_LIMIT}
 
 
-def set_limits(budget_bytes=None, max_3d_size=None):
-    """The memory budget (add-on preference) and the GPU's 3D texture size limit."""
-    if budget_bytes is not None:
-        _limits["budget_bytes"] = int(budget_bytes)
-    if max_3d_size is not None:
-        _limits["max_3d_size"] = int(max_3d_size)
+def set_limits(budget_bytes=None, max_3d_size=None, texture_bytes=None):
+    """The memory budget and the largest texture (add-on preferences), the GPU's 3D texture size."""
+    for name, value in (("budget_bytes", budget_bytes), ("max_3d_size", max_3d_size),
+                        ("texture_bytes", texture_bytes)):
+        if value is not None:
+            _limits[name] = int(value)
 
 
-def reduction_for(shape, budget_bytes, max_3d_size):
-    """The smallest integer factor that brings a grid within the texture size and the budget."""
-    factor = 1
-    while True:
-        dims = [-(-n // factor) for n in shape]
-        if max(dims) <= max_3d_size and dims[0] * dims[1] * dims[2] * BYTES_PER_VOXEL <= budget_bytes:
-            return factor
-        factor += 1
+def limits():
+    """The current limits (max_3d_size, budget_bytes, texture_bytes), a copy."""
+    return dict(_limits)
 
 
-def _reduction_note(grid, budget_bytes, max_3d_size):
+def _reduction_note(grid, budget_bytes, max_3d_size, texture_bytes):
     full = grid.full_shape
     size = full[0] * full[1] * full[2] * BYTES_PER_VOXEL
-    reasons = []
-    if max(full) > max_3d_size:
-        reasons.append(f"{max(full)} voxels exceed the GPU's 3D texture size of {max_3d_size}")
     if size > budget_bytes:
-        reasons.append(f"{size / 2**30:.2f} GiB exceed the volume memory budget of {budget_bytes / 2**30:.2f} GiB")
+        reason = f"{size / 2**30:.2f} GiB exceed the volume memory budget of {budget_bytes / 2**30:.2f} GiB"
+        advice = "raise the Volume Memory Budget"
+    else:
+        reason = (f"the voxels need more than {bricks.MAX_BRICKS} bricks of the GPU's 3D texture size "
+                  f"({max_3d_size}) and the largest texture ({texture_bytes / 2**20:.0f} MiB)")
+        advice = "raise the Largest Volume Texture"
     return (f"Rendered at 1/{grid.reduction} resolution ({' x '.join(map(str, grid.shape))} of "
-            f"{' x '.join(map(str, full))} voxels): {'; '.join(reasons)}. The file keeps full resolution; "
-            "raise the budget in Preferences > Add-ons > MIDA Paint.")
+            f"{' x '.join(map(str, full))} voxels): {reason}. The file keeps full resolution; "
+            f"{advice} in Preferences > Add-ons > MIDA Paint.")
 
 
 def cache_key(path, grid_name):
@@ -177,7 +175,8 @@ def cache_key(path, grid_name):
         mtime = os.stat(path).st_mtime_ns
     except OSError:
         mtime = None
-    return (os.path.normpath(path), grid_name, mtime, _limits["budget_bytes"], _limits["max_3d_size"])
+    return (os.path.normpath(path), grid_name, mtime, _limits["budget_bytes"], _limits["max_3d_size"],
+            _limits["texture_bytes"])
 
 
 def _gpu_buffer_allocator(count):
@@ -201,11 +200,12 @@ def get(path, grid_name="", with_gpu_buffer=False):
             counters["loads"] += 1
             try:
                 allocate = _gpu_buffer_allocator if with_gpu_buffer else None
-                budget, max_size = key[3], key[4]
-                entry.grid = vdb.read_dense(bundled_openvdb(), path, grid_name, allocate,
-                                            lambda shape: reduction_for(shape, budget, max_size))
+                budget, max_size, texture_bytes = key[3:6]
+                entry.grid = vdb.read_dense(
+                    bundled_openvdb(), path, grid_name, allocate,
+                    lambda shape: bricks.reduction_for(shape, budget, max_size, texture_bytes))
                 if entry.grid.reduction > 1:
-                    entry.note = _reduction_note(entry.grid, budget, max_size)
+                    entry.note = _reduction_note(entry.grid, budget, max_size, texture_bytes)
                 entry.cells = macro.min_max_cells(entry.grid.values, entry.cell_size)
             except vdb.VolumeLoadError as exc:
                 entry.error = str(exc)

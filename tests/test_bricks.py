@@ -54,21 +54,20 @@ def test_bricks_cover_the_volume_with_one_plane_of_overlap(shape, texture_bytes)
 
 @contextlib.contextmanager
 def largest_texture(texture_mb=None, texture_bytes=None):
-    """The Largest Volume Texture preference (in MB), or the engine's limit in bytes below a MB."""
+    """The Largest Volume Texture preference (in MB), or a limit in bytes below a MB."""
     import bpy
-    from mida_paint.engine import volume_bricks
+    from mida_paint.engine import render_engine
     addon = bpy.context.preferences.addons.new()          # what enabling the add-on does
     addon.module = "mida_paint"
-    original = volume_bricks.set_texture_limit
+    original = render_engine.largest_texture_bytes
     try:
         if texture_mb is not None:
             addon.preferences.texture_mb = texture_mb
         else:
-            addon.preferences.texture_mb = 1
-            volume_bricks.set_texture_limit = lambda _bytes: original(texture_bytes)
+            render_engine.largest_texture_bytes = lambda: texture_bytes
         yield
     finally:
-        volume_bricks.set_texture_limit = original
+        render_engine.largest_texture_bytes = original
         bpy.context.preferences.addons.remove(addon)
 
 
@@ -199,10 +198,15 @@ def test_bricked_navigation_sized_frame_matches_the_reference(empty_scene, tmp_p
     assert_close(color, ref_color)
 
 
-def test_a_volume_beyond_eight_bricks_of_the_limit_is_reported_not_drawn(empty_scene, tmp_path):
-    from mida_paint.engine import status
+def test_a_volume_beyond_eight_bricks_of_the_limit_renders_reduced_with_a_note(empty_scene, tmp_path):
+    from mida_paint.engine import status, volume_cache
     obj, scene = _scene(tmp_path, (24, 32, 40), [[], [], []])
-    with largest_texture(texture_bytes=1000):
+    with largest_texture(texture_bytes=2000):           # 8 bricks hold 16 KB of the 120 KB
         color, _ = helpers.render_frame()
-    assert "need more than 8 textures of at most" in status.error_for(obj.name)
-    assert color[..., 3].max() == 0.0
+        note = status.note_for(obj.name)
+        entry = volume_cache.get(str(tmp_path / "thin.vdb"))
+    assert entry.grid.reduction == 3 and entry.grid.shape == (8, 11, 14), entry.grid.shape
+    assert "Rendered at 1/3 resolution (8 x 11 x 14 of 24 x 32 x 40 voxels)" in note, note
+    assert "more than 8 bricks" in note and "Largest Volume Texture" in note, note
+    assert status.error_for(obj.name) == ""
+    assert color[..., 3].max() > 0.1

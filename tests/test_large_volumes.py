@@ -24,16 +24,6 @@ def test_block_mean_read_matches_closed_form(addon, tmp_path):
     np.testing.assert_allclose(third.index_to_object @ np.array([3, 2, 1, 1.0]), centre)
 
 
-def test_reduction_factor_meets_budget_and_texture_size():
-    from mida_paint.engine.volume_cache import reduction_for
-    assert reduction_for((512, 512, 300), 4096 << 20, 2048) == 1
-    assert reduction_for((512, 512, 300), 100 << 20, 2048) == 2          # 300 MiB -> 75 MiB
-    assert reduction_for((4000, 100, 100), 4096 << 20, 2048) == 2        # texture size, not memory
-    f = reduction_for((700, 650, 600), 64 << 20, 16384)
-    dims = [-(-n // f) for n in (700, 650, 600)]
-    assert np.prod(dims) * 4 <= 64 << 20 and np.prod([-(-n // (f - 1)) for n in (700, 650, 600)]) * 4 > 64 << 20
-
-
 def test_over_budget_volume_renders_downsampled_with_a_note(empty_scene, tmp_path):
     import bpy
     from mida_paint.engine import status, volume_cache

@@ -2,6 +2,10 @@
 the grid freed in background renders (bench/ttff.py measures both on 512^3)."""
 
 import ctypes
+import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -12,6 +16,7 @@ from mida_paint.engine import render_engine, volume_cache
 from mida_paint.volume import stats
 
 MiB = 2**20
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def anon_bytes():
@@ -102,31 +107,61 @@ def test_unset_ranges_still_draw_the_default_range(empty_scene, tmp_path):
     np.testing.assert_allclose(unset, chosen, atol=1e-6)
 
 
-def test_blender_keeps_its_own_tree_until_released(empty_scene, tmp_path):
+# Measured in a fresh process: earlier tests' heap fragments would hide what the release frees
+# (glibc can only hand back the top of the heap).
+TREE_CHILD = f"""
+import ctypes, json, sys
+sys.path[:0] = [{os.path.join(ROOT, "tests")!r}, {os.path.join(ROOT, "tools")!r}]
+import bpy, numpy as np
+import mida_cli
+mida_cli.load_addon().register()
+import helpers
+from mida_paint.engine import render_engine
+
+def anon_bytes():
+    ctypes.CDLL("libc.so.6").malloc_trim(0)
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("RssAnon:"):
+                return int(line.split()[1]) * 1024
+
+shape = (256, 256, 128)            # 32 MiB of float32
+values = np.random.default_rng(7).random(shape, dtype=np.float32) + 1.0
+path = helpers.write_vdb(sys.argv[1], values)
+del values
+bpy.ops.wm.read_homefile(use_empty=True)
+before = anon_bytes()
+obj = helpers.add_volume(path)
+bpy.context.evaluated_depsgraph_get()
+loaded = anon_bytes()
+prefs = bpy.context.preferences
+limit, dirty = prefs.system.memory_cache_limit, prefs.is_dirty
+render_engine.release_blender_volume_trees()
+released = anon_bytes()
+print("SEEN " + json.dumps(dict(before=before, loaded=loaded, released=released,
+                                prefs_kept=prefs.system.memory_cache_limit == limit and prefs.is_dirty == dirty,
+                                corners=[tuple(c) for c in obj.bound_box])))
+"""
+
+
+def test_blender_keeps_its_own_tree_until_released(tmp_path):
     """Blender reads the whole grid when the viewport depsgraph evaluates a visible Volume object
     (for its bounds) and keeps it in its memory cache; release_blender_volume_trees frees it, keeps
     the user's cache limit and the preferences' saved state, and the object keeps its bounds."""
-    import bpy
-    shape = (256, 256, 128)            # 32 MiB of float32: smaller trees leave heap fragments behind
-    values = np.random.default_rng(7).random(shape, dtype=np.float32) + 1.0
-    path = helpers.write_vdb(tmp_path / "noise.vdb", values)
-    del values
-    render_engine.release_blender_volume_trees()          # whatever earlier tests left there
-    before = anon_bytes()
-    obj = helpers.add_volume(path)
-    bpy.context.evaluated_depsgraph_get()
-    loaded = anon_bytes()
-    assert loaded - before > 24 * MiB, f"Blender's copy: {(loaded - before) / MiB:.1f} MiB"
-    prefs = bpy.context.preferences
-    limit, dirty = prefs.system.memory_cache_limit, prefs.is_dirty
-    render_engine.release_blender_volume_trees()
-    released = anon_bytes()
+    script = tmp_path / "child.py"
+    script.write_text(TREE_CHILD)
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "noise.vdb")], capture_output=True,
+                          text=True, timeout=240, env=dict(os.environ, PYTHONPATH=""), cwd=str(tmp_path))
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    seen = json.loads([ln for ln in proc.stdout.splitlines() if ln.startswith("SEEN ")][-1][5:])
+    loaded, released = seen["loaded"] - seen["before"], seen["released"] - seen["before"]
+    assert loaded > 24 * MiB, f"Blender's copy: {loaded / MiB:.1f} MiB"
     assert loaded - released > 24 * MiB, f"freed {(loaded - released) / MiB:.1f} MiB"
-    assert released - before < 6 * MiB
-    assert prefs.system.memory_cache_limit == limit and prefs.is_dirty == dirty
-    corners = np.array([tuple(c) for c in obj.bound_box])
+    assert released < 6 * MiB
+    assert seen["prefs_kept"]
+    corners = np.array(seen["corners"])
     np.testing.assert_allclose(corners.min(axis=0), [-0.5] * 3)
-    np.testing.assert_allclose(corners.max(axis=0), np.array(shape) - 0.5)
+    np.testing.assert_allclose(corners.max(axis=0), np.array((256, 256, 128)) - 0.5)
 
 
 @pytest.fixture
