@@ -1,7 +1,6 @@
 """What opening a volume costs: the default range only when it is needed, and Blender's own copy of
 the grid freed in background renders (bench/ttff.py measures both on 512^3)."""
 
-import ctypes
 import json
 import os
 import subprocess
@@ -17,16 +16,6 @@ from mida_paint.volume import stats
 
 MiB = 2**20
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def anon_bytes():
-    """The process's anonymous resident memory after handing freed heap pages back (glibc)."""
-    ctypes.CDLL("libc.so.6").malloc_trim(0)
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("RssAnon:"):
-                return int(line.split()[1]) * 1024
-    raise AssertionError("no RssAnon in /proc/self/status")
 
 
 def ramp_volume(shape=(24, 16, 16), seed=3):
