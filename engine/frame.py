@@ -416,59 +416,74 @@ class FrameRenderer:
                                    mesh_layers=layers.count if layers else 0, has_meshes=layers is not None,
                                    box=box)
             dst = 1 - src
-            rect = self._pass_rect(vol, box, view, number, defines)
-            if rect is not None:
-                # outside the rect no ray meets what the pass draws, and the pass behind is empty:
-                # its pixels are what the march would write there, the world colour or nothing
+            rect = self._pass_rect(vol, box, view, defines)
+            if rect == (0, 0, width, height):
+                rect = None
+            # outside the rect no ray meets what the pass draws: its pixels get what the march would
+            # write there, from a clear where nothing lies behind them (the first pass, no meshes, no
+            # 2D envelope), else from the variant without the march, drawn under the marched rect
+            cleared = rect is not None and number == 0 and not {"WITH_MESHES", "WITH_SCREEN"} & set(defines)
+            if cleared:
                 targets[dst][0].clear(format='FLOAT', value=background_rgba(snapshot) if last_pass
                                       else (0.0, 0.0, 0.0, 0.0))
                 targets[dst][1].clear(format='FLOAT', value=(constants.FAR_DEPTH,))
-                if rect[2] == 0 or rect[3] == 0:
-                    src = dst
-                    continue
+            marches = rect is None or (rect[2] > 0 and rect[3] > 0)
+            if cleared and not marches:
+                src = dst
+                continue
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=targets[dst])
+            inputs = (ubo, brick_textures, cells, defines, vol, field_tex, field_cells, lut, tf2d, targets[src],
+                      mesh_textures)
             with framebuffer.bind():
                 gpu.state.viewport_set(0, 0, width, height)
-                if rect is not None:
-                    gpu.state.scissor_set(*rect)
-                    gpu.state.scissor_test_set(True)
                 gpu.state.blend_set('NONE')
                 gpu.state.depth_test_set('NONE')
-                shader.bind()
-                shader.uniform_block("frame", ubo)
-                shader.uniform_sampler("volume_tex", brick_textures[0])
-                for number_in_plan, brick in enumerate(brick_textures[1:], 1):
-                    shader.uniform_sampler(f"brick{number_in_plan}_tex", brick)
-                shader.uniform_sampler("cells_tex", cells)
-                if "WITH_LABELS" in defines:
-                    label_tex, label_cells = volume_cache.label_textures(vol.labels)
-                    shader.uniform_sampler("label_tex", label_tex)
-                    shader.uniform_sampler("label_cells_tex", label_cells)
-                else:
-                    shader.uniform_sampler("field_tex", field_tex)
-                    shader.uniform_sampler("field_cells_tex", field_cells)
-                shader.uniform_sampler("lut_tex", lut)
-                shader.uniform_sampler("tf2d_tex", tf2d)
-                shader.uniform_sampler("prev_color", targets[src][0])
-                shader.uniform_sampler("prev_depth", targets[src][1])
-                for name, tex in mesh_textures:
-                    shader.uniform_sampler(name, tex)
-                batch.draw(shader)
-                if rect is not None:
-                    gpu.state.scissor_test_set(False)
+                if rect is not None and not cleared:
+                    composite_only = gpu_shaders.get("mida_raymarch", {**defines, "NO_MARCH": ""})
+                    self._bind_inputs(composite_only, *inputs)
+                    batch.draw(composite_only)
+                if marches:
+                    if rect is not None:
+                        gpu.state.scissor_set(*rect)
+                        gpu.state.scissor_test_set(True)
+                    self._bind_inputs(shader, *inputs)
+                    batch.draw(shader)
+                    if rect is not None:
+                        gpu.state.scissor_test_set(False)
             src = dst
         return targets[src]
 
     @staticmethod
-    def _pass_rect(vol, box, view, number, defines):
-        """The rect (in the band's pixels) a pass needs to march, or None for all of it.
+    def _bind_inputs(shader, ubo, brick_textures, cells, defines, vol, field_tex, field_cells, lut, tf2d,
+                     previous, mesh_textures):
+        """Bind a march variant and its inputs (previous: the targets of the passes behind)."""
+        shader.bind()
+        shader.uniform_block("frame", ubo)
+        shader.uniform_sampler("volume_tex", brick_textures[0])
+        for number_in_plan, brick in enumerate(brick_textures[1:], 1):
+            shader.uniform_sampler(f"brick{number_in_plan}_tex", brick)
+        shader.uniform_sampler("cells_tex", cells)
+        if "WITH_LABELS" in defines:
+            label_tex, label_cells = volume_cache.label_textures(vol.labels)
+            shader.uniform_sampler("label_tex", label_tex)
+            shader.uniform_sampler("label_cells_tex", label_cells)
+        else:
+            shader.uniform_sampler("field_tex", field_tex)
+            shader.uniform_sampler("field_cells_tex", field_cells)
+        shader.uniform_sampler("lut_tex", lut)
+        shader.uniform_sampler("tf2d_tex", tf2d)
+        shader.uniform_sampler("prev_color", previous[0])
+        shader.uniform_sampler("prev_depth", previous[1])
+        for name, tex in mesh_textures:
+            shader.uniform_sampler(name, tex)
 
-        Only the first pass with no meshes and no 2D envelope is limited: there the pixels whose
-        rays miss its box keep the cleared background, exactly what its march would write. The
-        box is the visible one, or the whole volume's where the envelope's surface is drawn (its
+    @staticmethod
+    def _pass_rect(vol, box, view, defines):
+        """The rect (in the band's pixels) whose rays can meet what a pass draws, or None for all of
+        it: the visible box's, or the whole volume's where the envelope's surface is drawn (its
         crossings are searched along the whole ray)."""
-        if vol is None or number > 0 or "WITH_MESHES" in defines or "WITH_SCREEN" in defines:
+        if vol is None:
             return None
         if "WITH_SURFACE" in defines:
             dims = np.array(vol.entry.grid.shape, float)

@@ -6,7 +6,9 @@
  * envelope in, WITH_SURFACE its surface as well (llvmpipe pays for code in the loop even where
  * it is skipped), WITH_LABELS the labels as the inside region instead of the 3D envelope
  * (labels.glsl), WITH_SCREEN the 2D envelope (strokes), WITH_MESHES the scene's mesh layers,
- * OUTSIDE_MODE and INSIDE_MODE the regions' modes.
+ * OUTSIDE_MODE and INSIDE_MODE the regions' modes; NO_MARCH leaves the march out (for the pixels
+ * whose rays miss what the pass draws: there the march would blend only the mesh layers, which
+ * blend_layers_behind blends alike).
  * Samples are classified inside or outside the envelopes and drawn with that region's style and
  * mode; the Composite (the colour, MIDA's running maximum) carries across regions.
  * The numpy twin is reference/mida.py. */
@@ -128,9 +130,11 @@ void main()
   ScreenEnvelope screen = screen_envelope(ray);          /* in uniform control flow */
   Meshes meshes = meshes_on_ray(ivec2(gl_FragCoord.xy), ray);
   Composite acc = composite_empty();
+#ifndef NO_MARCH    /* the variant for the pixels whose rays meet nothing the pass draws (FrameRenderer.draw) */
   if (ray.t_enter < ray.t_exit) {
     march(acc, ray, meshes, screen.inside, full_px);
   }
+#endif
   regions_finish(acc);
   blend_layers_behind(acc, meshes, ray);
   out_color = screen_overlay(over_behind(acc, meshes, ray), screen);

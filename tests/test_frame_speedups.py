@@ -163,6 +163,33 @@ def test_two_volumes_and_a_mesh_match_the_unlimited_frame(empty_scene, tmp_path,
     assert np.array_equal(with_cube, full_cube)
 
 
+def test_screen_envelope_frames_match_the_unlimited_frame(empty_scene, tmp_path, monkeypatch):
+    """With a 2D envelope every pixel may show its overlay: the pixels outside the marched rect
+    come from the variant without the march, and the frame equals the one marched everywhere."""
+    from mida_paint.engine import frame
+    obj, scene = small_volume_scene(tmp_path, transparent=False)
+    obj.data.mida.inside.base_color = (0.1, 0.3, 1.0)
+    plain, _ = helpers.render_frame()
+    stroke = scene.mida.screen_strokes.add()
+    stroke.location, stroke.radius = (0.15, 0.2), 0.4       # a corner the volume does not cover
+    scene.mida.screen_opacity = 0.3
+    rects = []
+    pass_rect = frame.FrameRenderer._pass_rect
+
+    def recorded(*args):
+        rects.append(pass_rect(*args))
+        return rects[-1]
+    monkeypatch.setattr(frame.FrameRenderer, "_pass_rect", staticmethod(recorded))
+    color, depth = helpers.render_frame()
+    x, y, w, h = rects[0]
+    outside = np.ones((H, W), bool)
+    outside[y:y + h, x:x + w] = False
+    assert outside.any() and np.abs(color - plain).max(axis=-1)[outside].max() > 0.05   # the overlay there
+    full_color, full_depth = render_unlimited(monkeypatch)
+    assert np.array_equal(color, full_color) and np.array_equal(depth, full_depth)
+    helpers.save_png_if_asked("limited_march_screen", color)
+
+
 def test_variants_compile_the_screen_and_mesh_code_only_where_used(empty_scene, tmp_path):
     import bpy
     from mida_paint import gpu_shaders
@@ -172,8 +199,11 @@ def test_variants_compile_the_screen_and_mesh_code_only_where_used(empty_scene, 
     bpy.ops.mesh.primitive_cube_add(size=0.3, location=(0.4, -0.4, 0.0))
     helpers.render_frame()
     variants = [dict(defines) for name, defines in gpu_shaders._compiled if name == "mida_raymarch"]
-    assert [("WITH_MESHES" in d, "WITH_SCREEN" in d) for d in variants] == [(False, False), (True, False)]
+    assert [("WITH_MESHES" in d, "WITH_SCREEN" in d, "NO_MARCH" in d) for d in variants] == \
+        [(False, False, False), (True, False, False), (True, False, True)]
     assert variants[0] == gpu_shaders.raymarch_defines()    # the scene without meshes: the plain variant
+    # with meshes the pixels outside the marched rect are drawn by the variant without the march
+    assert {**variants[1], "NO_MARCH": ""} == variants[2]
     gpu_shaders._compiled.clear()
 
 
