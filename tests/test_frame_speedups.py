@@ -54,14 +54,22 @@ def rays_meeting_box(view, proj, full, lo, hi, index_to_world):
     return t_in <= t_out
 
 
-@pytest.mark.parametrize("eye, rect", [((3.0, -2.5, 1.5), (0, 0, W, H)), ((0.5, -4.0, -1.0), (0, 0, W, H)),
-                                       ((3.0, -2.5, 1.5), (5, 20, 40, 17))])
-def test_march_rect_holds_every_ray_that_meets_the_box(eye, rect):
+def orthographic(half_height, aspect, near=0.1, far=100.0):
+    return np.array([[1 / (half_height * aspect), 0, 0, 0], [0, 1 / half_height, 0, 0],
+                     [0, 0, -2 / (far - near), -(far + near) / (far - near)], [0, 0, 0, 1]])
+
+
+@pytest.mark.parametrize("eye, rect, ortho", [((3.0, -2.5, 1.5), (0, 0, W, H), False),
+                                              ((0.5, -4.0, -1.0), (0, 0, W, H), False),
+                                              ((3.0, -2.5, 1.5), (5, 20, 40, 17), False),
+                                              ((3.0, -2.5, 1.5), (0, 0, W, H), True)])
+def test_march_rect_holds_every_ray_that_meets_the_box(eye, rect, ortho):
     from mida_paint.engine import frame
     index_to_world = np.diag([0.05, 0.07, 0.04, 1.0])
     index_to_world[:3, 3] = (-0.4, -0.3, 0.2)
     lo, hi = (-0.5, 2.0, 1.0), (13.5, 11.0, 7.5)
-    view = View(look_at(eye), perspective(0.7, W / H), (W, H), rect)
+    proj = orthographic(1.2, W / H) if ortho else perspective(0.7, W / H)
+    view = View(look_at(eye), proj, (W, H), rect)
     got = frame.march_rect(index_to_world, lo, hi, view)
     x, y, w, h = got
     meets = rays_meeting_box(view.view, view.proj, (W, H), lo, hi, index_to_world)
