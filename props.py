@@ -369,7 +369,7 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
 
 
 DEFAULT_GPU_MEMORY_MB = 4096
-DEFAULT_TEXTURE_MB = 1024       # volume/bricks.py TEXTURE_BYTES_LIMIT
+DEFAULT_TEXTURE_MB = 1536       # volume/bricks.py TEXTURE_BYTES_LIMIT
 DEFAULT_NAVIGATION_FPS = 30
 
 

@@ -64,6 +64,7 @@ def main(argv=None):
     size = (args.size, args.size)
 
     def draw(renderer, azimuth):
+        status.begin_frame()                 # render() would: the note is this frame's
         cli.place_orbit_camera(obj, azimuth, 20.0)
         graph = bpy.context.evaluated_depsgraph_get()
         view, proj = snapshot.camera_matrices(graph, scene.camera, *size)
@@ -79,7 +80,7 @@ def main(argv=None):
         for rnd in range(args.rounds):
             order = limits[rnd % len(limits):] + limits[:rnd % len(limits)]
             for limit in order:
-                volume_bricks.set_texture_limit((limit << 20) if limit else 1 << 40)
+                volume_cache.set_limits(texture_bytes=(limit << 20) if limit else 1 << 40)
                 seconds, color = draw(renderer, azimuths[0])      # uploads the bricks
                 first_frames.setdefault(limit, []).append(seconds)
                 pictures.setdefault(limit, color)

@@ -17,6 +17,10 @@ W, H = 48, 40
 
 def test_plan_of_a_1024_cube_in_half_floats_cuts_the_slowest_axis():
     from mida_paint.volume import bricks
+    # the default largest texture (1.5 GiB): two half-float bricks of 513 and 512 planes, three of float
+    half = bricks.plan((1024, 1024, 1024), 2, 2048)
+    assert half.counts == (2, 1, 1) and [s for _, s in half.bricks()] == [(513, 1024, 1024), (512, 1024, 1024)]
+    assert bricks.plan((1024, 1024, 1024), 4, 2048).counts == (3, 1, 1)
     plan = bricks.plan((1024, 1024, 1024), 2, 2048, 1 << 30)
     # two bricks would hold 513 planes of 2 MiB, just over 1 GiB
     assert plan.counts == (3, 1, 1) and plan.stride == (341, 1024, 1024)

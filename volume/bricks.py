@@ -21,9 +21,10 @@ TEXEL_BYTES = {'R16F': 2, 'R32F': 4}
 # Bricks one ray-march pass can sample (its sampler slots; gpu_shaders._mida_raymarch).
 MAX_BRICKS = 8
 
-# The largest 3D texture the engine creates. Mesa's llvmpipe refuses a 1024 x 1024 x 1023 R16F
-# texture (2 GiB) and creates 1024 x 1024 x 513 (1 GiB); drivers commonly cap one allocation too.
-TEXTURE_BYTES_LIMIT = 1 << 30
+# The largest 3D texture the engine creates by default. Mesa's llvmpipe (Mesa 22.3) creates a
+# 1024 x 1024 x 769 R16F texture (1.50 GiB) and refuses 1024 x 1024 x 900 (1.76 GiB); drivers
+# commonly cap one allocation too.
+TEXTURE_BYTES_LIMIT = 1536 << 20
 
 
 @dataclass(frozen=True)
