@@ -641,6 +641,22 @@ def bullets_findings(results: list) -> list:
                        f"VTK GPU's frame time, mida {ratio(t['mida'], t['fixed'])}x / dvr "
                        f"{ratio(t['dvr'], t['fixed'])}x VTK fixed point's"
                        + ("" if full_resolution(r) else " (MIDA at reduced resolution: not the same work)") + ".")
+    both = [r for r in results if median_ms(r, "mida") and median_ms(r, "gpu") and median_ms(r, "fixed")]
+    if len(both) > 1:
+        lo, hi = both[0], both[-1]
+        out.append(f"From {lo['n']}^3 to {hi['n']}^3 MIDA's mida frame goes from "
+                   f"{ratio(median_ms(lo, 'mida'), median_ms(lo, 'gpu'))}x to "
+                   f"{ratio(median_ms(hi, 'mida'), median_ms(hi, 'gpu'))}x VTK GPU's and from "
+                   f"{ratio(median_ms(lo, 'mida'), median_ms(lo, 'fixed'))}x to "
+                   f"{ratio(median_ms(hi, 'mida'), median_ms(hi, 'fixed'))}x VTK fixed point's: VTK's GPU "
+                   "mapper samples every step through the box, MIDA skips the macro cells its range cannot "
+                   "see, and VTK's fixed-point mapper skips empty space too (its min/max volume).")
+    for r in results:
+        res = r.get("mida", {}).get("resolution") or {}
+        if (res.get("bricks") or 1) > 1:
+            out.append(f"At {r['n']}^3 MIDA draws the volume at full resolution from {res['bricks']} bricks "
+                       "(engine/volume_bricks.py): each sample picks its brick, a cost the one-texture sizes "
+                       "do not pay, so that step of the curve mixes the size and the bricking.")
     small = results[0]
     if median_ms(small, "mida") and small["n"] <= 128:
         out.append(f"At {small['n']}^3 the frame is nearly all fixed cost ({fmt_ms(median_ms(small, 'mida'))} ms "
