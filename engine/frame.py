@@ -340,6 +340,25 @@ class FrameRenderer:
 
     def __init__(self):
         self._targets = {}          # (width, height) -> two (RGBA32F colour, R32F depth) pairs
+        self._resolved = None       # (weak reference to a snapshot, [its resolved volumes, their boxes])
+
+    def _resolve(self, snapshot, report_error):
+        """resolve() and the visible boxes once per snapshot: the bands and samples of a frame
+        share its snapshot (a new frame takes a new one). Kept only while the snapshot lives, so
+        that no volume outlives its frame here (the cache may free it, or load another in its
+        place)."""
+        import weakref
+        if self._resolved is not None and self._resolved[0]() is snapshot and self._resolved[1]:
+            resolved, boxes = self._resolved[1][0]
+            return list(resolved), boxes
+        self._resolved = None
+        resolved = resolve(snapshot, report_error)
+        boxes = {id(vol): visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside))
+                 for vol in resolved}
+        held = [(resolved, boxes)]
+        weakref.finalize(snapshot, held.clear)
+        self._resolved = (weakref.ref(snapshot), held)
+        return list(resolved), boxes
 
     def _targets_of(self, width, height):
         """This renderer's ping-pong targets of the size: what draw returns is valid until its next call."""
@@ -359,7 +378,7 @@ class FrameRenderer:
         import gpu
         from gpu_extras.batch import batch_for_shader
 
-        resolved = resolve(snapshot, report_error)
+        resolved, boxes = self._resolve(snapshot, report_error)
         volume_textures = {}
         for vol in list(resolved):
             try:
@@ -400,7 +419,7 @@ class FrameRenderer:
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]
                 cells = volume_cache.cells_texture(vol.entry)
-                box = visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside))
+                box = boxes[id(vol)]
             else:
                 cells = _placeholder('RG32F', (0.0, 0.0))
                 brick_textures = [cells]

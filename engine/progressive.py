@@ -33,8 +33,10 @@ class SampleMean:
             self.depth = None if depth is None else np.array(depth, dtype=np.float32)
             return self.color
         self.count += 1
-        # the incremental mean: mean_n = mean_(n-1) + (x_n - mean_(n-1)) / n, in place
-        self.color += (color - self.color) / np.float32(self.count)
+        # the incremental mean: mean_n = mean_(n-1) + (x_n - mean_(n-1)) / n, in place (one temporary)
+        step = np.subtract(color, self.color)
+        np.divide(step, np.float32(self.count), out=step)
+        self.color += step
         return self.color
 
 

@@ -250,3 +250,24 @@ def test_opacity_exponent_is_compiled_in_where_the_rate_is_not_one(empty_scene, 
     assert color[..., 3].max() > 0.3
     assert_close(color, ref)
     gpu_shaders._compiled.clear()
+
+
+def test_resolved_volumes_are_kept_for_their_snapshot_only():
+    """The bands and samples of a frame share one resolve(); once the frame's snapshot is gone,
+    the renderer holds none of its volumes."""
+    import gc
+    from mida_paint.engine import frame
+
+    class Snapshot:
+        volumes = ()
+
+    renderer = frame.FrameRenderer()
+    snap = Snapshot()
+    first, _ = renderer._resolve(snap, None)
+    assert renderer._resolved[1] and renderer._resolve(snap, None)[1] is renderer._resolved[1][0][1]
+    del snap
+    gc.collect()
+    assert renderer._resolved[1] == []                  # let go with the snapshot
+    other = Snapshot()
+    renderer._resolve(other, None)
+    assert renderer._resolved[0]() is other
