@@ -280,6 +280,17 @@ def envelope_field(vol):
                                     vol.entry.cells.shape[:3])
 
 
+def _rect_batch(shader, rect, width, height):
+    """Two triangles covering rect (x, y, w, h) of a width x height target: its edges lie on pixel
+    edges, so it covers exactly the rect's pixel centres (and no GPU state, such as the scissor,
+    is changed around Blender's own drawing)."""
+    from gpu_extras.batch import batch_for_shader
+    x, y, w, h = rect
+    x0, x1 = 2.0 * x / width - 1.0, 2.0 * (x + w) / width - 1.0
+    y0, y1 = 2.0 * y / height - 1.0, 2.0 * (y + h) / height - 1.0
+    return batch_for_shader(shader, 'TRIS', {"pos": ((x0, y0), (x1, y0), (x1, y1), (x0, y0), (x1, y1), (x0, y1))})
+
+
 _placeholders = {}
 _lut_textures = {}
 
@@ -463,13 +474,8 @@ class FrameRenderer:
                     self._bind_inputs(composite_only, *inputs)
                     batch.draw(composite_only)
                 if marches:
-                    if rect is not None:
-                        gpu.state.scissor_set(*rect)
-                        gpu.state.scissor_test_set(True)
                     self._bind_inputs(shader, *inputs)
-                    batch.draw(shader)
-                    if rect is not None:
-                        gpu.state.scissor_test_set(False)
+                    (batch if rect is None else _rect_batch(shader, rect, width, height)).draw(shader)
             src = dst
         return targets[src]
 
