@@ -7,6 +7,7 @@ import pytest
 
 import helpers
 from test_gpu_vs_reference import assert_close, smooth_random
+from test_painting import look_at, orthographic, perspective
 
 W, H = 64, 48
 
@@ -14,25 +15,6 @@ W, H = 64, 48
 class View:
     def __init__(self, view, proj, full_size, rect):
         self.view, self.proj, self.full_size, self.rect = view, proj, full_size, rect
-
-
-def look_at(eye, target=(0.0, 0.0, 0.0)):
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    f = target - eye
-    f /= np.linalg.norm(f)
-    r = np.cross(f, (0.0, 0.0, 1.0))
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    view = np.eye(4)
-    view[0, :3], view[1, :3], view[2, :3] = r, u, -f
-    view[:3, 3] = -view[:3, :3] @ eye
-    return view
-
-
-def perspective(fov_y, aspect, near=0.1, far=100.0):
-    t = 1.0 / np.tan(fov_y / 2)
-    return np.array([[t / aspect, 0, 0, 0], [0, t, 0, 0],
-                     [0, 0, (far + near) / (near - far), 2 * far * near / (near - far)], [0, 0, -1, 0]])
 
 
 def rays_meeting_box(view, proj, full, lo, hi, index_to_world):
@@ -54,11 +36,6 @@ def rays_meeting_box(view, proj, full, lo, hi, index_to_world):
     return t_in <= t_out
 
 
-def orthographic(half_height, aspect, near=0.1, far=100.0):
-    return np.array([[1 / (half_height * aspect), 0, 0, 0], [0, 1 / half_height, 0, 0],
-                     [0, 0, -2 / (far - near), -(far + near) / (far - near)], [0, 0, 0, 1]])
-
-
 @pytest.mark.parametrize("eye, rect, ortho", [((3.0, -2.5, 1.5), (0, 0, W, H), False),
                                               ((0.5, -4.0, -1.0), (0, 0, W, H), False),
                                               ((3.0, -2.5, 1.5), (5, 20, 40, 17), False),
@@ -68,8 +45,8 @@ def test_march_rect_holds_every_ray_that_meets_the_box(eye, rect, ortho):
     index_to_world = np.diag([0.05, 0.07, 0.04, 1.0])
     index_to_world[:3, 3] = (-0.4, -0.3, 0.2)
     lo, hi = (-0.5, 2.0, 1.0), (13.5, 11.0, 7.5)
-    proj = orthographic(1.2, W / H) if ortho else perspective(0.7, W / H)
-    view = View(look_at(eye), proj, (W, H), rect)
+    proj = orthographic(1.2 * W / H, 1.2, 0.1, 100.0) if ortho else perspective(40.0, W / H, 0.1, 100.0)
+    view = View(look_at(eye, (0.0, 0.0, 0.0)), proj, (W, H), rect)
     got = frame.march_rect(index_to_world, lo, hi, view)
     x, y, w, h = got
     meets = rays_meeting_box(view.view, view.proj, (W, H), lo, hi, index_to_world)
@@ -84,7 +61,8 @@ def test_march_rect_holds_every_ray_that_meets_the_box(eye, rect, ortho):
 
 def test_march_rect_of_an_empty_box_and_of_a_box_behind_the_eye():
     from mida_paint.engine import frame
-    view = View(look_at((3.0, -2.5, 1.5)), perspective(0.7, W / H), (W, H), (0, 0, W, H))
+    view = View(look_at((3.0, -2.5, 1.5), (0.0, 0.0, 0.0)), perspective(40.0, W / H, 0.1, 100.0), (W, H),
+                (0, 0, W, H))
     assert frame.march_rect(np.eye(4), (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), view) == (0, 0, 0, 0)
     # the eye inside the box: some corners lie behind it, so every pixel may see the box
     assert frame.march_rect(np.eye(4), (-5.0, -5.0, -5.0), (5.0, 5.0, 5.0), view) is None
@@ -108,6 +86,19 @@ def small_volume_scene(tmp_path, transparent, world=(0.2, 0.3, 0.4)):
     return obj, scene
 
 
+def record_rects(monkeypatch):
+    """The list the rects FrameRenderer._pass_rect returns are appended to, in order."""
+    from mida_paint.engine import frame
+    rects = []
+    pass_rect = frame.FrameRenderer._pass_rect
+
+    def recorded(*args):
+        rects.append(pass_rect(*args))
+        return rects[-1]
+    monkeypatch.setattr(frame.FrameRenderer, "_pass_rect", staticmethod(recorded))
+    return rects
+
+
 def render_unlimited(monkeypatch):
     """The frame with every pass marched over the whole rect (the speed-up turned off)."""
     from mida_paint.engine import frame
@@ -118,15 +109,8 @@ def render_unlimited(monkeypatch):
 
 @pytest.mark.parametrize("transparent", [True, False])
 def test_limited_march_changes_no_pixel(empty_scene, tmp_path, monkeypatch, transparent):
-    from mida_paint.engine import frame
     obj, scene = small_volume_scene(tmp_path, transparent)
-    rects = []
-    pass_rect = frame.FrameRenderer._pass_rect
-
-    def recorded(*args):
-        rects.append(pass_rect(*args))
-        return rects[-1]
-    monkeypatch.setattr(frame.FrameRenderer, "_pass_rect", staticmethod(recorded))
+    rects = record_rects(monkeypatch)
     color, depth = helpers.render_frame()
     x, y, w, h = rects[0]
     assert 0 < w * h < 0.5 * W * H                      # the march ran on a part of the frame
@@ -174,20 +158,13 @@ def test_two_volumes_and_a_mesh_match_the_unlimited_frame(empty_scene, tmp_path,
 def test_screen_envelope_frames_match_the_unlimited_frame(empty_scene, tmp_path, monkeypatch):
     """With a 2D envelope every pixel may show its overlay: the pixels outside the marched rect
     come from the variant without the march, and the frame equals the one marched everywhere."""
-    from mida_paint.engine import frame
     obj, scene = small_volume_scene(tmp_path, transparent=False)
     obj.data.mida.inside.base_color = (0.1, 0.3, 1.0)
     plain, _ = helpers.render_frame()
     stroke = scene.mida.screen_strokes.add()
     stroke.location, stroke.radius = (0.15, 0.2), 0.4       # a corner the volume does not cover
     scene.mida.screen_opacity = 0.3
-    rects = []
-    pass_rect = frame.FrameRenderer._pass_rect
-
-    def recorded(*args):
-        rects.append(pass_rect(*args))
-        return rects[-1]
-    monkeypatch.setattr(frame.FrameRenderer, "_pass_rect", staticmethod(recorded))
+    rects = record_rects(monkeypatch)
     color, depth = helpers.render_frame()
     x, y, w, h = rects[0]
     outside = np.ones((H, W), bool)
