@@ -1,4 +1,5 @@
-"""MIDA vs VTK frame-time benchmark on the 256^3 CT-like phantom.
+"""MIDA vs VTK frame-time benchmark on the 256^3 CT-like phantom (or, --real-ct, on the real CT of
+bench/real_ct.py, into its own section bench_render_real_ct and out/bench/real_ct/).
 
     .venv/bin/python bench/bench_render.py [--frames 24] [--warmup 3] [--size 400]
         [--range 1150 3100] [--formats R32F,R16F] [--styles dvr,mida] [--no-doc]
@@ -159,8 +160,8 @@ def update_doc_section(path: str, marker: str, body: str, title: str = "# Benchm
         f.write(text)
 
 
-def write_vdb(path: str, values: np.ndarray) -> None:
-    """Float32 grid, voxel size 1, voxel (0,0,0) centred at the origin; every voxel active.
+def write_vdb(path: str, values: np.ndarray, voxel_size=(1.0, 1.0, 1.0)) -> None:
+    """Float32 grid, voxel size 1 (or voxel_size), voxel (0,0,0) centred at the origin; every voxel active.
 
     The background is below every value so that no voxel is pruned and the
     leaf bounding box (what the engine loads) is exactly the array.
@@ -168,7 +169,7 @@ def write_vdb(path: str, values: np.ndarray) -> None:
     from mida_paint.engine import volume_cache
     from mida_paint.volume import vdb
     background = float(values.min()) - 1.0
-    vdb.write_dense(volume_cache.bundled_openvdb(), path, values, background=background)
+    vdb.write_dense(volume_cache.bundled_openvdb(), path, values, voxel_size, background=background)
 
 
 # ---------------------------------------------------------------------------
@@ -336,8 +337,9 @@ class MidaBench:
             # Render Samples would average 8 frames)
             scene.mida.render_samples = 1
         grid = cli.loaded_volume(obj).grid
-        assert grid.shape == (args.n,) * 3, grid.shape
-        assert np.allclose(grid.index_to_object, np.eye(4)), grid.index_to_object
+        # the dense box is the VDB's leaf box: the volume, padded with air to whole 8^3 leaves
+        assert all(n <= g < n + 8 for n, g in zip(args.shape, grid.shape)), (grid.shape, args.shape)
+        assert np.allclose(grid.index_to_object, np.diag([*args.spacing, 1.0])), grid.index_to_object
         self.grid_range = [grid.value_min, grid.value_max]
 
         # One azimuth per timed frame; warm-up frames reuse the first cameras, as vtk_peer does.
@@ -355,7 +357,7 @@ class MidaBench:
         assert all(np.allclose(c, clips[0]) for c in clips), clips
         self.params = {
             "width": args.size, "height": args.size,
-            "spacing": [1.0, 1.0, 1.0], "sample_distance": 1.0,
+            "spacing": list(args.spacing), "sample_distance": float(min(args.spacing)),
             "range": list(args.range),
             "shading": {"ambient": SHADING["ambient"], "diffuse": SHADING["diffuse"],
                         "specular": SHADING["specular"], "specular_power": SHADING["shininess"]},
@@ -585,7 +587,8 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
     runs = mida["runs"]
     first = next(iter(runs.values()))
     L = []
-    L.append("## Frame time: MIDA engine vs VTK (`bench/bench_render.py`)")
+    L.append("## Frame time on a real CT: MIDA engine vs VTK (`bench/bench_render.py --real-ct`)" if args.real_ct
+             else "## Frame time: MIDA engine vs VTK (`bench/bench_render.py`)")
     L.append("")
     L.append(f"- Date: {datetime.datetime.now().astimezone().strftime('%Y-%m-%d %H:%M %Z')}")
     L.append(f"- Machine: {machine_line()}")
@@ -595,7 +598,7 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
     L.append(f"- VTK {vtk['vtk_version']}; OpenGL renderer `{vtk.get('renderer')}`, `{vtk.get('gl_version')}`"
              + (f"; fixed-point mapper threads: {fix_r.get('threads')}" if fix_r else ""))
     L.append(f"- Command: `{command}` (VTK peer, per round: `{vtk.get('command')}`)")
-    L.append(f"- Workload: {args.n}^3 uint16 phantom (float32 .vdb for MIDA, uint16 image data for VTK; same world "
+    L.append(f"- Workload: {args.volume_label} (float32 .vdb for MIDA, uint16 image data for VTK; same world "
              f"box), {args.size}x{args.size} px, range [{args.range[0]:g}, {args.range[1]:g}], step 1 voxel "
              f"(sample_rate 1 / sample distance 1). Orbit at elevation {args.elevation:g} deg, one azimuth per "
              f"frame ({360 / args.frames:g} deg apart), vertical FOV "
@@ -794,11 +797,14 @@ def interpretation(mida: dict, vtk: dict) -> list:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=256, help="phantom edge in voxels")
+    ap.add_argument("--real-ct", action="store_true", help="the real CT of bench/real_ct.py instead of the phantom "
+                    "(its bone window unless --range is given; section bench_render_real_ct)")
     ap.add_argument("--size", type=int, default=400, help="square image size in pixels")
     ap.add_argument("--frames", type=int, default=24, help="timed frames (one azimuth each)")
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--elevation", type=float, default=20.0)
-    ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0), metavar=("LO", "HI"))
+    ap.add_argument("--range", nargs=2, type=float, default=None, metavar=("LO", "HI"),
+                    help="default: 1150 3100 on the phantom, the bone window on the real CT")
     ap.add_argument("--formats", default="R32F,R16F")
     ap.add_argument("--styles", default="dvr,mida,dvr_shaded,dvr1d_shaded,mip,minip", help="comma list of: dvr (VTK's transfer function), dvr_shaded, mida, "
                     "or a mode style: " + ", ".join(MODE_STYLES))
@@ -813,21 +819,33 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     args.formats = [f.strip() for f in args.formats.split(",") if f.strip()]
     args.styles = [s.strip() for s in args.styles.split(",") if s.strip()]
+    import real_ct
+    if args.real_ct and args.out == DEFAULT_OUT:
+        args.out = os.path.join(DEFAULT_OUT, "real_ct")
+    if args.range is None:
+        args.range = real_ct.BONE_RANGE if args.real_ct else (1150.0, 3100.0)
     args.range = tuple(args.range)
     if args.vtk_mappers is None:
         args.vtk_mappers = ",".join(peer_variants(args.styles))
     command = "python " + " ".join([os.path.relpath(os.path.abspath(sys.argv[0]), ROOT)] + (argv or sys.argv[1:]))
     os.makedirs(args.out, exist_ok=True)
 
-    import phantom
     t0 = time.perf_counter()
-    vol = phantom.make_phantom(args.n)
-    print(f"phantom {vol.shape} {vol.dtype} [{vol.min()}, {vol.max()}] in {time.perf_counter() - t0:.2f}s", flush=True)
-    npy_path = os.path.join(args.out, f"phantom{args.n}.npy")
-    vdb_path = os.path.join(args.out, f"phantom{args.n}.vdb")
+    if args.real_ct:
+        vol, args.spacing = real_ct.fetch()
+        name, args.volume_label = "real_ct", real_ct.DESCRIPTION
+    else:
+        import phantom
+        vol = phantom.make_phantom(args.n)
+        name, args.volume_label = f"phantom{args.n}", f"{args.n}^3 uint16 phantom"
+        args.spacing = (1.0, 1.0, 1.0)
+    args.shape = vol.shape
+    print(f"volume {vol.shape} {vol.dtype} [{vol.min()}, {vol.max()}] in {time.perf_counter() - t0:.2f}s", flush=True)
+    npy_path = os.path.join(args.out, f"{name}.npy")
+    vdb_path = os.path.join(args.out, f"{name}.vdb")
     np.save(npy_path, vol)
     load_addon()
-    write_vdb(vdb_path, vol.astype(np.float32))
+    write_vdb(vdb_path, vol.astype(np.float32), args.spacing)
     del vol
 
     bench = MidaBench(args, vdb_path, args.out)
@@ -851,7 +869,7 @@ def main(argv=None) -> int:
     mida = bench.results()
     if args.mida_only:
         bench.timer.restore()
-        print(f"\nCPU: {cpu_model()}; {args.n}^3 phantom, {args.size}x{args.size}, range {args.range}")
+        print(f"\nCPU: {cpu_model()}; {args.volume_label}, {args.size}x{args.size}, range {args.range}")
         plain = {r["format"]: r["engine_median_s"] for r in mida["runs"].values() if r["style"] == "mida"}
         for key, r in mida["runs"].items():
             base = plain.get(r["format"])
@@ -903,7 +921,8 @@ def main(argv=None) -> int:
 
     write_results(os.path.join(args.out, "results.json"),
                   {"mida": mida, "vtk": vtk, "images": images, "cpu": cpu_model()},
-                  None if args.no_doc else args.doc, MARK, lambda: report(args, mida, vtk, images, command))
+                  None if args.no_doc else args.doc, MARK + ("_real_ct" if args.real_ct else ""),
+                  lambda: report(args, mida, vtk, images, command))
     return 0
 
 

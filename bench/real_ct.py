@@ -10,8 +10,8 @@ has fewer slices than issue 12 asks for (130), and it is what can be had here.
 
 fetch() downloads the sdist once (checked against PyPI's sha256), extracts the one file and
 returns its voxels as uint16 (HU + 1024, clipped at 0, VTK's and the phantom's unsigned range)
-on numpy axes [k (slice), j (row), i (column)], the phantom's layout, with voxel size 1 for both
-peers (the benchmarks compare the same work at the same sample distance, not millimetres).
+on numpy axes [i (column), j (row), k (slice)], what both peers take as world x, y, z, with the
+voxel size in mm; the slices stack along z, so the benchmarks' orbit around z circles the patient.
 """
 
 import argparse
@@ -43,7 +43,7 @@ def _sha256(path):
 
 
 def fetch(out_dir=os.path.join(ROOT, "out", "bench", "real_ct")):
-    """(uint16 voxels [k, j, i], path of the extracted .nrrd)."""
+    """(uint16 voxels [i, j, k], voxel size (x, y, z) in mm)."""
     import nrrd
     os.makedirs(out_dir, exist_ok=True)
     sdist = os.path.join(out_dir, os.path.basename(SDIST_URL))
@@ -61,17 +61,18 @@ def fetch(out_dir=os.path.join(ROOT, "out", "bench", "real_ct")):
             with archive.extractfile(member) as src, open(path + ".part", "wb") as dst:
                 dst.write(src.read())
         os.replace(path + ".part", path)
-    data, _ = nrrd.read(path)                      # [i, j, k] (NRRD's fastest axis first)
-    hu = np.asarray(data, dtype=np.int32).transpose(2, 1, 0)
-    return np.ascontiguousarray(np.clip(hu + 1024, 0, 65535).astype(np.uint16)), path
+    data, header = nrrd.read(path)                 # [i, j, k] (NRRD's fastest axis first)
+    spacing = tuple(float(np.linalg.norm(d)) for d in header["space directions"])
+    hu = np.asarray(data, dtype=np.int32)
+    return np.ascontiguousarray(np.clip(hu + 1024, 0, 65535).astype(np.uint16)), spacing
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=os.path.join(ROOT, "out", "bench", "real_ct"))
     args = parser.parse_args()
-    values, path = fetch(args.out)
-    print(path, values.shape, values.dtype, int(values.min()), int(values.max()))
+    values, spacing = fetch(args.out)
+    print(values.shape, values.dtype, int(values.min()), int(values.max()), "voxel size", spacing)
 
 
 if __name__ == "__main__":
