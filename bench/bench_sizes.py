@@ -656,7 +656,8 @@ def bullets_findings(results: list) -> list:
         if (res.get("bricks") or 1) > 1:
             out.append(f"At {r['n']}^3 MIDA draws the volume at full resolution from {res['bricks']} bricks "
                        "(engine/volume_bricks.py): each sample picks its brick, a cost the one-texture sizes "
-                       "do not pay, so that step of the curve mixes the size and the bricking.")
+                       "do not pay (measured alone by bench/bench_bricks.py, docs/architecture.md), so that "
+                       "step of the curve mixes the size and the bricking.")
     small = results[0]
     if median_ms(small, "mida") and small["n"] <= 128:
         out.append(f"At {small['n']}^3 the frame is nearly all fixed cost ({fmt_ms(median_ms(small, 'mida'))} ms "
