@@ -194,9 +194,10 @@ def _dispatch_slice(baked, shader, rows, texels, fresh):
 
 
 def _cell_texels(cell, axis, cell_size, scale, field_size, cell_count):
-    """Field texels a macro cell's samples read along one axis (as field_cells_common.glsl)."""
-    lo = int(np.floor((cell * cell_size + 0.5) * scale[axis] - 0.5))
-    hi = int(np.ceil(((cell + 1) * cell_size + 0.5) * scale[axis] - 0.5))
+    """Field texels a macro cell's samples read along one axis (as field_cells_common.glsl);
+    cell_size: the cell edge in voxels along i, j, k."""
+    lo = int(np.floor((cell * cell_size[axis] + 0.5) * scale[axis] - 0.5))
+    hi = int(np.ceil(((cell + 1) * cell_size[axis] + 0.5) * scale[axis] - 0.5))
     lo = 0 if cell == 0 else lo
     hi = field_size[axis] - 1 if cell >= cell_count[axis] - 1 else hi
     return max(lo, 0), min(hi, field_size[axis] - 1)
@@ -204,8 +205,10 @@ def _cell_texels(cell, axis, cell_size, scale, field_size, cell_count):
 
 def _update_cells(baked, volume_shape, cell_size, cell_counts, texel_box=None):
     """Per macro cell min/max of the field, in two passes (gpu_shaders/field_planes.comp),
-    for the cells that can read the texels in texel_box (lo, hi), or for all cells."""
+    for the cells that can read the texels in texel_box (lo, hi), or for all cells; cell_size:
+    the cell edge in voxels, one for all axes or one per axis (i, j, k)."""
     import gpu
+    cell_size = np.broadcast_to(np.asarray(cell_size, np.float64), 3)
     field_size = np.array(baked.grid.shape)
     cell_counts = np.array(cell_counts)
     scale = field_size / np.array(volume_shape, np.float64)
@@ -230,7 +233,7 @@ def _update_cells(baked, volume_shape, cell_size, cell_counts, texel_box=None):
             shader.image(image_name, texture)
         shader.uniform_int("cell_count", (*map(int, cell_counts), 0))
         shader.uniform_int("field_size", (*map(int, field_size), 0))
-        shader.uniform_float("cell_edge", (float(cell_size), 0.0, 0.0, 0.0))
+        shader.uniform_float("cell_edge", (*map(float, cell_size), 0.0))
         shader.uniform_float("texels_per_voxel", (*map(float, scale), 0.0))
         shader.uniform_int("first", (*map(int, first), 0))
         shader.uniform_int("last", (*map(int, last), 0))

@@ -15,6 +15,7 @@ from ..modes import shading as mode_shading
 from ..envelope import field
 from ..gpu_shaders import constants
 from ..gpu_shaders.constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
+from ..volume import macro
 from ..volume.sampling import field_search_step
 from . import envelope_gpu, meshes, status, volume_bricks, volume_cache
 
@@ -96,6 +97,11 @@ def march_parameters(index_to_world, sample_rate):
     return step, step / voxel_edge
 
 
+def visible_intervals(styles):
+    """The value intervals (low, high) some of the styles can see, in order."""
+    return tuple((low, high) for style in styles for low, high in modes.of_style(style).visible_intervals(style))
+
+
 def visible_box(entry, dims, styles):
     """Index-space box [lo, hi] of the macro cells some style can see (a value of their [min, max]
     lies in one of its mode's visible intervals); lo > hi when none.
@@ -104,15 +110,11 @@ def visible_box(entry, dims, styles):
     to the box faces, as in the shader's cell_of.
     """
     cells = entry.cells
-    mask = np.zeros(cells.shape[:3], bool)
-    for style in styles:
-        for low, high in modes.of_style(style).visible_intervals(style):
-            mask |= (cells[..., 1] >= low) & (cells[..., 0] <= high)
+    mask = macro.visible_cells(cells, visible_intervals(styles))
     if not mask.any():
         return [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
-    size = entry.cell_size
     lo, hi = [], []
-    for axis in range(3):
+    for axis, size in enumerate(entry.cell_size):
         used = np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != axis)))
         first, last = int(used[0]), int(used[-1])
         # a 1e-3 voxel margin keeps boundary samples that rounding could push out
@@ -199,7 +201,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
         sampling=[float(view.sample), 0.0, 0.0, 0.0],
         pixels=[x, y, view.full_size[0], view.full_size[1]],
-        cells=[vol.entry.cell_size, *vol.entry.cells.shape[:3]],
+        cells=[*vol.entry.cells.shape[:3], 0.0], cell_edges=[*vol.entry.cell_size, 0.0],
         visible_lo=box[0], visible_hi=box[1], **_brick_members(vol.bricks, dims),
         envelope=envelope, envelope_color=envelope_color, field_march=field_march,
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
@@ -232,7 +234,7 @@ def _mesh_only_uniforms(view, snapshot, mesh_layers):
     values.update(ndc_to_world=inverse(view.proj @ view.view), world_to_index=np.eye(4),
                   world_to_camera=np.eye(4), view_z_row=view.view[2], dims=[1.0, 1.0, 1.0, 1.0],
                   march=[1.0, 1.0, 0.0, 0.0], pixels=[x, y, view.full_size[0], view.full_size[1]],
-                  cells=[8.0, 1.0, 1.0, 1.0], visible_lo=[1.0, 1.0, 1.0, 0.0], envelope=[1.0, 1.0, 1.0, 0.0],
+                  cells=[1.0, 1.0, 1.0, 0.0], cell_edges=[8.0, 8.0, 8.0, 0.0], visible_lo=[1.0, 1.0, 1.0, 0.0], envelope=[1.0, 1.0, 1.0, 0.0],
                   meshes=[mesh_layers, 1.0, 0.0, 1.0], background=background_rgba(snapshot))
     return gpu_shaders.pack_block(_LAYOUT, values)
 
@@ -429,7 +431,7 @@ class FrameRenderer:
             box = None
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]
-                cells = volume_cache.cells_texture(vol.entry)
+                cells = volume_cache.cells_texture(vol.entry, visible_intervals((vol.outside, vol.inside)))
                 box = boxes[id(vol)]
             else:
                 cells = _placeholder('RG32F', (0.0, 0.0))

@@ -35,9 +35,10 @@ class CachedVolume:
     grid: vdb.DenseGrid = None
     error: str = ""
     cells: np.ndarray = None                        # macro-cell [min, max] (volume/macro.py)
-    cell_size: int = macro.CELL_SIZE
+    cell_size: tuple = (macro.CELL_SIZE,) * 3       # macro-cell edge in voxels along i, j, k
     textures: dict = field(default_factory=dict)   # format -> GPUTexture
-    cells_texture: object = None
+    cells_texture: object = None                   # the march's cells (cells_texture)
+    cells_texture_key: tuple = ()                  # the visible intervals its reach is for
     note: str = ""                                  # e.g. rendered through a downsampled copy
     _default_range: tuple = None
 
@@ -206,6 +207,7 @@ def get(path, grid_name="", with_gpu_buffer=False):
                     lambda shape: bricks.reduction_for(shape, budget, max_size, texture_bytes))
                 if entry.grid.reduction > 1:
                     entry.note = _reduction_note(entry.grid, budget, max_size, texture_bytes)
+                entry.cell_size = macro.cell_edges(entry.grid.voxel_size)
                 entry.cells = macro.min_max_cells(entry.grid.values, entry.cell_size)
             except vdb.VolumeLoadError as exc:
                 entry.error = str(exc)
@@ -236,14 +238,25 @@ def texture(entry, fmt):
     return tex
 
 
-def cells_texture(entry):
-    """The entry's macro-cell min/max grid as an RG32F 3D texture; needs a GPU context."""
-    if entry.cells_texture is None:
+def cells_texture(entry, visible_intervals=()):
+    """The entry's macro cells as an RGBA32F 3D texture for the march: [min, max] and each cell's
+    empty reach (macro.empty_reach) for the value intervals (low, high) that the pass's styles
+    can see (none: reach 0, one cell at a time); uploaded again only when the intervals change.
+    Needs a GPU context."""
+    key = tuple(visible_intervals)
+    if entry.cells_texture is None or entry.cells_texture_key != key:
         import gpu
         ci, cj, ck, _ = entry.cells.shape
+        reach = np.zeros((ci, cj, ck), np.float32)
+        if key:
+            reach = macro.empty_reach(macro.visible_cells(entry.cells, key, widen=True))
+        data = np.empty((ci, cj, ck, 4), np.float32)
+        data[..., :2], data[..., 2], data[..., 3] = entry.cells, reach, 0.0
         counters["cells_uploads"] += 1
-        data = gpu.types.Buffer('FLOAT', entry.cells.size, entry.cells.ravel())
-        entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F', data=data)
+        entry.cells_texture = None          # the old texture goes before the new one is made
+        entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RGBA32F',
+                                                   data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
+        entry.cells_texture_key = key
     return entry.cells_texture
 
 

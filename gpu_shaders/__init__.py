@@ -229,7 +229,7 @@ def _cells_info(images, main):
         info.image(slot, fmt, "FLOAT_3D", name, qualifiers=qualifiers)
     info.push_constant("IVEC4", "cell_count")
     info.push_constant("IVEC4", "field_size")
-    info.push_constant("VEC4", "cell_edge")
+    info.push_constant("VEC4", "cell_edge")          # macro-cell edge in voxels along i, j, k
     info.push_constant("VEC4", "texels_per_voxel")   # along i, j, k
     info.push_constant("IVEC4", "first")             # the invocations' range, inclusive
     info.push_constant("IVEC4", "last")

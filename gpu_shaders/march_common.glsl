@@ -108,23 +108,32 @@ float sample_volume(vec3 p)
 }
 #endif
 
-/* Macro cell of a sample position (volume/macro.py): cells cover clamped positions
- * [c B, (c + 1) B); the outermost cells reach to the box faces. */
+/* Macro cell of a sample position (volume/macro.py): cells of edge B (per axis) cover clamped
+ * positions [c B, (c + 1) B); the outermost cells reach to the box faces. */
 ivec3 cell_of(vec3 p)
 {
   vec3 pc = clamp(p, vec3(0.0), frame.dims.xyz - 1.0);
-  return min(ivec3(pc / frame.cells.x), ivec3(frame.cells.yzw) - 1);
+  return min(ivec3(pc / frame.cell_edges.xyz), ivec3(frame.cells.xyz) - 1);
 }
 
-/* Ray parameter where the ray leaves the cell (cells are entered front to back). */
-float cell_exit(ivec3 cell, Ray r)
+/* Ray parameter where the ray leaves the block of cells within reach cells of cell along every
+ * axis (reach 0: the cell itself; cells are entered front to back). */
+float block_exit(ivec3 cell, int reach, Ray r)
 {
-  vec3 lo = vec3(cell) * frame.cells.x;
-  vec3 hi = lo + frame.cells.x;
-  lo = mix(lo, vec3(-1.0e30), lessThanEqual(cell, ivec3(0)));
-  hi = mix(hi, vec3(1.0e30), greaterThanEqual(cell, ivec3(frame.cells.yzw) - 1));
+  ivec3 first = cell - reach;
+  ivec3 last = cell + reach;
+  vec3 lo = vec3(first) * frame.cell_edges.xyz;
+  vec3 hi = vec3(last) * frame.cell_edges.xyz + frame.cell_edges.xyz;
+  lo = mix(lo, vec3(-1.0e30), lessThanEqual(first, ivec3(0)));
+  hi = mix(hi, vec3(1.0e30), greaterThanEqual(last, ivec3(frame.cells.xyz) - 1));
   vec3 t_far = max((lo - r.o_i) * r.inv_d, (hi - r.o_i) * r.inv_d);
   return min(min(t_far.x, t_far.y), t_far.z);
+}
+
+/* Ray parameter where the ray leaves the cell. */
+float cell_exit(ivec3 cell, Ray r)
+{
+  return block_exit(cell, 0, r);
 }
 
 /* The ray's part inside the box of the macro cells some style can see (x > y: none). */

@@ -10,7 +10,8 @@ struct MidaFrame {
   vec4 march;             /* step (world units), opacity exponent, jitter on, frame */
   vec4 sampling;          /* x: the sample index of this pass in an accumulation (the jitter's seed) */
   vec4 pixels;            /* rect offset x, y in the full frame; full width, height */
-  vec4 cells;             /* macro-cell edge in voxels; cell counts along i, j, k */
+  vec4 cells;             /* macro-cell counts along i, j, k (volume/macro.py) */
+  vec4 cell_edges;        /* macro-cell edge in voxels along i, j, k */
   vec4 visible_lo;        /* index-space box of the cells some style can see (xyz) */
   vec4 visible_hi;
   vec4 bricks;            /* with BRICKS: the bricks' stride in voxels along i, j, k (volume/bricks.py) */

@@ -41,6 +41,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     Style style = region_style(inside);
     ivec3 current_cell = ivec3(-1);
     bool cell_empty = false;
+    int cell_reach = 0;     /* no style sees a cell within this many cells of it (macro.empty_reach) */
 #if defined(PER_SAMPLE_REGIONS) || defined(WITH_LABELS)
     int region = OUTSIDE;
 #endif
@@ -60,7 +61,9 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
         ivec3 cell = cell_of(p);
         if (cell != current_cell) {
           current_cell = cell;
-          vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
+          vec4 cell_texel = texelFetch(cells_tex, cell.zyx, 0);
+          vec2 values = cell_texel.rg;
+          cell_reach = int(cell_texel.b);
 #if defined(WITH_LABELS)
           region = label_cell_region(cell, in_screen_envelope);
           cell_empty = !cell_sees(region, values);
@@ -75,8 +78,9 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
           found = true;
           break;
         }
-        /* every sample left in this cell (up to the event) is invisible: jump past them */
-        float t_leave = min(cell_exit(cell, ray), t_stop);
+        /* every sample left in this cell (up to the event) is invisible, and so is every sample
+         * in the block of cells within its reach, which no style sees: jump past them */
+        float t_leave = min(block_exit(cell, cell_reach, ray), t_stop);
         k = max(k + 1, int(ceil((t_leave - ray.t_enter) / step_len - jit - 1.0e-4)));
       }
       if (!found) {
