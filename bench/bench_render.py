@@ -473,7 +473,8 @@ class MidaBench:
         from mida_paint.engine import volume_cache
         return {"gl": self.timer.gl, "runs": runs, "params": self.params,
                 "blender": self.bpy.app.version_string, "grid_range": self.grid_range,
-                "empty_space_skipping": hasattr(volume_cache, "cells_texture")}
+                "empty_space_skipping": hasattr(volume_cache, "cells_texture"),
+                "cell_edges": [int(e) for e in self.cli.loaded_volume(self.obj).cell_size]}
 
 
 class CpuMeter:
@@ -580,6 +581,15 @@ def ratio(a, b):
     return f"{a / b:.2f}" if a is not None and b else "-"
 
 
+def step_words(spacing) -> str:
+    """The sample distance both peers use: the smallest voxel edge (MIDA's step at sample_rate 1)."""
+    step = min(spacing)
+    if all(s == step for s in spacing):
+        return f"step 1 voxel (sample_rate 1 / sample distance {step:g})"
+    return (f"voxel size {' x '.join(f'{s:g}' for s in spacing)}, step {step:g} = the smallest voxel edge "
+            f"(MIDA sample_rate 1 / VTK sample distance {step:g})")
+
+
 def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
     gpu_r = vtk["results"].get("gpu")
     fix_r = vtk["results"].get("fixed")
@@ -599,8 +609,9 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
              + (f"; fixed-point mapper threads: {fix_r.get('threads')}" if fix_r else ""))
     L.append(f"- Command: `{command}` (VTK peer, per round: `{vtk.get('command')}`)")
     L.append(f"- Workload: {args.volume_label} (float32 .vdb for MIDA, uint16 image data for VTK; same world "
-             f"box), {args.size}x{args.size} px, range [{args.range[0]:g}, {args.range[1]:g}], step 1 voxel "
-             f"(sample_rate 1 / sample distance 1). Orbit at elevation {args.elevation:g} deg, one azimuth per "
+             f"box), {args.size}x{args.size} px, range [{args.range[0]:g}, {args.range[1]:g}], "
+             f"{step_words(args.spacing)}; MIDA's macro cells {' x '.join(map(str, mida.get('cell_edges', ['?'] * 3)))} "
+             f"voxels (volume/macro.py cell_edges). Orbit at elevation {args.elevation:g} deg, one azimuth per "
              f"frame ({360 / args.frames:g} deg apart), vertical FOV "
              f"{mida['params']['camera'][0]['view_angle_deg']:.1f} deg, the same cameras for both peers. "
              f"{args.rounds} rounds x {args.frames} timed frames (each after {args.warmup} warm-up frames) per "
@@ -706,7 +717,7 @@ def peer_lines(mida: dict, vtk: dict) -> list:
             out.append(line + " (medians of this run).")
     if any(s == "minip" for s, _ in by):
         out.append("MinIP's images differ by definition: VTK's MINIMUM_INTENSITY takes the minimum of every sample "
-                   "along the ray, which is the air around the phantom (below the range, transparent: a black "
+                   "along the ray, which is the air around the volume (below the range, transparent: a black "
                    "image), MIDA's MinIP the minimum within the range; the timing compares the same loop.")
     if any(s == "mip" for s, _ in by):
         out.append("MIP's images match in shape; MIDA's is tinted by the add-on's default base colour (the mode "
