@@ -666,8 +666,9 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
                  f"{gpu_r['first_frame_s']:.2f} s, VTK fixed {fix_r['first_frame_s']:.2f} s." if fix_r else "")
     if images:
         L.append("")
-        L.append("Same-view check (first camera; `out/bench/mida_<format>_<style>.png` vs "
-                 "`out/bench/vtk_<peer>.png`, non-black silhouettes):")
+        out_dir = os.path.relpath(args.out, ROOT)
+        L.append(f"Same-view check (first camera; `{out_dir}/mida_<format>_<style>.png` vs "
+                 f"`{out_dir}/vtk_<peer>.png`, non-black silhouettes):")
         L.append("")
         for k, v in images.items():
             L.append(f"- {k}: IoU {v.get('iou')}, bbox {v.get('bbox_mida')} vs {v.get('bbox_vtk')}, "
