@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..gpu_shaders.constants import REACH_UNIT
 from ..volume import bricks, macro, stats, vdb
 
 
@@ -239,22 +240,26 @@ def texture(entry, fmt):
 
 
 def cells_texture(entry, visible_intervals=()):
-    """The entry's macro cells as an RGBA32F 3D texture for the march: [min, max] and each cell's
-    empty reach (macro.empty_reach) for the value intervals (low, high) that the pass's styles
-    can see (none: reach 0, one cell at a time); uploaded again only when the intervals change.
-    Needs a GPU context."""
+    """The entry's macro cells as an RG32F 3D texture for the march, for the value intervals
+    (low, high) that the pass's styles can see: a cell some style may see holds its [min, max];
+    a cell none sees holds (+inf, -(reach + 1) * REACH_UNIT) with its empty reach
+    (macro.empty_reach), which every style's test finds empty and march_common.glsl's
+    cell_reach decodes (the reach in the cell's own texel: no second lookup, and an RG texel
+    costs the march less than an RGBA one). No intervals: [min, max] everywhere. Uploaded again
+    only when the intervals change; needs a GPU context."""
     key = tuple(visible_intervals)
     if entry.cells_texture is None or entry.cells_texture_key != key:
         import gpu
         ci, cj, ck, _ = entry.cells.shape
-        reach = np.zeros((ci, cj, ck), np.float32)
+        data = entry.cells.copy()
         if key:
-            reach = macro.empty_reach(macro.visible_cells(entry.cells, key, widen=True))
-        data = np.empty((ci, cj, ck, 4), np.float32)
-        data[..., :2], data[..., 2], data[..., 3] = entry.cells, reach, 0.0
+            seen = macro.visible_cells(entry.cells, key, widen=True)
+            reach = macro.empty_reach(seen)
+            data[~seen, 0] = np.inf
+            data[~seen, 1] = -(reach[~seen] + 1.0) * REACH_UNIT
         counters["cells_uploads"] += 1
         entry.cells_texture = None          # the old texture goes before the new one is made
-        entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RGBA32F',
+        entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
                                                    data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
         entry.cells_texture_key = key
     return entry.cells_texture

@@ -43,7 +43,11 @@ FIELD_TILE = 8                 # texel columns per work group side of the batche
 FIELD_CHUNK = 128              # field texels along i that one of its invocations sums privately
 FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list texture
 
+# A macro cell no style of the pass sees stores -(reach + 1) times this as its max (its empty reach,
+# engine/volume_cache.py cells_texture): below any data value, exact in float32 (a power of two).
+REACH_UNIT = 2.0 ** 100
+
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
-          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY",
+          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT",
           "TF2D_SIZE", "TF2D_GRADIENT_MAX")

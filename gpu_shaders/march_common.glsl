@@ -116,6 +116,14 @@ ivec3 cell_of(vec3 p)
   return min(ivec3(pc / frame.cell_edges.xyz), ivec3(frame.cells.xyz) - 1);
 }
 
+/* The empty reach of a cell from its texel (volume_cache.cells_texture): a cell no style of the
+ * pass sees holds (+inf, -(reach + 1) 2^100), which every style's test finds empty; 0 for the
+ * others. */
+int cell_reach_of(vec2 values)
+{
+  return values.x > values.y && values.y <= -REACH_UNIT ? int(-values.y * (1.0 / REACH_UNIT)) - 1 : 0;
+}
+
 /* Ray parameter where the ray leaves the block of cells within reach cells of cell along every
  * axis (reach 0: the cell itself; cells are entered front to back). */
 float block_exit(ivec3 cell, int reach, Ray r)

@@ -61,9 +61,8 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
         ivec3 cell = cell_of(p);
         if (cell != current_cell) {
           current_cell = cell;
-          vec4 cell_texel = texelFetch(cells_tex, cell.zyx, 0);
-          vec2 values = cell_texel.rg;
-          cell_reach = int(cell_texel.b);
+          vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
+          cell_reach = cell_reach_of(values);
 #if defined(WITH_LABELS)
           region = label_cell_region(cell, in_screen_envelope);
           cell_empty = !cell_sees(region, values);
