@@ -532,6 +532,9 @@ def report(args, results: list, command: str) -> str:
              "frames, MIDA and VTK rounds alternating, frames pooled, medians. MIDA: a fresh process per "
              "round, one jittered sample a pixel; its frame = FrameRenderer.draw + read_texture (as in "
              "bench_render). VTK: each mapper in its own process per round, Render() + WaitForCompletion().")
+    L.append(f"- Not part of `./mida bench`: with {LARGE}^3 the sweep takes about 10 minutes and a 13 GiB memory "
+             f"peak (check `free -g`); `--sizes 64,128,256,512` about 3 minutes. Fewer frames from {LARGE}^3 on "
+             "(--large-frames), where a VTK GPU frame takes seconds.")
     fmts = sorted({r["mida"].get("texture_format") for r in results if r.get("mida", {}).get("texture_format")})
     L.append(f"- MIDA texture format: {', '.join(fmts) or '-'}, the scene's default (Volume Precision), at every "
              "size" + (": the engine picks no other format for large data on this tree." if fmts == ["R32F"] else "."))
