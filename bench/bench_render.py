@@ -336,11 +336,11 @@ class MidaBench:
             # one jittered pass per pixel, as the VTK peers cast one ray per pixel (the default
             # Render Samples would average 8 frames)
             scene.mida.render_samples = 1
-        grid = cli.loaded_volume(obj).grid
-        # the dense box is the VDB's leaf box: the volume, padded with air to whole 8^3 leaves
-        assert all(n <= g < n + 8 for n, g in zip(args.shape, grid.shape)), (grid.shape, args.shape)
-        assert np.allclose(grid.index_to_object, np.diag([*args.spacing, 1.0])), grid.index_to_object
+        self.entry = cli.loaded_volume(obj)
+        grid = self.entry.grid
+        self.check_grid(grid)
         self.grid_range = [grid.value_min, grid.value_max]
+        spacing = getattr(args, "spacing", (1.0, 1.0, 1.0))
 
         # One azimuth per timed frame; warm-up frames reuse the first cameras, as vtk_peer does.
         corners = framing.box_corners(np.array(obj.matrix_world) @ grid.index_to_object, grid.shape)
@@ -357,7 +357,7 @@ class MidaBench:
         assert all(np.allclose(c, clips[0]) for c in clips), clips
         self.params = {
             "width": args.size, "height": args.size,
-            "spacing": list(args.spacing), "sample_distance": float(min(args.spacing)),
+            "spacing": list(spacing), "sample_distance": float(min(spacing)),
             "range": list(args.range),
             "shading": {"ambient": SHADING["ambient"], "diffuse": SHADING["diffuse"],
                         "specular": SHADING["specular"], "specular_power": SHADING["shininess"]},
@@ -367,6 +367,12 @@ class MidaBench:
         }
         self.timer = EngineTimer()
         self.runs = {}
+
+    def check_grid(self, grid):
+        """The engine holds the volume as written: its dense box is the VDB's leaf box (the volume,
+        padded with air to whole 8^3 leaves), at the volume's voxel size."""
+        assert all(n <= g < n + 8 for n, g in zip(self.args.shape, grid.shape)), (grid.shape, self.args.shape)
+        assert np.allclose(grid.index_to_object, np.diag([*self.args.spacing, 1.0])), grid.index_to_object
 
     def use_camera(self, i):
         self.cli.place_orbit_camera(self.obj, self.azimuths[i % len(self.azimuths)], self.args.elevation)

@@ -47,7 +47,7 @@ ROOT = os.path.dirname(BENCH)
 sys.path.insert(0, BENCH)
 
 from bench_render import (  # noqa: E402
-    DOC, CpuMeter, EngineTimer, MidaBench, camera_params, compare_images, cpu_model, exit_process,
+    DOC, CpuMeter, MidaBench, compare_images, cpu_model, exit_process,
     load_addon, machine_line, merge_vtk, run_vtk, source_state, update_doc_section, write_vdb)
 
 MARK = "bench_sizes"
@@ -122,39 +122,9 @@ class SizeBench(MidaBench):
     texture size or memory budget), so MidaBench's full-resolution assertions do not hold: the
     cameras frame the loaded box (the same world box either way) and the reduction is recorded."""
 
-    def __init__(self, args, vdb_path: str, out_dir: str):
-        import bpy
-        load_addon()
-        from mida_paint.operators import cli
-        from mida_paint.engine import framing
-        from mida_paint.reference.style import MIP_GAIN
-        self.bpy, self.cli, self.args, self.out_dir = bpy, cli, args, out_dir
-        self.obj = obj = cli.new_volume_scene(vdb_path)
-        self.scene = scene = bpy.context.scene
-        scene.render.resolution_x = scene.render.resolution_y = args.size
-        scene.render.resolution_percentage = 100
-        scene.render.film_transparent = False
-        scene.frame_current = 1
-        scene.mida.render_samples = 1       # one jittered ray a pixel, as VTK casts
-        self.texture_format = scene.mida.texture_format     # the scene's default
-        self.entry = cli.loaded_volume(obj)
-        grid = self.entry.grid
-        self.grid_range = [grid.value_min, grid.value_max]
-        corners = framing.box_corners(np.array(obj.matrix_world) @ grid.index_to_object, grid.shape)
-        centre = (corners.min(axis=0) + corners.max(axis=0)) / 2
-        self.azimuths = [i * 360.0 / args.frames for i in range(args.frames)]
-        cams, clips = [], []
-        for az in self.azimuths:
-            cam = cli.place_orbit_camera(obj, az, args.elevation)
-            p = camera_params(scene, cam, centre)
-            p.update(azimuth_deg=round(az, 4), elevation_deg=args.elevation)
-            cams.append(p)
-            clips.append((cam.data.clip_start, cam.data.clip_end))
-        self.params = {"width": args.size, "height": args.size, "spacing": [1.0, 1.0, 1.0],
-                       "sample_distance": 1.0, "range": list(args.range), "mip_gain": MIP_GAIN,
-                       "clipping_range": [float(c) for c in clips[0]], "camera": cams}
-        self.timer = EngineTimer()
-        self.runs = {}
+    def check_grid(self, grid):
+        """Any resolution: resolution() records how the engine holds the volume."""
+        self.texture_format = self.scene.mida.texture_format     # the scene's default
 
     def resolution(self) -> dict:
         """How the engine holds the volume: the loaded grid's reduction and shape, its bricks, and
