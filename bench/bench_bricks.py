@@ -18,7 +18,6 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -26,7 +25,7 @@ BENCH = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(BENCH)
 sys.path.insert(0, BENCH)
 
-from bench_render import load_addon, save_png, set_style, write_vdb  # noqa: E402
+from bench_render import load_addon, save_png, set_style, timed_orbit_frame, write_vdb  # noqa: E402
 from phantom import make_phantom  # noqa: E402
 
 
@@ -46,7 +45,7 @@ def main(argv=None):
 
     import bpy
     load_addon()
-    from mida_paint.engine import frame, render_engine, snapshot, status, volume_bricks, volume_cache
+    from mida_paint.engine import frame, render_engine, status, volume_bricks, volume_cache
     from mida_paint.operators import cli
     vdb_path = args.vdb
     if not vdb_path:
@@ -64,16 +63,7 @@ def main(argv=None):
     size = (args.size, args.size)
 
     def draw(renderer, azimuth):
-        status.begin_frame()                 # render() would: the note is this frame's
-        cli.place_orbit_camera(obj, azimuth, 20.0)
-        graph = bpy.context.evaluated_depsgraph_get()
-        view, proj = snapshot.camera_matrices(graph, scene.camera, *size)
-        snap = snapshot.take(graph)
-        started = time.perf_counter()
-        color_tex, _ = renderer.draw(snap, frame.FrameView(view, proj, size, (0, 0, *size)),
-                                     lambda name, message: print("error:", name, message))
-        color = frame.read_texture(color_tex, 4)
-        return time.perf_counter() - started, color
+        return timed_orbit_frame(renderer, obj, azimuth, size)
 
     def timed_frames(engine, depsgraph):
         renderer = frame.FrameRenderer()

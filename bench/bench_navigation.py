@@ -17,7 +17,6 @@ import os
 import statistics
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -25,7 +24,7 @@ BENCH = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(BENCH)
 sys.path.insert(0, BENCH)
 
-from bench_render import load_addon, save_png, set_style, write_vdb  # noqa: E402
+from bench_render import load_addon, save_png, set_style, timed_orbit_frame, write_vdb  # noqa: E402
 from phantom import make_phantom  # noqa: E402
 
 
@@ -43,7 +42,7 @@ def main(argv=None):
 
     import bpy
     load_addon()
-    from mida_paint.engine import frame, progressive, render_engine, snapshot
+    from mida_paint.engine import frame, progressive, render_engine
     from mida_paint.operators import cli
     vdb_path = os.path.join(tempfile.mkdtemp(prefix="mida_nav_"), "phantom.vdb")
     write_vdb(vdb_path, make_phantom(args.n).astype(np.float32))
@@ -61,15 +60,7 @@ def main(argv=None):
             for divisor in progressive.NAVIGATION_DIVISORS:
                 small = progressive.reduced_size((args.size, args.size), divisor)
                 for i, az in enumerate(azimuths[:args.warmup] + azimuths):
-                    cli.place_orbit_camera(obj, az, 20.0)
-                    graph = bpy.context.evaluated_depsgraph_get()
-                    view, proj = snapshot.camera_matrices(graph, scene.camera, *small)
-                    snap = snapshot.take(graph)
-                    started = time.perf_counter()
-                    color_tex, _ = renderer.draw(snap, frame.FrameView(view, proj, small, (0, 0, *small)),
-                                                 lambda name, message: print("error:", name, message))
-                    color = frame.read_texture(color_tex, 4)
-                    seconds = time.perf_counter() - started
+                    seconds, color = timed_orbit_frame(renderer, obj, az, small)
                     if i >= args.warmup:
                         times.setdefault((style, divisor), []).append(seconds)
                     if i == args.warmup:

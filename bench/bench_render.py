@@ -305,6 +305,25 @@ def camera_params(scene, cam, centre) -> dict:
     }
 
 
+def timed_orbit_frame(renderer, obj, azimuth, size, elevation=20.0):
+    """One engine frame (FrameRenderer.draw + read_texture, which waits for the GPU) of the scene
+    camera orbiting obj at azimuth, size (width, height); call inside MIDA_RenderEngine.render,
+    which has the GPU context. Returns (seconds, RGBA array)."""
+    import bpy
+    from mida_paint.engine import frame, snapshot, status
+    from mida_paint.operators import cli
+    status.begin_frame()                 # as render() does: the notes are this frame's
+    cli.place_orbit_camera(obj, azimuth, elevation)
+    graph = bpy.context.evaluated_depsgraph_get()
+    view, proj = snapshot.camera_matrices(graph, bpy.context.scene.camera, *size)
+    snap = snapshot.take(graph)
+    started = time.perf_counter()
+    color_tex, _ = renderer.draw(snap, frame.FrameView(view, proj, size, (0, 0, *size)),
+                                 lambda name, message: print("error:", name, message))
+    color = frame.read_texture(color_tex, 4)
+    return time.perf_counter() - started, color
+
+
 def save_png(path: str, color: np.ndarray) -> None:
     """Raw (no view transform) 8-bit RGB of a premultiplied colour array, row 0 at the bottom.
 
