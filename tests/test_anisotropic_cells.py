@@ -209,7 +209,7 @@ def test_envelope_field_cells_per_axis_bound_the_field_at_every_sample(empty_sce
     def bake():
         baked = envelope_gpu.baked_field("aniso", volume_shape, grid, rows, edges, counts)
         field_values = read_3d_texture(baked.texture, grid.shape)
-        ranges = np.stack([read_3d_texture_channel(baked.cells, counts, c) for c in (0, 1)], axis=-1)
+        ranges = np.stack([read_3d_texture(baked.cells, counts, "RG32F", c) for c in (0, 1)], axis=-1)
         return field_values, ranges
 
     field_values, ranges = in_engine_render(bake)
@@ -223,29 +223,3 @@ def test_envelope_field_cells_per_axis_bound_the_field_at_every_sample(empty_sce
     assert f.max() > 0.0 > f.min() or f.ptp() > 0.1
     assert np.all(f >= lo - 1e-5) and np.all(f <= hi + 1e-5)
     assert (hi - lo).min() < (hi - lo).max()                          # ranges differ per cell
-
-
-def read_3d_texture_channel(texture, shape, channel):
-    """One channel of an RG32F 3D texture as a numpy [i, j, k] array (as read_3d_texture)."""
-    import gpu
-    fi, fj, fk = shape
-    info = gpu.types.GPUShaderCreateInfo()
-    info.image(0, "RG32F", "FLOAT_3D", "src", qualifiers={"READ"})
-    info.image(1, "R32F", "FLOAT_2D", "dst", qualifiers={"WRITE"})
-    info.push_constant("IVEC4", "dims")
-    info.local_group_size(4, 4, 4)
-    info.compute_source("""
-void main() {
-  ivec3 t = ivec3(gl_GlobalInvocationID);
-  if (any(greaterThanEqual(t, dims.xyz))) { return; }
-  imageStore(dst, ivec2(t.x, t.y + dims.y * t.z), vec4(imageLoad(src, t)[dims.w], 0.0, 0.0, 0.0));
-}""")
-    shader = gpu.shader.create_from_info(info)
-    flat = gpu.types.GPUTexture((fk, fj * fi), format='R32F')
-    shader.bind()
-    shader.image("src", texture)
-    shader.image("dst", flat)
-    shader.uniform_int("dims", (fk, fj, fi, channel))
-    gpu.compute.dispatch(shader, -(-fk // 4), -(-fj // 4), -(-fi // 4))
-    data = np.asarray(flat.read(), np.float32).T.reshape(-1)
-    return data.reshape(fi, fj, fk)

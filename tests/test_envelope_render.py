@@ -182,13 +182,14 @@ def test_gpu_bake_equals_numpy_field_and_adds_incrementally(empty_scene, tmp_pat
     assert read["full"] == 1
 
 
-def read_3d_texture(texture, shape):
-    """GPUTexture.read() returns one layer of a 3D texture: copy the layers side by side into a
-    2D texture with a compute shader and read that (needs the engine's GPU context)."""
+def read_3d_texture(texture, shape, fmt="R32F", channel=0):
+    """One channel of a 3D texture (format fmt) as a numpy [i, j, k] array. GPUTexture.read()
+    returns one layer of a 3D texture: copy the layers side by side into a 2D texture with a
+    compute shader and read that (needs the engine's GPU context)."""
     import gpu
     fi, fj, fk = shape
     info = gpu.types.GPUShaderCreateInfo()
-    info.image(0, "R32F", "FLOAT_3D", "src", qualifiers={"READ"})
+    info.image(0, fmt, "FLOAT_3D", "src", qualifiers={"READ"})
     info.image(1, "R32F", "FLOAT_2D", "dst", qualifiers={"WRITE"})
     info.push_constant("IVEC4", "dims")
     info.local_group_size(4, 4, 4)
@@ -196,14 +197,14 @@ def read_3d_texture(texture, shape):
 void main() {
   ivec3 t = ivec3(gl_GlobalInvocationID);
   if (any(greaterThanEqual(t, dims.xyz))) { return; }
-  imageStore(dst, ivec2(t.x, t.y + dims.y * t.z), imageLoad(src, t));
+  imageStore(dst, ivec2(t.x, t.y + dims.y * t.z), vec4(imageLoad(src, t)[dims.w], 0.0, 0.0, 0.0));
 }""")
     shader = gpu.shader.create_from_info(info)
     flat = gpu.types.GPUTexture((fk, fj * fi), format='R32F')
     shader.bind()
     shader.image("src", texture)
     shader.image("dst", flat)
-    shader.uniform_int("dims", (fk, fj, fi, 0))
+    shader.uniform_int("dims", (fk, fj, fi, channel))
     gpu.compute.dispatch(shader, -(-fk // 4), -(-fj // 4), -(-fi // 4))
     data = np.asarray(flat.read(), np.float32).T.reshape(-1)     # Buffer strides, see engine/frame.py
     return data.reshape(fi, fj, fk)
