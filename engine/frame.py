@@ -399,6 +399,14 @@ class FrameRenderer:
             except volume_bricks.BrickUploadError as exc:
                 report_error(vol.draw.name, str(exc))
                 resolved.remove(vol)
+                continue
+            if vol.labels is not None:
+                try:
+                    volume_cache.label_textures(vol.labels)
+                except Exception:      # the gpu module raises a bare Exception; MemoryError staging it
+                    report_error(vol.draw.name, "the GPU could not take the labels' mask "
+                                 f"({' x '.join(map(str, vol.labels.mask.shape))} voxels): drawn without them")
+                    vol.labels = None
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})

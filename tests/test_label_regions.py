@@ -146,6 +146,18 @@ def test_an_unreadable_label_is_reported_and_drawn_without(empty_scene, tmp_path
     assert_close(gpu, reference_with_labels(obj, scene, None), tol=TOL)
 
 
+def test_a_label_mask_the_gpu_refuses_is_reported_and_drawn_without(empty_scene, tmp_path, monkeypatch):
+    from mida_paint.engine import status, volume_cache
+    obj, scene, mask = label_scene(tmp_path)
+
+    def refuse(region):
+        raise Exception("gpu.texture.new(...) failed with 'unknown error. See console'")
+    monkeypatch.setattr(volume_cache, "label_textures", refuse)
+    gpu, _ = helpers.render_frame()
+    assert "could not take the labels' mask" in status.error_for(obj.name)
+    assert_close(gpu, reference_with_labels(obj, scene, None), tol=TOL)
+
+
 def test_labels_and_envelope_are_one_or_the_other():
     from mida_paint import gpu_shaders
     assert "WITH_LABELS" in gpu_shaders.raymarch_defines(with_labels=True)
