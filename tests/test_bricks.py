@@ -73,6 +73,7 @@ def largest_texture(texture_mb=None, texture_bytes=None):
     finally:
         render_engine.largest_texture_bytes = original
         bpy.context.preferences.addons.remove(addon)
+        render_engine.update_volume_limits()    # the cache keeps the last render's limits: the defaults
 
 
 def thin_structures(shape, borders):

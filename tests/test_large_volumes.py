@@ -42,6 +42,8 @@ def test_over_budget_volume_renders_downsampled_with_a_note(empty_scene, tmp_pat
         small_color, _ = helpers.render_frame()
     finally:
         bpy.context.preferences.addons.remove(addon)
+        from mida_paint.engine import render_engine
+        render_engine.update_volume_limits()    # the cache keeps the last render's limits: the defaults
     note = status.note_for(obj.name)
     assert "1/2 resolution" in note and "40 x 40 x 40 of 80 x 80 x 80" in note, note
     # same picture at half the detail: same footprint, close colours
