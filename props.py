@@ -399,27 +399,25 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
         self.layout.prop(self, "navigation_fps", text="Navigation Frame Rate (FPS)")
 
 
+def _preference(name, default, context=None):
+    """An add-on preference (its default when the add-on is registered without Blender's add-on system)."""
+    addon = (context or bpy.context).preferences.addons.get(__package__)
+    return getattr(addon.preferences, name) if addon is not None and addon.preferences else default
+
+
 def navigation_fps(context=None):
-    """The navigation frame rate preference (its default without Blender's add-on system)."""
-    context = context or bpy.context
-    addon = context.preferences.addons.get(__package__)
-    return addon.preferences.navigation_fps if addon is not None and addon.preferences else DEFAULT_NAVIGATION_FPS
+    """The Navigation Frame Rate preference."""
+    return _preference("navigation_fps", DEFAULT_NAVIGATION_FPS, context)
 
 
 def largest_texture_bytes(context=None):
-    """The Largest Volume Texture preference in bytes (its default without Blender's add-on system)."""
-    context = context or bpy.context
-    addon = context.preferences.addons.get(__package__)
-    mb = addon.preferences.texture_mb if addon is not None and addon.preferences else DEFAULT_TEXTURE_MB
-    return int(mb) << 20
+    """The Largest Volume Texture preference in bytes."""
+    return int(_preference("texture_mb", DEFAULT_TEXTURE_MB, context)) << 20
 
 
 def gpu_memory_budget_bytes(context=None):
-    """The preference in bytes (its default when the add-on is registered without Blender's add-on system)."""
-    context = context or bpy.context
-    addon = context.preferences.addons.get(__package__)
-    mb = addon.preferences.gpu_memory_mb if addon is not None and addon.preferences else DEFAULT_GPU_MEMORY_MB
-    return int(mb) << 20
+    """The Volume Memory Budget preference in bytes."""
+    return int(_preference("gpu_memory_mb", DEFAULT_GPU_MEMORY_MB, context)) << 20
 
 
 classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_Label, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)

@@ -62,9 +62,6 @@ def resolve(snapshot, report_error, with_gpu=True):
                 report_error(draw.name, labels.error)      # drawn without the labels' region
                 labels = None
         plan = volume_bricks.plan_for(entry, snapshot.texture_format)
-        if plan is None:
-            report_error(draw.name, volume_bricks.too_many_bricks(entry, snapshot.texture_format))
-            continue
         notes = [n for n in (entry.note, volume_bricks.note(entry, plan, snapshot.texture_format)) if n]
         if notes:
             status.set_note(draw.name, " ".join(notes))
@@ -356,22 +353,42 @@ class FrameRenderer:
         self._resolved = None       # (weak reference to a snapshot, [its resolved volumes, their boxes])
 
     def _resolve(self, snapshot, report_error):
-        """resolve() and the visible boxes once per snapshot: the bands and samples of a frame
+        """resolve(), the uploads and the visible boxes once per snapshot: the bands and samples of a frame
         share its snapshot (a new frame takes a new one). Kept only while the snapshot lives, so
         that no volume outlives its frame here (the cache may free it, or load another in its
         place)."""
         import weakref
         if self._resolved is not None and self._resolved[0]() is snapshot and self._resolved[1]:
-            resolved, boxes = self._resolved[1][0]
-            return list(resolved), boxes
+            return self._resolved[1][0]
         self._resolved = None
-        resolved = resolve(snapshot, report_error)
+        resolved, textures = [], {}
+        for vol in resolve(snapshot, report_error):
+            if self._upload(vol, snapshot.texture_format, textures, report_error):
+                resolved.append(vol)
         boxes = {id(vol): visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside))
                  for vol in resolved}
-        held = [(resolved, boxes)]
+        held = [(resolved, boxes, textures)]
         weakref.finalize(snapshot, held.clear)
         self._resolved = (weakref.ref(snapshot), held)
-        return list(resolved), boxes
+        return held[0]
+
+    @staticmethod
+    def _upload(vol, texture_format, textures, report_error):
+        """The volume's textures into textures[id(vol)] (its bricks; its labels' mask, without which
+        it is drawn without the labels' region); False, after reporting, when the GPU refuses them."""
+        try:
+            textures[id(vol)] = volume_bricks.textures(vol.entry, texture_format, vol.bricks)
+        except volume_bricks.BrickUploadError as exc:
+            report_error(vol.draw.name, str(exc))
+            return False
+        if vol.labels is not None:
+            try:
+                volume_cache.label_textures(vol.labels)
+            except Exception:      # the gpu module raises a bare Exception; MemoryError staging it
+                report_error(vol.draw.name, "the GPU could not take the labels' mask "
+                             f"({' x '.join(map(str, vol.labels.mask.shape))} voxels): drawn without them")
+                vol.labels = None
+        return True
 
     def _targets_of(self, width, height):
         """This renderer's ping-pong targets of the size: what draw returns is valid until its next call."""
@@ -391,22 +408,7 @@ class FrameRenderer:
         import gpu
         from gpu_extras.batch import batch_for_shader
 
-        resolved, boxes = self._resolve(snapshot, report_error)
-        volume_textures = {}
-        for vol in list(resolved):
-            try:
-                volume_textures[id(vol)] = volume_bricks.textures(vol.entry, snapshot.texture_format, vol.bricks)
-            except volume_bricks.BrickUploadError as exc:
-                report_error(vol.draw.name, str(exc))
-                resolved.remove(vol)
-                continue
-            if vol.labels is not None:
-                try:
-                    volume_cache.label_textures(vol.labels)
-                except Exception:      # the gpu module raises a bare Exception; MemoryError staging it
-                    report_error(vol.draw.name, "the GPU could not take the labels' mask "
-                                 f"({' x '.join(map(str, vol.labels.mask.shape))} voxels): drawn without them")
-                    vol.labels = None
+        resolved, boxes, volume_textures = self._resolve(snapshot, report_error)
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})

@@ -15,18 +15,11 @@ class BrickUploadError(RuntimeError):
 
 
 def plan_for(entry, texture_format):
-    """The brick plan of a cached volume's voxels in texture_format (None: more bricks than a pass
-    samples; the cache reduces such a volume when it loads it)."""
+    """The brick plan of a cached volume's voxels in texture_format; never None: the cache loads a
+    volume at the level of detail some plan of the same limits holds (bricks.reduction_for)."""
     limits = volume_cache.limits()
     return bricks.plan(entry.grid.shape, bricks.TEXEL_BYTES[texture_format], limits["max_3d_size"],
                        limits["texture_bytes"])
-
-
-def too_many_bricks(entry, texture_format):
-    """The error for a volume that even MAX_BRICKS bricks of the largest texture cannot hold."""
-    return (f"{' x '.join(map(str, entry.grid.shape))} {texture_format} voxels need more than "
-            f"{bricks.MAX_BRICKS} textures of at most {volume_cache.limits()['texture_bytes'] / 2**20:.0f} MiB: raise "
-            "Largest Volume Texture in Preferences > Add-ons > MIDA Paint")
 
 
 def note(entry, plan, texture_format):

@@ -240,7 +240,7 @@ def test_resolved_volumes_are_kept_for_their_snapshot_only():
 
     renderer = frame.FrameRenderer()
     snap = Snapshot()
-    first, _ = renderer._resolve(snap, None)
+    first, _, _ = renderer._resolve(snap, None)
     assert renderer._resolved[1] and renderer._resolve(snap, None)[1] is renderer._resolved[1][0][1]
     del snap
     gc.collect()
