@@ -104,10 +104,21 @@ def visible_box(entry, dims, styles):
     lies in one of its mode's visible intervals); lo > hi when none.
 
     Cell lookups clamp positions into [0, n - 1], so the outermost cells reach
-    to the box faces, as in the shader's cell_of.
+    to the box faces, as in the shader's cell_of. Remembered on the entry per intervals (every
+    frame asks; the mask is 1.9 ms on a 512 x 512 x 61 CT's cells).
     """
+    key = (visible_intervals(styles), tuple(dims))
+    box = entry.visible_boxes.get(key)
+    if box is None:
+        if len(entry.visible_boxes) >= 16:
+            entry.visible_boxes.clear()
+        box = entry.visible_boxes[key] = _visible_box(entry, dims, key[0])
+    return box
+
+
+def _visible_box(entry, dims, intervals):
     cells = entry.cells
-    mask = macro.visible_cells(cells, visible_intervals(styles))
+    mask = macro.visible_cells(cells, intervals)
     if not mask.any():
         return [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
     lo, hi = [], []

@@ -16,11 +16,31 @@ from .frame import FrameRenderer, FrameView, read_texture
 from ..props import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
 from ..gpu_shaders.constants import FAR_DEPTH
 
-BAND_ROWS = 256
+# Final renders are drawn in bands of about this many pixels (256 rows of a 1920-pixel frame):
+# progress, cancelling, and no draw long enough for a GPU's timeout. A smaller frame is one band:
+# each band's draw ends with the renderer's threads waiting for the last one's tiles (one band
+# instead of two took 0.94x the frame on the real CT here, bench/bench_render.py --real-ct).
+BAND_PIXELS = 256 * 1920
+
+
+def band_rows(width):
+    """Rows per band of a final render width pixels wide."""
+    return max(1, BAND_PIXELS // max(width, 1))
+
+
+_final_renderer = []
+
+
+def final_renderer():
+    """The frame renderer of final renders: Blender makes a new engine for each render, and a
+    renderer of its own would make its render targets anew every frame (1.9 ms a band at 400 x 256)."""
+    if not _final_renderer:
+        _final_renderer.append(FrameRenderer())
+    return _final_renderer[0]
 
 # Callables given (color, depth) float arrays of each finished final render;
 # tests use them to read the exact pass values.
-CAPTURE_HOOKS = []   # final renders are drawn in bands: progress, cancelling, no GPU timeouts
+CAPTURE_HOOKS = []
 # Callables given {pass name: float array (h, w, channels)} of the extra passes (engine/passes.py)
 # each finished final render wrote; empty when none is enabled.
 PASS_HOOKS = []
@@ -91,7 +111,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 times["snapshot_s"] = time.perf_counter() - started
                 status.begin_frame()
                 update_volume_limits()
-                rows = list(range(0, h, BAND_ROWS))
+                band_h = band_rows(w)
+                rows = list(range(0, h, band_h))
                 # without jitter every sample would be the same frame
                 samples = scene.mida.render_samples if snap.use_jitter else 1
                 with envelope_gpu.final_bakes():     # frame N alone equals frame N of an animation
@@ -100,12 +121,12 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                             break
                         self.update_stats("", f"MIDA | Frame {scene.frame_current} | band {done + 1}/{len(rows)}"
                                               f" | {samples} samples")
-                        band_h = min(BAND_ROWS, h - row)
-                        band = (x, y + row, w, band_h)
-                        color[row:row + band_h], depth[row:row + band_h] = self._band_mean(
+                        rows_here = min(band_h, h - row)
+                        band = (x, y + row, w, rows_here)
+                        color[row:row + rows_here], depth[row:row + rows_here] = self._band_mean(
                             snap, view, proj, full_size, band, samples)
                         for which, variant_snap in variant_snaps.items():
-                            variant_colors[which][row:row + band_h], _ = self._band_mean(
+                            variant_colors[which][row:row + rows_here], _ = self._band_mean(
                                 variant_snap, view, proj, full_size, band, samples)
                         self.update_progress((done + 1) / len(rows))
                 for name, note in status.new_notes():
@@ -144,7 +165,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         """(colour, depth) arrays of a band: the mean of its jittered samples (progressive.SampleMean)."""
         def draw_sample(index):
             frame_view = FrameView(view, proj, full_size, band, proj @ view, sample=index)
-            color_tex, depth_tex = self.frame_renderer.draw(snap, frame_view, self._report_volume)
+            color_tex, depth_tex = final_renderer().draw(snap, frame_view, self._report_volume)
             # the mean keeps the first sample's depth: read the others' colour only
             return read_texture(color_tex, 4), read_texture(depth_tex, 1) if index == 0 else None
         return progressive.mean_of_samples(draw_sample, samples, self.test_break)
@@ -315,6 +336,7 @@ def release_gpu_resources():
     from .. import gpu_shaders
     from . import envelope_gpu, frame, volume_cache
     frame.release_textures()
+    _final_renderer.clear()
     envelope_gpu.release()
     volume_cache.clear()
     gpu_shaders.release()

@@ -40,6 +40,7 @@ class CachedVolume:
     textures: dict = field(default_factory=dict)   # format -> GPUTexture
     cells_texture: object = None                   # the march's cells (cells_texture)
     cells_texture_key: tuple = ()                  # the visible intervals its reach is for
+    visible_boxes: dict = field(default_factory=dict)   # frame.visible_box's, per intervals
     note: str = ""                                  # e.g. rendered through a downsampled copy
     _default_range: tuple = None
 

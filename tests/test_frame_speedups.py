@@ -248,3 +248,70 @@ def test_resolved_volumes_are_kept_for_their_snapshot_only():
     other = Snapshot()
     renderer._resolve(other, None)
     assert renderer._resolved[0]() is other
+
+
+def test_a_frame_in_bands_equals_the_frame_in_one(empty_scene, tmp_path, monkeypatch):
+    """A final render is drawn in bands of about BAND_PIXELS pixels (a small frame is one band);
+    a frame cut into bands of uneven heights has no seam: every pixel equals the one-band frame's."""
+    from mida_paint.engine import render_engine
+    small_volume_scene(tmp_path, transparent=True)
+    helpers.setup_render(W, H, jitter=True)
+    assert render_engine.band_rows(W) >= H and render_engine.band_rows(1920) == 256
+    bands = []
+    band_mean = render_engine.MIDA_RenderEngine._band_mean
+
+    def recorded(engine, snap, view, proj, full_size, band, samples):
+        bands.append(band)
+        return band_mean(engine, snap, view, proj, full_size, band, samples)
+    monkeypatch.setattr(render_engine.MIDA_RenderEngine, "_band_mean", recorded)
+    one_color, one_depth = helpers.render_frame()
+    assert [b[3] for b in bands] == [H]
+    bands.clear()
+    monkeypatch.setattr(render_engine, "BAND_PIXELS", 20 * W)       # rows of 20, 20 and 8
+    color, depth = helpers.render_frame()
+    assert [b[3] for b in bands] == [20, 20, 8] and [b[1] for b in bands] == [0, 20, 40]
+    assert color[..., 3].max() > 0.3
+    assert np.array_equal(color, one_color) and np.array_equal(depth, one_depth)
+
+
+def test_final_renders_share_one_renderer_and_its_targets(empty_scene, tmp_path, monkeypatch):
+    """Blender makes a new engine for every final render: the frames draw through one renderer,
+    into the targets of the frame before (no new textures per frame)."""
+    from mida_paint.engine import frame, render_engine
+    small_volume_scene(tmp_path, transparent=True)
+    targets = []
+    draw = frame.FrameRenderer.draw
+
+    def recorded(renderer, *args):
+        color, depth = draw(renderer, *args)
+        targets.append((renderer, color, depth))
+        return color, depth
+    monkeypatch.setattr(frame.FrameRenderer, "draw", recorded)
+    first, _ = helpers.render_frame()
+    second, _ = helpers.render_frame()
+    assert len(targets) == 2 and targets[0] == targets[1]
+    assert targets[0][0] is render_engine.final_renderer()
+    assert np.array_equal(first, second)
+    render_engine.release_gpu_resources()
+    assert render_engine.final_renderer() is not targets[0][0]    # released with the other GPU objects
+
+
+def test_visible_box_is_remembered_per_intervals():
+    """frame.visible_box is computed once per visible intervals of an entry's cells (every frame
+    asks for it) and is the box of the cells some interval meets."""
+    from types import SimpleNamespace
+    from mida_paint.engine import frame
+    from mida_paint.volume import macro
+    values = np.zeros((24, 16, 8), np.float32)
+    values[9:11, 3:5, 2:4] = 1.0
+    cells = macro.min_max_cells(values, (8, 8, 8))
+    entry = SimpleNamespace(cells=cells, cell_size=(8, 8, 8), visible_boxes={})
+    style = SimpleNamespace(mode="mida", low=0.5, high=2.0, visible=True)
+    dims = np.array(values.shape, float)
+    lo, hi = frame.visible_box(entry, dims, (style, style))
+    assert lo[:3] == [8 - 1e-3, -0.5, -0.5] and hi[:3] == [16 + 1e-3, 8 + 1e-3, 7.5]
+    assert len(entry.visible_boxes) == 1
+    assert frame.visible_box(entry, dims, (style, style)) is entry.visible_boxes[next(iter(entry.visible_boxes))]
+    style.low = 1.5                                       # no cell holds a value in 1.5 .. 2
+    lo, hi = frame.visible_box(entry, dims, (style, style))
+    assert lo[0] > hi[0] and len(entry.visible_boxes) == 2

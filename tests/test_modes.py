@@ -141,7 +141,7 @@ def test_frame_layout_rejects_an_unknown_array_size(monkeypatch):
 def pack_arguments(outside, inside):
     """pack_uniforms' arguments for a small volume (data range 0-2) with these region styles."""
     grid = SimpleNamespace(shape=(8, 6, 4), value_min=0.0, value_max=2.0)
-    entry = SimpleNamespace(grid=grid, cell_size=(8, 8, 8), cells=np.zeros((1, 1, 1, 2)))
+    entry = SimpleNamespace(grid=grid, cell_size=(8, 8, 8), cells=np.zeros((1, 1, 1, 2)), visible_boxes={})
     vol = frame.ResolvedVolume(SimpleNamespace(sample_rate=1.0, envelope=None), entry, np.eye(4), outside, inside)
     view = frame.FrameView(np.eye(4), np.eye(4), (10, 10), (0, 0, 10, 10))
     return vol, view, SimpleNamespace(screen=None, use_jitter=False, frame=1, frame_aspect=1.0)

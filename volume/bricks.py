@@ -12,6 +12,7 @@ Empty space is skipped inside every brick by the volume's macro cells (volume/ma
 are finer than any brick; a brick is uploaded whole.
 """
 
+import functools
 import itertools
 from dataclasses import dataclass
 
@@ -62,7 +63,14 @@ def _axis_split(n, count):
 def plan(shape, bytes_per_texel, max_3d_size, texture_bytes=TEXTURE_BYTES_LIMIT, max_bricks=MAX_BRICKS):
     """The plan with the fewest bricks, each within the 3D texture size and texture_bytes; one brick
     when the volume fits one texture; None when more than max_bricks would be needed. Ties cut the
-    first axis (numpy's slowest: a brick is then one contiguous run of the voxels)."""
+    first axis (numpy's slowest: a brick is then one contiguous run of the voxels). Remembered:
+    every frame asks for its volumes' plans (0.9 ms a search)."""
+    return _plan(tuple(int(n) for n in shape), int(bytes_per_texel), int(max_3d_size), int(texture_bytes),
+                 int(max_bricks))
+
+
+@functools.lru_cache(maxsize=64)
+def _plan(shape, bytes_per_texel, max_3d_size, texture_bytes, max_bricks):
     best = None
     for counts in itertools.product(range(1, max_bricks + 1), repeat=3):
         if counts[0] * counts[1] * counts[2] > max_bricks:
