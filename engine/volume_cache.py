@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..gpu_shaders.constants import REACH_UNIT
-from ..volume import bricks, macro, stats, vdb
+from ..volume import bricks, label_bits, macro, stats, vdb
 
 
 def bundled_openvdb():
@@ -304,7 +304,7 @@ def label_region(entry, paths):
             for path in paths:
                 mask |= label_io.read_label(bundled_openvdb(), path, entry.grid.shape, entry.grid.index_to_object)
             region.mask = mask
-            region.cells = macro.min_max_cells(mask.astype(np.float32), entry.cell_size)
+            region.cells = macro.min_max_cells(mask, entry.cell_size)     # 0/1, from the booleans
         except vdb.VolumeLoadError as exc:
             region.error = str(exc)
         except MemoryError:
@@ -316,14 +316,15 @@ def label_region(entry, paths):
 
 
 def label_textures(region):
-    """(mask, cells) 3D textures of a LabelRegion: the mask as R8 (0 or 1, uploaded from a FLOAT
-    buffer, which is what GPUTexture takes), the cells as RG32F; needs a GPU context."""
+    """(mask, cells) 3D textures of a LabelRegion: the mask packed LABEL_BITS voxels a texel
+    (volume/label_bits.py) as R32F, the cells as RG32F; needs a GPU context."""
     if region.texture is None:
         import gpu
-        ni, nj, nk = region.mask.shape
-        values = region.mask.astype(np.float32).ravel()
-        region.texture = gpu.types.GPUTexture((nk, nj, ni), format='R8',
-                                              data=gpu.types.Buffer('FLOAT', values.size, values))
+        packed = label_bits.pack(region.mask)
+        ni, nj, nt = packed.shape
+        region.texture = gpu.types.GPUTexture((nt, nj, ni), format='R32F',
+                                              data=gpu.types.Buffer('FLOAT', packed.size, packed.ravel()))
+        del packed
         ci, cj, ck, _ = region.cells.shape
         region.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
                                                     data=gpu.types.Buffer('FLOAT', region.cells.size,

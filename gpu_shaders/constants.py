@@ -47,7 +47,10 @@ FIELD_LIST_WIDTH = 1024        # entries per row of its per-tile element list te
 # engine/volume_cache.py cells_texture): below any data value, exact in float32 (a power of two).
 REACH_UNIT = 2.0 ** 100
 
+# Voxels of a label mask per texel along k (volume/label_bits.py): bits of a float32, exact below 2^24.
+LABEL_BITS = 16
+
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
-          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT",
+          "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
           "TF2D_SIZE", "TF2D_GRADIENT_MAX")

@@ -11,8 +11,8 @@ W, H = 48, 40
 TOL = 2 / 255
 
 
-def volume_scene(tmp_path, **outside):
-    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((24, 24, 16), 20), voxel_size=(0.08,) * 3)
+def volume_scene(tmp_path, shape=(24, 24, 16), **outside):
+    path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random(shape, 20), voxel_size=(0.08,) * 3)
     obj = helpers.add_volume(path, low=0.25, high=0.9, base_color=(0.9, 0.9, 0.9), **outside)
     obj.location = (-0.96, -0.96, -0.64)
     inside = obj.data.mida.inside
@@ -66,8 +66,8 @@ def reference_with_labels(obj, scene, labels):
     return rgba
 
 
-def label_scene(tmp_path, **outside):
-    obj, scene = volume_scene(tmp_path, **outside)
+def label_scene(tmp_path, shape=(24, 24, 16), **outside):
+    obj, scene = volume_scene(tmp_path, shape, **outside)
     shape = entry_of(obj).grid.shape
     mask = sphere_mask(shape, (np.array(shape) - 1) / 2.0 + (2.0, -1.0, 0.5), 6.5)
     add_label(obj, mask, "Sphere")
@@ -92,6 +92,22 @@ def test_label_region_against_the_reference(empty_scene, tmp_path, outside_visib
     else:
         # nothing but the label: every lit pixel looks through the sphere
         assert lit.mean() < 0.4 and redness[lit].min() > 0.05
+
+
+def test_a_mask_over_several_packed_texels_against_the_reference(empty_scene, tmp_path):
+    """The GPU holds the mask LABEL_BITS voxels a texel along k (volume/label_bits.py): a volume 37
+    voxels deep (three texels, the last one part empty) with the sphere across the texels'
+    borders draws as the reference does."""
+    obj, scene, mask = label_scene(tmp_path, shape=(20, 18, 37))
+    tail = sphere_mask(mask.shape, (10.0, 8.0, 33.0), 3.5)            # into the last, padded texel
+    add_label(obj, tail, "Tail")
+    mask = mask | tail
+    assert mask[:, :, :16].any() and mask[:, :, 16:32].any() and mask[:, :, 32:].any()
+    gpu, _ = helpers.render_frame()
+    ref = reference_with_labels(obj, scene, mask)
+    assert_close(gpu, ref, tol=TOL)
+    redness = gpu[..., 0] - gpu[..., 2]
+    assert redness.max() > 0.3                   # the inside style draws the label
 
 
 def test_switching_back_to_the_envelope_renders_exactly_as_before(empty_scene, tmp_path):
