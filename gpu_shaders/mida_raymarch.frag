@@ -35,8 +35,12 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #endif
   int k = max(0, int(ceil((visible.x - ray.t_enter) / step_len - jit - 1.0e-4)));
   int iteration = 0;
+#if defined(WITH_SURFACE) || defined(WITH_MESHES)
   int max_events = max_steps + int(frame.field_march.y) + 8;
   for (int events = 0; events < max_events; events++) {
+#else
+  {     /* no events: the march runs once (a loop around it cost llvmpipe 3-4% of the frame) */
+#endif
     float t_stop = min(visible.y, min(t_cross, meshes.t_next));
     Style style = region_style(inside);
     ivec3 current_cell = ivec3(-1);
@@ -122,7 +126,9 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       continue;
     }
 #endif
+#if defined(WITH_SURFACE) || defined(WITH_MESHES)
     break;
+#endif
   }
 }
 
