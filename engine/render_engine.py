@@ -4,6 +4,7 @@ Both call FrameRenderer.draw with a FrameView; nothing here may raise into
 Blender's render loop, so failures become reports and the frame still renders.
 """
 
+import os
 import time
 import traceback
 
@@ -29,6 +30,17 @@ def band_rows(width):
 
 
 _final_renderer = []
+
+
+def reading_note(frame, snap):
+    """The stats line of a final render about to read a volume that is not in the cache yet, or
+    None: a large file takes seconds to minutes (a 1024^3 one about a minute here), which the
+    line would otherwise spend at band 1."""
+    cached = volume_cache.cached_keys()
+    for draw in snap.volumes:
+        if volume_cache.cache_key(draw.path, draw.grid_name) not in cached:
+            return f"MIDA | Frame {frame} | reading {draw.name} ({os.path.basename(draw.path)})"
+    return None
 
 
 def final_renderer():
@@ -111,6 +123,9 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 times["snapshot_s"] = time.perf_counter() - started
                 status.begin_frame()
                 update_volume_limits()
+                reading = reading_note(scene.frame_current, snap)
+                if reading:
+                    self.update_stats("", reading)
                 band_h = band_rows(w)
                 rows = list(range(0, h, band_h))
                 # without jitter every sample would be the same frame
@@ -218,6 +233,9 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     _schedule_histogram_ranges()
                 status.begin_frame()
                 update_volume_limits()
+                reading = reading_note(scene.frame_current, snap)
+                if reading:
+                    self.update_stats("", reading)
                 if divisor > 1:
                     # navigating: a reduced frame, drawn upscaled (linear filtering) and not
                     # accumulated; the redraw tagged below draws full resolution once the view rests

@@ -315,3 +315,21 @@ def test_visible_box_is_remembered_per_intervals():
     style.low = 1.5                                       # no cell holds a value in 1.5 .. 2
     lo, hi = frame.visible_box(entry, dims, (style, style))
     assert lo[0] > hi[0] and len(entry.visible_boxes) == 2
+
+
+def test_a_render_says_which_volume_it_reads(empty_scene, tmp_path, monkeypatch):
+    """The stats line names the volume a final render is about to read (a large one takes minutes
+    with the line still at band 1), and says nothing of it once the volume is in the cache."""
+    from mida_paint.engine import render_engine, volume_cache
+    obj, _ = small_volume_scene(tmp_path, transparent=True)
+    volume_cache.clear()
+    notes = []
+    reading_note = render_engine.reading_note
+
+    def recorded(frame, snap):
+        notes.append(reading_note(frame, snap))
+        return notes[-1]
+    monkeypatch.setattr(render_engine, "reading_note", recorded)
+    helpers.render_frame()
+    helpers.render_frame()
+    assert notes == [f"MIDA | Frame 1 | reading {obj.name} (v.vdb)", None]
