@@ -233,9 +233,6 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     _schedule_histogram_ranges()
                 status.begin_frame()
                 update_volume_limits()
-                reading = reading_note(scene.frame_current, snap)
-                if reading:
-                    self.update_stats("", reading)
                 if divisor > 1:
                     # navigating: a reduced frame, drawn upscaled (linear filtering) and not
                     # accumulated; the redraw tagged below draws full resolution once the view rests
