@@ -324,7 +324,6 @@ def label_textures(region):
         ni, nj, nt = packed.shape
         region.texture = gpu.types.GPUTexture((nt, nj, ni), format='R32F',
                                               data=gpu.types.Buffer('FLOAT', packed.size, packed.ravel()))
-        del packed
         ci, cj, ck, _ = region.cells.shape
         region.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
                                                     data=gpu.types.Buffer('FLOAT', region.cells.size,

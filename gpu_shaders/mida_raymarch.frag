@@ -17,6 +17,10 @@
  * style sees, skipping the cells the region's style cannot see. It stops at each event (envelope
  * crossing, transparent layer), handles it outside the hot loop, and resumes; between events the
  * region, so the style, is fixed. */
+#if defined(WITH_SURFACE) || defined(WITH_MESHES)
+#define MARCH_EVENTS     /* the march stops at envelope crossings or mesh layers and resumes */
+#endif
+
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
 {
   vec2 visible = visible_interval(ray);
@@ -35,7 +39,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #endif
   int k = max(0, int(ceil((visible.x - ray.t_enter) / step_len - jit - 1.0e-4)));
   int iteration = 0;
-#if defined(WITH_SURFACE) || defined(WITH_MESHES)
+#ifdef MARCH_EVENTS
   int max_events = max_steps + int(frame.field_march.y) + 8;
   for (int events = 0; events < max_events; events++) {
 #else
@@ -126,7 +130,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       continue;
     }
 #endif
-#if defined(WITH_SURFACE) || defined(WITH_MESHES)
+#ifdef MARCH_EVENTS
     break;
 #endif
   }

@@ -20,17 +20,14 @@ def packed_shape(shape):
 
 def pack(mask):
     """float32 array of packed_shape(mask.shape): bit b of texel (i, j, t) is mask[i, j, t LABEL_BITS + b]
-    (False beyond the last k)."""
-    mask = np.asarray(mask, dtype=bool)
+    (False beyond the last k). The bits are packed little-endian along k, so each texel's bytes
+    read as one unsigned integer; it becomes the float once."""
     bytes_per_texel = LABEL_BITS // 8
-    packed = np.packbits(mask, axis=2, bitorder="little")        # (ni, nj, ceil(nk / 8)) uint8
-    ni, nj, nbytes = packed.shape
-    texels = -(-nbytes // bytes_per_texel)
-    out = np.zeros((ni, nj, texels), np.float32)
-    for byte in range(bytes_per_texel):
-        part = packed[:, :, byte::bytes_per_texel]
-        out[:, :, :part.shape[2]] += part * float(1 << (8 * byte))
-    return out
+    packed = np.packbits(np.asarray(mask, dtype=bool), axis=2, bitorder="little")   # (ni, nj, ceil(nk / 8))
+    spare = -packed.shape[2] % bytes_per_texel
+    if spare:
+        packed = np.pad(packed, ((0, 0), (0, 0), (0, spare)))
+    return packed.view(f"<u{bytes_per_texel}").astype(np.float32)
 
 
 def unpack(packed, shape):
