@@ -42,3 +42,31 @@ def empty_scene(addon):
     from mida_paint.engine import volume_cache, status
     status.begin_frame()
     yield bpy.context.scene
+
+
+# MIDA_FRAME_DIGESTS=<file>: append "<test id> <n> <sha256 of colour and depth>" for every frame the
+# engine writes, so that a refactoring can show its frames bit-identical to the code before it
+# (tools/compare_frame_digests.py compares two such files).
+_DIGESTS = os.environ.get("MIDA_FRAME_DIGESTS")
+
+
+@pytest.fixture(autouse=True)
+def _frame_digests(request):
+    if not _DIGESTS:
+        yield
+        return
+    import hashlib
+    from mida_paint.engine import render_engine
+    count = [0]
+
+    def record(color, depth):
+        digest = hashlib.sha256(color.tobytes() + depth.tobytes()).hexdigest()[:16]
+        with open(_DIGESTS, "a", encoding="utf-8") as fh:
+            fh.write(f"{request.node.nodeid} {count[0]} {digest}\n")
+        count[0] += 1
+
+    render_engine.CAPTURE_HOOKS.append(record)
+    try:
+        yield
+    finally:
+        render_engine.CAPTURE_HOOKS.remove(record)
