@@ -24,7 +24,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from .engine import envelope_data
 from .envelope import field
 from . import modes
-from .gpu_shaders.constants import LUT_SIZE
+from .constants import LUT_SIZE
 from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
 
 

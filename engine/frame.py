@@ -13,8 +13,8 @@ import numpy as np
 from .. import gpu_shaders, modes
 from ..modes import shading as mode_shading
 from ..envelope import field
-from ..gpu_shaders import constants
-from ..gpu_shaders.constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
+from .. import constants
+from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
 from . import envelope_gpu, meshes, status, volume_bricks, volume_cache

@@ -15,7 +15,7 @@ from . import snapshot as snapshots
 from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
 from .frame import FrameRenderer, FrameView, read_texture
 from ..props import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
-from ..gpu_shaders.constants import FAR_DEPTH
+from ..constants import FAR_DEPTH
 
 # Final renders are drawn in bands of about this many pixels (256 rows of a 1920-pixel frame):
 # progress, cancelling, and no draw long enough for a GPU's timeout. A smaller frame is one band:

@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..gpu_shaders.constants import REACH_UNIT
+from ..constants import REACH_UNIT
 from ..volume import bricks, label_bits, macro, stats, vdb
 
 

@@ -14,8 +14,8 @@ modes, the envelope and the mesh layers before main().
 import os
 import re
 
-from . import constants
-from .constants import (FIELD_CHUNK, FIELD_GROUP, FIELD_LIST_WIDTH, FIELD_TILE,  # noqa: F401 (users' names)
+from .. import constants
+from ..constants import (FIELD_CHUNK, FIELD_GROUP, FIELD_LIST_WIDTH, FIELD_TILE,  # noqa: F401 (users' names)
                         MAX_SCREEN_STROKES, PEEL_LAYERS)
 from ..volume.bricks import MAX_BRICKS
 

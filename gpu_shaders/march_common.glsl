@@ -1,6 +1,6 @@
 /* The ray march's common part: the pixel's ray, volume sampling, macro cells, depth, and the
  * colour accumulated along the ray. FAR_DEPTH, OPAQUE_ENOUGH and the other shared numbers are
- * defines from gpu_shaders/constants.py. */
+ * defines from constants.py (the package root). */
 
 #define NO_HIT 1.0e30            /* ray parameter of an event that does not happen */
 

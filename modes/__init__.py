@@ -55,7 +55,7 @@ def lut_rows(outside, inside):
     """(2, LUT_SIZE, 4) float32: the pass's lookup texture, the outside style's ramp then the inside's
     (zeros for a mode that reads none)."""
     import numpy as np
-    from ..gpu_shaders.constants import LUT_SIZE
+    from ..constants import LUT_SIZE
     rows = [of_style(s).lut(s) if of_style(s).lut else None for s in (outside, inside)]
     return np.stack([np.zeros((LUT_SIZE, 4)) if row is None else row for row in rows]).astype(np.float32)
 
@@ -63,7 +63,7 @@ def lut_rows(outside, inside):
 def tf2d_rows(outside, inside):
     """(2 TF2D_SIZE, TF2D_SIZE, 4) float32: the pass's 2D TF texture, the outside style's then the inside's."""
     import numpy as np
-    from ..gpu_shaders.constants import TF2D_SIZE
+    from ..constants import TF2D_SIZE
     rows = [of_style(s).lut2d(s) if of_style(s).lut2d else np.zeros((TF2D_SIZE, TF2D_SIZE, 4))
             for s in (outside, inside)]
     return np.concatenate(rows).astype(np.float32)

@@ -8,7 +8,7 @@ between texel centres (march_common.glsl ramp_at).
 
 import numpy as np
 
-from ..gpu_shaders.constants import LUT_SIZE
+from ..constants import LUT_SIZE
 
 # (layout, style) -> None: the data's histogram over the style's range, drawn above the ramp; set by
 # ui/histogram_images.py while the add-on is registered (this module stays free of bpy and the UI)

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ..gpu_shaders.constants import MAX_LIGHTS
+from ..constants import MAX_LIGHTS
 
 PROPERTIES = ("shade", "light_source", "ambient", "diffuse", "specular", "shininess", "gradient_opacity")
 

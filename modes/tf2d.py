@@ -8,7 +8,7 @@ opacity-weighted mean colour and the opacity 1 - prod(1 - a_i) (overlaps add up 
 
 import numpy as np
 
-from ..gpu_shaders.constants import TF2D_GRADIENT_MAX, TF2D_SIZE
+from ..constants import TF2D_GRADIENT_MAX, TF2D_SIZE
 
 
 def bake(rectangles, low, high, size=TF2D_SIZE):

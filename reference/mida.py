@@ -14,7 +14,7 @@ import numpy as np
 
 from . import modes
 from ..gpu_shaders import finish_order
-from ..gpu_shaders.constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
+from ..constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 # the runtime's sampling helpers, which the reference samples with (and its users import from here)
 from ..volume.sampling import box_interval, field_search_step, trilinear  # noqa: F401
 

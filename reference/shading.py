@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from ..gpu_shaders.constants import GRADIENT_FULL_OPACITY, MAX_LIGHTS
+from ..constants import GRADIENT_FULL_OPACITY, MAX_LIGHTS
 from ..volume.sampling import trilinear
 
 

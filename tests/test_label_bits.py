@@ -8,7 +8,7 @@ import pytest
 
 @pytest.mark.parametrize("shape", [(3, 4, 1), (5, 2, 15), (4, 3, 16), (2, 6, 17), (3, 3, 70)])
 def test_pack_holds_every_voxel_where_the_shader_reads_it(shape):
-    from mida_paint.gpu_shaders.constants import LABEL_BITS
+    from mida_paint.constants import LABEL_BITS
     from mida_paint.volume import label_bits
     mask = np.random.default_rng(sum(shape)).random(shape) < 0.4
     packed = label_bits.pack(mask)
@@ -24,7 +24,7 @@ def test_pack_holds_every_voxel_where_the_shader_reads_it(shape):
 
 
 def test_full_and_empty_masks():
-    from mida_paint.gpu_shaders.constants import LABEL_BITS
+    from mida_paint.constants import LABEL_BITS
     from mida_paint.volume import label_bits
     full = label_bits.pack(np.ones((2, 2, LABEL_BITS + 3), bool))
     assert np.all(full[:, :, 0] == 2 ** LABEL_BITS - 1) and np.all(full[:, :, 1] == 7)   # padding unset

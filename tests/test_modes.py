@@ -14,7 +14,7 @@ from test_gpu_vs_reference import assert_close, smooth_random
 
 from mida_paint import gpu_shaders, modes
 from mida_paint.engine import frame
-from mida_paint.gpu_shaders import constants
+from mida_paint import constants
 from mida_paint.reference import mida, modes as reference_modes
 from mida_paint.reference.style import RegionStyle
 

@@ -11,7 +11,7 @@ redraw with nothing changed costs a dictionary lookup. The pixel builders are bp
 
 import numpy as np
 
-from ..gpu_shaders.constants import TF2D_GRADIENT_MAX
+from ..constants import TF2D_GRADIENT_MAX
 from ..modes import ramp, tf2d
 from ..volume import stats
 

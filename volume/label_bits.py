@@ -10,7 +10,7 @@ full-size copy.
 
 import numpy as np
 
-from ..gpu_shaders.constants import LABEL_BITS
+from ..constants import LABEL_BITS
 
 
 def packed_shape(shape):

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...gpu_shaders.constants import LUT_SIZE
+from ...constants import LUT_SIZE
 from .. import shading
 
 

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...gpu_shaders.constants import TF2D_GRADIENT_MAX, TF2D_SIZE
+from ...constants import TF2D_GRADIENT_MAX, TF2D_SIZE
 from .. import shading
 
 

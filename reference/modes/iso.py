@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...gpu_shaders.constants import BISECTION_STEPS, FAR_DEPTH
+from ...constants import BISECTION_STEPS, FAR_DEPTH
 from ...volume.sampling import trilinear
 from .. import shading
 

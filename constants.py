@@ -1,5 +1,6 @@
-"""Numbers the shaders and the numpy twin (reference/) share, defined once (the metaball defaults,
-which the shaders get as uniforms, live in envelope/field.py).
+"""Numbers the shaders, the numpy twin (reference/) and the bpy-free numerics share, defined once:
+the bottom of the house, importing nothing (the metaball defaults, which the shaders get as
+uniforms, live in envelope/field.py).
 
 The GLSL never spells them: every shader gets them as defines (gpu_shaders.constant_defines),
 and tests/test_modes.py rejects a literal copy in a GLSL file. bpy-free.
