@@ -25,6 +25,7 @@ from .engine import envelope_data
 from .envelope import field
 from . import modes
 from .constants import LUT_SIZE
+from .preferences import DEFAULT_GPU_MEMORY_MB, DEFAULT_NAVIGATION_FPS, DEFAULT_TEXTURE_MB
 from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
 
 
@@ -368,11 +369,6 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
         name="Screen Envelope Opacity", default=0.25, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
 
 
-DEFAULT_GPU_MEMORY_MB = 4096
-DEFAULT_TEXTURE_MB = 1536       # volume/bricks.py TEXTURE_BYTES_LIMIT
-DEFAULT_NAVIGATION_FPS = 30
-
-
 class MIDA_Preferences(bpy.types.AddonPreferences):
     bl_idname = __package__
 
@@ -397,27 +393,6 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
         self.layout.prop(self, "gpu_memory_mb", text="Volume Memory Budget (MB)")
         self.layout.prop(self, "texture_mb", text="Largest Volume Texture (MB)")
         self.layout.prop(self, "navigation_fps", text="Navigation Frame Rate (FPS)")
-
-
-def _preference(name, default, context=None):
-    """An add-on preference (its default when the add-on is registered without Blender's add-on system)."""
-    addon = (context or bpy.context).preferences.addons.get(__package__)
-    return getattr(addon.preferences, name) if addon is not None and addon.preferences else default
-
-
-def navigation_fps(context=None):
-    """The Navigation Frame Rate preference."""
-    return _preference("navigation_fps", DEFAULT_NAVIGATION_FPS, context)
-
-
-def largest_texture_bytes(context=None):
-    """The Largest Volume Texture preference in bytes."""
-    return int(_preference("texture_mb", DEFAULT_TEXTURE_MB, context)) << 20
-
-
-def gpu_memory_budget_bytes(context=None):
-    """The Volume Memory Budget preference in bytes."""
-    return int(_preference("gpu_memory_mb", DEFAULT_GPU_MEMORY_MB, context)) << 20
 
 
 classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_Label, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_BrushSettings, MIDA_SceneSettings)

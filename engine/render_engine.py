@@ -13,8 +13,9 @@ import numpy as np
 
 from . import snapshot as snapshots
 from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
+from .ranges import set_ranges_from_histogram
 from .frame import FrameRenderer, FrameView, read_texture
-from ..props import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
+from ..preferences import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
 from ..constants import FAR_DEPTH
 
 # Final renders are drawn in bands of about this many pixels (256 rows of a 1920-pixel frame):
@@ -305,7 +306,6 @@ def _debug_traceback():
 
 
 def _apply_histogram_ranges():
-    from ..operators.volume_ops import set_ranges_from_histogram
     for volume in bpy.data.volumes:
         if not snapshots.ranges_chosen(volume) and volume.users:
             set_ranges_from_histogram(volume)

@@ -141,7 +141,7 @@ def resident_keys(path):
 GUARANTEED_3D_TEXTURE_SIZE = 2048
 BYTES_PER_VOXEL = 4     # float32, the CPU copy (and the R32F texture)
 
-_limits = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": 4096 << 20,
+_limits = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": bricks.MEMORY_BUDGET_BYTES,
            "texture_bytes": bricks.TEXTURE_BYTES_LIMIT}
 
 

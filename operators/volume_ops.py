@@ -3,7 +3,7 @@
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
-from ..engine import snapshot, volume_cache
+from ..engine.ranges import set_ranges_from_histogram
 
 
 def active_volume(context):
@@ -18,18 +18,6 @@ class VolumeOperator:
     @classmethod
     def poll(cls, context):
         return active_volume(context) is not None
-
-
-def set_ranges_from_histogram(volume):
-    """Set both regions' visible range from the data's histogram; returns an error message or ''."""
-    entry = volume_cache.get(snapshot.volume_file(volume), volume.mida.grid_name)
-    if entry.error:
-        return entry.error
-    lo, hi = entry.default_range
-    for style in (volume.mida.outside, volume.mida.inside):
-        style.range_low, style.range_high = lo, hi
-    volume.mida.ranges_initialized = True
-    return ""
 
 
 class MIDA_OT_range_from_histogram(VolumeOperator, bpy.types.Operator):

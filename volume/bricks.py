@@ -27,6 +27,10 @@ MAX_BRICKS = 8
 # commonly cap one allocation too.
 TEXTURE_BYTES_LIMIT = 1536 << 20
 
+# The GPU memory a volume may take by default (the Volume Memory Budget preference's default): a
+# larger one renders through a downsampled copy (reduction_for).
+MEMORY_BUDGET_BYTES = 4096 << 20
+
 
 @dataclass(frozen=True)
 class BrickPlan:
