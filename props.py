@@ -26,7 +26,7 @@ from .envelope import field
 from . import modes
 from .constants import LUT_SIZE
 from .preferences import DEFAULT_GPU_MEMORY_MB, DEFAULT_NAVIGATION_FPS, DEFAULT_TEXTURE_MB
-from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, RegionStyle
+from .reference.style import DEFAULT_COMPENSATION, DEFAULT_FLOOR, STYLE_DEFAULTS, RegionStyle
 
 
 def _tag_owner(self, context):
@@ -96,12 +96,13 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
 
     iso_value: FloatProperty(
         name="Iso Value", description="Isosurface: the value of the surface, in data units",
-        default=0.5, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1, update=_tag_owner)
+        default=STYLE_DEFAULTS.iso_value, soft_min=-4096.0, soft_max=65535.0, step=100, precision=1,
+        update=_tag_owner)
     absorption: FloatProperty(
         name="Absorption", description="DVR: absorption per unit of length (Blender units) where the ramp's "
         "opacity is 1; a slab of thickness L lets exp(-absorption opacity L) through, whatever the voxel size "
         "and sampling rate (1000 is 1/mm for scans imported at 0.001 units/mm)",
-        default=1000.0, min=0.0, soft_max=20000.0, update=_tag_owner)
+        default=STYLE_DEFAULTS.absorption, min=0.0, soft_max=20000.0, update=_tag_owner)
 
     shade: BoolProperty(
         name="Shading", description="Blinn-Phong shading of the sample colour by the gradient's normal",
@@ -111,11 +112,14 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         items=[('HEADLIGHT', "Headlight", "A white light at the camera"),
                ('SCENE', "Scene Lights", "The scene's sun, point and spot lights (keyframed lights animate); "
                 "the headlight when the scene has none")], default='HEADLIGHT', update=_tag_owner)
-    ambient: FloatProperty(name="Ambient", default=0.3, min=0.0, soft_max=1.0, update=_tag_owner)
-    diffuse: FloatProperty(name="Diffuse", default=0.7, min=0.0, soft_max=2.0, update=_tag_owner)
-    specular: FloatProperty(name="Specular", default=0.2, min=0.0, soft_max=2.0, update=_tag_owner)
-    shininess: FloatProperty(name="Shininess", description="Specular exponent", default=24.0, min=1.0,
-                             soft_max=256.0, update=_tag_owner)
+    ambient: FloatProperty(name="Ambient", default=STYLE_DEFAULTS.ambient, min=0.0, soft_max=1.0,
+                           update=_tag_owner)
+    diffuse: FloatProperty(name="Diffuse", default=STYLE_DEFAULTS.diffuse, min=0.0, soft_max=2.0,
+                           update=_tag_owner)
+    specular: FloatProperty(name="Specular", default=STYLE_DEFAULTS.specular, min=0.0, soft_max=2.0,
+                            update=_tag_owner)
+    shininess: FloatProperty(name="Shininess", description="Specular exponent", default=STYLE_DEFAULTS.shininess,
+                             min=1.0, soft_max=256.0, update=_tag_owner)
     gradient_opacity: FloatProperty(
         name="Gradient Opacity", description="Opacity modulated by the gradient's magnitude: 0 off, 1 flat regions "
         "are transparent and boundaries keep their opacity", default=0.0, min=0.0, max=1.0, subtype='FACTOR',
@@ -358,7 +362,7 @@ class MIDA_SceneSettings(bpy.types.PropertyGroup):
     screen_strokes: CollectionProperty(type=MIDA_ScreenStroke, name="Screen Envelope")
     screen_threshold: FloatProperty(
         name="Screen Threshold", description="The 2D envelope holds the pixels whose summed falloff exceeds this",
-        default=0.6, min=0.01, max=10.0, update=_tag_owner)
+        default=field.DEFAULT_THRESHOLD, min=0.01, max=10.0, update=_tag_owner)
     show_envelope_edges: BoolProperty(
         name="Show Envelope Edges", description="Draw the 2D envelope as an outline instead of a fill",
         default=False, update=_tag_owner)

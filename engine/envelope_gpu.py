@@ -123,10 +123,7 @@ def _element_texels(rows):
     columns = rows[:, 0:16].reshape(n, 4, 4)[:, :, :3].astype(np.float64)   # [element, column, xyz]
     ellipsoid = kind == field.ELLIPSOID
     columns[ellipsoid] /= np.where(size != 0, size, 1e-12)[ellipsoid, None, :]   # as field.shape
-    flatten = np.zeros((n, 3))
-    flatten[:, 0] = np.where(np.isin(kind, (field.CAPSULE, field.PLANE, field.CUBE)), size[:, 0], 0.0)
-    flatten[:, 1] = np.where(np.isin(kind, (field.PLANE, field.CUBE)), size[:, 1], 0.0)
-    flatten[:, 2] = np.where(kind == field.CUBE, size[:, 2], 0.0)
+    flatten = field.flattening(kind, size)
     radius = np.sqrt(rows[:, 16].astype(np.float64))
     columns /= radius[:, None, None]
     centre = np.floor((rows[:, 22:25] + rows[:, 25:28]) * 0.5)                # texel (i, j, k)

@@ -107,20 +107,27 @@ def concatenate(parts):
                       ("world_to_local", "radius", "strength", "kind", "size")))
 
 
+# The local axes each type's size flattens, by Blender's type code: a capsule along x, a plane
+# along x and y, a cube along all three (mball_tessellate.cc); the size scales an ellipsoid instead.
+FLATTENED_AXES = np.zeros((8, 3), bool)
+FLATTENED_AXES[CAPSULE] = (True, False, False)
+FLATTENED_AXES[PLANE] = (True, True, False)
+FLATTENED_AXES[CUBE] = (True, True, True)
+
+
+def flattening(kind, size):
+    """The size along the local axes that each element's type flattens, 0 along the others (..., 3)."""
+    return np.where(FLATTENED_AXES[np.asarray(kind, int)], size, 0.0)
+
+
 def shape(q, kind, size):
     """Apply the type-dependent shaping to element-space points q (m, 3)."""
-    q = q.copy()
-    def flatten(axis):
-        q[:, axis] = np.sign(q[:, axis]) * np.maximum(np.abs(q[:, axis]) - size[axis], 0.0)
-    if kind == CAPSULE:
-        flatten(0)
-    elif kind == PLANE:
-        flatten(0), flatten(1)
-    elif kind == CUBE:
-        flatten(0), flatten(1), flatten(2)
-    elif kind == ELLIPSOID:
-        q /= np.where(np.asarray(size) != 0, size, 1e-12)
-    return q
+    if kind == ELLIPSOID:
+        return q / np.where(np.asarray(size) != 0, size, 1e-12)
+    if FLATTENED_AXES[kind].any():
+        # along an axis that is not flattened this is q itself: sign(q) max(|q| - 0, 0) == q
+        return np.sign(q) * np.maximum(np.abs(q) - flattening(kind, size), 0.0)
+    return q.copy()
 
 
 def element_field(elements, i, points):
@@ -141,27 +148,29 @@ def field(elements, points):
 
 
 def local_reach(kind, radius, size):
-    """Half extents, in element space, of the region where the element's field is nonzero."""
-    r = np.full(3, float(radius))
-    size = np.asarray(size, np.float64)
-    if kind == CAPSULE:
-        r[0] += size[0]
-    elif kind == PLANE:
-        r[:2] += size[:2]
-    elif kind == CUBE:
-        r += size
-    elif kind == ELLIPSOID:
-        r = r * np.abs(size)
-    return r
+    """Half extents (..., 3), in element space, of the box outside which each element's field is 0:
+    the radius, plus the flattening along the flattened axes; an ellipsoid's radius times its size."""
+    radius = np.asarray(radius, np.float64)[..., None]
+    size = np.abs(np.asarray(size, np.float64))
+    return np.where((np.asarray(kind) == ELLIPSOID)[..., None], radius * size, radius + flattening(kind, size))
 
 
-def world_bounds(elements, i):
-    """World-space axis-aligned box around element i's reach."""
-    half = local_reach(elements.kind[i], elements.radius[i], elements.size[i])
-    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
-    local_to_world = np.linalg.inv(elements.world_to_local[i])
-    world = corners @ local_to_world[:3, :3].T + local_to_world[:3, 3]
-    return world.min(axis=0), world.max(axis=0)
+# The 8 corners of a unit box, as signs of its half extents.
+CORNER_SIGNS = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
+
+
+def grid_boxes(elements, world_to_grid, shape):
+    """Inclusive index boxes (lo, hi), (n, 3) ints each, of the grid points where each element's
+    field can be nonzero: the corners of its reach mapped by world_to_grid (world -> the grid's
+    index coordinates), floored and ceiled, cut to [0, shape - 1]. An element that misses the grid
+    has lo > hi on some axis. Every box of the envelope (field bake, GPU rows, voxel masks) is this one."""
+    half = local_reach(elements.kind, elements.radius, elements.size)
+    corners_local = CORNER_SIGNS[None] * half[:, None, :]                              # (n, 8, 3)
+    local_to_grid = np.asarray(world_to_grid, np.float64) @ np.linalg.inv(elements.world_to_local)
+    t = np.einsum("nij,nkj->nki", local_to_grid[:, :3, :3], corners_local) + local_to_grid[:, None, :3, 3]
+    lo = np.maximum(np.floor(t.min(axis=1)).astype(int), 0)
+    hi = np.minimum(np.ceil(t.max(axis=1)).astype(int), np.array(shape) - 1)
+    return lo, hi
 
 
 class FieldGrid:
@@ -181,17 +190,6 @@ class FieldGrid:
         self.texel_to_world = np.asarray(index_to_world, np.float64) @ texel_to_index
         self.world_to_texel = np.linalg.inv(self.texel_to_world)
 
-    def texel_box(self, lo_world, hi_world):
-        """Inclusive texel index ranges that a world box can touch; None when outside the grid."""
-        corners = np.array([[x, y, z] for x in (lo_world[0], hi_world[0]) for y in (lo_world[1], hi_world[1])
-                            for z in (lo_world[2], hi_world[2])])
-        t = corners @ self.world_to_texel[:3, :3].T + self.world_to_texel[:3, 3]
-        lo = np.maximum(np.floor(t.min(axis=0)).astype(int), 0)
-        hi = np.minimum(np.ceil(t.max(axis=0)).astype(int), np.array(self.shape) - 1)
-        if np.any(lo > hi):
-            return None
-        return lo, hi
-
     def world_points(self, lo, hi):
         axes = [np.arange(a, b + 1) for a, b in zip(lo, hi)]
         t = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3).astype(np.float64)
@@ -200,15 +198,19 @@ class FieldGrid:
     def bake(self, elements, out=None):
         """Field at every texel (reference bake): each element only touches its own reach."""
         out = np.zeros(self.shape, np.float32) if out is None else out
+        boxes = grid_boxes(elements, self.world_to_texel, self.shape)
         for i in range(len(elements)):
-            self.add(elements, i, out)
+            self.add(elements, i, out, (boxes[0][i], boxes[1][i]))
         return out
 
-    def add(self, elements, i, out):
-        box = self.texel_box(*world_bounds(elements, i))
+    def add(self, elements, i, out, box=None):
+        """Add element i's term to the texels of its box (grid_boxes: computed when not given)."""
         if box is None:
-            return
+            lo, hi = grid_boxes(elements.subset([i]), self.world_to_texel, self.shape)
+            box = (lo[0], hi[0])
         lo, hi = box
+        if np.any(lo > hi):
+            return
         values = element_field(elements, i, self.world_points(lo, hi))
         out[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1] += values.reshape(tuple(hi - lo + 1))
 
@@ -219,23 +221,12 @@ class FieldGrid:
         n = len(elements)
         if n == 0:
             return np.zeros((0, 28), np.float32)
-        half = np.repeat(elements.radius[:, None], 3, axis=1).astype(np.float64)
-        kind, size = elements.kind, np.abs(elements.size)
-        half[:, 0] += np.where(np.isin(kind, (CAPSULE, PLANE, CUBE)), size[:, 0], 0.0)
-        half[:, 1] += np.where(np.isin(kind, (PLANE, CUBE)), size[:, 1], 0.0)
-        half[:, 2] += np.where(kind == CUBE, size[:, 2], 0.0)
-        half = np.where((kind == ELLIPSOID)[:, None], elements.radius[:, None] * size, half)
-        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], np.float64)
-        corners_local = signs[None] * half[:, None, :]                         # (n, 8, 3)
-        local_to_texel = self.world_to_texel @ np.linalg.inv(elements.world_to_local)   # (n, 4, 4)
-        t = np.einsum("nij,nkj->nki", local_to_texel[:, :3, :3], corners_local) + local_to_texel[:, None, :3, 3]
-        lo = np.maximum(np.floor(t.min(axis=1)).astype(int), 0)
-        hi = np.minimum(np.ceil(t.max(axis=1)).astype(int), np.array(self.shape) - 1)
+        lo, hi = grid_boxes(elements, self.world_to_texel, self.shape)
         keep = np.all(lo <= hi, axis=1)
         texel_to_local = elements.world_to_local @ self.texel_to_world         # (n, 4, 4)
         rows = np.concatenate([
             np.transpose(texel_to_local, (0, 2, 1)).reshape(n, 16),
-            (elements.radius ** 2)[:, None], elements.strength[:, None], kind[:, None].astype(np.float64),
+            (elements.radius ** 2)[:, None], elements.strength[:, None], elements.kind[:, None].astype(np.float64),
             elements.size, lo, hi], axis=1)
         return rows[keep].astype(np.float32)
 

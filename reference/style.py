@@ -77,6 +77,10 @@ class RegionStyle:
         return ((0.0, r, g, b, 0.0), (1.0, r, g, b, 1.0))
 
 
+# The defaults of a style, which props.py's MIDA_RegionStyle gives its properties: one home.
+STYLE_DEFAULTS = RegionStyle()
+
+
 @dataclass
 class Light:
     """A scene light as the shading sees it (engine/snapshot.py reads them from the depsgraph)."""

@@ -13,22 +13,16 @@ from ..envelope import field
 SLAB_POINTS = 1 << 21      # voxel centres per field evaluation (about 50 MB of float64 temporaries)
 
 
-def _index_box(elements, i, world_to_index, shape):
-    lo_w, hi_w = field.world_bounds(elements, i)
-    corners = np.array([[x, y, z] for x in (lo_w[0], hi_w[0]) for y in (lo_w[1], hi_w[1])
-                        for z in (lo_w[2], hi_w[2])])
-    t = corners @ world_to_index[:3, :3].T + world_to_index[:3, 3]
-    lo = np.maximum(np.floor(t.min(axis=0)).astype(int), 0)
-    hi = np.minimum(np.ceil(t.max(axis=0)).astype(int), np.array(shape) - 1)
-    return (lo, hi) if np.all(lo <= hi) else None
+def _index_boxes(elements, index_to_world, shape):
+    """Each element's inclusive voxel index box (field.grid_boxes), None for one that misses the volume."""
+    lo, hi = field.grid_boxes(elements, np.linalg.inv(np.asarray(index_to_world, np.float64)), shape)
+    return [(lo[i], hi[i]) if np.all(lo[i] <= hi[i]) else None for i in range(len(elements))]
 
 
 def reach_box(elements, index_to_world, shape):
     """Inclusive index box (lo, hi) of the voxels positive elements reach; None when none."""
-    world_to_index = np.linalg.inv(np.asarray(index_to_world, np.float64))
-    boxes = [_index_box(elements, i, world_to_index, shape) for i in range(len(elements))
-             if elements.strength[i] > 0]
-    boxes = [b for b in boxes if b is not None]
+    boxes = [b for b, s in zip(_index_boxes(elements, index_to_world, shape), elements.strength)
+             if b is not None and s > 0]
     if not boxes:
         return None
     return (tuple(int(x) for x in np.min([b[0] for b in boxes], axis=0)),
@@ -54,8 +48,7 @@ def inside_mask(elements, threshold, index_to_world, shape, progress=None):
     """(box_lo, box_hi, inside) with inside a bool array over the inclusive index box that holds
     every voxel where the field exceeds threshold; None when no voxel can be inside."""
     index_to_world = np.asarray(index_to_world, np.float64)
-    world_to_index = np.linalg.inv(index_to_world)
-    boxes = [_index_box(elements, i, world_to_index, shape) for i in range(len(elements))]
+    boxes = _index_boxes(elements, index_to_world, shape)
     positive = [b for b, s in zip(boxes, elements.strength) if b is not None and s > 0]
     if not positive or threshold <= 0:
         return None

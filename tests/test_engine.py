@@ -281,3 +281,21 @@ def test_script_edits_reach_the_next_render(empty_scene, tmp_path):
     assert np.quantile(np.abs(green - ref), 0.995) < 2 / 255
     lit = green[..., 3] > 0.2
     assert green[lit][:, 1].mean() > 3 * green[lit][:, 0].mean()
+
+
+def test_a_new_style_is_the_references_default_style(empty_scene):
+    """props.py's style properties take their defaults from reference/style.py's RegionStyle: a new
+    volume's style converts to the default RegionStyle wherever the two hold the same setting."""
+    import bpy
+    import dataclasses
+    from mida_paint.reference.style import RegionStyle
+    from mida_paint.envelope import field
+    volume = bpy.data.volumes.new("Defaults")
+    new = volume.mida.outside.to_style()
+    default = RegionStyle()
+    shared = {f.name for f in dataclasses.fields(RegionStyle)} - {"base_color"}   # a warm white in the UI
+    for name in sorted(shared):
+        want = getattr(default, name)
+        assert getattr(new, name) == (pytest.approx(want, rel=1e-6) if isinstance(want, float) else want), name
+    assert bpy.context.scene.mida.screen_threshold == pytest.approx(field.DEFAULT_THRESHOLD)
+    bpy.data.volumes.remove(volume)

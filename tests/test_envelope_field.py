@@ -104,6 +104,9 @@ def test_numpy_field_matches_blenders_tessellation(addon):
 
 
 def test_element_rows_boxes_cover_each_elements_reach():
+    """Each row's texel box (field.grid_boxes, the one reach rule) holds every texel where its
+    element's field is nonzero, by brute force over the whole grid; elements that miss the grid
+    have no row."""
     rng = np.random.default_rng(7)
     n = 30
     els = field.make_elements(np.eye(4), rng.random((n, 3)) * 4 - 0.5, rng.normal(size=(n, 4)),
@@ -111,16 +114,43 @@ def test_element_rows_boxes_cover_each_elements_reach():
                               rng.random((n, 3)) + 0.2, np.zeros(n, bool))
     grid = field.FieldGrid((20, 18, 12), np.diag([0.2, 0.2, 0.3, 1.0]), resolution=20)
     rows = grid.element_rows(els)
+    everywhere = grid.world_points((0, 0, 0), np.array(grid.shape) - 1)
+    texels = np.stack(np.meshgrid(*[np.arange(s) for s in grid.shape], indexing="ij"), -1).reshape(-1, 3)
     kept = 0
     for i in range(n):
-        box = grid.texel_box(*field.world_bounds(els, i))
-        if box is None:
+        nonzero = texels[field.element_field(els, i, everywhere) != 0.0]
+        lo, hi = field.grid_boxes(els.subset([i]), grid.world_to_texel, grid.shape)
+        if np.any(lo[0] > hi[0]):
+            assert len(nonzero) == 0, "an element without a box reaches the grid"
             continue
-        assert np.array_equal(rows[kept, 22:25], box[0]) and np.array_equal(rows[kept, 25:28], box[1])
+        box_lo, box_hi = rows[kept, 22:25], rows[kept, 25:28]
+        assert np.array_equal(box_lo, lo[0]) and np.array_equal(box_hi, hi[0])
+        if len(nonzero):
+            assert np.all(nonzero >= box_lo) and np.all(nonzero <= box_hi), f"element {i} reaches outside its box"
         texel_to_local = rows[kept, :16].reshape(4, 4).T
         assert np.allclose(texel_to_local, els.world_to_local[i] @ grid.texel_to_world, atol=1e-5)
         kept += 1
     assert kept == len(rows) and kept > 10
+
+
+@pytest.mark.parametrize("kind, half", [(field.BALL, (0.5, 0.5, 0.5)), (field.CAPSULE, (0.8, 0.5, 0.5)),
+                                        (field.PLANE, (0.8, 0.7, 0.5)), (field.CUBE, (0.8, 0.7, 0.9)),
+                                        (field.ELLIPSOID, (0.15, 0.1, 0.2))])
+def test_reach_is_the_radius_stretched_by_the_type(kind, half):
+    """Blender's shaping in closed form: radius 0.5 and size (0.3, 0.2, 0.4); a capsule flattens
+    x, a plane x and y, a cube all three (the radius plus the size), an ellipsoid scales the radius
+    by the size. The field is nonzero just inside each half extent and 0 just beyond it."""
+    size = (0.3, 0.2, 0.4)
+    assert np.allclose(field.local_reach(kind, 0.5, size), half)
+    els = single(kind=kind, radius=0.5, size=size)
+    for axis in range(3):
+        point = np.zeros((2, 3))
+        point[:, axis] = (0.99 * half[axis], 1.01 * half[axis])
+        inside, beyond = field.field(els, point)
+        assert inside > 0.0 and beyond == 0.0
+    # an axis-aligned element on a grid of unit texels: the box is the reach, floored and ceiled
+    lo, hi = field.grid_boxes(els, np.eye(4), (8, 8, 8))
+    assert np.array_equal(lo[0], [0, 0, 0]) and np.array_equal(hi[0], np.ceil(half).astype(int))
 
 
 # ---------------------------------------------------------------------------
