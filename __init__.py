@@ -6,8 +6,8 @@ _modules = None
 def _submodules():
     from . import props
     from .engine import render_engine
-    from . import operators, ui
-    return (props, render_engine, operators, ui)
+    from . import operators, paint, ui
+    return (props, render_engine, operators, paint, ui)
 
 
 def register():

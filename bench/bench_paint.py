@@ -17,13 +17,13 @@ MARK = "bench_paint"
 
 
 def load_painting():
-    """envelope/painting.py and its reference dependency, without Blender."""
+    """paint/geometry.py and its reference dependency, without Blender."""
     spec = importlib.util.spec_from_file_location("mida_paint", os.path.join(ROOT, "__init__.py"),
                                                   submodule_search_locations=[ROOT])
     package = importlib.util.module_from_spec(spec)
     sys.modules["mida_paint"] = package
-    from mida_paint.envelope import painting
-    return painting
+    from mida_paint.paint import geometry
+    return geometry
 
 
 def phantom(n):

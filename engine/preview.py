@@ -1,5 +1,6 @@
-"""Brush-tip preview: a temporary element (3D) or circle (2D) classified with the envelope
-on the next frames but never stored in the .blend. The paint tool sets and clears it."""
+"""The preview the engine classifies with: one temporary element (3D) or circle (2D) added to the
+envelope on the next frames but never stored in the .blend. The Envelope Brush sets and clears it
+(paint/preview.py: the brush tip)."""
 
 from dataclasses import dataclass
 
@@ -12,7 +13,6 @@ from ..envelope import field
 class PreviewElement:
     volume_name: str           # the volume object whose envelope it joins
     elements: field.Elements   # exactly one element, world space
-    radius: float              # the radius it encloses (what the tool draws)
 
 
 @dataclass
@@ -23,18 +23,8 @@ class PreviewCircle:
     negative: bool = False
 
 
-@dataclass
-class Cursor:
-    """What the tool draws: the mouse position and the pixel radius of the ball a click encloses,
-    and in surface mode where the tip meets the visible surface (footprint centre, normal, radius)."""
-    mouse: tuple
-    radius_px: float
-    footprint: tuple = None       # (world centre, world normal, world radius) or None
-
-
 _element = None
 _circle = None
-cursor = None
 
 # The preview belongs to the viewport: F12 and background renders leave it out unless this is
 # set (tests use it to check the classification through final renders).
@@ -49,7 +39,7 @@ def set_element(volume_name, location, radius, stiffness=field.DEFAULT_STIFFNESS
     element_radius = field.element_radius(radius, threshold, stiffness)
     els = field.make_elements(np.eye(4), [location], [rotation], [element_radius], [stiffness], [kind], [size],
                               [negative])
-    _element = PreviewElement(volume_name, els, float(radius)) if len(els) else None
+    _element = PreviewElement(volume_name, els) if len(els) else None
 
 
 def set_circle(location, radius, strength=field.DEFAULT_STIFFNESS, negative=False):
@@ -58,8 +48,8 @@ def set_circle(location, radius, strength=field.DEFAULT_STIFFNESS, negative=Fals
 
 
 def clear():
-    global _element, _circle, cursor
-    _element = _circle = cursor = None
+    global _element, _circle
+    _element = _circle = None
 
 
 def element_for(volume_name, final_render=False):

@@ -51,6 +51,23 @@ def of_style(style):
     return MODES[style.mode]
 
 
+def visibility(style):
+    """What every pick asks of a style (the brush's surface pick, the range eyedropper, Grow Label):
+    which data values does it draw? A function of a numpy array of values -> bool array, True in one
+    of the mode's visible intervals (ends included): nothing for Hidden, the iso value and above for
+    an isosurface, the ramp's opaque stretches for DVR."""
+    import numpy as np
+    intervals = of_style(style).visible_intervals(style)
+
+    def drawn(values):
+        values = np.asarray(values)
+        visible = np.zeros(values.shape, bool)
+        for low, high in intervals:
+            visible |= (values >= low) & (values <= high)
+        return visible
+    return drawn
+
+
 def lut_rows(outside, inside):
     """(2, LUT_SIZE, 4) float32: the pass's lookup texture, the outside style's ramp then the inside's
     (zeros for a mode that reads none)."""

@@ -1,4 +1,5 @@
-"""Envelope operators: create the volume's MetaBall envelope, clear it, clear the 2D envelope."""
+"""Envelope operators: create the volume's MetaBall envelope, clear it, convert it to a mesh, clear
+the 2D envelope. Painting it is the Envelope Brush's (paint/)."""
 
 import bpy
 
@@ -98,6 +99,25 @@ class MIDA_OT_envelope_clear(EnvelopeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
+class MIDA_OT_envelope_to_mesh(EnvelopeOperator, bpy.types.Operator):
+    """Convert the active volume's envelope to a mesh object (for other renders or 3D printing)"""
+    bl_idname = "mida.envelope_to_mesh"
+    bl_label = "Convert Envelope to Mesh"
+
+    def execute(self, context):
+        env = active_envelope(context)
+        depsgraph = context.evaluated_depsgraph_get()
+        mesh = bpy.data.meshes.new_from_object(env.evaluated_get(depsgraph))
+        if len(mesh.vertices) == 0:
+            bpy.data.meshes.remove(mesh)
+            self.report({'ERROR'}, "the envelope is empty")
+            return {'CANCELLED'}
+        obj = bpy.data.objects.new(f"{env.name}Mesh", mesh)
+        obj.matrix_world = env.matrix_world
+        context.collection.objects.link(obj)
+        return {'FINISHED'}
+
+
 class MIDA_OT_screen_envelope_clear(bpy.types.Operator):
     """Remove every stroke of the scene's 2D screen envelope"""
     bl_idname = "mida.screen_envelope_clear"
@@ -110,6 +130,6 @@ class MIDA_OT_screen_envelope_clear(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_envelope_add, MIDA_OT_envelope_clear, MIDA_OT_screen_envelope_clear)
+classes = (MIDA_OT_envelope_add, MIDA_OT_envelope_clear, MIDA_OT_envelope_to_mesh, MIDA_OT_screen_envelope_clear)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -13,6 +13,7 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        StringProperty)
 
 from ..engine import envelope_data, snapshot, volume_cache
+from ..paint import geometry, pick
 from ..segmentation import envelope_mask, grow as seg_grow, label_io, surface
 from ..volume import safe_write, vdb
 from .volume_ops import VolumeOperator, active_volume
@@ -363,17 +364,14 @@ def seed_in_view(volume_obj, mouse, view, proj, width, height):
     """World point of the visible surface under region pixel `mouse` of a view (world->view `view`,
     projection `proj`, width x height pixels): the Envelope Brush's surface pick, under each region's
     style; None where nothing is visible."""
-    from ..envelope import painting
-    from . import paint_ops
     try:
         entry, index_to_world = volume_data(volume_obj)
     except LabelError:
         return None
-    origin, direction, length = painting.mouse_ray(mouse[0], mouse[1], np.asarray(view, np.float64),
+    origin, direction, length = geometry.mouse_ray(mouse[0], mouse[1], np.asarray(view, np.float64),
                                                    np.asarray(proj, np.float64), width, height)
-    visible, _ = paint_ops.visibility_with_envelope(volume_obj, index_to_world)
-    hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
-    return None if hit is None else tuple(hit[0])
+    hit = pick.first_visible(volume_obj, entry.grid.values, index_to_world, origin, direction, length)
+    return None if hit is None else tuple(hit)
 
 
 def pick_seed(context, volume_obj, mouse_x, mouse_y):

@@ -217,16 +217,14 @@ def test_a_seed_picked_on_the_visible_surface_grows_the_structure(spheres):
     """What the eyedropper does with a click: the Envelope Brush's surface pick, then the grow
     (INVOKE_DEFAULT without a window runs execute())."""
     import bpy
-    from mida_paint.envelope import painting
-    from mida_paint.operators import label_ops, paint_ops
+    from mida_paint.operators import label_ops
+    from mida_paint.paint import pick
     entry, index_to_world = label_ops.volume_data(spheres)
-    visible, _ = paint_ops.visibility_with_envelope(spheres, index_to_world)
     target = np.array(world(spheres, CENTRES[1]))
     origin = target + (0.0, 0.0, 30.0)
-    hit = painting.surface_pick(entry.grid.values, index_to_world, origin, np.array([0.0, 0.0, -1.0]), 60.0,
-                                visible)
-    assert hit is not None and hit[0][2] == pytest.approx(target[2] + R * SPACING, abs=SPACING)
-    assert bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=tuple(hit[0])) == {'FINISHED'}
+    hit = pick.first_visible(spheres, entry.grid.values, index_to_world, origin, np.array([0.0, 0.0, -1.0]), 60.0)
+    assert hit is not None and hit[2] == pytest.approx(target[2] + R * SPACING, abs=SPACING)
+    assert bpy.ops.mida.grow_label('INVOKE_DEFAULT', location=tuple(hit)) == {'FINISHED'}
     assert spheres.data.mida.labels[0].voxel_count == pytest.approx(2 * sphere_volume(R), rel=0.02)
     assert bpy.types.MIDA_PT_labels.poll(bpy.context)
 
@@ -263,7 +261,7 @@ def test_the_brush_grow_mode_grows_where_it_is_clicked(spheres, tmp_path):
     """The Envelope Brush's Grow Label mode, through the functions its click runs."""
     import bpy
     from mida_paint.engine import preview
-    from mida_paint.operators import paint_ops
+    from mida_paint.paint import operators as paint_ops
     brush = bpy.context.scene.mida.brush
     brush.mode = 'GROW'
     target = world(spheres, CENTRES[1])
@@ -287,7 +285,7 @@ def test_the_brush_grow_mode_grows_where_it_is_clicked(spheres, tmp_path):
 
 
 def test_the_brush_header_draws_the_grow_mode():
-    from mida_paint.ui import tool
+    from mida_paint.paint import tool
 
     class Layout:
         def __init__(self):

@@ -13,7 +13,7 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 # top-level names: a new module or folder must be given a floor here.
 FLOORS = (
     ("constants", ("constants",)),                  # the shared spec: imports nothing
-    ("bpy-free numerics", ("volume", "envelope", "reference", "modes", "segmentation")),
+    ("bpy-free numerics", ("volume", "envelope", "reference", "modes", "segmentation", "paint.geometry")),
     ("shaders", ("gpu_shaders",)),                  # GLSL sources and their builders
     ("preferences", ("preferences",)),              # the add-on preferences, read below the engine
     ("engine", ("engine",)),                        # the RenderEngine, frame renderer, GPU caches
@@ -22,17 +22,17 @@ FLOORS = (
     ("registration", ("",)),                        # the package's __init__: register()
 )
 BPY_FREE = {"constants", "bpy-free numerics"}
+# bpy-free modules on a higher floor (state the engine and the tool share)
+BPY_FREE_MODULES = {"engine.preview", "paint.preview"}
 BLENDER_MODULES = {"bpy", "gpu", "gpu_extras", "bpy_extras", "mathutils", "addon_utils", "bl_math", "bmesh"}
 
 # Arrows other work of issue 18 is removing; each goes once its owner's change is in
 # (item 1: the reference's finish order comes from gpu_shaders, FINISH_FIRST moves into the
 # mode registry).
 KNOWN_ARROWS_UP = {("reference.mida", "gpu_shaders")}
-# Circles other work of issue 18 is removing (item 3: the brush's operators into paint/;
-# item 4: the importers' detect -> dicom -> streams -> detect); a circle passes while it lies
-# inside one of these.
-KNOWN_CIRCLES = ({"operators.label_ops", "operators.paint_ops"},
-                 {"volume.importers.detect", "volume.importers.dicom", "volume.importers.streams"})
+# Circles other work of issue 18 is removing (item 4: the importers' detect -> dicom -> streams
+# -> detect); a circle passes while it lies inside one of these.
+KNOWN_CIRCLES = ({"volume.importers.detect", "volume.importers.dicom", "volume.importers.streams"},)
 
 
 def package_modules():
@@ -119,9 +119,10 @@ def test_no_import_goes_up_a_floor():
 
 
 def test_bpy_free_floors_do_not_import_blender():
+    assert BPY_FREE_MODULES <= set(MODULES), BPY_FREE_MODULES - set(MODULES)
     found = []
     for name, (_, outside) in GRAPH.items():
-        if FLOORS[floor_of(name)][0] in BPY_FREE:
+        if FLOORS[floor_of(name)][0] in BPY_FREE or name in BPY_FREE_MODULES:
             found += [f"{name} imports {m}" for m in sorted(outside & BLENDER_MODULES)]
     assert not found, "\n".join(found)
 

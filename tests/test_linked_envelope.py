@@ -10,7 +10,7 @@ from test_gpu_vs_reference import smooth_random
 
 def test_library_linked_envelope_classifies_and_is_not_edited(empty_scene, tmp_path):
     import bpy
-    from mida_paint.operators.paint_ops import stroke_entry
+    from mida_paint.paint.operators import stroke_entry
     path = helpers.write_vdb(tmp_path / "v.vdb", smooth_random((24, 24, 16), 8), voxel_size=(0.08,) * 3)
     obj = helpers.add_volume(path, low=0.25, high=0.9)
     obj.location = (-0.96, -0.96, -0.64)

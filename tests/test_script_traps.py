@@ -9,7 +9,8 @@ import pytest
 import helpers
 from test_gpu_vs_reference import smooth_random
 
-from mida_paint.envelope import field, painting
+from mida_paint.envelope import field
+from mida_paint.paint import geometry
 
 W, H = 24, 20
 
@@ -117,9 +118,9 @@ def test_one_click_encloses_the_brush_radius(empty_scene, tmp_path, monkeypatch,
     import types
     import bpy
     from test_painting import look_at, perspective
-    from mida_paint.engine import envelope_data, preview, snapshot
-    from mida_paint.operators import envelope_ops, paint_ops
-    from mida_paint.ui import tool
+    from mida_paint.engine import envelope_data, preview as engine_preview, snapshot
+    from mida_paint.operators import envelope_ops
+    from mida_paint.paint import operators as paint_ops, preview, tool
     obj, scene = scene_with_volume(tmp_path)
     obj.scale = (scale,) * 3                     # the envelope lives in the volume's (scaled) space
     bpy.context.view_layer.objects.active = obj
@@ -135,16 +136,16 @@ def test_one_click_encloses_the_brush_radius(empty_scene, tmp_path, monkeypatch,
         brush.use_scene_radius = locked
         location, _, radius, _ = paint_ops.update_preview(context, obj, (100, 100))
         # the cursor circle shows the enclosed radius: its pixels cover `radius` at the tip's depth
-        depth = painting.view_depth(location, view)
-        per_pixel = painting.world_radius(100, 100, 1.0, depth, view, proj, 200, 200)
-        assert preview.cursor.radius_px * per_pixel == pytest.approx(radius, rel=1e-6)
-        assert radius == pytest.approx(r) if locked else preview.cursor.radius_px == pytest.approx(25)
+        depth = geometry.view_depth(location, view)
+        per_pixel = geometry.world_radius(100, 100, 1.0, depth, view, proj, 200, 200)
+        assert preview.cursor().radius_px * per_pixel == pytest.approx(radius, rel=1e-6)
+        assert radius == pytest.approx(r) if locked else preview.cursor().radius_px == pytest.approx(25)
         ring = tool.cursor_ring()
-        assert np.linalg.norm(ring - (100, 100), axis=1) == pytest.approx(preview.cursor.radius_px)
+        assert np.linalg.norm(ring - (100, 100), axis=1) == pytest.approx(preview.cursor().radius_px)
         # the 3D tip the tool draws is the enclosed ball, and so is the previewed element's surface
         for ring in tool.tip_rings():
             assert np.linalg.norm(ring - location, axis=1) == pytest.approx(radius, rel=1e-5)
-        preview_r = surface_radius(preview.element_for(obj.name), location, threshold, np.array([1.0, 0, 0]))
+        preview_r = surface_radius(engine_preview.element_for(obj.name), location, threshold, np.array([1.0, 0, 0]))
         assert preview_r == pytest.approx(radius, rel=1e-4)
         preview.clear()
     # one click of radius r: Blender's field equals the threshold at distance r from the centre
@@ -170,7 +171,8 @@ def test_one_click_encloses_the_brush_radius(empty_scene, tmp_path, monkeypatch,
 def test_a_brush_that_encloses_nothing_is_refused(empty_scene, tmp_path):
     import bpy
     from mida_paint.engine import envelope_data
-    from mida_paint.operators import envelope_ops, paint_ops
+    from mida_paint.operators import envelope_ops
+    from mida_paint.paint import operators as paint_ops
     obj, scene = scene_with_volume(tmp_path)
     bpy.context.view_layer.objects.active = obj
     envelope_ops.ensure_envelope(obj).data.threshold = 3.0      # above the stiffness: no surface at all

@@ -1,4 +1,5 @@
-from . import panels, tool, animation_panel, labels_panel
+from . import panels, animation_panel, labels_panel
+from ..paint import tool        # the Envelope Brush's tool and panel: the sidebar lists panels in registration order
 
 
 def register():

@@ -1,15 +1,16 @@
 """The Envelope Brush: a WorkSpaceTool in the 3D Viewport's toolbar (Object Mode) with
-Blender's paint conventions (LMB paints, Ctrl+LMB erases, F radius, Shift+Wheel depth)."""
+Blender's paint conventions (LMB paints, Ctrl+LMB erases, F radius, Shift+Wheel depth), its
+settings in the tool header and the N-panel, and the cursor it draws (the brush-tip preview's).
+Registered by ui/ in the sidebar's order of panels."""
 
 import bpy
 from bpy.props import IntProperty
 import numpy as np
 
-from ..engine import preview
-from ..envelope import painting
-from ..operators.paint_ops import brush_tip
 from ..operators.volume_ops import active_volume
-from .panels import MidaSubPanel
+from ..ui.panels import MidaSubPanel
+from . import geometry, preview
+from .operators import brush_tip
 
 
 def draw_grow_settings(layout, brush):
@@ -94,7 +95,7 @@ class MIDA_OT_brush_depth(bpy.types.Operator):
         if brush.depth <= 0 and volume is not None and context.region_data is not None:
             tip = brush_tip(context, volume, (event.mouse_region_x, event.mouse_region_y))
             if tip is not None:
-                brush.depth = painting.view_depth(tip[0], np.array(context.region_data.view_matrix))
+                brush.depth = geometry.view_depth(tip[0], np.array(context.region_data.view_matrix))
         return self.execute(context)
 
     def execute(self, context):
@@ -141,14 +142,13 @@ def _draw_lines(rings, color):
 def tip_rings():
     """World rings of the tip: the ball a click encloses (three great circles) and its footprint
     where it enters the visible surface."""
-    element = preview._element
+    ball, cursor = preview.tip_ball(), preview.cursor()
     rings = []
-    if element is not None and len(element.elements):
-        centre = np.linalg.inv(element.elements.world_to_local[0])[:3, 3]
+    if ball is not None:
         axes = np.eye(3)
-        rings += [_ring(centre, axes[a], axes[b], element.radius) for a, b in ((0, 1), (1, 2), (0, 2))]
-    if preview.cursor is not None and preview.cursor.footprint is not None:
-        point, normal, r = preview.cursor.footprint
+        rings += [_ring(ball.centre, axes[a], axes[b], ball.radius) for a, b in ((0, 1), (1, 2), (0, 2))]
+    if cursor is not None and cursor.footprint is not None:
+        point, normal, r = cursor.footprint
         n = np.asarray(normal) / np.linalg.norm(normal)
         a = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
         a /= np.linalg.norm(a)
@@ -158,10 +158,11 @@ def tip_rings():
 
 def cursor_ring():
     """The brush circle on screen around the mouse (region pixels), or None."""
-    if preview.cursor is None:
+    cursor = preview.cursor()
+    if cursor is None:
         return None
-    x, y = preview.cursor.mouse
-    ring = _ring((x, y, 0.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), preview.cursor.radius_px)[:, :2]
+    x, y = cursor.mouse
+    ring = _ring((x, y, 0.0), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), cursor.radius_px)[:, :2]
     return np.ascontiguousarray(ring)
 
 

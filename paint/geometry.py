@@ -1,5 +1,6 @@
-"""bpy-free geometry of the paint tool: mouse rays, the painting plane, surface picking,
-surface normals, brush sizes and stroke spacing (thesis 3.3.2, 3.3.7).
+"""bpy-free geometry of the Envelope Brush: mouse rays, the painting plane, surface picking,
+surface normals, brush sizes, stroke spacing and the range eyedropper's range (thesis 3.3.2,
+3.3.7); the brush's defaults.
 
 Views are given as numpy 4x4 `view` (world -> view) and `proj` (view -> clip) matrices and
 a region size; pixel coordinates are Blender's region coordinates (origin bottom left).
@@ -8,6 +9,9 @@ a region size; pixel coordinates are Blender's region coordinates (origin bottom
 import numpy as np
 
 from ..volume.sampling import box_interval, trilinear
+
+FLAT_HEIGHT = 0.3      # the flat brush's thickness, a fraction of its radius (default)
+SPACING = 0.25         # distance between the elements of a drag, a fraction of the radius (default)
 
 
 def mouse_ray(px, py, view, proj, width, height):
@@ -134,6 +138,19 @@ def range_visibility(low, high):
     return visible
 
 
+def region_visibility(outside_drawn, inside_drawn, inside_at=None):
+    """visible(values, p) for surface_pick: the value sampled at each index position, asked of the
+    style of the region it lies in. outside_drawn, inside_drawn: data values -> bool array, what each
+    style draws (modes.visibility); inside_at: index positions -> bool array, True in the inside
+    region, or None where there is none."""
+    def visible(values, p):
+        v = trilinear(values, p)
+        if inside_at is None:
+            return outside_drawn(v)
+        return np.where(inside_at(p), inside_drawn(v), outside_drawn(v))
+    return visible
+
+
 def surface_normal(values, index_to_world, point, inside, radius_voxels=2.0):
     """Outward unit normal at a surface point: the smoothed gradient of the voxels near it
     that are inside the object.
@@ -175,3 +192,16 @@ def rotation_to(normal):
     w = 1.0 + c
     q = np.array([w, *axis])
     return tuple(q / np.linalg.norm(q))
+
+
+def range_around(values, index_to_world, point, data_range, radius_voxels=2):
+    """Visible range centred on the value at a world point, as wide as four local standard deviations
+    (at least 2% of the data range): the range eyedropper."""
+    world_to_index = np.linalg.inv(index_to_world)
+    p = world_to_index[:3, :3] @ np.asarray(point) + world_to_index[:3, 3]
+    centre = float(trilinear(values, p[None])[0])
+    lo = np.maximum(np.round(p).astype(int) - radius_voxels, 0)
+    hi = np.minimum(np.round(p).astype(int) + radius_voxels, np.array(values.shape) - 1)
+    spread = float(values[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].std())
+    width = max(4.0 * spread, 0.02 * (data_range[1] - data_range[0]))
+    return centre - width / 2, centre + width / 2

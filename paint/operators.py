@@ -1,18 +1,19 @@
 """Painting the envelope: the stroke operator (explicit arguments, one undo step), the modal
 tool operator that gathers mouse input (or, in the brush's Grow Label mode, grows a label where
-it is clicked: grow_click), conversion to a mesh and the range eyedropper.
-Geometry lives in envelope/painting.py."""
+it is clicked: grow_click), the hover preview and the range eyedropper.
+Geometry lives in geometry.py, the picks in pick.py."""
 
 import bpy
 import numpy as np
 from bpy.props import BoolProperty, CollectionProperty, EnumProperty, FloatProperty, FloatVectorProperty
 
-from ..engine import envelope_data, framing, preview, snapshot, volume_cache
-from ..envelope import field, painting
-from .envelope_ops import EnvelopeOperator, active_envelope, ensure_envelope, envelope_threshold, is_linked
-from .volume_ops import VolumeOperator, active_volume
-
-MODES = [('FREEHAND', "Free-hand 3D", ""), ('SURFACE', "Surface 3D", ""), ('SCREEN', "Screen 2D", "")]
+from ..engine import snapshot
+from ..envelope import field
+from ..operators.envelope_ops import ensure_envelope, envelope_threshold, is_linked
+from ..operators.label_ops import grow_at, seed_in_view
+from ..operators.volume_ops import VolumeOperator, active_volume
+from . import geometry, pick, preview
+from .props import STROKE_MODES
 
 
 class MIDA_StrokePoint(bpy.types.PropertyGroup):
@@ -33,13 +34,6 @@ def stroke_entry(location=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0), radius=0.1, f
             "frame": tuple(frame)}
 
 
-def _volume_geometry(volume_obj):
-    entry = volume_cache.get(snapshot.volume_file(volume_obj.data), volume_obj.data.mida.grid_name)
-    if entry.error:
-        return None, None
-    return entry, np.array(volume_obj.matrix_world) @ entry.grid.index_to_object
-
-
 def region_view(context):
     """World->view, projection and size of the 3D view region in context."""
     rv3d, region = context.region_data, context.region
@@ -47,92 +41,18 @@ def region_view(context):
             region.width, region.height)
 
 
-def visibility_with_envelope(volume_obj, index_to_world):
-    """visible(values, index_positions) under the style of the region each position lies in (the
-    envelope's, or the shown labels' where they are the inside region, read as the renderer reads them)."""
-    settings = volume_obj.data.mida
-    outside, inside = settings.outside.to_style(), settings.inside.to_style()
-    elements = field.Elements.empty()
-    threshold = envelope_threshold(volume_obj)
-    label_at = None
-    if settings.region_source == 'LABELS':
-        entry, _ = _volume_geometry(volume_obj)
-        paths = snapshot.shown_labels(volume_obj.data)
-        region = volume_cache.label_region(entry, paths) if entry is not None and paths else None
-        if region is not None and region.mask is not None:
-            from ..reference.mida import label_lookup
-            label_at = label_lookup(region.mask)
-    else:
-        env = envelope_data.envelope_of(volume_obj)
-        if env is not None:
-            elements = envelope_data.family_elements(env, bpy.data.objects)
-    from ..volume.sampling import trilinear
-
-    def visible(values, p):
-        v = trilinear(values, p)
-        is_in = np.zeros(len(p), bool)
-        if label_at is not None:
-            is_in = label_at(p)
-        elif len(elements):
-            world = p @ index_to_world[:3, :3].T + index_to_world[:3, 3]
-            is_in = field.field(elements, world) > threshold
-        low = np.where(is_in, inside.low, outside.low)
-        high = np.where(is_in, inside.high, outside.high)
-        return (v >= low) & (v <= high) & (high > low)
-    return visible, outside
-
-
 def brush_tip(context, volume_obj, mouse, brush=None):
-    """(world location, world radius, normal) of the brush tip under the mouse, or None."""
-    brush = brush or context.scene.mida.brush
-    view, proj, width, height = region_view(context)
-    return tip_for_view(volume_obj, mouse, brush, view, proj, width, height)
-
-
-def tip_for_view(volume_obj, mouse, brush, view, proj, width, height):
-    entry, index_to_world = _volume_geometry(volume_obj)
-    if entry is None:
+    """(world location, world radius, normal) of the brush tip under the mouse, or None; the
+    cursor follows it."""
+    tip = pick.tip_for_view(volume_obj, mouse, brush or context.scene.mida.brush, *region_view(context))
+    if tip is None:
         return None
-    px, py = mouse
-    origin, direction, length = painting.mouse_ray(px, py, view, proj, width, height)
-    corners = framing.box_corners(index_to_world, entry.grid.shape)
-
-    def radius_at(depth):
-        if brush.use_scene_radius:
-            return brush.scene_radius
-        return painting.world_radius(px, py, brush.radius, depth, view, proj, width, height)
-
-    if brush.mode == 'SURFACE':
-        visible, outside = visibility_with_envelope(volume_obj, index_to_world)
-        hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
-        if hit is not None:
-            point, _ = hit
-            normal = painting.surface_normal(entry.grid.values, index_to_world, point,
-                                             lambda block: block >= outside.low)
-            location = point + brush.penetration * direction
-            radius = radius_at(painting.view_depth(location, view))
-            normal = normal if normal is not None else -direction
-            # depth cue: where the tip sphere cuts the surface (a circle in the tangent plane)
-            footprint_r = float(np.sqrt(max(radius ** 2 - brush.penetration ** 2, 0.0)))
-            radius_px = painting.pixel_radius(px, py, radius, painting.view_depth(location, view),
-                                              view, proj, width, height)
-            preview.cursor = preview.Cursor(tuple(mouse), radius_px, (point, normal, footprint_r))
-            return location, radius, normal
-    # free-hand (and surface mode off the volume): the painting plane
-    if brush.depth > 0:
-        depth = brush.depth
-    else:
-        nearest = min(painting.view_depth(c, view) for c in corners)
-        depth = painting.default_depth(corners, view, proj, margin=radius_at(max(nearest, 1e-6)))
-    location = painting.on_painting_plane(px, py, depth, view, proj, width, height)
-    radius = radius_at(depth)
-    preview.cursor = preview.Cursor(tuple(mouse), painting.pixel_radius(px, py, radius, depth, view, proj,
-                                                                        width, height))
-    return location, radius, -direction
+    preview.set_cursor(tip.cursor)
+    return tip.location, tip.radius, tip.normal
 
 
-def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spacing=0.25,
-               stiffness=field.DEFAULT_STIFFNESS):
+def add_stroke(volume_obj, points, negative=False, flat=False, height=geometry.FLAT_HEIGHT,
+               spacing=geometry.SPACING, stiffness=field.DEFAULT_STIFFNESS):
     """Add metaball elements along a stroke to the volume's envelope; returns the number added.
 
     points: (world location, normal, radius), radius that of the ball each point encloses (the
@@ -146,7 +66,7 @@ def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spaci
     grow = field.element_radius(1.0, env.data.threshold, stiffness)     # ValueError: encloses nothing
     locations = np.array([p[0] for p in points], np.float64)
     radius = float(np.mean([p[2] for p in points]))
-    placed = painting.spaced_points(locations, max(spacing * radius, 1e-9)) if len(points) > 1 else locations
+    placed = geometry.spaced_points(locations, max(spacing * radius, 1e-9)) if len(points) > 1 else locations
     to_local = np.linalg.inv(np.array(env.matrix_world))
     scale = float(np.cbrt(abs(np.linalg.det(np.array(env.matrix_world)[:3, :3])))) or 1.0
     rotation_to_local = np.linalg.inv(np.array(env.matrix_world)[:3, :3] / scale)
@@ -161,7 +81,7 @@ def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spaci
         element.use_negative = negative
         if flat:
             local_normal = rotation_to_local @ np.asarray(normal, np.float64)
-            element.rotation = painting.rotation_to(local_normal)
+            element.rotation = geometry.rotation_to(local_normal)
             element.size_x = element.size_y = 1.0
             element.size_z = height
         count += 1
@@ -169,11 +89,11 @@ def add_stroke(volume_obj, points, negative=False, flat=False, height=0.3, spaci
     return count
 
 
-def add_screen_stroke(scene, frames, radius, negative=False, spacing=0.25):
+def add_screen_stroke(scene, frames, radius, negative=False, spacing=geometry.SPACING):
     """Add 2D envelope circles along a path of camera-frame positions; radius is the enclosed one
     (frame heights), the circles' falloff radius is larger to match."""
     path = np.array([[u, v, 0.0] for u, v in frames], np.float64)
-    placed = painting.spaced_points(path, max(spacing * radius, 1e-9)) if len(path) > 1 else path
+    placed = geometry.spaced_points(path, max(spacing * radius, 1e-9)) if len(path) > 1 else path
     falloff_radius = screen_falloff_radius(scene, radius)
     for u, v, _ in placed:
         stroke = scene.mida.screen_strokes.add()
@@ -194,12 +114,12 @@ class MIDA_OT_paint_stroke(VolumeOperator, bpy.types.Operator):
     bl_idname = "mida.paint_stroke"
     bl_label = "Envelope Stroke"
 
-    mode: EnumProperty(name="Mode", items=MODES, default='SURFACE')
+    mode: EnumProperty(name="Mode", items=STROKE_MODES, default='SURFACE')
     stroke: CollectionProperty(type=MIDA_StrokePoint, name="Stroke")
     negative: BoolProperty(name="Erase", default=False)
     flat: BoolProperty(name="Flat Brush", default=False)
-    height: FloatProperty(name="Height", default=0.3, min=0.01, max=1.0)
-    spacing: FloatProperty(name="Spacing", default=0.25, min=0.05, max=2.0)
+    height: FloatProperty(name="Height", default=geometry.FLAT_HEIGHT, min=0.01, max=1.0)
+    spacing: FloatProperty(name="Spacing", default=geometry.SPACING, min=0.05, max=2.0)
     stiffness: FloatProperty(name="Stiffness", default=field.DEFAULT_STIFFNESS, min=0.1, max=10.0)
 
     def execute(self, context):
@@ -228,7 +148,7 @@ def camera_frame_position(context, mouse):
     """Normalised camera-frame coordinates of a mouse position in the camera view."""
     scene = context.scene
     view, proj, width, height = region_view(context)
-    origin, direction, _ = painting.mouse_ray(*mouse, view, proj, width, height)
+    origin, direction, _ = geometry.mouse_ray(*mouse, view, proj, width, height)
     depsgraph = context.evaluated_depsgraph_get()
     from ..engine.render_engine import render_rect
     full, _ = render_rect(scene.render)
@@ -257,18 +177,18 @@ def _update_preview(context, volume_obj, mouse, negative):
             return None
         frame = camera_frame_position(context, mouse)
         radius = brush.radius / max(context.region.height, 1)
-        preview.set_circle(frame, screen_falloff_radius(context.scene, radius), negative=negative)
-        preview.cursor = preview.Cursor(tuple(mouse), brush.radius)
+        preview.show_circle(frame, screen_falloff_radius(context.scene, radius), negative=negative)
+        preview.set_cursor(preview.Cursor(tuple(mouse), brush.radius))
         return (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), radius, frame
     tip = brush_tip(context, volume_obj, mouse, brush)
     if tip is None:
         return None
     location, radius, normal = tip
     flat = brush.flat and brush.mode == 'SURFACE'
-    preview.set_element(volume_obj.name, location, radius, threshold=envelope_threshold(volume_obj),
-                        kind=field.ELLIPSOID if flat else field.BALL,
-                        negative=negative, size=(1.0, 1.0, brush.height),
-                        rotation=painting.rotation_to(normal) if flat else (1, 0, 0, 0))
+    preview.show_element(volume_obj.name, location, radius, threshold=envelope_threshold(volume_obj),
+                         kind=field.ELLIPSOID if flat else field.BALL,
+                         negative=negative, size=(1.0, 1.0, brush.height),
+                         rotation=geometry.rotation_to(normal) if flat else (1, 0, 0, 0))
     return tuple(location), tuple(normal), radius, (0.0, 0.0)
 
 
@@ -277,14 +197,13 @@ def grow_click(context, volume_obj, mouse, view=None):
     `mouse` and grows a label there (mida.grow_label, the brush's connectivity and Inside Envelope).
     view: (world->view, projection, width, height), default the context's 3D view region.
     Returns (the grow's result, a message for the user, empty where it ran)."""
-    from . import label_ops
     view, proj, width, height = region_view(context) if view is None else view
-    location = label_ops.seed_in_view(volume_obj, mouse, view, proj, width, height)
+    location = seed_in_view(volume_obj, mouse, view, proj, width, height)
     if location is None:
         return {'CANCELLED'}, "nothing visible under the cursor"
     brush = context.scene.mida.brush
     try:
-        result = label_ops.grow_at(volume_obj, location, brush.grow_connectivity, brush.grow_use_envelope)
+        result = grow_at(volume_obj, location, brush.grow_connectivity, brush.grow_use_envelope)
     except RuntimeError as exc:     # without a window, bpy.ops raises what the grow reported
         return {'CANCELLED'}, str(exc).removeprefix("Error: ").strip()
     return result, ""
@@ -359,39 +278,6 @@ class MIDA_OT_paint(bpy.types.Operator):
                                   height=brush.height, spacing=brush.spacing)
 
 
-class MIDA_OT_envelope_to_mesh(EnvelopeOperator, bpy.types.Operator):
-    """Convert the active volume's envelope to a mesh object (for other renders or 3D printing)"""
-    bl_idname = "mida.envelope_to_mesh"
-    bl_label = "Convert Envelope to Mesh"
-
-    def execute(self, context):
-        env = active_envelope(context)
-        depsgraph = context.evaluated_depsgraph_get()
-        mesh = bpy.data.meshes.new_from_object(env.evaluated_get(depsgraph))
-        if len(mesh.vertices) == 0:
-            bpy.data.meshes.remove(mesh)
-            self.report({'ERROR'}, "the envelope is empty")
-            return {'CANCELLED'}
-        obj = bpy.data.objects.new(f"{env.name}Mesh", mesh)
-        obj.matrix_world = env.matrix_world
-        context.collection.objects.link(obj)
-        return {'FINISHED'}
-
-
-def range_around(values, index_to_world, point, data_range, radius_voxels=2):
-    """Visible range centred on the value at point, as wide as four local standard deviations
-    (at least 2% of the data range)."""
-    from ..volume.sampling import trilinear
-    world_to_index = np.linalg.inv(index_to_world)
-    p = world_to_index[:3, :3] @ np.asarray(point) + world_to_index[:3, 3]
-    centre = float(trilinear(values, p[None])[0])
-    lo = np.maximum(np.round(p).astype(int) - radius_voxels, 0)
-    hi = np.minimum(np.round(p).astype(int) + radius_voxels, np.array(values.shape) - 1)
-    spread = float(values[lo[0]:hi[0] + 1, lo[1]:hi[1] + 1, lo[2]:hi[2] + 1].std())
-    width = max(4.0 * spread, 0.02 * (data_range[1] - data_range[0]))
-    return centre - width / 2, centre + width / 2
-
-
 class MIDA_OT_pick_range(VolumeOperator, bpy.types.Operator):
     """Click a structure to set the visible range of a region around its value"""
     bl_idname = "mida.pick_range"
@@ -404,28 +290,27 @@ class MIDA_OT_pick_range(VolumeOperator, bpy.types.Operator):
 
     def invoke(self, context, event):
         obj = active_volume(context)
-        entry, index_to_world = _volume_geometry(obj)
+        entry, index_to_world = pick.volume_geometry(obj)
         if entry is None:
             self.report({'ERROR'}, "the volume could not be loaded")
             return {'CANCELLED'}
         view, proj, width, height = region_view(context)
-        origin, direction, length = painting.mouse_ray(event.mouse_region_x, event.mouse_region_y,
+        origin, direction, length = geometry.mouse_ray(event.mouse_region_x, event.mouse_region_y,
                                                        view, proj, width, height)
-        visible, _ = visibility_with_envelope(obj, index_to_world)
-        hit = painting.surface_pick(entry.grid.values, index_to_world, origin, direction, length, visible)
+        hit = pick.first_visible(obj, entry.grid.values, index_to_world, origin, direction, length)
         if hit is None:
             self.report({'WARNING'}, "nothing visible under the cursor")
             return {'CANCELLED'}
-        self.location = hit[0]
+        self.location = hit
         return self.execute(context)
 
     def execute(self, context):
         obj = active_volume(context)
-        entry, index_to_world = _volume_geometry(obj)
+        entry, index_to_world = pick.volume_geometry(obj)
         if entry is None:
             self.report({'ERROR'}, "the volume could not be loaded")
             return {'CANCELLED'}
-        low, high = range_around(entry.grid.values, index_to_world, self.location,
+        low, high = geometry.range_around(entry.grid.values, index_to_world, self.location,
                                  (entry.grid.value_min, entry.grid.value_max))
         style = obj.data.mida.inside if self.region == 'INSIDE' else obj.data.mida.outside
         style.range_low, style.range_high = low, high
@@ -433,7 +318,6 @@ class MIDA_OT_pick_range(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_StrokePoint, MIDA_OT_paint_stroke, MIDA_OT_brush_hover, MIDA_OT_paint, MIDA_OT_envelope_to_mesh,
-           MIDA_OT_pick_range)
+classes = (MIDA_StrokePoint, MIDA_OT_paint_stroke, MIDA_OT_brush_hover, MIDA_OT_paint, MIDA_OT_pick_range)
 
 register, unregister = bpy.utils.register_classes_factory(classes)
