@@ -173,7 +173,7 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
 
     def to_style(self):
         mode = modes.MODES[self.mode]
-        uses_ramp = "ramp" in mode.properties and (self.use_ramp or self.mode != "mida")
+        uses_ramp = "ramp" in mode.properties and (self.use_ramp or not mode.ramp_optional)
         return RegionStyle(self.range_low, self.range_high, tuple(self.base_color), self.gamma,
                            self.opacity, self.brightness, self.brightness_floor, mode=self.mode,
                            iso_value=self.iso_value, absorption=self.absorption,
@@ -182,7 +182,7 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
                            specular=self.specular, shininess=self.shininess,
                            gradient_opacity=self.gradient_opacity,
                            ramp=self.ramp_points() if uses_ramp else (),
-                           tf2d=tuple(r.as_tuple() for r in self.tf2d) if self.mode == "dvr2d" else ())
+                           tf2d=tuple(r.as_tuple() for r in self.tf2d) if "tf2d" in mode.properties else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
               "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp", "shade", "light_source", "ambient",

@@ -77,7 +77,7 @@ def pack_block(layout, values):
     return np.concatenate(parts).astype(np.float32)
 
 
-# The functions a mode's GLSL file defines, prefixed by its name (gpu_shaders/modes/mida.glsl):
+# The functions every mode's GLSL file defines, prefixed by its name (gpu_shaders/modes/mida.glsl):
 # (return type, name, parameters after the region flag, arguments)
 MODE_FUNCTIONS = (
     ("bool", "sees", "Style s, vec2 min_max", "s, min_max"),
@@ -85,19 +85,54 @@ MODE_FUNCTIONS = (
     ("float", "accumulate", "inout Composite acc, Style s, float v, Sample x", "acc, s, v, x"),
     ("bool", "stops_on_opacity", "Style s", "s"),
 )
+# and those a mode defines where it has them: the region dispatch calls them for the modes that do
+OPTIONAL_FUNCTIONS = (
+    ("bool", "settled", "Composite acc"),     # its state says no later sample changes what it adds
+    ("void", "finish", "inout Composite acc"),  # after the march, once per ray
+)
+STATE_SLOT = "MODE_STATES\n"     # where march_common.glsl's Composite takes the modes' state members
 
 
-FINISH_FIRST = ("iso",)
+def state_type(mode):
+    """The GLSL struct of a mode's per-ray state: MidaState, declared in modes/mida.glsl with its
+    init, mida_init(), and held as the Composite's member acc.mida."""
+    return f"{mode[0].upper()}{mode[1:]}State"
 
 
-def finish_order(outside_mode, inside_mode):
-    """The order of the regions' finishes (the numpy twin keeps the same)."""
-    return sorted(dict.fromkeys((outside_mode, inside_mode)), key=lambda mode: mode not in FINISH_FIRST)
+def mode_source(mode):
+    """(its state struct, "" for a mode without; the rest) of a mode's GLSL file: the struct goes
+    before the Composite, the functions after it."""
+    text = source(f"modes/{mode}.glsl")
+    found = re.search(rf"^struct {state_type(mode)} \{{\n.*?^\}};\n", text, re.M | re.S)
+    if found is None:
+        return "", text
+    return found.group(0), text[:found.start()] + text[found.end():]
+
+
+def mode_defines(mode, function):
+    """Whether a mode's GLSL file defines <mode>_<function>."""
+    return re.search(rf"^\w+\s+{mode}_{function}\s*\(", source(f"modes/{mode}.glsl"), re.M) is not None
+
+
+def _settled(outside_mode, inside_mode):
+    """regions_settled's expression: may the ray stop once A >= OPAQUE_ENOUGH? When each region's mode
+    stops on opacity alone (the march's uniform booleans) or its state has settled."""
+    settles = {m for m in (outside_mode, inside_mode) if mode_defines(m, "settled")}
+    if not settles:
+        return "stop_on_opacity"
+    if outside_mode == inside_mode:      # (outside_stops || S) && (inside_stops || S)
+        return f"stop_on_opacity || {outside_mode}_settled(acc)"
+    terms = [f"({region}_stops || {mode}_settled(acc))" if mode in settles else f"{region}_stops"
+             for region, mode in (("outside", outside_mode), ("inside", inside_mode))]
+    return f"stop_on_opacity || ({' && '.join(terms)})"
 
 
 def region_dispatch(outside_mode, inside_mode):
-    """GLSL that sends each region's samples to its mode: region_<function>(bool inside, ...)
-    for each of MODE_FUNCTIONS, and regions_finish() calling each mode's finish once."""
+    """GLSL that sends each region's samples to its mode: region_<function>(bool inside, ...) for
+    each of MODE_FUNCTIONS; and for the pass's modes: regions_init (each state's init),
+    regions_settled (the early termination's rule), composite_scale_deferred (the weights of the
+    colours deferred to a finish) and regions_finish (each mode's finish once, modes.finish_order)."""
+    from .. import modes
     lines = [f"/* region dispatch (gpu_shaders.region_dispatch): outside {outside_mode}, inside {inside_mode} */"]
     for kind, name, params, args in MODE_FUNCTIONS:
         if outside_mode == inside_mode:
@@ -105,19 +140,35 @@ def region_dispatch(outside_mode, inside_mode):
         else:
             body = f"inside ? {inside_mode}_{name}({args}) : {outside_mode}_{name}({args})"
         lines.append(f"{kind} region_{name}(bool inside, {params})\n{{\n  return {body};\n}}")
+    used = list(dict.fromkeys((outside_mode, inside_mode)))
+    inits = "".join(f"  acc.{mode} = {mode}_init();\n" for mode in used if mode_source(mode)[0])
+    lines.append(f"void regions_init(inout Composite acc)\n{{\n{inits}}}")
+    lines.append("bool regions_settled(Composite acc, bool stop_on_opacity, bool outside_stops, bool inside_stops)"
+                 f"\n{{\n  return {_settled(outside_mode, inside_mode)};\n}}")
+    scaled = "".join(f"  acc.{mode}.deferred_w *= beta;\n" for mode in used if modes.MODES[mode].defers_colour)
+    lines.append(f"void composite_scale_deferred(inout Composite acc, float beta)\n{{\n{scaled}}}")
     # modes whose finish completes a sample of the march (the isosurface's deferred hit) go first, so
     # that the others' finishes (MIDA's MIP blend) see it as if it had been added during the march
-    order = finish_order(outside_mode, inside_mode)
-    finishes = "".join(f"  {mode}_finish(acc);\n" for mode in order)
+    finishes = "".join(f"  {mode}_finish(acc);\n" for mode in modes.finish_order(outside_mode, inside_mode)
+                       if mode_defines(mode, "finish"))
     lines.append(f"void regions_finish(inout Composite acc)\n{{\n{finishes}}}")
     return "\n\n".join(lines) + "\n"
 
 
 def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
-    """The ray march's fragment source for the regions' modes and the volume's bricks."""
-    modes = [f"modes/{mode}.glsl" for mode in dict.fromkeys((outside_mode, inside_mode))]
-    return "\n".join([source("march_common.glsl", *modes), region_dispatch(outside_mode, inside_mode),
-                      brick_dispatch(bricks),
+    """The ray march's fragment source for the regions' modes and the volume's bricks: the state
+    of those modes alone is compiled in (their structs, then the Composite's members)."""
+    used = list(dict.fromkeys((outside_mode, inside_mode)))
+    parts = {mode: mode_source(mode) for mode in used}
+    states = [mode for mode in used if parts[mode][0]]
+    common = source("march_common.glsl")
+    if common.count(STATE_SLOT) != 1:
+        raise ValueError("march_common.glsl: the Composite needs one MODE_STATES line")
+    members = "".join(f"  {state_type(mode)} {mode};\n" for mode in states)
+    types = "".join(parts[mode][0] for mode in states)
+    return "\n".join([f"/* the per-ray state of the pass's modes ({', '.join(used)}) */\n{types}",
+                      common.replace(STATE_SLOT, members), *(parts[mode][1] for mode in used),
+                      region_dispatch(outside_mode, inside_mode), brick_dispatch(bricks),
                       source("envelope.glsl", "labels.glsl", "layers.glsl", "mida_raymarch.frag")])
 
 

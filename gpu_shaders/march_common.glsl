@@ -159,36 +159,33 @@ vec2 visible_interval(Ray r)
   return vec2(t_visible, t_visible_end);
 }
 
-/* What the ray has gathered, front to back. The running maximum is MIDA's (and sets the early
- * termination rule); it carries across regions, as the colour does. Modes that composite once at
- * the end (MIP, MinIP) and the isosurface keep their per-ray state here too. */
+/* What the ray has gathered, front to back: premultiplied colour, opacity and the first visible
+ * depth, carried across regions; then the per-ray state of each mode the pass draws, a member
+ * named after the mode (acc.<mode>: its struct <Mode>State, declared with its init in
+ * modes/<mode>.glsl).
+ * gpu_shaders.raymarch_source writes in the members of the pass's modes alone: llvmpipe pays for
+ * state it carries. */
 struct Composite {
   vec3 C;                        /* premultiplied colour */
   float A;                       /* opacity */
   float depth;                   /* view depth of the first visible sample, FAR_DEPTH until one */
-  float fmax;                    /* MIDA: running maximum of the normalised value */
-  vec3 mip_c;                    /* colour of the sample that set it */
-  float mip_gamma;               /* and its region's MIP share (gamma > 0) */
-  float peak;                    /* MIP: the highest normalised value */
-  vec3 peak_c;                   /* and its colour */
-  float fmin;                    /* MinIP: the lowest normalised value, 2 until one */
-  vec3 min_c;                    /* and its colour */
-  bool iso_hit;                  /* isosurface: the ray has hit it, at the sample below */
-  float deferred_w;              /* the weight in C of a colour a mode adds in its finish (the
-                                    isosurface's hit: (1 - A) a); whatever scales C scales it */
-  vec3 iso_p;                    /* the hit sample: index position, step, ray parameter, */
-  vec3 iso_dp;
-  float iso_t;
-  int iso_row;                   /* its region (Style.lut_row), */
-  bool iso_first;                /* whether it set the depth, */
-  vec3 iso_origin;               /* and the ray (world) */
-  vec3 iso_dir;
+MODE_STATES
 };
+
+/* Written by gpu_shaders.region_dispatch for the pass's modes: */
+void regions_init(inout Composite acc);        /* each mode's state as its <mode>_init leaves it */
+/* Whatever scales C (MIDA's beta) scales with it the colour some mode adds in its finish: the
+ * weight deferred_w of each mode in use that defers a colour (Mode.defers_colour, the isosurface). */
+void composite_scale_deferred(inout Composite acc, float beta);
 
 Composite composite_empty()
 {
-  return Composite(vec3(0.0), 0.0, FAR_DEPTH, 0.0, vec3(0.0), 0.0, 0.0, vec3(0.0), 2.0, vec3(0.0), false,
-                   0.0, vec3(0.0), vec3(0.0), 0.0, 0, false, vec3(0.0), vec3(0.0));
+  Composite acc;
+  acc.C = vec3(0.0);
+  acc.A = 0.0;
+  acc.depth = FAR_DEPTH;
+  regions_init(acc);
+  return acc;
 }
 
 /* Composite a sample of colour c and opacity a front to back (DVR's step, the envelope surface). */
@@ -208,13 +205,16 @@ void blend_under(inout Composite acc, vec4 rgba, Ray r, float t)
   }
 }
 
-/* A region's style: two vec4 that its mode packs (modes/<mode>.py pack) and reads, and the row of
- * the pass's lookup texture that holds the region's colour ramp (0 outside, 1 inside); params is
- * a third vec4 for the modes that need more. */
+/* A region's style: the vec4 that its mode packs (modes/<mode>.py pack: range and color, params
+ * and gains for the modes that need more) and reads, the shading capability's two (modes/shading.py
+ * pack: lighting = (shaded, gradient-opacity weight, scene lights, 0), shading = Blinn-Phong's
+ * ambient, diffuse, specular, shininess), and the row of the pass's lookup texture that holds the
+ * region's colour ramp (0 outside, 1 inside). */
 struct Style {
   vec4 range;
   vec4 color;
   vec4 params;
+  vec4 lighting;
   vec4 shading;
   vec4 gains;
   int lut_row;
@@ -235,10 +235,10 @@ bool interval_visible(vec2 interval, float inverse_width, float v)
 
 Style region_style(bool inside)
 {
-  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, frame.inside_shading,
-                        frame.inside_gains, 1)
-                : Style(frame.outside_range, frame.outside_color, frame.outside_params, frame.outside_shading,
-                        frame.outside_gains, 0);
+  return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, frame.inside_lighting,
+                        frame.inside_shading, frame.inside_gains, 1)
+                : Style(frame.outside_range, frame.outside_color, frame.outside_params, frame.outside_lighting,
+                        frame.outside_shading, frame.outside_gains, 0);
 }
 
 /* One sample as a mode's accumulate sees it. */
@@ -328,17 +328,17 @@ vec3 blinn_phong(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_ligh
   return result;
 }
 
-/* A shading mode's sample colour and opacity factor at x: params.y shades, params.z modulates the
- * opacity by the gradient's magnitude (a uniform choice of the style, so every pixel takes the same
+/* A shading mode's sample colour and opacity factor at x: lighting.x shades, lighting.y modulates
+ * the opacity by the gradient's magnitude (a uniform choice of the style, so every pixel takes the same
  * branch; WITH_SHADING compiles it in). */
 vec3 shade_sample(Style s, Sample x, vec3 c, inout float alpha_factor)
 {
 #ifdef WITH_SHADING    /* compiled in only where a style shades: llvmpipe would pay for it at every sample */
-  if (s.params.y > 0.5 || s.params.z > 0.0) {
+  if (s.lighting.x > 0.5 || s.lighting.y > 0.0) {
     vec3 g = index_gradient(x.p);
-    alpha_factor = gradient_opacity(g, s.params.z, s.range.z);
-    if (s.params.y > 0.5) {
-      c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.params.w > 0.5);
+    alpha_factor = gradient_opacity(g, s.lighting.y, s.range.z);
+    if (s.lighting.x > 0.5) {
+      c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.lighting.z > 0.5);
     }
   }
 #endif

@@ -1,6 +1,7 @@
 /* Per volume pass uniforms (std140: vec4 and mat4 only), the one source of the block's layout:
  * gpu_shaders.frame_layout reads it, engine/frame.py pack_uniforms packs it by name. A region's
- * <region>_range and <region>_color are packed by its mode (modes/<mode>.py pack). */
+ * <region>_* members are packed by its mode (modes/<mode>.py pack) and its shading
+ * capability (modes/shading.py pack). */
 struct MidaFrame {
   mat4 ndc_to_world;
   mat4 world_to_index;
@@ -19,13 +20,15 @@ struct MidaFrame {
   vec4 outside_range;     /* the region's style, packed by its mode; MIDA: low, high,
                              1 / (high - low) or 0 when invisible, gamma */
   vec4 outside_color;     /* MIDA: compensated base colour, opacity scale */
-  vec4 outside_params;    /* a mode's further numbers (MIDA: 1 with a colour ramp); shading modes:
-                             y 1 when shaded, z gradient-opacity weight, w 1 for the scene's lights */
-  vec4 outside_shading;   /* Blinn-Phong ambient, diffuse, specular, shininess */
+  vec4 outside_params;    /* a mode's further numbers (MIDA: 1 with a colour ramp) */
+  vec4 outside_lighting;  /* the shading modes' (modes/shading.py pack): 1 when shaded, gradient-opacity
+                             weight, 1 for the scene's lights, 0 */
+  vec4 outside_shading;   /* and Blinn-Phong's ambient, diffuse, specular, shininess */
   vec4 outside_gains;     /* MIDA: x the MIP colour's gain over the accumulated colour's */
   vec4 inside_range;
   vec4 inside_color;
   vec4 inside_params;
+  vec4 inside_lighting;
   vec4 inside_shading;
   vec4 inside_gains;
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */

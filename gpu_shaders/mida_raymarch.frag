@@ -1,7 +1,8 @@
 /* Ray march of one volume, composited over the passes behind it (prev_*).
  * gpu_shaders.raymarch_source puts it together, in this order: march_common.glsl (ray, sampling,
- * cells, depth, the Composite), the modes of the two regions (modes/<mode>.glsl), the region
- * dispatch it writes for them (region_sees, region_visible, region_accumulate, ...), envelope.glsl,
+ * cells, depth, the Composite with the state of the pass's modes), the modes of the two regions
+ * (modes/<mode>.glsl), the region dispatch it writes for them (region_sees, region_visible,
+ * region_accumulate, regions_settled, regions_finish, ...), envelope.glsl,
  * labels.glsl and layers.glsl, then this file. Its defines pick the variant: WITH_ENVELOPE compiles the 3D
  * envelope in, WITH_SURFACE its surface as well (llvmpipe pays for code in the loop even where
  * it is skipped), WITH_LABELS the labels as the inside region instead of the 3D envelope
@@ -10,7 +11,7 @@
  * whose rays miss what the pass draws: there the march would blend only the mesh layers, which
  * blend_layers_behind blends alike).
  * Samples are classified inside or outside the envelopes and drawn with that region's style and
- * mode; the Composite (the colour, MIDA's running maximum) carries across regions.
+ * mode; the Composite (the colour, each mode's state) carries across regions.
  * The numpy twin is reference/mida.py. */
 
 /* The march: samples on the grid t_enter + (k + jitter) step, clipped to the box of the cells some
@@ -28,8 +29,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   float exponent = frame.march.y;
   float jit = frame.march.z > 0.5 ? pixel_jitter(uvec2(full_px), uint(frame.march.w)) : 0.0;
   int max_steps = int(frame.dims.w);
-  bool stop_on_opacity = region_stops_on_opacity(false, region_style(false))
-                         && region_stops_on_opacity(true, region_style(true));
+  /* whether each region's mode may stop the ray on opacity alone: uniform, asked once */
+  bool outside_stops = region_stops_on_opacity(false, region_style(false));
+  bool inside_stops = region_stops_on_opacity(true, region_style(true));
+  bool stop_on_opacity = outside_stops && inside_stops;
 
   bool inside = in_screen_envelope;
   float t_cross = NO_HIT;   /* the next envelope crossing */
@@ -110,7 +113,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       if (acc.depth == FAR_DEPTH && a > 0.0) {
         acc.depth = view_depth(ray, t);
       }
-      if (acc.A >= OPAQUE_ENOUGH && (acc.fmax >= 1.0 || stop_on_opacity)) {
+      if (acc.A >= OPAQUE_ENOUGH && regions_settled(acc, stop_on_opacity, outside_stops, inside_stops)) {
         return;     /* nothing behind can change the pixel, not even the events */
       }
     }

@@ -2,15 +2,19 @@
 
 A mode is three files, named by the mode: its registry entry modes/<name>.py
 (MODE: the properties it reads, how it packs its style into the uniform block,
-the values it can see, its panel rows), its GLSL gpu_shaders/modes/<name>.glsl
-(classify and accumulate, see gpu_shaders.MODE_FUNCTIONS) and its numpy twin
-reference/modes/<name>.py (the same functions). Adding one adds its name to
-NAMES and touches no other mode: docs/modes.md.
+the values it can see, its panel rows, the capabilities it declares), its GLSL
+gpu_shaders/modes/<name>.glsl (its per-ray state and init, classify, accumulate,
+finish: gpu_shaders.MODE_FUNCTIONS) and its numpy twin reference/modes/<name>.py
+(the same functions). Adding one adds its name to NAMES and touches no other
+mode; nothing outside these files names it (tests/test_modes.py checks):
+docs/modes.md.
 """
 
 from dataclasses import dataclass
 import importlib
 from typing import Callable
+
+from .shading import Shading
 
 NAMES = ("mida", "dvr", "dvr2d", "mip", "minip", "iso", "hidden")          # the registered modes, in the order the UI lists them
 
@@ -27,8 +31,20 @@ class Mode:
     lut: Callable = None   # RegionStyle -> (LUT_SIZE, 4) float32 or None: its colour ramp (modes/ramp.py), if it reads one
     lut2d: Callable = None  # RegionStyle -> (TF2D_SIZE, TF2D_SIZE, 4) float32: its 2D transfer function (modes/tf2d.py)
     features: Callable = None   # RegionStyle -> set of ray march defines the style needs compiled in
-                                # (WITH_SHADING, WITH_RAMP): llvmpipe pays for code in the loop even
-                                # where a uniform branch skips it
+                                # (WITH_RAMP; its shading's WITH_SHADING comes from its capability):
+                                # llvmpipe pays for code in the loop even where a uniform branch skips it
+    shading: Shading = None           # its shading capability, or None: the registry adds the properties,
+                                      # packs the members (lighting, shading), draws the rows
+    defers_colour: bool = False  # its finish adds a colour of the march (the isosurface's hit, shaded once
+                                 # per ray): its state's deferred_w is that colour's weight in C, which
+                                 # whatever scales C scales too (composite_scale_deferred); it finishes
+                                 # first, so that the others' finishes see the colour as part of C
+    ramp_optional: bool = False  # the style's use_ramp switches its colour ramp on (MIDA); a mode with
+                                 # "ramp" among its properties otherwise always reads it
+
+    def __post_init__(self):
+        if self.shading is not None:     # its properties include its capability's (once: replace() re-runs this)
+            object.__setattr__(self, "properties", tuple(dict.fromkeys(self.properties + self.shading.properties)))
 
 
 def range_intervals(style):
@@ -49,6 +65,20 @@ MODES = {name: importlib.import_module(f"{__name__}.{name}").MODE for name in NA
 def of_style(style):
     """The Mode that draws a RegionStyle."""
     return MODES[style.mode]
+
+
+def draw_style(layout, style):
+    """A style's rows of the style panel: its mode's own, then its capabilities'."""
+    mode = of_style(style)
+    mode.draw(layout, style)
+    if mode.shading is not None:
+        mode.shading.draw(layout, style)
+
+
+def finish_order(outside_mode, inside_mode):
+    """The modes of a pass in the order of their finishes (the shader's regions_finish, the twin's):
+    those that defer a colour of the march first (Mode.defers_colour)."""
+    return sorted(dict.fromkeys((outside_mode, inside_mode)), key=lambda name: not MODES[name].defers_colour)
 
 
 def visibility(style):
@@ -93,9 +123,16 @@ def features(styles):
         mode = of_style(style)
         if mode.features:
             names |= set(mode.features(style))
+        if mode.shading is not None:
+            names |= mode.shading.features(style)
     return sorted(names)
 
 
 def pack_region(region, style, data_range):
-    """The uniform block members of a region ("outside", "inside"), as its mode packs them."""
-    return {f"{region}_{member}": value for member, value in of_style(style).pack(style, data_range).items()}
+    """The uniform block members of a region ("outside", "inside"), as its mode and its shading
+    capability pack them."""
+    mode = of_style(style)
+    members = mode.pack(style, data_range)
+    if mode.shading is not None:
+        members.update(mode.shading.pack(style))
+    return {f"{region}_{member}": value for member, value in members.items()}

@@ -1,7 +1,8 @@
 """DVR with a 1D transfer function (colour ramp): the registry entry. GLSL: gpu_shaders/modes/dvr.glsl;
 numpy twin: reference/modes/dvr.py."""
 
-from . import Mode, ramp, shading
+from . import Mode, ramp
+from .shading import Shading
 
 
 def _intervals(style):
@@ -14,7 +15,7 @@ def pack(style, data_range):
     intervals = _intervals(style)
     hull = [intervals[0][0], intervals[-1][1]] if intervals else [1.0, 0.0]
     return {"range": [style.low, style.high, style.inverse_width() if intervals else 0.0, style.absorption],
-            "color": [*hull, 0.0, 0.0], "params": shading.params(style), "shading": shading.coefficients(style)}
+            "color": [*hull, 0.0, 0.0]}
 
 
 def lut(style):
@@ -32,10 +33,9 @@ def draw(layout, style):
     col.prop(style, "range_high", text="High")
     ramp.draw(layout, style)
     layout.prop(style, "absorption")
-    shading.draw(layout, style)
 
 
 MODE = Mode(name="dvr", label="DVR (1D TF)", description="Direct volume rendering with a colour ramp over the "
             "range (colour and opacity); opacity as absorption per unit length",
-            properties=("range_low", "range_high", "ramp", "base_color", "absorption", *shading.PROPERTIES),
-            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, features=shading.features)
+            properties=("range_low", "range_high", "ramp", "base_color", "absorption"),
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, shading=Shading())

@@ -1,7 +1,8 @@
 """DVR with a 2D transfer function (value x gradient magnitude): the registry entry. GLSL:
 gpu_shaders/modes/dvr2d.glsl; numpy twin: reference/modes/dvr2d.py."""
 
-from . import Mode, shading, tf2d
+from . import Mode, tf2d
+from .shading import Shading
 
 
 def _hull(style):
@@ -13,8 +14,7 @@ def _hull(style):
 def pack(style, data_range):
     hull = _hull(style)
     return {"range": [style.low, style.high, style.inverse_width() if hull else 0.0, style.absorption],
-            "color": [*(hull or (1.0, 0.0)), 0.0, 0.0], "params": shading.params(style),
-            "shading": shading.coefficients(style)}
+            "color": [*(hull or (1.0, 0.0)), 0.0, 0.0]}
 
 
 def lut2d(style):
@@ -38,13 +38,10 @@ def draw(layout, style):
     col.operator("mida.tf_rectangle_add", icon='ADD', text="")
     col.operator("mida.tf_rectangle_remove", icon='REMOVE', text="")
     layout.prop(style, "absorption")
-    layout.prop(style, "shade")
-    if style.shade:
-        shading.draw(layout, style, always=True)
 
 
 MODE = Mode(name="dvr2d", label="DVR (2D TF)", description="Direct volume rendering with a 2D transfer function: "
             "rectangles in value x gradient magnitude, each with a colour and opacity",
-            properties=("range_low", "range_high", "tf2d", "absorption", "shade", "light_source", "ambient",
-                        "diffuse", "specular", "shininess"),
-            pack=pack, visible_intervals=visible_intervals, draw=draw, lut2d=lut2d)
+            properties=("range_low", "range_high", "tf2d", "absorption"),
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut2d=lut2d,
+            shading=Shading(gradient_opacity=False))     # its accumulate shades with the gradient it reads anyway

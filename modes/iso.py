@@ -2,13 +2,13 @@
 
 import math
 
-from . import Mode, shading
+from . import Mode
+from .shading import Shading
 
 
 def pack(style, data_range):
     return {"range": [style.iso_value, 0.0, 0.0, 0.0],
-            "color": [*map(float, style.base_color), style.opacity],
-            "params": shading.params(style, shaded=True), "shading": shading.coefficients(style)}
+            "color": [*map(float, style.base_color), style.opacity]}
 
 
 def visible_intervals(style):
@@ -20,11 +20,11 @@ def draw(layout, style):
     layout.prop(style, "iso_value")
     layout.prop(style, "base_color")
     layout.prop(style, "opacity", slider=True)
-    shading.draw(layout, style, always=True)
 
 
 MODE = Mode(name="iso", label="Isosurface", description="The first surface where the value reaches the iso "
             "value, refined by bisection, shaded by its gradient",
-            properties=("iso_value", "base_color", "opacity", "light_source", "ambient", "diffuse", "specular",
-                        "shininess"),
-            pack=pack, visible_intervals=visible_intervals, draw=draw)
+            properties=("iso_value", "base_color", "opacity"),
+            pack=pack, visible_intervals=visible_intervals, draw=draw,
+            shading=Shading(switch=False, gradient_opacity=False),      # shaded in its finish, once per ray
+            defers_colour=True)

@@ -3,7 +3,8 @@ numpy twin: reference/modes/mida.py."""
 
 import numpy as np
 
-from . import Mode, draw_range, ramp, range_intervals, shading
+from . import Mode, draw_range, ramp, range_intervals
+from .shading import Shading
 
 
 def pack(style, data_range):
@@ -12,8 +13,7 @@ def pack(style, data_range):
         color = style.compensation_gain(*data_range) * np.ones(3)
     return {"range": [style.low, style.high, style.inverse_width(), style.gamma],
             "color": [color[0], color[1], color[2], style.opacity],
-            "params": shading.params(style, 1.0 if style.use_ramp else 0.0),
-            "shading": shading.coefficients(style),
+            "params": [1.0 if style.use_ramp else 0.0, 0.0, 0.0, 0.0],
             "gains": [style.mip_ratio(*data_range), 0.0, 0.0, 0.0]}
 
 
@@ -39,12 +39,12 @@ def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "brightness", text="Brightness")
     col.prop(style, "brightness_floor", text="Floor")
-    shading.draw(layout, style)
 
 
 MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference accumulation: gamma -1 is "
             "direct volume rendering, 0 MIDA, +1 maximum intensity projection",
             properties=("range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
-                        "brightness_floor", "use_ramp", "ramp", *shading.PROPERTIES),
+                        "brightness_floor", "use_ramp", "ramp"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut,
-            features=lambda style: shading.features(style) | ({"WITH_RAMP"} if style.use_ramp else set()))
+            features=lambda style: {"WITH_RAMP"} if style.use_ramp else set(), shading=Shading(),
+            ramp_optional=True)

@@ -1,30 +1,61 @@
-"""What the shading modes (MIDA, DVR, isosurface) pack and draw for their Blinn-Phong shading, and
-the scene's lights as the uniform block holds them. bpy-free; the GLSL is march_common.glsl
-(blinn_phong, shade_sample), the numpy twin reference/shading.py."""
+"""Shading, a capability a mode declares in its registry entry (Mode.shading = Shading(...)):
+Blinn-Phong by the volume's gradient, lit by a headlight or the scene's lights. The registry adds
+its properties to the mode's, packs its uniform members and draws its panel rows (modes/__init__.py);
+the mode's GLSL reads them as Style.lighting and Style.shading (march_common.glsl blinn_phong,
+shade_sample; numpy twin reference/shading.py). Also the scene's lights as the uniform block holds
+them. bpy-free."""
 
+from dataclasses import dataclass
 import math
 
 import numpy as np
 
 from ..constants import MAX_LIGHTS
 
-PROPERTIES = ("shade", "light_source", "ambient", "diffuse", "specular", "shininess", "gradient_opacity")
+LIGHT_PROPERTIES = ("light_source", "ambient", "diffuse", "specular", "shininess")
 
 
-def features(style):
-    """WITH_SHADING where the style shades or modulates its opacity by the gradient."""
-    return {"WITH_SHADING"} if style.shade or style.gradient_opacity > 0.0 else set()
+@dataclass(frozen=True)
+class Shading:
+    """How a mode shades (the lighting capability's switches)."""
+    switch: bool = True             # the style's `shade` turns it on; False: always shaded, no switch
+    gradient_opacity: bool = True   # the style's gradient_opacity may modulate the sample's opacity too:
+                                    # both run per sample in shade_sample, compiled in (WITH_SHADING)
+                                    # only where the style shades or modulates
 
+    @property
+    def properties(self):
+        """The MIDA_RegionStyle properties it reads."""
+        return (("shade",) if self.switch else ()) + LIGHT_PROPERTIES + \
+            (("gradient_opacity",) if self.gradient_opacity else ())
 
-def coefficients(style):
-    return [style.ambient, style.diffuse, style.specular, max(style.shininess, 1.0)]
+    def shaded(self, style):
+        return bool(style.shade) if self.switch else True
 
+    def features(self, style):
+        """WITH_SHADING where shade_sample has work: the style shades or modulates its opacity."""
+        if self.gradient_opacity and (self.shaded(style) or style.gradient_opacity > 0.0):
+            return {"WITH_SHADING"}
+        return set()
 
-def params(style, first=0.0, shaded=None):
-    """(first, shaded, gradient-opacity weight, scene lights): a shading mode's params member."""
-    shaded = style.shade if shaded is None else shaded
-    return [first, 1.0 if shaded else 0.0, float(style.gradient_opacity),
-            1.0 if style.light_source == "SCENE" else 0.0]
+    def pack(self, style):
+        """The uniform members: lighting = (shaded, gradient-opacity weight, scene lights, 0),
+        shading = (ambient, diffuse, specular, shininess)."""
+        weight = float(style.gradient_opacity) if self.gradient_opacity else 0.0
+        return {"lighting": [1.0 if self.shaded(style) else 0.0, weight,
+                             1.0 if style.light_source == "SCENE" else 0.0, 0.0],
+                "shading": [style.ambient, style.diffuse, style.specular, max(style.shininess, 1.0)]}
+
+    def draw(self, layout, style):
+        """Its rows of the style panel, after the mode's own."""
+        if self.switch:
+            layout.prop(style, "shade")
+        if self.shaded(style):
+            col = layout.column(align=True)
+            for name in LIGHT_PROPERTIES:
+                col.prop(style, name)
+        if self.gradient_opacity:
+            layout.prop(style, "gradient_opacity", slider=True)
 
 
 def light_uniforms(lights):
@@ -48,17 +79,3 @@ def light_uniforms(lights):
     return {"lights": [float(len(used)), 0.0, 0.0, 0.0], "light_pos": pos.ravel(), "light_color": color.ravel(),
             "light_dir": direction.ravel()}
 
-
-def draw(layout, style, always=False):
-    """The shading rows of a style's panel (always: the mode always shades, no switch)."""
-    if not always:
-        layout.prop(style, "shade")
-    if always or style.shade:
-        col = layout.column(align=True)
-        col.prop(style, "light_source")
-        col.prop(style, "ambient")
-        col.prop(style, "diffuse")
-        col.prop(style, "specular")
-        col.prop(style, "shininess")
-    if not always:
-        layout.prop(style, "gradient_opacity", slider=True)

@@ -3,6 +3,7 @@
 import bpy
 from bpy.props import EnumProperty, StringProperty
 
+from .. import modes
 from ..engine.ranges import set_ranges_from_histogram
 
 
@@ -64,7 +65,7 @@ def new_style_ramp(style, name="MIDA Ramp"):
     elements[0].position, elements[0].color = 0.0, (r, g, b, 0.0)
     elements[1].position, elements[1].color = 1.0, (r, g, b, 1.0)
     style.ramp = texture
-    if style.mode == "mida":
+    if modes.of_style(style).ramp_optional:     # switch the new ramp on where the mode has a switch
         style.use_ramp = True
     return texture
 

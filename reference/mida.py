@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import modes
-from ..gpu_shaders import finish_order
+from ..modes import finish_order
 from ..constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 # the runtime's sampling helpers, which the reference samples with (and its users import from here)
 from ..volume.sampling import box_interval, field_search_step, trilinear  # noqa: F401
@@ -186,24 +186,18 @@ def _rays(n, index_to_world, view, proj, full_size, rect, meshes, use_jitter, fr
 @dataclass
 class Composite:
     """What the rays have gathered, per pixel (the shader's Composite): premultiplied colour and
-    opacity, the first visible depth, and MIDA's running maximum, carried across regions."""
+    opacity and the first visible depth, carried across regions; and the state of each mode in use
+    (states[name], its twin's init), as the shader's acc.<name>."""
     C: np.ndarray
     A: np.ndarray
     depth: np.ndarray
-    fmax: np.ndarray
-    mip_c: np.ndarray
-    mip_gamma: np.ndarray
-    peak: np.ndarray                  # MIP: the highest normalised value and its colour
-    peak_c: np.ndarray
-    fmin: np.ndarray                  # MinIP: the lowest, 2 until one, and its colour
-    min_c: np.ndarray
-    iso_hit: np.ndarray               # isosurface: the ray has hit it
+    states: dict
 
     @classmethod
-    def empty(cls, shape):
-        return cls(np.zeros(shape + (3,)), np.zeros(shape), np.full(shape, FAR_DEPTH), np.zeros(shape),
-                   np.zeros(shape + (3,)), np.zeros(shape), np.zeros(shape), np.zeros(shape + (3,)),
-                   np.full(shape, 2.0), np.zeros(shape + (3,)), np.zeros(shape, bool))
+    def empty(cls, shape, twins=()):
+        """Nothing gathered; the states of the twins (name: module) that keep one."""
+        return cls(np.zeros(shape + (3,)), np.zeros(shape), np.full(shape, FAR_DEPTH),
+                   {name: twin.init(shape) for name, twin in dict(twins).items() if hasattr(twin, "init")})
 
     def composite_sample(self, rows, c, a):
         """Samples of colour c (m, 3) and opacity a (m,) composited front to back on the rays of rows."""
@@ -402,14 +396,14 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
         in_screen = screen_values(screen, rays.origin, rays.direction) > 0
     field_at = _field_lookup(envelope, n) if envelope is not None else None
 
-    acc = Composite.empty(shape)
+    # each region: its mode's name and twin, and the style as that mode reads it
+    drawn = [(s.mode, twin, twin.style(s, data_range)) for twin, s in ((modes.get(s.mode), s) for s in (style, inside))]
+    acc = Composite.empty(shape, {name: twin for name, twin, _ in drawn})
+    stops = [twin.stops_on_opacity(s) for _, twin, s in drawn]
     alive = rays.t_enter < rays.t_exit
     label_at = label_lookup(labels) if labels is not None else None
     regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step, label_at)
     events = Events(acc, rays, regions, envelope, meshes, values.shape)
-    # each region: its mode's twin and the style as that mode reads it
-    drawn = [(mode, mode.style(s, data_range)) for mode, s in ((modes.get(s.mode), s) for s in (style, inside))]
-    stop_on_opacity = all(mode.stops_on_opacity(s) for mode, s in drawn)
 
     k = 0
     while alive.any():
@@ -426,22 +420,29 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
         samples = Samples(p, step * rays.d_i[rows], ti, step, exponent, rays.direction[rows], values,
                           rays.world_to_index, rays, rows, tuple(lights))
         a = np.zeros(len(ti))
-        for region, (mode, s) in enumerate(drawn):
+        for region, (name, twin, s) in enumerate(drawn):
             sel = np.flatnonzero(is_in == bool(region))
-            sel = sel[mode.visible(s, v[sel])]
-            a[sel] = mode.accumulate(acc, (rows[0][sel], rows[1][sel]), s, v[sel], samples.take(sel))
+            sel = sel[twin.visible(s, v[sel])]
+            a[sel] = twin.accumulate(acc, acc.states.get(name), (rows[0][sel], rows[1][sel]), s, v[sel],
+                                     samples.take(sel))
         first = (a > 0) & (acc.depth[rows] == FAR_DEPTH)
         acc.depth[rows] = np.where(first, rays.depth(rows, ti), acc.depth[rows])
-        done = ((acc.fmax[rows] >= 1.0) | stop_on_opacity) & (acc.A[rows] >= OPAQUE_ENOUGH)
+        # opaque, and each region's mode stops on opacity alone or its state has settled (the shader's
+        # regions_settled)
+        done = acc.A[rows] >= OPAQUE_ENOUGH
+        for (name, twin, _), stop in zip(drawn, stops):
+            if not stop:
+                done &= twin.settled(acc.states[name])[rows] if hasattr(twin, "settled") else False
         alive[rows[0][done], rows[1][done]] = False
         events.terminated[rows[0][done], rows[1][done]] = True
         k += 1
     # behind the last sample: the crossings up to t_exit (only those were kept) and the layers
     # in front of t_exit, unless the ray stopped early; then each mode's finish, then the layers left
     events.run(np.full(shape, np.inf), ~events.terminated, rays.t_exit)
-    twins = {s.mode: mode for (mode, _), s in zip(drawn, (style, inside))}
+    twins = {name: twin for name, twin, _ in drawn}
     for name in finish_order(style.mode, inside.mode):    # the shader's order (the isosurface first)
-        twins[name].finish(acc)
+        if hasattr(twins[name], "finish"):
+            twins[name].finish(acc, acc.states.get(name))
     if meshes is not None:
         events.run(np.full(shape, np.inf), np.ones(shape, bool))     # layers behind the volume
         opaque = np.isfinite(meshes.opaque_t)

@@ -1,6 +1,7 @@
 """The mode registry (modes/), the shader's modules and variants, the shared constants as defines,
 and the uniform block a style packs itself into."""
 
+import dataclasses
 import itertools
 import os
 import re
@@ -36,11 +37,18 @@ def test_every_mode_has_its_glsl_numpy_twin_and_entry(name):
     mode = modes.MODES[name]
     assert mode.name == name and mode.label and mode.description
     defined = glsl_functions(glsl(f"modes/{name}.glsl"))
-    wanted = {f"{name}_{function}" for _, function, _, _ in gpu_shaders.MODE_FUNCTIONS} | {f"{name}_finish"}
+    wanted = {f"{name}_{function}" for _, function, _, _ in gpu_shaders.MODE_FUNCTIONS}
     assert wanted <= defined, f"missing in modes/{name}.glsl: {sorted(wanted - defined)}"
     twin = reference_modes.get(name)
     missing = [f for f in reference_modes.FUNCTIONS if not callable(getattr(twin, f, None))]
     assert not missing, f"reference/modes/{name}.py lacks {missing}"
+    # the optional steps: the shader and the twin have the same ones
+    state, _ = gpu_shaders.mode_source(name)
+    assert bool(state) == (f"{name}_init" in defined) == callable(getattr(twin, "init", None)), name
+    for _, function, _ in gpu_shaders.OPTIONAL_FUNCTIONS:
+        if function != "finish" or not mode.defers_colour:    # the twin adds a deferred colour at once
+            assert (f"{name}_{function}" in defined) == callable(getattr(twin, function, None)), function
+    assert mode.defers_colour == bool(re.search(r"\bfloat deferred_w;", state))
     for field in ("pack", "visible_intervals", "draw"):
         assert callable(getattr(mode, field))
 
@@ -85,9 +93,107 @@ def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, na
     drawn = []
     # every state of the style's switches (a ramp on or off, a ramp texture or none, shading on or off)
     for use_ramp, ramp, shade in itertools.product((False, True), (None, object()), (False, True)):
-        style = SimpleNamespace(use_ramp=use_ramp, ramp=ramp, shade=shade, range_low=0.0, range_high=1.0)
-        mode.draw(Layout(drawn), style)
+        style = SimpleNamespace(mode=name, use_ramp=use_ramp, ramp=ramp, shade=shade, range_low=0.0,
+                                range_high=1.0)
+        modes.draw_style(Layout(drawn), style)
     assert sorted(set(drawn)) == sorted(mode.properties)
+
+
+def python_files_outside_the_modes():
+    """The extension's .py files, but for the modes' own (modes/, reference/modes/), the tests and
+    the benchmarks (which name modes to test and time them)."""
+    root = os.path.dirname(SHADERS)
+    for folder, subfolders, files in os.walk(root):
+        rel = os.path.relpath(folder, root)
+        if rel.split(os.sep)[0] in {".venv", ".git", "tests", "bench", "modes", "wheels"} or \
+                rel == os.path.join("reference", "modes"):
+            subfolders[:] = []
+            continue
+        yield from (os.path.join(folder, f) for f in files if f.endswith(".py"))
+
+
+def mode_name_comparisons(path):
+    """(line, name) of each comparison (==, !=, in, not in) of a registered mode's name as a literal."""
+    import ast
+    found = []
+    for node in ast.walk(ast.parse(open(path, encoding="utf-8").read(), path)):
+        if isinstance(node, ast.Compare):
+            for side in (node.left, *node.comparators):
+                literals = side.elts if isinstance(side, (ast.Tuple, ast.List, ast.Set)) else [side]
+                found += [(node.lineno, c.value) for c in literals
+                          if isinstance(c, ast.Constant) and c.value in modes.NAMES]
+    return found
+
+
+def test_no_mode_is_named_outside_its_files(tmp_path):
+    """What sets a mode apart is a property of its registry entry (Mode.ramp_optional, lut2d,
+    defers_colour, shading, ...), never a comparison of its name elsewhere."""
+    found = [f"{os.path.relpath(path, os.path.dirname(SHADERS))}:{line} compares {name!r}"
+             for path in python_files_outside_the_modes() for line, name in mode_name_comparisons(path)]
+    assert not found, "\n".join(found)
+    planted = tmp_path / "planted.py"          # the scan sees each form of comparison
+    planted.write_text('a = s.mode == "mida"\nb = "dvr2d" != s.mode\nc = s.mode in ("x", "iso")\n'
+                       'd = s.mode not in {"hidden"}\ne = s.mode == "mida_paint"\n')
+    assert [name for _, name in mode_name_comparisons(planted)] == ["mida", "dvr2d", "iso", "hidden"]
+
+
+def test_each_mode_state_lives_in_its_own_files():
+    """The Composite (shader and twin) holds the colour, opacity and depth alone; a mode's per-ray
+    state is a struct in its own GLSL file, read only there, and a State in its own twin; a pass
+    compiles in the state of its modes alone."""
+    common = glsl("march_common.glsl")
+    body = re.search(r"^struct Composite \{\n(.*?)^\};", common, re.M | re.S).group(1)
+    assert re.findall(r"^\s*\w+\s+(\w+);", body, re.M) == ["C", "A", "depth"]
+    assert gpu_shaders.STATE_SLOT in body
+    assert [f.name for f in dataclasses.fields(mida.Composite)] == ["C", "A", "depth", "states"]
+    sources = [f for f in os.listdir(SHADERS) if f.endswith((".glsl", ".frag"))]
+    sources += [f"modes/{f}" for f in os.listdir(os.path.join(SHADERS, "modes"))]
+    stateful = []
+    for name in modes.NAMES:
+        state, _ = gpu_shaders.mode_source(name)
+        if state:
+            stateful.append(name)
+            assert callable(reference_modes.get(name).init)
+        for file in sources:
+            text = glsl(file)
+            if file != f"modes/{name}.glsl":
+                assert not re.search(rf"\bacc\.{name}\.|\b{gpu_shaders.state_type(name)}\b", text), (name, file)
+    assert set(stateful) == {"mida", "mip", "minip", "iso"}
+    # where a mode reads state, it reads its own
+    for file in (f"modes/{f}" for f in os.listdir(os.path.join(SHADERS, "modes"))):
+        read = set(re.findall(r"\bacc\.(\w+)\.", glsl(file)))
+        assert read <= {file[len("modes/"):-len(".glsl")]}, (file, read)
+    # the state of the pass's modes alone: DVR carries none, MIDA with MIP theirs
+    assert "struct MidaState" not in gpu_shaders.raymarch_source("dvr", "dvr")
+    assert "  MidaState mida;" not in gpu_shaders.raymarch_source("dvr", "dvr")
+    both = gpu_shaders.raymarch_source("mida", "mip")
+    assert both.count("struct MidaState") == 1 and "  MipState mip;" in both and "IsoState" not in both
+
+
+@pytest.mark.parametrize("outside, inside, rule", [
+    ("dvr", "dvr", "stop_on_opacity"),
+    ("mida", "mida", "stop_on_opacity || mida_settled(acc)"),
+    ("mida", "iso", "stop_on_opacity || ((outside_stops || mida_settled(acc)) && inside_stops)"),
+    ("iso", "mida", "stop_on_opacity || (outside_stops && (inside_stops || mida_settled(acc)))"),
+])
+def test_the_early_termination_rule_is_written_for_the_pass_modes(outside, inside, rule):
+    """A ray may stop once opaque where each region's mode stops on opacity alone or its state has
+    settled (MIDA: the running maximum at the top); no mode is named in the march."""
+    assert f"  return {rule};\n" in gpu_shaders.region_dispatch(outside, inside)
+    assert "fmax" not in glsl("mida_raymarch.frag")
+
+
+def test_finishes_and_deferred_colours_follow_the_entries():
+    """A mode that defers a colour finishes first and has its deferred weight scaled with C;
+    modes without a finish are not called."""
+    assert modes.finish_order("mida", "iso") == ["iso", "mida"]
+    assert modes.finish_order("mip", "minip") == ["mip", "minip"]
+    assert [m for m in modes.NAMES if modes.MODES[m].defers_colour] == ["iso"]
+    text = gpu_shaders.region_dispatch("mida", "iso")
+    assert text.index("iso_finish(acc);") < text.index("mida_finish(acc);")
+    assert "acc.iso.deferred_w *= beta;" in text
+    assert "deferred_w" not in gpu_shaders.region_dispatch("mida", "dvr")
+    assert "_finish(acc);" not in gpu_shaders.region_dispatch("dvr", "hidden")
 
 
 def test_common_shader_code_reaches_the_modes_only_through_the_region_dispatch():
@@ -179,7 +285,6 @@ def test_style_packs_itself_where_the_layout_says():
 
 def test_a_mode_packs_only_its_members(monkeypatch):
     """Members a region's mode does not pack are zeros; one the block does not have is refused."""
-    import dataclasses
     mida_mode = modes.MODES["mida"]
     monkeypatch.setitem(modes.MODES, "range_only", dataclasses.replace(
         mida_mode, name="range_only", pack=lambda style, data_range: {"range": [1.0, 2.0, 3.0, 4.0]}))
@@ -273,7 +378,6 @@ def test_regions_with_different_modes(empty_scene, tmp_path, monkeypatch, fresh_
     """Outside and inside drawn by two modes in one variant (the dispatch's two-mode path): a test
     mode 'swap', MIDA with the colour's channels reversed and no finish of its own, draws the
     inside; GPU and reference agree, and only the enclosed part changes."""
-    import dataclasses
     import types
     obj, scene = volume_scene(tmp_path, base_color=(1.0, 0.5, 0.1), gamma=0.5)
     obj.data.mida.inside.base_color = (1.0, 0.5, 0.1)
@@ -284,7 +388,9 @@ def test_regions_with_different_modes(empty_scene, tmp_path, monkeypatch, fresh_
     source = gpu_shaders.source
 
     def swap_glsl():
-        text = re.sub(r"\bmida_", "swap_", source("modes/mida.glsl")).replace("f * s.color.rgb", "f * s.color.bgr")
+        text = re.sub(r"\bmida_", "swap_", source("modes/mida.glsl"))
+        text = re.sub(r"\bMidaState\b", "SwapState", text.replace("acc.mida.", "acc.swap."))
+        text = text.replace("f * s.color.rgb", "f * s.color.bgr")
         return re.sub(r"(void swap_finish\(inout Composite acc\)\n\{).*?\n\}", r"\1\n}", text, flags=re.S)
 
     def with_swap(*names):
@@ -298,7 +404,9 @@ def test_regions_with_different_modes(empty_scene, tmp_path, monkeypatch, fresh_
     swap.__dict__.update({f: getattr(twin, f) for f in reference_modes.FUNCTIONS})
     swap.style = lambda style, data_range: dataclasses.replace(twin.style(style, data_range),
                                                                color=twin.style(style, data_range).color[::-1])
-    swap.finish = lambda acc: None
+    swap.__dict__.update({f: getattr(twin, f) for f in ("init", "settled")})
+    swap.finish = lambda acc, state: None
+    monkeypatch.setitem(modes.MODES, "swap", dataclasses.replace(modes.MODES["mida"], name="swap"))
     get = reference_modes.get
     monkeypatch.setattr(reference_modes, "get", lambda name: swap if name == "swap" else get(name))
     render_volume = mida.render_volume

@@ -93,8 +93,8 @@ def _draw_style(layout, style):
     row.operator("mida.window_preset_add", text="", icon='ADD')
     row.operator("mida.window_preset_add", text="", icon='REMOVE').remove_active = True
     layout.prop(style, "mode")
-    modes.of_style(style).draw(layout, style)      # the mode's own rows (modes/<mode>.py)
-    if style.mode == "dvr2d":
+    modes.draw_style(layout, style)      # the mode's rows and its capabilities' (modes/<mode>.py)
+    if modes.of_style(style).lut2d:
         # under the rectangles' list: the data in the 2D TF's axes, the rectangles laid over it
         histogram_images.draw_value_gradient_histogram(layout, style)
 

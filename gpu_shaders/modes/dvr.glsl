@@ -5,8 +5,8 @@
  * reference/modes/dvr.py; the style is packed by modes/dvr.py:
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, mu per world unit)
  *   color = (lowest and highest value where the ramp's opacity may be > 0 (hull), 0, 0)
- *   params = (0; shaded, gradient-opacity weight, scene lights); shading = (ambient, diffuse,
- *   specular, shininess) */
+ *   lighting, shading: its shading capability's (march_common.glsl shade_sample)
+ * It keeps no per-ray state and has no finish. */
 
 bool dvr_sees(Style s, vec2 min_max)
 {
@@ -31,8 +31,4 @@ float dvr_accumulate(inout Composite acc, Style s, float v, Sample x)
 bool dvr_stops_on_opacity(Style s)
 {
   return true;
-}
-
-void dvr_finish(inout Composite acc)
-{
 }

@@ -5,7 +5,8 @@
  * style is packed by modes/dvr2d.py:
  *   range = (low, high, 1 / (high - low) or 0 when nothing can be drawn, mu per world unit)
  *   color = (lowest and highest value a primitive with opacity > 0 covers (hull), 0, 0)
- *   params = (0; shaded, 0, scene lights); shading = (ambient, diffuse, specular, shininess) */
+ *   lighting, shading: its shading capability's (lighting.x: shaded, lighting.z: scene lights)
+ * It keeps no per-ray state and has no finish. */
 
 bool dvr2d_sees(Style s, vec2 min_max)
 {
@@ -36,8 +37,8 @@ float dvr2d_accumulate(inout Composite acc, Style s, float v, Sample x)
   vec3 g = index_gradient(x.p);
   vec4 rgba = dvr2d_lookup(s, (v - s.range.x) * s.range.z, 0.5 * length(g) * s.range.z);
   vec3 c = rgba.rgb;
-  if (s.params.y > 0.5) {
-    c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.params.w > 0.5);
+  if (s.lighting.x > 0.5) {
+    c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.lighting.z > 0.5);
   }
   float a = 1.0 - exp(-s.range.w * rgba.a * x.step);
   composite_sample(acc, c, a);
@@ -47,8 +48,4 @@ float dvr2d_accumulate(inout Composite acc, Style s, float v, Sample x)
 bool dvr2d_stops_on_opacity(Style s)
 {
   return true;
-}
-
-void dvr2d_finish(inout Composite acc)
-{
 }

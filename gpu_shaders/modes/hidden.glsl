@@ -1,4 +1,5 @@
-/* Hidden: the region draws nothing (carving). The numpy twin is reference/modes/hidden.py. */
+/* Hidden: the region draws nothing (carving), keeps no state, has no finish. The numpy twin is
+ * reference/modes/hidden.py. */
 
 bool hidden_sees(Style s, vec2 min_max)
 {
@@ -18,8 +19,4 @@ float hidden_accumulate(inout Composite acc, Style s, float v, Sample x)
 bool hidden_stops_on_opacity(Style s)
 {
   return true;
-}
-
-void hidden_finish(inout Composite acc)
-{
 }

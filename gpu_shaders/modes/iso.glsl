@@ -5,7 +5,26 @@
  * style is packed by modes/iso.py:
  *   range = (iso value, 0, 0, 0)
  *   color = (base colour, surface opacity)
- *   params = (0, 0, 0, scene lights); shading = (ambient, diffuse, specular, shininess) */
+ *   lighting, shading: its shading capability's (always shaded; lighting.z: scene lights) */
+
+/* The isosurface's per-ray state, acc.iso: the hit, kept for the finish. It defers the hit's colour
+ * (Mode.defers_colour): deferred_w is its weight in C, which whatever scales C scales too. */
+struct IsoState {
+  bool hit;                      /* the ray has hit it, at the sample below */
+  float deferred_w;              /* (1 - A) a at the hit */
+  vec3 p;                        /* the hit sample: index position, step, ray parameter, */
+  vec3 dp;
+  float t;
+  int row;                       /* its region (Style.lut_row), */
+  bool first;                    /* whether it set the depth, */
+  vec3 origin;                   /* and the ray (world) */
+  vec3 dir;
+};
+
+IsoState iso_init()
+{
+  return IsoState(false, 0.0, vec3(0.0), vec3(0.0), 0.0, 0, false, vec3(0.0), vec3(0.0));
+}
 
 bool iso_sees(Style s, vec2 min_max)
 {
@@ -22,19 +41,19 @@ bool iso_visible(Style s, float v)
  * The colour is linear in C, so adding (1 - A) a c at the end is the same sum. */
 float iso_accumulate(inout Composite acc, Style s, float v, Sample x)
 {
-  if (acc.iso_hit) {
+  if (acc.iso.hit) {
     return 0.0;
   }
-  acc.iso_hit = true;
+  acc.iso.hit = true;
   float a = s.color.a;
-  acc.deferred_w = (1.0 - acc.A) * a;
-  acc.iso_p = x.p;
-  acc.iso_dp = x.dp;
-  acc.iso_t = x.t;
-  acc.iso_row = s.lut_row;
-  acc.iso_first = acc.depth == FAR_DEPTH && a > 0.0;
-  acc.iso_origin = x.origin;
-  acc.iso_dir = x.dir;
+  acc.iso.deferred_w = (1.0 - acc.A) * a;
+  acc.iso.p = x.p;
+  acc.iso.dp = x.dp;
+  acc.iso.t = x.t;
+  acc.iso.row = s.lut_row;
+  acc.iso.first = acc.depth == FAR_DEPTH && a > 0.0;
+  acc.iso.origin = x.origin;
+  acc.iso.dir = x.dir;
   acc.A += (1.0 - acc.A) * a;
   return a;
 }
@@ -45,19 +64,19 @@ bool iso_stops_on_opacity(Style s)
 }
 
 /* The hit refined by bisection towards the grid point before it, shaded there, added to C; it sets
- * the depth where it was the first visible sample. Runs first among the finishes (region_dispatch),
- * as if it had been added at the hit. */
+ * the depth where it was the first visible sample. Runs first among the finishes (it defers a colour:
+ * modes.finish_order), as if it had been added at the hit. */
 void iso_finish(inout Composite acc)
 {
-  if (!acc.iso_hit) {
+  if (!acc.iso.hit) {
     return;
   }
-  Style s = region_style(acc.iso_row == 1);
+  Style s = region_style(acc.iso.row == 1);
   float back = -1.0;             /* the hit lies in (back, ahead] steps from the sample */
   float ahead = 0.0;
   for (int i = 0; i < BISECTION_STEPS; i++) {
     float mid = 0.5 * (back + ahead);
-    if (sample_volume(acc.iso_p + mid * acc.iso_dp) >= s.range.x) {
+    if (sample_volume(acc.iso.p + mid * acc.iso.dp) >= s.range.x) {
       ahead = mid;
     }
     else {
@@ -65,11 +84,11 @@ void iso_finish(inout Composite acc)
     }
   }
   float hit = 0.5 * (back + ahead);
-  float t = acc.iso_t + hit * frame.march.x;     /* Sample.step is the march's step */
-  vec3 c = blinn_phong(s.color.rgb, world_normal(index_gradient(acc.iso_p + hit * acc.iso_dp)),
-                       acc.iso_origin + t * acc.iso_dir, acc.iso_dir, s.shading, s.params.w > 0.5);
-  acc.C += acc.deferred_w * c;
-  if (acc.iso_first) {
-    acc.depth = -dot(frame.view_z_row, vec4(acc.iso_origin + t * acc.iso_dir, 1.0));
+  float t = acc.iso.t + hit * frame.march.x;     /* Sample.step is the march's step */
+  vec3 c = blinn_phong(s.color.rgb, world_normal(index_gradient(acc.iso.p + hit * acc.iso.dp)),
+                       acc.iso.origin + t * acc.iso.dir, acc.iso.dir, s.shading, s.lighting.z > 0.5);
+  acc.C += acc.iso.deferred_w * c;
+  if (acc.iso.first) {
+    acc.depth = -dot(frame.view_z_row, vec4(acc.iso.origin + t * acc.iso.dir, 1.0));
   }
 }

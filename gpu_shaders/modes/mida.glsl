@@ -4,10 +4,23 @@
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, gamma)
  *   color = (compensated base colour, opacity at the top of the range); with a colour ramp the
  *           base colour is the compensation gain, which multiplies the ramp's colour at f
- *   params = (1 with a colour ramp, else 0; shaded, gradient-opacity weight, scene lights)
- *   shading = (ambient, diffuse, specular, shininess)
+ *   params = (1 with a colour ramp, else 0; 0, 0, 0)
+ *   lighting, shading: its shading capability's (march_common.glsl Style, shade_sample)
  *   gains = (the MIP colour's gain over the accumulated colour's: no compensation at the MIP end, 0, 0, 0)
  * Shading changes the sample's colour c (and the gradient its opacity a); the accumulation is MIDA's. */
+
+/* MIDA's per-ray state, acc.mida (one for both regions where both are MIDA): the running maximum
+ * carries across regions, as the colour does. */
+struct MidaState {
+  float fmax;                    /* running maximum of the normalised value */
+  vec3 mip_c;                    /* colour of the sample that set it */
+  float mip_gamma;               /* and its region's MIP share (gamma > 0) */
+};
+
+MidaState mida_init()
+{
+  return MidaState(0.0, vec3(0.0), 0.0);
+}
 
 /* Classify a macro cell: can a value in [min_max.x, min_max.y] be visible? */
 bool mida_sees(Style s, vec2 min_max)
@@ -39,15 +52,15 @@ float mida_accumulate(inout Composite acc, Style s, float v, Sample x)
 #else                            /* the exponent is 1 (llvmpipe's pow was a sixth of the frame) */
   float a = 1.0 - max(1.0 - s.color.a * f * alpha_factor, 0.0);
 #endif
-  float delta = f > acc.fmax ? f - acc.fmax : 0.0;
+  float delta = f > acc.mida.fmax ? f - acc.mida.fmax : 0.0;
   float beta = 1.0 - delta * (1.0 + min(s.range.w, 0.0));
   acc.C = beta * acc.C + (1.0 - beta * acc.A) * a * c;
-  acc.deferred_w *= beta;        /* a colour still to be added to C is part of C */
+  composite_scale_deferred(acc, beta);     /* a colour still to be added to C is part of C */
   acc.A = beta * acc.A + (1.0 - beta * acc.A) * a;
-  if (f > acc.fmax) {
-    acc.fmax = f;
-    acc.mip_c = c * s.gains.x;
-    acc.mip_gamma = max(s.range.w, 0.0);
+  if (f > acc.mida.fmax) {
+    acc.mida.fmax = f;
+    acc.mida.mip_c = c * s.gains.x;
+    acc.mida.mip_gamma = max(s.range.w, 0.0);
   }
   return a;
 }
@@ -59,9 +72,16 @@ bool mida_stops_on_opacity(Style s)
   return s.range.w <= -1.0;
 }
 
+/* Once the running maximum is at the top of the range, no later sample lowers beta: the ray may
+ * stop on opacity whatever the gamma (region_dispatch's regions_settled). */
+bool mida_settled(Composite acc)
+{
+  return acc.mida.fmax >= 1.0;
+}
+
 /* After the march: blend the MIP of the ray once, with the gamma of the region that set the maximum. */
 void mida_finish(inout Composite acc)
 {
-  acc.C = mix(acc.C, acc.mip_c, acc.mip_gamma);
-  acc.A = mix(acc.A, acc.fmax, acc.mip_gamma);
+  acc.C = mix(acc.C, acc.mida.mip_c, acc.mida.mip_gamma);
+  acc.A = mix(acc.A, acc.mida.fmax, acc.mida.mip_gamma);
 }

@@ -4,6 +4,17 @@
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, 0)
  *   color = (base colour, 1) */
 
+/* MinIP's per-ray state, acc.minip. */
+struct MinipState {
+  float fmin;                    /* the lowest normalised value, 2 until one */
+  vec3 min_c;                    /* and its colour */
+};
+
+MinipState minip_init()
+{
+  return MinipState(2.0, vec3(0.0));
+}
+
 bool minip_sees(Style s, vec2 min_max)
 {
   return interval_sees(s.range.xy, s.range.z, min_max);
@@ -18,9 +29,9 @@ bool minip_visible(Style s, float v)
 float minip_accumulate(inout Composite acc, Style s, float v, Sample x)
 {
   float f = (v - s.range.x) * s.range.z;
-  if (f < acc.fmin) {
-    acc.fmin = f;
-    acc.min_c = f * s.color.rgb;
+  if (f < acc.minip.fmin) {
+    acc.minip.fmin = f;
+    acc.minip.min_c = f * s.color.rgb;
   }
   return 1.0;
 }
@@ -32,8 +43,8 @@ bool minip_stops_on_opacity(Style s)
 
 void minip_finish(inout Composite acc)
 {
-  if (acc.fmin <= 1.0) {
-    acc.C += (1.0 - acc.A) * acc.min_c;
+  if (acc.minip.fmin <= 1.0) {
+    acc.C += (1.0 - acc.A) * acc.minip.min_c;
     acc.A = 1.0;
   }
 }

@@ -1,9 +1,20 @@
 /* MIP (maximum intensity projection): the highest value of the range along the ray, composited
  * once at the end, under what the ray gathered in front (other regions' colour). Its own maximum
- * (Composite.peak), apart from MIDA's running maximum, whose ranges are other styles'. The numpy
+ * (acc.mip.peak), apart from MIDA's running maximum, whose ranges are other styles'. The numpy
  * twin is reference/modes/mip.py; the style is packed by modes/mip.py:
  *   range = (low, high, 1 / (high - low) or 0 when the range is empty, 0)
  *   color = (base colour, 0) */
+
+/* MIP's per-ray state, acc.mip. */
+struct MipState {
+  float peak;                    /* the highest normalised value */
+  vec3 peak_c;                   /* and its colour */
+};
+
+MipState mip_init()
+{
+  return MipState(0.0, vec3(0.0));
+}
 
 bool mip_sees(Style s, vec2 min_max)
 {
@@ -18,9 +29,9 @@ bool mip_visible(Style s, float v)
 float mip_accumulate(inout Composite acc, Style s, float v, Sample x)
 {
   float f = (v - s.range.x) * s.range.z;
-  if (f > acc.peak) {
-    acc.peak = f;
-    acc.peak_c = f * s.color.rgb;
+  if (f > acc.mip.peak) {
+    acc.mip.peak = f;
+    acc.mip.peak_c = f * s.color.rgb;
   }
   return f;
 }
@@ -33,6 +44,6 @@ bool mip_stops_on_opacity(Style s)
 
 void mip_finish(inout Composite acc)
 {
-  acc.C += (1.0 - acc.A) * acc.peak_c;
-  acc.A += (1.0 - acc.A) * acc.peak;
+  acc.C += (1.0 - acc.A) * acc.mip.peak_c;
+  acc.A += (1.0 - acc.A) * acc.mip.peak;
 }

@@ -1,10 +1,14 @@
 """The numpy twins of the modes: reference/modes/<name>.py holds the functions of
-gpu_shaders/modes/<name>.glsl (style, sees, visible, accumulate, stops_on_opacity, finish),
-written on arrays of samples. The registry (modes/) names the modes."""
+gpu_shaders/modes/<name>.glsl (style, sees, visible, accumulate, stops_on_opacity; where the mode
+has them, its per-ray state's init, settled and finish), written on arrays of samples. A mode's
+state is its own (State, made by init(shape)); the march hands it to the mode's functions
+(accumulate(acc, state, ...), finish(acc, state)), None for a mode without. The registry (modes/)
+names the modes."""
 
 import importlib
 
-FUNCTIONS = ("style", "sees", "visible", "accumulate", "stops_on_opacity", "finish")
+FUNCTIONS = ("style", "sees", "visible", "accumulate", "stops_on_opacity")
+OPTIONAL_FUNCTIONS = ("init", "settled", "finish")      # the shader's <Name>State and <name>_init, ...
 
 
 def range_sees(s, lo, hi):

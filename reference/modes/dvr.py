@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ...constants import LUT_SIZE
-from .. import shading
+from .. import ramp as ramp_table, shading
 
 
 @dataclass
@@ -21,18 +21,12 @@ class Style:
 
 def style(region_style, data_range):
     s = region_style
-    points = np.array(s.ramp_points(), np.float64)
-    x = np.linspace(0.0, 1.0, LUT_SIZE)
-    table = np.stack([np.interp(x, points[:, 0], points[:, 1 + c]) for c in range(4)], -1).astype(np.float32)
-    return Style(s.low, s.high, s.inverse_width(), s.absorption, table.astype(np.float64), s)
+    return Style(s.low, s.high, s.inverse_width(), s.absorption, ramp_table.table(s.ramp_points()), s)
 
 
 def ramp(s, f):
     """The texture's lookup: linear between texel centres, clamped."""
-    x = np.clip(f, 0.0, 1.0) * (LUT_SIZE - 1)
-    i = np.minimum(x.astype(np.int64), LUT_SIZE - 2)
-    w = (x - i)[:, None]
-    return (1 - w) * s.table[i] + w * s.table[i + 1]
+    return ramp_table.at(s.table, f)
 
 
 def _segments(s):
@@ -58,7 +52,7 @@ def visible(s, v):
     return inside & (ramp(s, (v - s.low) * s.inv_w)[:, 3] > 0)
 
 
-def accumulate(acc, rows, s, v, x):
+def accumulate(acc, state, rows, s, v, x):
     rgba = ramp(s, (v - s.low) * s.inv_w)
     c, factor = shading.shade_sample(s.shading, x, rgba[:, :3], s.inv_w)
     a = 1.0 - np.exp(-s.absorption * rgba[:, 3] * factor * x.step)
@@ -68,7 +62,3 @@ def accumulate(acc, rows, s, v, x):
 
 def stops_on_opacity(s):
     return True
-
-
-def finish(acc):
-    pass

@@ -74,7 +74,7 @@ def visible(s, v):
     return (v >= s.hull[0]) & (v <= s.hull[1])
 
 
-def accumulate(acc, rows, s, v, x):
+def accumulate(acc, state, rows, s, v, x):
     g = shading.index_gradient(x.values, x.p)
     rgba = lookup(s, (v - s.low) * s.inv_w, 0.5 * np.linalg.norm(g, axis=-1) * s.inv_w)
     c = rgba[:, :3]
@@ -89,7 +89,3 @@ def accumulate(acc, rows, s, v, x):
 
 def stops_on_opacity(s):
     return True
-
-
-def finish(acc):
-    pass

@@ -1,4 +1,4 @@
-"""Hidden's numpy twin (gpu_shaders/modes/hidden.glsl): the region draws nothing."""
+"""Hidden's numpy twin (gpu_shaders/modes/hidden.glsl): the region draws nothing, keeps no state."""
 
 import numpy as np
 
@@ -15,13 +15,9 @@ def visible(s, v):
     return np.zeros(np.shape(v), bool)
 
 
-def accumulate(acc, rows, s, v, x):
+def accumulate(acc, state, rows, s, v, x):
     return np.zeros(len(v))
 
 
 def stops_on_opacity(s):
     return True
-
-
-def finish(acc):
-    pass

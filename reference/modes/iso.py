@@ -1,6 +1,7 @@
 """The isosurface's numpy twin (gpu_shaders/modes/iso.glsl): the first sample at or above the iso
 value, refined by bisection towards the grid point before it, shaded. The shader adds the hit's
-colour in its finish (first among the finishes), the twin at once: the same sum."""
+colour in its finish (first among the finishes), the twin at once: the same sum, so the twin's state
+is the hit alone and it has no finish."""
 
 from dataclasses import dataclass
 
@@ -19,6 +20,16 @@ class Style:
     shading: object               # the RegionStyle, for its shading (reference/shading.py)
 
 
+@dataclass
+class State:
+    """Per pixel: whether the ray has hit the surface."""
+    hit: np.ndarray
+
+
+def init(shape):
+    return State(np.zeros(shape, bool))
+
+
 def style(region_style, data_range):
     s = region_style
     return Style(s.iso_value, np.asarray(s.base_color, np.float64), s.opacity, s)
@@ -32,9 +43,9 @@ def visible(s, v):
     return v >= s.iso
 
 
-def accumulate(acc, rows, s, v, x):
+def accumulate(acc, state, rows, s, v, x):
     a = np.zeros(len(v))
-    fresh = np.flatnonzero(~acc.iso_hit[rows])
+    fresh = np.flatnonzero(~state.hit[rows])
     if not len(fresh):
         return a
     r = (rows[0][fresh], rows[1][fresh])
@@ -55,7 +66,7 @@ def accumulate(acc, rows, s, v, x):
     A = acc.A[r]
     acc.C[r] = acc.C[r] + ((1 - A) * alpha)[:, None] * c
     acc.A[r] = A + (1 - A) * alpha
-    acc.iso_hit[r] = True
+    state.hit[r] = True
     if alpha > 0:
         depth = hits.depth(hits.t + hit * x.step)
         acc.depth[r] = np.where(acc.depth[r] == FAR_DEPTH, depth, acc.depth[r])
@@ -65,7 +76,3 @@ def accumulate(acc, rows, s, v, x):
 
 def stops_on_opacity(s):
     return True
-
-
-def finish(acc):
-    pass
