@@ -99,6 +99,30 @@ def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, na
     assert sorted(set(drawn)) == sorted(mode.properties)
 
 
+@pytest.mark.parametrize("name", modes.NAMES)
+def test_shading_is_a_capability_of_the_entry(name):
+    """A mode declares its shading (Mode.shading); the registry packs, draws and lists it, so no
+    mode's own file names a shading property or packs a shading member."""
+    from mida_paint.modes import shading
+    mode = modes.MODES[name]
+    with open(os.path.join(os.path.dirname(modes.__file__), f"{name}.py"), encoding="utf-8") as fh:
+        text = fh.read()
+    assert not re.search(r"[\"'](shade|light_source|ambient|diffuse|specular|shininess|gradient_opacity)[\"']", text)
+    style = RegionStyle(mode=name, shade=True, gradient_opacity=0.5, light_source="SCENE", shininess=20.0)
+    assert not {"lighting", "shading"} & set(mode.pack(style, (0.0, 1.0)))
+    packed = modes.pack_region("outside", style, (0.0, 1.0))
+    lights = set(shading.LIGHT_PROPERTIES)
+    if mode.shading is None:
+        assert "outside_lighting" not in packed and not lights & set(mode.properties)
+        return
+    assert lights <= set(mode.properties)
+    weight = 0.5 if mode.shading.gradient_opacity else 0.0
+    assert packed["outside_lighting"] == [1.0, weight, 1.0, 0.0]
+    assert packed["outside_shading"] == [style.ambient, style.diffuse, style.specular, 20.0]
+    unshaded = modes.pack_region("outside", dataclasses.replace(style, shade=False), (0.0, 1.0))
+    assert unshaded["outside_lighting"][0] == (0.0 if mode.shading.switch else 1.0)
+
+
 def python_files_outside_the_modes():
     """The extension's .py files, but for the modes' own (modes/, reference/modes/), the tests and
     the benchmarks (which name modes to test and time them)."""
