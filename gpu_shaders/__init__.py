@@ -122,9 +122,12 @@ def _settled(outside_mode, inside_mode):
         return "stop_on_opacity"
     if outside_mode == inside_mode:      # (outside_stops || S) && (inside_stops || S)
         return f"stop_on_opacity || {outside_mode}_settled(acc)"
-    terms = [f"({region}_stops || {mode}_settled(acc))" if mode in settles else f"{region}_stops"
-             for region, mode in (("outside", outside_mode), ("inside", inside_mode))]
-    return f"stop_on_opacity || ({' && '.join(terms)})"
+    if len(settles) == 1:                # (outside_stops || S) && inside_stops, written so that it
+        # folds to stop_on_opacity || S where the other mode always stops on opacity (a constant)
+        other = "inside" if outside_mode in settles else "outside"
+        return f"stop_on_opacity || ({other}_stops && {settles.pop()}_settled(acc))"
+    return (f"stop_on_opacity || ((outside_stops || {outside_mode}_settled(acc)) && "
+            f"(inside_stops || {inside_mode}_settled(acc)))")
 
 
 def region_dispatch(outside_mode, inside_mode):

@@ -197,14 +197,29 @@ def test_each_mode_state_lives_in_its_own_files():
 @pytest.mark.parametrize("outside, inside, rule", [
     ("dvr", "dvr", "stop_on_opacity"),
     ("mida", "mida", "stop_on_opacity || mida_settled(acc)"),
-    ("mida", "iso", "stop_on_opacity || ((outside_stops || mida_settled(acc)) && inside_stops)"),
-    ("iso", "mida", "stop_on_opacity || (outside_stops && (inside_stops || mida_settled(acc)))"),
+    ("mida", "iso", "stop_on_opacity || (inside_stops && mida_settled(acc))"),
+    ("iso", "mida", "stop_on_opacity || (outside_stops && mida_settled(acc))"),
 ])
 def test_the_early_termination_rule_is_written_for_the_pass_modes(outside, inside, rule):
     """A ray may stop once opaque where each region's mode stops on opacity alone or its state has
     settled (MIDA: the running maximum at the top); no mode is named in the march."""
     assert f"  return {rule};\n" in gpu_shaders.region_dispatch(outside, inside)
     assert "fmax" not in glsl("mida_raymarch.frag")
+
+
+@pytest.mark.parametrize("settling", [(), ("a",), ("b",), ("a", "b")])
+@pytest.mark.parametrize("outside, inside", [("a", "a"), ("a", "b")])
+def test_the_early_termination_rule_is_each_region_stops_or_settled(monkeypatch, outside, inside, settling):
+    """The written rule, evaluated for every value of its inputs, is 'for each region: its mode stops
+    on opacity or its state has settled' (test modes a and b, settling or not)."""
+    monkeypatch.setattr(gpu_shaders, "mode_defines", lambda mode, function: mode in settling)
+    rule = gpu_shaders._settled(outside, inside).replace("||", " or ").replace("&&", " and ")
+    for so, si, sa, sb in itertools.product((False, True), repeat=4):
+        settled = {"a": sa and "a" in settling, "b": sb and "b" in settling}
+        names = {"stop_on_opacity": so and si, "outside_stops": so, "inside_stops": si,
+                 "a_settled": lambda acc: settled["a"], "b_settled": lambda acc: settled["b"], "acc": None}
+        want = (so or settled[outside]) and (si or settled[inside])
+        assert eval(rule, {}, names) == want, (rule, so, si, sa, sb)
 
 
 def test_finishes_and_deferred_colours_follow_the_entries():
