@@ -9,21 +9,27 @@ be one of the run's inputs.
 """
 
 import argparse
+import contextlib
 import math
 import os
+import re
+import signal
 import sys
+import threading
 
 import bpy
 import numpy as np
 
 from ..engine import framing, snapshot, status, volume_cache
-from ..volume import importing, orientation, safe_write
+from ..engine.ranges import set_ranges_from_histogram
+from ..volume import importing, orientation, safe_write, vdb
 from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
-from .import_ops import add_volume_object
+from .import_ops import add_volume_object, apply_scan_look
 
 FOV_DEG = 30.0
 MAX_IMAGE_SIDE = 16384          # pixels; larger images exceed GPU texture limits and render black
 DEFAULT_ORBIT = (30.0, 15.0)
+SCALE_RANGE = (1e-6, 1e6)       # import --scale, Blender units per millimetre
 
 # What the output's extension says, as Blender's output settings: (media_type, file_format).
 # A multilayer EXR holds every pass the engine registers (update_render_passes), so passes added
@@ -46,6 +52,17 @@ class CliError(Exception):
 
 
 class _Parser(argparse.ArgumentParser):
+    """No abbreviations (`--samples` must not mean --samples-per-voxel), and negative numbers
+    with exponents read as values: argparse (Python 3.11) takes '-1e38' for an option because
+    its negative-number pattern has no exponent; this one also takes -inf and -nan, so that the
+    number types refuse them with their own message."""
+    NEGATIVE_NUMBER = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:e[-+]?\d+)?$|^-(?:inf|infinity|nan)$", re.IGNORECASE)
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = self.NEGATIVE_NUMBER
+
     def error(self, message):
         # one line and exit 1 like every other failure (argparse prints usage and exits 2)
         command = self.prog.partition(" ")[2]
@@ -55,6 +72,11 @@ class _Parser(argparse.ArgumentParser):
 def _shown(text):
     text = str(text)
     return text if len(text) <= 24 else text[:21] + "..."
+
+
+def _bound(value):
+    """A bound as the user would type it: whole numbers in full (%g shows 1048574 as 1.04857e+06)."""
+    return str(int(value)) if float(value).is_integer() and abs(value) < 1e16 else f"{value:g}"
 
 
 def _number(kind=float, low=-math.inf, high=math.inf, above=False):
@@ -68,8 +90,9 @@ def _number(kind=float, low=-math.inf, high=math.inf, above=False):
         if not math.isfinite(value):
             raise argparse.ArgumentTypeError(f"expected a finite number, got {_shown(text)!r}")
         if value < low or value > high or (above and value == low):
-            bounds = (f"above {low:g}" if above else f"at least {low:g}") if high == math.inf else \
-                f"{'above' if above else 'from'} {low:g} {'and at most' if above else 'to'} {high:g}"
+            lo, hi = _bound(low), _bound(high)
+            bounds = (f"above {lo}" if above else f"at least {lo}") if high == math.inf else \
+                f"{'above' if above else 'from'} {lo} {'and at most' if above else 'to'} {hi}"
             raise argparse.ArgumentTypeError(f"must be {bounds}, got {_shown(text)}")
         return value
     parse.__name__ = "int" if kind is int else "number"
@@ -80,6 +103,37 @@ def _prop_range(owner, name):
     """The hard limits of a registered property, so the parser refuses what Blender would clamp."""
     prop = owner.bl_rna.properties[name]
     return prop.hard_min, prop.hard_max
+
+
+# The region style options: (option, RegionStyle properties it sets). Each has an --inside- twin
+# for the inside region (the envelope's); the plain option addresses the outside region.
+STYLE_OPTIONS = (("mode", ("mode",)), ("range", ("range_low", "range_high")), ("gamma", ("gamma",)),
+                 ("base_color", ("base_color",)), ("opacity", ("opacity",)))
+# Two values of each option's fields in the plain style (reference/style.py): an option matters to a
+# style when its mode draws the two differently.
+STYLE_PROBES = {"range": ({"low": 0.0, "high": 1.0}, {"low": 0.25, "high": 0.5}),
+                "gamma": ({"gamma": -0.5}, {"gamma": 0.5}),
+                "base_color": ({"base_color": (1.0, 0.0, 0.0)}, {"base_color": (0.0, 0.0, 1.0)}),
+                "opacity": ({"opacity": 0.25}, {"opacity": 0.75})}
+
+
+def _add_style_options(render, opacity_max):
+    """--mode, --range, --gamma, --base-color, --opacity for the outside region, and their
+    --inside- twins. A .vdb gets a new scene whose regions start alike: there the plain option
+    sets both regions unless its --inside- twin is given."""
+    from .. import modes
+    for prefix, which, note in (("", "outside region's", " (a .vdb: both regions')"),
+                                ("inside-", "inside region's (the envelope's)", "")):
+        render.add_argument(f"--{prefix}mode", choices=modes.NAMES, help=f"the {which} mode{note}")
+        render.add_argument(f"--{prefix}range", nargs=2, type=_number(), metavar=("LO", "HI"),
+                            help=f"the {which} visible range in data units, LO below HI{note}"
+                            + (" (default: from the histogram)" if not prefix else ""))
+        render.add_argument(f"--{prefix}gamma", type=_number(float, -1.0, 1.0), metavar="GAMMA",
+                            help=f"the {which} MIDA gamma: -1 DVR, 0 MIDA, 1 MIP{note}")
+        render.add_argument(f"--{prefix}base-color", nargs=3, type=_number(float, 0.0), metavar=("R", "G", "B"),
+                            help=f"the {which} colour of the top of the range, each at least 0{note}")
+        render.add_argument(f"--{prefix}opacity", type=_number(float, 0.0, opacity_max), metavar="OPACITY",
+                            help=f"the {which} opacity, 0 to {opacity_max:g}{note}")
 
 
 def _parser():
@@ -113,12 +167,7 @@ def _parser():
     render.add_argument("--size", nargs=2, type=side, metavar=("W", "H"),
                         help=f"image size in pixels, 1 to {MAX_IMAGE_SIDE} each")
     render.add_argument("--grid", default=None, help="grid name (default: the first scalar grid)")
-    render.add_argument("--range", nargs=2, type=_number(), metavar=("LO", "HI"),
-                        help="visible range in data units, LO below HI (default: from the histogram)")
-    render.add_argument("--gamma", type=_number(float, -1.0, 1.0), help="-1 DVR, 0 MIDA, 1 MIP")
-    render.add_argument("--base-color", nargs=3, type=_number(float, 0.0), metavar=("R", "G", "B"),
-                        help="colour of the top of the range, each at least 0")
-    render.add_argument("--opacity", type=_number(float, 0.0, opacity_max), help=f"0 to {opacity_max:g}")
+    _add_style_options(render, opacity_max)
     render.add_argument("--orbit", nargs=2, type=_number(), metavar=("AZIMUTH", "ELEVATION"),
                         help="place the camera on an orbit framing the volume (degrees)")
     render.add_argument("--frames", nargs=2, type=_number(int, -1048574, 1048574), metavar=("START", "END"),
@@ -158,8 +207,11 @@ def _parser():
                      help="override the file's axes (see docs/importing.md, 'Orientation override')")
     imp.add_argument("--save-blend", help="also save a .blend with the volume (VDB referenced by a relative "
                                           "path) and the camera `render` would place")
-    imp.add_argument("--scale", type=_number(float, 0.0, above=True), default=orientation.DEFAULT_UNITS_PER_MM,
-                     help="Blender units per millimetre for --save-blend (default 0.001: metres)")
+    # below the import dialog's minimum or far above a millimetre a unit, Blender's 32-bit positions
+    # (and the camera's clipping) cannot hold the volume: 1e300 saved a .blend with a NaN camera
+    imp.add_argument("--scale", type=_number(float, *SCALE_RANGE), default=orientation.DEFAULT_UNITS_PER_MM,
+                     help=f"Blender units per millimetre for --save-blend, {SCALE_RANGE[0]:g} to "
+                          f"{SCALE_RANGE[1]:g} (default 0.001: metres)")
     imp.add_argument("--scanner-position", action="store_true",
                      help="--save-blend: keep scanner coordinates instead of centring the volume at the origin")
     return parser
@@ -169,8 +221,10 @@ def _check_pairs(args):
     """What the per-number types cannot see: a range's order, a frame range's."""
     if args.command != "render":
         return
-    if args.range is not None and not args.range[0] < args.range[1]:
-        raise CliError(f"render: argument --range: LO must be below HI, got {args.range[0]:g} {args.range[1]:g}")
+    for option in ("range", "inside_range"):
+        pair = getattr(args, option)
+        if pair is not None and not pair[0] < pair[1]:
+            raise CliError(f"render: argument {_flag(option)}: LO must be below HI, got {pair[0]:g} {pair[1]:g}")
     if args.frames is not None and args.frames[1] < args.frames[0]:
         raise CliError(f"render: argument --frames: END is before START, got {args.frames[0]} {args.frames[1]}")
     if args.frames is not None and (args.animation or args.turntable):
@@ -183,6 +237,30 @@ def _one_line(exc):
 
 
 def main(argv):
+    with _signals_as_interrupt():
+        return _main(argv)
+
+
+@contextlib.contextmanager
+def _signals_as_interrupt():
+    """SIGTERM and SIGHUP end a run as Ctrl-C does (KeyboardInterrupt): what the run wrote is
+    removed, folders and temporary files included (their default kills the process on the spot).
+    Python runs the handler between bytecodes, so a long library call (a VDB write) finishes first."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(_signum, _frame):
+        raise KeyboardInterrupt
+    previous = {signum: signal.signal(signum, interrupt) for signum in (signal.SIGTERM, signal.SIGHUP)}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, signal.SIG_DFL if handler is None else handler)
+
+
+def _main(argv):
     try:
         args = _parser().parse_args(argv)
         _check_pairs(args)
@@ -217,6 +295,8 @@ def new_volume_scene(vdb_path, grid_name=""):
     volume = bpy.data.volumes.new(name)
     volume.filepath = vdb_path
     volume.mida.grid_name = grid_name or ""
+    # a .vdb an import wrote keeps the scan's modality: it gets the look the import's .blend gets
+    apply_scan_look(volume.mida, *vdb.scan_metadata(volume_cache.bundled_openvdb(), vdb_path, grid_name or ""))
     obj = bpy.data.objects.new(name, volume)
     scene.collection.objects.link(obj)
     bpy.context.view_layer.objects.active = obj
@@ -260,22 +340,81 @@ def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera", box=No
     return cam
 
 
-def apply_style_arguments(volume, args):
-    for style in (volume.mida.outside, volume.mida.inside):
-        if args.range is not None:
-            style.range_low, style.range_high = args.range
-        if args.gamma is not None:
-            style.gamma = args.gamma
-        if args.base_color is not None:
-            style.base_color = args.base_color
-        if args.opacity is not None:
-            style.opacity = args.opacity
-    if args.range is not None:
-        volume.mida.ranges_initialized = True
-    if args.samples_per_voxel is not None:
-        volume.mida.sample_rate = args.samples_per_voxel
-    if args.grid is not None:
-        volume.mida.grid_name = args.grid
+def _flag(option):
+    return "--" + option.replace("_", "-")
+
+
+def style_changes(args, fresh):
+    """{'outside': {option: value}, 'inside': {...}}: what the style options ask of each region.
+    fresh (a .vdb's new scene, whose regions start alike): a plain option sets both regions
+    unless its --inside- twin is given; on a .blend it sets the outside region only, so a
+    painted window keeps its inside style."""
+    changes = {"outside": {}, "inside": {}}
+    for option, _properties in STYLE_OPTIONS:
+        outside, inside = getattr(args, option), getattr(args, "inside_" + option)
+        if outside is not None:
+            changes["outside"][option] = outside
+        if inside is not None:
+            changes["inside"][option] = inside
+        elif fresh and outside is not None:
+            changes["inside"][option] = outside
+    return changes
+
+
+def _drawn(style):
+    """What a plain style (reference/style.py) sends to the shader, as its mode packs it."""
+    from .. import modes
+    mode = modes.of_style(style)
+    parts = [{k: np.asarray(v).tolist() for k, v in mode.pack(style, (0.0, 1.0)).items()}]
+    for table in (mode.lut, mode.lut2d):
+        parts.append(None if table is None else np.asarray(table(style)).tobytes())
+    parts.append(sorted(mode.features(style)) if mode.features else None)
+    return parts
+
+
+def uses_option(style, option):
+    """True when the option changes what this region draws: its mode (the registry's pack, ramp
+    and 2D TF) draws two values of the option differently, as the style is set up otherwise
+    (a DVR style draws its colour ramp, not its base colour; MIDA reads gamma, DVR does not)."""
+    import dataclasses
+    plain = style.to_style()
+    first, second = (dataclasses.replace(plain, **probe) for probe in STYLE_PROBES[option])
+    return _drawn(first) != _drawn(second)
+
+
+def apply_style_arguments(obj, changes):
+    """Set the regions' style options; CliError for an option that would change nothing in its
+    region, so no option is silently ignored."""
+    from .. import modes
+    settings = obj.data.mida
+    properties = dict(STYLE_OPTIONS)
+    for region, options in changes.items():
+        style = getattr(settings, region)
+        prefix = "" if region == "outside" else "inside_"
+        if "mode" in options:
+            style.mode = options["mode"]
+        for option in options:
+            if option != "mode" and not uses_option(style, option):
+                wanted = set(properties[option])
+                readers = ", ".join(m.label for m in modes.MODES.values() if wanted <= set(m.properties))
+                raise CliError(f"{_flag(prefix + option)} changes nothing: the {region} region of {obj.name} "
+                               f"renders in {modes.of_style(style).label} mode, which does not use it as the region "
+                               f"is set up (modes that can: {readers}; {_flag(prefix + 'mode')} sets the mode)")
+        for option, value in options.items():
+            if option == "range":
+                style.range_low, style.range_high = value
+                settings.ranges_initialized = True
+            elif option != "mode":
+                setattr(style, properties[option][0], value)
+
+
+def _identity(path):
+    """(device, inode) of an existing file, through links; None otherwise."""
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return st.st_dev, st.st_ino
 
 
 class Outputs:
@@ -284,6 +423,8 @@ class Outputs:
 
     def __init__(self, inputs):
         self.inputs = [os.path.abspath(p) for p in inputs]
+        self._input_files = {_identity(p) for p in self.inputs} - {None}     # a sequence may have thousands
+        self._input_folders = [p for p in self.inputs if os.path.isdir(p)]
         self.folders = []           # created by this run
         self.staged = []            # (tmp, final, if_exists)
         self.published = []         # final names this run created or replaced
@@ -301,10 +442,9 @@ class Outputs:
         safe_write.check_writable(folder)
 
     def refuse_input(self, path, what):
-        for source in self.inputs:
-            if safe_write.same_file(path, source) or (os.path.isdir(source) and safe_write.inside(path, source)
-                                                      and os.path.lexists(path)):
-                raise CliError(f"the {what} {path} is an input of this run; choose another name")
+        if _identity(path) in self._input_files or (os.path.lexists(path) and any(
+                safe_write.inside(path, folder) for folder in self._input_folders)):
+            raise CliError(f"the {what} {path} is an input of this run; choose another name")
 
     def stage(self, final, write, verify, if_exists, by_name=False):
         self.staged.append((safe_write.stage(final, write, verify, by_name), final, if_exists))
@@ -351,23 +491,39 @@ def _image_check(expected, file_format):
     def verify(path):
         bpy.utils.expose_bundled_modules()
         import OpenImageIO as oiio
-        image = oiio.ImageInput.open(path)
-        if image is None:
-            raise safe_write.WriteError(f"the written {file_format} file does not open: {_one_line(oiio.geterror())}")
-        try:
-            part = 0
-            while image.seek_subimage(part, 0):
-                spec = image.spec()
-                _check_size((spec.width, spec.height), expected)
-                if image.read_image(part, 0, 0, spec.nchannels, 'float') is None:
-                    raise safe_write.WriteError(f"the written {file_format} file is incomplete: "
-                                                f"{_one_line(image.geterror())}")
-                part += 1
-            if part == 0:
-                raise safe_write.WriteError(f"the written {file_format} file holds no image")
-        finally:
-            image.close()
+        with _native_stderr_muted():    # OpenEXR prints a line a damaged chunk; geterror() has the gist
+            image = oiio.ImageInput.open(path)
+            if image is None:
+                raise safe_write.WriteError(f"the written {file_format} file does not open: "
+                                            f"{_one_line(oiio.geterror())}")
+            try:
+                part = 0
+                while image.seek_subimage(part, 0):
+                    spec = image.spec()
+                    _check_size((spec.width, spec.height), expected)
+                    if image.read_image(part, 0, 0, spec.nchannels, 'float') is None:
+                        raise safe_write.WriteError(f"the written {file_format} file is incomplete: "
+                                                    f"{_one_line(image.geterror())}")
+                    part += 1
+                if part == 0:
+                    raise safe_write.WriteError(f"the written {file_format} file holds no image")
+            finally:
+                image.close()
     return verify
+
+
+@contextlib.contextmanager
+def _native_stderr_muted():
+    """fd 2 on /dev/null for a short library call that reports its errors to us anyway."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
 
 
 def _video_check(expected, frame_count):
@@ -428,6 +584,43 @@ def _check_volumes(volumes):
             loaded_volume(obj)
 
 
+HALF_MAX = 65504.0          # the largest R16F value: larger ones become inf in the texture
+FLOAT32_SAFE = 1e37         # beyond it the march's (v - low) / (high - low) overflows or loses its scale
+# Blender keeps positions in 32-bit floats (a step of 2^-23 of the distance): further from the origin
+# than this many times its size, a volume cannot be framed (the camera lands off it).
+FAR_RATIO = 2.0 ** 23 / 100
+
+
+def check_drawable(obj, texture_format):
+    """CliError (one line, why) for a volume the renderer would draw as a black image: voxels that
+    all hold a value neither region draws, values beyond the texture format or the march's 32-bit
+    arithmetic, a volume too far from the origin for Blender's 32-bit positions."""
+    from .. import modes
+    grid = loaded_volume(obj).grid
+    vmin, vmax = grid.value_min, grid.value_max
+    largest = max(abs(vmin), abs(vmax))
+    if texture_format == 'R16F' and largest > HALF_MAX:
+        raise CliError(f"{obj.name}: values up to {largest:g} do not fit the R16F texture format (at most "
+                       f"{HALF_MAX:g}); use --precision R32F")
+    styles = [getattr(obj.data.mida, region).to_style() for region in ("outside", "inside")]
+    ends = [abs(v) for style in styles if "range_low" in modes.of_style(style).properties
+            for v in (style.low, style.high)]
+    if max([largest] + ends) > FLOAT32_SAFE:
+        raise CliError(f"{obj.name}: values or ranges up to {max([largest] + ends):g} are beyond the renderer's "
+                       f"32-bit arithmetic (at most {FLOAT32_SAFE:g}); rescale the data")
+    if vmin == vmax and not any(low < vmin <= high for style in styles
+                                for low, high in modes.of_style(style).visible_intervals(style)):
+        raise CliError(f"{obj.name}: every voxel holds {vmin:g}, which neither region's style draws; give "
+                       f"--range LO HI with LO below {vmin:g} and HI at least {vmin:g}")
+    corners = framing.box_corners(np.array(obj.matrix_world) @ grid.index_to_object, grid.shape)
+    size = float(np.max(np.ptp(corners, axis=0)))
+    far = float(np.max(np.abs(corners)))
+    if not (np.isfinite(size) and np.isfinite(far)) or size <= 0 or far > FAR_RATIO * size:
+        raise CliError(f"{obj.name} lies {far:g} units from the origin, {far / max(size, 1e-300):.3g} times its "
+                       f"size: too far for Blender's 32-bit positions to frame it (at most {FAR_RATIO:g} "
+                       "times); move it nearer the origin")
+
+
 def _expected_size(scene):
     return None if scene.render.use_border and scene.render.use_crop_to_border else _render_size(scene.render)
 
@@ -446,12 +639,21 @@ def _render_to(outputs, scene, final, if_exists):
         try:
             bpy.ops.render.render(write_still=True)
         except RuntimeError as exc:
-            raise CliError(f"render failed: {_one_line(exc)}") from None
+            raise _write_failure(exc, final) from None
         errors = _frame_errors(scene)
         if errors:
             raise CliError(f"frame {scene.frame_current}: {errors[0]}")
     outputs.stage(final, write, _image_check(_expected_size(scene), scene.render.image_settings.file_format),
                   if_exists)
+
+
+def _write_failure(exc, final):
+    """The error for a render whose image could not be written, naming the file the user asked for:
+    Blender names the temporary file (/proc/self/fd/N) and blames errno, which a full disk leaves
+    at 'Operation not permitted' (JPEG) or 'Success' (TIFF)."""
+    if safe_write.disk_full(os.path.dirname(final)):
+        return safe_write.WriteError(f"cannot write {final}: no space left on device")
+    return CliError(f"render failed: {re.sub(r'/proc/self/fd/[0-9]+', final, _one_line(exc))}")
 
 
 def _render_video(outputs, scene, frames, final, if_exists):
@@ -541,8 +743,71 @@ def _apply_color_mode(scene):
     settings.color_mode = 'RGBA' if alpha else 'RGB'
 
 
+_LAST_DIGITS = re.compile(r"(\d+)(?!.*\d)")     # the frame number of a sequence's file, as Blender finds it
+
+
+def sequence_files(path):
+    """path and every file of its numbered family in its folder (head_0001.vdb, head_0002.vdb, ...:
+    the name with any number in place of its last digits), as a volume sequence may read them."""
+    folder, name = os.path.split(path)
+    match = _LAST_DIGITS.search(name)
+    if match is None:
+        return [path]
+    family = re.compile(re.escape(name[:match.start()]) + r"\d+" + re.escape(name[match.end():]))
+    try:
+        names = sorted(os.listdir(folder or "."))
+    except OSError:
+        return [path]
+    return [path] + [os.path.join(folder, n) for n in names if family.fullmatch(n) and n != name]
+
+
+def volume_inputs(volume):
+    """Every file a render of this Volume may read: its file, a sequence's whole family (each frame
+    reads its own), and its labels' masks."""
+    path = bpy.path.abspath(volume.filepath, library=volume.library)
+    files = sequence_files(path) if volume.is_sequence else [path]
+    files += [bpy.path.abspath(label.filepath, library=volume.library)
+              for label in volume.mida.labels if label.filepath]
+    return files
+
+
+def refuse_special_volume_files(blend):
+    """CliError for a .blend whose volume file (a sequence: any file of it) is a fifo, a device or
+    a folder: Blender opens its volume files while it reads the .blend (open_mainfile), and a fifo
+    blocks it for good. The volumes are linked to look at their paths, which reads no volume file."""
+    if bpy.data.filepath and safe_write.same_file(bpy.data.filepath, blend):
+        # the open file (a script's): Blender cannot link from it, and its volumes are loaded already
+        _refuse_special_files(v for v in bpy.data.volumes if v.library is None)
+        return
+    try:
+        with bpy.data.libraries.load(blend, link=True) as (source, linked):
+            linked.volumes = list(source.volumes)
+    except (OSError, RuntimeError, ValueError) as exc:
+        raise CliError(f"cannot open {blend}: {_one_line(exc)}") from None
+    library = None
+    try:
+        library = next((v.library for v in linked.volumes if v is not None), None)
+        _refuse_special_files(v for v in linked.volumes if v is not None)
+    finally:
+        for volume in linked.volumes:
+            if volume is not None:
+                bpy.data.volumes.remove(volume)
+        if library is not None:
+            bpy.data.libraries.remove(library)
+
+
+def _refuse_special_files(volumes):
+    for volume in volumes:
+        path = bpy.path.abspath(volume.filepath, library=volume.library)
+        for candidate in sequence_files(path) if volume.is_sequence else [path]:
+            if os.path.exists(candidate) and not os.path.isfile(candidate):
+                raise CliError(f"{volume.name}: its volume file {candidate} is not a regular file")
+
+
 def render(args):
     path = os.path.abspath(args.input)
+    if os.path.exists(path) and not os.path.isfile(path):
+        raise CliError(f"the input {args.input} is not a regular file")
     if not os.path.isfile(path):
         raise CliError(f"input not found: {args.input}")
     ext = os.path.splitext(path)[1].lower()
@@ -554,13 +819,14 @@ def render(args):
         obj = new_volume_scene(path, args.grid or "")
         volumes = [obj]
     else:
+        refuse_special_volume_files(path)
         try:
             bpy.ops.wm.open_mainfile(filepath=path, load_ui=False)
         except RuntimeError as exc:
             raise CliError(f"cannot open {args.input}: {_one_line(exc)}") from None
         volumes = [o for o in bpy.context.scene.objects if o.type == 'VOLUME']
     scene = bpy.context.scene
-    outputs = Outputs([path] + [snapshot.volume_file(o.data) for o in volumes])
+    outputs = Outputs([path] + [f for o in volumes for f in volume_inputs(o.data)])
     try:
         _render(args, scene, volumes, ext, outputs)
     except BaseException:
@@ -636,14 +902,20 @@ def _render(args, scene, volumes, ext, outputs):
             raise CliError(f"--save-blend {args.save_blend} is also the image output")
         outputs.check(blend, "--save-blend file", if_exists)
     for obj in volumes:
-        apply_style_arguments(obj.data, args)
+        if args.grid is not None:
+            obj.data.mida.grid_name = args.grid
+        if args.samples_per_voxel is not None:
+            obj.data.mida.sample_rate = args.samples_per_voxel
     _check_volumes(volumes)
+    changes = style_changes(args, fresh=ext == ".vdb")
+    both_ranges = all("range" in changes[region] for region in changes)
     for obj in volumes:
-        if not obj.data.mida.ranges_initialized:
-            from .volume_ops import set_ranges_from_histogram
+        if not obj.data.mida.ranges_initialized and not both_ranges:
+            # before the options, so that a range given for one region leaves the other its default
             error = set_ranges_from_histogram(obj.data)
             if error:
                 raise CliError(f"{obj.name}: {error}")
+        apply_style_arguments(obj, changes)
     if args.size:
         scene.render.resolution_x, scene.render.resolution_y = args.size
         scene.render.resolution_percentage = 100
@@ -655,6 +927,9 @@ def _render(args, scene, volumes, ext, outputs):
         raise CliError(f"H.264 needs an even width and height, got {width} x {height} (use --size)")
     if args.precision:
         scene.mida.texture_format = args.precision
+    for obj in volumes:
+        if not obj.hide_render:
+            check_drawable(obj, scene.mida.texture_format)
     if args.transparent:
         scene.render.film_transparent = True
     if settings_multilayer(scene) and ext == ".vdb":

@@ -122,6 +122,23 @@ def volume_filepath(vdb_path):
     return vdb_path
 
 
+def apply_scan_look(settings, modality, units, value_range=None, outside_preset=DEFAULT_CT_OUTSIDE,
+                    inside_preset=DEFAULT_CT_INSIDE):
+    """A scan's first look, the same for an import and for a scene built from the .vdb it wrote
+    (whose metadata keeps the modality and units): both regions' range from value_range, then a
+    CT gets its window presets. Without a range or a CT preset the range is left to the histogram."""
+    settings.modality, settings.units = modality, units
+    if value_range is not None:
+        for style in (settings.outside, settings.inside):
+            style.range_low, style.range_high = value_range
+    if modality == "CT":
+        apply_window_preset(settings.outside, outside_preset)
+        apply_window_preset(settings.inside, inside_preset)
+    elif value_range is None:
+        return
+    settings.ranges_initialized = True
+
+
 def add_volume_object(context, result, units_per_mm=orientation.DEFAULT_UNITS_PER_MM, keep_position=False,
                       outside_preset=DEFAULT_CT_OUTSIDE, inside_preset=DEFAULT_CT_INSIDE, source=""):
     """The Volume object of an import, placed by the documented rules, active and selected."""
@@ -131,15 +148,7 @@ def add_volume_object(context, result, units_per_mm=orientation.DEFAULT_UNITS_PE
     settings = volume.mida
     settings.grid_name = result.grid_name
     settings.source = source
-    settings.modality = result.modality
-    settings.units = result.units
-    lo, hi = result.percentile_range
-    for style in (settings.outside, settings.inside):
-        style.range_low, style.range_high = lo, hi
-    if result.modality == "CT":
-        apply_window_preset(settings.outside, outside_preset)
-        apply_window_preset(settings.inside, inside_preset)
-    settings.ranges_initialized = True
+    apply_scan_look(settings, result.modality, result.units, result.percentile_range, outside_preset, inside_preset)
     obj = bpy.data.objects.new(name, volume)
     context.collection.objects.link(obj)
     cursor = context.scene.cursor.location

@@ -92,9 +92,10 @@ def test_render_numbers_are_checked_by_the_parser(capsys, tmp_path, volume, args
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--scale", "0"], "argument --scale: must be above 0, got 0"),
+    (["--scale", "0"], "argument --scale: must be from 1e-06 to 1000000, got 0"),
     (["--scale", "nan"], "argument --scale: expected a finite number, got 'nan'"),
-    (["--scale", "-1"], "argument --scale: must be above 0, got -1"),
+    (["--scale", "-1"], "argument --scale: must be from 1e-06 to 1000000, got -1"),
+    (["--scale", "1e300"], "argument --scale: must be from 1e-06 to 1000000, got 1e300"),     # a NaN camera
     (["--raw-shape", "0", "4", "4"], "argument --raw-shape: must be at least 1, got 0"),
     (["--raw-spacing", "1", "0", "1"], "argument --raw-spacing: must be above 0, got 0"),
     (["--raw-spacing", "1", "1e999", "1"], "argument --raw-spacing: expected a finite number"),

@@ -73,7 +73,7 @@ def test_grid_choice_by_name_and_first_scalar(ovdb, tmp_path):
     ovdb.write(path, grids=[vec, a, b])
     assert vdb.read_dense(ovdb, path).name == "density"
     assert vdb.read_dense(ovdb, path, "temperature").values.max() == 2.0
-    with pytest.raises(vdb.VolumeLoadError, match="scalar"):
+    with pytest.raises(vdb.VolumeLoadError, match="'velocity' holds vec3s values; MIDA renders grids of one number a voxel"):
         vdb.read_dense(ovdb, path, "velocity")
     with pytest.raises(vdb.VolumeLoadError, match="no grid named 'pressure'"):
         vdb.read_dense(ovdb, path, "pressure")

@@ -14,7 +14,10 @@ import numpy as np
 from . import safe_write
 from .orientation import grid_axes
 
-SCALAR_GRID_TYPES = ("float", "double", "half")
+FLOAT_GRID_TYPES = ("float", "double", "half")
+INTEGER_GRID_TYPES = ("int32", "int64")     # read as float32 (exact up to 2^24)
+SCALAR_GRID_TYPES = FLOAT_GRID_TYPES + INTEGER_GRID_TYPES
+UNKNOWN_MODALITY = "unknown"     # what write_scan stores for a scan without one
 
 
 class VolumeLoadError(Exception):
@@ -56,22 +59,48 @@ def _value_type(grid):
     return vt() if callable(vt) else vt
 
 
+def _not_scalar(name, vtype):
+    return VolumeLoadError(f"grid {name!r} holds {vtype} values; MIDA renders grids of one number a voxel "
+                           f"({', '.join(SCALAR_GRID_TYPES)})")
+
+
 def choose_grid(names, wanted=""):
-    """The grid to render: `wanted` by name, else the first scalar grid."""
+    """The grid to render: `wanted` by name, else the first floating-point grid, else the first
+    integer one."""
     if not names:
         raise VolumeLoadError("the file contains no grids")
     if wanted:
         for name, vtype in names:
             if name == wanted:
                 if vtype not in SCALAR_GRID_TYPES:
-                    raise VolumeLoadError(f"grid {wanted!r} holds {vtype} values; MIDA renders scalar grids only")
+                    raise _not_scalar(name, vtype)
                 return name
         raise VolumeLoadError(f"no grid named {wanted!r} (the file has {', '.join(n for n, _ in names)})")
-    for name, vtype in names:
-        if vtype in SCALAR_GRID_TYPES:
-            return name
+    for types in (FLOAT_GRID_TYPES, INTEGER_GRID_TYPES):
+        for name, vtype in names:
+            if vtype in types:
+                return name
     listed = ", ".join(f"{n} ({t})" for n, t in names)
-    raise VolumeLoadError(f"no scalar grid in the file: {listed}")
+    raise VolumeLoadError(f"no grid of one number a voxel in the file ({', '.join(SCALAR_GRID_TYPES)}): {listed}")
+
+
+def scan_metadata(openvdb, path, wanted_grid=""):
+    """(modality, units) that an import wrote into the chosen grid's metadata (write_scan), so a
+    scene built from the .vdb gets the look the import's .blend gets; ('', '') for a VDB made
+    elsewhere or one that does not read (the render reports that). Header only, no voxels."""
+    try:
+        metas = openvdb.readAllGridMetadata(path)
+        name = choose_grid([(m.name, _value_type(m)) for m in metas], wanted_grid)
+        meta = dict(next(m for m in metas if m.name == name).metadata)
+    except Exception:       # openvdb raises plain RuntimeError/IOError; VolumeLoadError
+        return "", ""
+
+    def text(key):
+        value = meta.get(key, "")
+        value = value if isinstance(value, str) else ""
+        return value if len(value) <= 64 and value.isprintable() else ""
+    modality = text("modality")
+    return ("" if modality == UNKNOWN_MODALITY else modality), text("units")
 
 
 def index_to_object_matrix(transform):
@@ -162,9 +191,11 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None, reduction=None):
         raise VolumeLoadError(f"cannot read grid {name!r} from {path!r}: {exc}") from None
     vtype = _value_type(grid)
     if vtype not in SCALAR_GRID_TYPES:
-        raise VolumeLoadError(f"grid {name!r} holds {vtype} values; MIDA renders scalar grids only")
+        raise _not_scalar(name, vtype)
+    background = float(grid.background)
     if grid.empty():
-        raise VolumeLoadError(f"grid {name!r} is empty")
+        raise VolumeLoadError(f"grid {name!r} is empty: no active voxels (every voxel holds its background "
+                              f"{background:g})")
     index_to_object = index_to_object_matrix(grid.transform)
     lo, hi = grid.evalLeafBoundingBox()
     full_shape = tuple(int(b) - int(a) + 1 for a, b in zip(lo, hi))
@@ -189,8 +220,11 @@ def read_dense(openvdb, path, wanted_grid="", allocate=None, reduction=None):
     vmin, vmax = float(values.min()), float(values.max())
     if not (np.isfinite(vmin) and np.isfinite(vmax)):
         finite = values[np.isfinite(values)]
-        if finite.size == 0:
-            raise VolumeLoadError(f"grid {name!r} holds no finite values")
+        # the voxels outside the active ones (the padding to whole leaves) hold the background:
+        # a grid whose active voxels are all inf or nan would otherwise render its padding
+        if finite.size == 0 or not np.any(finite != background):
+            raise VolumeLoadError(f"grid {name!r} holds no finite values"
+                                  + (f" other than its background {background:g}" if finite.size else ""))
         np.nan_to_num(values, copy=False, nan=float(finite.min()),
                       posinf=float(finite.max()), neginf=float(finite.min()))
         vmin, vmax = float(values.min()), float(values.max())
@@ -359,7 +393,7 @@ def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None
     if background is None:
         background = float(scan.values.min())
     meta = {
-        "modality": scan.modality or "unknown",
+        "modality": scan.modality or UNKNOWN_MODALITY,
         "units": scan.units,
         "spacing_mm": tuple(float(s) for s in np.linalg.norm(index_to_patient[:3, :3], axis=0)),
         "patient_space": "LPS (mm)",
