@@ -11,6 +11,12 @@ def begin_frame():
     _notes.clear()
 
 
+def clear():
+    """Forget every message, those already reported too (a session's state; tests start from it)."""
+    begin_frame()
+    _reported.clear()
+
+
 def _record(store, kind, name, message):
     """Store the message; True the first time this (kind, name, message) is seen."""
     store[name] = message

@@ -141,8 +141,10 @@ def resident_keys(path):
 GUARANTEED_3D_TEXTURE_SIZE = 2048
 BYTES_PER_VOXEL = 4     # float32, the CPU copy (and the R32F texture)
 
-_limits = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": bricks.MEMORY_BUDGET_BYTES,
-           "texture_bytes": bricks.TEXTURE_BYTES_LIMIT}
+# The limits until a render sets them from the add-on preferences (render_engine.update_volume_limits).
+DEFAULT_LIMITS = {"max_3d_size": GUARANTEED_3D_TEXTURE_SIZE, "budget_bytes": bricks.MEMORY_BUDGET_BYTES,
+                  "texture_bytes": bricks.TEXTURE_BYTES_LIMIT}
+_limits = dict(DEFAULT_LIMITS)
 
 
 def set_limits(budget_bytes=None, max_3d_size=None, texture_bytes=None):
