@@ -204,7 +204,7 @@ def test_bad_volume_is_reported_and_the_rest_still_renders(empty_scene, tmp_path
     ref, _ = helpers.reference_frame(good, scene)
     assert np.quantile(np.abs(rgba - ref), 0.995) < 2 / 255
     message = status.error_for("Broken")
-    expected_words = {"missing": "not found", "vector": "scalar", "empty": "empty",
+    expected_words = {"missing": "not found", "vector": "no grid of one number a voxel", "empty": "empty",
                       "garbage": "cannot read", "wrong_grid": "temperature"}[case]
     assert expected_words in message
     assert status.error_for("Good") == ""
