@@ -62,10 +62,13 @@ OLD_POINTER = "envelope"     # volume.mida.envelope, an Object PointerProperty u
 
 def adopt_old_pointers():
     """Files saved with the old volume.mida.envelope pointer: mark and parent the envelope it
-    names, then delete the raw pointer (left in the file, it still crashes on removal)."""
+    names, then delete the raw pointer (left in the file, it still crashes on removal).
+
+    A volume linked from a library brings the pointer back from the library at every load: it is
+    deleted in memory (the library file is not written), and the envelope it named is marked in
+    memory where it already is the volume object's child (linked objects cannot be re-parented
+    here), so the volume renders with it as a local file does."""
     for volume in bpy.data.volumes:
-        if volume.library is not None:
-            continue        # linked: its properties cannot be edited here
         settings = volume.mida
         if OLD_POINTER not in settings.keys():
             continue
@@ -73,11 +76,11 @@ def adopt_old_pointers():
         del settings[OLD_POINTER]
         owners = users_of(volume)
         if isinstance(env, bpy.types.Object) and env.type == 'META' and env.data is not None and owners:
-            owner = env.parent if env.parent in owners else owners[0]
-            try:
-                attach(env, owner)
-            except ValueError:
-                pass        # a linked envelope stays as it is, unused
+            if volume.library is not None or env.library is not None or env.data.library is not None:
+                if env.parent in owners:
+                    env.data.mida_envelope = True
+            else:
+                attach(env, env.parent if env.parent in owners else owners[0])
         volume.update_tag()
 
 

@@ -129,6 +129,11 @@ CHILD = textwrap.dedent(r'''
     except Exception:
         result["error"] = traceback.format_exc()
     print("RESULT " + json.dumps(result), flush=True)
+    # os._exit skips Blender's removal of its session folder (blender_XXXXXX): remove it here
+    tempdir = os.path.normpath(sys.modules["bpy"].app.tempdir) if "bpy" in sys.modules else ""
+    if os.path.basename(tempdir).startswith("blender_"):
+        import shutil
+        shutil.rmtree(tempdir, ignore_errors=True)
     os._exit(0)    # skip bpy's slow interpreter teardown
 ''')
 
