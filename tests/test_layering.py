@@ -26,10 +26,6 @@ BPY_FREE = {"constants", "bpy-free numerics"}
 BPY_FREE_MODULES = {"engine.preview", "paint.preview"}
 BLENDER_MODULES = {"bpy", "gpu", "gpu_extras", "bpy_extras", "mathutils", "addon_utils", "bl_math", "bmesh"}
 
-# Arrows other work of issue 18 is removing; each goes once its owner's change is in
-# (item 1: the reference's finish order comes from gpu_shaders, FINISH_FIRST moves into the
-# mode registry).
-KNOWN_ARROWS_UP = {("reference.mida", "gpu_shaders")}
 # Circles other work of issue 18 is removing (item 4: the importers' detect -> dicom -> streams
 # -> detect); a circle passes while it lies inside one of these.
 KNOWN_CIRCLES = ({"volume.importers.detect", "volume.importers.dicom", "volume.importers.streams"},)
@@ -113,7 +109,7 @@ def test_no_import_goes_up_a_floor():
     up = []
     for name, (inside, _) in GRAPH.items():
         for target in inside:
-            if floor_of(target) > floor_of(name) and (name, target) not in KNOWN_ARROWS_UP:
+            if floor_of(target) > floor_of(name):
                 up.append(f"{name} ({FLOORS[floor_of(name)][0]}) imports {target} ({FLOORS[floor_of(target)][0]})")
     assert not up, "imports up the layering:\n" + "\n".join(sorted(up))
 
