@@ -409,3 +409,176 @@ def test_import_job_removes_the_folders_it_created_when_it_fails_or_is_cancelled
     job.run_and_record()
     assert job.error == f"cannot create the folder {tmp_path / 'head.nii'}: {tmp_path / 'head.nii'} is not a folder"
     assert tree(tmp_path) == before
+
+
+def sequence_scene(tmp_path, output, label=True):
+    """A .blend whose volume is the sequence vol_0001..3.vdb (with a label mask), rendering to the
+    scene's own output path `output` (a name relative to the .blend's folder)."""
+    import bpy
+    from mida_paint.operators import cli
+    for n in (1, 2, 3):
+        helpers.write_vdb(tmp_path / f"vol_{n:04d}.vdb", smooth_random((12, 10, 8), n) * 1000.0)
+    helpers.write_vdb(tmp_path / "mask_0001.vdb", np.ones((12, 10, 8), np.float32))
+    obj = cli.new_volume_scene(str(tmp_path / "vol_0001.vdb"))
+    obj.data.is_sequence, obj.data.frame_start, obj.data.frame_duration = True, 1, 3
+    if label:
+        mask = obj.data.mida.labels.add()
+        mask.name, mask.filepath = "mask", str(tmp_path / "mask_0001.vdb")
+    scene = bpy.context.scene
+    scene.render.filepath, scene.render.use_file_extension = "//" + output, False
+    scene.render.resolution_x = scene.render.resolution_y = 8
+    scene.render.resolution_percentage = 100
+    scene.frame_start, scene.frame_end = 2, 3       # frame 1 is the current one, the only input once
+    cli.place_orbit_camera(obj, 30, 15)
+    blend = tmp_path / "seq.blend"
+    bpy.ops.wm.save_as_mainfile(filepath=str(blend))
+    bpy.ops.wm.read_homefile(use_empty=True)
+    return blend
+
+
+@pytest.mark.parametrize("output, args, victim", [
+    ("vol_####.vdb", ["--frames", 2, 3], "vol_0002.vdb"),      # the current frame 1 reads vol_0001; 2 and 3 are inputs too
+    ("vol_####.vdb", ["-a"], "vol_0002.vdb"),
+    ("mask_####.vdb", [], "mask_0001.vdb"),                      # a label's mask is read by the render too
+])
+def test_the_scene_output_never_overwrites_a_sequence_frame_or_a_label(capsys, tmp_path, empty_scene, output, args,
+                                                                      victim):
+    blend = sequence_scene(tmp_path, output)
+    before = tree(tmp_path)
+    code, out, err = run_main(capsys, "render", blend, *args)
+    assert_one_error(code, err, f"the output {tmp_path / victim} is an input of this run; choose another name")
+    assert tree(tmp_path) == before
+
+
+def test_a_sequence_renders_its_frames_to_other_names(capsys, tmp_path, empty_scene):
+    blend = sequence_scene(tmp_path, "frame_####.png", label=False)
+    code, out, err = run_main(capsys, "render", blend, "-a")
+    assert code == 0, err
+    assert sorted(p for p in os.listdir(tmp_path) if p.startswith("frame_")) == ["frame_0002.png", "frame_0003.png"]
+
+
+@pytest.mark.parametrize("which", ["file", "sequence_frame"])
+def test_a_blend_whose_volume_file_is_a_fifo_is_refused_without_blocking(tmp_path, empty_scene, which):
+    """Blender opens a .blend's volume files as it reads the .blend; a fifo blocked open_mainfile for good."""
+    blend = sequence_scene(tmp_path, "frame_####.png", label=False)
+    if which == "file":
+        import bpy
+        bpy.ops.wm.open_mainfile(filepath=str(blend), load_ui=False)
+        bpy.data.volumes[0].is_sequence = False
+        bpy.ops.wm.save_mainfile()
+        bpy.ops.wm.read_homefile(use_empty=True)
+    fifo = tmp_path / ("vol_0001.vdb" if which == "file" else "vol_0003.vdb")
+    os.remove(fifo)
+    os.mkfifo(fifo)
+    proc = run_cli(tmp_path, "render", blend, "-o", tmp_path / "x.png")
+    try:
+        code = proc.wait(60)
+    finally:
+        proc.kill()
+    text = proc.stdout.read()
+    assert code == 1 and text.strip() == f"mida_paint: error: vol_0001: its volume file {fifo} is not a regular file"
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_sigterm_during_an_import_leaves_nothing_as_ctrl_c_does(tmp_path, empty_scene):
+    """Signalled while its .vdb is being written: the temporary file, the folder the import made
+    and Blender's session folder are removed (SIGTERM killed the process on the spot)."""
+    import signal
+    import time
+    values = (np.random.default_rng(1).random((160, 160, 128)) * 3000).astype(np.int16)
+    source = scan_files.write_nifti(tmp_path / "big.nii", values, np.eye(4))
+    out = tmp_path / "new" / "deep"
+    proc = run_cli(tmp_path, "import", source, "-o", out / "big.vdb")
+    deadline = time.monotonic() + 120
+    while not (out.is_dir() and any(name.endswith(".part") for name in os.listdir(out))):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGTERM)
+    code, text = proc.wait(120), proc.stdout.read()
+    assert code == 1 and text.splitlines()[-1] == "mida_paint: interrupted; nothing was written", text
+    assert "Traceback" not in text
+    assert not (tmp_path / "new").exists()
+    assert os.listdir(tmp_path / "tmpdir") == []
+
+
+def degenerate_vdb(path, case):
+    values = smooth_random((16, 14, 12), 5)
+    ovdb = helpers.openvdb()
+    grid = ovdb.FloatGrid()
+    if case == "constant":
+        grid.copyFromArray(np.full((16, 16, 16), 5.0, np.float32))      # whole leaves: every voxel 5
+    elif case == "all_inf":
+        grid.copyFromArray(np.full((16, 14, 12), np.inf, np.float32))
+    elif case == "far":
+        grid.copyFromArray((values * 1000).astype(np.float32))
+        grid.transform = ovdb.createLinearTransform([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [1e15, 0, 0, 1]])
+    else:
+        grid.copyFromArray((values * {"3e38": 3e38, "1e30": 1e30}[case]).astype(np.float32))
+    grid.name = "density"
+    ovdb.write(str(path), grids=[grid])
+    return str(path)
+
+
+@pytest.mark.parametrize("case, args, message", [
+    ("constant", [], "every voxel holds 5, which neither region's style draws; give --range LO HI with LO below 5 "
+                     "and HI at least 5"),
+    ("all_inf", [], "grid 'density' holds no finite values other than its background 0"),
+    ("3e38", [], "values or ranges up to 3e+38 are beyond the renderer's 32-bit arithmetic (at most 1e+37); "
+                 "rescale the data"),
+    ("3e38", ["--precision", "R16F"], "values up to 3e+38 do not fit the R16F texture format (at most 65504); "
+                                      "use --precision R32F"),
+    ("1e30", ["--precision", "R16F"], "values up to 1e+30 do not fit the R16F texture format"),
+    ("far", [], "lies 1e+15 units from the origin, 6.25e+13 times its size: too far for Blender's 32-bit positions"),
+])
+def test_a_volume_that_would_render_black_is_exit_1_with_the_reason(capsys, tmp_path, empty_scene, case, args,
+                                                                     message):
+    path = degenerate_vdb(tmp_path / "in.vdb", case)
+    before = tree(tmp_path)
+    code, out, err = run_main(capsys, "render", path, "-o", tmp_path / "x.png", "--size", 16, 16, *args)
+    assert_one_error(code, err, message)
+    assert "Warning" not in err
+    assert tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("case, args", [("constant", ["--range", 0, 10]), ("1e30", [])])
+def test_extreme_but_drawable_volumes_render_what_is_there(capsys, tmp_path, empty_scene, case, args):
+    path = degenerate_vdb(tmp_path / "in.vdb", case)
+    code, out, err = run_main(capsys, "render", path, "-o", tmp_path / "x.png", "--size", 24, 24, *args)
+    assert code == 0, err
+    from test_cli import png_pixels
+    lit = png_pixels(tmp_path / "x.png")[..., :3].max(axis=-1) > 0.05
+    assert 0.1 < lit.mean() < 0.9
+
+
+def test_an_integer_grid_renders_as_the_float_grid_of_its_values(capsys, tmp_path, empty_scene):
+    ovdb = helpers.openvdb()
+    values = (smooth_random((16, 14, 12), 5) * 1000).astype(np.int32)
+    for name, kind, data in (("int", ovdb.Int32Grid, values), ("float", ovdb.FloatGrid, values.astype(np.float32))):
+        grid = kind()
+        grid.copyFromArray(data)
+        grid.name = "density"
+        ovdb.write(str(tmp_path / f"{name}.vdb"), grids=[grid])
+        code, out, err = run_main(capsys, "render", tmp_path / f"{name}.vdb", "-o", tmp_path / f"{name}.png",
+                                  "--size", 24, 24)
+        assert code == 0, err
+    from test_cli import png_pixels
+    ints, floats = png_pixels(tmp_path / "int.png"), png_pixels(tmp_path / "float.png")
+    assert np.array_equal(ints, floats) and (ints[..., :3].max(axis=-1) > 0.05).mean() > 0.1
+
+
+@pytest.mark.parametrize("ext, size, fill_kb", [("jpg", 512, 14), ("tif", 512, 14), ("exr", 256, 0)])
+def test_full_disk_images_blame_the_disk_and_name_the_real_file(capfd, tmp_path, volume, ext, size, fill_kb):
+    """Blender blamed 'Operation not permitted' (JPEG) or '(Success)' (TIFF) on /proc/self/fd/3, and
+    reading back the cut EXR printed a line a chunk."""
+    tiny = mount_tmpfs(tmp_path / "tiny", "size=16k")
+    try:
+        with open(tiny / "fill", "wb") as f:
+            f.write(b"\0" * fill_kb * 1024)
+        from mida_paint.operators import cli
+        code = cli.main(["render", volume, "-o", str(tiny / f"x.{ext}"), "--size", str(size), str(size)])
+        out, err = capfd.readouterr()
+        assert_one_error(code, err, f"cannot write {tiny / f'x.{ext}'}: no space left on device")
+        assert "/proc/self/fd" not in err.splitlines()[-1] and "EXR_ERR" not in err and ".part" not in err, err
+        assert os.listdir(tiny) == ["fill"]
+    finally:
+        subprocess.run(["umount", str(tiny)], check=True)

@@ -216,3 +216,73 @@ def test_written_grid_is_verified_from_its_metadata(ovdb, tmp_path):
     vdb.verify_written(ovdb, path, expected)
     with pytest.raises(vdb.VolumeLoadError, match="active voxels"):
         vdb.verify_written(ovdb, path, (expected[0], expected[1] + 1, expected[2]))
+
+
+def test_scan_metadata_carries_the_modality_and_units_of_an_import(ovdb, tmp_path):
+    from mida_paint.volume.importers import Scan
+    values = np.random.default_rng(2).random((8, 8, 8)).astype(np.float32) * 1000 - 500
+    ct = str(tmp_path / "ct.vdb")
+    vdb.write_scan(ovdb, ct, Scan(values, np.eye(4), modality="CT", units="HU", source="x"))
+    assert vdb.scan_metadata(ovdb, ct) == ("CT", "HU")
+    plain = str(tmp_path / "plain.vdb")
+    vdb.write_scan(ovdb, plain, Scan(values, np.eye(4), source="x"))
+    assert vdb.scan_metadata(ovdb, plain) == ("", "")       # written as 'unknown'
+    other = str(helpers.write_vdb(tmp_path / "other.vdb", values))
+    assert vdb.scan_metadata(ovdb, other) == ("", "")
+    assert vdb.scan_metadata(ovdb, str(tmp_path / "missing.vdb")) == ("", "")
+    grid = ovdb.FloatGrid()
+    grid.copyFromArray(values)
+    grid.name, grid["modality"], grid["units"] = "density", "CT\x1b[2J" * 3, "x" * 100
+    ovdb.write(str(tmp_path / "odd.vdb"), grids=[grid])
+    assert vdb.scan_metadata(ovdb, str(tmp_path / "odd.vdb")) == ("", "")     # not shown, nor acted on
+
+
+@pytest.mark.parametrize("grid_type, dtype", [("Int32Grid", np.int32), ("Int64Grid", np.int64)])
+def test_integer_grids_read_as_their_values(ovdb, tmp_path, grid_type, dtype):
+    values = (np.random.default_rng(3).random((12, 10, 9)) * 4000 - 1000).astype(dtype)
+    grid = getattr(ovdb, grid_type)()
+    grid.copyFromArray(values)
+    grid.name = "labels"
+    path = str(tmp_path / "int.vdb")
+    ovdb.write(path, grids=[grid])
+    dense = vdb.read_dense(ovdb, path)
+    box = tuple(slice(0, n) for n in values.shape)
+    assert dense.name == "labels" and dense.values.dtype == np.float32
+    assert np.array_equal(dense.values[box], values.astype(np.float32))
+    assert (dense.value_min, dense.value_max) == (float(values.min()), float(values.max()))
+
+
+def test_a_float_grid_is_chosen_before_an_integer_one(ovdb, tmp_path):
+    ints, floats = ovdb.Int32Grid(), ovdb.FloatGrid()
+    ints.copyFromArray(np.ones((4, 4, 4), np.int32))
+    floats.copyFromArray(np.full((4, 4, 4), 2.0, np.float32))
+    ints.name, floats.name = "index", "density"
+    path = str(tmp_path / "two.vdb")
+    ovdb.write(path, grids=[ints, floats])
+    assert vdb.read_dense(ovdb, path).name == "density"
+    assert vdb.read_dense(ovdb, path, "index").values.max() == 1.0
+
+
+def test_grids_of_no_finite_value_and_empty_grids_say_why(ovdb, tmp_path):
+    grid = ovdb.FloatGrid()
+    grid.copyFromArray(np.full((12, 10, 9), np.inf, np.float32))      # the leaf padding holds 0
+    grid.name = "density"
+    path = str(tmp_path / "inf.vdb")
+    ovdb.write(path, grids=[grid])
+    with pytest.raises(vdb.VolumeLoadError, match="grid 'density' holds no finite values other than its "
+                                                  "background 0$"):
+        vdb.read_dense(ovdb, path)
+    some = np.full((12, 10, 9), 5.0, np.float32)
+    some[2, 3, 4] = np.inf
+    grid = ovdb.FloatGrid()
+    grid.copyFromArray(some)
+    grid.name = "density"
+    ovdb.write(path, grids=[grid])
+    assert vdb.read_dense(ovdb, path).value_max == 5.0        # the inf voxel shown as the largest finite value
+    grid = ovdb.FloatGrid(7.0)
+    grid.copyFromArray(np.full((8, 8, 8), 7.0, np.float32))   # a constant scan written with its background
+    grid.name = "density"
+    ovdb.write(path, grids=[grid])
+    with pytest.raises(vdb.VolumeLoadError, match=r"grid 'density' is empty: no active voxels \(every voxel holds "
+                                                  r"its background 7\)"):
+        vdb.read_dense(ovdb, path)
