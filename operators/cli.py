@@ -166,7 +166,8 @@ def _parser():
     side = _number(int, 1, MAX_IMAGE_SIDE)
     render.add_argument("--size", nargs=2, type=side, metavar=("W", "H"),
                         help=f"image size in pixels, 1 to {MAX_IMAGE_SIDE} each")
-    render.add_argument("--grid", default=None, help="grid name (default: the first scalar grid)")
+    render.add_argument("--grid", default=None,
+                        help="grid name (default: the first floating-point grid, else the first integer one)")
     _add_style_options(render, opacity_max)
     render.add_argument("--orbit", nargs=2, type=_number(), metavar=("AZIMUTH", "ELEVATION"),
                         help="place the camera on an orbit framing the volume (degrees)")

@@ -480,9 +480,11 @@ def test_a_blend_whose_volume_file_is_a_fifo_is_refused_without_blocking(tmp_pat
     assert not (tmp_path / "x.png").exists()
 
 
-def test_sigterm_during_an_import_leaves_nothing_as_ctrl_c_does(tmp_path, empty_scene):
+@pytest.mark.parametrize("signal_name", ["SIGTERM", "SIGINT", "SIGHUP"])
+def test_a_signal_during_an_import_leaves_nothing(tmp_path, empty_scene, signal_name):
     """Signalled while its .vdb is being written: the temporary file, the folder the import made
-    and Blender's session folder are removed (SIGTERM killed the process on the spot)."""
+    and Blender's session folder are removed (SIGTERM killed the process on the spot). The
+    signal goes to ./mida's filtering process, as a terminal's Ctrl-C or a `kill` would."""
     import signal
     import time
     values = (np.random.default_rng(1).random((160, 160, 128)) * 3000).astype(np.int16)
@@ -493,7 +495,7 @@ def test_sigterm_during_an_import_leaves_nothing_as_ctrl_c_does(tmp_path, empty_
     while not (out.is_dir() and any(name.endswith(".part") for name in os.listdir(out))):
         assert proc.poll() is None and time.monotonic() < deadline, proc.stdout.read()
         time.sleep(0.002)
-    proc.send_signal(signal.SIGTERM)
+    proc.send_signal(getattr(signal, signal_name))
     code, text = proc.wait(120), proc.stdout.read()
     assert code == 1 and text.splitlines()[-1] == "mida_paint: interrupted; nothing was written", text
     assert "Traceback" not in text
