@@ -126,8 +126,8 @@ def _add_style_options(render, opacity_max):
                                 ("inside-", "inside region's (the envelope's)", "")):
         render.add_argument(f"--{prefix}mode", choices=modes.NAMES, help=f"the {which} mode{note}")
         render.add_argument(f"--{prefix}range", nargs=2, type=_number(), metavar=("LO", "HI"),
-                            help=f"the {which} visible range in data units, LO below HI{note}"
-                            + (" (default: from the histogram)" if not prefix else ""))
+                            help=f"the {which} visible range in data units, LO below HI"
+                            + (" (default: from the histogram)" if not prefix else "") + note)
         render.add_argument(f"--{prefix}gamma", type=_number(float, -1.0, 1.0), metavar="GAMMA",
                             help=f"the {which} MIDA gamma: -1 DVR, 0 MIDA, 1 MIP{note}")
         render.add_argument(f"--{prefix}base-color", nargs=3, type=_number(float, 0.0), metavar=("R", "G", "B"),
