@@ -51,7 +51,13 @@ REACH_UNIT = 2.0 ** 100
 # Voxels of a label mask per texel along k (volume/label_bits.py): bits of a float32, exact below 2^24.
 LABEL_BITS = 16
 
+# The cinematic mode's majorants (modes/cinematic.py): the style's largest extinction over each of
+# MAJORANT_BINS equal parts of its range, MAJORANT_ROWS vec4s a region in the uniform block; a macro
+# cell's majorant is the largest over the parts its [min, max] meets.
+MAJORANT_BINS = 32
+MAJORANT_ROWS = MAJORANT_BINS // 4
+
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
-          "TF2D_SIZE", "TF2D_GRADIENT_MAX")
+          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS")

@@ -4,7 +4,7 @@ Property paths (for scripts and keyframes):
   volume.mida.grid_name, volume.mida.sample_rate
   volume.mida.outside.<style>, volume.mida.inside.<style>
       style = mode, range_low, range_high, base_color, gamma, opacity,
-              brightness, brightness_floor, iso_value, absorption, use_ramp,
+              brightness, brightness_floor, iso_value, absorption, use_ramp, density, anisotropy, max_bounces,
               ramp (a Texture whose color_ramp is the transfer function: ramp.color_ramp.elements[i].color,
               .position, keyframed on the texture)
   volume.mida.envelope_resolution, envelope_color, envelope_opacity
@@ -104,6 +104,16 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         "opacity is 1; a slab of thickness L lets exp(-absorption opacity L) through, whatever the voxel size "
         "and sampling rate (1000 is 1/mm for scans imported at 0.001 units/mm)",
         default=STYLE_DEFAULTS.absorption, min=0.0, soft_max=20000.0, update=_tag_owner)
+    density: FloatProperty(
+        name="Density", description="Cinematic: extinction per unit of length (Blender units) where the ramp's "
+        "opacity is 1 (the mean free path is 1 / (density opacity))",
+        default=STYLE_DEFAULTS.density, min=0.0, soft_max=20000.0, update=_tag_owner)
+    anisotropy: FloatProperty(
+        name="Anisotropy", description="Cinematic: the Henyey-Greenstein phase function's g: -1 scatters light "
+        "back, 0 evenly, +1 forward", default=STYLE_DEFAULTS.anisotropy, min=-0.95, max=0.95, update=_tag_owner)
+    max_bounces: IntProperty(
+        name="Max Bounces", description="Cinematic: scattering events of a light path at most (1: single "
+        "scattering)", default=STYLE_DEFAULTS.max_bounces, min=1, max=1024, soft_max=64, update=_tag_owner)
 
     shade: BoolProperty(
         name="Shading", description="Blinn-Phong shading of the sample colour by the gradient's normal",
@@ -181,12 +191,13 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
                            light_source=self.light_source, ambient=self.ambient, diffuse=self.diffuse,
                            specular=self.specular, shininess=self.shininess,
                            gradient_opacity=self.gradient_opacity,
+                           density=self.density, anisotropy=self.anisotropy, max_bounces=self.max_bounces,
                            ramp=self.ramp_points() if uses_ramp else (),
                            tf2d=tuple(r.as_tuple() for r in self.tf2d) if "tf2d" in mode.properties else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
               "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp", "shade", "light_source", "ambient",
-              "diffuse", "specular", "shininess", "gradient_opacity")
+              "diffuse", "specular", "shininess", "gradient_opacity", "density", "anisotropy", "max_bounces")
 
     def values(self):
         values = {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)

@@ -215,6 +215,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         screen=screen, screen_color=screen_color, screen_flags=screen_flags,
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
         background=background_rgba(snapshot) if last_pass else (0.0, 0.0, 0.0, 0.0),
+        world=[*getattr(snapshot, "background", (0.0, 0.0, 0.0))[:3], 1.0],   # a path tracer's environment
         strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ()))))
 
 

@@ -89,7 +89,12 @@ MODE_FUNCTIONS = (
 OPTIONAL_FUNCTIONS = (
     ("bool", "settled", "Composite acc"),     # its state says no later sample changes what it adds
     ("void", "finish", "inout Composite acc"),  # after the march, once per ray
+    ("float", "trace", "inout Composite acc, Ray ray, vec2 full_px"),   # a mode that takes over the whole
+    # ray (Mode.traces_ray): once per ray, before the march; returns the ray parameter the march stops at
 )
+# What the march's functions are for a region whose mode traces the ray (Mode.traces_ray): its samples
+# are its trace's, so the march sees none of its cells (and skips them as empty)
+TRACED_MARCH = {"sees": "false", "visible": "false", "accumulate": "0.0", "stops_on_opacity": "true"}
 STATE_SLOT = "MODE_STATES\n"     # where march_common.glsl's Composite takes the modes' state members
 
 
@@ -134,16 +139,28 @@ def region_dispatch(outside_mode, inside_mode):
     """GLSL that sends each region's samples to its mode: region_<function>(bool inside, ...) for
     each of MODE_FUNCTIONS; and for the pass's modes: regions_init (each state's init),
     regions_settled (the early termination's rule), composite_scale_deferred (the weights of the
-    colours deferred to a finish) and regions_finish (each mode's finish once, modes.finish_order)."""
+    colours deferred to a finish), regions_finish (each mode's finish once, modes.finish_order),
+    region_traced (whether a region's mode traces the ray) and regions_trace (each tracing mode's trace,
+    Mode.traces_ray: the march stops where the first of them says)."""
     from .. import modes
     lines = [f"/* region dispatch (gpu_shaders.region_dispatch): outside {outside_mode}, inside {inside_mode} */"]
+
+    def call(mode, name, args):
+        return TRACED_MARCH[name] if modes.MODES[mode].traces_ray else f"{mode}_{name}({args})"
     for kind, name, params, args in MODE_FUNCTIONS:
         if outside_mode == inside_mode:
-            body = f"{outside_mode}_{name}({args})"
+            body = call(outside_mode, name, args)
         else:
-            body = f"inside ? {inside_mode}_{name}({args}) : {outside_mode}_{name}({args})"
+            body = f"inside ? {call(inside_mode, name, args)} : {call(outside_mode, name, args)}"
         lines.append(f"{kind} region_{name}(bool inside, {params})\n{{\n  return {body};\n}}")
     used = list(dict.fromkeys((outside_mode, inside_mode)))
+    traced = [mode for mode in used if modes.MODES[mode].traces_ray]
+    flags = [str(modes.MODES[mode].traces_ray).lower() for mode in (inside_mode, outside_mode)]
+    lines.append("bool region_traced(bool inside)\n{\n  return " +
+                 (flags[0] if flags[0] == flags[1] else f"inside ? {flags[0]} : {flags[1]}") + ";\n}")
+    traces = "".join(f"  t = min(t, {mode}_trace(acc, ray, full_px));\n" for mode in traced)
+    lines.append(f"float regions_trace(inout Composite acc, Ray ray, vec2 full_px)\n{{\n  float t = NO_HIT;\n"
+                 f"{traces}  return t;\n}}")
     inits = "".join(f"  acc.{mode} = {mode}_init();\n" for mode in used if mode_source(mode)[0])
     lines.append(f"void regions_init(inout Composite acc)\n{{\n{inits}}}")
     lines.append("bool regions_settled(Composite acc, bool stop_on_opacity, bool outside_stops, bool inside_stops)"

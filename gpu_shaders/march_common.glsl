@@ -177,6 +177,12 @@ void regions_init(inout Composite acc);        /* each mode's state as its <mode
 /* Whatever scales C (MIDA's beta) scales with it the colour some mode adds in its finish: the
  * weight deferred_w of each mode in use that defers a colour (Mode.defers_colour, the isosurface). */
 void composite_scale_deferred(inout Composite acc, float beta);
+/* Whether a region's mode traces the ray itself (Mode.traces_ray: the path tracer). */
+bool region_traced(bool inside);
+/* Written in mida_raymarch.frag, after the envelopes: whether any point (index position p, world
+ * position) lies in the inside region, as the march decides along a camera ray (for the paths a
+ * tracing mode follows). */
+bool region_inside_at(vec3 p, vec3 world);
 
 Composite composite_empty()
 {

@@ -25,12 +25,14 @@ struct MidaFrame {
                              weight, 1 for the scene's lights, 0 */
   vec4 outside_shading;   /* and Blinn-Phong's ambient, diffuse, specular, shininess */
   vec4 outside_gains;     /* MIDA: x the MIP colour's gain over the accumulated colour's */
+  vec4 outside_majorant[MAJORANT_ROWS];  /* the cinematic mode's: extinction bounds over its range's parts */
   vec4 inside_range;
   vec4 inside_color;
   vec4 inside_params;
   vec4 inside_lighting;
   vec4 inside_shading;
   vec4 inside_gains;
+  vec4 inside_majorant[MAJORANT_ROWS];
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */
   vec4 field_march;       /* crossing search step (world units), most search points on a ray */
@@ -40,6 +42,7 @@ struct MidaFrame {
   vec4 meshes;            /* transparent layers; 1 when this pass composites the meshes; 1 with a volume;
                              1 when the scene has meshes (the mesh textures are valid) */
   vec4 background;        /* premultiplied world colour, under everything on the last pass (0: film transparent) */
+  vec4 world;             /* the World's colour (a uniform environment's radiance), whatever the film; w 1 */
   vec4 lights;            /* x: scene lights in light_* (0: the headlight) */
   vec4 light_pos[MAX_LIGHTS];    /* sun: unit direction towards it, w 0; point, spot: world position, w 1, 2 */
   vec4 light_color[MAX_LIGHTS];  /* colour x energy (sun strength; point, spot power / (4 pi^2)); w: spot cos(half angle) */

@@ -139,6 +139,25 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   }
 }
 
+/* The region of any point, as the march decides it along a camera ray: inside the 2D envelope (the
+ * point projected into the scene camera's frame), the shown labels or the 3D envelope's field. */
+bool region_inside_at(vec3 p, vec3 world)
+{
+  bool inside = false;
+#ifdef WITH_SCREEN
+  if (frame.screen.x > 0.0) {
+    vec4 cam = frame.world_to_camera * vec4(world, 1.0);
+    inside = cam.w > 0.0 && screen_field(cam.xy / cam.w * 0.5 + 0.5) > frame.screen.y;
+  }
+#endif
+#if defined(WITH_LABELS)
+  inside = inside || label_at(p);
+#elif defined(WITH_ENVELOPE)
+  inside = inside || (frame.envelope.w > 0.0 && field_at(p) > frame.envelope.w);
+#endif
+  return inside;
+}
+
 void main()
 {
   vec2 full_px = gl_FragCoord.xy + frame.pixels.xy;
@@ -148,6 +167,9 @@ void main()
   Composite acc = composite_empty();
 #ifndef NO_MARCH    /* the variant for the pixels whose rays meet nothing the pass draws (FrameRenderer.draw) */
   if (ray.t_enter < ray.t_exit) {
+    /* a mode that traces the ray (the path tracer) goes first; the march stops where it says: the
+     * other region's samples in front of its medium's first collision are composited over it */
+    ray.t_exit = min(ray.t_exit, regions_trace(acc, ray, full_px));
     march(acc, ray, meshes, screen.inside, full_px);
   }
 #endif

@@ -16,7 +16,7 @@ from typing import Callable
 
 from .shading import Shading
 
-NAMES = ("mida", "dvr", "dvr2d", "mip", "minip", "iso", "hidden")          # the registered modes, in the order the UI lists them
+NAMES = ("mida", "dvr", "dvr2d", "mip", "minip", "iso", "cinematic", "hidden")          # the registered modes, in the order the UI lists them
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,10 @@ class Mode:
                                  # first, so that the others' finishes see the colour as part of C
     ramp_optional: bool = False  # the style's use_ramp switches its colour ramp on (MIDA); a mode with
                                  # "ramp" among its properties otherwise always reads it
+    traces_ray: bool = False     # it takes over the whole ray (a path tracer is no front-to-back fold): its
+                                 # GLSL's <name>_trace(acc, ray, full_px) runs once per ray before the march
+                                 # and returns where the march stops (what it hides); the march leaves its
+                                 # regions' samples alone (gpu_shaders.region_dispatch): docs/modes.md
 
     def __post_init__(self):
         if self.shading is not None:     # its properties include its capability's (once: replace() re-runs this)

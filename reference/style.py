@@ -45,6 +45,9 @@ class RegionStyle:
     use_ramp: bool = False        # MIDA: the ramp's colour in place of the base colour
     ramp: tuple = ()              # colour ramp: (position in [0, 1] over the range, r, g, b, opacity), sorted;
                                   # empty: from transparent at low to base_color, opaque, at high
+    density: float = 1000.0       # cinematic: extinction per world unit at ramp opacity 1 (as DVR's absorption)
+    anisotropy: float = 0.0       # cinematic: Henyey-Greenstein g, -1 back .. 0 isotropic .. +1 forward scattering
+    max_bounces: int = 4          # cinematic: scattering events of a path at most
 
     @property
     def visible(self):
