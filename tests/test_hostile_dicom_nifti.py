@@ -9,6 +9,7 @@ folder holds nothing but a successful import's .vdb.
 """
 
 import builtins
+import gc
 import io
 import os
 import shutil
@@ -167,6 +168,7 @@ def opened(monkeypatch):
         record(path)
         return real_os_open(path, *args, **kwargs)
 
+    gc.collect()        # earlier tests' garbage (pydicom's FileSet removes its staging folder) is not the scan's
     helpers.openvdb()       # Blender's modules first: their own files are not the scan's
     monkeypatch.setattr(builtins, "open", fake_open)
     monkeypatch.setattr(io, "open", fake_open)
@@ -244,6 +246,117 @@ def test_fifo_given_as_the_scan_is_refused_without_blocking(tmp_path, opened, na
 
 
 # ---------------------------------------------------------------------------
+# DICOM: a folder's symlinks out of it (the rule of TIFF folders and DICOMDIR records)
+
+def _linked_folder(tmp_path, how):
+    """scan/ (a series of SLICES files) with links out of it: 'slice' a valid slice of another
+    series, 'series' every file of another series, 'text' a file that is no DICOM at all."""
+    scan = tmp_path / "scan"
+    write_series(str(scan))
+    targets = []
+    if how == "slice":
+        targets = [_secret(tmp_path)]
+    elif how == "series":
+        targets = write_series(str(tmp_path / "other"), slices=4)
+    else:
+        (tmp_path / "secret").mkdir()
+        target = tmp_path / "secret" / "notes.txt"
+        target.write_text(f"{PATIENT_NAME} {PATIENT_ID}\n" * 20)
+        targets = [str(target)]
+    for n, target in enumerate(targets):
+        os.symlink(target, scan / f"LINK{n}")
+    return scan, [os.path.realpath(t) for t in targets]
+
+
+@pytest.mark.parametrize("how", ["slice", "series", "text"])
+def test_dicom_folder_symlink_out_of_it_is_refused_unopened(tmp_path, opened, how):
+    """A DICOM folder (walked, or one file of it chosen) with a symlink out of it is refused, as a
+    TIFF folder is, before any file outside is opened: not by detection, the import, the Series
+    menu nor a --series import of the linked series."""
+    scan, targets = _linked_folder(tmp_path, how)
+    other_uid = pydicom.dcmread(targets[0]).SeriesInstanceUID if how == "series" else ""
+    del opened[:]
+    for source, options in ((scan, None), (scan / "IM0002", None), (scan, ReadOptions(series_uid=other_uid))):
+        message = refused(run_import(source, tmp_path / "out", options), tmp_path / "out",
+                          "scan: refusing to read 'LINK0'", "a scan folder may hold only files in it",
+                          "--allow-external-files")
+        assert len(message) < 300, message
+    with pytest.raises(ScanImportError, match="scan: refusing to read 'LINK0'"):     # --list-series
+        dicom.list_series(str(scan))
+    assert any(p.startswith(os.path.realpath(scan)) for p in opened)        # the recorder works
+    assert outside(opened, scan) == [] and not set(targets) & set(opened), outside(opened, scan)
+
+
+def test_dicom_folder_symlink_out_of_it_read_with_the_option(tmp_path):
+    """Allow External Files lifts the rule: the linked series is listed and imported by its UID."""
+    scan, targets = _linked_folder(tmp_path, "series")
+    options = ReadOptions(allow_external_files=True)
+    assert sorted(i.slice_count for i in dicom.list_series(str(scan), options=options)) == [4, SLICES]
+    options.series_uid = pydicom.dcmread(targets[0]).SeriesInstanceUID
+    job = run_import(scan, tmp_path / "out", options)
+    imported(job, tmp_path / "out", "2 series found", "read 'hostile' (4 image(s))")
+    assert job.result.shape == (COLS, ROWS, 4)
+
+
+def test_dicom_folder_links_inside_it_are_read_once(tmp_path, opened):
+    """A symlink to a file of the same folder is no escape: the slice is read once, nothing warned;
+    a symlinked folder is not walked (and said so), even one that points out of the scan."""
+    scan = tmp_path / "scan"
+    write_series(str(scan / "series"))
+    os.symlink(scan / "series" / "IM0003", scan / "series" / "ALIAS")
+    other = write_series(str(tmp_path / "other"))
+    os.symlink(os.path.dirname(other[0]), scan / "elsewhere")
+    del opened[:]
+    job = run_import(scan, tmp_path / "out")
+    imported(job, tmp_path / "out", "1 symbolic link(s) to folders were not followed")
+    assert job.result.shape == (COLS, ROWS, SLICES)
+    assert not any("duplicate" in w or "series found" in w for w in job.result.warnings), job.result.warnings
+    elsewhere = os.path.realpath(tmp_path / "other")
+    assert any(p.startswith(os.path.realpath(scan)) for p in opened)        # the recorder works
+    assert not [p for p in opened if p.startswith(elsewhere)]
+
+
+# ---------------------------------------------------------------------------
+# DICOM: a time point the series does not hold, a DICOMDIR that is none
+
+def test_dicom_time_point_of_a_single_volume_series_is_refused(tmp_path):
+    """--time 5 on a series of one image per position is refused, as MetaImage and TIFF refuse
+    it (it was ignored); 0 imports; a series without positions is one volume too."""
+    write_series(str(tmp_path / "scan"))
+    message = refused(run_import(tmp_path / "scan", tmp_path / "out", ReadOptions(time_index=5)),
+                      tmp_path / "out", "time point 5 does not exist", "holds 1 volume", "choose 0")
+    assert message.startswith("series 'hostile' (IM0000 and 5 other file(s)): time point 5"), message
+    job = run_import(tmp_path / "scan", tmp_path / "out", ReadOptions(time_index=0))
+    assert job.error == "" and job.result.shape == (COLS, ROWS, SLICES), job.error
+
+    def no_geometry(k, ds):
+        del ds.ImagePositionPatient
+        del ds.ImageOrientationPatient
+    write_series(str(tmp_path / "flat"), no_geometry)
+    refused(run_import(tmp_path / "flat", tmp_path / "out2", ReadOptions(time_index=1)), tmp_path / "out2",
+            "time point 1 does not exist", "holds 1 volume")
+
+
+@pytest.mark.parametrize("content", ["garbage", "slice"])
+def test_garbage_dicomdir_is_named_as_such(tmp_path, content):
+    """A DICOMDIR of random bytes, or a DICOM slice named DICOMDIR: "not a DICOMDIR", never
+    pydicom's AttributeError."""
+    (tmp_path / "scan").mkdir()
+    path = tmp_path / "scan" / "DICOMDIR"
+    if content == "garbage":
+        path.write_bytes(np.random.default_rng(3).integers(0, 256, 3000, dtype=np.uint8).tobytes())
+        what = "not a DICOM file"
+    else:
+        shutil.move(write_series(str(tmp_path / "src"), slices=1)[0], path)
+        what = "a DICOM file without directory records"
+    message = refused(run_import(path, tmp_path / "out"), tmp_path / "out", f"DICOMDIR: not a DICOMDIR ({what}",
+                      "import the folder of the scan instead")
+    assert "Error" not in message and "attribute" not in message, message
+    with pytest.raises(ScanImportError, match="not a DICOMDIR"):
+        dicom.list_series(str(path))
+
+
+# ---------------------------------------------------------------------------
 # DICOM: sizes from the header
 
 def test_huge_rows_and_columns_refused_from_the_header(tmp_path):
@@ -280,7 +393,7 @@ def test_scan_larger_than_memory_refused_with_the_figure(tmp_path, monkeypatch):
     monkeypatch.setattr(references, "available_memory", lambda: 4096)
     message = refused(run_import(tmp_path / "scan", tmp_path / "out"), tmp_path / "out",
                       f"{COLS} x {ROWS} x {SLICES} volume needs about", "of memory")
-    assert "GiB" in message
+    assert "needs about 6.33 kiB of memory to import, only 4 kiB is available" in message   # 2.25 x float32
 
 
 def test_truncated_pixel_data(tmp_path):
@@ -482,6 +595,57 @@ def test_nifti_larger_than_memory(tmp_path, monkeypatch):
     path = _nifti(tmp_path)
     monkeypatch.setattr(references, "available_memory", lambda: 1000)
     refused(run_import(path, tmp_path / "out"), tmp_path / "out", "a.nii", "6 x 5 x 4 volume needs about")
+
+
+LIMITED_READS = """
+import importlib.util, os, resource, sys
+root, path, which, spares = sys.argv[1], sys.argv[2], sys.argv[3], [int(n) for n in sys.argv[4:]]
+spec = importlib.util.spec_from_file_location("mida_paint", os.path.join(root, "__init__.py"),
+                                              submodule_search_locations=[root])
+sys.modules["mida_paint"] = module = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(module)
+from mida_paint.volume.importers import ScanImportError, detect, nifti, references
+import nibabel, nibabel.openers, numpy
+limit, used = {"as": (resource.RLIMIT_AS, "VmSize"), "data": (resource.RLIMIT_DATA, "VmData")}[which]
+hard = resource.getrlimit(limit)[1]
+for spare in spares:        # the soft limit may rise again up to the hard one
+    resource.setrlimit(limit, (references._proc_fields("/proc/self/status")[used] + spare, hard))
+    try:
+        scan = detect.read_scan(path)
+        print("imported", scan.shape, float(scan.values.max()))
+        del scan
+    except ScanImportError as error:
+        print("refused:", error)
+"""
+
+
+@pytest.mark.parametrize("which", ["as", "data"])
+def test_nifti_gz_under_a_process_memory_limit(tmp_path, which):
+    """Under ulimit -v (RLIMIT_AS) or -d (RLIMIT_DATA) the memory check counts what the limit
+    leaves, not the machine's free memory: a scan that does not fit is refused with the figure
+    before anything is allocated (it used to pass, then fail in the allocation or abort);
+    a limit too tight for the libraries' own buffers is refused at the start (OpenBLAS would
+    hang); a scan that fits imports. In a process of its own, which sets the limit on itself."""
+    import gzip
+    import subprocess
+    values = np.random.default_rng(4).integers(0, 3000, (96, 96, 96)).astype(np.int16)
+    path = write_nifti(tmp_path / "big.nii", values)
+    gz = tmp_path / "big.nii.gz"
+    gz.write_bytes(gzip.compress(path.read_bytes()))
+    mib = 1 << 20
+    need = 96 ** 3 * 4 * references.IMPORT_PEAK_FACTOR          # 7.59 MiB
+    spares = (16 * mib, references.LIBRARY_HEADROOM + 4 * mib, references.LIBRARY_HEADROOM + 200 * mib)
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    run = subprocess.run([sys.executable, "-c", LIMITED_READS, root, str(gz), which, *map(str, spares)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0 and run.stderr == "", run.stderr[-2000:]
+    tight, short, enough = run.stdout.splitlines()
+    assert tight.startswith("refused: big.nii.gz: only ") and "an import needs 64 MiB besides the scan" in tight, tight
+    assert "under this process's memory limit (ulimit -v or -d)" in tight
+    assert short.startswith(f"refused: big.nii.gz: a 96 x 96 x 96 volume needs about {need / mib:.3g} MiB of "
+                            "memory to import, only "), short
+    assert short.endswith("is available under this process's memory limit (ulimit -v or -d)"), short
+    assert enough == f"imported (96, 96, 96) {float(values.max())}", enough
 
 
 @pytest.mark.parametrize("dtype, word", [(np.complex64, "complex"), (None, "colour")])

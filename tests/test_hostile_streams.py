@@ -13,6 +13,7 @@ open() and os.open() is recorded) and that nothing is left in the output folder.
 """
 
 import builtins
+import gc
 from dataclasses import dataclass, field
 import gzip
 import io
@@ -283,8 +284,46 @@ def huge_line_skip(env):
 
 @case("nrrd")
 def huge_byte_skip(env):
-    """NRRD 'byte skip: 10^15': refused as truncated at once"""
-    return Case(set_fields(nrrd_file(env), byte_skip=10 ** 15), refused=("x.raw is truncated",), fast=True)
+    """NRRD 'byte skip: 10^15': refused at once as a skip past the end of the file (not as truncated)"""
+    return Case(set_fields(nrrd_file(env), byte_skip=10 ** 15),
+                refused=("data file x.raw: the header's byte skip (1000000000000000 bytes) passes the end of the "
+                         "file", "the file has 1024 bytes", "check 'byte skip'"), fast=True)
+
+
+@case("nrrd")
+def byte_skip_into_the_voxels(env):
+    """NRRD 'byte skip: 10' on a data file of exactly the voxels: refused as short, naming the skip"""
+    return Case(set_fields(nrrd_file(env), byte_skip=10),
+                refused=("x.raw is truncated", "after byte 10 (the header's byte skip of 10 included)",
+                         "holds only 1014"), fast=True)
+
+
+@case("nrrd")
+def gzip_byte_skip_past_the_data(env):
+    """NRRD gzip data with a byte skip larger than what they decode to: refused as a skip past the data"""
+    path = set_fields(nrrd_file(env, encoding="gzip"), byte_skip=5000)
+    return Case(path, refused=("the header's byte skip (5000 bytes) passes the end of the decoded data",
+                               "holds only 1024 bytes"))
+
+
+@case("nrrd")
+def vector_axis(env):
+    """NRRD with a 'vector' axis of 3 components (a displacement field): refused, saying what to do
+    (component 0 alone was imported without a word)"""
+    field = np.stack([env.data, -env.data, env.data // 2])
+    directions = [[np.nan] * 3, [1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]
+    path = nrrd_file(env, "v.nrrd", data=field, kinds=["vector", "space", "space", "space"],
+                     **{"space": "left-posterior-superior", "space directions": directions})
+    return Case(path, refused=("v.nrrd: axis 0 is a 'vector' axis", "3 components", "one value per voxel",
+                               "save one component or the magnitude"), fast=True)
+
+
+@case("nrrd")
+def covariant_vector_axis_last(env):
+    """NRRD whose slowest axis is a 'covariant-vector' of 2 components: refused the same way"""
+    field = np.stack([env.data, env.data], axis=-1)
+    path = nrrd_file(env, "c.nrrd", data=field, kinds=["space", "space", "space", "covariant-vector"])
+    return Case(path, refused=("c.nrrd: axis 3 is a 'covariant-vector' axis", "2 components"), fast=True)
 
 
 @case("nrrd")
@@ -612,6 +651,15 @@ def raw_float64_overflow(env):
 
 
 @case("raw")
+def raw_time_point(env):
+    """raw layout with time point 5 asked for (--time 5): refused, as for a 3D MetaImage or TIFF (it was ignored)"""
+    options = raw_options()
+    options.time_index = 5
+    return Case(raw_file(env), options=options, refused=("x.raw: time point 5 does not exist", "1 time point"),
+                fast=True)
+
+
+@case("raw")
 def raw_unknown_type(env):
     """raw voxel type complex64: refused"""
     return Case(raw_file(env), options=raw_options(dtype="complex64"), refused=("unsupported raw voxel type",),
@@ -701,7 +749,8 @@ def huge_pixel_size(env):
 @case("tiff")
 def stack_larger_than_memory(env):
     """TIFF stack larger than the memory there is: refused with the figure before allocating"""
-    return Case(tiff_stack(env), refused=("8 x 8 x 8 volume needs about", "GiB"), fast=True, memory=4096)
+    return Case(tiff_stack(env), refused=("8 x 8 x 8 volume needs about 4.5 kiB", "only 4 kiB"), fast=True,
+                memory=4096)
 
 
 @case("tiff")
@@ -717,6 +766,27 @@ def lost_last_page(env):
     def seven_pages(result, env, spec):
         assert result.shape == (8, 8, 7)
     return Case(path, warned=("x.tif: invalid page offset",), check=seven_pages)
+
+
+@case("tiff")
+def two_series_of_one_size(env):
+    """multi-page TIFF of two separate series of 4 pages of 8 x 8 (two writes): refused as two
+    series, not as "pages of different sizes" (they are all the same size)"""
+    path = tiff_stack(env, data=env.data[:4], photometric="minisblack")
+    tifffile.imwrite(str(path), env.data[4:], append=True, photometric="minisblack",
+                     description=f"PatientName={SECRET}")
+    with tifffile.TiffFile(str(path)) as tif:      # what the case is: 8 pages of one size, in 2 series
+        assert len(tif.pages) == 8 and {p.shape for p in tif.pages} == {(8, 8)} and len(tif.series) == 2
+    return Case(path, refused=("x.tif: the file holds 2 separate image series (4 x 8 x 8, 4 x 8 x 8)",
+                               "save the pages as one stack"), fast=True)
+
+
+@case("tiff")
+def two_series_of_two_sizes(env):
+    """multi-page TIFF of a series of 8 x 8 pages and one of 6 x 6: refused as pages of different sizes"""
+    path = tiff_stack(env, data=env.data[:4], photometric="minisblack")
+    tifffile.imwrite(str(path), env.data[4:, :6, :6], append=True, photometric="minisblack")
+    return Case(path, refused=("x.tif: pages of different sizes (4 x 8 x 8, 4 x 6 x 6)",), fast=True)
 
 
 @case("tiff")
@@ -753,6 +823,7 @@ def opened(monkeypatch):
         paths.append(os.path.realpath(os.fsdecode(path)))
         return real_os_open(path, *args, **kwargs)
 
+    gc.collect()        # earlier tests' garbage (pydicom's FileSet removes its staging folder) is not the scan's
     monkeypatch.setattr(builtins, "open", recording_open)
     monkeypatch.setattr(io, "open", recording_open)
     monkeypatch.setattr(os, "open", recording_os_open)
@@ -788,7 +859,7 @@ def test_hostile_file(name, env, opened, monkeypatch, capfd):
         own = ("/proc/meminfo", f"/proc/{os.getpid()}/status")     # free memory, the writer's checks
         outside = [p for p in opened if not p.startswith(allowed) and p not in own
                    and not p.startswith((sys.base_prefix, sys.prefix))]
-        assert outside == [], f"{name}: opened files outside the scan's folder"
+        assert outside == [], f"{name}: opened files outside the scan's folder: {outside}"
 
     if spec.refused:
         message = job.error

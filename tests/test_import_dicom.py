@@ -336,7 +336,7 @@ def test_several_volumes_per_position(tmp_path):
     scan = dicom.read(str(tmp_path), ReadOptions(time_index=1))
     assert np.array_equal(scan.values, b * np.float32(SLOPE) + np.float32(INTERCEPT))
     assert any("2 images at each slice position" in w for w in scan.warnings)
-    with pytest.raises(ScanImportError, match="volume 2 does not exist"):
+    with pytest.raises(ScanImportError, match="time point 2 does not exist; the series holds 2 volumes"):
         dicom.read(str(tmp_path), ReadOptions(time_index=2))
 
 

@@ -751,3 +751,47 @@ def test_compressed_readers_stream_without_full_size_copies(tmp_path, monkeypatc
         np.testing.assert_array_equal(scan.values, data)
         del scan
         assert peak < 1.35 * out_bytes, (path, peak / out_bytes)
+
+
+# ---------------------------------------------------------------- the package's own imports
+
+def _package_imports(folder):
+    """{module: set of sibling modules it imports}, from the source (every import statement,
+    those inside functions included: a deferred import is still an arrow)."""
+    import ast
+    names = {f[:-3] for f in os.listdir(folder) if f.endswith(".py")}
+    graph = {}
+    for name in names:
+        tree = ast.parse(open(os.path.join(folder, name + ".py"), encoding="utf-8").read())
+        arrows = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 1:
+                if node.module:
+                    arrows.add(node.module.split(".")[0])
+                else:       # from . import a, b: the package itself, and the submodules among the names
+                    arrows.add("__init__")
+                    arrows.update(alias.name for alias in node.names if alias.name in names)
+        graph[name] = arrows & names - {name}
+    return graph
+
+
+def test_importers_have_no_import_circle():
+    """volume/importers imports downwards only: the package (__init__), then references, then
+    streams, then the readers, then detect; no module imports one that imports it back
+    (detect -> dicom -> streams -> detect was one)."""
+    from mida_paint.volume import importers
+    graph = _package_imports(os.path.dirname(importers.__file__))
+    assert graph["dicom"] >= {"streams"} and graph["detect"] >= {"dicom", "streams"}    # the parser sees arrows
+    circles = []
+
+    def visit(module, path):
+        for target in sorted(graph[module]):
+            if target in path:
+                circles.append(path[path.index(target):] + [target])
+            elif len(path) < len(graph):
+                visit(target, path + [target])
+    for module in sorted(graph):
+        visit(module, [module])
+    assert circles == [], circles
+    assert graph["__init__"] == set() and graph["references"] == {"__init__"}
+    assert graph["streams"] == {"__init__", "references"}

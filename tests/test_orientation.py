@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mida_paint.volume import orientation
-from mida_paint.volume.importers import Scan, ScanImportError, detect
+from mida_paint.volume.importers import Scan, ScanImportError, detect, streams
 
 
 def rotation(rng, max_degrees):
@@ -118,5 +118,5 @@ def test_checks_and_statistics_work_in_place_on_any_memory_layout():
     strided = big[::2, :, ::3]
     strided[1, 2, 3] = np.inf
     scan = Scan(strided, np.eye(4))
-    detect.replace_non_finite(scan)
+    streams.replace_non_finite(scan)
     assert big[2, 2, 9] == 1.0 and np.isfinite(big).all()

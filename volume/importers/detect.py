@@ -1,12 +1,12 @@
 """Which reader a path needs, and the checks every imported scan passes."""
 
 import os
-import stat
 
 import numpy as np
 
 from .. import orientation
-from . import ScanImportError, ReadOptions, no_progress
+from . import ScanImportError, ReadOptions, no_progress, references
+from .streams import replace_non_finite
 
 DICOM, NIFTI, NRRD, METAIMAGE, TIFF, RAW = "DICOM", "NIFTI", "NRRD", "METAIMAGE", "TIFF", "RAW"
 
@@ -38,11 +38,13 @@ def _suffix_format(path):
     return None
 
 
-def _is_regular(path):
-    """Only regular files are sniffed: opening a fifo would block, a device could be endless."""
+def _sniffable(folder, path):
+    """Only regular files inside the folder are sniffed: opening a fifo would block, a device
+    could be endless, and a symlink out of the folder is no file of the scan (the reader
+    refuses it, unopened)."""
     try:
-        return stat.S_ISREG(os.stat(path).st_mode)
-    except OSError:
+        return references.folder_member(folder, path) is not None
+    except ScanImportError:
         return False
 
 
@@ -54,7 +56,7 @@ def _folder_format(folder):
         for name in files:
             if name.lower().endswith(TIFF_SUFFIXES):
                 has_tiff = True
-            elif _is_regular(os.path.join(root, name)) and dicom.is_dicom_file(os.path.join(root, name)):
+            elif _sniffable(folder, os.path.join(root, name)) and dicom.is_dicom_file(os.path.join(root, name)):
                 return DICOM
         if has_tiff:
             return TIFF      # numbered slices sit side by side; no need to walk further
@@ -95,6 +97,7 @@ def read_scan(path, options=None, progress=no_progress, fmt=None):
     options = options or ReadOptions()
     orientation.parse_override(options.orientation)     # a malformed override reads nothing
     fmt = fmt or detect_format(path)
+    references.require_headroom(path)
     scan = reader(fmt).read(path, options, progress)
     check_scan(scan)
     return orientation.apply_override(scan, options.orientation)
@@ -120,35 +123,3 @@ def check_scan(scan):
         raise ScanImportError(f"{os.path.basename(os.path.normpath(scan.source)) or 'the scan'}: its voxel geometry "
                               "(spacing and orientation) is degenerate")
     replace_non_finite(scan)
-
-
-def replace_non_finite(scan, chunk=1 << 24):
-    """NaN/inf voxels become the smallest finite value; all-NaN data is an error.
-
-    Works in chunks of the voxels in memory order (a view of the reader's buffer,
-    whatever its layout), so it needs no full-size mask or copy."""
-    flat = np.ravel(scan.values, order="K")
-    if not np.shares_memory(flat, scan.values):     # a layout no flat view can describe
-        flat = None
-
-    def parts():
-        """Writable views covering the voxels: chunks of the flat view, else planes."""
-        if flat is None:
-            return iter(scan.values)
-        return (flat[s:s + chunk] for s in range(0, flat.size, chunk))
-
-    bad = 0
-    lowest = np.inf
-    for part in parts():
-        finite = np.isfinite(part)
-        count = part.size - int(np.count_nonzero(finite))
-        bad += count
-        if count < part.size:
-            lowest = min(lowest, float(part[finite].min()) if count else float(part.min()))
-    if bad == 0:
-        return
-    if bad == scan.values.size:
-        raise ScanImportError("the volume contains no finite values (all voxels are NaN or infinite)")
-    for part in parts():
-        part[~np.isfinite(part)] = lowest
-    scan.warnings.append(f"{bad} voxels were NaN or infinite; they were set to the lowest value ({lowest:g})")

@@ -4,9 +4,11 @@
     read(path, options, progress) -> Scan
     is_dicom_file(path) -> bool                     cheap test for format detection
 
-`path` is a folder (scanned recursively; regular files only), a file inside a
-series folder (its folder is scanned, not recursively, and that file's series
-is the default) or a DICOMDIR file (the files its records reference: each must
+`path` is a folder (scanned recursively; regular files only, which must lie in
+the folder: a symlink out of it refuses the scan, `references.folder_member`,
+unless `options.allow_external_files`; symlinked folders are not followed), a
+file inside a series folder (its folder is scanned, not recursively, under the
+same rule, and that file's series is the default) or a DICOMDIR file (the files its records reference: each must
 be a regular file in the DICOMDIR's folder or below, `references.referenced_file`,
 else the whole DICOMDIR is refused; `options.allow_external_files` lifts the
 folder rule).
@@ -37,7 +39,9 @@ How a series becomes a volume:
 3. Slices are sorted along the slice normal n = IOP[:3] x IOP[3:] by
    IPP . n (never by file name or InstanceNumber). Several images at one
    position (echoes, phases, time points in one series) are read as
-   `options.time_index` of each position, with a warning.
+   `options.time_index` of each position, with a warning; a time index that
+   the series does not hold (any but 0 for one image per position) is refused,
+   as the other readers refuse a time point their file does not have.
 4. The slice spacing m is fitted to the positions (not SliceThickness); each
    slice gets the grid index k = round((IPP . n - z0) / m).
    Gaps: a missing slice (a gap that is a whole multiple of m) keeps the true
@@ -244,9 +248,13 @@ def _dicomdir_files(path, notes, allow_external, progress, caught):
     try:
         with caught.capture(path):
             ds = pydicom.dcmread(path, stop_before_pixels=True, force=True)
-            records = ds.DirectoryRecordSequence
+            records = ds.get("DirectoryRecordSequence")
     except Exception as exc:
         raise ScanImportError(f"{_name(path)}: cannot read the DICOMDIR ({_why(exc)})") from None
+    if records is None:     # garbage read with force=True, or a DICOM file named DICOMDIR
+        what = "a DICOM file without directory records" if _sniff(path) else "not a DICOM file"
+        raise ScanImportError(f"{_name(path)}: not a DICOMDIR ({what}: corrupt or misnamed); "
+                              "import the folder of the scan instead")
     root = os.path.dirname(os.path.abspath(path))
     files, missing = [], []
     for n, rec in enumerate(records):
@@ -271,33 +279,45 @@ def _dicomdir_files(path, notes, allow_external, progress, caught):
     return sorted(set(files))
 
 
+def _members(folder, root, names, allow_external):
+    """The regular files among `names` in `root` (a folder of the scan `folder`), resolved;
+    a symlink out of the scan folder refuses the scan (references.folder_member)."""
+    found = (references.folder_member(folder, os.path.join(root, n), allow_external)
+             for n in sorted(names) if not _is_dicomdir(n))
+    return [p for p in found if p is not None]
+
+
 def _collect(path, notes, options, progress, caught):
     """(candidate files, the chosen file or None). Only regular files: a fifo in a scan
-    folder must not block the import."""
+    folder must not block the import. Files are the resolved paths of the folder's
+    entries, which must lie in it (a symlink out of it refuses the scan, unless
+    options.allow_external_files); the file the user chose is taken as it is."""
     _need_pydicom()
     if not os.path.exists(path):
         raise ScanImportError(f"not found: {path!r}")
     if not os.path.isdir(path) and not os.path.isfile(path):        # opening a fifo would block
         raise ScanImportError(f"{_name(path)}: not a regular file (a device, fifo or socket cannot be imported)")
     chosen = None
+    allow = options.allow_external_files
     if os.path.isdir(path):
-        files = []
-        for root, dirs, names in os.walk(path):
+        files, linked = [], 0
+        for root, dirs, names in os.walk(path):     # never into a symlinked folder
             progress(0, 1)
             dirs.sort()
-            files.extend(p for p in (os.path.join(root, n) for n in sorted(names) if not _is_dicomdir(n))
-                         if os.path.isfile(p))
+            linked += sum(os.path.islink(os.path.join(root, d)) for d in dirs)
+            files.extend(_members(path, root, names, allow))
+        files = list(dict.fromkeys(files))     # a link to a file of the folder names it twice
+        if linked:
+            notes.append(f"{linked} symbolic link(s) to folders were not followed")
     elif _is_dicomdir(path):
-        files = _dicomdir_files(path, notes, options.allow_external_files, progress, caught)
+        files = _dicomdir_files(path, notes, allow, progress, caught)
         if not files:
             raise ScanImportError(f"the DICOMDIR {path!r} references no files")
     else:
-        chosen = os.path.abspath(path)
-        folder = os.path.dirname(chosen)
-        files = [os.path.join(folder, n) for n in sorted(os.listdir(folder))
-                 if not _is_dicomdir(n) and os.path.isfile(os.path.join(folder, n))]
-        if chosen not in files:
-            files.append(chosen)
+        chosen = os.path.realpath(path)
+        folder = os.path.dirname(os.path.abspath(path))
+        others = [n for n in os.listdir(folder) if n != os.path.basename(path)]
+        files = sorted(set(_members(folder, folder, others, allow)) | {chosen})
     return files, chosen
 
 
@@ -873,6 +893,7 @@ def _pick_volume(s, images, time_index, warnings):
     groups = _clusters(images, tol)
     sizes = {len(g) for g in groups}
     if sizes == {1}:
+        _check_time(s, time_index, 1)
         return [g[0] for g in groups]
     if len(sizes) > 1:
         counts = {}
@@ -885,13 +906,20 @@ def _pick_volume(s, images, time_index, warnings):
             f"({listed}; e.g. {len(worst)} at {worst[0].z:.2f} mm along the slice normal: "
             f"{', '.join(_name(im.path) for im in worst[:3])}); cannot tell which belong together")
     n = sizes.pop()
-    if not 0 <= time_index < n:
-        raise ScanImportError(f"{s.label} holds {n} volumes (images per slice position); "
-                              f"volume {time_index} does not exist (choose 0 to {n - 1})")
+    _check_time(s, time_index, n)
     warnings.append(f"{s.label} holds {n} images at each slice position (echoes, phases "
                     f"or time points); read volume {time_index} of {n} (ordered by acquisition, temporal "
                     "position, trigger time, echo, instance number)")
     return [sorted(g, key=lambda im: im.order)[time_index] for g in groups]
+
+
+def _check_time(s, time_index, n):
+    """The time point (volume) asked for exists among the n images at each slice position."""
+    if not 0 <= time_index < n:
+        choose = "0" if n == 1 else f"0 to {n - 1}"
+        raise ScanImportError(f"{s.label}: time point {time_index} does not exist; the series holds {n} "
+                              f"volume{'s' if n != 1 else ''} ({n} image{'s' if n != 1 else ''} per slice "
+                              f"position; choose {choose})")
 
 
 def _need_two(s, images):
@@ -950,6 +978,7 @@ def _geometry(s, options, warnings):
         warnings.append(f"{s.label} has no PixelSpacing: 1 mm pixels assumed")
     have_geometry = all(im.position is not None and im.orientation is not None for im in images)
     if not have_geometry:
+        _check_time(s, options.time_index, 1)      # no positions: every image is a slice of one volume
         images, step = _fallback_order(s, images, warnings)
         iop = images[0].orientation if images[0].orientation is not None else np.array([1.0, 0, 0, 0, 1, 0])
         row, col, normal = _axes(s, iop)

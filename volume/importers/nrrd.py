@@ -36,7 +36,9 @@ a positive size and perpendicular (streams.check_axes): a sheared grid is refuse
 
 A fourth axis of size above 1 (kind time, list, vector, ...; or an axis with no
 space direction) is the time/volume axis: `options.time_index` picks the
-element. Colour axes (RGB-color, ...) are refused.
+element. Colour axes (RGB-color, ...) and the components of one value per voxel
+(kinds vector, 3-vector, covariant-vector, complex, the matrix kinds, ...) are
+refused: one component of them would be a silent wrong result.
 """
 
 import math
@@ -61,6 +63,12 @@ SPACE_ALIASES = {"ras": "right-anterior-superior", "las": "left-anterior-superio
                  "lps": "left-posterior-superior"}
 NON_ANATOMICAL = ("scanner-xyz", "3d-right-handed", "3d-left-handed")
 COLOUR_KINDS = {"rgb-color", "hsv-color", "xyz-color", "rgba-color", "3-color", "4-color"}
+# kinds whose elements are the components of one value per voxel (a displacement field, a
+# tensor), not a series of volumes: component 0 alone would be a silent wrong result
+COMPONENT_KINDS = {"vector", "covariant-vector", "normal", "point", "complex", "2-vector", "3-vector",
+                   "4-vector", "3-gradient", "3-normal", "quaternion", "2d-symmetric-matrix",
+                   "2d-masked-symmetric-matrix", "2d-matrix", "2d-masked-matrix", "3d-symmetric-matrix",
+                   "3d-masked-symmetric-matrix", "3d-matrix", "3d-masked-matrix"}
 SPATIAL_KINDS = {"domain", "space"}
 UNIT_MM = {"mm": 1.0, "millimeter": 1.0, "millimetre": 1.0, "cm": 10.0, "m": 1000.0,
            "um": 1e-3, "micron": 1e-3, "\u00b5m": 1e-3, "nm": 1e-6}
@@ -204,6 +212,12 @@ def _geometry(header, sizes, path):
     if extra is not None and len(kinds) == dims and kinds[extra] in COLOUR_KINDS:
         raise ScanImportError(f"colour ({_field(header, 'kinds')[extra]}) voxels are not supported; "
                               "convert to one value per voxel")
+    if extra is not None and len(kinds) == dims and kinds[extra] in COMPONENT_KINDS:
+        raise ScanImportError(
+            f"axis {extra} is a '{kinds[extra]}' axis: each voxel holds {sizes[extra]} components of one "
+            "value (a vector or tensor field), and MIDA imports one value per voxel; save one component "
+            "or the magnitude as a scalar NRRD (e.g. `unu slice -a "
+            f"{extra} -p 0` or 3D Slicer's Vector to Scalar Volume)")
     if directions is not None:
         matrix = directions[spatial].T
         frame = _frame(header, warnings)

@@ -13,7 +13,8 @@ import numpy as np
 
 from . import Scan, ScanImportError, allocate_values, no_progress
 from .references import require_memory
-from .streams import DTYPES, ByteStream, Segment, guarded, name_of, repair_non_finite, require_volume, stream_volume
+from .streams import (DTYPES, ByteStream, Segment, guarded, name_of, pick_time, repair_non_finite, require_volume,
+                      stream_volume)
 
 
 @guarded("raw binary")
@@ -28,6 +29,7 @@ def read(path, options, progress=no_progress):
         raise ScanImportError(f"{name}: set the raw volume's dimensions (three numbers of at least 1), "
                               f"got {layout.shape!r}")
     require_volume(shape, path)
+    pick_time(options.time_index, 1, path)      # a raw layout is one volume: refuse a time point, not ignore it
     if layout.dtype not in DTYPES:
         raise ScanImportError(f"{name}: unsupported raw voxel type {layout.dtype!r}; use one of {', '.join(DTYPES)}")
     if layout.byte_order not in ("little", "big"):

@@ -18,8 +18,9 @@
   and log records libraries emit during the read into `Scan.warnings`;
   `ImportCancelled` passes through.
 - `require_volume`, `pick_time`, `check_axes`, `warn_negative`,
-  `repair_non_finite` (detect.replace_non_finite with the file's name in its
-  error): the checks every reader makes.
+  `replace_non_finite` and `repair_non_finite` (the same with the file's name in
+  its error): the checks every reader makes. This module imports nothing of the
+  readers or of detect (they all import it).
 """
 
 import bz2
@@ -222,9 +223,40 @@ def warn_negative(spacing, field, warnings):
                         f"({_numbers(spacing[:3])}): the volume is mirrored along that axis")
 
 
+def replace_non_finite(scan, chunk=1 << 24):
+    """NaN/inf voxels become the smallest finite value; all-NaN data is an error.
+
+    Works in chunks of the voxels in memory order (a view of the reader's buffer,
+    whatever its layout), so it needs no full-size mask or copy."""
+    flat = np.ravel(scan.values, order="K")
+    if not np.shares_memory(flat, scan.values):     # a layout no flat view can describe
+        flat = None
+
+    def parts():
+        """Writable views covering the voxels: chunks of the flat view, else planes."""
+        if flat is None:
+            return iter(scan.values)
+        return (flat[s:s + chunk] for s in range(0, flat.size, chunk))
+
+    bad = 0
+    lowest = np.inf
+    for part in parts():
+        finite = np.isfinite(part)
+        count = part.size - int(np.count_nonzero(finite))
+        bad += count
+        if count < part.size:
+            lowest = min(lowest, float(part[finite].min()) if count else float(part.min()))
+    if bad == 0:
+        return
+    if bad == scan.values.size:
+        raise ScanImportError("the volume contains no finite values (all voxels are NaN or infinite)")
+    for part in parts():
+        part[~np.isfinite(part)] = lowest
+    scan.warnings.append(f"{bad} voxels were NaN or infinite; they were set to the lowest value ({lowest:g})")
+
+
 def repair_non_finite(scan, path):
     """NaN/inf voxels -> lowest finite value (warning); all-NaN -> error naming the file."""
-    from .detect import replace_non_finite
     try:
         replace_non_finite(scan)
     except ScanImportError as error:
@@ -263,6 +295,7 @@ class ByteStream:
         self._size = 0
         self._left = 0          # bytes of the current segment still to deliver
         self._inflater = None
+        self._skipping = False  # inside a segment's byte skip
 
     def __enter__(self):
         self.check_sizes()
@@ -290,8 +323,13 @@ class ByteStream:
         """An uncompressed file holds exactly the segment's bytes from `start` (all of its
         end, with offset -1 or exact False)."""
         end = start + seg.nbytes
+        if seg.byte_skip and start > size:      # the skip alone passes the end: the header is wrong
+            raise ScanImportError(
+                f"{self._where(seg)}: the header's byte skip ({seg.byte_skip} bytes) passes the end of the file: "
+                f"the voxel data would start at byte {start}, the file has {size} bytes (check 'byte skip')")
         if start < 0 or end > size:
             after = f" after byte {start}" if start > 0 else ""
+            after += f" (the header's byte skip of {seg.byte_skip} included)" if seg.byte_skip and start > 0 else ""
             raise ScanImportError(
                 f"{self._where(seg)} is truncated: {seg.nbytes} bytes of voxel data expected{after}, "
                 f"the file holds only {max(size - max(start, 0), 0)} (file size {size} bytes)")
@@ -349,7 +387,11 @@ class ByteStream:
         self._skip_lines(seg.line_skip)
         if seg.codec:
             self._inflater = bz2.BZ2Decompressor() if seg.codec == "bzip2" else zlib.decompressobj(32 + 15)
-            self._discard(seg.byte_skip, 0)
+            self._skipping = True
+            try:
+                self._discard(seg.byte_skip, 0)
+            finally:
+                self._skipping = False
         else:
             self._inflater = None
             self._check_room(seg, handle.tell() + seg.byte_skip, size)
@@ -357,7 +399,11 @@ class ByteStream:
 
     def _truncated(self, got):
         seg = self._segment
-        return ScanImportError(f"{self._where()} is truncated: {seg.nbytes} bytes of voxel data expected, "
+        if self._skipping:      # the stream ended whole inside the skip: the header is wrong, not the file
+            return ScanImportError(f"{self._where()}: the header's byte skip ({seg.byte_skip} bytes) passes the end "
+                                   f"of the decoded data, which holds only {got} bytes (check 'byte skip')")
+        after = f" after the header's byte skip of {seg.byte_skip}" if seg.byte_skip else ""
+        return ScanImportError(f"{self._where()} is truncated: {seg.nbytes} bytes of voxel data expected{after}, "
                                f"the {'compressed data' if seg.codec else 'file'} holds only {got}")
 
     def _inflate(self, limit):

@@ -4,7 +4,8 @@ What is read:
 - a multi-page TIFF (plain, tifffile-shaped or ImageJ hyperstack): the pages
   of its one image series are the slices; an ImageJ time axis next to the slice
   axis is chosen with `options.time_index`; channels and RGB(A) samples are refused;
-  pages of different sizes (several series in one file) are refused;
+  a file of several image series is refused (naming different page sizes where
+  they differ: which series belong together is not in the file);
 - a folder: its TIFF files that share a name pattern with a number (slice_1.tif,
   slice_2.tif, ..., slice_10.tif) sorted by that number, not by name; when the
   folder holds several patterns the largest series is read and the rest named
@@ -215,7 +216,13 @@ def _read_file(tif, path, options, progress, warnings):
     """The stack of one multi-page file, or None when it holds a single 2D image."""
     if len(tif.series) > 1:
         shapes = ", ".join(" x ".join(map(str, s.shape)) for s in tif.series[:4])
-        raise ScanImportError(f"{name_of(path)}: pages of different sizes ({shapes}) cannot form a volume")
+        more = f" and {len(tif.series) - 4} more" if len(tif.series) > 4 else ""
+        if len({tuple(s.keyframe.shape) for s in tif.series}) > 1:
+            raise ScanImportError(f"{name_of(path)}: pages of different sizes ({shapes}{more}) cannot form a volume")
+        raise ScanImportError(
+            f"{name_of(path)}: the file holds {len(tif.series)} separate image series ({shapes}{more}); "
+            "MIDA imports a file holding one: save the pages as one stack (e.g. ImageJ's Save As > Tiff "
+            "of the whole stack)")
     series = tif.series[0]
     pages = _plan(series, path, options)
     if pages is None:
