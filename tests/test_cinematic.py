@@ -40,8 +40,11 @@ def set_world(color):
 
 def slab_scene(tmp_path, shape=(24, 24, 4), voxel=0.1, density=2.0, albedo=(1.0, 1.0, 1.0), samples=16,
                transparent=True, **style):
-    """A homogeneous slab (value 1 everywhere: ramp opacity 1, albedo its base colour) of shape voxels,
-    centred on the origin, seen along -z by an orthographic camera that sees only its middle."""
+    """A slab of value 1 (ramp opacity 1, albedo its base colour) of shape voxels, centred on the origin,
+    seen along -z by an orthographic camera that sees only its middle. The file pads k to 8 voxels
+    with zeros: the value falls linearly from 1 to 0 over the voxel after the last, which adds the half
+    voxel that the box's clamped first half voxel lacks, so the optical depth along z is density x 4
+    voxels (the closed forms below hold for any profile along z)."""
     values = np.ones(shape, np.float32)
     values[0, 0, 0] = 0.0         # a constant volume has no range to import; one corner voxel off it
     path = helpers.write_vdb(tmp_path / "slab.vdb", values, voxel_size=(voxel,) * 3)
@@ -105,3 +108,155 @@ def test_white_furnace(empty_scene, tmp_path):
     obj.data.mida.outside.base_color = (0.5, 0.5, 0.5)
     dark, _ = helpers.render_frame()
     assert dark[..., 0].mean() < 0.8 * world[0]
+
+
+@pytest.mark.parametrize("density, high", [(2.0, 1.0), (5.0, 2.0)])
+def test_slab_transmittance(empty_scene, tmp_path, density, high):
+    """A camera ray's path passes through a homogeneous slab of thickness L with probability
+    exp(-sigma L), sigma = density x ramp opacity (the ramp at value 1 over [0, high]: 1 / high): the
+    pixels' mean opacity is 1 - exp(-sigma L) within its confidence interval."""
+    obj, scene = slab_scene(tmp_path, density=density, samples=16)
+    obj.data.mida.outside.range_high = high
+    color, _ = helpers.render_frame()
+    transmittance = math.exp(-density / high * 4 * 0.1)
+    mean, error = pixels_mean_and_error(color[..., 3])
+    assert abs(mean - (1.0 - transmittance)) < 4.0 * error, (mean, 1.0 - transmittance, error)
+    assert error < 0.01
+    assert not color[..., :3].any()               # nothing lights it
+
+
+def single_scattering(albedo, g, energy, density, thickness, sun_direction):
+    """The radiance a homogeneous slab scatters once towards a camera looking along -z at it, lit by
+    a sun through its top face: a p E (1 - exp(-sigma L (1 + 1 / mu))) / (1 + 1 / mu)."""
+    to_sun = -np.asarray(sun_direction, float) / np.linalg.norm(sun_direction)
+    mu = to_sun[2]
+    k = 1.0 + 1.0 / mu
+    return np.asarray(albedo) * twin.phase(-mu, g) * energy * (1.0 - math.exp(-density * thickness * k)) / k
+
+
+def single_scattering_scene(tmp_path, samples, g=0.0):
+    albedo, sun, energy, density = (0.9, 0.6, 0.3), (0.5, 0.2, -1.0), 4.0, 3.0
+    obj, scene = slab_scene(tmp_path, density=density, albedo=albedo, samples=samples, max_bounces=1,
+                            anisotropy=g)
+    add_sun(sun, energy)
+    return scene, single_scattering(albedo, g, energy, density, 0.4, sun)
+
+
+@pytest.mark.parametrize("g", [0.0, 0.6])
+def test_slab_single_scattering_under_a_sun(empty_scene, tmp_path, g):
+    """Single scattering (one bounce, no World) of a slab lit by a sun at an angle, the
+    Henyey-Greenstein phase at the angle between sun and view: each channel's mean over the pixels
+    equals the closed form within its confidence interval."""
+    scene, expected = single_scattering_scene(tmp_path, 16, g)
+    color, _ = helpers.render_frame()
+    for channel in range(3):
+        mean, error = pixels_mean_and_error(color[..., channel])
+        assert abs(mean - expected[channel]) < 4.0 * error, (channel, mean, expected[channel], error)
+        assert error < 0.03 * expected[channel]
+
+
+def test_error_falls_as_one_over_sqrt_samples(empty_scene, tmp_path):
+    """The pixels' RMS error against the closed form halves with four times the render samples:
+    each sample index draws new, independent paths."""
+    scene, expected = single_scattering_scene(tmp_path, 1)
+    rmse = []
+    for samples in (2, 8, 32):
+        scene.mida.render_samples = samples
+        color, _ = helpers.render_frame()
+        rmse.append(math.sqrt(np.mean((color[..., :3] - expected) ** 2)))
+    ratios = [rmse[0] / rmse[1], rmse[1] / rmse[2]]
+    assert all(1.6 < r < 2.5 for r in ratios), (rmse, ratios)
+
+
+def test_frames_depend_on_their_frame_number_alone(empty_scene, tmp_path):
+    """A frame rendered again, after another, or as a border chunk of it gives the same bits; another
+    frame number gives other paths."""
+    obj, scene = slab_scene(tmp_path, samples=2, max_bounces=4)
+    add_sun((0.3, 0.1, -1.0), 2.0)
+    set_world((0.2, 0.3, 0.4))
+    scene.frame_set(2)
+    first, _ = helpers.render_frame()
+    scene.frame_set(3)
+    other, _ = helpers.render_frame()
+    scene.frame_set(2)
+    again, _ = helpers.render_frame()
+    assert np.array_equal(first, again)
+    assert np.abs(first - other).max() > 0.05
+    from mida_paint.engine import render_engine
+    render = scene.render
+    render.use_border, render.use_crop_to_border = True, True
+    render.border_min_x, render.border_max_x, render.border_min_y, render.border_max_y = 0.25, 0.75, 0.5, 1.0
+    chunk, _ = helpers.render_frame()
+    _, (x, y, w, h) = render_engine.render_rect(render)
+    assert chunk.shape[:2] == (h, w) and np.array_equal(chunk, first[y:y + h, x:x + w])
+
+
+def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path):
+    """A 16^3 smooth random volume, a colour ramp, a sun and the World, three bounces, anisotropic:
+    the GPU's mean (two frames: independent streams) against the twin's (its own random numbers and
+    one majorant for the whole volume): the squared differences sum to their variance (chi-square over
+    all pixels and channels) and the image means agree within their confidence interval."""
+    import bpy
+    from mida_paint.engine import snapshot
+    values = smooth_random((16, 16, 16), 7)
+    path = helpers.write_vdb(tmp_path / "v.vdb", values, voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=1.0, mode="cinematic", density=3.0, anisotropy=0.3,
+                             max_bounces=3)
+    points = ((0.0, 1.0, 0.9, 0.7, 0.0), (0.4, 0.9, 0.4, 0.3, 0.6), (1.0, 0.5, 0.7, 1.0, 1.0))
+    obj.data.mida.outside.set_ramp(points)
+    obj.location = (-0.75, -0.75, -0.75)
+    scene = helpers.setup_render(W, H, transparent=True, jitter=True, samples=32)
+    helpers.add_camera((2.6, -2.0, 1.7))
+    sun_direction, sun_energy, world = (-0.4, 0.6, -1.0), 3.0, (0.3, 0.35, 0.4)
+    add_sun(sun_direction, sun_energy, color=(1.0, 0.9, 0.8))
+    set_world(world)
+    frames = []
+    for number in (1, 2):
+        scene.frame_set(number)
+        frames.append(helpers.render_frame()[0])
+    gpu = 0.5 * (frames[0] + frames[1])
+    gpu_var = (frames[0] - frames[1]) ** 2 / 4.0       # E[(A - B)^2] / 4 = var((A + B) / 2)
+
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view, proj = snapshot.camera_matrices(depsgraph, scene.camera, W, H)
+    style = obj.data.mida.outside.to_style()
+    index_to_world = np.array(obj.matrix_world) @ np.diag([0.1, 0.1, 0.1, 1.0])
+    sun = Light('SUN', (0.0, 0.0, 0.0), tuple(np.asarray(sun_direction) / np.linalg.norm(sun_direction)),
+                (1.0, 0.9, 0.8), sun_energy)
+    ref, ref_error = twin.trace(values, index_to_world, style, (0.0, 1.0), view, proj, (W, H), lights=[sun],
+                                world=world, samples=192, seed=11)
+    diff2 = (gpu - ref) ** 2
+    total_var = gpu_var + ref_error ** 2
+    chi = diff2[..., :4].sum() / total_var[..., :4].sum()
+    assert 0.7 < chi < 1.35, chi
+    assert ref[..., 3].mean() > 0.3 and ref[..., :3].mean() > 0.05      # the volume covers much of the frame
+    for channel in range(4):
+        mean_diff = (gpu - ref)[..., channel].mean()
+        error = math.sqrt(total_var[..., channel].sum()) / gpu[..., channel].size
+        assert abs(mean_diff) < 4.0 * error, (channel, mean_diff, error)
+
+
+def test_the_region_of_each_collision_decides_its_medium(empty_scene, tmp_path):
+    """Labels as the inside region, holding the slab's half x > 0: a hidden inside carves its medium
+    away (nothing collides there: opacity exactly 0), a cinematic inside of another density gives
+    that half its own transmittance, and the outside half keeps its own."""
+    from test_label_regions import add_label, entry_of
+    obj, scene = slab_scene(tmp_path, density=2.0, samples=16)
+    settings = obj.data.mida
+    mask = np.zeros(entry_of(obj).grid.shape, bool)   # the grid's (the file pads the slab with zeros)
+    mask[12:] = True                               # voxels i >= 12: world x > 0 (nearest voxel)
+    add_label(obj, mask, "half")
+    settings.region_source = 'LABELS'
+    settings.inside.mode = "hidden"
+    carved, _ = helpers.render_frame()
+    left, right = slice(0, W // 2), slice(W // 2, W)
+    assert not carved[:, right].any()
+    mean, error = pixels_mean_and_error(carved[:, left, 3])
+    assert abs(mean - (1.0 - math.exp(-0.8))) < 4.0 * error
+    settings.inside.mode = "cinematic"
+    settings.inside.density = 6.0
+    settings.inside.range_low, settings.inside.range_high = 0.0, 1.0
+    both, _ = helpers.render_frame()
+    for half, density in ((left, 2.0), (right, 6.0)):
+        mean, error = pixels_mean_and_error(both[:, half, 3])
+        assert abs(mean - (1.0 - math.exp(-density * 0.4))) < 4.0 * error, (density, mean, error)

@@ -223,6 +223,7 @@ def trace(values, index_to_world, region_style, data_range, view, proj, full_siz
     radiance = np.zeros((len(origin), 3))
     rows = np.flatnonzero(hit)
     pos, d, beta = origin[rows] + t[rows, None] * direction[rows], direction[rows], np.ones((rows.size, 3))
+    albedo = albedo[rows]
     for bounce in range(1, s.bounces + 1):
         beta = beta * albedo
         radiance[rows] += beta * direct(med, pos, d, lights, world, rng)
