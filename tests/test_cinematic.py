@@ -260,3 +260,42 @@ def test_the_region_of_each_collision_decides_its_medium(empty_scene, tmp_path):
     for half, density in ((left, 2.0), (right, 6.0)):
         mean, error = pixels_mean_and_error(both[:, half, 3])
         assert abs(mean - (1.0 - math.exp(-density * 0.4))) < 4.0 * error, (density, mean, error)
+    # a region of another mode is drawn by the march: DVR inside gives the right half DVR's own frame
+    # (as beside a hidden outside), and leaves the path-traced half as it was
+    settings.inside.mode = "dvr"
+    settings.inside.absorption = 3.0
+    mixed, _ = helpers.render_frame()
+    settings.outside.mode = "hidden"
+    dvr_alone, _ = helpers.render_frame()
+    assert np.allclose(mixed[:, right], dvr_alone[:, right], atol=1e-6) and dvr_alone[:, right, 3].min() > 0.5
+    assert np.array_equal(mixed[:, left], carved[:, left])
+
+
+def copy_style(settings):
+    settings.inside.set_values({k: v for k, v in settings.outside.values().items() if k not in ("ramp", "tf2d")})
+
+
+@pytest.mark.parametrize("envelope", ["3d", "2d"])
+def test_envelopes_apply_to_every_collision(empty_scene, tmp_path, envelope):
+    """A 3D or 2D envelope whose inside style equals the outside's changes no bit of the frame (each
+    collision asks its region, and both give the same medium; the variants compile); a hidden inside
+    carves the medium where the envelope holds it."""
+    obj, scene = slab_scene(tmp_path, shape=(16, 16, 16), density=0.8, samples=8, max_bounces=3)
+    add_sun((0.3, 0.2, -1.0), 3.0)
+    set_world((0.2, 0.2, 0.3))
+    settings = obj.data.mida
+    copy_style(settings)
+    plain, _ = helpers.render_frame()
+    if envelope == "3d":
+        helpers.add_envelope(obj, [((0.0, 0.0, 0.0), 0.5)])
+    else:
+        stroke = scene.mida.screen_strokes.add()
+        stroke.location, stroke.radius = (0.5, 0.5), 0.3
+        scene.mida.screen_opacity = 0.0
+    same, _ = helpers.render_frame()
+    assert np.array_equal(same, plain)
+    settings.inside.mode = "hidden"
+    carved, _ = helpers.render_frame()
+    centre = (slice(H // 2 - 2, H // 2 + 2), slice(W // 2 - 2, W // 2 + 2))
+    assert carved[centre][..., 3].mean() < 0.8 * plain[centre][..., 3].mean()
+    assert np.array_equal(carved[0, 0], plain[0, 0]) or envelope == "3d"    # the 2D envelope misses the corner
