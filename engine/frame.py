@@ -17,7 +17,7 @@ from .. import constants
 from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
-from . import envelope_gpu, meshes, status, volume_bricks, volume_cache
+from . import envelope_gpu, illumination, meshes, status, volume_bricks, volume_cache
 
 
 @dataclass
@@ -358,11 +358,21 @@ def _placeholder(fmt, value, size=(1, 1, 1)):
 
 class FrameRenderer:
     """Draws frames; between frames it keeps only its two pairs of render targets (reused while the
-    size stays) and the module caches."""
+    size stays), the accumulation targets of its running means, the mesh layers of the last rect
+    drawn, and the module caches."""
 
     def __init__(self):
         self._targets = {}          # (width, height) -> two (RGBA32F colour, R32F depth) pairs
         self._resolved = None       # (weak reference to a snapshot, [its resolved volumes, their boxes])
+        self._accumulations = {}    # (slot, width, height) -> [two RGBA32F means, R32F depth, count, current]
+        self._layers = None         # (key, meshes, MeshLayers): the last rect's rasterised meshes
+
+    def release(self):
+        """Let go of every GPU object this renderer holds (render_engine.release_gpu_resources)."""
+        self._targets.clear()
+        self._accumulations.clear()
+        self._layers = None
+        self._resolved = None
 
     def _resolve(self, snapshot, report_error):
         """resolve(), the uploads and the visible boxes once per snapshot: the bands and samples of a frame
@@ -418,12 +428,12 @@ class FrameRenderer:
         """Render view.rect; returns (color, depth) GPU textures of the rect's size, valid until the
         next draw of this renderer."""
         import gpu
-        from gpu_extras.batch import batch_for_shader
 
         resolved, boxes, volume_textures = self._resolve(snapshot, report_error)
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})
+        illumination.retain({(vol.entry.key, vol.draw.name) for vol in resolved})
         _, _, width, height = view.rect
         targets = self._targets_of(width, height)
         # the world colour goes under everything on the last pass (over_behind), where the opaque
@@ -432,7 +442,7 @@ class FrameRenderer:
         # the shader's far depth: it is compiled with constants' value at the time (a test changes it)
         targets[0][1].clear(format='FLOAT', value=(constants.FAR_DEPTH,))
         is_ortho = abs(view.proj[3, 3] - 1.0) < 1e-9
-        layers = meshes.rasterize(snapshot.meshes, view.view, view.proj, is_ortho, view.full_size, view.rect)
+        layers = self._mesh_layers(snapshot.meshes, view, is_ortho)
         if not resolved and layers is None:
             targets[0][0].clear(format='FLOAT', value=background_rgba(snapshot))
             return targets[0]
@@ -449,7 +459,7 @@ class FrameRenderer:
             defines = {**scene_defines, **march_defines(vol, baked)}
             shader = gpu_shaders.get("mida_raymarch", defines)
             if batch is None:       # every variant reads the same vertex input
-                batch = batch_for_shader(shader, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
+                batch = _fullscreen_batch(shader)
             box = None
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]
@@ -464,6 +474,9 @@ class FrameRenderer:
             tf2d = _tf2d_texture(vol.outside, vol.inside) if uses_tf2d else \
                 _placeholder('RGBA32F', (0.0, 0.0, 0.0, 0.0), (1, 1))
             field_tex = baked.texture if baked else _placeholder('R32F', (0.0,))
+            if "WITH_ILLUMINATION" in defines:      # shadows, occlusion: rebuilt only when their inputs change
+                illumination.volume_texture(vol, baked, brick_textures, snapshot, volume_cache.label_textures(
+                    vol.labels) if "WITH_LABELS" in defines else None)
             field_cells = baked.cells if baked else _placeholder('RG32F', (0.0, 0.0))
             values = pack_uniforms(vol, view, snapshot, last_pass=last_pass,
                                    field_shape=baked.grid.shape if baked else None,
@@ -503,6 +516,83 @@ class FrameRenderer:
             src = dst
         return targets[src]
 
+    def _mesh_layers(self, mesh_draws, view, is_ortho):
+        """meshes.rasterize of the rect, remembered for the next draw of the same meshes and rect: the
+        jittered samples of a band differ only in the ray march's seed (FrameView.sample), and a pass
+        variant's holdouts are the same triangles. The key names the meshes' arrays by id, which
+        the entry keeps alive, so no other array can take an id while it is remembered."""
+        if not mesh_draws:
+            return None
+        key = (tuple((id(m.positions), id(m.normals), m.color, m.opaque, m.holdout) for m in mesh_draws),
+               view.view.tobytes(), view.proj.tobytes(), tuple(view.full_size), tuple(view.rect), is_ortho)
+        if self._layers is None or self._layers[0] != key:
+            self._layers = None      # the old layers' textures go before the new ones are made
+            layers = meshes.rasterize(mesh_draws, view.view, view.proj, is_ortho, view.full_size, view.rect)
+            self._layers = (key, list(mesh_draws), layers)
+        return self._layers[2]
+
+    def accumulate(self, snapshot, view, report_error, samples, should_stop=None, slot="frame"):
+        """Draw view.rect's jittered samples 0 .. samples - 1 (the seeds FrameView.sample gives) and
+        average them on the GPU into the accumulation targets of slot (one a pass variant: each
+        keeps its own); returns (mean colour, first sample's depth) textures, valid until the next
+        accumulate of the slot at this size, and the samples averaged. should_stop() (a cancelled
+        render) ends it between samples, after the first."""
+        from dataclasses import replace
+        count = 0
+        for index in range(max(1, int(samples))):
+            if index and should_stop is not None and should_stop():
+                break
+            color, depth = self.draw(snapshot, replace(view, sample=index), report_error)
+            count = self.add_sample(slot, color, depth, index)
+        return self.mean_of(slot, view.rect[2], view.rect[3]) + (count,)
+
+    def add_sample(self, slot, color, depth, index):
+        """Fold a drawn sample's (colour, depth) textures into slot's running mean as its sample
+        number index + 1 (index 0 starts the mean again and keeps its depth); returns the count."""
+        import gpu
+        width, height = color.width, color.height
+        means = self._accumulation_of(slot, width, height)
+        if index == 0:
+            shader = gpu_shaders.get("accumulate_first")
+            out, slots = 0, (means[0], means[2])
+        else:
+            shader = gpu_shaders.get("accumulate")
+            out, slots = 1 - means[4], (means[1 - means[4]],)
+        framebuffer = gpu.types.GPUFrameBuffer(color_slots=slots)
+        with framebuffer.bind():
+            gpu.state.viewport_set(0, 0, width, height)
+            gpu.state.blend_set('NONE')
+            gpu.state.depth_test_set('NONE')
+            shader.bind()
+            shader.uniform_sampler("sample_color", color)
+            if index == 0:
+                shader.uniform_sampler("sample_depth", depth)
+            else:
+                shader.uniform_sampler("prev_mean", means[means[4]])
+                shader.uniform_float("count", float(index + 1))
+            _fullscreen_batch(shader).draw(shader)
+        means[3], means[4] = index + 1, out
+        return index + 1
+
+    def mean_of(self, slot, width, height):
+        """(mean colour, first depth) textures of slot's running mean at this size."""
+        means = self._accumulation_of(slot, width, height)
+        return means[means[4]], means[2]
+
+    def _accumulation_of(self, slot, width, height):
+        import gpu
+        key = (slot, width, height)
+        means = self._accumulations.get(key)
+        if means is None:
+            sizes = {k[1:] for k in self._accumulations}
+            if len(sizes | {(width, height)}) > 2:     # as _targets_of: two band heights, or one viewport
+                self._accumulations.clear()
+            size = (width, height)
+            means = self._accumulations[key] = [gpu.types.GPUTexture(size, format='RGBA32F'),
+                                                gpu.types.GPUTexture(size, format='RGBA32F'),
+                                                gpu.types.GPUTexture(size, format='R32F'), 0, 0]
+        return means
+
     @staticmethod
     def _bind_inputs(shader, ubo, brick_textures, cells, defines, vol, field_tex, field_cells, lut, tf2d,
                      previous, mesh_textures):
@@ -522,6 +612,8 @@ class FrameRenderer:
             shader.uniform_sampler("field_cells_tex", field_cells)
         shader.uniform_sampler("lut_tex", lut)
         shader.uniform_sampler("tf2d_tex", tf2d)
+        if "WITH_ILLUMINATION" in defines:
+            shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
         shader.uniform_sampler("prev_color", previous[0])
         shader.uniform_sampler("prev_depth", previous[1])
         for name, tex in mesh_textures:
@@ -556,6 +648,21 @@ class FrameRenderer:
             out.append((f"layer_depth{i}", depths[i] if i < len(depths) else _placeholder('R32F', (1.0,), (1, 1))))
         return out
 
+
+
+def _fullscreen_batch(shader):
+    """One triangle over the viewport, for the shaders that read only the vertex input pos."""
+    from gpu_extras.batch import batch_for_shader
+    return batch_for_shader(shader, 'TRIS', {"pos": ((-1.0, -1.0), (3.0, -1.0), (-1.0, 3.0))})
+
+
+def wait_for_gpu(texture):
+    """Return once the GPU has written texture: one texel read back (a whole texture's read-back
+    would cost the viewport's frame what the accumulation on the GPU saved)."""
+    import gpu
+    framebuffer = gpu.types.GPUFrameBuffer(color_slots=(texture,))
+    with framebuffer.bind():
+        framebuffer.read_color(0, 0, 1, 1, 4, 0, 'FLOAT')
 
 
 def read_texture(texture, channels):

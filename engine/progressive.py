@@ -1,10 +1,12 @@
 """Sample accumulation and the progressive viewport's decisions, free of bpy and GPU calls.
 
 A frame's jitter grain (one jittered ray start per pixel) averages out over jittered frames
-drawn with different sample indices (FrameView.sample; the jitter hash takes it). Final renders
-average render_samples of them per band; the Rendered viewport keeps averaging while nothing
-changes, up to viewport_samples. Both use SampleMean, so a viewport that finished refining shows
-what a final render with as many samples shows.
+drawn with different sample indices (FrameView.sample; the jitter hash and the path tracer's
+streams take it). Final renders average render_samples of them per band; the Rendered viewport
+keeps averaging while nothing changes, up to viewport_samples. Both average on the GPU through
+FrameRenderer.accumulate / add_sample (gpu_shaders/accumulate.frag), so a viewport that finished
+refining shows what a final render with as many samples shows; SampleMean is that running mean's
+numpy twin, which the tests hold the GPU's against.
 """
 
 import numpy as np
@@ -14,7 +16,7 @@ class SampleMean:
     """The running mean of premultiplied RGBA frames (colour and alpha averaged alike, so the
     mean is itself premultiplied); the depth is the first sample's: the one-sample frame's depth,
     exactly, whatever the sample count (an average would mix the far depth of a ray that missed
-    with the near one of a ray that hit)."""
+    with the near one of a ray that hit). accumulate.frag does the same arithmetic in the same order."""
 
     def __init__(self):
         self.reset()
@@ -40,37 +42,25 @@ class SampleMean:
         return self.color
 
 
-def mean_of_samples(draw_sample, samples, should_stop=None):
-    """(mean colour, first depth) of draw_sample(index) -> (color, depth) over sample indices
-    0 .. samples - 1; should_stop() (a cancelled render) ends it early, after one sample at least.
-    Only sample 0's depth is kept, so draw_sample may return None as the depth of the others."""
-    mean = SampleMean()
-    for index in range(max(1, int(samples))):
-        if index and should_stop is not None and should_stop():
-            break
-        color, depth = draw_sample(index)
-        mean.add(color, depth)
-    return mean.color, mean.depth
-
-
 class ViewportAccumulation:
-    """What the Rendered viewport draws next while it refines, and the running mean it shows.
+    """What the Rendered viewport draws next while it refines: the count of samples in the running
+    mean it shows (the mean itself is on the GPU, FrameRenderer.add_sample).
 
     A frame is identified by its key (view and projection matrices, region size: what the
     viewport passes); invalidate() is view_update's (any depsgraph change). A new key or an
     invalidation starts again from sample 0; otherwise each redraw adds the next jittered sample
     until target samples are averaged (target 0: refine without end). view_draw asks
-    next_sample(), draws that sample, add()s it, shows the mean and tags a redraw while
-    wants_more().
+    next_sample(), draws that sample, folds it in (add_sample with that index), add()s it here,
+    shows the mean and tags a redraw while wants_more().
     """
 
     def __init__(self):
-        self.mean = SampleMean()
+        self.count = 0
         self.key = None
 
     def invalidate(self):
         self.key = None
-        self.mean.reset()
+        self.count = 0
 
     def is_new(self, key):
         """Whether a frame with this key would start again (the view or the data changed)."""
@@ -80,17 +70,18 @@ class ViewportAccumulation:
         """The sample index to draw for this key, or None when the mean already has target samples."""
         if key != self.key:
             self.key = key
-            self.mean.reset()
-        if target > 0 and self.mean.count >= target:
+            self.count = 0
+        if target > 0 and self.count >= target:
             return None
-        return self.mean.count
+        return self.count
 
-    def add(self, color):
-        """Fold in the drawn sample; returns the mean to show."""
-        return self.mean.add(color)
+    def add(self):
+        """Count the sample drawn and folded in; returns the samples in the mean."""
+        self.count += 1
+        return self.count
 
     def wants_more(self, target):
-        return target <= 0 or self.mean.count < target
+        return target <= 0 or self.count < target
 
 
 NAVIGATION_DIVISORS = (1, 2, 3, 4)     # navigation frames: 1/d of the pixels per axis

@@ -14,7 +14,7 @@ import numpy as np
 from . import snapshot as snapshots
 from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
 from .ranges import set_ranges_from_histogram
-from .frame import FrameRenderer, FrameView, read_texture
+from .frame import FrameRenderer, FrameView, read_texture, wait_for_gpu
 from ..preferences import gpu_memory_budget_bytes, largest_texture_bytes, navigation_fps
 from ..constants import FAR_DEPTH
 
@@ -139,11 +139,11 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                                               f" | {samples} samples")
                         rows_here = min(band_h, h - row)
                         band = (x, y + row, w, rows_here)
-                        color[row:row + rows_here], depth[row:row + rows_here] = self._band_mean(
-                            snap, view, proj, full_size, band, samples)
-                        for which, variant_snap in variant_snaps.items():
-                            variant_colors[which][row:row + rows_here], _ = self._band_mean(
-                                variant_snap, view, proj, full_size, band, samples)
+                        means = self._band_means({None: snap, **variant_snaps}, view, proj, full_size, band,
+                                                 samples)
+                        color[row:row + rows_here], depth[row:row + rows_here] = means.pop(None)
+                        for which, (variant_color, _) in means.items():
+                            variant_colors[which][row:row + rows_here] = variant_color
                         self.update_progress((done + 1) / len(rows))
                 for name, note in status.new_notes():
                     self.report({'WARNING'}, f"MIDA: {name}: {note}")
@@ -177,14 +177,18 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             hook(extra)
         _return_freed_memory()
 
-    def _band_mean(self, snap, view, proj, full_size, band, samples):
-        """(colour, depth) arrays of a band: the mean of its jittered samples (progressive.SampleMean)."""
-        def draw_sample(index):
-            frame_view = FrameView(view, proj, full_size, band, proj @ view, sample=index)
-            color_tex, depth_tex = final_renderer().draw(snap, frame_view, self._report_volume)
-            # the mean keeps the first sample's depth: read the others' colour only
-            return read_texture(color_tex, 4), read_texture(depth_tex, 1) if index == 0 else None
-        return progressive.mean_of_samples(draw_sample, samples, self.test_break)
+    def _band_means(self, snaps, view, proj, full_size, band, samples):
+        """{slot: (colour, depth)} arrays of a band for each snapshot of snaps ({slot: snapshot}; slot
+        None the frame's own, with the only depth read): the mean of its jittered samples,
+        accumulated on the GPU in the slot's own targets (FrameRenderer.accumulate), read back once
+        each after all of them are drawn."""
+        renderer = final_renderer()
+        frame_view = FrameView(view, proj, full_size, band, proj @ view)
+        means = {slot: renderer.accumulate(snap, frame_view, self._report_volume, samples, self.test_break,
+                                           slot=("frame", slot))[:2]
+                 for slot, snap in snaps.items()}
+        return {slot: (read_texture(color_tex, 4), read_texture(depth_tex, 1) if slot is None else None)
+                for slot, (color_tex, depth_tex) in means.items()}
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')
@@ -241,15 +245,15 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     view = FrameView(view.view, view.proj, small, (0, 0, *small), camera_view_proj)
                 viewport = gpu.state.viewport_get()
                 started = time.perf_counter()
-                color_tex, _ = self.frame_renderer.draw(snap, view, status.set_error)
-                color = read_texture(color_tex, 4)      # the read waits for the GPU: an honest time
+                color_tex, depth_tex = self.frame_renderer.draw(snap, view, status.set_error)
+                if divisor == 1:
+                    # into the running mean on the GPU, as a final render's samples (sample 0 starts it)
+                    self.frame_renderer.add_sample("viewport", color_tex, depth_tex, view.sample)
+                    self.accumulation.add()
+                    color_tex, _ = self.frame_renderer.mean_of("viewport", *size)
+                wait_for_gpu(color_tex)       # an honest time: the GPU's work, not its queueing
                 self.navigation.record(time.perf_counter() - started, divisor)
                 gpu.state.viewport_set(*viewport)
-                if divisor == 1:
-                    mean = self.accumulation.add(color)
-                    if self.accumulation.mean.count > 1:
-                        color_tex = gpu.types.GPUTexture(size, format='RGBA32F',
-                                                         data=gpu.types.Buffer('FLOAT', mean.size, mean.ravel()))
                 self._shown = color_tex
             color_tex = self._shown
             gpu.state.blend_set('ALPHA_PREMULT')
@@ -349,8 +353,11 @@ def release_gpu_resources():
     what is still allocated when it exits ("Not freed memory blocks"), and a disabled add-on
     should hold nothing. The caches refill lazily on the next frame."""
     from .. import gpu_shaders
-    from . import envelope_gpu, frame, volume_cache
+    from . import envelope_gpu, frame, illumination, volume_cache
     frame.release_textures()
+    illumination.release()
+    for renderer in _final_renderer:
+        renderer.release()      # its targets, running means and mesh layers now, not when collected
     _final_renderer.clear()
     envelope_gpu.release()
     volume_cache.clear()

@@ -341,6 +341,24 @@ def _mesh(defines):
     return _create(info, defines)
 
 
+def _accumulate(defines):
+    """A sample into a running mean (accumulate.frag): FIRST copies colour and depth."""
+    info = _info()
+    info.sampler(0, "FLOAT_2D", "sample_color")
+    if "FIRST" in defines:
+        info.sampler(1, "FLOAT_2D", "sample_depth")
+    else:
+        info.sampler(1, "FLOAT_2D", "prev_mean")
+        info.push_constant("FLOAT", "count")       # the samples in the mean with this one
+    info.vertex_in(0, "VEC2", "pos")
+    info.fragment_out(0, "VEC4", "out_color")
+    if "FIRST" in defines:
+        info.fragment_out(1, "VEC4", "out_depth")
+    info.vertex_source(source("fullscreen.vert"))
+    info.fragment_source(source("accumulate.frag"))
+    return _create(info, defines)
+
+
 # name: (builder, the defines of that name); get() adds the caller's defines to these
 _SHADERS = {
     "mida_raymarch": (_mida_raymarch, raymarch_defines()),
@@ -348,6 +366,7 @@ _SHADERS = {
     "field_add": (_field_add, {"ENTRY_TEXELS": "4"}),
     "field_add_flatten": (_field_add, {"FLATTEN": "", "ENTRY_TEXELS": "6"}),
     "field_planes": (_field_planes, {}), "field_cells": (_field_cells, {}),
+    "accumulate_first": (_accumulate, {"FIRST": ""}), "accumulate": (_accumulate, {}),
 }
 
 

@@ -258,12 +258,12 @@ def test_a_frame_in_bands_equals_the_frame_in_one(empty_scene, tmp_path, monkeyp
     helpers.setup_render(W, H, jitter=True)
     assert render_engine.band_rows(W) >= H and render_engine.band_rows(1920) == 256
     bands = []
-    band_mean = render_engine.MIDA_RenderEngine._band_mean
+    band_means = render_engine.MIDA_RenderEngine._band_means
 
-    def recorded(engine, snap, view, proj, full_size, band, samples):
+    def recorded(engine, snaps, view, proj, full_size, band, samples):
         bands.append(band)
-        return band_mean(engine, snap, view, proj, full_size, band, samples)
-    monkeypatch.setattr(render_engine.MIDA_RenderEngine, "_band_mean", recorded)
+        return band_means(engine, snaps, view, proj, full_size, band, samples)
+    monkeypatch.setattr(render_engine.MIDA_RenderEngine, "_band_means", recorded)
     one_color, one_depth = helpers.render_frame()
     assert [b[3] for b in bands] == [H]
     bands.clear()

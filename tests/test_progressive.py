@@ -27,15 +27,6 @@ def test_sample_mean_is_the_mean_of_the_samples_and_keeps_the_first_depth():
     # a sample of another size (the viewport resized) starts again
     mean.add(colors[0][:2], depths[0][:2])
     assert mean.count == 1 and mean.color.shape == (2, 2, 4)
-    color, depth = progressive.mean_of_samples(lambda i: (colors[i], depths[i]), 3)
-    np.testing.assert_allclose(color, colors[:3].mean(axis=0), atol=1e-6)
-    assert np.array_equal(depth, depths[0])
-    # a cancelled render stops between samples (after the first)
-    asked = []
-    color, _ = progressive.mean_of_samples(lambda i: asked.append(i) or (colors[i], depths[i]), 5,
-                                           should_stop=lambda: len(asked) >= 2)
-    assert asked == [0, 1]
-    np.testing.assert_allclose(color, colors[:2].mean(axis=0), atol=1e-6)
 
 
 def jittered_scene(tmp_path, samples):
@@ -99,7 +90,6 @@ def test_without_jitter_one_frame_is_drawn_whatever_the_samples(empty_scene, tmp
 
 def test_viewport_accumulation_refines_to_the_target_and_restarts_on_any_change():
     from mida_paint.engine import progressive
-    rng = np.random.default_rng(7)
     acc = progressive.ViewportAccumulation()
     key = ("view", "proj", (4, 3))
     drawn = []
@@ -108,30 +98,28 @@ def test_viewport_accumulation_refines_to_the_target_and_restarts_on_any_change(
         if index is None:
             assert not acc.wants_more(4)
             continue
-        drawn.append(rng.random((3, 4, 4)).astype(np.float32))
-        shown = acc.add(drawn[-1])
-        assert index == len(drawn) - 1       # sample indices 0, 1, 2, 3: each a new jitter
-    assert len(drawn) == 4
-    np.testing.assert_allclose(shown, np.mean(drawn, axis=0), atol=1e-6)
+        drawn.append(index)
+        assert acc.add() == len(drawn)       # the samples in the mean shown
+    assert drawn == [0, 1, 2, 3]             # sample indices 0, 1, 2, 3: each a new jitter
     # the view moved: from sample 0 again
     assert acc.next_sample(("moved", "proj", (4, 3)), 4) == 0 and acc.wants_more(4)
-    acc.add(drawn[0])
+    acc.add()
     assert acc.next_sample(("moved", "proj", (4, 3)), 4) == 1
     # a depsgraph update (view_update) restarts at the same view too
     acc.invalidate()
     assert acc.next_sample(("moved", "proj", (4, 3)), 4) == 0
-    # a region resize is a new key, and a sample of the new size replaces the old mean
+    # a region resize is a new key: from sample 0 again
+    acc.add()
     assert acc.next_sample(("moved", "proj", (8, 3)), 4) == 0
-    assert acc.add(rng.random((3, 8, 4))).shape == (3, 8, 4)
     # target 0 refines without end; target 1 (no jitter) draws once
     acc.invalidate()
     for index in range(20):
         assert acc.next_sample(key, 0) == index
-        acc.add(drawn[0])
+        acc.add()
         assert acc.wants_more(0)
     acc.invalidate()
     assert acc.next_sample(key, 1) == 0
-    acc.add(drawn[0])
+    acc.add()
     assert acc.next_sample(key, 1) is None and not acc.wants_more(1)
 
 
