@@ -221,7 +221,7 @@ def test_an_option_that_changes_nothing_is_refused(capsys, tmp_path, volume_file
         assert error_line(code, err) == (
             f"mida_paint: error: {option} changes nothing: the outside region of head renders in DVR (1D TF) mode, "
             "which does not use it as the region is set up (modes that can: "
-            f"{'MIDA' if option == '--gamma' else 'MIDA, DVR (1D TF), MIP, MinIP, Isosurface'}; --mode sets the mode)")
+            f"{'MIDA' if option == '--gamma' else 'MIDA, DVR (1D TF), MIP, MinIP, Isosurface, Cinematic'}; --mode sets the mode)")
         assert sorted(os.listdir(tmp_path)) == before
     code, out, err = run_main(capsys, "render", scene, "-o", tmp_path / "x.png", "--size", 8, 8, "--mode", "mida",
                               "--gamma", 0.3, "--inside-gamma", -0.2, "--save-blend", tmp_path / "mida.blend")
