@@ -67,15 +67,16 @@ def _blender_tempdirs(folder):
 
 
 @pytest.fixture(autouse=True)
-def _no_blender_tempdir_left(_children_tmpdir):
+def _no_blender_tempdir_left(request, _children_tmpdir):
     """A Blender process a test starts removes its session folder when it exits normally; one that
-    ends through os._exit or a crash leaves it: that test fails (and the folder is removed)."""
+    ends through os._exit or a crash leaves it: that test fails (and the folder is removed), unless
+    it is marked crashing_child (its child's crash is what it shows)."""
     before = _blender_tempdirs(_children_tmpdir)
     yield
     left = _blender_tempdirs(_children_tmpdir) - before
     for path in left:
         shutil.rmtree(path, ignore_errors=True)
-    if left:
+    if left and request.node.get_closest_marker("crashing_child") is None:
         pytest.fail(f"a child process left Blender's temporary folder {', '.join(sorted(p.name for p in left))} "
                     "(it ended without Blender's cleanup: os._exit or a crash)")
 

@@ -163,6 +163,7 @@ def vdb(tmp_path_factory, addon):
     return helpers.write_vdb(path, smooth_random((16, 16, 16), 5), voxel_size=(0.1,) * 3)
 
 
+@pytest.mark.crashing_child       # the child's segfault is the point; its temporary folder is removed
 def test_blender_itself_leaves_a_volume_pointer_dangling(tmp_path, vdb):
     """The crash the design avoids, shown on the old layout: after bpy.data.objects.remove the
     Volume's pointer still names the freed object, and the next update segfaults."""
