@@ -487,7 +487,7 @@ def test_a_signal_during_an_import_leaves_nothing(tmp_path, empty_scene, signal_
     signal goes to ./mida's filtering process, as a terminal's Ctrl-C or a `kill` would."""
     import signal
     import time
-    values = (np.random.default_rng(1).random((160, 160, 128)) * 3000).astype(np.int16)
+    values = (np.random.default_rng(1).random((256, 256, 192)) * 3000).astype(np.int16)   # a write of ~50 MB: a window the signal meets on a loaded machine too
     source = scan_files.write_nifti(tmp_path / "big.nii", values, np.eye(4))
     out = tmp_path / "new" / "deep"
     proc = run_cli(tmp_path, "import", source, "-o", out / "big.vdb")
