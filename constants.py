@@ -57,7 +57,17 @@ LABEL_BITS = 16
 MAJORANT_BINS = 32
 MAJORANT_ROWS = MAJORANT_BINS // 4
 
+# Shadows and ambient occlusion (modes/shading.py, engine/illumination.py): the illumination volume's
+# texels along the volume's longest axis (fewer where the volume has fewer voxels), and the scene
+# lights it holds a transmittance for (its other channel is the ambient occlusion; later lights are
+# unshadowed).
+ILLUMINATION_SIZE = 128
+SHADOW_LIGHTS = 3
+# The lowest transmittance through one voxel edge that a fully opaque sample leaves (an opacity of 1
+# is an infinite extinction; this keeps it finite, below a display step after one voxel).
+OPAQUE_TRANSMITTANCE = 1.0 / 1024.0
+
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
-          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS")
+          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS")

@@ -135,6 +135,17 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
         name="Gradient Opacity", description="Opacity modulated by the gradient's magnitude: 0 off, 1 flat regions "
         "are transparent and boundaries keep their opacity", default=0.0, min=0.0, max=1.0, subtype='FACTOR',
         update=_tag_owner)
+    shadow_strength: FloatProperty(
+        name="Shadows", description="Shadows from the scene's lights: what is drawn between a sample and a light "
+        "(each sample's own region's style) attenuates it; 0 off", default=STYLE_DEFAULTS.shadow_strength,
+        min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
+    ao_strength: FloatProperty(
+        name="Ambient Occlusion", description="Darkens the ambient light (and the headlight) where what is drawn "
+        "around a sample, within the radius, occludes it; 0 off", default=STYLE_DEFAULTS.ao_strength,
+        min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
+    ao_radius: FloatProperty(
+        name="AO Radius", description="How far around a sample the ambient occlusion looks (scene units)",
+        default=STYLE_DEFAULTS.ao_radius, min=0.0, soft_max=1.0, subtype='DISTANCE', update=_tag_owner)
     tf2d: CollectionProperty(type=MIDA_TFRectangle, name="2D Transfer Function",
                              description="DVR (2D TF): rectangles in value x gradient magnitude")
     tf2d_index: IntProperty(name="Active Rectangle", default=0, min=0)
@@ -190,14 +201,16 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
                            use_ramp=self.use_ramp and self.ramp is not None, shade=self.shade,
                            light_source=self.light_source, ambient=self.ambient, diffuse=self.diffuse,
                            specular=self.specular, shininess=self.shininess,
-                           gradient_opacity=self.gradient_opacity,
+                           gradient_opacity=self.gradient_opacity, shadow_strength=self.shadow_strength,
+                           ao_strength=self.ao_strength, ao_radius=self.ao_radius,
                            density=self.density, anisotropy=self.anisotropy, max_bounces=self.max_bounces,
                            ramp=self.ramp_points() if uses_ramp else (),
                            tf2d=tuple(r.as_tuple() for r in self.tf2d) if "tf2d" in mode.properties else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
               "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp", "shade", "light_source", "ambient",
-              "diffuse", "specular", "shininess", "gradient_opacity", "density", "anisotropy", "max_bounces")
+              "diffuse", "specular", "shininess", "gradient_opacity", "shadow_strength", "ao_strength", "ao_radius",
+              "density", "anisotropy", "max_bounces")
 
     def values(self):
         values = {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)

@@ -210,7 +210,8 @@ def scene_light(obj, matrix_world, space_view3d=None):
     direction = axis / max(np.linalg.norm(axis), 1e-30)
     kind = data.type if data.type in ('SUN', 'SPOT') else 'POINT'
     return Light(kind, tuple(matrix[:3, 3]), tuple(direction), tuple(data.color), float(data.energy),
-                 float(getattr(data, "spot_size", 0.0)), float(getattr(data, "spot_blend", 0.0)))
+                 float(getattr(data, "spot_size", 0.0)), float(getattr(data, "spot_blend", 0.0)),
+                 float(data.angle if kind == 'SUN' else getattr(data, "shadow_soft_size", 0.0)))
 
 
 def camera_matrices(depsgraph, camera, width, height):

@@ -19,6 +19,8 @@ from ..constants import (FIELD_CHUNK, FIELD_GROUP, FIELD_LIST_WIDTH, FIELD_TILE,
                         MAX_SCREEN_STROKES, PEEL_LAYERS)
 from ..volume.bricks import MAX_BRICKS
 
+ILLUMINATION_GROUP = 4     # local size of the illumination volume's compute shaders (engine/illumination.py)
+
 _DIR = os.path.dirname(__file__)
 _compiled = {}
 
@@ -271,6 +273,8 @@ def _mida_raymarch(defines):
     info.sampler(9 + 2 * PEEL_LAYERS, "FLOAT_2D", "tf2d_tex")  # 2D TFs: TF2D_SIZE x 2 TF2D_SIZE (outside, inside)
     for brick in range(1, int(defines.get("BRICKS", 1))):      # brick 0 is volume_tex
         info.sampler(9 + 2 * PEEL_LAYERS + brick, "FLOAT_3D", f"brick{brick}_tex")
+    if "WITH_ILLUMINATION" in defines:     # shadows and occlusion (engine/illumination.py): RGBA32F
+        info.sampler(9 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "illum_tex")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
@@ -359,6 +363,60 @@ def _accumulate(defines):
     return _create(info, defines)
 
 
+def _illumination_extinction(defines):
+    """The illumination volume's medium (illumination_extinction.comp)."""
+    info = _info()
+    info.image(0, "RG32F", "FLOAT_3D", "extinction_img", qualifiers={"WRITE"})
+    info.sampler(0, "FLOAT_3D", "volume_tex")      # the volume, or one of its bricks (BRICKED)
+    info.sampler(1, "FLOAT_3D", "region_tex")      # the envelope's field or the labels' mask (or a placeholder)
+    info.sampler(2, "FLOAT_2D", "table_tex")       # R32F: LUT_SIZE x 2 rows, the regions' extinction tables
+    info.push_constant("IVEC4", "grid")            # the grid's texels along i, j, k; the table's rows a region
+    info.push_constant("VEC4", "dims")             # the volume's voxels along i, j, k; the envelope's threshold
+    info.push_constant("VEC4", "outside_style")    # low, 1 / width, above, 0
+    info.push_constant("VEC4", "inside_style")
+    info.push_constant("VEC4", "brick_first")      # BRICKED: the brick's first voxel,
+    info.push_constant("VEC4", "brick_size")       # the voxels its texture holds,
+    info.push_constant("VEC4", "brick_stride")     # the plan's stride; w: the brick's number
+    info.push_constant("VEC4", "brick_counts")     # and its bricks along i, j, k
+    info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
+    info.compute_source(source("illumination_extinction.comp"))
+    return _create(info, defines)
+
+
+def _illumination_sweep(defines):
+    """One slice of a light's transmittance (illumination_sweep.comp)."""
+    info = _info()
+    info.image(0, "RG32F", "FLOAT_3D", "extinction_img", qualifiers={"READ"})
+    info.image(1, "RGBA32F", "FLOAT_3D", "light_img", qualifiers={"READ", "WRITE"})
+    info.push_constant("IVEC4", "grid")            # texels along i, j, k; the light's channel
+    info.push_constant("IVEC4", "slice")           # axis, slice, step (+1, -1: away from the light), 1 on the first
+    info.push_constant("VEC4", "light")            # sun: texel step towards it over one slice, w 0; point: texel
+                                                   # position, w 1
+    info.push_constant("VEC4", "soft")             # x: sun, tan(half angle); point: radius (world)
+    info.push_constant("MAT3", "to_world")         # texel-space vectors to world vectors
+    info.local_group_size(ILLUMINATION_GROUP * ILLUMINATION_GROUP, ILLUMINATION_GROUP, 1)
+    info.compute_source(source("illumination_sweep.comp"))
+    return _create(info, defines)
+
+
+def _illumination_ao(defines):
+    """One box-mean pass of the ambient occlusion (illumination_ao.comp): AO_FIRST, the middle one, AO_LAST."""
+    info = _info()
+    if "AO_LAST" in defines:
+        info.image(0, "R32F", "FLOAT_3D", "src_img", qualifiers={"READ"})
+        info.image(1, "RG32F", "FLOAT_3D", "extinction_img", qualifiers={"READ"})
+        info.image(2, "RGBA32F", "FLOAT_3D", "light_img", qualifiers={"READ", "WRITE"})
+    else:
+        info.image(0, "RG32F" if "AO_FIRST" in defines else "R32F", "FLOAT_3D", "src_img", qualifiers={"READ"})
+        info.image(1, "R32F", "FLOAT_3D", "dst_img", qualifiers={"WRITE"})
+    info.push_constant("IVEC4", "grid")            # texels along i, j, k; the pass's axis
+    info.push_constant("IVEC4", "window")          # half-width in texels; AO_LAST: the regions it writes (bits)
+    info.push_constant("VEC4", "radius")           # AO_FIRST: the radius, world units
+    info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
+    info.compute_source(source("illumination_ao.comp"))
+    return _create(info, defines)
+
+
 # name: (builder, the defines of that name); get() adds the caller's defines to these
 _SHADERS = {
     "mida_raymarch": (_mida_raymarch, raymarch_defines()),
@@ -366,6 +424,9 @@ _SHADERS = {
     "field_add": (_field_add, {"ENTRY_TEXELS": "4"}),
     "field_add_flatten": (_field_add, {"FLATTEN": "", "ENTRY_TEXELS": "6"}),
     "field_planes": (_field_planes, {}), "field_cells": (_field_cells, {}),
+    "illumination_extinction": (_illumination_extinction, {}), "illumination_sweep": (_illumination_sweep, {}),
+    "illumination_ao_first": (_illumination_ao, {"AO_FIRST": ""}), "illumination_ao": (_illumination_ao, {}),
+    "illumination_ao_last": (_illumination_ao, {"AO_LAST": ""}),
     "accumulate_first": (_accumulate, {"FIRST": ""}), "accumulate": (_accumulate, {}),
 }
 

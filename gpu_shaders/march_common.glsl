@@ -223,6 +223,7 @@ struct Style {
   vec4 lighting;
   vec4 shading;
   vec4 gains;
+  vec4 illumination;             /* the shading's: shadow strength, ambient occlusion strength (modes/shading.py) */
   int lut_row;
 };
 
@@ -242,9 +243,9 @@ bool interval_visible(vec2 interval, float inverse_width, float v)
 Style region_style(bool inside)
 {
   return inside ? Style(frame.inside_range, frame.inside_color, frame.inside_params, frame.inside_lighting,
-                        frame.inside_shading, frame.inside_gains, 1)
+                        frame.inside_shading, frame.inside_gains, frame.inside_illumination, 1)
                 : Style(frame.outside_range, frame.outside_color, frame.outside_params, frame.outside_lighting,
-                        frame.outside_shading, frame.outside_gains, 0);
+                        frame.outside_shading, frame.outside_gains, frame.outside_illumination, 0);
 }
 
 /* One sample as a mode's accumulate sees it. */
@@ -301,16 +302,18 @@ float gradient_opacity(vec3 g, float weight, float inv_width)
 
 /* Blinn-Phong, two-sided (the normal turned towards the viewer): k = (ambient, diffuse, specular,
  * shininess); lit by the scene's lights (frame.light_*) when scene_lights and the scene has some,
- * else by a white headlight of strength 1. */
-vec3 blinn_phong(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_lights)
+ * else by a white headlight of strength 1. shadow: the first SHADOW_LIGHTS scene lights' factors,
+ * occlusion: the ambient term's and the headlight's (light_sample; 1 in blinn_phong). */
+vec3 blinn_phong_shadowed(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_lights, vec4 shadow,
+                          float occlusion)
 {
   vec3 v = -ray_dir;
   n = dot(n, v) < 0.0 ? -n : n;
-  vec3 result = k.x * c;
+  vec3 result = k.x * c * occlusion;
   int count = scene_lights ? int(frame.lights.x) : 0;
   if (count == 0) {
     float nl = max(dot(n, v), 0.0);
-    result += k.y * nl * c + (nl > 0.0 ? k.z * pow(nl, k.w) : 0.0);
+    result += occlusion * (k.y * nl * c + (nl > 0.0 ? k.z * pow(nl, k.w) : 0.0));
   }
   for (int i = 0; i < count; i++) {
     vec4 lp = frame.light_pos[i];
@@ -327,11 +330,44 @@ vec3 blinn_phong(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_ligh
         e *= smoothstep(0.0, 1.0, (dot(-l, ld.xyz) - lc.w) / ld.w);
       }
     }
+    e *= i < SHADOW_LIGHTS ? shadow[i] : 1.0;
     float nl = max(dot(n, l), 0.0);
     float nh = max(dot(n, normalize(l + v)), 0.0);
     result += e * (k.y * nl * c + (nl > 0.0 ? k.z * pow(nh, k.w) : 0.0));
   }
   return result;
+}
+
+vec3 blinn_phong(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_lights)
+{
+  return blinn_phong_shadowed(c, n, pos, ray_dir, k, scene_lights, vec4(1.0), 1.0);
+}
+
+#ifdef WITH_ILLUMINATION
+/* The illumination volume at a world position (engine/illumination.py; twin reference/illumination.py):
+ * the first SHADOW_LIGHTS scene lights' transmittance in rgb, the ambient occlusion in a, over the
+ * volume's box, linear between its texel centres. */
+vec4 illumination_at(vec3 pos)
+{
+  vec3 p = (frame.world_to_index * vec4(pos, 1.0)).xyz;
+  return textureLod(illum_tex, ((p + 0.5) / frame.dims.xyz).zyx, 0.0);
+}
+#endif
+
+/* A style's Blinn-Phong lighting of a sample colour c with normal n (the shading modes call it):
+ * where the style reads the illumination volume (WITH_ILLUMINATION, its illumination member), its
+ * scene lights are attenuated by their transmittance (mix(1, T, shadow strength)) and its ambient term
+ * and headlight by the occlusion (mix(1, AO, AO strength)): one texture fetch a sample. */
+vec3 light_sample(Style s, vec3 c, vec3 n, vec3 pos, vec3 ray_dir)
+{
+#ifdef WITH_ILLUMINATION    /* compiled in only where a style reads it */
+  if (s.illumination.x > 0.0 || s.illumination.y > 0.0) {
+    vec4 light = illumination_at(pos);
+    return blinn_phong_shadowed(c, n, pos, ray_dir, s.shading, s.lighting.z > 0.5,
+                                mix(vec4(1.0), light, s.illumination.x), mix(1.0, light.a, s.illumination.y));
+  }
+#endif
+  return blinn_phong(c, n, pos, ray_dir, s.shading, s.lighting.z > 0.5);
 }
 
 /* A shading mode's sample colour and opacity factor at x: lighting.x shades, lighting.y modulates
@@ -344,7 +380,7 @@ vec3 shade_sample(Style s, Sample x, vec3 c, inout float alpha_factor)
     vec3 g = index_gradient(x.p);
     alpha_factor = gradient_opacity(g, s.lighting.y, s.range.z);
     if (s.lighting.x > 0.5) {
-      c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.lighting.z > 0.5);
+      c = light_sample(s, c, world_normal(g), x.origin + x.t * x.dir, x.dir);
     }
   }
 #endif

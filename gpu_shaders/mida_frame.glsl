@@ -25,6 +25,8 @@ struct MidaFrame {
                              weight, 1 for the scene's lights, 0 */
   vec4 outside_shading;   /* and Blinn-Phong's ambient, diffuse, specular, shininess */
   vec4 outside_gains;     /* MIDA: x the MIP colour's gain over the accumulated colour's */
+  vec4 outside_illumination;  /* the shading's shadows and occlusion (modes/shading.py pack): shadow strength,
+                                 ambient occlusion strength, 0, 0 (zeros where the style reads no illumination) */
   vec4 outside_majorant[MAJORANT_ROWS];  /* the cinematic mode's: extinction bounds over its range's parts */
   vec4 inside_range;
   vec4 inside_color;
@@ -32,6 +34,7 @@ struct MidaFrame {
   vec4 inside_lighting;
   vec4 inside_shading;
   vec4 inside_gains;
+  vec4 inside_illumination;
   vec4 inside_majorant[MAJORANT_ROWS];
   vec4 envelope;          /* field texels fi, fj, fk; w: threshold, or 0 without envelope */
   vec4 envelope_color;    /* surface colour, surface opacity */

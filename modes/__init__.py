@@ -41,6 +41,9 @@ class Mode:
                                  # first, so that the others' finishes see the colour as part of C
     ramp_optional: bool = False  # the style's use_ramp switches its colour ramp on (MIDA); a mode with
                                  # "ramp" among its properties otherwise always reads it
+    extinction: Callable = None  # (RegionStyle, voxel edge) -> modes.shading.Extinction or None: what its samples
+                                 # absorb of a light (the shadows and ambient occlusion of every style:
+                                 # engine/illumination.py); None casts nothing (MIP, MinIP, Hidden)
     traces_ray: bool = False     # it takes over the whole ray (a path tracer is no front-to-back fold): its
                                  # GLSL's <name>_trace(acc, ray, full_px) runs once per ray before the march
                                  # and returns where the march stops (what it hides); the march leaves its
@@ -118,6 +121,23 @@ def tf2d_rows(outside, inside):
     rows = [of_style(s).lut2d(s) if of_style(s).lut2d else np.zeros((TF2D_SIZE, TF2D_SIZE, 4))
             for s in (outside, inside)]
     return np.concatenate(rows).astype(np.float32)
+
+
+def extinction_rows(outside, inside, voxel_edge):
+    """The illumination volume's medium (engine/illumination.py): the (2, rows, LUT_SIZE) float32 tables of
+    the outside and inside styles (rows TF2D_SIZE where either varies with the gradient, else 1; zeros
+    for a mode that casts nothing) and their (2, 4) float32 (low, 1 / width, above, 0)."""
+    import numpy as np
+    from ..constants import LUT_SIZE
+    found = [of_style(s).extinction(s, voxel_edge) if of_style(s).extinction else None for s in (outside, inside)]
+    rows = max((len(e.table) for e in found if e is not None), default=1)
+    tables = np.zeros((2, rows, LUT_SIZE), np.float32)
+    params = np.zeros((2, 4), np.float32)
+    for region, e in enumerate(found):
+        if e is not None:
+            tables[region] = np.broadcast_to(np.asarray(e.table, np.float32), (rows, LUT_SIZE))
+            params[region] = e.low, e.inv_w, e.above, 0.0
+    return tables, params
 
 
 def features(styles):

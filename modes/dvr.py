@@ -1,8 +1,10 @@
 """DVR with a 1D transfer function (colour ramp): the registry entry. GLSL: gpu_shaders/modes/dvr.glsl;
 numpy twin: reference/modes/dvr.py."""
 
+import numpy as np
+
 from . import Mode, ramp
-from .shading import Shading
+from .shading import Extinction, Shading, gradient_factor
 
 
 def _intervals(style):
@@ -27,6 +29,15 @@ def visible_intervals(style):
     return _intervals(style)
 
 
+def extinction(style, voxel_edge):
+    """Its absorption at the ramp's opacity (and the gradient's factor where it modulates the opacity)."""
+    if not _intervals(style):
+        return None
+    row = style.absorption * lut(style)[:, 3].astype(np.float64)
+    factor = gradient_factor(style.gradient_opacity)
+    return Extinction(row[None] if factor is None else factor * row, style.low, style.inverse_width())
+
+
 def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "range_low", text="Range Low")
@@ -38,4 +49,5 @@ def draw(layout, style):
 MODE = Mode(name="dvr", label="DVR (1D TF)", description="Direct volume rendering with a colour ramp over the "
             "range (colour and opacity); opacity as absorption per unit length",
             properties=("range_low", "range_high", "ramp", "base_color", "absorption"),
-            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, shading=Shading())
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, shading=Shading(),
+            extinction=extinction)

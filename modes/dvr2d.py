@@ -1,8 +1,10 @@
 """DVR with a 2D transfer function (value x gradient magnitude): the registry entry. GLSL:
 gpu_shaders/modes/dvr2d.glsl; numpy twin: reference/modes/dvr2d.py."""
 
+import numpy as np
+
 from . import Mode, tf2d
-from .shading import Shading
+from .shading import Extinction, Shading, value_axis
 
 
 def _hull(style):
@@ -27,6 +29,17 @@ def visible_intervals(style):
     return [hull] if hull else []
 
 
+def extinction(style, voxel_edge):
+    """Its absorption at the 2D TF's opacity, over value and gradient (the value axis resampled to the
+    table's texels)."""
+    if _hull(style) is None:
+        return None
+    alpha = lut2d(style)[..., 3].astype(np.float64)          # [gradient row, value column]
+    columns = np.linspace(0.0, 1.0, alpha.shape[1])
+    table = np.stack([np.interp(value_axis(), columns, row) for row in alpha])
+    return Extinction(style.absorption * table, style.low, style.inverse_width())
+
+
 def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "range_low", text="Range Low")
@@ -44,4 +57,5 @@ MODE = Mode(name="dvr2d", label="DVR (2D TF)", description="Direct volume render
             "rectangles in value x gradient magnitude, each with a colour and opacity",
             properties=("range_low", "range_high", "tf2d", "absorption"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut2d=lut2d,
-            shading=Shading(gradient_opacity=False))     # its accumulate shades with the gradient it reads anyway
+            shading=Shading(gradient_opacity=False),     # its accumulate shades with the gradient it reads anyway
+            extinction=extinction)

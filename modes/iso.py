@@ -2,8 +2,12 @@
 
 import math
 
+import numpy as np
+
+from ..constants import LUT_SIZE
+
 from . import Mode
-from .shading import Shading
+from .shading import Extinction, Shading, opacity_extinction
 
 
 def pack(style, data_range):
@@ -14,6 +18,12 @@ def pack(style, data_range):
 def visible_intervals(style):
     """Every value at or above the iso value can be the first hit."""
     return [(style.iso_value, math.inf)]
+
+
+def extinction(style, voxel_edge):
+    """The solid at and above the iso value, of the surface's opacity per voxel edge."""
+    sigma = float(opacity_extinction(style.opacity, voxel_edge))
+    return Extinction(np.full((1, LUT_SIZE), sigma, np.float32), style.iso_value, 1.0, sigma)
 
 
 def draw(layout, style):
@@ -27,4 +37,4 @@ MODE = Mode(name="iso", label="Isosurface", description="The first surface where
             properties=("iso_value", "base_color", "opacity"),
             pack=pack, visible_intervals=visible_intervals, draw=draw,
             shading=Shading(switch=False, gradient_opacity=False),      # shaded in its finish, once per ray
-            defers_colour=True)
+            defers_colour=True, extinction=extinction)

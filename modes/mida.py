@@ -4,7 +4,7 @@ numpy twin: reference/modes/mida.py."""
 import numpy as np
 
 from . import Mode, draw_range, ramp, range_intervals
-from .shading import Shading
+from .shading import Extinction, Shading, gradient_factor, opacity_extinction, value_axis
 
 
 def pack(style, data_range):
@@ -27,6 +27,17 @@ def visible_intervals(style):
     return range_intervals(style)
 
 
+def extinction(style, voxel_edge):
+    """Its opacity per voxel edge, opacity f (the DVR end's absorption; the running maximum's beta is
+    the view's, not the light's)."""
+    if not style.visible:
+        return None
+    alpha = style.opacity * value_axis()
+    factor = gradient_factor(style.gradient_opacity)
+    return Extinction(opacity_extinction(alpha[None] if factor is None else factor * alpha, voxel_edge),
+                      style.low, style.inverse_width())
+
+
 def draw(layout, style):
     draw_range(layout, style)
     layout.prop(style, "use_ramp")
@@ -47,4 +58,4 @@ MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference
                         "brightness_floor", "use_ramp", "ramp"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut,
             features=lambda style: {"WITH_RAMP"} if style.use_ramp else set(), shading=Shading(),
-            ramp_optional=True)
+            ramp_optional=True, extinction=extinction)

@@ -10,9 +10,12 @@ import math
 
 import numpy as np
 
-from ..constants import MAX_LIGHTS
+from ..constants import (GRADIENT_FULL_OPACITY, LUT_SIZE, MAX_LIGHTS, OPAQUE_TRANSMITTANCE, TF2D_GRADIENT_MAX,
+                         TF2D_SIZE)
 
 LIGHT_PROPERTIES = ("light_source", "ambient", "diffuse", "specular", "shininess")
+# Shadows and ambient occlusion (the illumination volume, engine/illumination.py): default off
+ILLUMINATION_PROPERTIES = ("shadow_strength", "ao_strength", "ao_radius")
 
 
 @dataclass(frozen=True)
@@ -26,25 +29,38 @@ class Shading:
     @property
     def properties(self):
         """The MIDA_RegionStyle properties it reads."""
-        return (("shade",) if self.switch else ()) + LIGHT_PROPERTIES + \
+        return (("shade",) if self.switch else ()) + LIGHT_PROPERTIES + ILLUMINATION_PROPERTIES + \
             (("gradient_opacity",) if self.gradient_opacity else ())
 
     def shaded(self, style):
         return bool(style.shade) if self.switch else True
 
+    def illuminated(self, style):
+        """Whether the style's shading reads the illumination volume: shaded, with shadows from its scene
+        lights or ambient occlusion."""
+        return self.shaded(style) and (shadows(style) or occlusion(style))
+
     def features(self, style):
-        """WITH_SHADING where shade_sample has work: the style shades or modulates its opacity."""
+        """WITH_SHADING where shade_sample has work: the style shades or modulates its opacity;
+        WITH_ILLUMINATION where its shading reads the illumination volume."""
+        names = set()
         if self.gradient_opacity and (self.shaded(style) or style.gradient_opacity > 0.0):
-            return {"WITH_SHADING"}
-        return set()
+            names.add("WITH_SHADING")
+        if self.illuminated(style):
+            names.add("WITH_ILLUMINATION")
+        return names
 
     def pack(self, style):
         """The uniform members: lighting = (shaded, gradient-opacity weight, scene lights, 0),
         shading = (ambient, diffuse, specular, shininess)."""
         weight = float(style.gradient_opacity) if self.gradient_opacity else 0.0
-        return {"lighting": [1.0 if self.shaded(style) else 0.0, weight,
-                             1.0 if style.light_source == "SCENE" else 0.0, 0.0],
-                "shading": [style.ambient, style.diffuse, style.specular, max(style.shininess, 1.0)]}
+        members = {"lighting": [1.0 if self.shaded(style) else 0.0, weight,
+                                1.0 if style.light_source == "SCENE" else 0.0, 0.0],
+                   "shading": [style.ambient, style.diffuse, style.specular, max(style.shininess, 1.0)]}
+        if self.illuminated(style):     # (zeros otherwise, as the frame fills a member nobody packs)
+            members["illumination"] = [float(style.shadow_strength) if shadows(style) else 0.0,
+                                       float(style.ao_strength) if occlusion(style) else 0.0, 0.0, 0.0]
+        return members
 
     def draw(self, layout, style):
         """Its rows of the style panel, after the mode's own."""
@@ -54,8 +70,60 @@ class Shading:
             col = layout.column(align=True)
             for name in LIGHT_PROPERTIES:
                 col.prop(style, name)
+            col = layout.column(align=True)
+            col.prop(style, "shadow_strength", slider=True)
+            col.prop(style, "ao_strength", slider=True)
+            col.prop(style, "ao_radius")
         if self.gradient_opacity:
             layout.prop(style, "gradient_opacity", slider=True)
+
+
+def shadows(style):
+    """Whether the style's scene lights cast shadows (the headlight casts none: its shadows lie behind
+    what it lights, seen from where it stands)."""
+    return style.shadow_strength > 0.0 and style.light_source == "SCENE"
+
+
+def occlusion(style):
+    """Whether the style's ambient term (and headlight) is occluded."""
+    return style.ao_strength > 0.0 and style.ao_radius > 0.0
+
+
+@dataclass(frozen=True)
+class Extinction:
+    """What a style's samples absorb of the light that passes them, per world unit (the medium of the
+    shadows and the occlusion; a mode's entry gives it: Mode.extinction). A table over the style's
+    normalised value f = (v - low) inv_w in [0, 1] (LUT_SIZE texels, the first at f = 0, linear between
+    texel centres, as ramp_at) by the gradient's magnitude in fractions of the range per voxel over
+    0 .. TF2D_GRADIENT_MAX (TF2D_SIZE rows, or one row where the gradient does not change it); 0 below
+    the range (f < 0), `above` over it (f > 1)."""
+    table: np.ndarray              # (1 or TF2D_SIZE, LUT_SIZE) float32, per world unit
+    low: float
+    inv_w: float
+    above: float = 0.0
+
+
+def opacity_extinction(alpha, voxel_edge):
+    """The extinction per world unit of an opacity alpha per voxel edge (MIDA, the isosurface): a sample
+    of that opacity lets 1 - alpha through over a voxel edge; an opacity of 1 lets
+    OPAQUE_TRANSMITTANCE through."""
+    return -np.log(np.maximum(1.0 - np.asarray(alpha, np.float64), OPAQUE_TRANSMITTANCE)) / voxel_edge
+
+
+def gradient_axis():
+    """The gradient magnitudes of the table's rows (fractions of the range per voxel)."""
+    return np.linspace(0.0, TF2D_GRADIENT_MAX, TF2D_SIZE)
+
+
+def gradient_factor(weight):
+    """shade_sample's gradient-opacity factor at the table's rows, (TF2D_SIZE, 1); None at weight 0."""
+    if weight <= 0.0:
+        return None
+    return ((1.0 - weight) + weight * np.minimum(gradient_axis() / GRADIENT_FULL_OPACITY, 1.0))[:, None]
+
+
+def value_axis():
+    return np.linspace(0.0, 1.0, LUT_SIZE)
 
 
 def light_uniforms(lights):

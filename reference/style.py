@@ -41,6 +41,9 @@ class RegionStyle:
     specular: float = 0.2
     shininess: float = 24.0
     gradient_opacity: float = 0.0     # 0..1: opacity modulated by the gradient magnitude
+    shadow_strength: float = 0.0  # 0..1: the scene lights' contribution times mix(1, transmittance, this)
+    ao_strength: float = 0.0      # 0..1: the ambient (and headlight) term times mix(1, occlusion, this)
+    ao_radius: float = 0.01       # the ambient occlusion's reach, world units (1 cm at 0.001 units/mm)
     tf2d: tuple = ()              # 2D TF rectangles: (value low, high, gradient low, high, r, g, b, opacity)
     use_ramp: bool = False        # MIDA: the ramp's colour in place of the base colour
     ramp: tuple = ()              # colour ramp: (position in [0, 1] over the range, r, g, b, opacity), sorted;
@@ -94,3 +97,5 @@ class Light:
     energy: float                 # sun: strength; point, spot: power (W)
     spot_size: float = 0.0        # spot: the cone's full angle (radians)
     spot_blend: float = 0.0
+    size: float = 0.0             # its shadows' softness: sun, its angular diameter (radians); point, spot
+                                  # and area, its radius (world units)

@@ -38,7 +38,7 @@ float dvr2d_accumulate(inout Composite acc, Style s, float v, Sample x)
   vec4 rgba = dvr2d_lookup(s, (v - s.range.x) * s.range.z, 0.5 * length(g) * s.range.z);
   vec3 c = rgba.rgb;
   if (s.lighting.x > 0.5) {
-    c = blinn_phong(c, world_normal(g), x.origin + x.t * x.dir, x.dir, s.shading, s.lighting.z > 0.5);
+    c = light_sample(s, c, world_normal(g), x.origin + x.t * x.dir, x.dir);
   }
   float a = 1.0 - exp(-s.range.w * rgba.a * x.step);
   composite_sample(acc, c, a);

@@ -85,8 +85,8 @@ void iso_finish(inout Composite acc)
   }
   float hit = 0.5 * (back + ahead);
   float t = acc.iso.t + hit * frame.march.x;     /* Sample.step is the march's step */
-  vec3 c = blinn_phong(s.color.rgb, world_normal(index_gradient(acc.iso.p + hit * acc.iso.dp)),
-                       acc.iso.origin + t * acc.iso.dir, acc.iso.dir, s.shading, s.lighting.z > 0.5);
+  vec3 c = light_sample(s, s.color.rgb, world_normal(index_gradient(acc.iso.p + hit * acc.iso.dp)),
+                        acc.iso.origin + t * acc.iso.dir, acc.iso.dir);
   acc.C += acc.iso.deferred_w * c;
   if (acc.iso.first) {
     acc.depth = -dot(frame.view_z_row, vec4(acc.iso.origin + t * acc.iso.dir, 1.0));
