@@ -254,3 +254,23 @@ def test_each_mode_absorbs_as_it_draws():
                                       RegionStyle(mode="hidden"), edge)
     assert tables.shape[1] == 64 and tables[0, 0, -1] == 0.0 and np.isclose(tables[0, -1, -1], 1.0)
     assert not tables[1].any()
+
+
+def test_a_bricked_volume_builds_the_same_medium_brick_by_brick(empty_scene, tmp_path):
+    """Each brick's dispatch writes the texels whose sample it holds: the same volume as one texture
+    (the gradient, which is not needed here, would read past a brick's edge)."""
+    from test_bricks import largest_texture
+    obj = scene(tmp_path, shape=(40, 32, 32), **LIT)
+    add_light('SUN', (0, 0, 0), 2.0, target=(0.6, -0.3, -1.0))
+    _, one = captured_illumination(obj)
+    illumination.release()                 # the same content: built again, from the bricks
+    with largest_texture(texture_bytes=45056):
+        _, bricked = captured_illumination(obj)
+        from mida_paint.engine import volume_bricks
+        entry = volume_cache.get(snapshot.volume_file(obj.data))
+        assert volume_bricks.plan_for(entry, 'R32F').count > 1
+    assert bricked["builds"] == 1
+    assert np.allclose(bricked["extinction"], one["extinction"], rtol=1e-5, atol=1e-5)
+    assert np.allclose(bricked["light"], one["light"], atol=1e-5)
+    expected, _ = twin_of(obj)
+    assert np.abs(bricked["light"] - expected).max() <= TOL
