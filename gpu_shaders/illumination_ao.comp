@@ -1,8 +1,9 @@
 /* One pass of the ambient occlusion (engine/illumination.py; twin reference/illumination.py
  * occlusion): volumetric obscurance (Loos and Sloan 2010) over a box of half-width window.x texels
  * along each axis (the style's radius), as three box means, one axis a pass. AO_FIRST reads the medium
- * and turns it into occupancy, 1 - exp(-sigma radius); AO_LAST writes the occlusion,
- * min(1, 2 (1 - mean occupancy)) (a flat opaque wall leaves 1 at its face), into light_img's alpha for
+ * and turns it into occupancy, 1 - exp(-sigma radius); AO_LAST writes the occlusion, 1 - the mean
+ * occupancy (what the neighbourhood lets through: a flat opaque wall leaves 1/2 at its face, a
+ * crease less; Loos and Sloan's doubling would leave every convex or thin shape at 1), into light_img's alpha for
  * the texels of the regions in window.y's bits (1 outside, 2 inside). Outside the grid nothing
  * occupies. Invocation (x, y, z) is texel (k, j, i). */
 
@@ -36,7 +37,7 @@ void main()
   int region = int(imageLoad(extinction_img, texel).g + 0.5);
   if ((window.y & (1 << region)) != 0) {
     vec4 light = imageLoad(light_img, texel);
-    light.a = min(1.0, 2.0 * (1.0 - mean));
+    light.a = 1.0 - mean;
     imageStore(light_img, texel, light);
   }
 #else

@@ -155,8 +155,8 @@ def _bilinear(transmittance, sigma, u, v, ds):
 
 
 def occlusion(sigma, inside, radii, t2w):
-    """The ambient occlusion over the grid: volumetric obscurance, min(1, 2 (1 - the mean occupancy
-    1 - exp(-sigma radius) over a box of half-width round(radius / texel edge) texels per axis)), with
+    """The ambient occlusion over the grid: volumetric obscurance, 1 - the mean occupancy
+    1 - exp(-sigma radius) over a box of half-width round(radius / texel edge) texels per axis, with
     each region's radius (radii: outside, inside; 0: no occlusion, 1 there); nothing occupies outside
     the grid."""
     edge = np.linalg.norm(np.asarray(t2w, np.float64)[:3, :3], axis=0)
@@ -172,7 +172,7 @@ def occlusion(sigma, inside, radii, t2w):
             for o in range(2 * w + 1):
                 total += padded[_slice(axis, slice(o, o + mean.shape[axis]))]
             mean = total / (2 * w + 1)
-        ao = np.where(inside == bool(region), np.minimum(1.0, 2.0 * (1.0 - mean)), ao)
+        ao = np.where(inside == bool(region), 1.0 - mean, ao)
     return ao
 
 

@@ -106,7 +106,7 @@ def test_the_gpu_volume_matches_its_twin(empty_scene, tmp_path, case):
     err = np.abs(gpu["light"] - expected)
     assert err.max() <= TOL, f"max error {err.max():.2e} at {np.unravel_index(err.argmax(), err.shape)}"
     channel = 3 if case == "ao" else 0
-    assert expected[..., channel].min() < 0.8 and expected[..., channel].max() > 0.99   # not a constant
+    assert expected[..., channel].min() < 0.8 and expected[..., channel].max() > 0.95   # not a constant
 
 
 def test_a_window_in_the_envelope_lets_light_through_and_hidden_casts_nothing(empty_scene, tmp_path):
@@ -163,18 +163,18 @@ def test_a_homogeneous_slab_transmits_exp_minus_sigma_length(empty_scene, tmp_pa
 def test_occlusion_in_a_homogeneous_medium_is_volumetric_obscurance(empty_scene, tmp_path):
     values = np.full((24, 24, 24), 0.5, np.float32)
     path = helpers.write_vdb(tmp_path / "fog.vdb", values, voxel_size=(0.1,) * 3)
-    obj = helpers.add_volume(path, low=0.0, high=1.0, mode="dvr", shade=True, absorption=20.0,
+    obj = helpers.add_volume(path, low=0.0, high=1.0, mode="dvr", shade=True, absorption=4.0,
                              ao_strength=1.0, ao_radius=0.3)
     helpers.setup_render(W, H)
     helpers.add_camera((2.4, -2.0, 1.5))
     _, gpu = captured_illumination(obj)
     ao = gpu["light"][..., 3]
-    sigma = 20.0 * 0.5
+    sigma = 4.0 * 0.5
     occupancy = 1.0 - math.exp(-sigma * 0.3)
-    assert np.allclose(ao[3:-3, 3:-3, 3:-3], min(1.0, 2.0 * (1.0 - occupancy)), atol=1e-5)
-    # at a face half the box is empty, at a corner seven eighths: less occluded
-    assert np.isclose(ao[0, 12, 12], min(1.0, 2.0 * (1.0 - occupancy * 4 / 7)), atol=1e-5)
-    assert ao[0, 0, 0] > ao[0, 12, 12] > ao[12, 12, 12] + 0.5
+    assert np.allclose(ao[3:-3, 3:-3, 3:-3], math.exp(-sigma * 0.3), atol=1e-5)     # 1 - occupancy
+    # at a face 3 of the box's 7 slabs lie outside, at a corner (4/7)^3 of it lies inside: less occluded
+    assert np.isclose(ao[0, 12, 12], 1.0 - occupancy * 4 / 7, atol=1e-5)
+    assert np.isclose(ao[0, 0, 0], 1.0 - occupancy * (4 / 7) ** 3, atol=1e-5)
     assert np.all(gpu["light"][..., :3] == 1.0)                # no shadowed light
 
 
