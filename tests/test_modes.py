@@ -398,7 +398,8 @@ def test_variants_are_define_sets_compiled_once(empty_scene, tmp_path, fresh_sha
     obj, scene = volume_scene(tmp_path)
     helpers.render_frame()
     plain = gpu_shaders.raymarch_defines()
-    assert set(gpu_shaders._compiled) == {("mida_raymarch", tuple(sorted(plain.items())))}
+    assert {key for key in gpu_shaders._compiled if key[0] == "mida_raymarch"} == \
+        {("mida_raymarch", tuple(sorted(plain.items())))}     # (and the sample accumulation's)
     helpers.add_envelope(obj, [((0.0, 0.0, 0.0), 0.5)])
     helpers.render_frame()
     obj.data.mida.envelope_opacity = 0.5
