@@ -257,6 +257,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 self._shown = color_tex
             color_tex = self._shown
             gpu.state.blend_set('ALPHA_PREMULT')
+            # scene-linear colour: Blender 5's display-space shader is its plain image shader, and the
+            # viewport applies the scene's view transform, look and exposure to what is drawn here
             self.bind_display_space_shader(depsgraph.scene)
             draw_texture_2d(color_tex, (0, 0), size[0], size[1])
             self.unbind_display_space_shader()

@@ -121,8 +121,6 @@ def build_scene(obj):
     bpy.context.view_layer.update()
     scene = bpy.context.scene
     scene.render.engine = 'MIDA'
-    scene.view_settings.view_transform = 'Standard'
-    scene.view_settings.look = 'None'
     scene.render.image_settings.file_format = 'PNG'
     scene.render.image_settings.color_mode = 'RGB'
     scene.render.resolution_percentage = 100
@@ -131,6 +129,8 @@ def build_scene(obj):
     scene.world.color = (0.0, 0.0, 0.0)
     obj.data.mida.sample_rate = SAMPLE_RATE
     apply_style(obj.data, CORTEX_STYLE)
+    from mida_paint.operators import view_transform
+    view_transform.set_by_styles(scene)      # Standard: MIDA's unlit colours, exact
     return obj
 
 

@@ -24,6 +24,7 @@ from ..engine import framing, snapshot, status, volume_cache
 from ..engine.ranges import set_ranges_from_histogram
 from ..volume import importing, orientation, safe_write, vdb
 from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
+from . import view_transform
 from .import_ops import add_volume_object, apply_scan_look
 
 FOV_DEG = 30.0
@@ -136,6 +137,15 @@ def _add_style_options(render, opacity_max):
                             help=f"the {which} opacity, 0 to {opacity_max:g}{note}")
 
 
+def _view_transform_name(text):
+    """An argparse type: auto, or a view transform the display device offers (a .blend's own display
+    is checked again once it is open)."""
+    offered = view_transform.names(bpy.context.scene)
+    if text != "auto" and offered and text not in offered:
+        raise argparse.ArgumentTypeError(f"expected auto or one of {', '.join(offered)}, got {_shown(text)!r}")
+    return text
+
+
 def _parser():
     from ..props import MIDA_RegionStyle, MIDA_VolumeSettings
     opacity_max = _prop_range(MIDA_RegionStyle, "opacity")[1]
@@ -177,6 +187,15 @@ def _parser():
                         help=f"ray samples per voxel edge, {rate_min:g} to {rate_max:g}")
     render.add_argument("--precision", choices=("R16F", "R32F"))
     render.add_argument("--transparent", action="store_true", help="transparent background")
+    render.add_argument("--view-transform", type=_view_transform_name, metavar="TRANSFORM",
+                        help="Blender's view transform: auto (AgX where a style is lit by the scene's lights or "
+                             "path-traced, so that highlights roll off; Standard otherwise, so that unlit colours "
+                             "are exact), or one of " + ", ".join(view_transform.names(bpy.context.scene))
+                             + ". Default: auto for a .vdb; a .blend keeps its own")
+    exposure_min, exposure_max = _prop_range(bpy.types.ColorManagedViewSettings, "exposure")
+    render.add_argument("--exposure", type=_number(float, exposure_min, exposure_max), metavar="EV",
+                        help=f"Blender's exposure in stops, {exposure_min:g} to {exposure_max:g} (default: the "
+                             "scene's, 0 for a .vdb)")
     render.add_argument("--save-blend", help="also save the scene as this .blend")
     render.add_argument("--no-overwrite", action="store_true",
                         help="fail instead of replacing an existing image or .blend")
@@ -291,7 +310,6 @@ def new_volume_scene(vdb_path, grid_name=""):
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.render.engine = 'MIDA'
-    scene.view_settings.view_transform = 'Standard'
     name = os.path.splitext(os.path.basename(vdb_path))[0] or "Volume"
     volume = bpy.data.volumes.new(name)
     volume.filepath = vdb_path
@@ -300,6 +318,7 @@ def new_volume_scene(vdb_path, grid_name=""):
     apply_scan_look(volume.mida, *vdb.scan_metadata(volume_cache.bundled_openvdb(), vdb_path, grid_name or ""))
     obj = bpy.data.objects.new(name, volume)
     scene.collection.objects.link(obj)
+    view_transform.set_by_styles(scene)       # Standard for the unlit and headlit looks of an import
     bpy.context.view_layer.objects.active = obj
     if scene.world is None:
         scene.world = bpy.data.worlds.new("World")
@@ -917,6 +936,7 @@ def _render(args, scene, volumes, ext, outputs):
             if error:
                 raise CliError(f"{obj.name}: {error}")
         apply_style_arguments(obj, changes)
+    _apply_view_transform(args, scene)
     if args.size:
         scene.render.resolution_x, scene.render.resolution_y = args.size
         scene.render.resolution_percentage = 100
@@ -967,6 +987,22 @@ def _render(args, scene, volumes, ext, outputs):
         print(f"mida_paint: wrote {finals[0][1]}")
     if blend:
         print(f"mida_paint: saved {blend}")
+
+
+def _apply_view_transform(args, scene):
+    """--view-transform and --exposure; without --view-transform the transform follows the styles where
+    MIDA Paint chose it (a .vdb's scene, a .blend it saved), and a .blend's own stays."""
+    if args.view_transform == "auto":
+        view_transform.set_by_styles(scene)
+    elif args.view_transform:
+        try:
+            view_transform.set_by_user(scene, args.view_transform)
+        except ValueError as exc:
+            raise CliError(f"render: argument --view-transform: {exc}") from None
+    else:
+        view_transform.follow_styles(scene)
+    if args.exposure is not None:
+        scene.view_settings.exposure = args.exposure
 
 
 def _skip_envelope_tessellation(scene):
@@ -1078,8 +1114,8 @@ def _save_import_blend(outputs, result, blend, source, args):
     bpy.ops.wm.read_homefile(use_empty=True)
     scene = bpy.context.scene
     scene.render.engine = 'MIDA'
-    scene.view_settings.view_transform = 'Standard'
     obj = add_volume_object(bpy.context, result, args.scale, args.scanner_position, source=source)
+    view_transform.set_by_styles(scene)
     try:        # relative to the .blend, so the pair travels to a farm
         obj.data.filepath = "//" + os.path.relpath(result.vdb_path, os.path.dirname(blend)).replace(os.sep, "/")
     except ValueError:      # another drive on Windows

@@ -19,6 +19,7 @@ from ..engine.volume_cache import bundled_openvdb
 from ..volume import importing, orientation
 from ..volume.importers import ImportCancelled, RawLayout, ReadOptions, ScanImportError, detect
 from ..volume.importers.streams import DTYPES as RAW_DTYPES
+from . import view_transform
 from .window_presets import DEFAULT_CT_INSIDE, DEFAULT_CT_OUTSIDE, apply_window_preset
 
 RAW_TYPES = [(t, t, f"{t} voxels") for t in RAW_DTYPES]
@@ -302,6 +303,7 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         result = job.result
         obj = add_volume_object(context, result, self.units_per_mm, self.keep_position,
                                 self.outside_preset, self.inside_preset, job.source)
+        view_transform.follow_styles(context.scene)       # where MIDA Paint chose the scene's transform
         for warning in result.warnings + ([self._note] if self._note else []):
             self.report({'WARNING'}, warning)
         dims = " x ".join(map(str, result.shape))

@@ -15,6 +15,8 @@ import os
 import bpy
 from bl_operators.presets import AddPresetBase
 
+from . import view_transform
+
 PRESET_SUBDIR = os.path.join("mida_paint", "windows")
 BUILTIN_DIR = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "presets", "windows")
 DEFAULT_CT_OUTSIDE = "CT Skin"
@@ -57,6 +59,12 @@ class MIDA_MT_window_presets(bpy.types.Menu):
     preset_subdir = PRESET_SUBDIR
     preset_operator = "script.execute_preset"
     preset_add_operator = "mida.window_preset_add"
+
+    @staticmethod
+    def post_cb(context, _filepath):
+        """After script.execute_preset ran a preset: the scene's view transform follows its styles
+        where MIDA Paint chose it (a preset that lights by the scene's lights wants AgX)."""
+        view_transform.follow_styles(context.scene)
 
     def draw(self, context):
         self.path_menu(preset_dirs(), self.preset_operator, props_default={"menu_idname": self.bl_idname},
