@@ -397,6 +397,7 @@ def write_scan(openvdb, path, scan, name="density", metadata=None, progress=None
         "units": scan.units,
         "spacing_mm": tuple(float(s) for s in np.linalg.norm(index_to_patient[:3, :3], axis=0)),
         "patient_space": "LPS (mm)",
+        "grid_shape": tuple(int(n) for n in values.shape),     # the scan's box (label maps pair with it)
         "source": os.path.basename(os.path.normpath(scan.source)),
         "description": scan.description,
     }
