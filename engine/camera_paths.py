@@ -4,9 +4,10 @@ A path is a list of camera-to-world 4x4 matrices, one per frame (Blender's camer
 convention: the camera looks along its -Z, +Y is up). The operators keyframe these
 matrices frame by frame, so every frame is exactly the computed camera.
 
-Framing: the bounding sphere of the volume's box fits the narrower side of the
-frame (framing.fit_distance), so the subject stays whole and centred at any
-aspect ratio.
+Framing: the points to frame (the visible content's framing.extent_points, or a
+box's corners) stay inside the frame at every azimuth of the orbit
+(framing.orbit_distance), so the subject stays whole and centred at any aspect
+ratio and the distance is the same all the way round.
 """
 
 import math
@@ -78,22 +79,32 @@ def bounding_sphere(corners):
 
 def turntable(corners, frames, elevation_deg=15.0, start_deg=0.0, clockwise=False, fov_deg=30.0,
               aspect=1.0, margin=1.05, easing="LINEAR", turns=1.0):
-    """One (or `turns`) full circle(s) around the box centre at the framing distance."""
-    centre, radius = bounding_sphere(corners)
-    distance = framing.fit_distance(radius * margin, fov_deg, aspect)
+    """One (or `turns`) full circle(s) around the points' box centre, at the least distance that keeps
+    them inside the frame in each of its frames (corners: the points to frame)."""
+    centre = framing.box_centre(corners)
     sign = -1.0 if clockwise else 1.0
     closed = abs(turns - round(turns)) < 1e-9
-    return [look_at(centre + distance * orbit_direction(start_deg + sign * 360.0 * turns * u, elevation_deg), centre)
-            for u in progress(frames, easing, closed=closed)]
+    azimuths = [start_deg + sign * 360.0 * turns * u for u in progress(frames, easing, closed=closed)]
+    distance = framing.orbit_distance(corners, centre, elevation_deg, azimuths,
+                                      *framing.frame_tangents(fov_deg, aspect), margin)
+    return [look_at(centre + distance * orbit_direction(azimuth, elevation_deg), centre) for azimuth in azimuths]
+
+
+def start_distance(corners, start_deg, elevation_deg, fov_deg=30.0, aspect=1.0, margin=1.05):
+    """The distance from the points' box centre at which the view from start_deg frames them whole
+    (orbit_dolly's first frame)."""
+    return framing.orbit_distance(corners, framing.box_centre(corners), elevation_deg, [start_deg],
+                                  *framing.frame_tangents(fov_deg, aspect), margin)
 
 
 def orbit_dolly(corners, target, frames, start_deg=0.0, orbit_deg=90.0, elevation_deg=15.0, end_distance=None,
                 fov_deg=30.0, aspect=1.0, margin=1.05, easing="EASE_IN_OUT"):
-    """From the framing view of the whole box, orbit by orbit_deg while dollying in to end_distance
-    from target (default: a fifth of the start distance), looking from the box centre to target.
-    The distance shrinks geometrically, so the approach reads as even speed on screen."""
-    centre, radius = bounding_sphere(corners)
-    start = framing.fit_distance(radius * margin, fov_deg, aspect)
+    """From the framing view of the points (corners: the visible content or a box), orbit by orbit_deg
+    while dollying in to end_distance from target (default: a fifth of the start distance), looking
+    from their box centre to target. The distance shrinks geometrically, so the approach reads as
+    even speed on screen."""
+    centre = framing.box_centre(corners)
+    start = start_distance(corners, start_deg, elevation_deg, fov_deg, aspect, margin)
     end = start / 5.0 if end_distance is None else float(end_distance)
     if end <= 0.0:
         raise ValueError("the end distance must be above 0")

@@ -1,8 +1,16 @@
-"""Camera placement that frames a volume (bpy-free)."""
+"""Camera placement that frames a volume (bpy-free).
+
+What is framed is the visible content: the hull of the macro cells some style can see
+(visible_points, from volume/macro.py's cells), not the grid's box, whose margins of air or of
+values outside the window would leave the subject small in the frame; the whole box where
+nothing is visible. A still (orbit_camera) and a turntable share one distance per orbit; a
+view's own fit (fit_view, fit_ortho) serves Frame Label / Frame Envelope."""
 
 import math
 
 import numpy as np
+
+from ..volume import macro
 
 
 def box_corners(index_to_world, shape):
@@ -23,26 +31,181 @@ def fit_distance(radius, fov_deg, aspect=1.0):
     return radius / math.sin(half_narrow)
 
 
-def orbit_camera(corners, azimuth_deg, elevation_deg, fov_deg, margin=1.05, aspect=1.0):
-    """Camera location, look-at matrix (camera to world) and clip range framing the corners.
+def orbit_camera(points, azimuth_deg, elevation_deg, fov_deg, margin=1.05, aspect=1.0, clip_corners=None):
+    """Camera location, look-at matrix (camera to world) and clip range framing the points (the
+    visible content's extent_points, or a box's corners) from an orbit around their box centre.
 
-    Azimuth 0 looks from -Y (Blender's front view), 90 from +X; elevation lifts toward +Z.
-    The bounding sphere of the corners (times margin) fits inside the frame at this aspect.
-    """
-    corners = np.asarray(corners, dtype=np.float64)
-    centre = (corners.min(axis=0) + corners.max(axis=0)) / 2
-    radius = float(np.linalg.norm(corners - centre, axis=1).max()) * margin
-    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
-    direction = np.array([math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el)])
-    distance = fit_distance(radius, fov_deg, aspect)
-    location = centre + distance * direction
-    forward = -direction
-    up_hint = np.array([0.0, 0.0, 1.0]) if abs(direction[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
-    right = np.cross(forward, up_hint)
-    right /= np.linalg.norm(right)
-    up = np.cross(right, forward)
+    Azimuth 0 looks from -Y (Blender's front view), 90 from +X; elevation lifts toward +Z. The
+    distance is orbit_distance's over every degree of azimuth (and this one): whole at this aspect,
+    and the same for every azimuth of the orbit. The clip range holds clip_corners (default: the
+    points) from any azimuth."""
+    centre = box_centre(points)
+    tan_x, tan_y = frame_tangents(fov_deg, aspect)
+    azimuths = np.append(np.arange(ORBIT_SAMPLES) * 360.0 / ORBIT_SAMPLES, azimuth_deg)
+    distance = orbit_distance(points, centre, elevation_deg, azimuths, tan_x, tan_y, margin)
+    rotation = orbit_rotation(azimuth_deg, elevation_deg)
+    location = centre + distance * rotation[:, 2]
     cam_to_world = np.eye(4)
-    cam_to_world[:3, 0], cam_to_world[:3, 1], cam_to_world[:3, 2] = right, up, -forward
-    cam_to_world[:3, 3] = location
-    clip = (max(distance - radius, distance * 1e-3), distance + radius)
+    cam_to_world[:3, :3], cam_to_world[:3, 3] = rotation, location
+    clip = sphere_clip(points if clip_corners is None else clip_corners, centre, distance)
     return location, cam_to_world, clip
+
+
+# -- what to frame: the visible content ------------------------------------------------------------
+
+def voxel_bounds(n):
+    """Boundaries (n + 1) of the voxels' cells along an axis: voxel v spans [v - 0.5, v + 0.5]."""
+    return np.arange(n + 1, dtype=np.float64) - 0.5
+
+
+def cell_bounds(n, edge):
+    """Boundaries of the macro cells along an axis of n voxels, edge voxels a cell (volume/macro.py):
+    cell c holds the samples at index positions [c edge, (c + 1) edge]; the first reaches to the box
+    face -0.5 and the last to n - 0.5, where positions clamp into them (the shader's cell_of)."""
+    cells = -(-max(n - 1, 1) // int(edge))
+    bounds = np.arange(cells + 1, dtype=np.float64) * edge
+    bounds[0], bounds[-1] = -0.5, n - 0.5
+    return bounds
+
+
+MAX_BLOCKS = 64     # extent_points coarsens a mask to at most this many blocks along each axis of its box
+
+
+def extent_points(mask, bounds):
+    """Points whose convex hull holds every true element of a 3D boolean grid, None when none is:
+    element (a, b, c) is the box [bounds[0][a], bounds[0][a + 1]] x ... (index space). Per (a, b)
+    column only its first and last true element count, and per grid line along c the lowest and
+    highest of the columns around it: the hull of the columns' boxes, at most 2 (A + 1) (B + 1)
+    points. A mask wider than MAX_BLOCKS elements along an axis of its own box is coarsened to
+    blocks of whole elements first (each block true where one of its elements is): the hull grows
+    by less than a block."""
+    mask = np.asarray(mask, bool)
+    used = [np.flatnonzero(mask.any(axis=tuple(a for a in range(3) if a != axis))) for axis in range(3)]
+    if any(len(u) == 0 for u in used):
+        return None
+    lo = [int(u[0]) for u in used]
+    hi = [int(u[-1]) + 1 for u in used]
+    mask = mask[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]]
+    steps = [max(1, -(-(h - l) // MAX_BLOCKS)) for l, h in zip(lo, hi)]
+    blocks = [-(-(h - l) // s) for l, h, s in zip(lo, hi, steps)]
+    padded = np.zeros([b * s for b, s in zip(blocks, steps)], bool)
+    padded[:mask.shape[0], :mask.shape[1], :mask.shape[2]] = mask
+    coarse = padded.reshape(blocks[0], steps[0], blocks[1], steps[1], blocks[2], steps[2]).any(axis=(1, 3, 5))
+    edges = [np.asarray(b, np.float64)[np.minimum(l + np.arange(n + 1) * s, h)]
+             for b, l, h, s, n in zip(bounds, lo, hi, steps, blocks)]
+    column = coarse.any(axis=2)
+    first = np.argmax(coarse, axis=2)
+    last = coarse.shape[2] - 1 - np.argmax(coarse[..., ::-1], axis=2)
+    bottom = np.where(column, edges[2][first], np.inf)
+    top = np.where(column, edges[2][last + 1], -np.inf)
+    # grid line (i, j) touches the columns (i - 1 .. i, j - 1 .. j)
+    node_bottom = np.full((blocks[0] + 1, blocks[1] + 1), np.inf)
+    node_top = np.full_like(node_bottom, -np.inf)
+    for di in (0, 1):
+        for dj in (0, 1):
+            view = (slice(di, di + blocks[0]), slice(dj, dj + blocks[1]))
+            node_bottom[view] = np.minimum(node_bottom[view], bottom)
+            node_top[view] = np.maximum(node_top[view], top)
+    i, j = np.nonzero(np.isfinite(node_bottom))
+    x, y = edges[0][i], edges[1][j]
+    return np.concatenate([np.column_stack([x, y, node_bottom[i, j]]), np.column_stack([x, y, node_top[i, j]])])
+
+
+def visible_points(cells, cell_size, shape, intervals):
+    """Index-space points whose hull holds every sample some style can see: the macro cells whose
+    [min, max] meets one of the visible intervals (the cells the march does not skip, so the frame
+    holds all it draws); None when no cell is visible."""
+    mask = macro.visible_cells(np.asarray(cells), tuple(intervals))
+    return extent_points(mask, [cell_bounds(n, e) for n, e in zip(shape, cell_size)])
+
+
+def to_world(index_to_world, points):
+    points = np.asarray(points, np.float64)
+    matrix = np.asarray(index_to_world, np.float64)
+    return points @ matrix[:3, :3].T + matrix[:3, 3]
+
+
+# -- how to frame it ---------------------------------------------------------------------------------
+
+def frame_tangents(fov_deg, aspect):
+    """tan of the frame's half-angles (horizontal, vertical) of a camera whose field of view spans
+    the longer side (sensor fit 'AUTO'); aspect is width / height."""
+    long_side = math.tan(math.radians(fov_deg) / 2)
+    return (long_side, long_side / aspect) if aspect >= 1.0 else (long_side * aspect, long_side)
+
+
+def box_centre(points):
+    points = np.asarray(points, np.float64)
+    return (points.min(axis=0) + points.max(axis=0)) / 2
+
+
+def fit_view(points, rotation, tan_x, tan_y, margin=1.05):
+    """(centre, distance) of a perspective view with this rotation (3x3, camera to world: right,
+    up, back) whose eye, at centre + distance * back, sees every point inside the frame less the
+    margin, centred: the extremes on each side are as far from the frame's middle, and they touch
+    the frame (divided by margin) along the side that binds. centre lies in the plane through the
+    points' box centre facing the view (a 3D view's view_location, the pivot it orbits around).
+
+    A point at (x, y, z) in the view's axes from the box centre is in frame when
+    |x - ox| <= a (t - z) with a = tan_x / margin: the least t for which some ox fits every point
+    is (max(x + a z) - min(x - a z)) / 2a, with ox halfway between the two."""
+    rotation = np.asarray(rotation, np.float64)[:3, :3]
+    base = box_centre(points)
+    x, y, z = ((np.asarray(points, np.float64) - base) @ rotation).T
+    distance, offset = 0.0, np.zeros(3)
+    for axis, coordinate, tangent in ((0, x, tan_x), (1, y, tan_y)):
+        a = tangent / margin
+        high, low = float(np.max(coordinate + a * z)), float(np.min(coordinate - a * z))
+        distance = max(distance, (high - low) / (2 * a))
+        offset[axis] = (high + low) / 2
+    depth = float(np.ptp(z)) + float(np.ptp(x)) + float(np.ptp(y))
+    distance = max(distance, float(z.max()) + 1e-6 * max(depth, 1e-30))     # a point at the eye: a flat set
+    return base + rotation @ offset, distance
+
+
+def fit_ortho(points, rotation, aspect, margin=1.05):
+    """(centre, half height) of an orthographic view with this rotation that holds every point, centred,
+    with the margin: the half width is aspect times the half height."""
+    rotation = np.asarray(rotation, np.float64)[:3, :3]
+    base = box_centre(points)
+    x, y, _ = ((np.asarray(points, np.float64) - base) @ rotation).T
+    offset = np.array([(x.max() + x.min()) / 2, (y.max() + y.min()) / 2, 0.0])
+    half = max(float(np.ptp(y)) / 2, float(np.ptp(x)) / 2 / aspect) * margin
+    return base + rotation @ offset, max(half, 1e-12)
+
+
+def orbit_rotation(azimuth_deg, elevation_deg):
+    """Camera-to-world rotation (right, up, back) of a view from azimuth / elevation toward the centre:
+    azimuth 0 looks from -Y (Blender's front view), 90 from +X; elevation lifts toward +Z."""
+    az, el = math.radians(azimuth_deg), math.radians(elevation_deg)
+    back = np.array([math.sin(az) * math.cos(el), -math.cos(az) * math.cos(el), math.sin(el)])
+    up_hint = np.array([0.0, 0.0, 1.0]) if abs(back[2]) < 0.999 else np.array([0.0, 1.0, 0.0])
+    right = np.cross(up_hint, back)
+    right /= np.linalg.norm(right)
+    return np.column_stack([right, np.cross(back, right), back])
+
+
+ORBIT_SAMPLES = 360     # azimuths (one a degree) an orbit's distance is fitted over
+
+
+def orbit_distance(points, centre, elevation_deg, azimuths_deg, tan_x, tan_y, margin=1.05):
+    """The least distance from centre at which a view looking at centre from each of the azimuths
+    (at this elevation) sees every point inside the frame less the margin: one distance for the
+    whole orbit, so a turntable keeps it and stills at any azimuth agree."""
+    rel = np.asarray(points, np.float64) - np.asarray(centre, np.float64)
+    ax, ay = tan_x / margin, tan_y / margin
+    distance = 0.0
+    for azimuth in np.atleast_1d(np.asarray(azimuths_deg, np.float64)):
+        x, y, z = (rel @ orbit_rotation(azimuth, elevation_deg)).T
+        distance = max(distance, float(np.max(z + np.maximum(np.abs(x) / ax, np.abs(y) / ay))))
+    extent = float(np.linalg.norm(np.ptp(rel, axis=0)))
+    return max(distance, 1e-6 * max(extent, 1e-30))
+
+
+
+def sphere_clip(corners, centre, distance):
+    """Clip range (near, far) of an eye at distance from centre that keeps the corners' sphere about centre
+    between the planes, whatever the view's direction (one range for a whole orbit); near never below a
+    thousandth of the distance (the eye may be inside the box)."""
+    radius = float(np.linalg.norm(np.asarray(corners, np.float64) - np.asarray(centre, np.float64), axis=1).max())
+    return max(distance - radius, distance * 1e-3), distance + radius

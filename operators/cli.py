@@ -24,7 +24,7 @@ from ..engine import framing, snapshot, status, volume_cache
 from ..engine.ranges import set_ranges_from_histogram
 from ..volume import importing, orientation, safe_write, vdb
 from ..volume.importers import RawLayout, ReadOptions, ScanImportError, detect
-from . import view_transform
+from . import view_framing, view_transform
 from .import_ops import add_volume_object, apply_scan_look
 
 FOV_DEG = 30.0
@@ -334,18 +334,22 @@ def loaded_volume(obj):
     return entry
 
 
-def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera", box=None):
-    """Camera on an orbit around the volume's box, framing it; becomes the scene camera.
-    box: (index_to_object, shape) of the voxels when known, else the file is loaded."""
+def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera", box=None, intervals=None, entry=None):
+    """Camera on an orbit around the volume, framing what its styles show (its visible macro cells:
+    view_framing.volume_content; the whole box where nothing is visible); becomes the scene camera.
+    box: (index_to_object, shape) of voxels to frame whole, without loading the file; intervals: the
+    visible intervals to frame (default: its styles'); entry: the loaded volume, when the caller has
+    it. The camera records its placement, so a render at another aspect places it again."""
     if box is None:
-        entry = loaded_volume(obj)
-        box = (entry.grid.index_to_object, entry.grid.shape)
-    corners = framing.box_corners(np.array(obj.matrix_world) @ box[0], box[1])
+        entry = entry or loaded_volume(obj)
+        points, corners, intervals = view_framing.volume_content(obj, entry, intervals)
+    else:
+        points = corners = framing.box_corners(np.array(obj.matrix_world) @ box[0], box[1])
+        intervals = None
     scene = bpy.context.scene
-    render_settings = scene.render
-    aspect = (render_settings.resolution_x * render_settings.pixel_aspect_x) / \
-        max(render_settings.resolution_y * render_settings.pixel_aspect_y, 1e-9)
-    location, cam_to_world, clip = framing.orbit_camera(corners, azimuth, elevation, FOV_DEG, aspect=aspect)
+    aspect = view_framing.frame_aspect(scene)
+    location, cam_to_world, clip = framing.orbit_camera(points, azimuth, elevation, FOV_DEG, aspect=aspect,
+                                                        clip_corners=corners)
     cam = bpy.data.objects.get(name)
     if cam is None or cam.type != 'CAMERA':
         cam = bpy.data.objects.new(name, bpy.data.cameras.new(name))
@@ -357,7 +361,22 @@ def place_orbit_camera(obj, azimuth, elevation, name="MIDA Orbit Camera", box=No
     from mathutils import Matrix
     cam.matrix_world = Matrix(cam_to_world.tolist())
     scene.camera = cam
+    view_framing.record_placement(cam, obj, azimuth, elevation, intervals, aspect)
     return cam
+
+
+def reframe_placed_camera(scene):
+    """Place the scene camera again for the frame's aspect when place_orbit_camera placed it for another
+    (a .blend rendered at another --size) and nobody has moved it since: the same orbit and visible
+    intervals. A user's own camera, or one moved, keyframed or given another lens, stays. True if moved."""
+    record = view_framing.placement(scene.camera)
+    if record is None or math.isclose(record["aspect"], view_framing.frame_aspect(scene), rel_tol=1e-6):
+        return False
+    obj = record["object"]
+    entry = loaded_volume(obj)
+    box = (entry.grid.index_to_object, entry.grid.shape) if record["whole_box"] else None
+    place_orbit_camera(obj, record["azimuth"], record["elevation"], scene.camera.name, box, record["intervals"], entry)
+    return True
 
 
 def _flag(option):
@@ -1036,6 +1055,8 @@ def _place_camera(args, scene, volumes, ext):
         if not volumes:
             raise CliError("--orbit needs a volume in the scene")
         place_orbit_camera(volumes[0], *(args.orbit or DEFAULT_ORBIT))
+    else:
+        reframe_placed_camera(scene)
     if scene.camera is None:
         raise CliError("the scene has no camera (use --orbit to place one)")
 
@@ -1120,7 +1141,11 @@ def _save_import_blend(outputs, result, blend, source, args):
         obj.data.filepath = "//" + os.path.relpath(result.vdb_path, os.path.dirname(blend)).replace(os.sep, "/")
     except ValueError:      # another drive on Windows
         pass
-    place_orbit_camera(obj, *DEFAULT_ORBIT, box=(result.index_to_patient, result.shape))
+    entry = volume_cache.get(result.vdb_path, result.grid_name)       # framed by what its window shows
+    if entry.error:
+        place_orbit_camera(obj, *DEFAULT_ORBIT, box=(result.index_to_patient, result.shape))
+    else:
+        place_orbit_camera(obj, *DEFAULT_ORBIT, entry=entry)
     save_blend(outputs, blend, scene, "OVERWRITE" if args.overwrite else "ERROR", relative_remap=False)
 
 

@@ -12,7 +12,8 @@ from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProp
 from mathutils import Matrix
 
 from ..engine import camera_paths, framing, snapshot, volume_cache
-from . import window_presets
+from . import view_framing, window_presets
+from .view_framing import frame_aspect
 
 CAMERA_NAME = "MIDA Fly-through Camera"
 EASING_ITEMS = (
@@ -43,17 +44,15 @@ def scene_volume(context, name=""):
     return obj
 
 
-def volume_corners(obj):
-    """World corners of the volume's voxel box (the box the engine renders)."""
+def volume_framing(obj):
+    """(points to frame, box corners) in world space: what the volume's styles show (its visible macro
+    cells: view_framing.volume_content; the whole box where nothing is visible), and the box the engine
+    renders, which the clip range keeps."""
     entry = volume_cache.get(snapshot.volume_file(obj.data), obj.data.mida.grid_name)
     if entry.error:
         raise FlythroughError(f"{obj.name}: {entry.error}")
-    return framing.box_corners(np.array(obj.matrix_world) @ entry.grid.index_to_object, entry.grid.shape)
-
-
-def frame_aspect(scene):
-    render = scene.render
-    return (render.resolution_x * render.pixel_aspect_x) / max(render.resolution_y * render.pixel_aspect_y, 1e-9)
+    points, corners, _ = view_framing.volume_content(obj, entry)
+    return points, corners
 
 
 def curve_points(obj, depsgraph):
@@ -100,14 +99,14 @@ def make_flythrough(context, mode='TURNTABLE', frame_start=1, frames=120, easing
     """Keyframe a fly-through camera; returns it. FlythroughError (one line) changes nothing."""
     scene = context.scene
     aspect = frame_aspect(scene)
-    corners = None
+    content = corners = None
     if mode in ('TURNTABLE', 'ORBIT_DOLLY') or look_at == 'VOLUME':
-        corners = volume_corners(scene_volume(context, volume))
+        content, corners = volume_framing(scene_volume(context, volume))
     if mode == 'TURNTABLE':
-        path = camera_paths.turntable(corners, frames, elevation, start_angle, clockwise, fov, aspect, margin, easing)
+        path = camera_paths.turntable(content, frames, elevation, start_angle, clockwise, fov, aspect, margin, easing)
     elif mode == 'ORBIT_DOLLY':
-        start = framing.fit_distance(camera_paths.bounding_sphere(corners)[1] * margin, fov, aspect)
-        path = camera_paths.orbit_dolly(corners, target, frames, start_angle, orbit_angle, elevation,
+        start = camera_paths.start_distance(content, start_angle, elevation, fov, aspect, margin)
+        path = camera_paths.orbit_dolly(content, target, frames, start_angle, orbit_angle, elevation,
                                         end_distance * start, fov, aspect, margin, easing)
     elif mode == 'FOLLOW_CURVE':
         obj = bpy.data.objects.get(curve)
@@ -121,7 +120,7 @@ def make_flythrough(context, mode='TURNTABLE', frame_start=1, frames=120, easing
                                       "choose an object to look at")
             aim = np.array(aim_obj.matrix_world.translation)
         elif look_at == 'VOLUME':
-            aim = camera_paths.bounding_sphere(corners)[0]
+            aim = framing.box_centre(content)
         points = curve_points(obj, context.evaluated_depsgraph_get())
         try:
             path = camera_paths.follow_curve(points, frames, aim, easing)

@@ -83,21 +83,31 @@ def volume_scene(empty_scene, tmp_path):
     return obj
 
 
-def _projected_corners(scene, obj):
-    """NDC of the volume's box corners through the scene camera, Blender's own projection."""
+def _projected(scene, points):
+    """NDC of world points through the scene camera, Blender's own projection."""
     import bpy
-    from mida_paint.engine import framing, render_engine, snapshot, volume_cache
+    from mida_paint.engine import render_engine, snapshot
     depsgraph = bpy.context.evaluated_depsgraph_get()
     full, _ = render_engine.render_rect(scene.render)
     view, proj = snapshot.camera_matrices(depsgraph, scene.camera, *full)
+    points = np.asarray(points, np.float64)
+    clip = (proj @ view @ np.c_[points, np.ones(len(points))].T).T
+    return clip[:, :2] / clip[:, 3:4]
+
+
+def visible_voxel_corners(obj, low, high):
+    """World corners of the voxels whose value lies in [low, high] (the numpy truth of what is drawn)."""
+    from mida_paint.engine import snapshot, volume_cache
     entry = volume_cache.get(snapshot.volume_file(obj.data), "")
-    corners = framing.box_corners(np.array(obj.matrix_world) @ entry.grid.index_to_object, entry.grid.shape)
-    clip = (proj @ view @ np.c_[corners, np.ones(8)].T).T
-    return clip[:, :2] / clip[:, 3:4], corners
+    ijk = np.argwhere((entry.grid.values >= low) & (entry.grid.values <= high)).astype(np.float64)
+    corners = (ijk[:, None, :] + 0.5 * np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                                                  for sz in (-1, 1)])[None]).reshape(-1, 3)
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    return corners @ index_to_world[:3, :3].T + index_to_world[:3, 3]
 
 
 @pytest.mark.parametrize("size", [(64, 32), (24, 64)])
-def test_turntable_frames_the_volume_whole_and_centred(volume_scene, size):
+def test_turntable_frames_the_visible_content_whole_around_one_centre(volume_scene, size):
     import bpy
     scene = bpy.context.scene
     scene.render.resolution_x, scene.render.resolution_y = size
@@ -106,17 +116,24 @@ def test_turntable_frames_the_volume_whole_and_centred(volume_scene, size):
     assert (scene.frame_start, scene.frame_end) == (5, 16)
     cam = scene.camera
     assert cam.name == "MIDA Fly-through Camera"
-    reach = []
-    for frame in range(5, 17, 3):
+    truth = visible_voxel_corners(volume_scene, 300, 900)
+    reach, aims = [], []
+    for frame in range(5, 17):
         scene.frame_set(frame)
-        ndc, corners = _projected_corners(scene, volume_scene)
-        assert np.abs(ndc).max() < 1.0                              # whole: every corner in the frame
-        centre = (corners.min(0) + corners.max(0)) / 2
-        view_dir = -np.array(cam.matrix_world)[:3, 2]
-        to_centre = centre - np.array(cam.matrix_world.translation)
-        assert np.allclose(view_dir, to_centre / np.linalg.norm(to_centre), atol=1e-5)     # centred
+        ndc = _projected(scene, truth)
+        assert np.abs(ndc).max() < 1.0                              # whole: every visible voxel in the frame
         reach.append(np.abs(ndc).max())
-    assert max(reach) > 0.5                                          # and not lost in the distance
+        m = np.array(cam.matrix_world)
+        aims.append((m[:3, 3], -m[:3, 2]))
+    assert max(reach) > 0.8                                          # and not lost in the distance
+    # one centre for the whole turn, the same distance from it
+    (p0, d0), (p1, d1) = aims[0], aims[3]
+    t = np.linalg.lstsq(np.c_[d0, -d1], p1 - p0, rcond=None)[0]
+    centre = p0 + t[0] * d0
+    assert np.allclose(centre, p1 + t[1] * d1, atol=1e-4)
+    for p, d in aims:
+        assert np.allclose(d, (centre - p) / np.linalg.norm(centre - p), atol=1e-5)
+        assert np.isclose(np.linalg.norm(centre - p), t[0], rtol=1e-5)
 
 
 def test_flythrough_undoable_and_refusals_change_nothing(volume_scene):
