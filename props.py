@@ -45,6 +45,31 @@ def _range_chosen(self, context):
     volume.update_tag()
 
 
+def _visible_range(style):
+    """The range the renderer draws a style with: its own once chosen, else the histogram's
+    (engine/frame.py resolve)."""
+    volume = style.id_data
+    if isinstance(volume, bpy.types.Volume) and volume.filepath:
+        from .engine import snapshot, volume_cache
+        if not snapshot.ranges_chosen(volume):
+            entry = volume_cache.get(snapshot.volume_file(volume), volume.mida.grid_name)
+            if not entry.error:
+                return tuple(entry.default_range)
+    return style.range_low, style.range_high
+
+
+def _mode_chosen(self, context):
+    """A style chosen for a mode gets what the mode needs where it lacks it (modes.Mode.initial_state:
+    DVR 2D's first rectangle over the visible range)."""
+    volume = self.id_data
+    initial_state = modes.MODES[self.mode].initial_state
+    if initial_state is not None and not volume.is_evaluated:
+        values = initial_state(self, _visible_range(self))
+        if values:
+            self.set_values(values)
+    volume.update_tag()
+
+
 class MIDA_TFRectangle(bpy.types.PropertyGroup):
     """One primitive of a 2D transfer function: a rectangle in value x gradient magnitude."""
     name: StringProperty(name="Name", default="Rectangle")
@@ -69,7 +94,7 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
     mode: EnumProperty(
         name="Mode", description="How this region's samples are drawn",
         items=[(m.name, m.label, m.description) for m in modes.MODES.values()], default="mida",
-        update=_tag_owner)
+        update=_mode_chosen)
 
     range_low: FloatProperty(
         name="Low", description="Lowest visible value, in data units (HU for CT)",

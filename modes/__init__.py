@@ -48,6 +48,9 @@ class Mode:
                                  # GLSL's <name>_trace(acc, ray, full_px) runs once per ray before the march
                                  # and returns where the march stops (what it hides); the march leaves its
                                  # regions' samples alone (gpu_shaders.region_dispatch): docs/modes.md
+    initial_state: Callable = None   # (MIDA_RegionStyle, (low, high) its visible range) -> {property: value}: what
+                                     # a style chosen for this mode gets where it lacks it (props' update of the
+                                     # mode; DVR 2D: one rectangle over the range, without which it draws nothing)
 
     def __post_init__(self):
         if self.shading is not None:     # its properties include its capability's (once: replace() re-runs this)

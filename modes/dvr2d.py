@@ -3,8 +3,12 @@ gpu_shaders/modes/dvr2d.glsl; numpy twin: reference/modes/dvr2d.py."""
 
 import numpy as np
 
+from ..constants import TF2D_GRADIENT_MAX
 from . import Mode, tf2d
 from .shading import Extinction, Shading, value_axis
+
+
+INITIAL_OPACITY = 0.5        # of the first rectangle (initial_state): the body's surface reads, with depth
 
 
 def _hull(style):
@@ -40,6 +44,15 @@ def extinction(style, voxel_edge):
     return Extinction(style.absorption * table, style.low, style.inverse_width())
 
 
+def initial_state(style, visible_range):
+    """A style chosen for DVR 2D without a rectangle gets one over its visible range, at every gradient, in
+    its base colour: a 2D transfer function without rectangles draws nothing."""
+    if len(style.tf2d):
+        return {}
+    low, high = visible_range
+    return {"tf2d": [(low, high, 0.0, TF2D_GRADIENT_MAX, *style.base_color, INITIAL_OPACITY)]}
+
+
 def draw(layout, style):
     col = layout.column(align=True)
     col.prop(style, "range_low", text="Range Low")
@@ -58,4 +71,4 @@ MODE = Mode(name="dvr2d", label="DVR (2D TF)", description="Direct volume render
             properties=("range_low", "range_high", "tf2d", "absorption"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut2d=lut2d,
             shading=Shading(gradient_opacity=False),     # its accumulate shades with the gradient it reads anyway
-            extinction=extinction)
+            extinction=extinction, initial_state=initial_state)

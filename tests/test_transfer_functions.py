@@ -4,6 +4,7 @@ change the render, the ramp survives a saved .blend."""
 
 import bpy
 import numpy as np
+import pytest
 
 import helpers
 from test_gpu_vs_reference import assert_close, smooth_random
@@ -136,9 +137,8 @@ def test_a_ramp_for_no_volume_is_refused_and_changes_nothing(empty_scene):
 def test_dvr2d_matches_the_reference_and_separates_boundaries(empty_scene, tmp_path):
     obj, scene = ramp_scene(tmp_path, mode="dvr2d", absorption=8.0)
     style = obj.data.mida.outside
-    for args in (("OUTSIDE",),):
-        assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name, region=args[0]) == {'FINISHED'}
-        assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name, region=args[0]) == {'FINISHED'}
+    assert len(style.tf2d) == 1                     # the rectangle the mode starts with
+    assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name, region="OUTSIDE") == {'FINISHED'}
     flat, edge = style.tf2d
     flat.value_low, flat.value_high, flat.gradient_low, flat.gradient_high = 0.4, 0.8, 0.0, 0.15
     flat.color = (0.2, 0.4, 1.0, 0.6)
@@ -172,6 +172,7 @@ def test_dvr2d_constant_slab_closed_forms():
 
 def test_dvr2d_rectangles_survive_a_saved_blend_and_bad_calls_change_nothing(empty_scene, tmp_path):
     obj, scene = ramp_scene(tmp_path, mode="dvr2d", absorption=8.0)
+    obj.data.mida.outside.tf2d.clear()              # the one the mode starts with: replaced by the operator's
     assert bpy.ops.mida.tf_rectangle_add(volume=obj.data.name) == {'FINISHED'}
     before, _ = helpers.render_frame()
     path, name = str(tmp_path / "tf2d.blend"), obj.data.name
@@ -188,3 +189,58 @@ def test_dvr2d_rectangles_survive_a_saved_blend_and_bad_calls_change_nothing(emp
         except RuntimeError:
             pass
     assert len(style.tf2d) == 1 and len(bpy.data.volumes[name].mida.inside.tf2d) == 0
+
+
+def test_choosing_dvr2d_starts_it_with_a_rectangle_over_the_visible_range(empty_scene, tmp_path):
+    """Without a rectangle DVR 2D draws nothing: the mode, once chosen, starts with one over the range,
+    at every gradient, in the base colour; the GPU draws it as the reference does."""
+    from mida_paint.constants import TF2D_GRADIENT_MAX
+    obj, scene = ramp_scene(tmp_path, absorption=8.0, base_color=(0.9, 0.5, 0.3))
+    style = obj.data.mida.outside
+    assert len(style.tf2d) == 0
+    style.mode = "dvr2d"
+    (rect,) = style.tf2d
+    assert rect.as_tuple() == pytest.approx((0.2, 0.95, 0.0, TF2D_GRADIENT_MAX, 0.9, 0.5, 0.3, 0.5))
+    gpu, _ = helpers.render_frame()
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert_close(gpu, ref)
+    assert gpu[..., 3].max() > 0.5 and (gpu[..., 3] > 0.05).mean() > 0.2
+    style.tf2d.clear()                              # as it was: nothing drawn
+    empty, _ = helpers.render_frame()
+    assert empty[..., 3].max() == 0.0
+    # a style that has rectangles keeps them; coming back to the mode adds none
+    style.mode = "dvr"
+    style.mode = "dvr2d"
+    assert len(style.tf2d) == 1
+    style.mode = "dvr"
+    style.mode = "dvr2d"
+    assert len(style.tf2d) == 1
+    # copying a style copies its rectangles, none included
+    target = obj.data.mida.inside
+    target.set_values(dict(style.values(), tf2d=[]))
+    assert target.mode == "dvr2d" and len(target.tf2d) == 0
+
+
+def test_dvr2d_on_a_ct_whose_range_is_the_histograms_draws_the_body(empty_scene, tmp_path):
+    """A CT whose ranges were never chosen is drawn with the histogram's range: the first rectangle
+    covers that range (not the properties' unset 0 to 1, which would draw nothing of a CT in HU)."""
+    import scan_files
+    from mida_paint.engine import snapshot, volume_cache
+    values = scan_files.phantom((20, 18, 12)).astype(np.float32)
+    path = helpers.write_vdb(tmp_path / "ct.vdb", values, voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path)
+    obj.location = (-1.0, -0.9, -0.6)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.6, -2.2, 1.6))
+    assert not snapshot.ranges_chosen(obj.data)
+    obj.data.mida.outside.absorption = 8.0
+    obj.data.mida.outside.mode = "dvr2d"
+    low, high = volume_cache.get(str(path), "").default_range
+    assert low > -1000 and high > 100            # the soft tissue and bone, not the air
+    (rect,) = obj.data.mida.outside.tf2d
+    assert (rect.value_low, rect.value_high) == pytest.approx((low, high))
+    assert not snapshot.ranges_chosen(obj.data)   # choosing the mode chose no range
+    gpu, _ = helpers.render_frame()
+    ref, _ = helpers.reference_frame(obj, scene)
+    assert_close(gpu, ref, quantile=0.99)       # a few silhouette rays of the 1900 HU step differ by ~2%
+    assert (gpu[..., 3] > 0.3).mean() > 0.1
