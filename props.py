@@ -273,6 +273,11 @@ class MIDA_Label(bpy.types.PropertyGroup):
     range_high: FloatProperty(name="High", description="High end of the value range it was grown in")
     show: BoolProperty(name="Show", default=True, update=_tag_owner,
                        description="Part of the inside region where the volume's Region is Labels")
+    map_value: IntProperty(name="Map Value", default=0, min=0, max=255, update=_tag_owner,
+                           description="0: File is this label's mask; 1-255: this label's number in the label "
+                                       "map File (an imported segmentation, docs/segmentation.md)")
+    opacity: FloatProperty(name="Opacity", default=1.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner,
+                           description="Opacity of the label's colour (from an imported colour table)")
 
 
 class MIDA_VolumeSettings(bpy.types.PropertyGroup):

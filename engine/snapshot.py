@@ -144,8 +144,10 @@ def volume_file(volume, scene_frame=None):
 
 
 def shown_labels(volume):
-    """Absolute paths of a (possibly evaluated) Volume's labels marked as shown."""
-    return tuple(bpy.path.abspath(label.filepath, library=volume.library)
+    """Absolute paths of a (possibly evaluated) Volume's labels marked as shown, each carrying the
+    label's number in its file (label_io.LabelFile: 0 a mask file, 1..255 a label of a label map)."""
+    from ..segmentation.label_io import LabelFile
+    return tuple(LabelFile(bpy.path.abspath(label.filepath, library=volume.library), label.map_value)
                  for label in volume.mida.labels if label.show and label.filepath)
 
 

@@ -295,16 +295,14 @@ def label_region(entry, paths):
     that cannot be read (missing, not lined up with the voxels the volume is drawn with) gives the
     region's error and no mask."""
     from ..segmentation import label_io
-    key = (entry.key, tuple((os.path.normpath(p), _mtime(p)) for p in paths))
+    key = (entry.key, tuple((os.path.normpath(p), _mtime(p), getattr(p, "value", 0)) for p in paths))
     with _lock:
         region = _label_regions.get(key)
         if region is not None:
             return region
         region = LabelRegion(key)
         try:
-            mask = np.zeros(entry.grid.shape, bool)
-            for path in paths:
-                mask |= label_io.read_label(bundled_openvdb(), path, entry.grid.shape, entry.grid.index_to_object)
+            mask = label_io.read_union(bundled_openvdb(), paths, entry.grid.shape, entry.grid.index_to_object)
             region.mask = mask
             region.cells = macro.min_max_cells(mask, entry.cell_size)     # 0/1, from the booleans
         except vdb.VolumeLoadError as exc:

@@ -234,6 +234,12 @@ def _parser():
                           f"{SCALE_RANGE[1]:g} (default 0.001: metres)")
     imp.add_argument("--scanner-position", action="store_true",
                      help="--save-blend: keep scanner coordinates instead of centring the volume at the origin")
+    imp.add_argument("--labels-for", metavar="SCAN.vdb",
+                     help="import INPUT as a label map (segmentation: NIfTI, NRRD, .seg.nrrd, MetaImage) on the "
+                          "voxels of this imported scan; -o defaults to SCAN_labelmap_NAME.vdb beside it")
+    imp.add_argument("--color-table", metavar="FILE",
+                     help="--labels-for: name and colour the labels from this table (Slicer .ctbl/.txt, ITK-SNAP "
+                          "label description, FreeSurfer LUT) instead of the file's own or one beside it")
     return parser
 
 
@@ -1082,6 +1088,10 @@ def list_series(source, allow_external_files=False):
 
 
 def import_scan(args):
+    if args.labels_for:
+        return import_label_map(args)
+    if args.color_table:
+        raise CliError("--color-table names the labels of a label map; give --labels-for SCAN.vdb")
     source = os.path.abspath(args.input)
     fmt = detect.detect_format(source)
     if args.list_series:
@@ -1128,6 +1138,37 @@ def import_scan(args):
           f"values {result.value_range[0]:g} to {result.value_range[1]:g}{units})")
     if blend:
         print(f"mida_paint: saved {blend}")
+
+
+def import_label_map(args):
+    """`import SEG --labels-for SCAN.vdb`: the segmentation as a label map on the scan's voxels."""
+    from ..segmentation import label_io
+    source, scan = os.path.abspath(args.input), os.path.abspath(args.labels_for)
+    for option in ("save_blend", "list_series", "raw_shape"):
+        if getattr(args, option):
+            raise CliError(f"{_flag(option)} is for scans, not for label maps (--labels-for)")
+    if args.output and not args.output.lower().endswith(".vdb"):
+        raise CliError(f"the output must be a .vdb file: {args.output}")
+    out_path = os.path.abspath(args.output) if args.output else label_io.label_map_path(scan, source)
+    if_exists = "OVERWRITE" if args.overwrite else "ERROR"
+    outputs = Outputs([source, scan] + ([args.color_table] if args.color_table else []))
+    try:
+        outputs.check(out_path, "output", if_exists)
+        options = ReadOptions(time_index=args.time, allow_external_files=args.allow_external_files,
+                              orientation=args.orientation)
+        report = _print_progress()
+        result = label_io.import_label_map(volume_cache.bundled_openvdb(), source, scan, out_path,
+                                           args.color_table, options, if_exists=if_exists,
+                                           progress=lambda done, total: report(done / total if total else 1.0))
+        outputs.published.append(result.vdb_path)      # written under its name: nothing is staged
+    except BaseException:
+        outputs.rollback()
+        raise
+    for warning in result.warnings:
+        print(f"mida_paint: warning: {warning}", file=sys.stderr)
+    names = ", ".join(lb.name for lb in result.labels[:5]) + (", ..." if len(result.labels) > 5 else "")
+    print(f"mida_paint: wrote {result.vdb_path} (label map for {os.path.basename(scan)}: {len(result.labels)} "
+          f"label{'s' if len(result.labels) != 1 else ''} named from {result.names_from}: {names})")
 
 
 def _save_import_blend(outputs, result, blend, source, args):

@@ -354,6 +354,7 @@ class MIDA_FH_medical_volume(bpy.types.FileHandler):
 
 def menu_import(self, context):
     self.layout.operator(MIDA_OT_import_volume.bl_idname, text="Medical Volume (MIDA)")
+    self.layout.operator("mida.import_label_map", text="MIDA Label Map (segmentation)")     # label_ops
 
 
 classes = (MIDA_OT_import_volume, MIDA_FH_medical_volume)

@@ -1,6 +1,7 @@
 """Labels: grow a region from a seed (restricted to the envelope), keep it as a mask .vdb next to
-the scan's, extract a label (or the envelope's inside region) as a mesh. The numerics are in the
-bpy-free segmentation package; here only Blender data in and out.
+the scan's, import a segmentation as a label map beside it, extract a label (or the envelope's
+inside region) as a mesh. The numerics are in the bpy-free segmentation and volume packages; here
+only Blender data in and out.
 
 The labels are `volume.mida.labels` (props.MIDA_Label) and `volume.mida.active_label`."""
 
@@ -11,15 +12,16 @@ import bpy
 import numpy as np
 from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty,
                        StringProperty)
+from bpy_extras.io_utils import ImportHelper
 
 from ..engine import envelope_data, snapshot, volume_cache
 from ..paint import geometry, pick
 from ..segmentation import envelope_mask, grow as seg_grow, label_io, surface
-from ..volume import safe_write, vdb
+from ..volume import colour_tables, safe_write, vdb
+from ..volume.importers import ReadOptions, ScanImportError
 from .volume_ops import VolumeOperator, active_volume
 
-PALETTE = ((0.90, 0.85, 0.70), (0.85, 0.25, 0.20), (0.25, 0.55, 0.90), (0.35, 0.80, 0.40),
-           (0.95, 0.70, 0.20), (0.70, 0.40, 0.85))
+PALETTE = colour_tables.PALETTE
 
 
 # ---------------------------------------------------------------- inputs and results (plain data)
@@ -147,7 +149,7 @@ def label_mask(obj, label, entry):
     path = bpy.path.abspath(label.filepath, library=obj.data.library)
     try:
         return label_io.read_label(volume_cache.bundled_openvdb(), path, entry.grid.shape,
-                                   entry.grid.index_to_object)
+                                   entry.grid.index_to_object, label.map_value)
     except vdb.VolumeLoadError as exc:
         raise LabelError(f"label {label.name!r}: {exc}") from None
 
@@ -171,6 +173,8 @@ def mesh_geometry(obj, source='LABEL', label_index=-1, surface_source='DATA', sm
         label = labels[label_index]
         mask = label_mask(obj, label, entry)
         low, name, color = label.range_low, label.name, tuple(label.color)
+        if label.map_value:         # an imported label has no value range: its own boundary is the surface
+            surface_source = 'MASK'
     else:
         low, high = style_range(obj)
         box, restrict = envelope_restriction(obj, index_to_world, values.shape)
@@ -477,7 +481,10 @@ class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
         if not 0 <= index < len(labels):
             self.report({'ERROR'}, "no such label")
             return {'CANCELLED'}
-        if self.delete_file:
+        shared = any(other.filepath == labels[index].filepath for n, other in enumerate(labels) if n != index)
+        if self.delete_file and shared:     # a label map's other labels still read it
+            self.report({'WARNING'}, f"kept {labels[index].filepath}: other labels of its label map use it")
+        elif self.delete_file:
             path = bpy.path.abspath(labels[index].filepath, library=volume.library)
             try:
                 os.remove(path)
@@ -492,5 +499,75 @@ class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_remove_label)
+def add_map_labels(obj, result):
+    """The labels of an imported label map (label_io.LabelMapResult) added to the volume's list;
+    returns the first one."""
+    labels = obj.data.mida.labels
+    first = len(labels)
+    path = _relative(result.vdb_path)
+    for lb in result.labels:
+        label = labels.add()
+        label.name = lb.name
+        label.color = lb.color
+        label.opacity = lb.opacity
+        label.filepath = path
+        label.map_value = lb.index
+        label.voxel_count = min(lb.voxels, 2 ** 31 - 1)
+    obj.data.mida.active_label = first
+    obj.data.update_tag()
+    return labels[first]
+
+
+LABEL_MAP_GLOB = "*.nii;*.nii.gz;*.nrrd;*.nhdr;*.mha;*.mhd"
+
+
+class MIDA_OT_import_label_map(VolumeOperator, bpy.types.Operator, ImportHelper):
+    """Import a segmentation (NIfTI, NRRD, Slicer .seg.nrrd, MetaImage) as labels of the active volume:
+    it must lie on the volume's voxels. Names and colours come from the file, a colour table beside it,
+    or the palette"""
+    bl_idname = "mida.import_label_map"
+    bl_label = "Import Label Map"
+
+    filter_glob: StringProperty(default=LABEL_MAP_GLOB, options={'HIDDEN'})
+    color_table: StringProperty(name="Colour Table", subtype='FILE_PATH',
+                                description="Name and colour the labels from this table (Slicer .ctbl/.txt, "
+                                            "ITK-SNAP label description, FreeSurfer LUT); empty: the file's own "
+                                            "(.seg.nrrd) or a table beside it named after it")
+    orientation: StringProperty(name="Orientation", default="",
+                                description="Override of the file's axes, as given when the scan was imported "
+                                            "(docs/importing.md, 'Orientation override')")
+    allow_external_files: BoolProperty(name="Allow External Files", default=False,
+                                       description="Let a detached header reference files outside its folder")
+
+    def execute(self, context):
+        obj = active_volume(context)
+        source = bpy.path.abspath(self.filepath)
+        scan_path = snapshot.volume_file(obj.data)
+        wm = context.window_manager
+        wm.progress_begin(0, 100)
+        try:
+            result = label_io.import_label_map(
+                volume_cache.bundled_openvdb(), source, scan_path, label_io.label_map_path(scan_path, source),
+                bpy.path.abspath(self.color_table) if self.color_table else None,
+                ReadOptions(allow_external_files=self.allow_external_files, orientation=self.orientation),
+                obj.data.mida.grid_name, lambda done, total: wm.progress_update(int(100 * done / max(total, 1))))
+        except ScanImportError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        except MemoryError:
+            self.report({'ERROR'}, f"not enough memory to import {os.path.basename(source)}")
+            return {'CANCELLED'}
+        finally:
+            wm.progress_end()
+        add_map_labels(obj, result)
+        for warning in result.warnings:
+            self.report({'WARNING'}, warning)
+        self.report({'INFO'}, f"{len(result.labels)} label{'s' if len(result.labels) != 1 else ''} from "
+                              f"{os.path.basename(source)}, named from {result.names_from}, in "
+                              f"{os.path.basename(result.vdb_path)}")
+        return {'FINISHED'}
+
+
+classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_remove_label,
+           MIDA_OT_import_label_map)
 register, unregister = bpy.utils.register_classes_factory(classes)

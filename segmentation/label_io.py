@@ -88,6 +88,15 @@ class LabelFile(str):
         self.value = int(value)
         return self
 
+    def __eq__(self, other):
+        return str.__eq__(self, other) is True and getattr(other, "value", 0) == self.value
+
+    def __ne__(self, other):
+        return not self == other
+
+    def __hash__(self):
+        return hash((str(self), self.value))
+
 
 def read_union(openvdb, files, shape, index_to_object):
     """The union of labels (LabelFile or plain mask paths) on the scan's voxels, each file read once."""

@@ -427,3 +427,163 @@ def test_other_formats_and_an_explicit_bad_table_are_refused(tmp_path, openvdb, 
     with pytest.raises(ScanImportError, match="^scan nothere.vdb: volume file not found"):
         label_io.import_label_map(openvdb, seg, str(tmp_path / "nothere.vdb"), str(tmp_path / "x.vdb"))
     assert not (tmp_path / "x.vdb").exists()
+
+
+def test_label_files_carry_their_number_and_read_once_per_file(tmp_path, openvdb, scan_vdb):
+    data = labels_volume()
+    seg = write_nifti_labels(tmp_path / "organs.nii.gz", data, AFFINE)
+    result = label_io.import_label_map(openvdb, seg, scan_vdb, str(tmp_path / "m.vdb"))
+    grid, truth = truth_masks(openvdb, scan_vdb, data, AFFINE)
+    files = [label_io.LabelFile(result.vdb_path, 1), label_io.LabelFile(result.vdb_path, 3)]
+    assert files[0] != files[1] and len({*files}) == 2 and files[0] == label_io.LabelFile(result.vdb_path, 1)
+    union = label_io.read_union(openvdb, files, grid.shape, grid.index_to_object)
+    np.testing.assert_array_equal(union, truth[3] | truth[12])
+
+
+# ---------------------------------------------------------------- the command line
+
+def run_main(capsys, *args):
+    from mida_paint.operators import cli
+    code = cli.main([str(a) for a in args])
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_cli_imports_a_label_map_beside_the_scan(addon, capsys, tmp_path, openvdb, scan_vdb):
+    data = labels_volume(values=(1, 2))
+    seg = str(tmp_path / "organs.seg.nrrd")
+    pynrrd.write(seg, data.astype(np.uint8),
+                 seg_nrrd_header([("liver", (0.8, 0.5, 0.4), 1, 0), ("spleen", (0.6, 0.2, 0.3), 2, 0)], AFFINE))
+    code, out, err = run_main(capsys, "import", seg, "--labels-for", scan_vdb)
+    assert code == 0, err
+    written = os.path.join(os.path.dirname(scan_vdb), "head_labelmap_organs.vdb")
+    assert f"mida_paint: wrote {written} (label map for head.vdb: 2 labels named from the .seg.nrrd header: " \
+           "liver, spleen)\n" == out and err.splitlines()[-1] == "mida_paint: 100%"
+    assert [t["name"] for t in label_io.read_table(openvdb, written)] == ["liver", "spleen"]
+    code, out, err = run_main(capsys, "import", seg, "--labels-for", scan_vdb)      # never over a file
+    assert code == 1 and err.strip().splitlines()[-1] == f"mida_paint: error: {written} exists; choose another " \
+                                                          "name or allow overwriting"
+    assert run_main(capsys, "import", seg, "--labels-for", scan_vdb, "--overwrite")[0] == 0
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--labels-for", "{scan}", "--save-blend", "{tmp}/x.blend"], "--save-blend is for scans, not for label maps"),
+    (["--color-table", "{tmp}/t.ctbl"], "--color-table names the labels of a label map; give --labels-for"),
+    (["--labels-for", "{scan}", "-o", "{tmp}/new/x.vdb", "--color-table", "{tmp}/missing.ctbl"],
+     "cannot read colour table missing.ctbl"),
+    (["--labels-for", "{tmp}/missing.vdb", "-o", "{tmp}/new/x.vdb"], "scan missing.vdb: volume file not found"),
+    (["--labels-for", "{scan}", "-o", "{tmp}/new/x.vdb", "--orientation", "RAS"], "does not fit head.vdb"),
+    (["--labels-for", "{scan}", "-o", "{scan}", "--overwrite"], "is an input of this run"),
+])
+def test_cli_label_map_errors_are_one_line_and_leave_nothing(addon, capsys, tmp_path, scan_vdb, args, message):
+    seg = write_nifti_labels(tmp_path / "seg.nii.gz", labels_volume(), AFFINE)
+    before, scan_before = listing(tmp_path), open(scan_vdb, "rb").read()
+    args = [a.format(scan=scan_vdb, tmp=tmp_path) for a in args]
+    code, out, err = run_main(capsys, "import", seg, *args)
+    lines = [line for line in err.splitlines() if line.startswith("mida_paint: error")]
+    assert code == 1 and len(lines) == 1 and message in lines[0] and "Traceback" not in err, err
+    assert listing(tmp_path) == before and listing(os.path.dirname(scan_vdb)) == ["head.vdb"]
+    assert open(scan_vdb, "rb").read() == scan_before
+
+
+# ---------------------------------------------------------------- in Blender
+
+def scan_object(scan_path):
+    return helpers.add_volume(scan_path, "Head")
+
+
+def test_operator_adds_the_labels_with_undo_and_a_report(empty_scene, tmp_path, openvdb, scan_vdb):
+    import bpy
+    data = labels_volume()
+    seg = mha_labels(tmp_path / "organs.mha", data, AFFINE)
+    (tmp_path / "organs.ctbl").write_text(SLICER_TABLE)
+    obj = scan_object(scan_vdb)
+    bpy.context.view_layer.objects.active = obj
+    grown = obj.data.mida.labels.add()
+    grown.name, grown.filepath = "Grown", "//grown.vdb"
+    assert bpy.ops.mida.import_label_map(filepath=seg) == {'FINISHED'}
+    labels = obj.data.mida.labels
+    got = [(lb.name, lb.map_value, lb.voxel_count, os.path.basename(lb.filepath)) for lb in labels[1:]]
+    assert got == [("liver", 1, int((data == 3).sum()), "head_labelmap_organs.vdb"),
+                   ("spleen", 2, int((data == 7).sum()), "head_labelmap_organs.vdb"),
+                   ("Label 12", 3, int((data == 12).sum()), "head_labelmap_organs.vdb")]
+    assert tuple(labels[2].color) == pytest.approx((157 / 255, 108 / 255, 162 / 255))
+    assert labels[2].opacity == pytest.approx(128 / 255) and obj.data.mida.active_label == 1
+    # a geometry mismatch: one error, no label added, no file written
+    bad = write_nifti_labels(tmp_path / "bad.nii.gz", labels_volume(), shifted((0.5, 0, 0)))
+    folder = listing(os.path.dirname(scan_vdb))
+    with pytest.raises(RuntimeError, match="bad.nii.gz does not fit head.vdb: its voxels lie 0.5 x 0 x 0"):
+        bpy.ops.mida.import_label_map(filepath=bad)
+    assert len(obj.data.mida.labels) == 4 and listing(os.path.dirname(scan_vdb)) == folder
+    # removing one label of the map keeps the file the others read
+    assert bpy.ops.mida.remove_label(label_index=1, delete_file=True) == {'FINISHED'}
+    assert os.path.exists(os.path.join(os.path.dirname(scan_vdb), "head_labelmap_organs.vdb"))
+
+
+def test_the_import_is_undone_and_redone(empty_scene, tmp_path, scan_vdb):
+    """Without a window bpy.ops pushes no undo step: the test pushes them around the call, as
+    Blender does around an operator with the UNDO flag."""
+    import bpy
+    seg = write_nifti_labels(tmp_path / "seg.nii.gz", labels_volume(), AFFINE)
+    bpy.context.view_layer.objects.active = scan_object(scan_vdb)
+    bpy.ops.ed.undo_push(message="before")
+    assert bpy.ops.mida.import_label_map(filepath=seg) == {'FINISHED'}
+    bpy.ops.ed.undo_push(message="Import Label Map")
+    assert len(bpy.data.objects["Head"].data.mida.labels) == 3
+    bpy.ops.ed.undo()
+    assert len(bpy.data.objects["Head"].data.mida.labels) == 0
+    bpy.ops.ed.redo()
+    assert [lb.name for lb in bpy.data.objects["Head"].data.mida.labels] == ["Label 3", "Label 7", "Label 12"]
+
+
+def test_a_map_label_is_the_inside_region_as_its_own_mask_would_be(empty_scene, tmp_path, openvdb):
+    """Shown label 5 of a map renders bit for bit as the same voxels in a grown label's mask file;
+    showing label 9 instead renders something else."""
+    import bpy
+    from test_label_regions import add_label, entry_of, sphere_mask, volume_scene
+    from mida_paint.engine import snapshot, volume_cache
+    obj, scene = volume_scene(tmp_path)
+    entry = entry_of(obj)
+    shape = entry.grid.shape
+    ball = sphere_mask(shape, (np.array(shape) - 1) / 2.0 + (2.0, -1.0, 0.5), 6.5)
+    data = np.where(ball, 5, 0)
+    data[:4, :5, :3] = 9
+    seg = write_nifti_labels(tmp_path / "two.nii.gz", data, entry.grid.index_to_object, np.uint8)
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.mida.import_label_map(filepath=seg) == {'FINISHED'}
+    labels = obj.data.mida.labels
+    assert [(lb.name, lb.map_value) for lb in labels] == [("Label 5", 1), ("Label 9", 2)]
+    labels[1].show = False
+    obj.data.mida.region_source = 'LABELS'
+    region = volume_cache.label_region(entry_of(obj), snapshot.shown_labels(obj.data))
+    np.testing.assert_array_equal(region.mask, ball)
+    from_map = helpers.render_frame()
+    labels[0].show, labels[1].show = False, True
+    other = helpers.render_frame()
+    labels[1].show = False
+    add_label(obj, ball, "Ball")
+    from_mask = helpers.render_frame()
+    color, depth = from_map
+    assert np.array_equal(color, from_mask[0]) and np.array_equal(depth, from_mask[1])
+    assert np.abs(color - other[0]).max() > 0.1 and color[..., 3].max() > 0.5
+    vertices, triangles, name, color = label_ops_geometry(obj, 0)
+    assert name == "Label 5" and len(triangles) > 0
+
+
+def label_ops_geometry(obj, index):
+    from mida_paint.operators import label_ops
+    return label_ops.mesh_geometry(obj, 'LABEL', index)
+
+
+def test_a_colour_table_that_is_no_file_or_too_large_is_refused_before_reading(tmp_path):
+    fifo = tmp_path / "pipe.ctbl"
+    os.mkfifo(fifo)
+    big = tmp_path / "big.ctbl"
+    with open(big, "wb") as f:
+        f.truncate(colour_tables.MAX_TABLE_BYTES + 1)
+    for path, message in ((fifo, "not a regular file"), (big, "a colour table is text of at most 16 MiB"),
+                          (tmp_path / "missing.ctbl", "cannot read colour table missing.ctbl: No such file")):
+        with pytest.raises(ScanImportError, match=message) as info:
+            colour_tables.read_table(str(path))
+        assert "\n" not in str(info.value)
+    assert colour_tables.table_beside(str(tmp_path / "pipe.nii"), "pipe") is None     # a fifo is no table

@@ -1,4 +1,5 @@
-"""View3D > Sidebar > MIDA > Labels: the active volume's labels (segmentation masks), grow, extract, remove."""
+"""View3D > Sidebar > MIDA > Labels: the active volume's labels (grown masks and imported label maps),
+grow, import, extract, remove."""
 
 import bpy
 
@@ -26,12 +27,18 @@ class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
         row.template_list("MIDA_UL_labels", "", volume.mida, "labels", volume.mida, "active_label", rows=3)
         col = row.column(align=True)
         col.operator("mida.grow_label_pick", text="", icon='EYEDROPPER')
+        col.operator("mida.import_label_map", text="", icon='IMPORT')
         col.operator("mida.remove_label", text="", icon='REMOVE')
+        col.operator("mida.frame_label", text="", icon='ZOOM_SELECTED')
         layout.operator("mida.grow_label_pick", text="Grow Label (click a structure)", icon='EYEDROPPER')
+        layout.operator("mida.import_label_map", text="Import Label Map...", icon='IMPORT')
         labels = volume.mida.labels
         if 0 <= volume.mida.active_label < len(labels):
             label = labels[volume.mida.active_label]
-            layout.label(text=f"Range {label.range_low:g} to {label.range_high:g}", icon='INFO')
+            if label.map_value:
+                layout.label(text=f"Label {label.map_value} of an imported label map", icon='INFO')
+            else:
+                layout.label(text=f"Range {label.range_low:g} to {label.range_high:g}", icon='INFO')
             layout.prop(label, "filepath", text="File")
         row = layout.row(align=True)
         row.operator("mida.extract_mesh", text="Extract Label", icon='MESH_DATA').source = 'LABEL'
