@@ -10,6 +10,7 @@ import math
 
 import numpy as np
 
+from ..envelope import field
 from ..volume import macro
 
 
@@ -117,6 +118,34 @@ def visible_points(cells, cell_size, shape, intervals):
     holds all it draws); None when no cell is visible."""
     mask = macro.visible_cells(np.asarray(cells), tuple(intervals))
     return extent_points(mask, [cell_bounds(n, e) for n, e in zip(shape, cell_size)])
+
+
+ENVELOPE_SAMPLES = 64     # field samples along the longest side of an envelope's reach (surface_points)
+
+
+def surface_points(elements, threshold, samples=ENVELOPE_SAMPLES):
+    """World points whose hull holds an envelope's inside (its field above threshold), from the field
+    sampled on a grid over the reach of its positive elements (samples points along the longest side):
+    each inside sample's cell of the grid, so the hull misses the surface by less than a cell where it
+    runs between samples. None when no sample is inside."""
+    positive = np.flatnonzero(np.asarray(elements.strength) > 0)
+    if len(positive) == 0:
+        return None
+    reach = elements.subset(positive)
+    half = field.local_reach(reach.kind, reach.radius, reach.size)
+    local_corners = field.CORNER_SIGNS[None] * half[:, None, :]
+    local_to_world = np.linalg.inv(reach.world_to_local)
+    world = np.einsum("nij,nkj->nki", local_to_world[:, :3, :3], local_corners) + local_to_world[:, None, :3, 3]
+    lo, hi = world.reshape(-1, 3).min(axis=0), world.reshape(-1, 3).max(axis=0)
+    spacing = max(float((hi - lo).max()), 1e-30) / (samples - 1)
+    shape = tuple(int(n) for n in np.ceil((hi - lo) / spacing).astype(int) + 1)
+    grid_to_world = np.diag([spacing, spacing, spacing, 1.0])
+    grid_to_world[:3, 3] = lo
+    # a FieldGrid with a texel per grid point (its volume is the grid itself)
+    grid = field.FieldGrid(shape, grid_to_world, resolution=max(shape))
+    inside = grid.bake(elements) > threshold
+    points = extent_points(inside, [voxel_bounds(n) for n in shape])
+    return None if points is None else to_world(grid_to_world, points)
 
 
 def to_world(index_to_world, points):

@@ -1,10 +1,11 @@
-"""Envelope operators: create the volume's MetaBall envelope, clear it, convert it to a mesh, clear
-the 2D envelope. Painting it is the Envelope Brush's (paint/)."""
+"""Envelope operators: create the volume's MetaBall envelope, clear it, convert it to a mesh, frame
+it, clear the 2D envelope. Painting it is the Envelope Brush's (paint/)."""
 
 import bpy
 
-from ..engine import envelope_data
+from ..engine import envelope_data, framing
 from ..envelope import field
+from .view_framing import FrameOperator, FramingError
 from .volume_ops import VolumeOperator, active_volume
 
 
@@ -118,6 +119,30 @@ class MIDA_OT_envelope_to_mesh(EnvelopeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
+def envelope_points(volume_obj):
+    """World points whose hull holds the inside of the volume's envelope (framing.surface_points of the
+    elements the renderer uses); FramingError without an inside."""
+    env = envelope_data.envelope_of(volume_obj)
+    elements = envelope_data.family_elements(env, bpy.data.objects) if env is not None else None
+    points = framing.surface_points(elements, float(env.data.threshold)) if elements is not None and len(elements) else None
+    if points is None:
+        raise FramingError("the envelope encloses nothing")
+    return points
+
+
+class MIDA_OT_frame_envelope(FrameOperator, bpy.types.Operator):
+    """Frame the active volume's envelope (what it encloses) in the 3D view, or with the scene camera"""
+    bl_idname = "mida.frame_envelope"
+    bl_label = "Frame Envelope"
+
+    @classmethod
+    def poll(cls, context):
+        return active_envelope(context) is not None
+
+    def framed_points(self, context):
+        return envelope_points(active_volume(context))
+
+
 class MIDA_OT_screen_envelope_clear(bpy.types.Operator):
     """Remove every stroke of the scene's 2D screen envelope"""
     bl_idname = "mida.screen_envelope_clear"
@@ -130,6 +155,7 @@ class MIDA_OT_screen_envelope_clear(bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_envelope_add, MIDA_OT_envelope_clear, MIDA_OT_envelope_to_mesh, MIDA_OT_screen_envelope_clear)
+classes = (MIDA_OT_envelope_add, MIDA_OT_envelope_clear, MIDA_OT_envelope_to_mesh, MIDA_OT_frame_envelope,
+           MIDA_OT_screen_envelope_clear)
 
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -14,11 +14,12 @@ from bpy.props import (BoolProperty, EnumProperty, FloatProperty, FloatVectorPro
                        StringProperty)
 from bpy_extras.io_utils import ImportHelper
 
-from ..engine import envelope_data, snapshot, volume_cache
+from ..engine import envelope_data, framing, snapshot, volume_cache
 from ..paint import geometry, pick
 from ..segmentation import envelope_mask, grow as seg_grow, label_io, surface
 from ..volume import colour_tables, safe_write, vdb
 from ..volume.importers import ReadOptions, ScanImportError
+from .view_framing import FrameOperator, FramingError
 from .volume_ops import VolumeOperator, active_volume
 
 PALETTE = colour_tables.PALETTE
@@ -465,6 +466,40 @@ class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
+def label_points(obj, label_index):
+    """World points whose hull holds a label's voxels (framing.extent_points of its mask); LabelError
+    for no such label or an empty one."""
+    entry, index_to_world = volume_data(obj)
+    labels = obj.data.mida.labels
+    if not 0 <= label_index < len(labels):
+        raise LabelError("no such label")
+    mask = label_mask(obj, labels[label_index], entry)
+    points = framing.extent_points(mask, [framing.voxel_bounds(n) for n in mask.shape])
+    if points is None:
+        raise LabelError(f"label {labels[label_index].name!r} is empty")
+    return framing.to_world(index_to_world, points)
+
+
+class MIDA_OT_frame_label(FrameOperator, bpy.types.Operator):
+    """Frame a label (the active one) in the 3D view, or with the scene camera"""
+    bl_idname = "mida.frame_label"
+    bl_label = "Frame Label"
+
+    label_index: IntProperty(name="Label Index", default=-1, description="-1: the active label")
+
+    @classmethod
+    def poll(cls, context):
+        return VolumeOperator.poll(context)
+
+    def framed_points(self, context):
+        obj = active_volume(context)
+        index = obj.data.mida.active_label if self.label_index < 0 else self.label_index
+        try:
+            return label_points(obj, index)
+        except LabelError as exc:
+            raise FramingError(str(exc)) from None
+
+
 class MIDA_OT_remove_label(VolumeOperator, bpy.types.Operator):
     """Remove a label from the volume (and, optionally, its mask file)"""
     bl_idname = "mida.remove_label"
@@ -568,6 +603,6 @@ class MIDA_OT_import_label_map(VolumeOperator, bpy.types.Operator, ImportHelper)
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_remove_label,
+classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_frame_label, MIDA_OT_remove_label,
            MIDA_OT_import_label_map)
 register, unregister = bpy.utils.register_classes_factory(classes)

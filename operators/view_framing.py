@@ -10,6 +10,7 @@ in, engine/framing.py's maths (bpy-free), Blender data out.
 
 import math
 
+import bpy
 import numpy as np
 
 from ..engine import frame, framing, snapshot
@@ -81,7 +82,6 @@ def placement(cam):
     if cam.data.type != 'PERSP' or cam.data.sensor_fit != 'AUTO' or \
             not math.isclose(cam.data.angle, record.get("angle", -1.0), rel_tol=1e-5):
         return None
-    import bpy
     obj = bpy.data.objects.get(record.get("volume", ""))
     if obj is None or obj.type != 'VOLUME':
         return None
@@ -122,7 +122,6 @@ def frame_camera(scene, cam, points, margin=1.05):
     """Move the camera (its rotation kept) so that the points fill its frame, centred; a perspective
     camera moves along its view, an orthographic one changes its scale; its clip range widens where
     the points would fall outside it. Returns the new location."""
-    import bpy
     from mathutils import Matrix
     depsgraph = bpy.context.evaluated_depsgraph_get()
     render = scene.render
@@ -149,3 +148,79 @@ def frame_camera(scene, cam, points, margin=1.05):
     world[:3, 3] = location
     cam.matrix_world = Matrix(world.tolist())
     return location
+
+
+# -- the Frame operators ---------------------------------------------------------------------------
+
+class FramingError(Exception):
+    """One line for the user."""
+
+
+def frame_in_context(context, points, use_camera=False, margin=1.05):
+    """Frame the points in the context's 3D view, or with the scene camera (use_camera; undoable, as it
+    changes data). Returns 'VIEW' or 'CAMERA'; FramingError (and nothing changed) where neither can."""
+    if use_camera:
+        cam = context.scene.camera
+        if cam is None or cam.type != 'CAMERA':
+            raise FramingError("the scene has no camera to move")
+        frame_camera(context.scene, cam, points, margin)
+        bpy.ops.ed.undo_push(message="Frame with Camera")
+        return 'CAMERA'
+    region_data = getattr(context, "region_data", None)
+    space = getattr(context, "space_data", None)
+    region = getattr(context, "region", None)
+    if region_data is None or space is None or space.type != 'VIEW_3D' or region is None:
+        raise FramingError("no 3D view here: run it from a 3D view, or with Camera on to move the scene camera")
+    frame_view(region_data, space.lens, region.width, region.height, points, margin)
+    return 'VIEW'
+
+
+class FrameOperator:
+    """Frame Selected for what framed_points(context) returns (world points, FramingError for none):
+    the 3D view moves (no data changes, so no undo step), or the scene camera (an undo step)."""
+    bl_options = {'REGISTER'}
+
+    use_camera: bpy.props.BoolProperty(
+        name="Camera", description="Move the scene camera (keeping its rotation) instead of the 3D view")
+    margin: bpy.props.FloatProperty(
+        name="Margin", description="Space around it: 1 touches the frame", default=1.05, min=1.0, max=10.0)
+
+    def execute(self, context):
+        try:
+            frame_in_context(context, self.framed_points(context), self.use_camera, self.margin)
+        except FramingError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        return {'FINISHED'}
+
+
+class MIDA_OT_frame_volume(FrameOperator, bpy.types.Operator):
+    """Frame what the active volume's styles show (its visible content, not its whole box)"""
+    bl_idname = "mida.frame_volume"
+    bl_label = "Frame Visible Content"
+
+    @classmethod
+    def poll(cls, context):
+        obj = context.object
+        return obj is not None and obj.type == 'VOLUME'
+
+    def framed_points(self, context):
+        from ..engine import volume_cache
+        obj = context.object
+        entry = volume_cache.get(snapshot.volume_file(obj.data), obj.data.mida.grid_name)
+        if entry.error:
+            raise FramingError(f"{obj.name}: {entry.error}")
+        return volume_content(obj, entry)[0]
+
+
+classes = (MIDA_OT_frame_volume,)
+
+
+def register():
+    for cls in classes:
+        bpy.utils.register_class(cls)
+
+
+def unregister():
+    for cls in reversed(classes):
+        bpy.utils.unregister_class(cls)

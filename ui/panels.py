@@ -63,7 +63,9 @@ class MIDA_PT_volume(MidaPanel, bpy.types.Panel):
             _draw_message(box, error, 'ERROR')
         if not snapshot.ranges_chosen(volume):
             layout.label(text="Ranges: automatic (histogram)", icon='INFO')
-        layout.operator("mida.range_from_histogram", icon='SEQ_HISTOGRAM')
+        row = layout.row(align=True)
+        row.operator("mida.range_from_histogram", icon='SEQ_HISTOGRAM')
+        row.operator("mida.frame_volume", text="Frame", icon='ZOOM_SELECTED')
 
 
 def _draw_message(layout, text, icon):
@@ -156,7 +158,9 @@ class MIDA_PT_envelope(VolumeSubPanel, bpy.types.Panel):
         layout.prop(settings, "envelope_color", text="Surface Color")
         layout.prop(settings, "envelope_opacity", text="Surface Opacity", slider=True)
         layout.prop(settings, "envelope_resolution")
-        layout.operator("mida.envelope_clear", icon='TRASH')
+        row = layout.row(align=True)
+        row.operator("mida.frame_envelope", icon='ZOOM_SELECTED')
+        row.operator("mida.envelope_clear", icon='TRASH')
 
 
 class MIDA_PT_screen_envelope(MidaSubPanel, bpy.types.Panel):
