@@ -363,6 +363,7 @@ class FrameRenderer:
 
     def __init__(self):
         self._targets = {}          # (width, height) -> two (RGBA32F colour, R32F depth) pairs
+        self._denoise_targets = {}  # (width, height) -> two (RGBA32F albedo, RGBA32F normal) pairs
         self._resolved = None       # (weak reference to a snapshot, [its resolved volumes, their boxes])
         self._accumulations = {}    # (slot, width, height) -> [two RGBA32F means, R32F depth, count, current]
         self._layers = None         # (key, meshes, MeshLayers): the last rect's rasterised meshes
@@ -370,6 +371,7 @@ class FrameRenderer:
     def release(self):
         """Let go of every GPU object this renderer holds (render_engine.release_gpu_resources)."""
         self._targets.clear()
+        self._denoise_targets.clear()
         self._accumulations.clear()
         self._layers = None
         self._resolved = None
@@ -424,9 +426,22 @@ class FrameRenderer:
                                              gpu.types.GPUTexture(key, format='R32F')) for _ in range(2)]
         return targets
 
-    def draw(self, snapshot, view, report_error):
+    def _denoise_targets_of(self, width, height):
+        """The ping-pong (albedo, normal) targets of a draw with the denoising data, as _targets_of."""
+        import gpu
+        key = (width, height)
+        targets = self._denoise_targets.get(key)
+        if targets is None:
+            if len(self._denoise_targets) >= 2:
+                self._denoise_targets.clear()
+            targets = self._denoise_targets[key] = [tuple(gpu.types.GPUTexture(key, format='RGBA32F')
+                                                          for _ in range(2)) for _ in range(2)]
+        return targets
+
+    def draw(self, snapshot, view, report_error, denoise_data=False):
         """Render view.rect; returns (color, depth) GPU textures of the rect's size, valid until the
-        next draw of this renderer."""
+        next draw of this renderer; with denoise_data (color, depth, albedo, normal): the march
+        variant that writes the denoising data too (engine/passes.py)."""
         import gpu
 
         resolved, boxes, volume_textures = self._resolve(snapshot, report_error)
@@ -436,6 +451,10 @@ class FrameRenderer:
         illumination.retain({(vol.entry.key, vol.draw.name) for vol in resolved})
         _, _, width, height = view.rect
         targets = self._targets_of(width, height)
+        if denoise_data:        # each pair gains its albedo and normal, which start as nothing
+            targets = [pair + extra for pair, extra in zip(targets, self._denoise_targets_of(width, height))]
+            for extra in targets[0][2:]:
+                extra.clear(format='FLOAT', value=(0.0, 0.0, 0.0, 0.0))
         # the world colour goes under everything on the last pass (over_behind), where the opaque
         # meshes can hide it; the passes start from transparent
         targets[0][0].clear(format='FLOAT', value=(0.0, 0.0, 0.0, 0.0))
@@ -444,11 +463,13 @@ class FrameRenderer:
         is_ortho = abs(view.proj[3, 3] - 1.0) < 1e-9
         layers = self._mesh_layers(snapshot.meshes, view, is_ortho)
         if not resolved and layers is None:
-            targets[0][0].clear(format='FLOAT', value=background_rgba(snapshot))
+            for texture in targets[0][::2]:     # the colour, and the albedo the world colour is
+                texture.clear(format='FLOAT', value=background_rgba(snapshot))
             return targets[0]
         mesh_textures = self._mesh_samplers(layers, width, height)
         strokes = screen_stroke_count(snapshot, view)
-        scene_defines = gpu_shaders.raymarch_defines(with_screen=strokes > 0, with_meshes=layers is not None)
+        scene_defines = gpu_shaders.raymarch_defines(with_screen=strokes > 0, with_meshes=layers is not None,
+                                                     with_denoise_data=denoise_data)
 
         batch = None
         ordered = _depth_order(resolved, view) or [None]      # None: a pass for the meshes alone
@@ -494,6 +515,10 @@ class FrameRenderer:
                 targets[dst][0].clear(format='FLOAT', value=background_rgba(snapshot) if last_pass
                                       else (0.0, 0.0, 0.0, 0.0))
                 targets[dst][1].clear(format='FLOAT', value=(constants.FAR_DEPTH,))
+                if denoise_data:
+                    targets[dst][2].clear(format='FLOAT', value=background_rgba(snapshot) if last_pass
+                                          else (0.0, 0.0, 0.0, 0.0))
+                    targets[dst][3].clear(format='FLOAT', value=(0.0, 0.0, 0.0, 0.0))
             marches = rect is None or (rect[2] > 0 and rect[3] > 0)
             if cleared and not marches:
                 src = dst
@@ -531,20 +556,29 @@ class FrameRenderer:
             self._layers = (key, list(mesh_draws), layers)
         return self._layers[2]
 
-    def accumulate(self, snapshot, view, report_error, samples, should_stop=None, slot="frame"):
+    def accumulate(self, snapshot, view, report_error, samples, should_stop=None, slot="frame",
+                   denoise_data=False):
         """Draw view.rect's jittered samples 0 .. samples - 1 (the seeds FrameView.sample gives) and
         average them on the GPU into the accumulation targets of slot (one a pass variant: each
         keeps its own); returns (mean colour, first sample's depth) textures, valid until the next
         accumulate of the slot at this size, and the samples averaged. should_stop() (a cancelled
-        render) ends it between samples, after the first."""
+        render) ends it between samples, after the first. denoise_data: the same draws write the
+        denoising data, averaged alike (denoising_means)."""
         from dataclasses import replace
         count = 0
         for index in range(max(1, int(samples))):
             if index and should_stop is not None and should_stop():
                 break
-            color, depth = self.draw(snapshot, replace(view, sample=index), report_error)
-            count = self.add_sample(slot, color, depth, index)
+            extra = {"denoise_data": True} if denoise_data else {}      # else the plain call
+            drawn = self.draw(snapshot, replace(view, sample=index), report_error, **extra)
+            count = self.add_sample(slot, drawn[0], drawn[1], index)
+            for which, texture in zip(("albedo", "normal"), drawn[2:]):
+                self.add_sample((slot, which), texture, drawn[1], index)
         return self.mean_of(slot, view.rect[2], view.rect[3]) + (count,)
+
+    def denoising_means(self, slot, width, height):
+        """(albedo, normal) textures of the mean an accumulate of slot with denoise_data left."""
+        return tuple(self.mean_of((slot, which), width, height)[0] for which in ("albedo", "normal"))
 
     def add_sample(self, slot, color, depth, index):
         """Fold a drawn sample's (colour, depth) textures into slot's running mean as its sample
@@ -616,6 +650,9 @@ class FrameRenderer:
             shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
         shader.uniform_sampler("prev_color", previous[0])
         shader.uniform_sampler("prev_depth", previous[1])
+        if len(previous) > 2:     # WITH_DENOISE_DATA
+            shader.uniform_sampler("prev_albedo", previous[2])
+            shader.uniform_sampler("prev_normal", previous[3])
         for name, tex in mesh_textures:
             shader.uniform_sampler(name, tex)
 

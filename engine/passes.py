@@ -11,6 +11,20 @@ changed snapshot, so a pass is exactly what the frame would be with those styles
   at opacity 1: 1 where the pixel's ray crosses the painted envelope's surface (in front of any
   opaque mesh), 0 elsewhere, whatever the surface opacity the user chose for the look.
 
+Two passes, Cycles' names, are no variant but more outputs of the frame's own draw (a march variant
+compiled with WITH_DENOISE_DATA, drawn only while they are on), averaged over the samples as the
+colour is, for the compositor's Denoise node (OpenImageDenoise):
+
+- Denoising Albedo (RGB): the frame with each path-traced camera path's radiance replaced by the
+  albedo of its first collision (Mode.monte_carlo, its GLSL's <mode>_albedo): the mean over samples
+  is the albedo the pixel's paths first met, times their coverage, over what lies behind. Samples
+  of the other modes count with their own colour (they hold no noise the denoiser should take
+  away, and the colour as its own albedo tells OIDN to keep it), so are the world colour and the
+  meshes behind.
+- Denoising Normal (XYZ): the world-space normal where the ray first meets the volume (the first
+  visible sample, or a path's first collision: the gradient's, facing the camera), weighted by its
+  coverage, over the passes behind; zero where nothing is met.
+
 All variants are drawn on a transparent film (premultiplied RGBA over nothing, so they composite
 with Alpha Over), without the envelope surface and the 2D envelope's tint (except Envelope's
 surface), and with the scene's meshes as holdouts: they stop the rays, as in Combined, but are not
@@ -41,10 +55,17 @@ PASSES = (
          "The volume with its outside region hidden (premultiplied, transparent film, meshes as holdouts)"),
     Pass("Outside Only", "use_pass_outside_only", 4, "RGBA", 'COLOR',
          "The volume with its inside region hidden (premultiplied, transparent film, meshes as holdouts)"),
+    Pass("Denoising Albedo", "use_pass_denoising_data", 3, "RGB", 'COLOR',
+         "The albedo of each path's first collision (the colour of the other modes' samples), for the Denoise node"),
+    Pass("Denoising Normal", "use_pass_denoising_data", 3, "XYZ", 'VECTOR',
+         "The world-space normal where the ray first meets the volume, for the Denoise node"),
 )
+TOGGLES = tuple(dict.fromkeys(p.toggle for p in PASSES))     # the panel's rows (the denoising data share one)
 
 # The variant snapshot each pass reads from (Inside Mask shares Inside Only's draw)
 VARIANT_OF = {"Envelope": "envelope", "Inside Mask": "inside", "Inside Only": "inside", "Outside Only": "outside"}
+# The frame's own outputs each denoising pass reads (FrameRenderer.draw with denoise_data)
+DENOISING_DATA = {"Denoising Albedo": "albedo", "Denoising Normal": "normal"}
 
 
 def enabled(view_layer):
@@ -53,6 +74,29 @@ def enabled(view_layer):
     if settings is None:
         return ()
     return tuple(p for p in PASSES if getattr(settings, p.toggle))
+
+
+def variants_of(wanted):
+    """The variant snapshots ('inside', 'outside', 'envelope') the wanted passes read."""
+    return {VARIANT_OF[p.name] for p in wanted if p.name in VARIANT_OF}
+
+
+def wants_denoising_data(wanted):
+    """Whether the frame's draw must write the denoising data (albedo, normal)."""
+    return any(p.name in DENOISING_DATA for p in wanted)
+
+
+def pass_values(wanted, variant_colors, denoising):
+    """{pass name: (h, w, channels) float32} of the wanted passes, from the variants' mean colours
+    ({variant: (h, w, 4)}) and the frame's denoising data ({'albedo' | 'normal': (h, w, 4)})."""
+    values = {}
+    for render_pass in wanted:
+        if render_pass.name in DENOISING_DATA:
+            values[render_pass.name] = denoising[DENOISING_DATA[render_pass.name]][..., :render_pass.channels]
+        else:
+            color = variant_colors[VARIANT_OF[render_pass.name]]
+            values[render_pass.name] = color if render_pass.channels == 4 else color[..., 3:4]
+    return values
 
 
 def variant(snapshot, which):
@@ -90,6 +134,10 @@ class MIDA_ViewLayerSettings(bpy.types.PropertyGroup):
                                                  update=_update_passes)
     use_pass_outside_only: bpy.props.BoolProperty(name="Outside Only", description=PASSES[3].description,
                                                   update=_update_passes)
+    use_pass_denoising_data: bpy.props.BoolProperty(
+        name="Denoising Data", update=_update_passes,
+        description="Denoising Albedo and Denoising Normal, as Cycles names them, for the compositor's Denoise "
+                    "node (OpenImageDenoise): a path-traced (Cinematic) render of few samples, cleaned")
     meshes_as_holdouts: bpy.props.BoolProperty(
         name="Meshes as Holdouts",
         description="In this view layer the MIDA engine renders every mesh as a holdout: it stops the rays "

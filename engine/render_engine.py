@@ -11,6 +11,7 @@ import traceback
 import bpy
 import numpy as np
 
+from .. import modes
 from . import snapshot as snapshots
 from . import envelope_gpu, passes as render_passes, progressive, status, volume_cache
 from .ranges import set_ranges_from_histogram
@@ -108,8 +109,10 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         color = np.zeros((h, w, 4), np.float32)
         depth = np.full((h, w, 1), FAR_DEPTH, np.float32)
         wanted = render_passes.enabled(depsgraph.view_layer)
-        variants = {render_passes.VARIANT_OF[p.name] for p in wanted}
+        variants = render_passes.variants_of(wanted)
         variant_colors = {which: np.zeros((h, w, 4), np.float32) for which in variants}
+        denoising = {which: np.zeros((h, w, 4), np.float32) for which in ("albedo", "normal")} \
+            if render_passes.wants_denoising_data(wanted) else {}
         try:
             camera = scene.camera
             if camera is None:
@@ -129,8 +132,9 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                     self.update_stats("", reading)
                 band_h = band_rows(w)
                 rows = list(range(0, h, band_h))
-                # without jitter every sample would be the same frame
-                samples = scene.mida.render_samples if snap.use_jitter else 1
+                # one sample where every sample would be the same frame (no jitter, no Monte Carlo mode)
+                samples = scene.mida.render_samples if modes.takes_samples(
+                    [s for d in snap.volumes for s in (d.outside, d.inside)], snap.use_jitter) else 1
                 with envelope_gpu.final_bakes():     # frame N alone equals frame N of an animation
                     for done, row in enumerate(rows):
                         if self.test_break():
@@ -140,8 +144,10 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                         rows_here = min(band_h, h - row)
                         band = (x, y + row, w, rows_here)
                         means = self._band_means({None: snap, **variant_snaps}, view, proj, full_size, band,
-                                                 samples)
+                                                 samples, bool(denoising))
                         color[row:row + rows_here], depth[row:row + rows_here] = means.pop(None)
+                        for which, values in zip(("albedo", "normal"), means.pop("denoising", ())):
+                            denoising[which][row:row + rows_here] = values
                         for which, (variant_color, _) in means.items():
                             variant_colors[which][row:row + rows_here] = variant_color
                         self.update_progress((done + 1) / len(rows))
@@ -159,13 +165,11 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         depth_pass = result_passes.get("Depth")
         if depth_pass is not None:
             depth_pass.rect.foreach_set(depth.ravel())
-        extra = {}
-        for render_pass in wanted:
-            values = variant_colors[render_passes.VARIANT_OF[render_pass.name]]
-            extra[render_pass.name] = values if render_pass.channels == 4 else values[..., 3:4]
-            target = result_passes.get(render_pass.name)
+        extra = render_passes.pass_values(wanted, variant_colors, denoising)
+        for name, values in extra.items():
+            target = result_passes.get(name)
             if target is not None:
-                target.rect.foreach_set(np.ascontiguousarray(extra[render_pass.name]).ravel())
+                target.rect.foreach_set(np.ascontiguousarray(values).ravel())
         self.end_result(result)
         finished = time.perf_counter()
         times.update(result_s=finished - copy_started, render_s=finished - started)
@@ -177,18 +181,23 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
             hook(extra)
         _return_freed_memory()
 
-    def _band_means(self, snaps, view, proj, full_size, band, samples):
+    def _band_means(self, snaps, view, proj, full_size, band, samples, denoise_data=False):
         """{slot: (colour, depth)} arrays of a band for each snapshot of snaps ({slot: snapshot}; slot
         None the frame's own, with the only depth read): the mean of its jittered samples,
         accumulated on the GPU in the slot's own targets (FrameRenderer.accumulate), read back once
-        each after all of them are drawn."""
+        each after all of them are drawn; with denoise_data also "denoising": the frame's mean
+        (albedo, normal) arrays (engine/passes.py)."""
         renderer = final_renderer()
         frame_view = FrameView(view, proj, full_size, band, proj @ view)
         means = {slot: renderer.accumulate(snap, frame_view, self._report_volume, samples, self.test_break,
-                                           slot=("frame", slot))[:2]
+                                           slot=("frame", slot), denoise_data=denoise_data and slot is None)[:2]
                  for slot, snap in snaps.items()}
-        return {slot: (read_texture(color_tex, 4), read_texture(depth_tex, 1) if slot is None else None)
-                for slot, (color_tex, depth_tex) in means.items()}
+        arrays = {slot: (read_texture(color_tex, 4), read_texture(depth_tex, 1) if slot is None else None)
+                  for slot, (color_tex, depth_tex) in means.items()}
+        if denoise_data:
+            arrays["denoising"] = tuple(read_texture(tex, 4) for tex in
+                                        renderer.denoising_means(("frame", None), band[2], band[3]))
+        return arrays
 
     def update_render_passes(self, scene=None, renderlayer=None):
         self.register_pass(scene, renderlayer, "Combined", 4, "RGBA", 'COLOR')
@@ -225,7 +234,8 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                              camera_view_proj)
             # refine while nothing changes: one more jittered sample per redraw, averaged; a
             # finished mean is shown again without drawing
-            target = scene.mida.viewport_samples if scene.mida.use_jitter else 1
+            target = scene.mida.viewport_samples if modes.takes_samples(
+                _volume_styles(depsgraph), scene.mida.use_jitter) else 1
             key = (view.view.tobytes(), view.proj.tobytes(), size,
                    None if camera_view_proj is None else camera_view_proj.tobytes())
             changed = self.accumulation.is_new(key)
@@ -267,6 +277,12 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                 self.tag_redraw()
         except Exception:
             _debug_traceback()
+
+
+def _volume_styles(depsgraph):
+    """The region styles of the depsgraph's volumes (their Blender properties)."""
+    return [style for obj in depsgraph.objects if obj.type == 'VOLUME' and hasattr(obj.data, "mida")
+            for style in (obj.data.mida.outside, obj.data.mida.inside)]
 
 
 def release_blender_volume_trees():

@@ -93,6 +93,8 @@ OPTIONAL_FUNCTIONS = (
     ("void", "finish", "inout Composite acc"),  # after the march, once per ray
     ("float", "trace", "inout Composite acc, Ray ray, vec2 full_px"),   # a mode that takes over the whole
     # ray (Mode.traces_ray): once per ray, before the march; returns the ray parameter the march stops at
+    ("vec3", "albedo", "Style s, float v"),   # the albedo of a collision at value v (a Monte Carlo mode's,
+    # Mode.monte_carlo): the Denoising Albedo pass (denoise.glsl, engine/passes.py)
 )
 # What the march's functions are for a region whose mode traces the ray (Mode.traces_ray): its samples
 # are its trace's, so the march sees none of its cells (and skips them as empty)
@@ -163,6 +165,11 @@ def region_dispatch(outside_mode, inside_mode):
     traces = "".join(f"  t = min(t, {mode}_trace(acc, ray, full_px));\n" for mode in traced)
     lines.append(f"float regions_trace(inout Composite acc, Ray ray, vec2 full_px)\n{{\n  float t = NO_HIT;\n"
                  f"{traces}  return t;\n}}")
+    albedos = [f"{mode}_albedo(s, v)" if mode_defines(mode, "albedo") else "NO_ALBEDO"
+               for mode in (inside_mode, outside_mode)]
+    lines.append("const vec3 NO_ALBEDO = vec3(0.0);     /* a mode without <mode>_albedo (it never collides) */\n"
+                 "vec3 region_albedo(bool inside, Style s, float v)\n{\n  return " +
+                 (albedos[0] if albedos[0] == albedos[1] else f"inside ? {albedos[0]} : {albedos[1]}") + ";\n}")
     inits = "".join(f"  acc.{mode} = {mode}_init();\n" for mode in used if mode_source(mode)[0])
     lines.append(f"void regions_init(inout Composite acc)\n{{\n{inits}}}")
     lines.append("bool regions_settled(Composite acc, bool stop_on_opacity, bool outside_stops, bool inside_stops)"
@@ -191,7 +198,7 @@ def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
     return "\n".join([f"/* the per-ray state of the pass's modes ({', '.join(used)}) */\n{types}",
                       common.replace(STATE_SLOT, members), *(parts[mode][1] for mode in used),
                       region_dispatch(outside_mode, inside_mode), brick_dispatch(bricks),
-                      source("envelope.glsl", "labels.glsl", "layers.glsl", "mida_raymarch.frag")])
+                      source("envelope.glsl", "labels.glsl", "layers.glsl", "denoise.glsl", "mida_raymarch.frag")])
 
 
 def brick_dispatch(bricks):
@@ -205,13 +212,15 @@ def brick_dispatch(bricks):
 
 
 def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=(),
-                     with_labels=False, bricks=1, with_screen=False, with_meshes=False, opacity_exponent=1.0):
+                     with_labels=False, bricks=1, with_screen=False, with_meshes=False, opacity_exponent=1.0,
+                     with_denoise_data=False):
     """The define set of a ray march variant (the key it is compiled and cached by); features: the
     flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP); with_labels: the labels
     are the inside region (labels.glsl), in place of the 3D envelope; bricks: the textures the
     volume is split into (volume/bricks.py); with_screen: the 2D envelope has strokes; with_meshes:
     the scene has meshes to composite; opacity_exponent: MIDA's step-size correction (step / voxel
-    edge), compiled in where it is not 1."""
+    edge), compiled in where it is not 1; with_denoise_data: it writes the denoising albedo and normal
+    too (denoise.glsl), for a final render whose Denoising passes are on."""
     if with_labels and (with_envelope or with_surface):
         raise ValueError("the inside region is the labels or the 3D envelope, not both")
     if not 1 <= bricks <= MAX_BRICKS:
@@ -232,6 +241,8 @@ def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=Fals
         defines["WITH_MESHES"] = ""
     if opacity_exponent != 1.0:
         defines["OPACITY_EXPONENT"] = ""
+    if with_denoise_data:
+        defines["WITH_DENOISE_DATA"] = ""
     return defines
 
 
@@ -275,9 +286,15 @@ def _mida_raymarch(defines):
         info.sampler(9 + 2 * PEEL_LAYERS + brick, "FLOAT_3D", f"brick{brick}_tex")
     if "WITH_ILLUMINATION" in defines:     # shadows and occlusion (engine/illumination.py): RGBA32F
         info.sampler(9 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "illum_tex")
+    if "WITH_DENOISE_DATA" in defines:     # the passes behind's albedo and normal (denoise.glsl)
+        info.sampler(10 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_albedo")
+        info.sampler(11 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_normal")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")
+    if "WITH_DENOISE_DATA" in defines:
+        info.fragment_out(2, "VEC4", "out_albedo")
+        info.fragment_out(3, "VEC4", "out_normal")
     info.vertex_source(source("fullscreen.vert"))
     info.fragment_source(raymarch_source(defines["OUTSIDE_MODE"], defines["INSIDE_MODE"],
                                          int(defines.get("BRICKS", 1))))

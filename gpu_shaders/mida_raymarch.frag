@@ -3,11 +3,12 @@
  * cells, depth, the Composite with the state of the pass's modes), the modes of the two regions
  * (modes/<mode>.glsl), the region dispatch it writes for them (region_sees, region_visible,
  * region_accumulate, regions_settled, regions_finish, ...), envelope.glsl,
- * labels.glsl and layers.glsl, then this file. Its defines pick the variant: WITH_ENVELOPE compiles the 3D
+ * labels.glsl, layers.glsl and denoise.glsl, then this file. Its defines pick the variant: WITH_ENVELOPE compiles the 3D
  * envelope in, WITH_SURFACE its surface as well (llvmpipe pays for code in the loop even where
  * it is skipped), WITH_LABELS the labels as the inside region instead of the 3D envelope
  * (labels.glsl), WITH_SCREEN the 2D envelope (strokes), WITH_MESHES the scene's mesh layers,
- * OUTSIDE_MODE and INSIDE_MODE the regions' modes; NO_MARCH leaves the march out (for the pixels
+ * OUTSIDE_MODE and INSIDE_MODE the regions' modes; WITH_DENOISE_DATA the denoising passes' outputs
+ * (denoise.glsl); NO_MARCH leaves the march out (for the pixels
  * whose rays miss what the pass draws: there the march would blend only the mesh layers, which
  * blend_layers_behind blends alike).
  * Samples are classified inside or outside the envelopes and drawn with that region's style and
@@ -113,6 +114,11 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
       if (acc.depth == FAR_DEPTH && a > 0.0) {
         acc.depth = view_depth(ray, t);
       }
+#ifdef WITH_DENOISE_DATA
+      if (a > 0.0) {
+        denoise_note_sample(t, p);
+      }
+#endif
       if (acc.A >= OPAQUE_ENOUGH && regions_settled(acc, stop_on_opacity, outside_stops, inside_stops)) {
         return;     /* nothing behind can change the pixel, not even the events */
       }
@@ -165,16 +171,28 @@ void main()
   ScreenEnvelope screen = screen_envelope(ray);          /* in uniform control flow */
   Meshes meshes = meshes_on_ray(ivec2(gl_FragCoord.xy), ray);
   Composite acc = composite_empty();
+  float t_traced = NO_HIT;
 #ifndef NO_MARCH    /* the variant for the pixels whose rays meet nothing the pass draws (FrameRenderer.draw) */
   if (ray.t_enter < ray.t_exit) {
     /* a mode that traces the ray (the path tracer) goes first; the march stops where it says: the
      * other region's samples in front of its medium's first collision are composited over it */
-    ray.t_exit = min(ray.t_exit, regions_trace(acc, ray, full_px));
+    t_traced = regions_trace(acc, ray, full_px);
+    ray.t_exit = min(ray.t_exit, t_traced);
     march(acc, ray, meshes, screen.inside, full_px);
   }
 #endif
+#ifdef WITH_DENOISE_DATA
+  Composite front = acc;
+#endif
   regions_finish(acc);
+#ifdef WITH_DENOISE_DATA
+  vec4 own = vec4(acc.C, acc.A);
+#endif
   blend_layers_behind(acc, meshes, ray);
-  out_color = screen_overlay(over_behind(acc, meshes, ray), screen);
+  vec4 result = over_behind(acc, meshes, ray);
+  out_color = screen_overlay(result, screen);
   out_depth = vec4(min(acc.depth, texelFetch(prev_depth, meshes.texel, 0).r), 0.0, 0.0, 0.0);
+#ifdef WITH_DENOISE_DATA
+  denoise_outputs(front, own, acc.A, result, ray, t_traced, meshes.texel, screen);
+#endif
 }

@@ -48,6 +48,11 @@ class Mode:
                                  # GLSL's <name>_trace(acc, ray, full_px) runs once per ray before the march
                                  # and returns where the march stops (what it hides); the march leaves its
                                  # regions' samples alone (gpu_shaders.region_dispatch): docs/modes.md
+    monte_carlo: bool = False    # its samples are independent Monte Carlo estimates (random streams of pixel,
+                                 # frame and sample, frame.sampling.x), not one frame jittered: a final render
+                                 # takes render_samples and the viewport viewport_samples of them whatever
+                                 # use_jitter (takes_samples); its GLSL's <name>_albedo(s, v) gives the
+                                 # Denoising Albedo at a collision (engine/passes.py)
     initial_state: Callable = None   # (MIDA_RegionStyle, (low, high) its visible range) -> {property: value}: what
                                      # a style chosen for this mode gets where it lacks it (props' update of the
                                      # mode; DVR 2D: one rectangle over the range, without which it draws nothing)
@@ -83,6 +88,13 @@ def draw_style(layout, style):
     mode.draw(layout, style)
     if mode.shading is not None:
         mode.shading.draw(layout, style)
+
+
+def takes_samples(styles, use_jitter):
+    """Whether a frame of these styles is the mean of many samples (render_samples, viewport_samples):
+    where the march is jittered, or where some style's mode is a Monte Carlo estimator (Mode.monte_carlo),
+    whose samples differ whatever the jitter. Without either every sample would be the same frame."""
+    return bool(use_jitter) or any(of_style(style).monte_carlo for style in styles)
 
 
 def finish_order(outside_mode, inside_mode):

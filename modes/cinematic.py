@@ -58,4 +58,5 @@ def draw(layout, style):
 MODE = Mode(name="cinematic", label="Cinematic", description="Path-traced volume (cinematic rendering): the "
             "colour ramp as albedo and density, scattering the scene's lights and the World's colour",
             properties=("range_low", "range_high", "ramp", "base_color", "density", "anisotropy", "max_bounces"),
-            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, traces_ray=True)
+            pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, traces_ray=True,
+            monte_carlo=True)

@@ -11,13 +11,19 @@ setup_composite(scene) turns a MIDA scene into a two-scene shot:
 For opaque meshes the composite is exactly what MIDA alone renders, C + (1 - A) * mesh, with the
 mesh's engine shading in place of MIDA's headlight; semi-transparent meshes are holdouts too (the
 volume behind them is cut off), so they are not exact.
+
+denoise=True puts Blender's Denoise node (OpenImageDenoise, in every Blender build) on the MIDA
+layer, guided by its Denoising Albedo and Denoising Normal passes (engine/passes.py; switched on):
+a path-traced (Cinematic) render of few samples, cleaned. meshes=False leaves the meshes scene out:
+the tree is the MIDA layer through the Denoise node alone.
 """
 
 import bpy
-from bpy.props import EnumProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, IntProperty
 
 MESH_SCENE_KEY = "mida_mesh_scene"     # ID property of the MIDA scene: its meshes scene
 TREE_NAME = "MIDA Composite"
+DENOISE_NODE = "Denoise Volume"
 ENGINES = (('BLENDER_EEVEE', "EEVEE", "Render the meshes with EEVEE"),
            ('CYCLES', "Cycles", "Render the meshes with Cycles"))
 SKIPPED_TYPES = {'VOLUME', 'META'}     # drawn by MIDA, not by the meshes' engine
@@ -68,7 +74,9 @@ def _link_objects(scene, mesh_scene):
             mesh_scene.collection.objects.link(obj)
 
 
-def _build_tree(scene, mesh_scene):
+def _build_tree(scene, mesh_scene, denoise=False):
+    """The compositor tree: the MIDA layer (through the Denoise node with denoise) over the meshes
+    scene's layer, or alone where mesh_scene is None."""
     tree = scene.compositing_node_group
     if tree is None or tree.name != TREE_NAME and tree.users > 1:
         tree = bpy.data.node_groups.new(TREE_NAME, "CompositorNodeTree")
@@ -76,32 +84,54 @@ def _build_tree(scene, mesh_scene):
     tree.nodes.clear()
     if not any(item.in_out == 'OUTPUT' for item in tree.interface.items_tree):
         tree.interface.new_socket("Image", in_out='OUTPUT', socket_type='NodeSocketColor')
-    meshes = tree.nodes.new("CompositorNodeRLayers")
-    meshes.name = meshes.label = "Meshes"
-    meshes.scene = mesh_scene
-    meshes.layer = mesh_scene.view_layers[0].name
-    meshes.location = (-400, 150)
     volume = tree.nodes.new("CompositorNodeRLayers")
     volume.name = volume.label = "MIDA Volume"
     volume.scene = scene
     volume.layer = bpy.context.view_layer.name if bpy.context.scene == scene else scene.view_layers[0].name
-    volume.location = (-400, -200)
+    volume.location = (-600, -200)
+    output = tree.nodes.new("NodeGroupOutput")
+    output.location = (250, 0)
+    image = volume.outputs["Image"]
+    if denoise:
+        image = _denoise_node(tree, volume).outputs["Image"]
+    if mesh_scene is None:
+        tree.links.new(image, output.inputs[0])
+        return tree
+    meshes = tree.nodes.new("CompositorNodeRLayers")
+    meshes.name = meshes.label = "Meshes"
+    meshes.scene = mesh_scene
+    meshes.layer = mesh_scene.view_layers[0].name
+    meshes.location = (-400, 250)
     over = tree.nodes.new("CompositorNodeAlphaOver")
     over.name = over.label = "Volume over Meshes"
     over.inputs["Straight Alpha"].default_value = False      # MIDA's colour is premultiplied
     over.location = (0, 0)
-    output = tree.nodes.new("NodeGroupOutput")
-    output.location = (250, 0)
     tree.links.new(meshes.outputs["Image"], over.inputs["Background"])
-    tree.links.new(volume.outputs["Image"], over.inputs["Foreground"])
+    tree.links.new(image, over.inputs["Foreground"])
     tree.links.new(over.outputs["Image"], output.inputs[0])
     return tree
 
 
-def setup_composite(scene, engine='BLENDER_EEVEE', samples=16):
-    """Set up the two-scene composite (module docstring); returns the meshes scene. CompositeError
-    (one line, nothing changed) where it cannot."""
-    if not engine_available(scene, engine):
+def _denoise_node(tree, volume):
+    """Blender's Denoise node on the MIDA layer, its albedo and normal from the denoising passes.
+    Its defaults suit them: HDR (scene-linear colour), the Accurate prefilter (the passes of few
+    samples are noisy too)."""
+    denoise = tree.nodes.new("CompositorNodeDenoise")
+    denoise.name = denoise.label = DENOISE_NODE
+    denoise.location = (-250, -200)
+    tree.links.new(volume.outputs["Image"], denoise.inputs["Image"])
+    for socket, name in (("Albedo", "Denoising Albedo"), ("Normal", "Denoising Normal")):
+        tree.links.new(volume.outputs[name], denoise.inputs[socket])
+    return denoise
+
+
+def setup_composite(scene, engine='BLENDER_EEVEE', samples=16, denoise=False, meshes=True):
+    """Set up the two-scene composite (module docstring), the MIDA layer denoised with denoise;
+    meshes False: the MIDA layer alone through the Denoise node. Returns the meshes scene (None
+    without). CompositeError (one line, nothing changed) where it cannot."""
+    if not meshes and not denoise:
+        raise CompositeError("nothing to set up: composite over the meshes, denoise, or both")
+    if meshes and not engine_available(scene, engine):
         raise CompositeError(f"the render engine {engine} is not available (enable its add-on)")
     if scene.camera is None:
         raise CompositeError("the scene has no active camera")
@@ -109,6 +139,13 @@ def setup_composite(scene, engine='BLENDER_EEVEE', samples=16):
         raise CompositeError("this is a meshes scene: set up the composite from its MIDA scene")
     if scene.render.engine != 'MIDA':
         scene.render.engine = 'MIDA'
+    if denoise:        # the Render Layers node offers the passes' sockets once the engine registers them
+        for view_layer in scene.view_layers:
+            view_layer.mida.use_pass_denoising_data = True
+    if not meshes:
+        scene.render.use_compositing = True
+        _build_tree(scene, None, denoise=True)
+        return None
     mesh_scene = _mesh_scene(scene)
     _copy_output_settings(scene, mesh_scene)
     mesh_scene.camera = scene.camera
@@ -124,7 +161,7 @@ def setup_composite(scene, engine='BLENDER_EEVEE', samples=16):
         view_layer.mida.meshes_as_holdouts = True
     scene.render.film_transparent = True          # holdouts cut out; Combined premultiplied over nothing
     scene.render.use_compositing = True
-    _build_tree(scene, mesh_scene)
+    _build_tree(scene, mesh_scene, denoise)
     return mesh_scene
 
 
@@ -139,6 +176,13 @@ class MIDA_OT_setup_composite(bpy.types.Operator):
                          description="The engine that renders the meshes with their materials and lights")
     samples: IntProperty(name="Samples", default=16, min=1, max=4096,
                          description="Render samples of the meshes scene")
+    denoise: BoolProperty(name="Denoise", default=False,
+                          description="Denoise the MIDA layer with Blender's Denoise node (OpenImageDenoise), "
+                                      "guided by its Denoising Albedo and Normal passes: for path-traced "
+                                      "(Cinematic) styles rendered with few samples")
+    meshes: BoolProperty(name="Meshes in EEVEE/Cycles", default=True,
+                         description="Render the meshes in a second scene with EEVEE or Cycles and composite "
+                                     "the volume over them; off: the MIDA layer alone (denoised)")
 
     @classmethod
     def poll(cls, context):
@@ -146,12 +190,13 @@ class MIDA_OT_setup_composite(bpy.types.Operator):
 
     def execute(self, context):
         try:
-            mesh_scene = setup_composite(context.scene, self.engine, self.samples)
+            mesh_scene = setup_composite(context.scene, self.engine, self.samples, self.denoise, self.meshes)
         except CompositeError as exc:
             self.report({'ERROR'}, f"MIDA: {exc}")
             return {'CANCELLED'}
-        self.report({'INFO'}, f"MIDA: the meshes render in scene '{mesh_scene.name}', composited in "
-                              f"'{context.scene.compositing_node_group.name}'")
+        tree = context.scene.compositing_node_group.name
+        self.report({'INFO'}, f"MIDA: the meshes render in scene '{mesh_scene.name}', composited in '{tree}'"
+                    if mesh_scene is not None else f"MIDA: the volume is denoised in '{tree}'")
         return {'FINISHED'}
 
 
@@ -174,10 +219,13 @@ class MIDA_PT_view_layer_passes(bpy.types.Panel):
         layout.use_property_split = True
         settings = context.view_layer.mida
         column = layout.column(heading="Include")
-        for render_pass in passes.PASSES:
-            column.prop(settings, render_pass.toggle)
+        for toggle in passes.TOGGLES:
+            column.prop(settings, toggle)
         layout.prop(settings, "meshes_as_holdouts")
         layout.operator(MIDA_OT_setup_composite.bl_idname, icon='NODE_COMPOSITING')
+        denoise = layout.operator(MIDA_OT_setup_composite.bl_idname, text="Denoise the Volume", icon='SHADERFX')
+        denoise.denoise = True
+        denoise.meshes = isinstance(context.scene.get(MESH_SCENE_KEY), bpy.types.Scene)   # keep a composite
 
 
 classes = (MIDA_OT_setup_composite, MIDA_PT_view_layer_passes)

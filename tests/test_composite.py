@@ -185,3 +185,41 @@ def test_blender_holdouts_stop_the_rays_and_leave_alpha_zero(empty_scene, tmp_pa
         assert sticking_out.sum() > 20 and np.all(drawn[sticking_out][:, 3] == 1.0)
     else:
         np.testing.assert_array_equal(held[behind], drawn[behind])
+
+
+@pytest.mark.parametrize("meshes", [True, False])
+def test_setup_composite_wires_the_denoise_node_with_the_denoising_passes(empty_scene, tmp_path, meshes):
+    """denoise=True switches the Denoising Data passes on and puts Blender's Denoise node on the MIDA
+    layer (Image, Denoising Albedo, Denoising Normal into Image, Albedo, Normal): its output goes over
+    the meshes' layer, or to the output where the meshes scene is left out."""
+    import bpy
+    from mida_paint.operators import composite_ops
+    enable_cycles()
+    scene, *_ = shot(tmp_path)
+    scenes = len(bpy.data.scenes)
+    assert bpy.ops.mida.setup_composite(engine='CYCLES', denoise=True, meshes=meshes) == {'FINISHED'}
+    assert len(bpy.data.scenes) == scenes + meshes
+    assert scene.view_layers[0].mida.use_pass_denoising_data and scene.render.use_compositing
+    tree = scene.compositing_node_group
+    links = {(l.from_node.name, l.from_socket.name, l.to_node.name, l.to_socket.name) for l in tree.links}
+    denoise = composite_ops.DENOISE_NODE
+    assert tree.nodes[denoise].bl_idname == "CompositorNodeDenoise"
+    assert {("MIDA Volume", "Image", denoise, "Image"), ("MIDA Volume", "Denoising Albedo", denoise, "Albedo"),
+            ("MIDA Volume", "Denoising Normal", denoise, "Normal")} <= links
+    if meshes:
+        assert (denoise, "Image", "Volume over Meshes", "Foreground") in links
+        assert ("Meshes", "Image", "Volume over Meshes", "Background") in links
+    else:
+        assert links == {("MIDA Volume", "Image", denoise, "Image"),
+                         ("MIDA Volume", "Denoising Albedo", denoise, "Albedo"),
+                         ("MIDA Volume", "Denoising Normal", denoise, "Normal"), (denoise, "Image", "Group Output", "Image")}
+        assert not scene.view_layers[0].mida.meshes_as_holdouts
+
+
+def test_setup_composite_without_meshes_or_denoise_is_refused(empty_scene, tmp_path):
+    import bpy
+    scene, *_ = shot(tmp_path)
+    tree = scene.compositing_node_group
+    with pytest.raises(RuntimeError, match="nothing to set up"):
+        bpy.ops.mida.setup_composite(meshes=False, denoise=False)
+    assert scene.compositing_node_group == tree and not scene.view_layers[0].mida.use_pass_denoising_data

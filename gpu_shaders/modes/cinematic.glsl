@@ -44,6 +44,12 @@ bool cinematic_visible(Style s, float v)
   return interval_visible(s.color.xy, s.range.z, v);
 }
 
+/* The albedo of a collision at value v: the ramp's colour (the Denoising Albedo pass, denoise.glsl). */
+vec3 cinematic_albedo(Style s, float v)
+{
+  return cinematic_visible(s, v) ? ramp_at(s, (v - s.range.x) * s.range.z).rgb : vec3(0.0);
+}
+
 /* The march never calls it: a tracing mode's samples are its trace's (gpu_shaders.TRACED_MARCH). */
 float cinematic_accumulate(inout Composite acc, Style s, float v, Sample x)
 {

@@ -67,6 +67,13 @@ def stops_on_opacity(s):
     return True
 
 
+def albedo(s, v):
+    """The albedo of a collision at value v: the ramp's colour (the Denoising Albedo pass)."""
+    v = np.asarray(v, np.float64)
+    rgb = ramp_table.at(s.table, (v - s.low) * s.inv_w)[..., :3]
+    return np.where(np.asarray(visible(s, v))[..., None], rgb, 0.0)
+
+
 @dataclass
 class State:
     hit: np.ndarray               # the camera path collided (per pixel)
