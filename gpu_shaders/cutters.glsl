@@ -1,0 +1,343 @@
+/* Cutters (WITH_CUTTERS; reference/cutters.py is the twin and says what each does): unit shapes in
+ * their own space, frame.cutter_matrix[i] mapping world points there; frame.cutter_params[i] = (shape,
+ * invert, operation: CUT_HIDE or how it makes the inside region, cap: 0 none, 1 grey, 2 ramp),
+ * frame.cutter_cap[i] = (0, the grey window's low, 1 / its width, 0), frame.cutters = (count, 1 where the
+ * outside style has a ramp, the same inside, 0).
+ * A ray meets each shape in one interval [a, b) of t, in closed form. The HIDE cutters that keep one
+ * interval (planes, inverted shapes) clip the ray's visible interval (visible_interval: every ray the
+ * march or a tracing mode follows); with CUTTER_EVENTS the others' holes, the INSIDE cutters' ends and
+ * the caps are events of the march, between which the region and the kept part stay as they are. */
+
+#ifdef WITH_CUTTERS
+#define CUT_OPEN (0.5 * NO_HIT)     /* an interval end beyond this is open */
+
+int cutter_count()
+{
+  return int(frame.cutters.x);
+}
+
+/* The t interval where |o + t d| <= 1 along one axis. */
+vec2 cut_slab(float o, float d)
+{
+  if (d == 0.0) {
+    return abs(o) <= 1.0 ? vec2(-NO_HIT, NO_HIT) : vec2(NO_HIT, -NO_HIT);
+  }
+  float ta = (-1.0 - o) / d;
+  float tb = (1.0 - o) / d;
+  return vec2(min(ta, tb), max(ta, tb));
+}
+
+/* The t interval where qa t^2 + 2 qb t + qc <= 0 (qa >= 0). */
+vec2 cut_quadratic(float qa, float qb, float qc)
+{
+  if (qa == 0.0) {
+    return qc <= 0.0 ? vec2(-NO_HIT, NO_HIT) : vec2(NO_HIT, -NO_HIT);
+  }
+  float disc = qb * qb - qa * qc;
+  if (disc < 0.0) {
+    return vec2(NO_HIT, -NO_HIT);
+  }
+  float root = sqrt(disc);
+  return vec2((-qb - root) / qa, (-qb + root) / qa);
+}
+
+/* The ray's t interval in cutter i's shape (before invert): x > y where it misses, +-NO_HIT open. */
+vec2 cutter_span(int i, vec3 origin, vec3 dir)
+{
+  mat4 m = frame.cutter_matrix[i];
+  vec3 o = (m * vec4(origin, 1.0)).xyz;
+  vec3 d = (m * vec4(dir, 0.0)).xyz;
+  int shape = int(frame.cutter_params[i].x);
+  if (shape == CUTTER_PLANE) {          /* z < 0 */
+    if (d.z == 0.0) {
+      return o.z < 0.0 ? vec2(-NO_HIT, NO_HIT) : vec2(NO_HIT, -NO_HIT);
+    }
+    float t0 = -o.z / d.z;
+    return d.z > 0.0 ? vec2(-NO_HIT, t0) : vec2(t0, NO_HIT);
+  }
+  if (shape == CUTTER_SPHERE) {
+    return cut_quadratic(dot(d, d), dot(o, d), dot(o, o) - 1.0);
+  }
+  vec2 z = cut_slab(o.z, d.z);
+  if (shape == CUTTER_CYLINDER) {
+    vec2 r = cut_quadratic(dot(d.xy, d.xy), dot(o.xy, d.xy), dot(o.xy, o.xy) - 1.0);
+    return vec2(max(r.x, z.x), min(r.y, z.y));
+  }
+  vec2 x = cut_slab(o.x, d.x);
+  vec2 y = cut_slab(o.y, d.y);
+  return vec2(max(max(x.x, y.x), z.x), min(min(x.y, y.y), z.y));
+}
+
+bool cutter_inverted(int i)
+{
+  return frame.cutter_params[i].y > 0.5;
+}
+
+int cutter_operation(int i)
+{
+  return int(frame.cutter_params[i].z);
+}
+
+/* A HIDE cutter whose kept part of a ray may be two pieces (a shape the ray passes through). */
+bool cutter_makes_holes(int i)
+{
+  return cutter_operation(i) == CUT_HIDE && !cutter_inverted(i) && int(frame.cutter_params[i].x) != CUTTER_PLANE;
+}
+
+/* The interval every HIDE cutter that keeps one interval keeps of the ray (x > y: none), and in z the
+ * cutter where it starts (-1: none). */
+vec3 cut_interval_of(vec3 origin, vec3 dir)
+{
+  vec3 kept = vec3(-NO_HIT, NO_HIT, -1.0);
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (cutter_operation(i) != CUT_HIDE || cutter_makes_holes(i)) {
+      continue;
+    }
+    vec2 s = cutter_span(i, origin, dir);
+    vec2 keep = s;                      /* inverted: its shape */
+    if (!cutter_inverted(i)) {          /* what is not in it: a half-line, or all */
+      keep = s.x > s.y ? vec2(-NO_HIT, NO_HIT) : (s.x <= -CUT_OPEN ? vec2(s.y, NO_HIT) : vec2(-NO_HIT, s.x));
+    }
+    if (keep.x > kept.x) {
+      kept.x = keep.x;
+      kept.z = float(i);
+    }
+    kept.y = min(kept.y, keep.y);
+  }
+  return kept;
+}
+
+vec2 cut_interval(Ray r)
+{
+  return cut_interval_of(r.origin, r.dir).xy;
+}
+
+/* Whether the ray's point at t is kept by every HIDE cutter (the envelope's surface is drawn there). */
+bool cut_keeps(Ray r, float t)
+{
+  vec2 kept = cut_interval(r);
+  bool keep = t >= kept.x && t <= kept.y;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (cutter_makes_holes(i)) {
+      vec2 s = cutter_span(i, r.origin, r.dir);
+      keep = keep && !(s.x <= t && t < s.y);
+    }
+  }
+  return keep;
+}
+
+/* Whether a world point lies in cutter i's shape (before invert). */
+bool cutter_contains(int i, vec3 world)
+{
+  vec3 q = (frame.cutter_matrix[i] * vec4(world, 1.0)).xyz;
+  int shape = int(frame.cutter_params[i].x);
+  if (shape == CUTTER_PLANE) {
+    return q.z < 0.0;
+  }
+  if (shape == CUTTER_SPHERE) {
+    return dot(q, q) <= 1.0;
+  }
+  if (shape == CUTTER_CYLINDER) {
+    return dot(q.xy, q.xy) <= 1.0 && abs(q.z) <= 1.0;
+  }
+  return all(lessThanEqual(abs(q), vec3(1.0)));
+}
+
+/* The INSIDE cutters' say on the region of a point (each one's membership given): -1 none, OUTSIDE
+ * or INSIDE; the last that decides wins (the operations applied in order). */
+int cut_fold(int force, int i, bool within)
+{
+  within = within != cutter_inverted(i);
+  int op = cutter_operation(i);
+  if (op == CUT_UNION) {
+    return within ? INSIDE : force;
+  }
+  if (op == CUT_INTERSECT) {
+    return within ? force : OUTSIDE;
+  }
+  return op == CUT_DIFFERENCE && within ? OUTSIDE : force;
+}
+
+int cut_force_at(vec3 world)
+{
+  int force = -1;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (cutter_operation(i) != CUT_HIDE) {
+      force = cut_fold(force, i, cutter_contains(i, world));
+    }
+  }
+  return force;
+}
+
+bool cut_combine(bool inside, int force)
+{
+  return force < 0 ? inside : force == INSIDE;
+}
+
+/* Unit world normal of cutter i's surface at a world point on it. */
+vec3 cutter_normal(int i, vec3 world)
+{
+  mat4 m = frame.cutter_matrix[i];
+  vec3 q = (m * vec4(world, 1.0)).xyz;
+  int shape = int(frame.cutter_params[i].x);
+  vec3 n = vec3(0.0, 0.0, 1.0);
+  if (shape == CUTTER_SPHERE) {
+    n = q;
+  }
+  else if (shape == CUTTER_CYLINDER) {
+    n = abs(q.z) > length(q.xy) ? vec3(0.0, 0.0, sign(q.z)) : vec3(q.xy, 0.0);
+  }
+  else if (shape == CUTTER_BOX) {
+    vec3 a = abs(q);
+    n = a.x >= a.y && a.x >= a.z ? vec3(sign(q.x), 0.0, 0.0) :
+        (a.y >= a.z ? vec3(0.0, sign(q.y), 0.0) : vec3(0.0, 0.0, sign(q.z)));
+  }
+  return normalize(transpose(mat3(m)) * n);
+}
+
+#ifdef CUTTER_EVENTS
+/* The cutters along one camera ray, between the march's events. */
+struct Cuts {
+  float t_end;       /* no event after this (the visible interval's end) */
+  float t_next;      /* the next event: a hole's start, an INSIDE cutter's end, a cap; NO_HIT: none */
+  float t_cap;       /* a cap to draw, NO_HIT: none */
+  int cap_cutter;
+  int force;         /* the INSIDE cutters' say on the region until the next event */
+};
+
+/* Past the holes t lies in, one after another: where the kept part resumes; last: the cutter whose
+ * hole ends there (unchanged where t lies in none). */
+float cut_resume(Ray r, float t, inout int last)
+{
+  int count = cutter_count();
+  for (int pass = 0; pass < count; pass++) {
+    bool moved = false;
+    for (int i = 0; i < count; i++) {
+      if (cutter_makes_holes(i)) {
+        vec2 s = cutter_span(i, r.origin, r.dir);
+        if (s.x <= t && t < s.y) {
+          t = s.y;
+          last = i;
+          moved = true;
+        }
+      }
+    }
+    if (!moved) {
+      break;
+    }
+  }
+  return t;
+}
+
+/* The INSIDE cutters' say on the region just after t on the ray. */
+int cut_force(Ray r, float t)
+{
+  int force = -1;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (cutter_operation(i) != CUT_HIDE) {
+      vec2 s = cutter_span(i, r.origin, r.dir);
+      force = cut_fold(force, i, s.x <= t && t < s.y);
+    }
+  }
+  return force;
+}
+
+/* The first end of an INSIDE cutter's interval or start of a hole after t, up to t_end; else NO_HIT. */
+float cut_next(Ray r, float t, float t_end)
+{
+  float next = NO_HIT;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    bool inside_op = cutter_operation(i) != CUT_HIDE;
+    if (inside_op || cutter_makes_holes(i)) {
+      vec2 s = cutter_span(i, r.origin, r.dir);
+      if (s.x <= s.y) {
+        next = s.x > t ? min(next, s.x) : next;
+        next = inside_op && s.y > t && s.y < CUT_OPEN ? min(next, s.y) : next;
+      }
+    }
+  }
+  return next <= t_end ? next : NO_HIT;
+}
+
+bool cutter_caps(int i)
+{
+  return cutter_operation(i) == CUT_HIDE && frame.cutter_params[i].w > 0.5;
+}
+
+/* The cutters at the march's start (visible: the ray's visible interval, already clipped to what the
+ * interval cutters keep): its start moves past the holes it lies in; a cap waits where the kept part
+ * starts on a capping cutter. */
+void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
+{
+  cut.t_end = visible.y;
+  cut.t_cap = NO_HIT;
+  cut.cap_cutter = -1;
+  vec3 kept = cut_interval_of(r.origin, r.dir);
+  int last = -1;
+  float start = cut_resume(r, visible.x, last);
+  int capper = start > visible.x ? last : (kept.x == visible.x ? int(kept.z) : -1);
+  if (capper >= 0 && cutter_caps(capper) && start <= cut.t_end) {
+    cut.t_cap = start;
+    cut.cap_cutter = capper;
+  }
+  visible.x = start;
+  cut.force = cut_force(r, start);
+  cut.t_next = min(cut.t_cap, cut_next(r, start, cut.t_end));
+}
+
+/* The cut face at t, if the value there is visible in its region's style: opaque, flat shaded with the
+ * cutter's normal, greyscale over its window or the style's colour ramp. */
+bool draw_cap(inout Composite acc, Ray r, float t, int i)
+{
+  vec3 world = r.origin + t * r.dir;
+  vec3 p = r.o_i + t * r.d_i;
+  bool inside = region_inside_at(p, world);
+  Style s = region_style(inside);
+  float v = sample_volume(p);
+  if (!region_visible(inside, s, v)) {
+    return false;
+  }
+  vec4 cap = frame.cutter_cap[i];
+  bool ramp = frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
+  vec3 c = ramp ? ramp_at(s, (v - s.range.x) * s.range.z).rgb : vec3(clamp((v - cap.y) * cap.z, 0.0, 1.0));
+  float shade = 0.25 + 0.75 * abs(dot(cutter_normal(i, world), r.dir));
+  composite_sample(acc, c * shade, 1.0);
+  if (acc.depth == FAR_DEPTH) {
+    acc.depth = view_depth(r, t);
+  }
+  return true;
+}
+
+/* The march's cutter event at cut.t_next: a cap (true where it was drawn: the ray ends), or a hole
+ * (k jumps past it, a cap waits at its far end) or an INSIDE cutter's end (the region changes). */
+bool cut_event(inout Cuts cut, inout Composite acc, Ray r, inout int k, float jit, float step_len)
+{
+  float t = cut.t_next;
+  if (t == cut.t_cap) {
+    cut.t_cap = NO_HIT;
+    if (draw_cap(acc, r, t, cut.cap_cutter)) {
+      return true;
+    }
+    cut.t_next = cut_next(r, t, cut.t_end);
+    return false;
+  }
+  int last = -1;
+  float resume = cut_resume(r, t, last);
+  if (resume > t) {
+    k = max(k, int(ceil((resume - r.t_enter) / step_len - jit)));
+    if (last >= 0 && cutter_caps(last) && resume <= cut.t_end) {
+      cut.t_cap = resume;
+      cut.cap_cutter = last;
+    }
+  }
+  cut.force = cut_force(r, resume);
+  cut.t_next = min(cut.t_cap, cut_next(r, resume, cut.t_end));
+  return false;
+}
+#endif
+#endif

@@ -1,0 +1,291 @@
+"""Cutters: objects that cut a volume open or shape its inside region. The numpy twin of
+gpu_shaders/cutters.glsl, and the geometry the snapshot fits to an object. bpy-free.
+
+A cutter is a unit shape in its own space, which world_to_unit maps world points into: a plane (the
+half-space z < 0 under its local XY plane: the side its +Z axis points to is kept), a box (|x|, |y|,
+|z| <= 1), a sphere (radius 1) or a cylinder (radius 1 about z, |z| <= 1). `invert` swaps the shape
+for everything outside it. What it does:
+- HIDE: the volume in it is not drawn (nor the envelope's surface): a cut;
+- INSIDE: it makes the inside region with the envelope's (or the labels'): the cutters in order, each
+  UNION (the region or it), INTERSECT (the region and it) or DIFFERENCE (the region but not it).
+
+Along a ray (world origin o, unit direction d, t in world units, the march's parameter), a shape is
+one interval of t, [a, b) (a plane's is a half-line, +-FAR at an open end; a > b where the ray misses
+it), found in closed form: no per-sample test. So the part of the ray that every HIDE cutter keeps is
+one interval [lo, hi] (planes, inverted shapes) less the holes [a, b) of the others (a shape the ray
+passes through), and the INSIDE cutters' state changes only at their interval ends. The march (and
+this twin) clips its samples to the interval, jumps over the holes, and re-decides the region at the
+ends (events, as the envelope's crossings are).
+
+A cap is drawn where the kept part of the ray begins on a capping cutter's surface (the interval's
+start, a hole's far end) and the volume's value there is visible in its region's style: opaque, flat
+shaded (0.25 + 0.75 |n . d| with the shape's own normal), greyscale over the cutter's window (low,
+high) or the region style's colour ramp where it has one; the ray ends there.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..constants import (CUT_DIFFERENCE, CUT_HIDE, CUT_INTERSECT, CUT_UNION, CUTTER_BOX, CUTTER_CYLINDER,
+                         CUTTER_PLANE, CUTTER_SPHERE, MAX_CUTTERS)
+
+SHAPES = {"PLANE": CUTTER_PLANE, "BOX": CUTTER_BOX, "SPHERE": CUTTER_SPHERE, "CYLINDER": CUTTER_CYLINDER}
+OPERATIONS = {"UNION": CUT_UNION, "INTERSECT": CUT_INTERSECT, "DIFFERENCE": CUT_DIFFERENCE}
+CAPS = ("NONE", "GREY", "RAMP")
+FAR = 1.0e30          # an open end of an interval (the shader's NO_HIT)
+
+# Object types that have no shape to cut with
+SHAPELESS = frozenset({'VOLUME', 'CAMERA', 'LIGHT', 'SPEAKER', 'LIGHT_PROBE'})
+# Empty display types and the shape they stand for (others: a plane through the empty, normal +Z)
+EMPTY_SHAPES = {"CUBE": "BOX", "SPHERE": "SPHERE", "CIRCLE": "CYLINDER"}
+
+
+@dataclass(frozen=True)
+class Cutter:
+    shape: str                      # a key of SHAPES
+    world_to_unit: np.ndarray       # 4 x 4: world points to the unit shape's space
+    invert: bool = False
+    action: str = "HIDE"            # 'HIDE' or 'INSIDE'
+    combine: str = "UNION"          # with INSIDE: a key of OPERATIONS
+    cap: str = "NONE"               # with HIDE: one of CAPS
+    cap_low: float = 0.0            # the greyscale cap's window, data units
+    cap_high: float = 1.0
+    name: str = ""                  # the object's, for messages
+
+    @property
+    def operation(self):
+        return CUT_HIDE if self.action == "HIDE" else OPERATIONS[self.combine]
+
+    @property
+    def makes_holes(self):
+        """A HIDE cutter whose kept part of a ray may be two pieces (the ray passes through it)."""
+        return self.action == "HIDE" and not self.invert and self.shape != "PLANE"
+
+    @property
+    def caps(self):
+        return self.action == "HIDE" and self.cap != "NONE"
+
+
+def shape_of(object_type, empty_display_type, extents):
+    """The shape an object stands for where its cutter says AUTO: an Empty's by its display (Cube a
+    box, Sphere a sphere, Circle a cylinder, any other a plane), a flat object (its bounding box thinner
+    than 1e-6 of its size along one axis: a plane mesh) a plane, any other object its box."""
+    if object_type == 'EMPTY':
+        return EMPTY_SHAPES.get(empty_display_type, "PLANE")
+    extents = np.abs(np.asarray(extents, np.float64))
+    return "PLANE" if extents.min() <= 1e-6 * max(extents.max(), 1e-30) else "BOX"
+
+
+def fit_box(shape, lo, hi):
+    """unit_to_local (4 x 4): the unit shape fitted to an object's local bounding box [lo, hi]: the
+    box itself, the ellipsoid and the z-axis cylinder inscribed in it; a plane through its centre
+    whose normal is the box's thinnest axis."""
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
+    centre, half = (lo + hi) / 2.0, (hi - lo) / 2.0
+    m = np.eye(4)
+    m[:3, 3] = centre
+    if shape == "PLANE":
+        normal = int(np.argmin(half))
+        axes = [a for a in range(3) if a != normal] + [normal]
+        m[:3, :3] = np.eye(3)[:, axes]       # unit z is the thin axis; scale is irrelevant to a plane
+        return m
+    m[:3, :3] = np.diag(np.maximum(half, 1e-9 * max(half.max(), 1e-30)))
+    return m
+
+
+def fit_empty(size):
+    """unit_to_local of an Empty: the unit shape scaled by its display size (a cube's half edge, a
+    sphere's or a cylinder's radius)."""
+    return np.diag([size, size, size, 1.0]).astype(np.float64)
+
+
+def placement(index_to_world, shape, kind):
+    """(matrix_world, display size) of a new cutter's Empty on a volume (index_to_world, voxel counts
+    shape): at the box's centre, its axes along the box's; a plane through the centre with normal k (the
+    arrow half the box's longest extent); a box, sphere or cylinder half the box across (its scale)."""
+    m = np.asarray(index_to_world, np.float64)
+    n = np.asarray(shape, np.float64)
+    half = m[:3, :3] * (n / 2.0)                      # the box's half extents, world vectors
+    lengths = np.maximum(np.linalg.norm(half, axis=0), 1e-12)
+    placed = np.eye(4)
+    placed[:3, 3] = (m @ np.append((n - 1.0) / 2.0, 1.0))[:3]
+    if kind == "PLANE":
+        placed[:3, :3] = half / lengths
+        return placed, float(lengths.max())
+    placed[:3, :3] = half * 0.5
+    return placed, 1.0
+
+
+def world_to_unit(matrix_world, unit_to_local):
+    """The inverse of matrix_world @ unit_to_local, or None where it is singular (an object scaled to
+    nothing), which cuts nothing."""
+    m = np.asarray(matrix_world, np.float64) @ np.asarray(unit_to_local, np.float64)
+    if not np.all(np.isfinite(m)) or abs(np.linalg.det(m[:3, :3])) < 1e-18:
+        return None
+    inverse = np.linalg.inv(m)
+    return inverse if np.all(np.isfinite(inverse)) else None
+
+
+def _to_unit(cutter, origin, direction):
+    m = np.asarray(cutter.world_to_unit, np.float64)
+    return origin @ m[:3, :3].T + m[:3, 3], direction @ m[:3, :3].T
+
+
+def _slab(o, d):
+    """The t interval where |o + t d| <= 1 along one axis."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ta, tb = (-1.0 - o) / d, (1.0 - o) / d
+    inside = np.abs(o) <= 1.0
+    a = np.where(d == 0.0, np.where(inside, -FAR, FAR), np.minimum(ta, tb))
+    b = np.where(d == 0.0, np.where(inside, FAR, -FAR), np.maximum(ta, tb))
+    return a, b
+
+
+def _quadratic(qa, qb, qc):
+    """The t interval where qa t^2 + 2 qb t + qc <= 0 (qa >= 0): all where qa is 0 and qc <= 0."""
+    disc = qb * qb - qa * qc
+    root = np.sqrt(np.maximum(disc, 0.0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a, b = (-qb - root) / qa, (-qb + root) / qa
+    flat = qa == 0.0
+    a = np.where(flat, np.where(qc <= 0.0, -FAR, FAR), np.where(disc < 0.0, FAR, a))
+    b = np.where(flat, np.where(qc <= 0.0, FAR, -FAR), np.where(disc < 0.0, -FAR, b))
+    return a, b
+
+
+def spans(cutter, origin, direction):
+    """(a, b) arrays of origin's shape less its last axis: each ray's t interval in the cutter's shape
+    (before invert), a > b where the ray misses it, +-FAR at an open end."""
+    o, d = _to_unit(cutter, np.asarray(origin, np.float64), np.asarray(direction, np.float64))
+    if cutter.shape == "PLANE":         # z < 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t0 = -o[..., 2] / d[..., 2]
+        below = o[..., 2] < 0.0
+        dz = d[..., 2]
+        a = np.where(dz > 0.0, -FAR, np.where(dz < 0.0, t0, np.where(below, -FAR, FAR)))
+        b = np.where(dz > 0.0, t0, np.where(dz < 0.0, FAR, np.where(below, FAR, -FAR)))
+        return a, b
+    if cutter.shape == "BOX":
+        a, b = np.full(o.shape[:-1], -FAR), np.full(o.shape[:-1], FAR)
+        for axis in range(3):
+            sa, sb = _slab(o[..., axis], d[..., axis])
+            a, b = np.maximum(a, sa), np.minimum(b, sb)
+        return a, b
+    if cutter.shape == "SPHERE":
+        return _quadratic(np.sum(d * d, -1), np.sum(o * d, -1), np.sum(o * o, -1) - 1.0)
+    if cutter.shape == "CYLINDER":
+        a, b = _quadratic(np.sum(d[..., :2] ** 2, -1), np.sum(o[..., :2] * d[..., :2], -1),
+                          np.sum(o[..., :2] ** 2, -1) - 1.0)
+        sa, sb = _slab(o[..., 2], d[..., 2])
+        return np.maximum(a, sa), np.minimum(b, sb)
+    raise ValueError(f"not a cutter shape: {cutter.shape!r}")
+
+
+def contains(cutter, world):
+    """Whether world points (m, 3) lie in the cutter's shape (before invert)."""
+    q = np.asarray(world, np.float64) @ np.asarray(cutter.world_to_unit)[:3, :3].T + cutter.world_to_unit[:3, 3]
+    if cutter.shape == "PLANE":
+        return q[:, 2] < 0.0
+    if cutter.shape == "BOX":
+        return np.all(np.abs(q) <= 1.0, axis=-1)
+    if cutter.shape == "SPHERE":
+        return np.sum(q * q, -1) <= 1.0
+    return (np.sum(q[:, :2] ** 2, -1) <= 1.0) & (np.abs(q[:, 2]) <= 1.0)
+
+
+def normal(cutter, world):
+    """Unit world normals (m, 3) of the cutter's surface at world points on it (the face of a box or a
+    cylinder the point lies nearest)."""
+    m = np.asarray(cutter.world_to_unit, np.float64)
+    q = np.asarray(world, np.float64) @ m[:3, :3].T + m[:3, 3]
+    if cutter.shape == "PLANE":
+        n = np.broadcast_to([0.0, 0.0, 1.0], q.shape).copy()
+    elif cutter.shape == "SPHERE":
+        n = q.copy()
+    elif cutter.shape == "BOX":
+        axis = np.argmax(np.abs(q), axis=-1)
+        n = np.eye(3)[axis] * np.sign(q[np.arange(len(q)), axis])[:, None]
+    else:
+        radial = np.sqrt(np.sum(q[:, :2] ** 2, -1))
+        on_cap = np.abs(q[:, 2]) > radial
+        n = np.where(on_cap[:, None], np.eye(3)[2] * np.sign(q[:, 2:3]), q * [1.0, 1.0, 0.0])
+    n = n @ m[:3, :3]             # normals go with the inverse transpose of unit -> world
+    return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+
+
+def combine(base_inside, force):
+    """The inside region where the INSIDE cutters force it (force 0 outside, 1 inside), else the
+    envelope's (-1)."""
+    return np.where(force < 0, base_inside, force == 1)
+
+
+class RayCuts:
+    """The cutters along a set of rays (origin, direction: (..., 3) world), as the march sees them:
+    the first MAX_CUTTERS, each ray's interval in each shape."""
+
+    def __init__(self, cutters, origin, direction):
+        self.cutters = tuple(cutters)[:MAX_CUTTERS]
+        self.spans = [spans(c, origin, direction) for c in self.cutters]
+        shape = np.asarray(origin).shape[:-1]
+        self.lo, self.hi = np.full(shape, -np.inf), np.full(shape, np.inf)
+        self.lo_by = np.full(shape, -1)        # the cutter whose kept part starts at lo
+        for i, (c, (a, b)) in enumerate(zip(self.cutters, self.spans)):
+            if c.action != "HIDE" or c.makes_holes:
+                continue
+            if c.invert:                        # keeps [a, b)
+                start, end = a, b
+            else:                               # keeps what is not in [a, b): a half-line, or all
+                start = np.where(a > b, -np.inf, np.where(a <= -FAR, b, -np.inf))
+                end = np.where(a > b, np.inf, np.where(a <= -FAR, np.inf, a))
+            self.lo_by = np.where(start > self.lo, i, self.lo_by)
+            self.lo, self.hi = np.maximum(self.lo, start), np.minimum(self.hi, end)
+
+    def kept(self, rows, t):
+        """Whether the samples at t on the rays of rows are kept by every HIDE cutter."""
+        keep = (t >= self.lo[rows]) & (t <= self.hi[rows])
+        for c, (a, b) in zip(self.cutters, self.spans):
+            if c.makes_holes:
+                keep &= ~((a[rows] <= t) & (t < b[rows]))
+        return keep
+
+    def force(self, rows, t):
+        """The INSIDE cutters' say on the region at t on the rays of rows: -1 none, 0 outside, 1 inside
+        (the last cutter in order that decides wins: the operations applied one after the other)."""
+        force = np.full(np.shape(t), -1)
+        for c, (a, b) in zip(self.cutters, self.spans):
+            if c.action != "INSIDE":
+                continue
+            within = ((a[rows] <= t) & (t < b[rows])) != c.invert
+            if c.combine == "UNION":
+                force = np.where(within, 1, force)
+            elif c.combine == "INTERSECT":
+                force = np.where(within, force, 0)
+            else:
+                force = np.where(within, 0, force)
+        return force
+
+    def cap_candidates(self, t_enter, t_exit):
+        """(t, cutter) arrays (..., n), t ascending and inf where none: where the kept part of each ray
+        begins on a capping cutter's surface within [t_enter, t_exit] (the interval's start, a hole's
+        far end); a cap is drawn at the first whose value is visible."""
+        ts, by = [], []
+        for i, (c, (a, b)) in enumerate(zip(self.cutters, self.spans)):
+            if not c.caps:
+                continue
+            if c.makes_holes:
+                ts.append(np.where(a <= b, b, np.inf))
+            else:
+                ts.append(np.where(self.lo_by == i, self.lo, np.inf))
+            by.append(np.full(t_enter.shape, i))
+        if not ts:
+            return np.full(t_enter.shape + (1,), np.inf), np.full(t_enter.shape + (1,), -1)
+        t, by = np.stack(ts, -1), np.stack(by, -1)
+        rows = np.nonzero(np.ones(t_enter.shape, bool))
+        valid = (t >= t_enter[..., None]) & (t <= t_exit[..., None])
+        for n in range(t.shape[-1]):        # on a cut face that another cutter hides: none
+            column = t[..., n]
+            valid[..., n] &= self.kept(rows, column[rows]).reshape(column.shape) | ~np.isfinite(column)
+        t = np.where(valid, t, np.inf)
+        order = np.argsort(t, axis=-1)
+        return np.take_along_axis(t, order, -1), np.take_along_axis(by, order, -1)
