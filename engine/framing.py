@@ -3,8 +3,10 @@
 What is framed is the visible content: the hull of the macro cells some style can see
 (visible_points, from volume/macro.py's cells), not the grid's box, whose margins of air or of
 values outside the window would leave the subject small in the frame; the whole box where
-nothing is visible. A still (orbit_camera) and a turntable share one distance per orbit; a
-view's own fit (fit_view, fit_ortho) serves Frame Label / Frame Envelope."""
+nothing is visible. A still (orbit_camera) is fitted to its own view, a turntable
+(camera_paths) keeps the distance its widest frame needs; both look at the content's centre,
+and every still of an orbit shares one clip range. A view's own fit with the centre off the
+view axis (fit_view, fit_ortho) serves Frame Label / Frame Envelope."""
 
 import math
 
@@ -37,19 +39,22 @@ def orbit_camera(points, azimuth_deg, elevation_deg, fov_deg, margin=1.05, aspec
     visible content's extent_points, or a box's corners) from an orbit around their box centre.
 
     Azimuth 0 looks from -Y (Blender's front view), 90 from +X; elevation lifts toward +Z. The
-    distance is orbit_distance's over every degree of azimuth (and this one): whole at this aspect,
-    and the same for every azimuth of the orbit. The clip range holds clip_corners (default: the
-    points) from any azimuth."""
+    distance is the least at which this view holds every point inside the frame less the margin
+    (orbit_distance); the clip range holds clip_corners (default: the points) from any azimuth of
+    the orbit at its own distance, so that one clip range serves every camera of the orbit."""
     centre = box_centre(points)
     tan_x, tan_y = frame_tangents(fov_deg, aspect)
-    azimuths = np.append(np.arange(ORBIT_SAMPLES) * 360.0 / ORBIT_SAMPLES, azimuth_deg)
-    distance = orbit_distance(points, centre, elevation_deg, azimuths, tan_x, tan_y, margin)
+    distance = orbit_distance(points, centre, elevation_deg, [azimuth_deg], tan_x, tan_y, margin)
+    around = list(orbit_distances(points, centre, elevation_deg, np.arange(ORBIT_SAMPLES) * 360.0 / ORBIT_SAMPLES,
+                                  tan_x, tan_y, margin))
     rotation = orbit_rotation(azimuth_deg, elevation_deg)
     location = centre + distance * rotation[:, 2]
     cam_to_world = np.eye(4)
     cam_to_world[:3, :3], cam_to_world[:3, 3] = rotation, location
-    clip = sphere_clip(points if clip_corners is None else clip_corners, centre, distance)
-    return location, cam_to_world, clip
+    corners = points if clip_corners is None else clip_corners
+    near = sphere_clip(corners, centre, min(around + [distance]))[0]
+    far = sphere_clip(corners, centre, max(around + [distance]))[1]
+    return location, cam_to_world, (near, far)
 
 
 # -- what to frame: the visible content ------------------------------------------------------------
@@ -112,12 +117,39 @@ def extent_points(mask, bounds):
     return np.concatenate([np.column_stack([x, y, node_bottom[i, j]]), np.column_stack([x, y, node_top[i, j]])])
 
 
-def visible_points(cells, cell_size, shape, intervals):
+VOXEL_HULL_MAX = 1 << 22     # voxels up to which visible_points works from the voxels themselves
+
+
+def visible_points(cells, cell_size, shape, intervals, values=None):
     """Index-space points whose hull holds every sample some style can see: the macro cells whose
     [min, max] meets one of the visible intervals (the cells the march does not skip, so the frame
-    holds all it draws); None when no cell is visible."""
+    holds all it draws); None when no cell is visible. With the values of a volume of at most
+    VOXEL_HULL_MAX voxels, from the voxels instead (sample_visible: a cell of 8 voxels is a large
+    part of a small volume, and its hull would leave the subject small in the frame)."""
+    if values is not None and values.size <= VOXEL_HULL_MAX and min(values.shape) >= 2:
+        return extent_points(sample_visible(values, intervals), [cube_bounds(n) for n in values.shape])
     mask = macro.visible_cells(np.asarray(cells), tuple(intervals))
     return extent_points(mask, [cell_bounds(n, e) for n, e in zip(shape, cell_size)])
+
+
+def sample_visible(values, intervals):
+    """(n - 1) per axis booleans: the unit cubes between 8 voxel centres where a trilinear sample may be
+    visible (their values' [min, max] meets an interval: a sample takes a value in between)."""
+    n = values.shape
+    corners = [values[a:n[0] - 1 + a, b:n[1] - 1 + b, c:n[2] - 1 + c] for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+    lowest, highest = np.minimum.reduce(corners), np.maximum.reduce(corners)
+    drawn = np.zeros(lowest.shape, bool)
+    for low, high in intervals:
+        drawn |= (highest >= low) & (lowest <= high)
+    return drawn
+
+
+def cube_bounds(n):
+    """Boundaries of the n - 1 unit cubes between voxel centres along an axis: cube c spans [c, c + 1];
+    the first reaches to the box face -0.5 and the last to n - 0.5, where samples clamp into them."""
+    bounds = np.arange(n, dtype=np.float64)
+    bounds[0], bounds[-1] = -0.5, n - 0.5
+    return bounds
 
 
 ENVELOPE_SAMPLES = 64     # field samples along the longest side of an envelope's reach (surface_points)
@@ -214,22 +246,42 @@ def orbit_rotation(azimuth_deg, elevation_deg):
     return np.column_stack([right, np.cross(back, right), back])
 
 
+def orbit_rotations(azimuths_deg, elevation_deg):
+    """orbit_rotation for many azimuths at one elevation, (n, 3, 3): right = (cos az, sin az, 0) is
+    the normalised cross product of +Z and the back axis, up = back x right."""
+    azimuths = np.atleast_1d(np.asarray(azimuths_deg, np.float64))
+    if abs(math.sin(math.radians(elevation_deg))) >= 0.999:       # looking straight up or down
+        return np.stack([orbit_rotation(a, elevation_deg) for a in azimuths])
+    az, el = np.radians(azimuths), math.radians(elevation_deg)
+    back = np.stack([np.sin(az) * math.cos(el), -np.cos(az) * math.cos(el), np.full_like(az, math.sin(el))], -1)
+    right = np.stack([np.cos(az), np.sin(az), np.zeros_like(az)], -1)
+    return np.stack([right, np.cross(back, right), back], axis=-1)
+
+
 ORBIT_SAMPLES = 360     # azimuths (one a degree) an orbit's distance is fitted over
 
 
-def orbit_distance(points, centre, elevation_deg, azimuths_deg, tan_x, tan_y, margin=1.05):
-    """The least distance from centre at which a view looking at centre from each of the azimuths
-    (at this elevation) sees every point inside the frame less the margin: one distance for the
-    whole orbit, so a turntable keeps it and stills at any azimuth agree."""
+def orbit_distances(points, centre, elevation_deg, azimuths_deg, tan_x, tan_y, margin=1.05):
+    """For each azimuth, the least distance from centre at which the view looking at centre from it (at
+    this elevation) sees every point inside the frame less the margin: a point at (x, y, z) in the
+    view's axes from centre is inside where z + max(|x| / a_x, |y| / a_y) <= distance, a = tan / margin."""
     rel = np.asarray(points, np.float64) - np.asarray(centre, np.float64)
     ax, ay = tan_x / margin, tan_y / margin
-    distance = 0.0
-    for azimuth in np.atleast_1d(np.asarray(azimuths_deg, np.float64)):
-        x, y, z = (rel @ orbit_rotation(azimuth, elevation_deg)).T
-        distance = max(distance, float(np.max(z + np.maximum(np.abs(x) / ax, np.abs(y) / ay))))
+    azimuths = np.atleast_1d(np.asarray(azimuths_deg, np.float64))
+    out = np.empty(len(azimuths))
+    for start in range(0, len(azimuths), 32):       # (32, points, 3) at a time
+        rotations = orbit_rotations(azimuths[start:start + 32], elevation_deg)
+        view = np.einsum("pk,akj->apj", rel, rotations)
+        fit = view[..., 2] + np.maximum(np.abs(view[..., 0]) / ax, np.abs(view[..., 1]) / ay)
+        out[start:start + 32] = fit.max(axis=1)
     extent = float(np.linalg.norm(np.ptp(rel, axis=0)))
-    return max(distance, 1e-6 * max(extent, 1e-30))
+    return np.maximum(out, 1e-6 * max(extent, 1e-30))
 
+
+def orbit_distance(points, centre, elevation_deg, azimuths_deg, tan_x, tan_y, margin=1.05):
+    """The least distance from centre at which the views from every one of the azimuths hold the points
+    (orbit_distances' largest): one distance for a whole orbit, as a turntable keeps."""
+    return float(orbit_distances(points, centre, elevation_deg, azimuths_deg, tan_x, tan_y, margin).max())
 
 
 def sphere_clip(corners, centre, distance):

@@ -42,7 +42,8 @@ def volume_content(obj, entry, intervals=None):
     if intervals is None:
         intervals = frame.visible_intervals(drawn_styles(obj, entry))
     intervals = tuple((float(low), float(high)) for low, high in intervals)
-    points = framing.visible_points(entry.cells, entry.cell_size, entry.grid.shape, intervals) if intervals else None
+    points = framing.visible_points(entry.cells, entry.cell_size, entry.grid.shape, intervals,
+                                    entry.grid.values) if intervals else None
     return (corners if points is None else framing.to_world(index_to_world, points)), corners, intervals
 
 
