@@ -52,7 +52,8 @@ class MIDA_PT_volume(MidaPanel, bpy.types.Panel):
         layout.prop(context.scene.mida, "texture_format")
         layout.prop(context.scene.mida, "use_jitter")
         row = layout.row(align=True)
-        row.active = context.scene.mida.use_jitter      # without jitter every sample is the same frame
+        # without jitter every sample is the same frame, unless a style's mode is Monte Carlo (Cinematic)
+        row.active = modes.takes_samples((settings.outside, settings.inside), context.scene.mida.use_jitter)
         row.prop(context.scene.mida, "render_samples", text="Render Samples")
         row.prop(context.scene.mida, "viewport_samples", text="Viewport")
         _draw_message(layout, status.note_for(obj.name), 'INFO')
