@@ -5,6 +5,7 @@ Property paths (for scripts and keyframes):
   volume.mida.outside.<style>, volume.mida.inside.<style>
       style = mode, range_low, range_high, base_color, gamma, opacity,
               brightness, brightness_floor, iso_value, absorption, use_ramp, density, anisotropy, max_bounces,
+              surface, surface_specular, surface_shininess,
               ramp (a Texture whose color_ramp is the transfer function: ramp.color_ramp.elements[i].color,
               .position, keyframed on the texture)
   volume.mida.envelope_resolution, envelope_color, envelope_opacity
@@ -139,6 +140,19 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
     max_bounces: IntProperty(
         name="Max Bounces", description="Cinematic: scattering events of a light path at most (1: single "
         "scattering)", default=STYLE_DEFAULTS.max_bounces, min=1, max=1024, soft_max=64, update=_tag_owner)
+    surface: FloatProperty(
+        name="Surface", description="Cinematic: hybrid scattering (Kroes et al. 2012): where the gradient is strong a "
+        "collision scatters by a surface BRDF (Lambert in the ramp's colour plus a Blinn-Phong lobe: Surface Specular, "
+        "Surface Shininess) "
+        "with probability 1 - exp(-25 surface^3 gradient); 0: the phase function everywhere",
+        default=STYLE_DEFAULTS.surface, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
+    surface_specular: FloatProperty(
+        name="Surface Specular", description="Cinematic: the surface BRDF's normalised Blinn-Phong lobe's share of "
+        "the scattered light (the Lambert part, coloured by the ramp, has the rest)",
+        default=STYLE_DEFAULTS.surface_specular, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
+    surface_shininess: FloatProperty(
+        name="Surface Shininess", description="Cinematic: the surface BRDF's specular exponent",
+        default=STYLE_DEFAULTS.surface_shininess, min=1.0, soft_max=256.0, update=_tag_owner)
 
     shade: BoolProperty(
         name="Shading", description="Blinn-Phong shading of the sample colour by the gradient's normal",
@@ -229,13 +243,16 @@ class MIDA_RegionStyle(bpy.types.PropertyGroup):
                            gradient_opacity=self.gradient_opacity, shadow_strength=self.shadow_strength,
                            ao_strength=self.ao_strength, ao_radius=self.ao_radius,
                            density=self.density, anisotropy=self.anisotropy, max_bounces=self.max_bounces,
+                           surface=self.surface, surface_specular=self.surface_specular,
+                           surface_shininess=self.surface_shininess,
                            ramp=self.ramp_points() if uses_ramp else (),
                            tf2d=tuple(r.as_tuple() for r in self.tf2d) if "tf2d" in mode.properties else ())
 
     FIELDS = ("mode", "range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
               "brightness_floor", "iso_value", "absorption", "use_ramp", "ramp", "shade", "light_source", "ambient",
               "diffuse", "specular", "shininess", "gradient_opacity", "shadow_strength", "ao_strength", "ao_radius",
-              "density", "anisotropy", "max_bounces")
+              "density", "anisotropy", "max_bounces", "surface",
+              "surface_specular", "surface_shininess")
 
     def values(self):
         values = {name: getattr(self, name) if name != "base_color" else tuple(self.base_color)

@@ -12,12 +12,13 @@ import numpy as np
 
 from .. import gpu_shaders, modes
 from ..modes import shading as mode_shading
+from ..modes import light_extents
 from ..envelope import field
 from .. import constants
 from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
-from . import envelope_gpu, illumination, meshes, status, volume_bricks, volume_cache
+from . import envelope_gpu, illumination, meshes, status, volume_bricks, volume_cache, world_texture
 
 
 @dataclass
@@ -216,7 +217,8 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         meshes=[mesh_layers, 1.0 if last_pass else 0.0, 1.0, 1.0 if has_meshes else 0.0],
         background=background_rgba(snapshot) if last_pass else (0.0, 0.0, 0.0, 0.0),
         world=[*getattr(snapshot, "background", (0.0, 0.0, 0.0))[:3], 1.0],   # a path tracer's environment
-        strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ()))))
+        strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ())),
+        **light_extents.members(getattr(snapshot, "lights", ()))))
 
 
 _LAYOUT = gpu_shaders.frame_layout()
@@ -310,6 +312,7 @@ def release_textures():
     """Forget the placeholder and lookup-table textures (render_engine.release_gpu_resources)."""
     _placeholders.clear()
     _lut_textures.clear()
+    world_texture.release()
 
 
 def _tf2d_texture(outside, inside):
@@ -445,6 +448,7 @@ class FrameRenderer:
         import gpu
 
         resolved, boxes, volume_textures = self._resolve(snapshot, report_error)
+        world_texture.use(getattr(snapshot, "world_texture", None))
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})
@@ -478,6 +482,9 @@ class FrameRenderer:
             last_pass = number == len(ordered) - 1
             baked = envelope_field(vol) if vol is not None else None
             defines = {**scene_defines, **march_defines(vol, baked)}
+            if world_texture.current() is not None and vol is not None and \
+                    any(modes.of_style(s).traces_ray for s in (vol.outside, vol.inside)):
+                defines["WITH_WORLD_TEXTURE"] = ""      # the World's environment lights the path tracer
             shader = gpu_shaders.get("mida_raymarch", defines)
             if batch is None:       # every variant reads the same vertex input
                 batch = _fullscreen_batch(shader)
@@ -648,6 +655,8 @@ class FrameRenderer:
         shader.uniform_sampler("tf2d_tex", tf2d)
         if "WITH_ILLUMINATION" in defines:
             shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
+        if "WITH_WORLD_TEXTURE" in defines:
+            shader.uniform_sampler("world_tex", world_texture.texture_of(world_texture.current()))
         shader.uniform_sampler("prev_color", previous[0])
         shader.uniform_sampler("prev_depth", previous[1])
         if len(previous) > 2:     # WITH_DENOISE_DATA

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..envelope import field as metaball_field
 from ..reference.style import Light
-from . import envelope_data, meshes, preview, volume_cache
+from . import envelope_data, meshes, preview, volume_cache, world_texture
 
 
 @dataclass
@@ -61,6 +61,7 @@ class Snapshot:
     meshes: list = field(default_factory=list)   # meshes.MeshDraw of the scene's visible meshes
     frame_aspect: float = 1.0           # camera frame width / height
     lights: list = field(default_factory=list)   # reference.style.Light of the scene's visible lights
+    world_texture: object = None        # world_texture.WorldTexture where the World lights by an image, else None
 
 
 def envelope_of(settings, volume_name, depsgraph, final_render=False, volume_obj=None):
@@ -157,6 +158,7 @@ def take(depsgraph, space_view3d=None):
     snap = Snapshot()
     world = scene.world
     snap.background = tuple(world.color) if world is not None else (0.0, 0.0, 0.0)
+    snap.world_texture = world_texture.of_world(world)
     snap.transparent = scene.render.film_transparent
     snap.use_jitter = scene.mida.use_jitter
     snap.texture_format = scene.mida.texture_format
@@ -201,7 +203,8 @@ def take(depsgraph, space_view3d=None):
 
 def scene_light(obj, matrix_world, space_view3d=None):
     """A light object as the shading sees it (evaluated: keyframed lights animate), or None where it
-    is hidden or gives no light. Area lights light as points from their centre."""
+    is hidden or gives no light. Area lights are points from their centre to the shading modes; their
+    half axes (area_u, area_v: the object's scale included) let the path tracer sample their surface."""
     if space_view3d is not None and not obj.original.visible_get(viewport=space_view3d):
         return None
     data = obj.data
@@ -211,9 +214,15 @@ def scene_light(obj, matrix_world, space_view3d=None):
     axis = -matrix[:3, 2]
     direction = axis / max(np.linalg.norm(axis), 1e-30)
     kind = data.type if data.type in ('SUN', 'SPOT') else 'POINT'
+    area = {}
+    if data.type == 'AREA':
+        wide = data.shape in ('RECTANGLE', 'ELLIPSE')
+        area = dict(area_u=tuple(matrix[:3, 0] * 0.5 * data.size),
+                    area_v=tuple(matrix[:3, 1] * 0.5 * (data.size_y if wide else data.size)),
+                    area_disk=data.shape in ('DISK', 'ELLIPSE'))
     return Light(kind, tuple(matrix[:3, 3]), tuple(direction), tuple(data.color), float(data.energy),
                  float(getattr(data, "spot_size", 0.0)), float(getattr(data, "spot_blend", 0.0)),
-                 float(data.angle if kind == 'SUN' else getattr(data, "shadow_soft_size", 0.0)))
+                 float(data.angle if kind == 'SUN' else getattr(data, "shadow_soft_size", 0.0)), **area)
 
 
 def camera_matrices(depsgraph, camera, width, height):

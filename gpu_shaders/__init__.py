@@ -286,6 +286,8 @@ def _mida_raymarch(defines):
         info.sampler(9 + 2 * PEEL_LAYERS + brick, "FLOAT_3D", f"brick{brick}_tex")
     if "WITH_ILLUMINATION" in defines:     # shadows and occlusion (engine/illumination.py): RGBA32F
         info.sampler(9 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "illum_tex")
+    if "WITH_WORLD_TEXTURE" in defines:    # the World's environment map (engine/world_texture.py): RGBA32F lat-long
+        info.sampler(10 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "world_tex")
     if "WITH_DENOISE_DATA" in defines:     # the passes behind's albedo and normal (denoise.glsl)
         info.sampler(10 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_albedo")
         info.sampler(11 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_normal")

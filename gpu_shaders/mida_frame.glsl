@@ -50,5 +50,10 @@ struct MidaFrame {
   vec4 light_pos[MAX_LIGHTS];    /* sun: unit direction towards it, w 0; point, spot: world position, w 1, 2 */
   vec4 light_color[MAX_LIGHTS];  /* colour x energy (sun strength; point, spot power / (4 pi^2)); w: spot cos(half angle) */
   vec4 light_dir[MAX_LIGHTS];    /* spot: unit direction it shines in; w: the blend's width in cos units */
+  vec4 light_shape[MAX_LIGHTS];  /* the path tracer's light extents (modes/light_extents.py members): kind
+                                    (0 sharp, 1 sun cone, 2 sphere, 3 rectangle, 4 ellipse), cos(half angle),
+                                    radius or the area's intensity factor */
+  vec4 light_u[MAX_LIGHTS];      /* area: half axes along the light's x and y (world) */
+  vec4 light_v[MAX_LIGHTS];
   vec4 strokes[MAX_SCREEN_STROKES];  /* frame u, v, radius (frame heights), signed strength */
 };

@@ -51,6 +51,10 @@ class RegionStyle:
     density: float = 1000.0       # cinematic: extinction per world unit at ramp opacity 1 (as DVR's absorption)
     anisotropy: float = 0.0       # cinematic: Henyey-Greenstein g, -1 back .. 0 isotropic .. +1 forward scattering
     max_bounces: int = 4          # cinematic: scattering events of a path at most
+    surface: float = 0.0          # cinematic: Kroes' gradient factor, 0 phase function only .. 1 a surface BRDF
+                                  # wherever the gradient is strong (hybrid scattering)
+    surface_specular: float = 0.2     # cinematic: the surface BRDF's Blinn-Phong share (Lambert's: 1 - it)
+    surface_shininess: float = 24.0   # and the lobe's exponent
 
     @property
     def visible(self):
@@ -99,3 +103,6 @@ class Light:
     spot_blend: float = 0.0
     size: float = 0.0             # its shadows' softness: sun, its angular diameter (radians); point, spot
                                   # and area, its radius (world units)
+    area_u: tuple = ()            # area: half its extent along its local x (world vector); () for the others
+    area_v: tuple = ()            # and along its local y (it shines along -z, the cross product's opposite)
+    area_disk: bool = False       # area: a disk or ellipse within those half axes, not a rectangle

@@ -299,3 +299,260 @@ def test_envelopes_apply_to_every_collision(empty_scene, tmp_path, envelope):
     centre = (slice(H // 2 - 2, H // 2 + 2), slice(W // 2 - 2, W // 2 + 2))
     assert carved[centre][..., 3].mean() < 0.8 * plain[centre][..., 3].mean()
     assert np.array_equal(carved[0, 0], plain[0, 0]) or envelope == "3d"    # the 2D envelope misses the corner
+
+
+def dense_slab_scene(tmp_path, camera_z=5.0, density=200.0, albedo=(0.9, 0.6, 0.3), samples=16, **style):
+    """A dense slab (value 1 over 4 voxels along z, zeros 4 voxels either side: a hard face above and
+    below, its gradient half the range per voxel across the face's voxel) of 24 x 24 voxels of 0.1,
+    centred on the origin, seen along z by an orthographic camera at camera_z that sees its middle.
+    Single scattering; a camera ray collides within the face's voxel (its optical depth is 10). The
+    voxels around the slab hold 0.005, below the range (no medium): the file keeps them (it drops
+    zeros, and the box's clamped edge would then flatten the gradient at the face)."""
+    values = np.full((24, 24, 12), 0.005, np.float32)
+    values[:, :, 4:8] = 1.0
+    path = helpers.write_vdb(tmp_path / "dense.vdb", values, voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.01, high=1.0, mode="cinematic", base_color=albedo, density=density,
+                             max_bounces=1, **style)
+    obj.location = tuple(-0.05 * (n - 1) for n in values.shape)
+    scene = helpers.setup_render(W, H, transparent=True, jitter=True, samples=samples)
+    helpers.add_camera((0.0, 0.0, camera_z), ortho_scale=0.96)
+    return obj, scene
+
+
+def skin_shadow(mu):
+    """E[exp(-tau / mu)] for the optical depth tau ~ Exp(1) of a collision below a face (any profile of
+    the extinction along its normal): the light from a direction of cosine mu reaches it through the
+    medium above it."""
+    return mu / (1.0 + mu)
+
+
+@pytest.mark.parametrize("surface", [0.0, 1.0])
+def test_hybrid_scattering_follows_lambert_where_the_gradient_is_strong(empty_scene, tmp_path, surface):
+    """A dense slab's lit face under a sun at 0 and 60 degrees: with the hybrid fully on (Kroes'
+    probability of surface scattering 1 - exp(-25 x 0.5) at the face) each collision scatters by
+    Lambert's BRDF, albedo x diffuse / pi x E x mu (the cosine law; diffuse = 1 - surface_specular, and a
+    specular lobe of exponent 1 adds (1 - diffuse) (9 / 8 pi) E mu cos(half angle)), times the face's own skin
+    shadow mu / (1 + mu); with it off, by the isotropic phase function, albedo / (4 pi) x E x
+    mu / (1 + mu). The brighter of the two angles changes sides: 1/3 for Lambert, 2/3 for the phase."""
+    albedo, energy, diffuse = np.array((0.9, 0.6, 0.3)), 3.0, 0.75
+    obj, scene = dense_slab_scene(tmp_path, surface=surface, surface_specular=1.0 - diffuse,
+                                  surface_shininess=1.0)
+    sun = add_sun((0.0, 0.0, -1.0), energy)
+    sun.data.angle = 0.0
+    means = []
+    for degrees in (0.0, 60.0):
+        theta = math.radians(degrees)
+        sun.rotation_euler = __import__("mathutils").Vector((math.sin(theta), 0.0, -math.cos(theta))).to_track_quat(
+            '-Z', 'Y').to_euler()
+        mu = math.cos(theta)
+        if surface > 0.0:
+            half = math.cos(theta / 2.0)       # between the normal and the half vector of sun and camera
+            expected = (albedo * diffuse / math.pi + (1.0 - diffuse) * 9.0 / (8.0 * math.pi) * half) * energy * mu * \
+                skin_shadow(mu)
+        else:
+            expected = albedo * twin.phase(-mu, 0.0) * energy * skin_shadow(mu)
+        color, _ = helpers.render_frame()
+        assert color[..., 3].min() > 0.999           # every path collides (opacity 1 - exp(-10) at least)
+        channel_means = []
+        for channel in range(3):
+            mean, error = pixels_mean_and_error(color[..., channel])
+            assert abs(mean - expected[channel]) < 4.0 * error + 1e-6, (degrees, channel, mean, expected, error)
+            assert error < 0.03 * expected[channel]
+            channel_means.append(mean)
+        means.append(channel_means[0])
+    lambert = (albedo[0] * diffuse + (1.0 - diffuse) * 9.0 / 8.0 * math.cos(math.radians(30.0))) / \
+        (albedo[0] * diffuse + (1.0 - diffuse) * 9.0 / 8.0) / 3.0
+    assert abs(means[1] / means[0] - (lambert if surface > 0.0 else 2.0 / 3.0)) < 0.05
+
+
+def test_a_soft_sun_spreads_its_light_over_its_cone(empty_scene, tmp_path):
+    """A sun of angular diameter 2 alpha at the zenith over the dense slab, hybrid on: each direction
+    of its cone (uniform over the solid angle) lights the face by Lambert's law through the skin
+    shadow: albedo x diffuse / pi x E x the mean of mu^2 / (1 + mu) over mu in [cos alpha, 1]."""
+    albedo, energy, diffuse, alpha = np.array((0.9, 0.6, 0.3)), 3.0, 1.0, math.radians(70.0)
+    obj, scene = dense_slab_scene(tmp_path, surface=1.0, surface_specular=0.0)
+    sun = add_sun((0.0, 0.0, -1.0), energy)
+    sun.data.angle = 2.0 * alpha
+    c = math.cos(alpha)
+    antiderivative = lambda m: m * m / 2.0 - m + math.log(1.0 + m)      # of mu^2 / (1 + mu)
+    expected = albedo * diffuse / math.pi * energy * (antiderivative(1.0) - antiderivative(c)) / (1.0 - c)
+    color, _ = helpers.render_frame()
+    for channel in range(3):
+        mean, error = pixels_mean_and_error(color[..., channel])
+        assert abs(mean - expected[channel]) < 4.0 * error, (channel, mean, expected[channel], error)
+        assert error < 0.03 * expected[channel]
+    # against the sharp sun's mu^2 / (1 + mu) at mu = 1: the cone is darker
+    assert color[..., 0].mean() < 0.85 * albedo[0] * diffuse / math.pi * energy * 0.5
+
+
+def add_area_light(location, size, energy, shape='SQUARE'):
+    import bpy
+    data = bpy.data.lights.new("Area", 'AREA')
+    data.energy, data.size, data.shape = energy, size, shape
+    obj = bpy.data.objects.new("Area", data)
+    bpy.context.scene.collection.objects.link(obj)
+    obj.location = location           # it shines along -z
+    return obj
+
+
+@pytest.mark.parametrize("shape", ['SQUARE', 'DISK'])
+def test_an_area_light_lights_by_its_surface(empty_scene, tmp_path, shape):
+    """A square or disk area light of power P and side 1 (diameter 1), 0.5 above the dense slab's face,
+    hybrid on: each pixel's radiance is albedo x diffuse / pi x the integral over the light of its
+    radiance P / (pi^2 A) x cos x cos' / r^2 x the skin shadow, by quadrature over the light at
+    each pixel's point of the face; the pixels' mean matches within its confidence interval. A point
+    light of the same power there lights the face otherwise (more: its light all comes from the zenith)."""
+    albedo, diffuse, power, side, height = np.array((0.9, 0.6, 0.3)), 1.0, 40.0, 1.0, 0.5
+    obj, scene = dense_slab_scene(tmp_path, surface=1.0, surface_specular=0.0, samples=24)
+    face = 0.8 * 0.5 * 0.1 * 0 + 0.2          # the face's voxel: z in [0.15, 0.25]; collisions near its top
+    light = add_area_light((0.0, 0.0, 0.25 + height), side, power, shape)
+    color, _ = helpers.render_frame()
+    # quadrature: the light's surface on a 200 x 200 grid, the face at z = 0.25 - (its mean collision depth,
+    # a few thousandths: the optical depth 10 over the voxel): use 0.25 - 0.005
+    n = 200
+    q = (np.arange(n) + 0.5) / n - 0.5
+    lx, ly = np.meshgrid(q * side, q * side, indexing="ij")
+    inside = np.ones_like(lx, bool) if shape == 'SQUARE' else lx ** 2 + ly ** 2 <= (side / 2) ** 2
+    area = side * side * (1.0 if shape == 'SQUARE' else math.pi / 4)
+    cell = (side / n) ** 2
+    radiance = power / (math.pi ** 2 * area)
+    px = (np.arange(W) + 0.5) / W * 0.96 - 0.48
+    z_face = 0.25 - 0.005
+    expected = []
+    for x in px:
+        for y in px:
+            dx, dy, dz = lx - x, ly - y, 0.25 + height - z_face
+            r2 = dx * dx + dy * dy + dz * dz
+            cos = dz / np.sqrt(r2)
+            expected.append(np.sum(np.where(inside, radiance * cos * cos / r2 * skin_shadow(cos), 0.0)) * cell)
+    expected = albedo * diffuse / math.pi * float(np.mean(expected))
+    for channel in range(3):
+        mean, error = pixels_mean_and_error(color[..., channel])
+        assert abs(mean - expected[channel]) < 4.0 * error + 0.01 * expected[channel], \
+            (channel, mean, expected[channel], error)
+        assert error < 0.03 * expected[channel]
+    import bpy
+    bpy.data.objects.remove(light)
+    point = bpy.data.objects.new("Point", bpy.data.lights.new("Point", 'POINT'))
+    point.data.energy, point.data.shadow_soft_size = power, 0.0
+    bpy.context.scene.collection.objects.link(point)
+    point.location = (0.0, 0.0, 0.25 + height)
+    as_point, _ = helpers.render_frame()
+    assert abs(as_point[..., 0].mean() - color[..., 0].mean()) > 0.1 * color[..., 0].mean()
+
+
+def set_environment(pixels, color=(0.0, 0.0, 0.0), strength=1.0):
+    """A World lit by an Environment Texture of these linear pixels ((h, w, 3), rows from the bottom);
+    its plain colour color."""
+    import bpy
+    world = bpy.data.worlds.new("World")
+    world.color = color
+    tree = world.node_tree
+    background = next(n for n in tree.nodes if n.bl_idname == 'ShaderNodeBackground')
+    background.inputs['Strength'].default_value = strength
+    env = tree.nodes.new('ShaderNodeTexEnvironment')
+    h, w = pixels.shape[:2]
+    image = bpy.data.images.new("Environment", w, h, float_buffer=True)
+    rgba = np.concatenate([pixels, np.ones((h, w, 1))], axis=2).astype(np.float32)
+    image.pixels.foreach_set(rgba.ravel())
+    env.image = image
+    tree.links.new(env.outputs['Color'], background.inputs['Color'])
+    bpy.context.scene.world = world
+    return world
+
+
+def test_a_uniform_environment_texture_is_the_plain_colour(empty_scene, tmp_path):
+    """The white furnace under a uniform environment texture (times its Background strength) gives the
+    frame of the plain World colour of that radiance: the same paths, the same radiance at every
+    texel; both equal the World's radiance within the Monte Carlo error."""
+    world = (0.6, 0.4, 0.25)
+    obj, scene = slab_scene(tmp_path, shape=(16, 16, 16), density=2.0, samples=16, transparent=False,
+                            max_bounces=64, anisotropy=0.3)
+    set_world(world)
+    plain, _ = helpers.render_frame()
+    set_environment(np.ones((8, 16, 3)) * np.array(world) / 2.0, color=world, strength=2.0)
+    from mida_paint.engine import snapshot
+    import bpy
+    assert snapshot.take(bpy.context.evaluated_depsgraph_get()).world_texture is not None
+    textured, _ = helpers.render_frame()
+    assert np.allclose(textured, plain, rtol=1e-5, atol=1e-6)
+    for channel, radiance in enumerate(world):
+        mean, error = pixels_mean_and_error(textured[..., channel])
+        assert abs(mean - radiance) < 4.0 * error, (channel, mean, radiance, error)
+
+
+@pytest.mark.parametrize("side", ["top", "bottom"])
+def test_a_two_colour_environment_lights_each_face_by_its_hemisphere(empty_scene, tmp_path, side):
+    """An environment of colour A above the horizon and B below, the dense slab with the hybrid on,
+    no lights: its top face (seen from above) gathers A over its upper hemisphere through the skin
+    shadow, albedo x diffuse x A x 2 (ln 2 - 1/2); its bottom face (seen from below) B the same way."""
+    top, bottom = np.array((0.9, 0.7, 0.2)), np.array((0.1, 0.3, 0.8))
+    albedo, diffuse = np.array((0.9, 0.6, 0.5)), 1.0
+    obj, scene = dense_slab_scene(tmp_path, camera_z=5.0 if side == "top" else -5.0, albedo=tuple(albedo),
+                                  surface=1.0, surface_specular=0.0, samples=24)
+    pixels = np.empty((8, 16, 3))
+    pixels[:4], pixels[4:] = bottom, top
+    set_environment(pixels)
+    expected = albedo * diffuse * (top if side == "top" else bottom) * 2.0 * (math.log(2.0) - 0.5)
+    color, _ = helpers.render_frame()
+    for channel in range(3):
+        mean, error = pixels_mean_and_error(color[..., channel])
+        assert abs(mean - expected[channel]) < 4.0 * error, (side, channel, mean, expected[channel], error)
+        assert error < 0.03 * expected[channel]
+
+
+def test_gpu_mean_agrees_with_the_twin_with_the_hybrid_and_soft_lights(empty_scene, tmp_path):
+    """As the twin test above, on a steeper volume, with Kroes' hybrid (surface 0.9: a specular lobe and
+    Lambert where the gradient is strong), a soft sun (20 degrees), an area light (a rectangle, turned) and a point light
+    with a radius, two bounces: the chi-square over all pixels and channels and the image means agree."""
+    import bpy
+    from mathutils import Vector
+    from mida_paint.engine import snapshot
+    values = np.clip((smooth_random((16, 16, 16), 5) - 0.5) * 4.0 + 0.5, 0.0, 1.0)   # steep: surfaces
+    path = helpers.write_vdb(tmp_path / "v.vdb", values, voxel_size=(0.1,) * 3)
+    obj = helpers.add_volume(path, low=0.3, high=1.0, mode="cinematic", density=6.0, anisotropy=-0.2,
+                             max_bounces=2, surface=0.9, surface_specular=0.4, surface_shininess=12.0)
+    obj.data.mida.outside.set_ramp(((0.0, 1.0, 0.9, 0.7, 0.0), (0.5, 0.9, 0.5, 0.3, 0.8),
+                                    (1.0, 0.6, 0.8, 1.0, 1.0)))
+    obj.location = (-0.75, -0.75, -0.75)
+    scene = helpers.setup_render(W, H, transparent=True, jitter=True, samples=32)
+    helpers.add_camera((2.4, -2.2, 1.5))
+    sun = add_sun((-0.4, 0.6, -1.0), 2.5, color=(1.0, 0.9, 0.8))
+    sun.data.angle = math.radians(20.0)
+    area = add_area_light((0.0, 0.0, 0.0), 0.8, 60.0, 'RECTANGLE')
+    area.data.size_y = 0.4
+    area.location = (1.2, -0.3, 1.4)
+    area.rotation_euler = (Vector((0.0, 0.0, 0.0)) - area.location).to_track_quat('-Z', 'Y').to_euler()
+    point = bpy.data.objects.new("Point", bpy.data.lights.new("Point", 'POINT'))
+    point.data.energy, point.data.shadow_soft_size, point.data.color = 40.0, 0.3, (0.6, 0.8, 1.0)
+    bpy.context.scene.collection.objects.link(point)
+    point.location = (-1.0, -1.4, 0.2)
+    frames = []
+    for number in (1, 2):
+        scene.frame_set(number)
+        frames.append(helpers.render_frame()[0])
+    gpu = 0.5 * (frames[0] + frames[1])
+    gpu_var = (frames[0] - frames[1]) ** 2 / 4.0
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view, proj = snapshot.camera_matrices(depsgraph, scene.camera, W, H)
+    snap = snapshot.take(depsgraph)
+    assert sorted(bool(light.area_u) for light in snap.lights) == [False, False, True]
+    index_to_world = np.array(obj.matrix_world) @ np.diag([0.1, 0.1, 0.1, 1.0])
+    ref, ref_error = twin.trace(values, index_to_world, obj.data.mida.outside.to_style(), (0.0, 1.0), view, proj,
+                                (W, H), lights=snap.lights, world=(0.0, 0.0, 0.0), samples=160, seed=12)
+    diff2 = (gpu - ref) ** 2
+    total_var = gpu_var + ref_error ** 2
+    chi = diff2[..., :4].sum() / total_var[..., :4].sum()
+    assert 0.7 < chi < 1.35, chi
+    assert ref[..., 3].mean() > 0.3 and ref[..., :3].mean() > 0.05
+    for channel in range(4):
+        mean_diff = (gpu - ref)[..., channel].mean()
+        error = math.sqrt(total_var[..., channel].sum()) / gpu[..., channel].size
+        assert abs(mean_diff) < 4.0 * error, (channel, mean_diff, error)
+    # the hybrid changes the picture: the same scene by the phase function alone differs from a frame
+    # of it by far more than two frames' noise (each frame's variance is twice the mean's, gpu_var)
+    obj.data.mida.outside.surface = 0.0
+    scene.frame_set(1)
+    phase_only, _ = helpers.render_frame()
+    apart = np.sum((phase_only - frames[0])[..., :3] ** 2) / np.sum(4.0 * gpu_var[..., :3])
+    assert apart > 2.0, apart           # 3.1 measured; 1 where they agree

@@ -6,10 +6,14 @@
  * (region_inside_at); a region of another mode holds no medium. Distances are drawn by delta tracking
  * (the camera ray, each bounce) and shadow rays weighed by ratio tracking, both against the majorant of
  * each macro cell (cells_tex's [min, max] through the style's majorant table), so that empty cells cost
- * one step and dense ones do not shorten the steps elsewhere. At each collision: next-event estimation
- * to the scene's lights (sun, point, spot; frame.light_*) and to the World (a uniform environment of
- * radiance frame.world, one phase-sampled direction), then a phase-sampled bounce, up to the style's
- * maximum. A camera ray whose path collides hides what lies behind the collision (its radiance is
+ * one step and dense ones do not shorten the steps elsewhere. At each collision the path scatters by
+ * the phase function or, with the probability of Kroes' hybrid (1 - exp(-25 surface^3 m), m the
+ * gradient's magnitude, fractions of the range per voxel), by a surface BRDF about the gradient's
+ * normal (Lambert in the ramp's colour plus a normalised Blinn-Phong lobe). Then next-event estimation to the
+ * scene's lights (sun, point, spot, area; frame.light_*, a point drawn on each light's extent,
+ * frame.light_shape: soft shadows) and to the World (frame.world, or its environment texture
+ * world_tex with WITH_WORLD_TEXTURE; one direction drawn from the phase function or the cosine lobe),
+ * then a bounce drawn the same way, up to the style's maximum. A camera ray whose path collides hides what lies behind the collision (its radiance is
  * composited there, opacity 1, in the finish); one that passes through lets it show, so the mean over
  * samples is the medium's scattered light plus its transmittance times what lies behind.
  * Random numbers: a PCG stream per pixel, frame and sample (frame.march.w, frame.sampling.x), so that a
@@ -18,6 +22,7 @@
  *   range = (low, high, 1 / (high - low) or 0 when it draws nothing, density)
  *   color = (lowest and highest value where the ramp's opacity may be > 0 (hull), anisotropy g,
  *            maximum scattering events of a path)
+ *   params = (25 surface^3: 0 phase function only, Lambert weight 1 - s, Blinn-Phong weight s, exponent)
  *   frame.<region>_majorant: density x the ramp's largest opacity over each MAJORANT_BINS-th of the range */
 
 #define CINEMATIC_PI 3.14159265358979
@@ -133,11 +138,13 @@ struct CinematicMedium {
   vec3 albedo;
   float g;
   int bounces;
+  vec4 surface;                  /* the style's params: the hybrid's scale, the BRDF's weights */
+  float inv_w;                   /* 1 / (high - low) of the style's range */
 };
 
 CinematicMedium cinematic_medium(vec3 p, vec3 world)
 {
-  CinematicMedium m = CinematicMedium(0.0, vec3(0.0), 0.0, 0);
+  CinematicMedium m = CinematicMedium(0.0, vec3(0.0), 0.0, 0, vec4(0.0), 0.0);
   bool inside = region_inside_at(p, world);
   if (!region_traced(inside)) {
     return m;
@@ -146,7 +153,7 @@ CinematicMedium cinematic_medium(vec3 p, vec3 world)
   float v = sample_volume(p);
   if (cinematic_visible(s, v)) {
     vec4 rgba = ramp_at(s, (v - s.range.x) * s.range.z);
-    m = CinematicMedium(s.range.w * rgba.a, rgba.rgb, s.color.z, int(s.color.w));
+    m = CinematicMedium(s.range.w * rgba.a, rgba.rgb, s.color.z, int(s.color.w), s.params, s.range.z);
   }
   return m;
 }
@@ -216,36 +223,155 @@ float cinematic_transmittance(vec3 world, vec3 dir, float distance, inout uint r
   return T;
 }
 
-/* Next-event estimation at a collision: the scene's lights (irradiance x phase x transmittance) and
- * the World (one direction drawn from the phase function: its weight, phase / pdf, is 1). */
-vec3 cinematic_direct(vec3 world, vec3 dir, float g, inout uint rng)
+/* A unit vector about axis within the cone of cosine cos_max, uniform over its solid angle. */
+vec3 cinematic_cone(vec3 axis, float cos_max, inout uint rng)
+{
+  float cos_t = 1.0 - cinematic_random(rng) * (1.0 - cos_max);
+  float sin_t = sqrt(max(0.0, 1.0 - cos_t * cos_t));
+  float phi = 2.0 * CINEMATIC_PI * cinematic_random(rng);
+  vec3 b1 = normalize(cross(axis, abs(axis.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
+  vec3 b2 = cross(axis, b1);
+  return normalize(cos_t * axis + sin_t * (cos(phi) * b1 + sin(phi) * b2));
+}
+
+/* A point of the unit disk, uniform over its area. */
+vec2 cinematic_disk(inout uint rng)
+{
+  float r = sqrt(cinematic_random(rng));
+  float phi = 2.0 * CINEMATIC_PI * cinematic_random(rng);
+  return r * vec2(cos(phi), sin(phi));
+}
+
+/* Scene light i seen from a world point: the unit direction l towards a point drawn on its extent
+ * (frame.light_shape), the irradiance e it sends there across a surface facing it, and the distance
+ * (NO_HIT for a sun). A sphere light is sampled on its disk facing the point, an area light on its
+ * rectangle or ellipse (its intensity AREA_INTENSITY x the point's along its normal, times the cosine). */
+void cinematic_light(int i, vec3 world, inout uint rng, out vec3 l, out vec3 e, out float distance)
+{
+  vec4 lp = frame.light_pos[i];
+  vec4 lc = frame.light_color[i];
+  vec4 shape = frame.light_shape[i];
+  l = lp.xyz;
+  e = lc.rgb;
+  distance = NO_HIT;
+  if (lp.w < 0.5) {
+    if (shape.x > 0.5) {
+      l = cinematic_cone(l, shape.y, rng);
+    }
+    return;
+  }
+  vec3 target = lp.xyz;
+  if (shape.x > 2.5) {
+    vec2 q = shape.x > 3.5 ? cinematic_disk(rng)
+                           : vec2(2.0 * cinematic_random(rng) - 1.0, 2.0 * cinematic_random(rng) - 1.0);
+    target += q.x * frame.light_u[i].xyz + q.y * frame.light_v[i].xyz;
+  }
+  else if (shape.x > 1.5) {
+    vec3 axis = normalize(lp.xyz - world);
+    vec3 b1 = normalize(cross(axis, abs(axis.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
+    vec2 q = shape.y * cinematic_disk(rng);
+    target += q.x * b1 + q.y * cross(axis, b1);
+  }
+  vec3 to_light = target - world;
+  float d2 = max(dot(to_light, to_light), 1.0e-12);
+  distance = sqrt(d2);
+  l = to_light / distance;
+  e /= d2;
+  if (lp.w > 1.5) {
+    vec4 ld = frame.light_dir[i];
+    e *= smoothstep(0.0, 1.0, (dot(-l, ld.xyz) - lc.w) / ld.w);
+  }
+  if (shape.x > 2.5) {
+    vec3 normal = cross(frame.light_u[i].xyz, frame.light_v[i].xyz);   /* it shines along -normal */
+    e *= shape.y * max(dot(l, normalize(normal)), 0.0);
+  }
+}
+
+/* The World's radiance arriving from direction w (travelling -w): its environment map at the nearest
+ * texel (reference/environment.py's mapping, Cycles' equirectangular), or its colour. */
+vec3 cinematic_world(vec3 w)
+{
+#ifdef WITH_WORLD_TEXTURE
+  ivec2 size = textureSize(world_tex, 0);
+  float u = 0.5 - atan(w.y, w.x) / (2.0 * CINEMATIC_PI);
+  u -= floor(u);
+  float v = 0.5 + asin(clamp(w.z, -1.0, 1.0)) / CINEMATIC_PI;
+  ivec2 texel = min(ivec2(vec2(u, v) * vec2(size)), size - 1);
+  return texelFetch(world_tex, texel, 0).rgb;
+#else
+  return frame.world.rgb;
+#endif
+}
+
+bool cinematic_world_dark()
+{
+#ifdef WITH_WORLD_TEXTURE
+  return false;
+#else
+  return max(frame.world.r, max(frame.world.g, frame.world.b)) <= 0.0;
+#endif
+}
+
+/* The surface BRDF of the hybrid (per steradian) at normal n, towards the viewer v, from the light l:
+ * Lambert (albedo x (1 - s) / pi) plus a normalised Blinn-Phong lobe (s (k + 8) / 8 pi cos^k of the
+ * half vector). k = params: (hybrid scale, 1 - s, s, exponent), s the style's surface_specular. */
+vec3 cinematic_brdf(vec3 n, vec3 v, vec3 l, vec3 albedo, vec4 k)
+{
+  if (dot(n, l) <= 0.0) {
+    return vec3(0.0);
+  }
+  float nh = max(dot(n, normalize(l + v)), 0.0);
+  return albedo * (k.y / CINEMATIC_PI) + vec3(k.z * (k.w + 8.0) / (8.0 * CINEMATIC_PI) * pow(nh, k.w));
+}
+
+/* A direction about n, cosine-distributed (pdf cos / pi). */
+vec3 cinematic_cosine(vec3 n, inout uint rng)
+{
+  vec2 q = cinematic_disk(rng);
+  vec3 b1 = normalize(cross(n, abs(n.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
+  return normalize(q.x * b1 + q.y * cross(n, b1) + sqrt(max(0.0, 1.0 - dot(q, q))) * n);
+}
+
+/* Kroes' hybrid at a collision: whether it scatters by the surface BRDF (probability 1 - exp(-params.x
+ * m), m the gradient's magnitude in fractions of the range per voxel; no draw at all where the style
+ * has no surface part), and the normal, turned towards where the path came from. */
+bool cinematic_surface(CinematicMedium m, vec3 world, vec3 dir, inout uint rng, out vec3 n)
+{
+  n = vec3(0.0);
+  if (m.surface.x <= 0.0) {
+    return false;
+  }
+  vec3 g = index_gradient((frame.world_to_index * vec4(world, 1.0)).xyz);
+  float per_voxel = 0.5 * length(g) * m.inv_w;
+  if (cinematic_random(rng) >= 1.0 - exp(-m.surface.x * per_voxel)) {
+    return false;
+  }
+  n = world_normal(g);
+  n = dot(n, dir) > 0.0 ? -n : n;
+  return dot(n, n) > 0.5;
+}
+
+/* Next-event estimation at a collision: the scene's lights (irradiance x transmittance x the phase
+ * function, or at a surface event the BRDF x the cosine) and the World (one direction drawn from the
+ * phase function, its weight phase / pdf = 1, or cosine-distributed about n, weight pi BRDF). */
+vec3 cinematic_direct(vec3 world, vec3 dir, bool surface, vec3 n, CinematicMedium m, inout uint rng)
 {
   vec3 L = vec3(0.0);
   int count = int(frame.lights.x);
   for (int i = 0; i < count; i++) {
-    vec4 lp = frame.light_pos[i];
-    vec4 lc = frame.light_color[i];
-    vec3 l = lp.xyz;
-    vec3 e = lc.rgb;
-    float distance = NO_HIT;
-    if (lp.w > 0.5) {
-      vec3 to_light = lp.xyz - world;
-      float d2 = max(dot(to_light, to_light), 1.0e-12);
-      distance = sqrt(d2);
-      l = to_light / distance;
-      e /= d2;
-      if (lp.w > 1.5) {
-        vec4 ld = frame.light_dir[i];
-        e *= smoothstep(0.0, 1.0, (dot(-l, ld.xyz) - lc.w) / ld.w);
-      }
-    }
-    if (max(e.r, max(e.g, e.b)) > 0.0) {
-      L += e * cinematic_phase(dot(dir, l), g) * cinematic_transmittance(world, l, distance, rng);
+    vec3 l, e;
+    float distance;
+    cinematic_light(i, world, rng, l, e, distance);
+    vec3 f = surface ? cinematic_brdf(n, -dir, l, m.albedo, m.surface) * max(dot(n, l), 0.0)
+                     : vec3(cinematic_phase(dot(dir, l), m.g));
+    if (max(e.r * f.r, max(e.g * f.g, e.b * f.b)) > 0.0) {
+      L += e * f * cinematic_transmittance(world, l, distance, rng);
     }
   }
-  if (max(frame.world.r, max(frame.world.g, frame.world.b)) > 0.0) {
-    vec3 w = cinematic_scatter(dir, g, rng);
-    L += frame.world.rgb * cinematic_transmittance(world, w, NO_HIT, rng);
+  if (!cinematic_world_dark()) {
+    vec3 w = surface ? cinematic_cosine(n, rng) : cinematic_scatter(dir, m.g, rng);
+    vec3 f = surface ? CINEMATIC_PI * cinematic_brdf(n, -dir, w, m.albedo, m.surface) : vec3(1.0);
+    L += cinematic_world(w) * f * cinematic_transmittance(world, w, NO_HIT, rng);
   }
   return L;
 }
@@ -270,15 +396,30 @@ float cinematic_trace(inout Composite acc, Ray ray, vec2 full_px)
   vec3 beta = vec3(1.0);
   vec3 L = vec3(0.0);
   for (int bounce = 1; bounce <= m.bounces; bounce++) {
-    beta *= m.albedo;
-    if (max(beta.r, max(beta.g, beta.b)) <= 0.0) {
-      break;
+    vec3 n;
+    if (cinematic_surface(m, world, dir, rng, n)) {
+      L += beta * cinematic_direct(world, dir, true, n, m, rng);
+      if (bounce == m.bounces) {
+        break;
+      }
+      vec3 w = cinematic_cosine(n, rng);
+      beta *= CINEMATIC_PI * cinematic_brdf(n, -dir, w, m.albedo, m.surface);
+      dir = w;
+      if (max(beta.r, max(beta.g, beta.b)) <= 0.0) {
+        break;
+      }
     }
-    L += beta * cinematic_direct(world, dir, m.g, rng);
-    if (bounce == m.bounces) {
-      break;
+    else {
+      beta *= m.albedo;
+      if (max(beta.r, max(beta.g, beta.b)) <= 0.0) {
+        break;
+      }
+      L += beta * cinematic_direct(world, dir, false, n, m, rng);
+      if (bounce == m.bounces) {
+        break;
+      }
+      dir = cinematic_scatter(dir, m.g, rng);
     }
-    dir = cinematic_scatter(dir, m.g, rng);
     Ray r = cinematic_ray(world, dir);
     span = visible_interval(r);
     t = span.x;

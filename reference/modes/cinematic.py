@@ -5,7 +5,9 @@ the ramp's colour, Henyey-Greenstein phase), the same next-event estimation (the
 World by one phase-sampled direction) and the same compositing (a camera path that collides hides
 what lies behind), but with numpy's random numbers and one majorant for the whole volume in place
 of the shader's per-cell ones, so that a test of the two against each other checks the majorants too.
-The twin draws one region (the outside style everywhere)."""
+The twin draws one region (the outside style everywhere). Its Kroes hybrid (a surface BRDF where the
+gradient is strong), its lights' extents (a sun's cone, a sphere's disk, an area light's rectangle or
+ellipse) and its World (a colour or a reference.environment map) are the shader's, written anew."""
 
 from dataclasses import dataclass
 import math
@@ -13,7 +15,11 @@ import math
 import numpy as np
 
 from ...volume.sampling import box_interval, trilinear
+from .. import environment
 from .. import ramp as ramp_table
+
+HYBRID_SCALE = 25.0               # P(surface) = 1 - exp(-HYBRID_SCALE surface^3 m), m per voxel of the range
+AREA_INTENSITY = 4.0              # an area light's on-axis intensity over a point's of the same power
 
 
 @dataclass
@@ -26,6 +32,9 @@ class Style:
     g: float
     bounces: int
     table: np.ndarray             # (LUT_SIZE, 4): the ramp at the texel centres
+    surface: float = 0.0          # the hybrid's gradient factor (Kroes' g_f)
+    specular: float = 0.2         # the surface BRDF's normalised Blinn-Phong share (Lambert's: 1 - it)
+    shininess: float = 24.0       # and the lobe's exponent
 
 
 def _hull(table, low, high, density):
@@ -45,7 +54,8 @@ def style(region_style, data_range):
     table = ramp_table.table(s.ramp_points())
     hull = _hull(table, s.low, s.high, s.density)
     inv_w = s.inverse_width() if hull[0] <= hull[1] else 0.0
-    return Style(s.low, s.high, inv_w, s.density, hull, s.anisotropy, max(int(s.max_bounces), 1), table)
+    return Style(s.low, s.high, inv_w, s.density, hull, s.anisotropy, max(int(s.max_bounces), 1), table,
+                 s.surface, s.surface_specular, max(s.surface_shininess, 1.0))
 
 
 def sees(s, lo, hi):
@@ -182,38 +192,152 @@ class Medium:
         return self._track(origin, direction, rng, t_max, True)[3]
 
 
+def _frame(axis):
+    """Two unit vectors completing axis (m, 3) to an orthonormal frame, as the shader builds it."""
+    helper = np.where(np.abs(axis[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    b1 = np.cross(axis, helper)
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    return b1, np.cross(axis, b1)
+
+
+def cone(axis, cos_max, rng):
+    """Directions within the cone of cosine cos_max about axis (m, 3), uniform over its solid angle."""
+    m = len(axis)
+    cos_t = 1.0 - rng.random(m) * (1.0 - cos_max)
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
+    phi = 2.0 * math.pi * rng.random(m)
+    b1, b2 = _frame(axis)
+    out = cos_t[:, None] * axis + sin_t[:, None] * (np.cos(phi)[:, None] * b1 + np.sin(phi)[:, None] * b2)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def disk(m, rng):
+    """(m, 2) points of the unit disk, uniform over its area."""
+    r = np.sqrt(rng.random(m))
+    phi = 2.0 * math.pi * rng.random(m)
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=1)
+
+
+def cosine(normal, rng):
+    """Cosine-distributed directions about normal (m, 3)."""
+    q = disk(len(normal), rng)
+    b1, b2 = _frame(normal)
+    out = q[:, :1] * b1 + q[:, 1:] * b2 + np.sqrt(np.maximum(0.0, 1.0 - np.sum(q * q, axis=1)))[:, None] * normal
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def light_sample(light, world_pos, rng):
+    """(l, e, distance) of a light seen from world_pos (m, 3): the unit direction towards a point
+    drawn on its extent, the irradiance it sends across a surface facing it, the distance (None: a
+    sun). Blender's conventions: a sun's strength is its irradiance, a point's power P gives
+    P / (4 pi^2 d^2), an area light AREA_INTENSITY times that along its normal, with the cosine."""
+    m = len(world_pos)
+    colour = np.asarray(light.color, np.float64) * light.energy
+    if light.kind == 'SUN':
+        l = -np.asarray(light.direction, np.float64) * np.ones((m, 1))
+        if light.size > 0.0:
+            l = cone(l, math.cos(0.5 * min(light.size, math.pi)), rng)
+        return l, colour * np.ones((m, 1)), None
+    target = np.asarray(light.position, np.float64) * np.ones((m, 1))
+    if light.area_u:
+        q = disk(m, rng) if light.area_disk else 2.0 * rng.random((m, 2)) - 1.0
+        target = target + q[:, :1] * np.asarray(light.area_u) + q[:, 1:] * np.asarray(light.area_v)
+    elif light.size > 0.0:
+        axis = target - world_pos
+        axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+        b1, b2 = _frame(axis)
+        q = light.size * disk(m, rng)
+        target = target + q[:, :1] * b1 + q[:, 1:] * b2
+    to_light = target - world_pos
+    distance = np.linalg.norm(to_light, axis=1)
+    l = to_light / distance[:, None]
+    e = colour / (4.0 * math.pi ** 2) / distance[:, None] ** 2
+    if light.kind == 'SPOT':
+        cos_half = math.cos(light.spot_size / 2.0)
+        width = max(light.spot_blend * (1.0 - cos_half), 1e-6)
+        x = np.clip((l @ -np.asarray(light.direction, np.float64) - cos_half) / width, 0.0, 1.0)
+        e = e * (x * x * (3.0 - 2.0 * x))[:, None]
+    if light.area_u:
+        normal = np.cross(light.area_u, light.area_v)
+        e = e * (AREA_INTENSITY * np.maximum(l @ (normal / np.linalg.norm(normal)), 0.0))[:, None]
+    return l, e, distance
+
+
+def world_radiance(world, directions):
+    """The World's radiance from each direction: a colour (3,) or an environment map (h, w, 3)."""
+    world = np.asarray(world, np.float64)
+    if world.ndim == 3:
+        return environment.lookup(world, directions)
+    return world * np.ones((len(directions), 1))
+
+
+def world_dark(world):
+    world = np.asarray(world, np.float64)
+    return world.ndim == 1 and not world.max() > 0.0
+
+
 def direct(med, world_pos, direction, lights, world, rng):
-    """Next-event estimation at collisions: lights (reference.style.Light) and the World's colour."""
+    """Next-event estimation at volume collisions: lights (reference.style.Light) and the World."""
     g = med.s.g
     out = np.zeros((len(world_pos), 3))
     for light in lights:
-        colour = np.asarray(light.color, np.float64) * light.energy
-        if light.kind == 'SUN':
-            l = -np.asarray(light.direction, np.float64) * np.ones((len(world_pos), 1))
-            e = colour * np.ones((len(world_pos), 1))
-            distance = None
-        else:
-            to_light = np.asarray(light.position, np.float64) - world_pos
-            distance = np.linalg.norm(to_light, axis=1)
-            l = to_light / distance[:, None]
-            e = colour / (4.0 * math.pi ** 2) / distance[:, None] ** 2
-            if light.kind == 'SPOT':
-                cos_half = math.cos(light.spot_size / 2.0)
-                width = max(light.spot_blend * (1.0 - cos_half), 1e-6)
-                x = np.clip((l @ -np.asarray(light.direction, np.float64) - cos_half) / width, 0.0, 1.0)
-                e = e * (x * x * (3.0 - 2.0 * x))[:, None]
+        l, e, distance = light_sample(light, world_pos, rng)
         T = med.transmittance(world_pos, l, rng, distance)
         out += e * (phase(np.sum(direction * l, axis=1), g) * T)[:, None]
-    world = np.asarray(world, np.float64)
-    if world.max() > 0.0:
+    if not world_dark(world):
         w = scatter(direction, g, rng)
-        out += world * med.transmittance(world_pos, w, rng)[:, None]
+        out += world_radiance(world, w) * med.transmittance(world_pos, w, rng)[:, None]
     return out
+
+
+def brdf(s, n, v, l, albedo):
+    """The hybrid's surface BRDF (m, 3): Lambert albedo x (1 - specular) / pi plus specular (k + 8) / 8 pi
+    cos^k of the half vector, 0 where l is below the surface."""
+    h = l + v
+    h /= np.linalg.norm(h, axis=1, keepdims=True)
+    nh = np.maximum(np.sum(n * h, axis=1), 0.0)
+    f = albedo * ((1.0 - s.specular) / math.pi) + (s.specular * (s.shininess + 8.0) / (8.0 * math.pi) * nh ** s.shininess)[:, None]
+    return np.where((np.sum(n * l, axis=1) > 0.0)[:, None], f, 0.0)
+
+
+def direct_surface(med, world_pos, v, n, albedo, lights, world, rng):
+    """Next-event estimation at surface events: the lights through the BRDF and the cosine, the World
+    by one cosine-distributed direction."""
+    out = np.zeros((len(world_pos), 3))
+    for light in lights:
+        l, e, distance = light_sample(light, world_pos, rng)
+        f = brdf(med.s, n, v, l, albedo) * np.maximum(np.sum(n * l, axis=1), 0.0)[:, None]
+        out += e * f * med.transmittance(world_pos, l, rng, distance)[:, None]
+    if not world_dark(world):
+        w = cosine(n, rng)
+        out += world_radiance(world, w) * math.pi * brdf(med.s, n, v, w, albedo) * \
+            med.transmittance(world_pos, w, rng)[:, None]
+    return out
+
+
+def surface_events(med, world_pos, direction, rng):
+    """Kroes' hybrid at collisions: which scatter by the BRDF (probability 1 - exp(-HYBRID_SCALE
+    surface^3 m), m the central-difference gradient's magnitude in fractions of the range per voxel)
+    and their normals, turned towards where the paths came from."""
+    s = med.s
+    m = len(world_pos)
+    if s.surface <= 0.0 or m == 0:
+        return np.zeros(m, bool), np.zeros((m, 3))
+    p = world_pos @ med.world_to_index[:3, :3].T + med.world_to_index[:3, 3]
+    g = np.stack([trilinear(med.values, p + e) - trilinear(med.values, p - e) for e in np.eye(3)], axis=1)
+    per_voxel = 0.5 * np.linalg.norm(g, axis=1) * s.inv_w
+    surface = rng.random(m) < 1.0 - np.exp(-HYBRID_SCALE * s.surface ** 3 * per_voxel)
+    n = g @ med.world_to_index[:3, :3]
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(length > 1e-20, n / np.maximum(length, 1e-30), 0.0)
+    n = np.where((np.sum(n * direction, axis=1) > 0.0)[:, None], -n, n)
+    return surface & (length[:, 0] > 1e-20), n
 
 
 def trace(values, index_to_world, region_style, data_range, view, proj, full_size, lights=(), world=(0.0, 0.0, 0.0),
           samples=64, seed=0, rect=None):
     """Monte Carlo estimate of the premultiplied RGBA of each pixel of rect (default: the whole frame)
+    lit by lights (reference.style.Light) and world (a colour, or a reference.environment map (h, w, 3)),
     over `samples` independent paths, without what lies behind (composite it under: C + (1 - A) B),
     and the standard error of the mean of each channel: ((h, w, 4), (h, w, 4))."""
     from ..mida import pixel_rays
@@ -232,11 +356,21 @@ def trace(values, index_to_world, region_style, data_range, view, proj, full_siz
     pos, d, beta = origin[rows] + t[rows, None] * direction[rows], direction[rows], np.ones((rows.size, 3))
     albedo = albedo[rows]
     for bounce in range(1, s.bounces + 1):
-        beta = beta * albedo
-        radiance[rows] += beta * direct(med, pos, d, lights, world, rng)
+        surface, n = surface_events(med, pos, d, rng)
+        vol = ~surface
+        add = np.zeros((rows.size, 3))
+        add[surface] = beta[surface] * direct_surface(med, pos[surface], -d[surface], n[surface], albedo[surface],
+                                                      lights, world, rng)
+        beta[vol] = beta[vol] * albedo[vol]
+        add[vol] = beta[vol] * direct(med, pos[vol], d[vol], lights, world, rng)
+        radiance[rows] += add
         if bounce == s.bounces or rows.size == 0:
             break
-        d = scatter(d, s.g, rng)
+        new_d = np.empty_like(d)
+        new_d[vol] = scatter(d[vol], s.g, rng)
+        new_d[surface] = cosine(n[surface], rng)
+        beta[surface] = beta[surface] * math.pi * brdf(s, n[surface], -d[surface], new_d[surface], albedo[surface])
+        d = new_d
         again, t2, albedo = med.collide(pos, d, rng)
         rows, pos, d, beta, albedo = rows[again], pos[again] + t2[again, None] * d[again], d[again], beta[again], \
             albedo[again]
