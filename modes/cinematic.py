@@ -70,7 +70,7 @@ def draw(layout, style):
 
 
 MODE = Mode(name="cinematic", label="Cinematic", description="Path-traced volume (cinematic rendering): the "
-            "colour ramp as albedo and density, scattering the scene's lights and the World's colour",
+            "colour ramp as albedo and density, scattering the scene's lights and the World",
             properties=("range_low", "range_high", "ramp", "base_color", "density", "anisotropy", "max_bounces",
                         "surface", "surface_specular", "surface_shininess"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, traces_ray=True,
