@@ -67,7 +67,11 @@ SHADOW_LIGHTS = 3
 # is an infinite extinction; this keeps it finite, below a display step after one voxel).
 OPAQUE_TRANSMITTANCE = 1.0 / 1024.0
 
+# Slice planes (MPR: reference/slices.py, gpu_shaders/slices.glsl): the most a volume's pass draws (later
+# ones are ignored).
+MAX_SLICES = 6
+
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
-          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS")
+          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS", "MAX_SLICES")

@@ -11,6 +11,8 @@ Property paths (for scripts and keyframes):
   volume.mida.envelope_resolution, envelope_color, envelope_opacity
   volume.mida.region_source ('ENVELOPE' or 'LABELS': what the inside style draws)
   volume.mida.labels[i].name / color / filepath / show, volume.mida.active_label
+  volume.mida.slices[i].object / show / source / level / window / interpolation / opacity / cut,
+      volume.mida.active_slice (slice planes, MPR: operators/slice_ops.py)
   the envelope: engine.envelope_data.envelope_of(volume_object), a child MetaBall object whose
       data has mida_envelope = True (volume.mida.envelope reads and sets it for scripts)
   scene.mida.texture_format, scene.mida.use_jitter
@@ -297,6 +299,39 @@ class MIDA_Label(bpy.types.PropertyGroup):
                            description="Opacity of the label's colour (from an imported colour table)")
 
 
+def _slice_object_poll(self, obj):
+    return obj.type in {'MESH', 'EMPTY'}
+
+
+class MIDA_Slice(bpy.types.PropertyGroup):
+    """A slice plane (MPR): an object whose rectangle shows the scan's values, blended into the volume at
+    its depth (a plane mesh: its vertices' box in x and y; an Empty: its display size in x and y). It
+    moves and keyframes as the object does; its window, opacity and cut keyframe here."""
+    name: StringProperty(name="Name", default="Slice")
+    object: PointerProperty(type=bpy.types.Object, name="Object", poll=_slice_object_poll, update=_tag_owner,
+                            description="The plane mesh or Empty that places the slice")
+    show: BoolProperty(name="Show", default=True, update=_tag_owner, description="Draw the slice")
+    source: EnumProperty(
+        name="Colours", default='GREY', update=_tag_owner, description="How the slice colours the scan's values",
+        items=[('GREY', "Window", "Greyscale through the window (level and width)"),
+               ('OUTSIDE', "Outside Ramp", "The outside style's colour ramp over its range (greyscale through "
+                "the window where its mode has no ramp)"),
+               ('INSIDE', "Inside Ramp", "The inside style's colour ramp over its range (greyscale through the "
+                "window where its mode has no ramp)")])
+    level: FloatProperty(name="Level", default=0.5, update=_tag_owner,
+                         description="Centre of the greyscale window, data units")
+    window: FloatProperty(name="Window", default=1.0, min=1e-6, update=_tag_owner,
+                          description="Width of the greyscale window, data units")
+    interpolation: EnumProperty(
+        name="Interpolation", default='LINEAR', update=_tag_owner,
+        items=[('LINEAR', "Linear", "Trilinear between the voxels (the renderer's samples)"),
+               ('NEAREST', "Nearest", "The nearest voxel's value: the voxels show as blocks")])
+    opacity: FloatProperty(name="Opacity", default=1.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner,
+                           description="1: opaque, hides what lies behind it")
+    cut: BoolProperty(name="Cut", default=False, update=_tag_owner,
+                      description="Cut the volume away on the camera's side of the slice's plane")
+
+
 class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     grid_name: StringProperty(
         name="Grid", description="Grid to render; empty picks the first scalar grid", update=_tag_owner)
@@ -334,6 +369,8 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
                 "the 3D envelope is not used")])
     labels: CollectionProperty(type=MIDA_Label, name="Labels", description="Segmentation masks of this volume")
     active_label: IntProperty(name="Active Label", default=0, min=-1)
+    slices: CollectionProperty(type=MIDA_Slice, name="Slices", description="Slice planes showing the scan (MPR)")
+    active_slice: IntProperty(name="Active Slice", default=0, min=-1)
 
     # Not a PointerProperty: see engine/envelope_data.py for why nothing points at the envelope.
     @property
@@ -431,7 +468,7 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
         self.layout.prop(self, "navigation_fps", text="Navigation Frame Rate (FPS)")
 
 
-classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_Label, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_SceneSettings)
+classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_Label, MIDA_Slice, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_SceneSettings)
 
 
 def register():

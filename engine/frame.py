@@ -15,7 +15,7 @@ from ..modes import shading as mode_shading
 from ..modes import light_extents
 from ..envelope import field
 from .. import constants
-from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, PEEL_LAYERS
+from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, MAX_SLICES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
 from . import envelope_gpu, illumination, meshes, status, volume_bricks, volume_cache, world_texture
@@ -218,10 +218,61 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         background=background_rgba(snapshot) if last_pass else (0.0, 0.0, 0.0, 0.0),
         world=[*getattr(snapshot, "background", (0.0, 0.0, 0.0))[:3], 1.0],   # a path tracer's environment
         strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ())),
-        **light_extents.members(getattr(snapshot, "lights", ()))))
+        **light_extents.members(getattr(snapshot, "lights", ())),
+        **_slice_members(vol, view)))
 
 
 _LAYOUT = gpu_shaders.frame_layout()
+_SLICE_ROWS = ("slice_x", "slice_y", "slice_z", "slice_style", "slice_flags")
+
+
+def _slice_members(vol, view):
+    """The block's slice members (slices.glsl) of the volume's first MAX_SLICES slices: the rows of
+    each one's world -> rectangle matrix, its window (a ramp source: its style's range, where the
+    style's mode has a ramp; else the greyscale window), opacity, source, flags and the camera's side."""
+    from ..volume import slicing
+    members = {name: np.zeros((MAX_SLICES, 4)) for name in _SLICE_ROWS}
+    drawn = tuple(getattr(vol.draw, "slices", ()))[:MAX_SLICES]
+    ramps = modes.lut_rows(vol.outside, vol.inside) if any(s.source != 'GREY' for s in drawn) else None
+    for i, s in enumerate(drawn):
+        to_plane = slicing.world_to_plane(s.frame)
+        members["slice_x"][i], members["slice_y"][i], members["slice_z"][i] = to_plane[:3]
+        low, high, source = s.low, s.high, 0.0
+        row = {'OUTSIDE': 0, 'INSIDE': 1}.get(s.source)
+        if row is not None and ramps[row].any():
+            style = (vol.outside, vol.inside)[row]
+            low, high, source = style.low, style.high, 1.0 + row
+        members["slice_style"][i] = (low, 1.0 / max(high - low, 1e-30), s.opacity, source)
+        members["slice_flags"][i] = (float(s.nearest), float(s.cut), slicing.camera_side(to_plane, view.view,
+                                                                                         view.proj), 0.0)
+    return dict(slices=[float(len(drawn)), 0.0, 0.0, 0.0], **members)
+
+
+def _cutter_members(vol):
+    """The volume's cutters in the block (gpu_shaders/cutters.glsl): its first MAX_CUTTERS."""
+    from ..reference import cutters as cut
+    found = tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS]
+    matrices = np.zeros((constants.MAX_CUTTERS, 4, 4))
+    params, caps = np.zeros((constants.MAX_CUTTERS, 4)), np.zeros((constants.MAX_CUTTERS, 4))
+    for i, c in enumerate(found):
+        matrices[i] = np.asarray(c.world_to_unit).T          # std140 mat4 is column-major
+        params[i] = [cut.SHAPES[c.shape], float(c.invert), c.operation, cut.CAPS.index(c.cap) if c.caps else 0]
+        width = c.cap_high - c.cap_low
+        caps[i] = [0.0, c.cap_low, 1.0 / width if width > 0 else 0.0, 0.0]
+    ramps = [0.0, 0.0]
+    if any(c.caps and c.cap == "RAMP" for c in found):     # a ramp cap reads the style's ramp where it has one
+        ramps = [float(modes.of_style(s).lut is not None and modes.of_style(s).lut(s) is not None)
+                 for s in (vol.outside, vol.inside)]
+    return dict(cutters=[float(len(found)), *ramps, 0.0], cutter_matrix=matrices, cutter_params=params,
+                cutter_cap=caps)
+
+
+def cutter_defines(vol):
+    """The ray march defines of the volume's cutters: events where some cutter makes holes, shapes the
+    inside region or caps (planes and inverted shapes that only hide clip the rays' intervals)."""
+    found = tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS]
+    return gpu_shaders.cutter_defines(found, any(c.action == "INSIDE" or c.makes_holes or c.caps for c in found))
+
 
 
 def _brick_members(plan, dims):
@@ -266,7 +317,8 @@ def march_defines(vol, baked):
                                         features=modes.features((vol.outside, vol.inside)),
                                         with_labels=baked is None and vol.labels is not None,
                                         bricks=vol.bricks.count if vol.bricks is not None else 1,
-                                        opacity_exponent=march_parameters(vol.index_to_world, vol.draw.sample_rate)[1])
+                                        opacity_exponent=march_parameters(vol.index_to_world, vol.draw.sample_rate)[1],
+                                        with_slices=bool(getattr(vol.draw, "slices", ())))
 
 
 def _depth_order(resolved, view):
@@ -672,7 +724,7 @@ class FrameRenderer:
         crossings are searched along the whole ray)."""
         if vol is None:
             return None
-        if "WITH_SURFACE" in defines:
+        if "WITH_SURFACE" in defines or "WITH_SLICES" in defines:      # slices: anywhere in the box
             dims = np.array(vol.entry.grid.shape, float)
             box = ([-0.5, -0.5, -0.5], dims - 0.5)
         return march_rect(vol.index_to_world, box[0], box[1], view)

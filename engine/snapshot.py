@@ -27,6 +27,20 @@ class VolumeDraw:
     ranges_initialized: bool
     envelope: object = None            # Envelope or None
     labels: tuple = ()                 # absolute paths of the shown labels where they are the inside region
+    slices: tuple = ()                 # SliceDraw of the volume's shown slice planes
+
+
+@dataclass
+class SliceDraw:
+    """A slice plane as the frame draws it (volume/slicing.py: its plane frame, world)."""
+    name: str                           # the slice object's name
+    frame: np.ndarray                   # plane frame F: half axes U, V, unit normal N, centre C
+    source: str                         # 'GREY' (the window), 'OUTSIDE' or 'INSIDE' (that style's ramp)
+    low: float                          # the greyscale window
+    high: float
+    nearest: bool
+    opacity: float
+    cut: bool
 
 
 @dataclass
@@ -197,8 +211,53 @@ def take(depsgraph, space_view3d=None):
             envelope=None if use_labels else envelope_of(settings, obj.original.name, depsgraph, final_render,
                                                          obj.original),
             labels=shown_labels(volume) if use_labels else (),
+            slices=volume_slices(settings, depsgraph, space_view3d),
         ))
+    # a slice's plane mesh places the slice; it is not drawn as a mesh
+    placing = slice_objects()
+    snap.meshes = [m for m in snap.meshes if m.name not in placing]
     return snap
+
+
+def slice_objects():
+    """Names of the objects that place some volume's slices."""
+    return {s.object.name for volume in bpy.data.volumes for s in volume.mida.slices if s.object is not None}
+
+
+def slice_frame(obj):
+    """The plane frame (volume/slicing.py) of a slice's object as it stands: an Empty's square of its
+    display size, a mesh's box in its own x and y; None where it has no area."""
+    from ..volume import slicing
+    if obj.type == 'EMPTY':
+        centre, half = (0.0, 0.0, 0.0), (obj.empty_display_size,) * 2
+    else:
+        centre, half = slicing.rectangle_of_points([tuple(c) for c in obj.bound_box])
+    try:
+        return slicing.plane_frame(np.array(obj.matrix_world, np.float64), centre, half)
+    except slicing.SliceError:
+        return None
+
+
+def volume_slices(settings, depsgraph, space_view3d=None):
+    """The shown slices of a volume's (evaluated) settings whose object the frame shows, placed by the
+    object's evaluated transform (keyframes, parents and constraints move them), in list order; an
+    object scaled to nothing shows none."""
+    found = []
+    for entry in settings.slices:
+        target = entry.object
+        if not entry.show or target is None:
+            continue
+        original = target.original
+        if original.hide_render if space_view3d is None else not original.visible_get(viewport=space_view3d):
+            continue
+        frame = slice_frame(original.evaluated_get(depsgraph))
+        if frame is None:
+            continue
+        half_window = 0.5 * entry.window
+        found.append(SliceDraw(original.name, frame, entry.source, entry.level - half_window,
+                               entry.level + half_window, entry.interpolation == 'NEAREST', entry.opacity,
+                               entry.cut))
+    return tuple(found)
 
 
 def scene_light(obj, matrix_world, space_view3d=None):

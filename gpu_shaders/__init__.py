@@ -198,7 +198,8 @@ def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
     return "\n".join([f"/* the per-ray state of the pass's modes ({', '.join(used)}) */\n{types}",
                       common.replace(STATE_SLOT, members), *(parts[mode][1] for mode in used),
                       region_dispatch(outside_mode, inside_mode), brick_dispatch(bricks),
-                      source("envelope.glsl", "labels.glsl", "layers.glsl", "denoise.glsl", "mida_raymarch.frag")])
+                      source("envelope.glsl", "labels.glsl", "layers.glsl", "denoise.glsl", "slices.glsl",
+                             "mida_raymarch.frag")])
 
 
 def brick_dispatch(bricks):
@@ -213,14 +214,15 @@ def brick_dispatch(bricks):
 
 def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=False, with_surface=False, features=(),
                      with_labels=False, bricks=1, with_screen=False, with_meshes=False, opacity_exponent=1.0,
-                     with_denoise_data=False):
+                     with_denoise_data=False, with_slices=False):
     """The define set of a ray march variant (the key it is compiled and cached by); features: the
     flags the styles' modes need (modes.features: WITH_SHADING, WITH_RAMP); with_labels: the labels
     are the inside region (labels.glsl), in place of the 3D envelope; bricks: the textures the
     volume is split into (volume/bricks.py); with_screen: the 2D envelope has strokes; with_meshes:
     the scene has meshes to composite; opacity_exponent: MIDA's step-size correction (step / voxel
     edge), compiled in where it is not 1; with_denoise_data: it writes the denoising albedo and normal
-    too (denoise.glsl), for a final render whose Denoising passes are on."""
+    too (denoise.glsl), for a final render whose Denoising passes are on; with_slices: the volume has
+    slice planes to draw (slices.glsl)."""
     if with_labels and (with_envelope or with_surface):
         raise ValueError("the inside region is the labels or the 3D envelope, not both")
     if not 1 <= bricks <= MAX_BRICKS:
@@ -243,6 +245,8 @@ def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=Fals
         defines["OPACITY_EXPONENT"] = ""
     if with_denoise_data:
         defines["WITH_DENOISE_DATA"] = ""
+    if with_slices:
+        defines["WITH_SLICES"] = ""
     return defines
 
 

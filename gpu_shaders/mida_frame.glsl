@@ -56,4 +56,10 @@ struct MidaFrame {
   vec4 light_u[MAX_LIGHTS];      /* area: half axes along the light's x and y (world) */
   vec4 light_v[MAX_LIGHTS];
   vec4 strokes[MAX_SCREEN_STROKES];  /* frame u, v, radius (frame heights), signed strength */
+  vec4 slices;            /* x: the slice planes drawn (WITH_SLICES, slices.glsl; engine/frame.py slice_members) */
+  vec4 slice_x[MAX_SLICES];      /* world -> a slice's rectangle coordinates (x, y in [-1, 1] on it) */
+  vec4 slice_y[MAX_SLICES];
+  vec4 slice_z[MAX_SLICES];      /* and the signed world distance from its plane */
+  vec4 slice_style[MAX_SLICES];  /* window low, 1 / width; opacity; source: 0 grey, 1 outside ramp, 2 inside ramp */
+  vec4 slice_flags[MAX_SLICES];  /* nearest voxel (1/0), cut (1/0), the camera's side of the plane (+1, -1, 0 on it) */
 };

@@ -7,6 +7,7 @@
  * envelope in, WITH_SURFACE its surface as well (llvmpipe pays for code in the loop even where
  * it is skipped), WITH_LABELS the labels as the inside region instead of the 3D envelope
  * (labels.glsl), WITH_SCREEN the 2D envelope (strokes), WITH_MESHES the scene's mesh layers,
+ * WITH_SLICES the volume's slice planes (slices.glsl),
  * OUTSIDE_MODE and INSIDE_MODE the regions' modes; WITH_DENOISE_DATA the denoising passes' outputs
  * (denoise.glsl); NO_MARCH leaves the march out (for the pixels
  * whose rays miss what the pass draws: there the march would blend only the mesh layers, which
@@ -19,8 +20,8 @@
  * style sees, skipping the cells the region's style cannot see. It stops at each event (envelope
  * crossing, transparent layer), handles it outside the hot loop, and resumes; between events the
  * region, so the style, is fixed. */
-#if defined(WITH_SURFACE) || defined(WITH_MESHES)
-#define MARCH_EVENTS     /* the march stops at envelope crossings or mesh layers and resumes */
+#if defined(WITH_SURFACE) || defined(WITH_MESHES) || defined(WITH_SLICES)
+#define MARCH_EVENTS     /* the march stops at envelope crossings, mesh layers or slices and resumes */
 #endif
 
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
@@ -37,6 +38,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 
   bool inside = in_screen_envelope;
   float t_cross = NO_HIT;   /* the next envelope crossing */
+#ifdef WITH_SLICES
+  Slices slices = slices_on_ray(ray);     /* slices.glsl: the slice planes this ray meets */
+  visible = slices_cut(visible, ray);     /* and the volume they cut away on the camera's side */
+#endif
 #ifdef WITH_ENVELOPE
   Envelope env;
   t_cross = envelope_begin(env, ray, in_screen_envelope, visible, inside);
@@ -50,6 +55,9 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   {     /* no events: the march runs once (a loop around it cost llvmpipe 3-4% of the frame) */
 #endif
     float t_stop = min(visible.y, min(t_cross, meshes.t_next));
+#ifdef WITH_SLICES
+    t_stop = min(t_stop, slices.t_next);
+#endif
     Style style = region_style(inside);
     ivec3 current_cell = ivec3(-1);
     bool cell_empty = false;
@@ -123,6 +131,15 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
         return;     /* nothing behind can change the pixel, not even the events */
       }
     }
+#ifdef WITH_SLICES
+    /* a slice before the next crossing and layer (they go first where they meet it at one t) */
+    if (is_hit(slices.t_next) && slices.t_next < t_cross && slices.t_next < meshes.t_next) {
+      if (blend_next_slice(acc, slices, ray)) {
+        return;     /* an opaque slice: nothing behind it shows */
+      }
+      continue;
+    }
+#endif
 #ifdef WITH_SURFACE
     if (is_hit(t_cross) && (t_cross <= meshes.t_next || meshes.t_next >= ray.t_exit)) {
       if (env.surface_alpha > 0.0) {

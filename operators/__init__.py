@@ -1,10 +1,10 @@
 """Thin Blender operators; the work is in bpy-free modules and in execute()."""
 
 from . import (volume_ops, envelope_ops, window_presets, import_ops, cli, flythrough_ops, label_ops, composite_ops,
-               view_framing)
+               view_framing, slice_ops)
 
 _modules = (volume_ops, envelope_ops, window_presets, import_ops, cli, flythrough_ops, label_ops, composite_ops,
-            view_framing)
+            view_framing, slice_ops)
 
 
 def register():

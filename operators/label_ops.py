@@ -19,6 +19,7 @@ from ..paint import geometry, pick
 from ..segmentation import envelope_mask, grow as seg_grow, label_io, surface
 from ..volume import colour_tables, safe_write, vdb
 from ..volume.importers import ReadOptions, ScanImportError
+from .click import ClickOnce
 from .view_framing import FrameOperator, FramingError
 from .volume_ops import VolumeOperator, active_volume
 
@@ -402,7 +403,7 @@ def grow_at(volume_obj, location, connectivity='6', use_envelope=True):
                                    color=PALETTE[count % len(PALETTE)])
 
 
-class MIDA_OT_grow_label_pick(VolumeOperator, bpy.types.Operator):
+class MIDA_OT_grow_label_pick(ClickOnce, VolumeOperator, bpy.types.Operator):
     """Click a structure in the 3D view to grow a label from it (Esc or right-click: cancel)"""
     bl_idname = "mida.grow_label_pick"
     bl_label = "Grow Label (click)"
@@ -411,18 +412,7 @@ class MIDA_OT_grow_label_pick(VolumeOperator, bpy.types.Operator):
     connectivity: EnumProperty(name="Connectivity", items=CONNECTIVITY_ITEMS, default='6')
     use_envelope: BoolProperty(name="Inside Envelope", default=True)
 
-    def invoke(self, context, event):
-        context.window.cursor_modal_set('EYEDROPPER')
-        context.window_manager.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
-
-    def modal(self, context, event):
-        if event.type in {'ESC', 'RIGHTMOUSE'}:
-            context.window.cursor_modal_restore()
-            return {'CANCELLED'}
-        if event.type != 'LEFTMOUSE' or event.value != 'PRESS':
-            return {'RUNNING_MODAL'}
-        context.window.cursor_modal_restore()
+    def clicked(self, context, event):
         obj = active_volume(context)
         location = pick_seed(context, obj, event.mouse_x, event.mouse_y)
         if location is None:

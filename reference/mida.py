@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import modes
+from . import slices as slice_planes
 from ..modes import finish_order
 from ..constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 # the runtime's sampling helpers, which the reference samples with (and its users import from here)
@@ -285,9 +286,10 @@ class Regions:
 
 
 class Events:
-    """The surface crossings and transparent mesh layers along the rays, blended in t order."""
+    """The surface crossings, transparent mesh layers and slices (reference/slices.py) along the rays,
+    blended in t order."""
 
-    def __init__(self, acc, rays, regions, envelope, meshes, volume_shape):
+    def __init__(self, acc, rays, regions, envelope, meshes, volume_shape, slices=(), values=None):
         self.acc, self.rays, self.regions, self.envelope = acc, rays, regions, envelope
         shape = rays.t_enter.shape
         self.shape = shape
@@ -297,6 +299,31 @@ class Events:
         self.next_surface = np.zeros(shape, int)
         self.terminated = np.zeros(shape, bool)     # rays stopped early draw no crossing after it
         self.n = np.array(volume_shape, np.float64)
+        self.slices, self.values = list(slices), values
+        self.slice_t = np.stack([slice_planes.hits(s, rays) for s in self.slices]) if self.slices else None
+
+    def next_slice(self):
+        """(h, w) the t of each ray's nearest slice left (inf: none, or the ray stopped), and its number
+        (the lower first where two meet at one t)."""
+        if self.slice_t is None:
+            return np.full(self.shape, np.inf), np.zeros(self.shape, int)
+        number = np.argmin(self.slice_t, axis=0)
+        t = np.take_along_axis(self.slice_t, number[None], 0)[0]
+        return np.where(self.terminated, np.inf, t), number
+
+    def blend_slice(self, rows, number):
+        """The slices the rays of rows reach (number: each one's), under what is in front; a ray stops at
+        an opaque one."""
+        t = self.slice_t[number, rows[0], rows[1]]
+        p = self.rays.o_i[rows] + t[:, None] * self.rays.d_i[rows]
+        rgba = np.zeros((len(t), 4))
+        for i, s in enumerate(self.slices):
+            sel = number == i
+            rgba[sel] = slice_planes.colour(s, self.values, p[sel])
+        self.acc.blend_under(rows, rgba, self.rays.depth(rows, t))
+        self.slice_t[number, rows[0], rows[1]] = np.inf
+        opaque = rgba[:, 3] >= 1.0
+        self.terminated[rows[0][opaque], rows[1][opaque]] = True
 
     def blend_layer(self, rows):
         i = self.next_layer[rows]
@@ -342,9 +369,17 @@ class Events:
             else:
                 l_t = np.full(shape, np.inf)
             s_ok, l_ok = s_t < before, l_t < layers_before
-            take = mask & (s_ok | l_ok)
+            c_t, number = self.next_slice()
+            c_ok = c_t < before
+            take = mask & (s_ok | l_ok | c_ok)
             if not take.any():
                 return
+            # a slice goes after a crossing or layer it ties with (the shader's order)
+            slice_first = take & c_ok & (c_t < np.where(s_ok, s_t, np.inf)) & (c_t < np.where(l_ok, l_t, np.inf))
+            if slice_first.any():
+                rows = np.nonzero(slice_first)
+                self.blend_slice(rows, number[rows])
+                take &= ~slice_first
             surface = take & s_ok & ((s_t <= l_t) | ~l_ok)
             if surface.any():
                 self.draw_surface(np.nonzero(surface))
@@ -355,19 +390,19 @@ class Events:
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None, samples=1):
+                  screen=None, meshes=None, lights=(), labels=None, samples=1, slices=()):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background: the mean
     of samples jittered frames (sample indices 0 .. samples - 1; RGBA averaged, the depth sample
     0's, as engine/progressive.py SampleMean). The arguments are render_sample's."""
     frames = [render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect, step,
                             sample_rate, use_jitter, frame, inside, envelope, screen, meshes, lights, labels,
-                            sample) for sample in range(max(1, samples) if use_jitter else 1)]
+                            sample, slices=slices) for sample in range(max(1, samples) if use_jitter else 1)]
     return np.mean([rgba for rgba, _ in frames], axis=0), frames[0][1]
 
 
 def render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None, sample=0):
+                  screen=None, meshes=None, lights=(), labels=None, sample=0, slices=()):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same); each draws its
@@ -377,7 +412,9 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     sample_rate; the opacity exponent step / voxel_edge then equals 1 / sample_rate. lights: the
     scene's lights (reference.style.Light) for styles lit by them. labels: a mask of the volume's
     shape (the union of the shown labels), the inside region in place of the envelope: a sample is
-    inside where the mask at its nearest voxel exceeds 0.5 (label_lookup).
+    inside where the mask at its nearest voxel exceeds 0.5 (label_lookup). slices: the volume's slice
+    planes (reference/slices.py SliceInput), blended at their depth; the cutting ones leave only the
+    samples behind their planes (slices.cut_interval); a ray ends at an opaque one.
     """
     if labels is not None and envelope is not None:
         raise ValueError("the inside region is the labels or the envelope, not both")
@@ -403,7 +440,8 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     alive = rays.t_enter < rays.t_exit
     label_at = label_lookup(labels) if labels is not None else None
     regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step, label_at)
-    events = Events(acc, rays, regions, envelope, meshes, values.shape)
+    events = Events(acc, rays, regions, envelope, meshes, values.shape, slices, values)
+    cut_lo, cut_hi = slice_planes.cut_interval(slices, rays, view, proj)
 
     k = 0
     while alive.any():
@@ -412,7 +450,8 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
         if not alive.any():
             break
         events.run(t, alive)
-        rows = np.nonzero(alive)
+        alive &= ~events.terminated          # an opaque slice in front of t
+        rows = np.nonzero(alive & (t >= cut_lo) & (t <= cut_hi))
         ti = t[rows]
         p = rays.o_i[rows] + ti[:, None] * rays.d_i[rows]
         is_in = regions.inside(rows, p, ti)

@@ -1,4 +1,4 @@
-from . import panels, animation_panel, labels_panel
+from . import panels, animation_panel, labels_panel, slices_panel
 from ..paint import tool        # the Envelope Brush's tool and panel: the sidebar lists panels in registration order
 
 
@@ -7,9 +7,11 @@ def register():
     tool.register()
     animation_panel.register()
     labels_panel.register()
+    slices_panel.register()
 
 
 def unregister():
+    slices_panel.unregister()
     labels_panel.unregister()
     animation_panel.unregister()
     tool.unregister()
