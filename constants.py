@@ -50,6 +50,10 @@ REACH_UNIT = 2.0 ** 100
 
 # Voxels of a label mask per texel along k (volume/label_bits.py): bits of a float32, exact below 2^24.
 LABEL_BITS = 16
+# Label numbers (1..LABEL_COUNT, 0 none) per texel along k of a label map drawn in its colours
+# (volume/label_bits.py pack_numbers): 8 bits each, the 24 bits a float32 holds exactly.
+LABEL_NUMBERS = 3
+LABEL_COUNT = 255
 
 # The cinematic mode's majorants (modes/cinematic.py): the style's largest extinction over each of
 # MAJORANT_BINS equal parts of its range, MAJORANT_ROWS vec4s a region in the uniform block; a macro
@@ -75,3 +79,4 @@ MAX_SLICES = 6
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
           "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS", "MAX_SLICES")
+SHARED += ("LABEL_NUMBERS", "LABEL_COUNT")     # a label map drawn in its colours (modes/labels.py)

@@ -283,7 +283,8 @@ class MIDA_Label(bpy.types.PropertyGroup):
     operators/label_ops.py grows, extracts and removes them)."""
     name: StringProperty(name="Name", default="Label")
     color: FloatVectorProperty(name="Colour", subtype='COLOR', size=3, min=0.0, max=1.0, default=(0.90, 0.85, 0.70),
-                               description="Colour of the label (its mesh's material)")
+                               update=_tag_owner,
+                               description="Colour of the label: in the Label Colours mode, and its mesh's material")
     filepath: StringProperty(name="File", subtype='FILE_PATH', options={'PATH_SUPPORTS_BLEND_RELATIVE'},
                              description="The label's mask .vdb, relative ('//') where the .blend is saved",
                              update=_tag_owner)
@@ -291,12 +292,14 @@ class MIDA_Label(bpy.types.PropertyGroup):
     range_low: FloatProperty(name="Low", description="Low end of the value range it was grown in")
     range_high: FloatProperty(name="High", description="High end of the value range it was grown in")
     show: BoolProperty(name="Show", default=True, update=_tag_owner,
-                       description="Part of the inside region where the volume's Region is Labels")
+                       description="Part of the inside region where the volume's Region is Labels, and drawn "
+                                   "by the Label Colours mode")
     map_value: IntProperty(name="Map Value", default=0, min=0, max=255, update=_tag_owner,
                            description="0: File is this label's mask; 1-255: this label's number in the label "
                                        "map File (an imported segmentation, docs/segmentation.md)")
     opacity: FloatProperty(name="Opacity", default=1.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner,
-                           description="Opacity of the label's colour (from an imported colour table)")
+                           description="Opacity of the label's surface in the Label Colours mode (an imported "
+                                       "colour table's, else 1)")
 
 
 def _slice_object_poll(self, obj):

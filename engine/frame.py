@@ -40,6 +40,7 @@ class ResolvedVolume:
     inside: object
     labels: object = None     # volume_cache.LabelRegion where the shown labels are the inside region
     bricks: object = None     # volume.bricks.BrickPlan: the textures the voxels are uploaded as
+    label_colours: object = None   # volume_cache.LabelColours where a style draws the labels in their colours
 
 
 def resolve(snapshot, report_error, with_gpu=True):
@@ -62,12 +63,18 @@ def resolve(snapshot, report_error, with_gpu=True):
             if labels.error:
                 report_error(draw.name, labels.error)      # drawn without the labels' region
                 labels = None
+        colours = None
+        if any(modes.of_style(style).draws_labels for style in (outside, inside)):
+            colours = volume_cache.label_colours(entry, getattr(draw, "label_table", ()))
+            if isinstance(colours, str):
+                report_error(draw.name, colours)      # drawn without the labels' colours
+                colours = None
         plan = volume_bricks.plan_for(entry, snapshot.texture_format)
         notes = [n for n in (entry.note, volume_bricks.note(entry, plan, snapshot.texture_format)) if n]
         if notes:
             status.set_note(draw.name, " ".join(notes))
         resolved.append(ResolvedVolume(draw, entry, draw.object_matrix @ entry.grid.index_to_object,
-                                       outside, inside, labels, plan))
+                                       outside, inside, labels, plan, label_colours=colours))
     return resolved
 
 
@@ -96,11 +103,20 @@ def march_parameters(index_to_world, sample_rate):
 
 
 def visible_intervals(styles):
-    """The value intervals (low, high) some of the styles can see, in order."""
-    return tuple((low, high) for style in styles for low, high in modes.of_style(style).visible_intervals(style))
+    """The value intervals (low, high) some of the styles can see, in order (a style that draws the labels
+    in their colours sees the cells near them instead: label_cells)."""
+    return tuple((low, high) for style in styles if not modes.of_style(style).draws_labels
+                 for low, high in modes.of_style(style).visible_intervals(style))
 
 
-def visible_box(entry, dims, styles):
+def label_cells(vol):
+    """(key, bool cells) of the macro cells near a shown label where a style of the volume draws the labels
+    in their colours (Mode.draws_labels), else None."""
+    colours = vol.label_colours
+    return None if colours is None else (colours.cells_key, colours.cells)
+
+
+def visible_box(entry, dims, styles, label_cells=None):
     """Index-space box [lo, hi] of the macro cells some style can see (a value of their [min, max]
     lies in one of its mode's visible intervals); lo > hi when none.
 
@@ -108,18 +124,21 @@ def visible_box(entry, dims, styles):
     to the box faces, as in the shader's cell_of. Remembered on the entry per intervals (every
     frame asks; the mask is 1.9 ms on a 512 x 512 x 61 CT's cells).
     """
-    key = (visible_intervals(styles), tuple(dims))
+    key = (visible_intervals(styles), tuple(dims)) + ((label_cells[0],) if label_cells is not None else ())
     box = entry.visible_boxes.get(key)
     if box is None:
         if len(entry.visible_boxes) >= 16:
             entry.visible_boxes.clear()
-        box = entry.visible_boxes[key] = _visible_box(entry, dims, key[0])
+        box = entry.visible_boxes[key] = _visible_box(entry, dims, key[0],
+                                                      label_cells[1] if label_cells is not None else None)
     return box
 
 
-def _visible_box(entry, dims, intervals):
+def _visible_box(entry, dims, intervals, also_seen=None):
     cells = entry.cells
     mask = macro.visible_cells(cells, intervals)
+    if also_seen is not None:
+        mask = mask | also_seen
     if not mask.any():
         return [1.0, 1.0, 1.0, 0.0], [0.0, 0.0, 0.0, 0.0]
     lo, hi = [], []
@@ -199,7 +218,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
     # samples only where some style sees something; the envelope's crossings (and so its surface)
     # are searched along the whole ray independently of this box
     if box is None:
-        box = visible_box(vol.entry, dims, (vol.outside, vol.inside))
+        box = visible_box(vol.entry, dims, (vol.outside, vol.inside), label_cells(vol))
     world_to_camera, screen, screen_color, screen_flags, strokes = screen_uniforms(
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
@@ -444,7 +463,8 @@ class FrameRenderer:
         for vol in resolve(snapshot, report_error):
             if self._upload(vol, snapshot.texture_format, textures, report_error):
                 resolved.append(vol)
-        boxes = {id(vol): visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside))
+        boxes = {id(vol): visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside),
+                                      label_cells(vol))
                  for vol in resolved}
         held = [(resolved, boxes, textures)]
         weakref.finalize(snapshot, held.clear)
@@ -543,7 +563,8 @@ class FrameRenderer:
             box = None
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]
-                cells = volume_cache.cells_texture(vol.entry, visible_intervals((vol.outside, vol.inside)))
+                cells = volume_cache.cells_texture(vol.entry, visible_intervals((vol.outside, vol.inside)),
+                                                   label_cells(vol))
                 box = boxes[id(vol)]
             else:
                 cells = _placeholder('RG32F', (0.0, 0.0))
@@ -705,6 +726,11 @@ class FrameRenderer:
             shader.uniform_sampler("field_cells_tex", field_cells)
         shader.uniform_sampler("lut_tex", lut)
         shader.uniform_sampler("tf2d_tex", tf2d)
+        if "WITH_LABEL_COLOURS" in defines:     # the label map and its colours (modes/labels.py)
+            numbers, colours = (volume_cache.label_colour_textures(vol.label_colours) if vol.label_colours else
+                                (_placeholder('R32F', (0.0,)), _placeholder('RGBA32F', (0.0,) * 4, (1, 1))))
+            shader.uniform_sampler("label_numbers_tex", numbers)
+            shader.uniform_sampler("label_colours_tex", colours)
         if "WITH_ILLUMINATION" in defines:
             shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
         if "WITH_WORLD_TEXTURE" in defines:

@@ -27,6 +27,7 @@ class VolumeDraw:
     ranges_initialized: bool
     envelope: object = None            # Envelope or None
     labels: tuple = ()                 # absolute paths of the shown labels where they are the inside region
+    label_table: tuple = ()            # segmentation.label_map.LabelEntry of every label, for their colours
     slices: tuple = ()                 # SliceDraw of the volume's shown slice planes
 
 
@@ -166,6 +167,16 @@ def shown_labels(volume):
                  for label in volume.mida.labels if label.show and label.filepath)
 
 
+def label_entries(volume):
+    """The (possibly evaluated) Volume's labels as a label map draws them in their colours (modes/labels.py):
+    segmentation.label_map.LabelEntry of each label with a file, in list order (a map's number in it)."""
+    from ..segmentation.label_io import LabelFile
+    from ..segmentation.label_map import LabelEntry
+    return tuple(LabelEntry(LabelFile(bpy.path.abspath(label.filepath, library=volume.library), label.map_value),
+                            tuple(label.color), float(label.opacity), bool(label.show))
+                 for label in volume.mida.labels if label.filepath)
+
+
 def take(depsgraph, space_view3d=None):
     """Snapshot of the depsgraph; space_view3d restricts to what that viewport shows."""
     scene = depsgraph.scene
@@ -211,6 +222,7 @@ def take(depsgraph, space_view3d=None):
             envelope=None if use_labels else envelope_of(settings, obj.original.name, depsgraph, final_render,
                                                          obj.original),
             labels=shown_labels(volume) if use_labels else (),
+            label_table=label_entries(volume),
             slices=volume_slices(settings, depsgraph, space_view3d),
         ))
     # a slice's plane mesh places the slice; it is not drawn as a mesh

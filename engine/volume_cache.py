@@ -242,21 +242,24 @@ def texture(entry, fmt):
     return tex
 
 
-def cells_texture(entry, visible_intervals=()):
+def cells_texture(entry, visible_intervals=(), label_cells=None):
     """The entry's macro cells as an RG32F 3D texture for the march, for the value intervals
     (low, high) that the pass's styles can see: a cell some style may see holds its [min, max];
     a cell none sees holds (+inf, -(reach + 1) * REACH_UNIT) with its empty reach
     (macro.empty_reach), which every style's test finds empty and march_common.glsl's
     cell_reach decodes (the reach in the cell's own texel: no second lookup, and an RG texel
     costs the march less than an RGBA one). No intervals: [min, max] everywhere. Uploaded again
-    only when the intervals change; needs a GPU context."""
-    key = tuple(visible_intervals)
+    only when the intervals change; needs a GPU context. label_cells: (key, bool cells) that a style
+    drawing the labels in their colours sees besides (LabelColours.cells_key, .cells)."""
+    key = tuple(visible_intervals) if label_cells is None else (tuple(visible_intervals), label_cells[0])
     if entry.cells_texture is None or entry.cells_texture_key != key:
         import gpu
         ci, cj, ck, _ = entry.cells.shape
         data = entry.cells.copy()
         if key:
-            seen = macro.visible_cells(entry.cells, key, widen=True)
+            seen = macro.visible_cells(entry.cells, visible_intervals, widen=True)
+            if label_cells is not None:
+                seen |= label_cells[1]
             reach = macro.empty_reach(seen)
             data[~seen, 0] = np.inf
             data[~seen, 1] = -(reach[~seen] + 1.0) * REACH_UNIT
@@ -331,6 +334,87 @@ def label_textures(region):
     return region.texture, region.cells_texture
 
 
+@dataclass
+class LabelMap:
+    """A volume's labels as one label map (segmentation/label_map.py), for drawing them in their colours."""
+    key: tuple
+    numbers: np.ndarray = None                      # uint8, the volume's shape
+    error: str = ""
+    texture: object = None                          # R32F, LABEL_NUMBERS numbers a texel (label_bits)
+    shown_cells: dict = field(default_factory=dict)   # colour table bytes -> its shown cells
+
+
+@dataclass
+class LabelColours:
+    """A label map as one frame draws it: the map, its colour table and the macro cells of its shown labels."""
+    map: LabelMap
+    table: np.ndarray                               # (LABEL_COUNT + 1, 4) float32
+    cells: np.ndarray                               # bool, the entry's cells
+    cells_key: tuple
+
+    @property
+    def numbers(self):                              # what the numpy twin reads (reference/modes/labels.py)
+        return self.map.numbers
+
+
+_label_maps = {}
+_colour_textures = {}
+
+
+def label_colours(entry, entries):
+    """The cached label map of a volume's label list (segmentation.label_map.LabelEntry, in list order)
+    on its voxels with the entries' colours, or a string saying why it cannot be drawn. Read on first
+    use and again when a file, its number or the list's order changes (not for colours or shown
+    flags); the shown cells are kept per colour table. Never raises."""
+    from ..segmentation import label_map
+    key = (entry.key, tuple((os.path.normpath(e.file), _mtime(e.file), getattr(e.file, "value", 0)) for e in entries))
+    with _lock:
+        found = _label_maps.get(key)
+        if found is None:
+            found = LabelMap(key)
+            try:
+                found.numbers = label_map.read_numbers(bundled_openvdb(), list(entries), entry.grid.shape,
+                                                       entry.grid.index_to_object)
+            except vdb.VolumeLoadError as exc:
+                found.error = str(exc)
+            except MemoryError:
+                found.error = "not enough memory to read the labels"
+            for old in [k for k in _label_maps if k[0] == entry.key]:
+                del _label_maps[old]        # one map per volume
+            _label_maps[key] = found
+        if found.error:
+            return found.error
+        table = label_map.colour_table(list(entries))
+        table_key = table.tobytes()
+        cells = found.shown_cells.get(table_key)
+        if cells is None:
+            if len(found.shown_cells) >= 8:
+                found.shown_cells.clear()
+            cells = found.shown_cells[table_key] = label_map.shown_cells(found.numbers, table, entry.cell_size)
+        return LabelColours(found, table, cells, (key, hash(table_key)))
+
+
+def label_colour_textures(colours):
+    """(numbers, colour table) textures of a LabelColours: the map's R32F 3D texture (made once a map) and
+    the table's RGBA32F (LABEL_COUNT + 1) x 1 texture (one a table); needs a GPU context."""
+    import gpu
+    found = colours.map
+    if found.texture is None:
+        packed = label_bits.pack_numbers(found.numbers)
+        ni, nj, nt = packed.shape
+        found.texture = gpu.types.GPUTexture((nt, nj, ni), format='R32F',
+                                             data=gpu.types.Buffer('FLOAT', packed.size, packed.ravel()))
+    table_key = colours.cells_key[1]
+    table = _colour_textures.get(table_key)
+    if table is None:
+        if len(_colour_textures) >= 8:
+            _colour_textures.clear()
+        table = _colour_textures[table_key] = gpu.types.GPUTexture(
+            (colours.table.shape[0], 1), format='RGBA32F',
+            data=gpu.types.Buffer('FLOAT', colours.table.size, colours.table.ravel()))
+    return found.texture, table
+
+
 def retain(keys):
     """Free every entry whose key is not in keys (called inside a GPU context)."""
     with _lock:
@@ -338,6 +422,8 @@ def retain(keys):
             del _entries[key]
         for key in [k for k in _label_regions if k[0] not in keys]:
             del _label_regions[key]
+        for key in [k for k in _label_maps if k[0] not in keys]:
+            del _label_maps[key]
         _last_retained.clear()
         _last_retained.update(keys)
         _final_rendered.intersection_update(keys)
@@ -362,5 +448,7 @@ def clear():
     with _lock:
         _entries.clear()
         _label_regions.clear()
+        _label_maps.clear()
+        _colour_textures.clear()
         _last_retained.clear()
         _final_rendered.clear()

@@ -295,6 +295,9 @@ def _mida_raymarch(defines):
     if "WITH_DENOISE_DATA" in defines:     # the passes behind's albedo and normal (denoise.glsl)
         info.sampler(10 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_albedo")
         info.sampler(11 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_normal")
+    if "WITH_LABEL_COLOURS" in defines:    # a label map in its colours (modes/labels.py): numbers, colour table
+        info.sampler(13 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "label_numbers_tex")
+        info.sampler(14 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "label_colours_tex")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")

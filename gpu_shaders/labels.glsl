@@ -1,18 +1,37 @@
 /* Labels as the inside region (WITH_LABELS; volume.mida.region_source 'LABELS'): a sample is inside
- * where the union of the shown labels' masks is set, `mask > 0.5` at the nearest voxel (texelFetch:
- * the same voxel the numpy twin, reference/mida.py Regions, reads), or inside the 2D screen
- * envelope. label_tex is that mask over the volume's index space, LABEL_BITS voxels a texel along k
+ * where the union of the shown labels' masks, interpolated trilinearly, exceeds 0.5 (its 0.5
+ * isosurface: a smooth boundary half-way between set and clear voxels, not the nearest voxel's
+ * staircase; the numpy twin is reference/labels.py union_lookup), or inside the 2D screen envelope.
+ * label_tex is that mask over the volume's index space, LABEL_BITS voxels a texel along k
  * (volume/label_bits.py, R32F texels holding the bits' sum), label_cells_tex its
- * macro cells' [min, max] (volume/macro.py): a cell is wholly inside, wholly outside, or straddles
- * the label's boundary, and only a straddling cell's samples look the mask up (the 3D envelope's
- * PER_SAMPLE_REGIONS, with the mask in place of the field). */
+ * macro cells' [min, max] (volume/macro.py, the voxels a sample of the cell reads): a cell is wholly
+ * inside, wholly outside, or straddles the label's boundary, and only a straddling cell's samples look
+ * the mask up (the 3D envelope's PER_SAMPLE_REGIONS, with the mask in place of the field). */
 
 #ifdef WITH_LABELS
-bool label_at(vec3 p)
+bool label_bit(ivec3 v)
 {
-  ivec3 v = ivec3(floor(clamp(p, vec3(0.0), frame.dims.xyz - 1.0) + 0.5));
   uint bits = uint(texelFetch(label_tex, ivec3(v.z / LABEL_BITS, v.y, v.x), 0).r);
   return ((bits >> uint(v.z % LABEL_BITS)) & 1u) != 0u;
+}
+
+/* The mask's trilinear interpolation at p (clamped to the box, as sample_volume clamps) > 0.5:
+ * corner c = 4 di + 2 dj + dk of the voxels around p, in reference/labels.py's order. */
+bool label_at(vec3 p)
+{
+  vec3 n = frame.dims.xyz;
+  p = clamp(p, vec3(0.0), n - 1.0);
+  vec3 b = floor(p);
+  vec3 f = p - b;
+  ivec3 lo = ivec3(b);
+  ivec3 hi = min(lo + 1, ivec3(n) - 1);
+  float sum = 0.0;
+  for (int c = 0; c < 8; c++) {
+    bvec3 upper = bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
+    vec3 t = mix(1.0 - f, f, upper);
+    sum += label_bit(lo + ivec3(upper) * (hi - lo)) ? t.x * t.y * t.z : 0.0;
+  }
+  return sum > 0.5;
 }
 
 /* OUTSIDE, INSIDE, or STRADDLE where the cell holds voxels on both sides of the label's boundary. */

@@ -16,7 +16,7 @@ from typing import Callable
 
 from .shading import Shading
 
-NAMES = ("mida", "dvr", "dvr2d", "mip", "minip", "iso", "cinematic", "hidden")          # the registered modes, in the order the UI lists them
+NAMES = ("mida", "dvr", "dvr2d", "mip", "minip", "iso", "cinematic", "labels", "hidden")          # the registered modes, in the order the UI lists them
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,10 @@ class Mode:
                                  # takes render_samples and the viewport viewport_samples of them whatever
                                  # use_jitter (takes_samples); its GLSL's <name>_albedo(s, v) gives the
                                  # Denoising Albedo at a collision (engine/passes.py)
+    draws_labels: bool = False   # its samples' colours come from the volume's label map (modes/labels.py): the
+                                 # frame reads the map and binds its textures, and the macro cells it sees are
+                                 # those near a shown label, not those of its visible intervals
+                                 # (engine/frame.py label_cells)
     initial_state: Callable = None   # (MIDA_RegionStyle, (low, high) its visible range) -> {property: value}: what
                                      # a style chosen for this mode gets where it lacks it (props' update of the
                                      # mode; DVR 2D: one rectangle over the range, without which it draws nothing)

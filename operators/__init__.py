@@ -5,6 +5,8 @@ from . import (volume_ops, envelope_ops, window_presets, import_ops, cli, flythr
 
 _modules = (volume_ops, envelope_ops, window_presets, import_ops, cli, flythrough_ops, label_ops, composite_ops,
             view_framing, slice_ops)
+from . import label_display_ops
+_modules += (label_display_ops,)
 
 
 def register():

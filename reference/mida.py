@@ -14,6 +14,7 @@ import numpy as np
 
 from . import modes
 from . import slices as slice_planes
+from . import labels as smooth_labels
 from ..modes import finish_order
 from ..constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
 # the runtime's sampling helpers, which the reference samples with (and its users import from here)
@@ -245,7 +246,8 @@ class Samples:
 
 def label_lookup(labels):
     """label(p) for index-space positions p (m, 3): the mask at the nearest voxel (clamped), > 0.5,
-    as gpu_shaders/labels.glsl reads it."""
+    as the illumination volume's medium reads it (illumination_extinction.comp; the march's region is
+    the smooth one, reference/labels.py union_lookup)."""
     mask = np.asarray(labels, np.float64)
     top = np.array(mask.shape) - 1
 
@@ -412,7 +414,7 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     sample_rate; the opacity exponent step / voxel_edge then equals 1 / sample_rate. lights: the
     scene's lights (reference.style.Light) for styles lit by them. labels: a mask of the volume's
     shape (the union of the shown labels), the inside region in place of the envelope: a sample is
-    inside where the mask at its nearest voxel exceeds 0.5 (label_lookup). slices: the volume's slice
+    inside where the mask's trilinear interpolation exceeds 0.5 (reference/labels.py union_lookup). slices: the volume's slice
     planes (reference/slices.py SliceInput), blended at their depth; the cutting ones leave only the
     samples behind their planes (slices.cut_interval); a ray ends at an opaque one.
     """
@@ -438,7 +440,7 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     acc = Composite.empty(shape, {name: twin for name, twin, _ in drawn})
     stops = [twin.stops_on_opacity(s) for _, twin, s in drawn]
     alive = rays.t_enter < rays.t_exit
-    label_at = label_lookup(labels) if labels is not None else None
+    label_at = smooth_labels.union_lookup(labels) if labels is not None else None
     regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step, label_at)
     events = Events(acc, rays, regions, envelope, meshes, values.shape, slices, values)
     cut_lo, cut_hi = slice_planes.cut_interval(slices, rays, view, proj)

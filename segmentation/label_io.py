@@ -55,19 +55,29 @@ def read_label(openvdb, path, shape, index_to_object, value=0):
 def read_labels(openvdb, path, shape, index_to_object, values=(0,)):
     """The union of labels `values` of one file on the scan's voxels (0: the file is a mask)."""
     values = sorted(set(int(v) for v in values))
-    grid = vdb.read_dense(openvdb, path, GRID_NAME if values == [0] else MAP_GRID_NAME)
+    mask = np.zeros(tuple(shape), bool)
+    placed = read_placed(openvdb, path, shape, index_to_object, GRID_NAME if values == [0] else MAP_GRID_NAME)
+    if placed is not None:
+        mask[placed[0]] = _inside(placed[1], values)
+    return mask
+
+
+def read_placed(openvdb, path, shape, index_to_object, grid_name):
+    """(the scan's voxels it covers, as a tuple of slices; its values there) of a label file's grid, or
+    None where it covers none. Raises vdb.VolumeLoadError when the file is missing, unreadable or does
+    not line up with the scan's voxels."""
+    grid = vdb.read_dense(openvdb, path, grid_name)
     relative = np.linalg.inv(np.asarray(index_to_object, np.float64)) @ grid.index_to_object
     offset = np.round(relative[:3, 3]).astype(int)
     if not (np.allclose(relative[:3, :3], np.eye(3), atol=1e-6) and np.allclose(relative[:3, 3], offset, atol=1e-4)):
         raise vdb.VolumeLoadError(f"label {os.path.basename(path)!r} does not line up with the scan's voxels")
-    mask = np.zeros(tuple(shape), bool)
     src_lo = np.maximum(-offset, 0)
     dst_lo = np.maximum(offset, 0)
     n = np.minimum(np.array(grid.shape) - src_lo, np.array(shape) - dst_lo)
-    if np.all(n > 0):
-        mask[tuple(slice(int(d), int(d + k)) for d, k in zip(dst_lo, n))] = \
-            _inside(grid.values[tuple(slice(int(s), int(s + k)) for s, k in zip(src_lo, n))], values)
-    return mask
+    if not np.all(n > 0):
+        return None
+    return (tuple(slice(int(d), int(d + k)) for d, k in zip(dst_lo, n)),
+            grid.values[tuple(slice(int(s), int(s + k)) for s, k in zip(src_lo, n))])
 
 
 def _inside(block, values):

@@ -182,7 +182,7 @@ def test_each_mode_state_lives_in_its_own_files():
             text = glsl(file)
             if file != f"modes/{name}.glsl":
                 assert not re.search(rf"\bacc\.{name}\.|\b{gpu_shaders.state_type(name)}\b", text), (name, file)
-    assert set(stateful) == {"mida", "mip", "minip", "iso", "cinematic"}
+    assert set(stateful) == {"mida", "mip", "minip", "iso", "cinematic", "labels"}
     # where a mode reads state, it reads its own
     for file in (f"modes/{f}" for f in os.listdir(os.path.join(SHADERS, "modes"))):
         read = set(re.findall(r"\bacc\.(\w+)\.", glsl(file)))

@@ -3,16 +3,35 @@ grow, import, extract, remove."""
 
 import bpy
 
+from .. import modes
 from .panels import VolumeSubPanel
 
 
 class MIDA_UL_labels(bpy.types.UIList):
+    """The labels: shown or hidden, colour, opacity, name, voxels, isolate; the list's filter field
+    searches the names (filter_items), for the long lists of an imported segmentation."""
+
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname, index):
         row = layout.row(align=True)
         row.prop(item, "show", text="", emboss=False, icon='HIDE_OFF' if item.show else 'HIDE_ON')
         row.prop(item, "color", text="")
         row.prop(item, "name", text="", emboss=False)
+        row.prop(item, "opacity", text="", slider=True)
         row.label(text=f"{item.voxel_count:,} vx")
+        row.operator("mida.isolate_label", text="", icon='SOLO_ON', emboss=False).label_index = index
+
+    def filter_items(self, context, data, propname):
+        return filtered_labels(getattr(data, propname), self.filter_name, self.use_filter_sort_alpha,
+                               self.bitflag_filter_item)
+
+
+def filtered_labels(labels, pattern, sort_by_name, flag):
+    """(filter flags, order) of a label list for a UIList: the labels whose name matches the pattern
+    (Blender's own name filter: '*' wildcards, case-insensitive; empty shows all), by name where asked."""
+    helper = bpy.types.UI_UL_list
+    flags = helper.filter_items_by_name(pattern, flag, labels, "name") if pattern else []
+    order = helper.sort_items_by_name(labels, "name") if sort_by_name else []
+    return flags, order
 
 
 class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
@@ -30,6 +49,7 @@ class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
         col.operator("mida.import_label_map", text="", icon='IMPORT')
         col.operator("mida.remove_label", text="", icon='REMOVE')
         col.operator("mida.frame_label", text="", icon='ZOOM_SELECTED')
+        col.operator("mida.isolate_label", text="", icon='SOLO_ON').label_index = -1
         layout.operator("mida.grow_label_pick", text="Grow Label (click a structure)", icon='EYEDROPPER')
         layout.operator("mida.import_label_map", text="Import Label Map...", icon='IMPORT')
         labels = volume.mida.labels
@@ -40,6 +60,8 @@ class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
             else:
                 layout.label(text=f"Range {label.range_low:g} to {label.range_high:g}", icon='INFO')
             layout.prop(label, "filepath", text="File")
+        if not any(modes.of_style(style).draws_labels for style in (volume.mida.outside, volume.mida.inside)):
+            layout.label(text="Colours: a region's Mode > Label Colours", icon='INFO')
         row = layout.row(align=True)
         row.operator("mida.extract_mesh", text="Extract Label", icon='MESH_DATA').source = 'LABEL'
         row.operator("mida.extract_mesh", text="Extract Inside", icon='META_BALL').source = 'INSIDE'

@@ -1,0 +1,162 @@
+/* Label colours: the volume's label map drawn in its labels' colours and opacities, a surface where
+ * the ray enters a shown label, with smooth boundaries (the labels' indicators interpolated, not
+ * their numbers: labels_pick), shaded by the gradient of the label's indicator. The numpy twin is
+ * reference/modes/labels.py (and reference/labels.py); the style is packed by modes/labels.py:
+ *   range = (the gap in steps after which a label is entered afresh, the normal's reach in voxels, 0, 0)
+ *   lighting, shading: its shading capability's (march_common.glsl light_sample)
+ * WITH_LABEL_COLOURS (its feature) binds the map: label_numbers_tex, LABEL_NUMBERS label numbers a
+ * texel along k (volume/label_bits.py pack_numbers), and label_colours_tex, LABEL_COUNT + 1 texels of
+ * colour and opacity by number (opacity 0: hidden). The frame's macro cells for it are those near a
+ * shown label (engine/frame.py label_cells), so it sees every cell the march visits. */
+
+/* The ray's last sample of the mode, acc.labels: its label (0 none) and ray parameter. A sample more
+ * than range.x steps after it follows a gap (skipped cells, the other region): its label is entered
+ * afresh, as at a cut. */
+struct LabelsState {
+  float last;
+  float last_t;
+};
+
+LabelsState labels_init()
+{
+  return LabelsState(0.0, -1.0e30);
+}
+
+bool labels_sees(Style s, vec2 min_max)
+{
+  return true;
+}
+
+bool labels_visible(Style s, float v)
+{
+  return true;
+}
+
+/* The label number of voxel v (0 none). */
+int label_number(ivec3 v)
+{
+  uint texel = uint(texelFetch(label_numbers_tex, ivec3(v.z / LABEL_NUMBERS, v.y, v.x), 0).r);
+  return int((texel >> uint(8 * (v.z % LABEL_NUMBERS))) & 255u);
+}
+
+vec4 label_colour(int number)
+{
+  return texelFetch(label_colours_tex, ivec2(number, 0), 0);
+}
+
+/* The voxels around index position p (clamped to the box, as sample_volume clamps): corner c =
+ * 4 di + 2 dj + dk is lo + (di, dj, dk), held at the top voxel on the box's last face; f its weights'. */
+void label_cell(vec3 p, out ivec3 lo, out ivec3 hi, out vec3 f)
+{
+  vec3 n = frame.dims.xyz;
+  p = clamp(p, vec3(0.0), n - 1.0);
+  vec3 b = floor(p);
+  f = p - b;
+  lo = ivec3(b);
+  hi = min(lo + 1, ivec3(n) - 1);
+}
+
+/* The label drawn at p: of the corners' shown labels, the one of the largest weight (the sum of the
+ * trilinear weights of the corners holding it; the first corner's among equals), where their total
+ * (the union's indicator) exceeds 0.5; 0 elsewhere. */
+int labels_pick(vec3 p)
+{
+  ivec3 lo, hi;
+  vec3 f;
+  label_cell(p, lo, hi, f);
+  int held[8];
+  float w[8];
+  float total = 0.0;
+  for (int c = 0; c < 8; c++) {
+    bvec3 upper = bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
+    vec3 t = mix(1.0 - f, f, upper);
+    held[c] = label_number(lo + ivec3(upper) * (hi - lo));
+    w[c] = held[c] > 0 && label_colour(held[c]).a > 0.0 ? t.x * t.y * t.z : 0.0;
+    total += w[c];
+  }
+  if (total <= 0.5) {
+    return 0;
+  }
+  int best = 0;
+  float best_w = 0.0;
+  for (int c = 0; c < 8; c++) {
+    float lw = 0.0;
+    for (int d = 0; d < 8; d++) {
+      lw += held[d] == held[c] ? w[d] : 0.0;
+    }
+    if (lw > best_w) {     /* a hidden label's corners, and no label's, weigh 0 */
+      best = held[c];
+      best_w = lw;
+    }
+  }
+  return best;
+}
+
+/* The interpolated indicator of one label at p. */
+float label_indicator(vec3 p, int number)
+{
+  ivec3 lo, hi;
+  vec3 f;
+  label_cell(p, lo, hi, f);
+  float sum = 0.0;
+  for (int c = 0; c < 8; c++) {
+    bvec3 upper = bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
+    vec3 t = mix(1.0 - f, f, upper);
+    sum += label_number(lo + ivec3(upper) * (hi - lo)) == number ? t.x * t.y * t.z : 0.0;
+  }
+  return sum;
+}
+
+/* Its central differences `reach` voxels either side, index space: the normal of the label's surface
+ * (one voxel shows the mask's facets, two smooth them: modes/labels.py GRADIENT_REACH). */
+vec3 label_gradient(vec3 p, int number, float reach)
+{
+  vec3 dx = vec3(reach, 0.0, 0.0);
+  vec3 dy = vec3(0.0, reach, 0.0);
+  vec3 dz = vec3(0.0, 0.0, reach);
+  return vec3(label_indicator(p + dx, number) - label_indicator(p - dx, number),
+              label_indicator(p + dy, number) - label_indicator(p - dy, number),
+              label_indicator(p + dz, number) - label_indicator(p - dz, number));
+}
+
+/* A label's surface where the ray enters it (from nothing, another label or a gap), of its colour and
+ * opacity; shaded where the style shades, by the label's gradient on its boundary (facing the viewer
+ * where that vanishes, as on a cut through the label). */
+float labels_accumulate(inout Composite acc, Style s, float v, Sample x)
+{
+  int label = labels_pick(x.p);
+  float number = float(label);
+  bool entering = label > 0 && (acc.labels.last != number || x.t > acc.labels.last_t + s.range.x * x.step);
+  acc.labels.last = number;
+  acc.labels.last_t = x.t;
+  if (!entering) {
+    return 0.0;
+  }
+  vec4 rgba = label_colour(label);
+  vec3 c = rgba.rgb;
+  if (s.lighting.x > 0.5) {
+    /* shaded on the boundary itself, found by bisection towards the sample before (as the isosurface's
+     * hit): the gradient at the sample, up to a step inside, would vary from ray to ray (speckle) */
+    float back = -1.0;
+    float ahead = 0.0;
+    for (int i = 0; i < BISECTION_STEPS; i++) {
+      float mid = 0.5 * (back + ahead);
+      if (labels_pick(x.p + mid * x.dp) == label) {
+        ahead = mid;
+      }
+      else {
+        back = mid;
+      }
+    }
+    float hit = 0.5 * (back + ahead);
+    vec3 n = world_normal(label_gradient(x.p + hit * x.dp, label, s.range.y));
+    c = light_sample(s, c, n == vec3(0.0) ? -x.dir : n, x.origin + (x.t + hit * x.step) * x.dir, x.dir);
+  }
+  composite_sample(acc, c, rgba.a);
+  return rgba.a;
+}
+
+bool labels_stops_on_opacity(Style s)
+{
+  return true;
+}
