@@ -71,6 +71,18 @@ SHADOW_LIGHTS = 3
 # is an infinite extinction; this keeps it finite, below a display step after one voxel).
 OPAQUE_TRANSMITTANCE = 1.0 / 1024.0
 
+# Cutters (reference/cutters.py, gpu_shaders/cutters.glsl): the most a volume's pass reads (later ones
+# are ignored), the codes of their shapes (a unit shape in the cutter's space) and of what each does.
+MAX_CUTTERS = 8
+CUTTER_PLANE = 0               # the half-space z < 0
+CUTTER_BOX = 1                 # |x|, |y|, |z| <= 1
+CUTTER_SPHERE = 2              # x^2 + y^2 + z^2 <= 1
+CUTTER_CYLINDER = 3            # x^2 + y^2 <= 1, |z| <= 1
+CUT_HIDE = 0                   # hides what lies in it
+CUT_UNION = 1                  # the inside region is the envelope's or it
+CUT_INTERSECT = 2              # the envelope's and it
+CUT_DIFFERENCE = 3             # the envelope's but not it
+
 # Slice planes (MPR: reference/slices.py, gpu_shaders/slices.glsl): the most a volume's pass draws (later
 # ones are ignored).
 MAX_SLICES = 6
@@ -78,5 +90,7 @@ MAX_SLICES = 6
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
-          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS", "MAX_SLICES")
+          "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS",
+          "MAX_CUTTERS", "CUTTER_PLANE", "CUTTER_BOX", "CUTTER_SPHERE", "CUTTER_CYLINDER", "CUT_HIDE", "CUT_UNION",
+          "CUT_INTERSECT", "CUT_DIFFERENCE", "MAX_SLICES")
 SHARED += ("LABEL_NUMBERS", "LABEL_COUNT")     # a label map drawn in its colours (modes/labels.py)

@@ -19,6 +19,8 @@ Property paths (for scripts and keyframes):
   scene.mida.screen_strokes[i].location / radius / use_negative, scene.mida.screen_threshold,
   scene.mida.show_envelope_edges, scene.mida.screen_color, scene.mida.screen_opacity
   scene.mida.brush.<setting>: the Envelope Brush's (paint/props.py)
+  volume_object.mida_cut.cutters[i].object / enabled / shape / invert / action / combine / cap / cap_level /
+      cap_window, volume_object.mida_cut.active: the cutters (on the object: see MIDA_Cutter)
 """
 
 import bpy
@@ -471,7 +473,59 @@ class MIDA_Preferences(bpy.types.AddonPreferences):
         self.layout.prop(self, "navigation_fps", text="Navigation Frame Rate (FPS)")
 
 
+def _cutter_object_poll(self, obj):
+    """A cutter is any object with a shape, but the volume itself and what has no extent."""
+    from .reference.cutters import SHAPELESS
+    return obj != self.id_data and obj.type not in SHAPELESS
+
+
+class MIDA_Cutter(bpy.types.PropertyGroup):
+    """One object that cuts the volume (reference/cutters.py says what each setting does). Held on the
+    volume object, not its data: Blender clears an Object's pointers to a removed object, not a
+    Volume's (engine/envelope_data.py)."""
+    object: PointerProperty(type=bpy.types.Object, name="Object", poll=_cutter_object_poll, update=_tag_owner,
+                            description="The object whose shape cuts; its transform (keyframes, drivers) moves the cut")
+    enabled: BoolProperty(name="Enabled", default=True, update=_tag_owner, description="Cut with this object")
+    shape: EnumProperty(
+        name="Shape", default='AUTO', update=_tag_owner,
+        items=[('AUTO', "From Object", "An Empty's display (Cube: box, Sphere: sphere, Circle: cylinder, others: "
+                "the plane of its X and Y axes), a flat mesh's plane, any other object's bounding box"),
+               ('PLANE', "Plane", "A half-space: what lies below the plane (against its normal, local Z) is cut"),
+               ('BOX', "Box", "The object's box (an Empty's display size)"),
+               ('SPHERE', "Sphere", "The sphere (ellipsoid) in the object's box"),
+               ('CYLINDER', "Cylinder", "The cylinder along local Z in the object's box")])
+    invert: BoolProperty(name="Invert", default=False, update=_tag_owner,
+                         description="Use everything outside the shape instead of its inside")
+    action: EnumProperty(
+        name="Action", default='HIDE', update=_tag_owner,
+        items=[('HIDE', "Hide", "Hide the volume in the shape: cut it away"),
+               ('INSIDE', "Inside Region", "Make the shape (part of) the inside region, drawn in the inside style")])
+    combine: EnumProperty(
+        name="Combine", default='UNION', update=_tag_owner,
+        description="How the shape combines with the envelope's (or the labels') inside region, in list order",
+        items=[('UNION', "Union", "Inside the envelope or the shape"),
+               ('INTERSECT', "Intersect", "Inside both"),
+               ('DIFFERENCE', "Difference", "Inside the envelope but not the shape")])
+    cap: EnumProperty(
+        name="Cap", default='NONE', update=_tag_owner,
+        description="Draw the cut face with the data's values (where they are visible), opaque, shaded flat",
+        items=[('NONE', "None", "No cap: look into the cut"),
+               ('GREY', "Greyscale", "Greyscale over the cap's window and level; open below the window (air)"),
+               ('RAMP', "Style Ramp", "The region style's colour ramp (greyscale where it has none)")])
+    cap_level: FloatProperty(name="Level", default=500.0, soft_min=-1024.0, soft_max=4096.0, update=_tag_owner,
+                             description="The grey cap's window centre, data units")
+    cap_window: FloatProperty(name="Window", default=1000.0, min=1e-6, soft_max=4096.0, update=_tag_owner,
+                              description="The grey cap's window width, data units")
+
+
+class MIDA_CutterSettings(bpy.types.PropertyGroup):
+    cutters: CollectionProperty(type=MIDA_Cutter, name="Cutters", description="Objects that cut this volume")
+    active: IntProperty(name="Active Cutter", default=0, min=0)
+
+
 classes = (MIDA_Preferences, MIDA_TFRectangle, MIDA_RegionStyle, MIDA_Label, MIDA_Slice, MIDA_VolumeSettings, MIDA_ScreenStroke, MIDA_SceneSettings)
+
+classes += (MIDA_Cutter, MIDA_CutterSettings)
 
 
 def register():
@@ -479,6 +533,7 @@ def register():
         bpy.utils.register_class(cls)
     bpy.types.Volume.mida = PointerProperty(type=MIDA_VolumeSettings)
     bpy.types.Scene.mida = PointerProperty(type=MIDA_SceneSettings)
+    bpy.types.Object.mida_cut = PointerProperty(type=MIDA_CutterSettings)    # a volume object's cutters
     bpy.types.MetaBall.mida_envelope = BoolProperty(
         name="MIDA Envelope", description="The envelope of the volume its object is parented to",
         default=False, update=_tag_owner)
@@ -498,6 +553,7 @@ def unregister():
     if _adopt_old_pointers in bpy.app.handlers.load_post:
         bpy.app.handlers.load_post.remove(_adopt_old_pointers)
     del bpy.types.MetaBall.mida_envelope
+    del bpy.types.Object.mida_cut
     del bpy.types.Scene.mida
     del bpy.types.Volume.mida
     for cls in reversed(classes):

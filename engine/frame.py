@@ -237,7 +237,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         background=background_rgba(snapshot) if last_pass else (0.0, 0.0, 0.0, 0.0),
         world=[*getattr(snapshot, "background", (0.0, 0.0, 0.0))[:3], 1.0],   # a path tracer's environment
         strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ())),
-        **light_extents.members(getattr(snapshot, "lights", ())),
+        **light_extents.members(getattr(snapshot, "lights", ())), **_cutter_members(vol),
         **_slice_members(vol, view)))
 
 
@@ -331,7 +331,8 @@ def march_defines(vol, baked):
     this volume needs."""
     if vol is None:
         return gpu_shaders.raymarch_defines()
-    return gpu_shaders.raymarch_defines(vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
+    return cutter_defines(vol) | gpu_shaders.raymarch_defines(
+                                        vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
                                         with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
                                         features=modes.features((vol.outside, vol.inside)),
                                         with_labels=baked is None and vol.labels is not None,
@@ -750,7 +751,8 @@ class FrameRenderer:
         crossings are searched along the whole ray)."""
         if vol is None:
             return None
-        if "WITH_SURFACE" in defines or "WITH_SLICES" in defines:      # slices: anywhere in the box
+        if "WITH_SURFACE" in defines or "WITH_SLICES" in defines or \
+                any(c.caps for c in getattr(vol.draw, "cutters", ())):     # slices, caps: anywhere in the box
             dims = np.array(vol.entry.grid.shape, float)
             box = ([-0.5, -0.5, -0.5], dims - 0.5)
         return march_rect(vol.index_to_world, box[0], box[1], view)

@@ -27,6 +27,7 @@ class VolumeDraw:
     ranges_initialized: bool
     envelope: object = None            # Envelope or None
     labels: tuple = ()                 # absolute paths of the shown labels where they are the inside region
+    cutters: tuple = ()                # reference.cutters.Cutter of the volume object's enabled cutters
     label_table: tuple = ()            # segmentation.label_map.LabelEntry of every label, for their colours
     slices: tuple = ()                 # SliceDraw of the volume's shown slice planes
 
@@ -222,6 +223,7 @@ def take(depsgraph, space_view3d=None):
             envelope=None if use_labels else envelope_of(settings, obj.original.name, depsgraph, final_render,
                                                          obj.original),
             labels=shown_labels(volume) if use_labels else (),
+            cutters=volume_cutters(obj, depsgraph),
             label_table=label_entries(volume),
             slices=volume_slices(settings, depsgraph, space_view3d),
         ))
@@ -269,6 +271,38 @@ def volume_slices(settings, depsgraph, space_view3d=None):
         found.append(SliceDraw(original.name, frame, entry.source, entry.level - half_window,
                                entry.level + half_window, entry.interpolation == 'NEAREST', entry.opacity,
                                entry.cut))
+    return tuple(found)
+
+
+def volume_cutters(obj, depsgraph):
+    """The cutters of an evaluated volume object (obj.mida_cut): each enabled entry with an object,
+    fitted to that object's evaluated transform (keyframes, drivers, parents and constraints move the
+    cut), in list order; an object scaled to nothing cuts nothing."""
+    from ..reference import cutters
+    found = []
+    for entry in obj.mida_cut.cutters:
+        target = entry.object
+        if not entry.enabled or target is None:
+            continue
+        target = target.original.evaluated_get(depsgraph)
+        shape = entry.shape
+        if target.type == 'EMPTY':
+            if shape == 'AUTO':
+                shape = cutters.shape_of('EMPTY', target.empty_display_type, None)
+            fit = cutters.fit_empty(target.empty_display_size)
+        else:
+            corners = np.array([tuple(c) for c in target.bound_box], np.float64)
+            lo, hi = corners.min(axis=0), corners.max(axis=0)
+            if shape == 'AUTO':
+                shape = cutters.shape_of(target.type, None, hi - lo)
+            fit = cutters.fit_box(shape, lo, hi)
+        world_to_unit = cutters.world_to_unit(np.array(target.matrix_world, np.float64), fit)
+        if world_to_unit is None:
+            continue
+        half = 0.5 * entry.cap_window
+        found.append(cutters.Cutter(shape, world_to_unit, entry.invert, entry.action, entry.combine,
+                                    entry.cap if entry.action == 'HIDE' else 'NONE', entry.cap_level - half,
+                                    entry.cap_level + half, target.name))
     return tuple(found)
 
 

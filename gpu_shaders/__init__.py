@@ -199,7 +199,7 @@ def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
                       common.replace(STATE_SLOT, members), *(parts[mode][1] for mode in used),
                       region_dispatch(outside_mode, inside_mode), brick_dispatch(bricks),
                       source("envelope.glsl", "labels.glsl", "layers.glsl", "denoise.glsl", "slices.glsl",
-                             "mida_raymarch.frag")])
+                             "cutters.glsl", "mida_raymarch.frag")])
 
 
 def brick_dispatch(bricks):
@@ -248,6 +248,15 @@ def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=Fals
     if with_slices:
         defines["WITH_SLICES"] = ""
     return defines
+
+
+def cutter_defines(cutters, with_events):
+    """The ray march defines of a volume's cutters (cutters.glsl): WITH_CUTTERS where it has any (their
+    intervals clip the rays), CUTTER_EVENTS where the march must stop at some (holes, INSIDE cutters,
+    caps); none without cutters, so that variant's code stays as it was."""
+    if not cutters:
+        return {}
+    return {"WITH_CUTTERS": "", **({"CUTTER_EVENTS": ""} if with_events else {})}
 
 
 def _create(info, defines):

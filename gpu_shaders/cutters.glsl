@@ -201,16 +201,16 @@ vec3 cutter_normal(int i, vec3 world)
 #ifdef CUTTER_EVENTS
 /* The cutters along one camera ray, between the march's events. */
 struct Cuts {
-  float t_end;       /* no event after this (the visible interval's end) */
+  float t_end;       /* no hole or INSIDE cutter event after this (the visible interval's end) */
+  float t_at;        /* those events are handled up to here */
   float t_next;      /* the next event: a hole's start, an INSIDE cutter's end, a cap; NO_HIT: none */
-  float t_cap;       /* a cap to draw, NO_HIT: none */
+  float t_cap;       /* the next cap to draw, NO_HIT: none */
   int cap_cutter;
   int force;         /* the INSIDE cutters' say on the region until the next event */
 };
 
-/* Past the holes t lies in, one after another: where the kept part resumes; last: the cutter whose
- * hole ends there (unchanged where t lies in none). */
-float cut_resume(Ray r, float t, inout int last)
+/* Past the holes t lies in, one after another: where the kept part resumes. */
+float cut_resume(Ray r, float t)
 {
   int count = cutter_count();
   for (int pass = 0; pass < count; pass++) {
@@ -220,7 +220,6 @@ float cut_resume(Ray r, float t, inout int last)
         vec2 s = cutter_span(i, r.origin, r.dir);
         if (s.x <= t && t < s.y) {
           t = s.y;
-          last = i;
           moved = true;
         }
       }
@@ -269,29 +268,52 @@ bool cutter_caps(int i)
   return cutter_operation(i) == CUT_HIDE && frame.cutter_params[i].w > 0.5;
 }
 
+/* The first place at or after t (after t where strict) where the kept part of the ray begins on a
+ * capping cutter's face, within the box and in front of the opaque meshes (the interval's start, a
+ * hole's far end, where no other cutter hides it); NO_HIT: none. cutter: whose face it is. */
+float cut_next_cap(Ray r, float t, bool strict, out int cutter)
+{
+  vec3 kept = cut_interval_of(r.origin, r.dir);
+  float t_last = min(kept.y, r.t_exit);
+  float best = NO_HIT;
+  cutter = -1;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (!cutter_caps(i)) {
+      continue;
+    }
+    float c = NO_HIT;
+    if (cutter_makes_holes(i)) {
+      vec2 s = cutter_span(i, r.origin, r.dir);
+      c = s.x <= s.y ? s.y : NO_HIT;
+    }
+    else if (int(kept.z) == i) {
+      c = kept.x;
+    }
+    bool ahead = strict ? c > t : c >= t;
+    if (ahead && c >= r.t_enter && c <= t_last && c < best && cut_keeps(r, c)) {
+      best = c;
+      cutter = i;
+    }
+  }
+  return best;
+}
+
 /* The cutters at the march's start (visible: the ray's visible interval, already clipped to what the
- * interval cutters keep): its start moves past the holes it lies in; a cap waits where the kept part
- * starts on a capping cutter. */
+ * interval cutters keep): its start moves past the holes it lies in. */
 void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
 {
   cut.t_end = visible.y;
-  cut.t_cap = NO_HIT;
-  cut.cap_cutter = -1;
-  vec3 kept = cut_interval_of(r.origin, r.dir);
-  int last = -1;
-  float start = cut_resume(r, visible.x, last);
-  int capper = start > visible.x ? last : (kept.x == visible.x ? int(kept.z) : -1);
-  if (capper >= 0 && cutter_caps(capper) && start <= cut.t_end) {
-    cut.t_cap = start;
-    cut.cap_cutter = capper;
-  }
-  visible.x = start;
-  cut.force = cut_force(r, start);
-  cut.t_next = min(cut.t_cap, cut_next(r, start, cut.t_end));
+  visible.x = cut_resume(r, visible.x);
+  cut.t_at = visible.x;
+  cut.force = cut_force(r, visible.x);
+  cut.t_cap = cut_next_cap(r, r.t_enter, false, cut.cap_cutter);
+  cut.t_next = min(cut.t_cap, cut_next(r, visible.x, cut.t_end));
 }
 
-/* The cut face at t, if the value there is visible in its region's style: opaque, flat shaded with the
- * cutter's normal, greyscale over its window or the style's colour ramp. */
+/* The cut face at t: greyscale over the cutter's window where the value is at or above its low end, or
+ * the region style's colour ramp where the style sees the value; opaque, flat shaded with the cutter's
+ * normal. Elsewhere (air below the window) the cut stays open. */
 bool draw_cap(inout Composite acc, Ray r, float t, int i)
 {
   vec3 world = r.origin + t * r.dir;
@@ -299,11 +321,11 @@ bool draw_cap(inout Composite acc, Ray r, float t, int i)
   bool inside = region_inside_at(p, world);
   Style s = region_style(inside);
   float v = sample_volume(p);
-  if (!region_visible(inside, s, v)) {
-    return false;
-  }
   vec4 cap = frame.cutter_cap[i];
   bool ramp = frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
+  if (ramp ? !region_visible(inside, s, v) : v < cap.y) {
+    return false;
+  }
   vec3 c = ramp ? ramp_at(s, (v - s.range.x) * s.range.z).rgb : vec3(clamp((v - cap.y) * cap.z, 0.0, 1.0));
   float shade = 0.25 + 0.75 * abs(dot(cutter_normal(i, world), r.dir));
   composite_sample(acc, c * shade, 1.0);
@@ -313,30 +335,26 @@ bool draw_cap(inout Composite acc, Ray r, float t, int i)
   return true;
 }
 
-/* The march's cutter event at cut.t_next: a cap (true where it was drawn: the ray ends), or a hole
- * (k jumps past it, a cap waits at its far end) or an INSIDE cutter's end (the region changes). */
+/* The march's cutter event at cut.t_next: a cap (true where it was drawn: the ray ends), a hole (k
+ * jumps past it) or an INSIDE cutter's end (the region changes). */
 bool cut_event(inout Cuts cut, inout Composite acc, Ray r, inout int k, float jit, float step_len)
 {
   float t = cut.t_next;
   if (t == cut.t_cap) {
-    cut.t_cap = NO_HIT;
     if (draw_cap(acc, r, t, cut.cap_cutter)) {
       return true;
     }
-    cut.t_next = cut_next(r, t, cut.t_end);
-    return false;
+    cut.t_cap = cut_next_cap(r, t, true, cut.cap_cutter);
   }
-  int last = -1;
-  float resume = cut_resume(r, t, last);
-  if (resume > t) {
-    k = max(k, int(ceil((resume - r.t_enter) / step_len - jit)));
-    if (last >= 0 && cutter_caps(last) && resume <= cut.t_end) {
-      cut.t_cap = resume;
-      cut.cap_cutter = last;
+  else {
+    float resume = cut_resume(r, t);
+    if (resume > t) {
+      k = max(k, int(ceil((resume - r.t_enter) / step_len - jit)));
     }
+    cut.t_at = resume;
+    cut.force = cut_force(r, resume);
   }
-  cut.force = cut_force(r, resume);
-  cut.t_next = min(cut.t_cap, cut_next(r, resume, cut.t_end));
+  cut.t_next = min(cut.t_cap, cut_next(r, cut.t_at, cut.t_end));
   return false;
 }
 #endif

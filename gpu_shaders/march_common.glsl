@@ -144,7 +144,12 @@ float cell_exit(ivec3 cell, Ray r)
   return block_exit(cell, 0, r);
 }
 
-/* The ray's part inside the box of the macro cells some style can see (x > y: none). */
+#ifdef WITH_CUTTERS
+vec2 cut_interval(Ray r);      /* cutters.glsl: what the cutters that keep one interval keep of the ray */
+#endif
+
+/* The ray's part inside the box of the macro cells some style can see (x > y: none); with cutters,
+ * within what they keep of it (the ray's samples stay on its grid from t_enter). */
 vec2 visible_interval(Ray r)
 {
   vec3 v_a = (frame.visible_lo.xyz - r.o_i) * r.inv_d;
@@ -156,6 +161,11 @@ vec2 visible_interval(Ray r)
   if (frame.visible_lo.x > frame.visible_hi.x) {
     t_visible_end = -1.0;   /* no cell is visible */
   }
+#ifdef WITH_CUTTERS
+  vec2 kept = cut_interval(r);
+  t_visible = max(t_visible, kept.x);
+  t_visible_end = min(t_visible_end, kept.y);
+#endif
   return vec2(t_visible, t_visible_end);
 }
 

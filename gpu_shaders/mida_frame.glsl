@@ -56,6 +56,11 @@ struct MidaFrame {
   vec4 light_u[MAX_LIGHTS];      /* area: half axes along the light's x and y (world) */
   vec4 light_v[MAX_LIGHTS];
   vec4 strokes[MAX_SCREEN_STROKES];  /* frame u, v, radius (frame heights), signed strength */
+  vec4 cutters;                      /* the volume's cutters (cutters.glsl): count; 1 where the outside, the
+                                        inside style has a colour ramp (a ramp cap reads it) */
+  mat4 cutter_matrix[MAX_CUTTERS];   /* world to the unit shape's space */
+  vec4 cutter_params[MAX_CUTTERS];   /* shape, invert, operation (CUT_*), cap (0 none, 1 grey, 2 ramp) */
+  vec4 cutter_cap[MAX_CUTTERS];      /* 0, the grey cap's window low, 1 / its width, 0 */
   vec4 slices;            /* x: the slice planes drawn (WITH_SLICES, slices.glsl; engine/frame.py slice_members) */
   vec4 slice_x[MAX_SLICES];      /* world -> a slice's rectangle coordinates (x, y in [-1, 1] on it) */
   vec4 slice_y[MAX_SLICES];

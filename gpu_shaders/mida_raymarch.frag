@@ -24,6 +24,10 @@
 #define MARCH_EVENTS     /* the march stops at envelope crossings, mesh layers or slices and resumes */
 #endif
 
+#if defined(CUTTER_EVENTS) && !defined(MARCH_EVENTS)
+#define MARCH_EVENTS     /* and at the cutters' (cutters.glsl): holes, the INSIDE cutters' ends, caps */
+#endif
+
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
 {
   vec2 visible = visible_interval(ray);
@@ -46,10 +50,18 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   Envelope env;
   t_cross = envelope_begin(env, ray, in_screen_envelope, visible, inside);
 #endif
+#ifdef CUTTER_EVENTS
+  Cuts cut;
+  cuts_begin(cut, ray, visible);    /* visible.x moves past the holes the ray starts in */
+  bool base_inside = inside;        /* the envelopes' region, which the INSIDE cutters reshape */
+#endif
   int k = max(0, int(ceil((visible.x - ray.t_enter) / step_len - jit - 1.0e-4)));
   int iteration = 0;
 #ifdef MARCH_EVENTS
   int max_events = max_steps + int(frame.field_march.y) + 8;
+#ifdef CUTTER_EVENTS
+  max_events += 3 * MAX_CUTTERS;
+#endif
   for (int events = 0; events < max_events; events++) {
 #else
   {     /* no events: the march runs once (a loop around it cost llvmpipe 3-4% of the frame) */
@@ -57,6 +69,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     float t_stop = min(visible.y, min(t_cross, meshes.t_next));
 #ifdef WITH_SLICES
     t_stop = min(t_stop, slices.t_next);
+#endif
+#ifdef CUTTER_EVENTS
+    t_stop = min(t_stop, cut.t_next);
+    inside = cut_combine(base_inside, cut.force);
 #endif
     Style style = region_style(inside);
     ivec3 current_cell = ivec3(-1);
@@ -85,9 +101,15 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
           cell_reach = cell_reach_of(values);
 #if defined(WITH_LABELS)
           region = label_cell_region(cell, in_screen_envelope);
+#ifdef CUTTER_EVENTS
+          region = cut.force < 0 ? region : cut.force;
+#endif
           cell_empty = !cell_sees(region, values);
 #elif defined(PER_SAMPLE_REGIONS)
           region = cell_region(env, cell, in_screen_envelope);
+#ifdef CUTTER_EVENTS
+          region = cut.force < 0 ? region : cut.force;
+#endif
           cell_empty = !cell_sees(region, values);
 #else
           cell_empty = !region_sees(inside, style, values);
@@ -131,6 +153,19 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
         return;     /* nothing behind can change the pixel, not even the events */
       }
     }
+#ifdef CUTTER_EVENTS
+    /* a cutter's event before the next crossing, layer and slice (it goes first where they meet it at one t) */
+    bool cut_first = is_hit(cut.t_next) && cut.t_next <= t_cross && cut.t_next <= meshes.t_next;
+#ifdef WITH_SLICES
+    cut_first = cut_first && cut.t_next <= slices.t_next;
+#endif
+    if (cut_first) {
+      if (cut_event(cut, acc, ray, k, jit, step_len)) {
+        return;     /* an opaque cap: nothing behind it shows */
+      }
+      continue;
+    }
+#endif
 #ifdef WITH_SLICES
     /* a slice before the next crossing and layer (they go first where they meet it at one t) */
     if (is_hit(slices.t_next) && slices.t_next < t_cross && slices.t_next < meshes.t_next) {
@@ -142,10 +177,17 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #endif
 #ifdef WITH_SURFACE
     if (is_hit(t_cross) && (t_cross <= meshes.t_next || meshes.t_next >= ray.t_exit)) {
+#ifdef WITH_CUTTERS
+      if (env.surface_alpha > 0.0 && cut_keeps(ray, t_cross)) {   /* none where a cutter hides the volume */
+#else
       if (env.surface_alpha > 0.0) {
+#endif
         draw_surface(acc, env, ray, t_cross);
       }
       inside = !inside;
+#ifdef CUTTER_EVENTS
+      base_inside = !base_inside;
+#endif
       t_cross = next_crossing(env, ray);
       continue;
     }
@@ -177,6 +219,9 @@ bool region_inside_at(vec3 p, vec3 world)
   inside = inside || label_at(p);
 #elif defined(WITH_ENVELOPE)
   inside = inside || (frame.envelope.w > 0.0 && field_at(p) > frame.envelope.w);
+#endif
+#ifdef WITH_CUTTERS
+  inside = cut_combine(inside, cut_force_at(world));    /* as the INSIDE cutters reshape it */
 #endif
   return inside;
 }

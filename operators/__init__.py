@@ -8,6 +8,9 @@ _modules = (volume_ops, envelope_ops, window_presets, import_ops, cli, flythroug
 from . import label_display_ops
 _modules += (label_display_ops,)
 
+from . import cutter_ops
+_modules += (cutter_ops,)
+
 
 def register():
     for module in _modules:

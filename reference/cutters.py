@@ -18,9 +18,10 @@ this twin) clips its samples to the interval, jumps over the holes, and re-decid
 ends (events, as the envelope's crossings are).
 
 A cap is drawn where the kept part of the ray begins on a capping cutter's surface (the interval's
-start, a hole's far end) and the volume's value there is visible in its region's style: opaque, flat
-shaded (0.25 + 0.75 |n . d| with the shape's own normal), greyscale over the cutter's window (low,
-high) or the region style's colour ramp where it has one; the ray ends there.
+start, a hole's far end): greyscale over the cutter's window (cap_low, cap_high) where the value is at
+or above cap_low, or the region style's colour ramp (where it has one) where the style sees the value;
+opaque, flat shaded (0.25 + 0.75 |n . d| with the shape's own normal); the ray ends there. Where the
+value is below the window (air) or unseen, the cut stays open.
 """
 
 from dataclasses import dataclass

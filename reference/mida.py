@@ -14,6 +14,8 @@ import numpy as np
 
 from . import modes
 from . import slices as slice_planes
+from . import cutters as cutter_twin, ramp
+from .. import modes as registry
 from . import labels as smooth_labels
 from ..modes import finish_order
 from ..constants import BISECTION_STEPS, FAR_DEPTH, OPAQUE_ENOUGH  # noqa: F401 (FAR_DEPTH: users' name)
@@ -277,6 +279,16 @@ class Regions:
             self.crossings = np.full(in_screen.shape + (ts.shape[1],), np.inf)
             self.crossings[rows] = ts
 
+    def point_inside(self, rows, p):
+        """Whether points p on the rays of rows lie in the inside region by their own lookup (the shader's
+        region_inside_at, the crossings aside): the 2D envelope's, the labels' or the field's."""
+        inside = self.in_screen[rows].copy()
+        if self.label_at is not None:
+            inside |= self.label_at(p)
+        elif self.field_at is not None:
+            inside |= self.field_at(p) > self.envelope.threshold
+        return inside
+
     def inside(self, rows, p, t):
         """Whether the samples at index positions p, ray parameters t, of rows are inside."""
         if self.label_at is not None:
@@ -301,6 +313,9 @@ class Events:
         self.next_surface = np.zeros(shape, int)
         self.terminated = np.zeros(shape, bool)     # rays stopped early draw no crossing after it
         self.n = np.array(volume_shape, np.float64)
+        self.cuts = None                            # cutters.RayCuts: no surface where they hide the volume
+        self.cap_t = np.full(shape, np.inf)         # a cutter's cap (cap_events), which ends the ray
+        self.cap_rgb = np.zeros(shape + (3,))
         self.slices, self.values = list(slices), values
         self.slice_t = np.stack([slice_planes.hits(s, rays) for s in self.slices]) if self.slices else None
 
@@ -342,6 +357,9 @@ class Events:
         alpha = env.opacity
         if alpha <= 0.0:
             return
+        if self.cuts is not None:
+            keep = self.cuts.kept(rows, ts)
+            rows, ts = (rows[0][keep], rows[1][keep]), ts[keep]
         ps = rays.o_i[rows] + ts[:, None] * rays.d_i[rows]
         h = self.n / np.array(env.field.shape, np.float64)
         # forward differences over one field texel from the surface point, where the field is
@@ -354,6 +372,14 @@ class Events:
         c_s = np.asarray(env.color)[None, :] * shade[:, None]
         acc.composite_sample(rows, c_s, alpha)
         acc.depth[rows] = np.where(acc.depth[rows] == FAR_DEPTH, rays.depth(rows, ts), acc.depth[rows])
+
+    def draw_cap(self, rows):
+        """The cutters' caps on the rays of rows: opaque, the ray ends."""
+        self.acc.composite_sample(rows, self.cap_rgb[rows], np.ones(len(rows[0])))
+        self.acc.depth[rows] = np.where(self.acc.depth[rows] == FAR_DEPTH, self.rays.depth(rows, self.cap_t[rows]),
+                                        self.acc.depth[rows])
+        self.cap_t[rows] = np.inf
+        self.terminated[rows] = True
 
     def run(self, before, mask, layers_before=None):
         """In t order, the surface crossings (not after early termination) in front of before and
@@ -373,9 +399,17 @@ class Events:
             s_ok, l_ok = s_t < before, l_t < layers_before
             c_t, number = self.next_slice()
             c_ok = c_t < before
-            take = mask & (s_ok | l_ok | c_ok)
+            cap_t = np.where(self.terminated, np.inf, self.cap_t)
+            cap_ok = cap_t < before
+            take = mask & (s_ok | l_ok | c_ok | cap_ok)
             if not take.any():
                 return
+            # a cutter's cap goes first where it meets a crossing, layer or slice at one t (the shader's order)
+            cap = take & cap_ok & (cap_t <= np.where(s_ok, s_t, np.inf)) & (cap_t <= np.where(l_ok, l_t, np.inf)) \
+                & (cap_t <= np.where(c_ok, c_t, np.inf))
+            if cap.any():
+                self.draw_cap(np.nonzero(cap))
+                take &= ~cap
             # a slice goes after a crossing or layer it ties with (the shader's order)
             slice_first = take & c_ok & (c_t < np.where(s_ok, s_t, np.inf)) & (c_t < np.where(l_ok, l_t, np.inf))
             if slice_first.any():
@@ -390,21 +424,67 @@ class Events:
                 self.blend_layer(np.nonzero(layer))
 
 
+def cap_events(cuts, rays, regions, styles, values, data_range):
+    """Each ray's cap ((h, w) t, inf where none; (h, w, 3) colour): at the first of the cutters' cap
+    candidates (cutters.RayCuts.cap_candidates) where it is drawn: greyscale over the cutter's window
+    where the value is at or above its low end, or the region style's ramp where the style sees it (a
+    region whose mode traces the ray sees none in the march); shaded 0.25 + 0.75 |n . d|."""
+    cand_t, cand_by = cuts.cap_candidates(rays.t_enter, rays.t_exit)
+    shape = rays.t_enter.shape
+    cap_t, cap_rgb = np.full(shape, np.inf), np.zeros(shape + (3,))
+    for n in range(cand_t.shape[-1]):
+        rows = np.nonzero(~np.isfinite(cap_t) & np.isfinite(cand_t[..., n]))
+        if not len(rows[0]):
+            continue
+        ti, by = cand_t[..., n][rows], cand_by[..., n][rows]
+        p = rays.o_i[rows] + ti[:, None] * rays.d_i[rows]
+        world = rays.origin[rows] + ti[:, None] * rays.direction[rows]
+        inside = cutter_twin.combine(regions.point_inside(rows, p), cuts.force(rows, ti))
+        v = trilinear(values, p)
+        visible, rgb = np.zeros(len(ti), bool), np.zeros((len(ti), 3))
+        for region, style in enumerate(styles):
+            sel = inside == bool(region)
+            mode = registry.of_style(style)
+            seen = np.zeros(len(v), bool)
+            if not mode.traces_ray:
+                twin = modes.get(style.mode)
+                seen[sel] = twin.visible(twin.style(style, data_range), v[sel])
+            table = mode.lut(style) if mode.lut is not None else None
+            for i, c in enumerate(cuts.cutters):
+                of = sel & (by == i)
+                if c.cap == "RAMP" and table is not None:
+                    packed = mode.pack(style, data_range)["range"]
+                    rgb[of] = ramp.at(np.asarray(table, np.float64), (v[of] - packed[0]) * packed[2])[:, :3]
+                    visible[of] = seen[of]
+                else:
+                    visible[of] = v[of] >= c.cap_low
+                    width = c.cap_high - c.cap_low
+                    rgb[of] = np.clip((v[of] - c.cap_low) / width if width > 0 else 0.0, 0.0, 1.0)[:, None]
+        for i, c in enumerate(cuts.cutters):
+            of = by == i
+            if of.any():
+                n_dot = np.sum(cutter_twin.normal(c, world[of]) * rays.direction[rows][of], -1)
+                rgb[of] *= (0.25 + 0.75 * np.abs(n_dot))[:, None]
+        drawn = (rows[0][visible], rows[1][visible])
+        cap_t[drawn], cap_rgb[drawn] = ti[visible], rgb[visible]
+    return cap_t, cap_rgb
+
+
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None, samples=1, slices=()):
+                  screen=None, meshes=None, lights=(), labels=None, samples=1, slices=(), cutters=()):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background: the mean
     of samples jittered frames (sample indices 0 .. samples - 1; RGBA averaged, the depth sample
     0's, as engine/progressive.py SampleMean). The arguments are render_sample's."""
     frames = [render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect, step,
                             sample_rate, use_jitter, frame, inside, envelope, screen, meshes, lights, labels,
-                            sample, slices=slices) for sample in range(max(1, samples) if use_jitter else 1)]
+                            sample, slices=slices, cutters=cutters) for sample in range(max(1, samples) if use_jitter else 1)]
     return np.mean([rgba for rgba, _ in frames], axis=0), frames[0][1]
 
 
 def render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None, sample=0, slices=()):
+                  screen=None, meshes=None, lights=(), labels=None, sample=0, slices=(), cutters=()):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same); each draws its
@@ -416,7 +496,10 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     shape (the union of the shown labels), the inside region in place of the envelope: a sample is
     inside where the mask's trilinear interpolation exceeds 0.5 (reference/labels.py union_lookup). slices: the volume's slice
     planes (reference/slices.py SliceInput), blended at their depth; the cutting ones leave only the
-    samples behind their planes (slices.cut_interval); a ray ends at an opaque one.
+    samples behind their planes (slices.cut_interval); a ray ends at an opaque one. cutters: the
+    volume's (reference.cutters.Cutter): the samples they hide are skipped, the region is reshaped
+    where they say, the envelope's surface is not drawn where they hide it, and a ray whose kept part
+    begins on a capping cutter's face with a visible value ends in the cap (cap_events).
     """
     if labels is not None and envelope is not None:
         raise ValueError("the inside region is the labels or the envelope, not both")
@@ -444,6 +527,10 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step, label_at)
     events = Events(acc, rays, regions, envelope, meshes, values.shape, slices, values)
     cut_lo, cut_hi = slice_planes.cut_interval(slices, rays, view, proj)
+    cuts = cutter_twin.RayCuts(cutters, rays.origin, rays.direction) if cutters else None
+    if cuts is not None:
+        events.cuts = cuts
+        events.cap_t, events.cap_rgb = cap_events(cuts, rays, regions, (style, inside), values, data_range)
 
     k = 0
     while alive.any():
@@ -454,9 +541,14 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
         events.run(t, alive)
         alive &= ~events.terminated          # an opaque slice in front of t
         rows = np.nonzero(alive & (t >= cut_lo) & (t <= cut_hi))
+        if cuts is not None:                # the samples the cutters hide are skipped
+            keep = cuts.kept(rows, t[rows])
+            rows = (rows[0][keep], rows[1][keep])
         ti = t[rows]
         p = rays.o_i[rows] + ti[:, None] * rays.d_i[rows]
         is_in = regions.inside(rows, p, ti)
+        if cuts is not None:
+            is_in = cutter_twin.combine(is_in, cuts.force(rows, ti))
         v = trilinear(values, p)
         samples = Samples(p, step * rays.d_i[rows], ti, step, exponent, rays.direction[rows], values,
                           rays.world_to_index, rays, rows, tuple(lights))

@@ -96,9 +96,10 @@ def render_frame():
     return cap.frames[-1]
 
 
-def reference_frame(obj, scene, frame=None, with_overlay=True):
+def reference_frame(obj, scene, frame=None, with_overlay=True, **extra):
     """The numpy reference render of one volume object through the scene camera,
-    with its envelope (numpy bake), the scene's 2D envelope and the brush preview."""
+    with its envelope (numpy bake), the scene's 2D envelope and the brush preview; extra: more of
+    render_volume's arguments (cutters=...)."""
     import bpy
     from mida_paint.engine import snapshot, volume_cache, render_engine
     from mida_paint.envelope import field
@@ -134,7 +135,7 @@ def reference_frame(obj, scene, frame=None, with_overlay=True):
                                      use_jitter=scene.mida.use_jitter,
                                      samples=scene.mida.render_samples,
                                      frame=scene.frame_current if frame is None else frame,
-                                     inside=inside, envelope=envelope, screen=screen)
+                                     inside=inside, envelope=envelope, screen=screen, **extra)
     if screen is not None and with_overlay and not scene.mida.show_envelope_edges:
         rgba = mida.screen_overlay(rgba, screen, full, rect, view, proj)
     return rgba, depth

@@ -150,9 +150,12 @@ def test_a_capped_cut_shows_the_value_on_the_plane_and_its_depth():
     rgba, depth = mida.render_volume(vol, index_to_world, style, (0.0, 1.0), view, proj, (8, 8), cutters=[plane])
     assert np.allclose(rgba[..., :3], 0.5) and np.allclose(rgba[..., 3], 1.0)
     assert np.allclose(depth, 5.0 - 0.25)
-    invisible = RegionStyle(low=0.7, high=1.0, gamma=-1.0, opacity=0.05)     # 0.6 is not in its range
-    rgba, _ = mida.render_volume(vol, index_to_world, invisible, (0.0, 1.0), view, proj, (8, 8), cutters=[plane])
-    assert np.allclose(rgba, 0.0)
+    # a window above the value leaves the cut open (as air below a soft-tissue window)
+    open_cut = cutters.Cutter("PLANE", plane.world_to_unit, cap="GREY", cap_low=0.7, cap_high=1.9)
+    rgba, _ = mida.render_volume(vol, index_to_world, style, (0.0, 1.0), view, proj, (8, 8), cutters=[open_cut])
+    cut, _ = mida.render_volume(vol, index_to_world, style, (0.0, 1.0), view, proj, (8, 8),
+                                cutters=[cutters.Cutter("PLANE", plane.world_to_unit)])
+    assert np.array_equal(rgba, cut) and rgba[..., 3].max() < 0.5
 
 
 # ---- the GPU against the twin ------------------------------------------------------------------
@@ -351,8 +354,105 @@ def test_labels_bricks_and_meshes_with_cutters(empty_scene, tmp_path):
 
 @pytest.mark.parametrize("mode", ["mip", "minip", "iso", "dvr", "hidden"])
 def test_every_mode_draws_the_cut(empty_scene, tmp_path, mode):
+    """A hole and a grey cap in each mode (the cap is the cutter's: Hidden shows it alone)."""
     obj, scene = scene_with_volume(tmp_path)
     obj.data.mida.outside.mode = mode
     add_cutter(obj, 'SPHERE', 0.5, location=(0.2, -0.2, 0.2))
-    add_cutter(obj, 'SINGLE_ARROW', 1.0, location=(0.0, 0.0, -0.2), cap='GREY', cap_level=0.6, cap_window=0.6)
-    compare(obj, scene, expect_cut=mode != "hidden")
+    add_cutter(obj, 'SINGLE_ARROW', 1.0, location=(0.0, 0.0, -0.2), rotation=(math.pi - 0.3, 0.0, 0.0), cap='GREY',
+               cap_level=0.6, cap_window=0.6)
+    gpu, ref = compare(obj, scene)
+    assert (ref[..., 3] >= 0.999).mean() > 0.1, "the cap faces the camera"
+
+
+# ---- the snapshot, the operators -----------------------------------------------------------------
+
+def test_the_snapshot_fits_each_object(empty_scene, tmp_path):
+    """An Empty cube of size 0.3: its corners are the unit box's; a plane mesh (flat along z) is a
+    plane through it; a mesh cube's box; a cutter scaled to nothing, disabled or without an object cuts
+    nothing; the evaluated transform (a parent's) counts."""
+    import bpy
+    obj, _ = scene_with_volume(tmp_path)
+    empty, _ = add_cutter(obj, 'CUBE', 0.3, location=(0.2, 0.1, -0.1), rotation=(0.0, 0.0, math.pi / 2))
+    bpy.ops.mesh.primitive_plane_add(size=2.0, location=(0.0, 0.0, 0.4))
+    plane_mesh = bpy.context.active_object
+    obj.mida_cut.cutters.add().object = plane_mesh
+    bpy.ops.mesh.primitive_cube_add(size=0.5, location=(-0.3, 0.0, 0.0))
+    cube_mesh = bpy.context.active_object
+    sphere_entry = obj.mida_cut.cutters.add()
+    sphere_entry.object, sphere_entry.shape = cube_mesh, 'SPHERE'
+    flat, _ = add_cutter(obj, 'SPHERE', 0.3)
+    flat.scale = (1.0, 0.0, 1.0)
+    add_cutter(obj, 'SPHERE', 0.3, enabled=False)
+    obj.mida_cut.cutters.add()                                     # no object
+    parent = bpy.data.objects.new("Parent", None)
+    bpy.context.scene.collection.objects.link(parent)
+    parent.location = (0.0, 0.0, 1.0)
+    empty.parent = parent
+    found = frame_cutters(obj)
+    assert [c.shape for c in found] == ["BOX", "PLANE", "SPHERE"]
+    corner = np.array([0.2 - 0.3, 0.1 + 0.3, -0.1 + 1.0 + 0.3, 1.0])   # rotated 90 degrees about z
+    assert np.allclose(found[0].world_to_unit @ corner, [1.0, 1.0, 1.0, 1.0])
+    assert np.allclose(found[1].world_to_unit[2] @ [0.5, -0.7, 0.9, 1.0], 0.5)    # z - 0.4
+    assert np.allclose(found[2].world_to_unit @ [-0.3, 0.25, 0.0, 1.0], [0.0, 1.0, 0.0, 1.0], atol=1e-6)
+
+
+def test_add_and_remove_cutters_with_the_operators(empty_scene, tmp_path):
+    """mida.cutter_add makes an Empty of the shape at the volume's box centre, sized to it, with the grey
+    cap's window from the visible range; an existing object is taken as it is; bad input changes nothing."""
+    import bpy
+    obj, _ = scene_with_volume(tmp_path)
+    bpy.context.view_layer.objects.active = obj
+    bpy.context.view_layer.update()
+    assert bpy.ops.mida.cutter_add(shape='BOX') == {'FINISHED'}
+    entry = obj.mida_cut.cutters[0]
+    box = entry.object
+    assert box.type == 'EMPTY' and box.empty_display_type == 'CUBE'
+    # the grid's box (16 voxels of 0.1 along each axis: the .vdb's leaves) from (-0.8, -0.8, -0.6):
+    # the Empty at its centre, half of it across
+    assert np.allclose(box.matrix_world.translation, (0.0, 0.0, 0.2), atol=1e-6)
+    assert np.allclose(box.matrix_world.to_scale(), (0.4, 0.4, 0.4))
+    assert np.isclose(entry.cap_level, 0.6) and np.isclose(entry.cap_window, 0.6)
+    assert bpy.ops.mida.cutter_add(shape='PLANE') == {'FINISHED'}
+    plane = obj.mida_cut.cutters[1].object
+    assert plane.empty_display_type == 'SINGLE_ARROW' and obj.mida_cut.active == 1
+    other = bpy.data.objects.new("Knife", None)
+    bpy.context.scene.collection.objects.link(other)
+    assert bpy.ops.mida.cutter_add(object_name="Knife") == {'FINISHED'}
+    assert obj.mida_cut.cutters[2].object == other
+    objects = len(bpy.data.objects)
+    for bad in (dict(object_name="Nothing"), dict(object_name=obj.name), dict(object_name="Camera")):
+        with pytest.raises(RuntimeError, match="no object named|cannot cut"):
+            bpy.ops.mida.cutter_add(**bad)
+    assert len(obj.mida_cut.cutters) == 3 and len(bpy.data.objects) == objects
+    assert bpy.ops.mida.cutter_remove() == {'FINISHED'}
+    assert [c.object for c in obj.mida_cut.cutters] == [box, plane] and "Knife" in bpy.data.objects
+    with pytest.raises(RuntimeError, match="has no cutter 7"):
+        bpy.ops.mida.cutter_remove(index=7)
+    from mida_paint.operators import cutter_ops
+    assert all('UNDO' in op.bl_options for op in cutter_ops.classes)
+
+
+def test_removing_a_cutter_object_leaves_no_dangling_pointer(empty_scene, tmp_path):
+    """The cutters live on the volume object, whose pointers Blender clears when their object goes
+    (a Volume datablock's would dangle: engine/envelope_data.py): the frame renders uncut."""
+    import bpy
+    obj, scene = scene_with_volume(tmp_path, gamma=0.0, opacity=0.8)
+    before, _ = helpers.render_frame()
+    empty, entry = add_cutter(obj, 'SPHERE', 0.5)
+    cut, _ = helpers.render_frame()
+    assert np.abs(cut - before).max() > 0.2
+    bpy.data.objects.remove(empty)
+    assert obj.mida_cut.cutters[0].object is None
+    after, _ = helpers.render_frame()
+    assert np.array_equal(after, before)
+
+
+def test_a_grey_cap_shows_values_the_style_does_not_see(empty_scene, tmp_path):
+    """A style that sees only the brightest values (a small visible box of cells) and a capped plane
+    whose window starts far below them: the cap covers the face wherever the value is in the window,
+    far outside the style's cells, as the twin says."""
+    obj, scene = scene_with_volume(tmp_path, low=0.8, high=1.0, gamma=0.0, opacity=0.8)
+    add_cutter(obj, 'SINGLE_ARROW', 1.0, location=(0.0, 0.0, 0.1), rotation=(math.pi - 0.2, 0.1, 0.0), cap='GREY',
+               cap_level=0.5, cap_window=0.6)
+    gpu, ref = compare(obj, scene)
+    assert (ref[..., 3] >= 0.999).mean() > 0.2

@@ -1,4 +1,5 @@
 from . import panels, animation_panel, labels_panel, slices_panel
+from . import cutters_panel
 from ..paint import tool        # the Envelope Brush's tool and panel: the sidebar lists panels in registration order
 
 
@@ -8,9 +9,11 @@ def register():
     animation_panel.register()
     labels_panel.register()
     slices_panel.register()
+    cutters_panel.register()
 
 
 def unregister():
+    cutters_panel.unregister()
     slices_panel.unregister()
     labels_panel.unregister()
     animation_panel.unregister()
