@@ -377,3 +377,49 @@ def test_set_cursor_and_image_of_a_slice(empty_scene, tmp_path):
     crosshair = np.all(np.isclose(pixels, slicing.CROSSHAIR), axis=-1)
     # the crosshair's column and row at (0.5, -0.25) of the rectangle
     assert crosshair[:, int(0.75 * image.size[0])].all() and crosshair[int(0.375 * image.size[1])].all()
+
+
+class Layout:
+    """Records what the Slices panel's images put on a panel."""
+
+    def __init__(self, log):
+        self.log = log
+
+    def column(self, **kw):
+        return Layout(self.log)
+
+    grid_flow = column
+
+    def label(self, text="", **kw):
+        self.log.append(("label", text))
+
+    def template_icon(self, icon_value=0, scale=1.0):
+        self.log.append(("icon", icon_value))
+
+
+def test_the_panel_shows_each_slice_and_the_value_under_the_cursor(empty_scene, tmp_path):
+    import bpy
+    from mida_paint.engine import snapshot, volume_cache
+    from mida_paint.operators import slice_ops
+    from mida_paint.ui import histogram_images, slices_panel
+    obj, scene = scene_with_volume(tmp_path)
+    made, _ = add_orthogonal(obj, scene, (0.05, 0.02, -0.03))
+    made[2].show = False
+    volume_cache.clear()
+    log = []
+    slices_panel.draw_images(Layout(log), bpy.context, obj)       # not loaded: a note, nothing loaded
+    assert [e[0] for e in log] == ["label"] and "once the volume is drawn" in log[0][1]
+    entry = volume_cache.get(snapshot.volume_file(obj.data))
+    log = []
+    slices_panel.draw_images(Layout(log), bpy.context, obj)
+    index = (np.linalg.inv(np.array(obj.matrix_world) @ entry.grid.index_to_object) @ (0.05, 0.02, -0.03, 1.0))[:3]
+    value = float(mida.trilinear(entry.grid.values.astype(np.float64), index))
+    assert log[0] == ("label", f"3D cursor: {value:.6g}")
+    assert [e for e in log if e[0] == "label"][1:] == [("label", "Axial"), ("label", "Coronal")]
+    assert len([e for e in log if e[0] == "icon"]) == 2
+    preview = histogram_images._previews[f"{obj.name_full}|slice0"]
+    expected, _ = slice_ops.slice_image(obj, 0, slicing.PREVIEW_SIZE, np.array(scene.cursor.location))
+    assert tuple(preview.image_size) == (expected.shape[1], expected.shape[0])
+    pixels = np.empty(expected.size, np.float32)
+    preview.image_pixels_float.foreach_get(pixels)
+    np.testing.assert_allclose(pixels.reshape(expected.shape), expected, atol=0.6 / 255)   # 8 bits a channel
