@@ -144,7 +144,7 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
                         rows_here = min(band_h, h - row)
                         band = (x, y + row, w, rows_here)
                         means = self._band_means({None: snap, **variant_snaps}, view, proj, full_size, band,
-                                                 samples, bool(denoising))
+                                                 samples, **({"denoise_data": True} if denoising else {}))
                         color[row:row + rows_here], depth[row:row + rows_here] = means.pop(None)
                         for which, values in zip(("albedo", "normal"), means.pop("denoising", ())):
                             denoising[which][row:row + rows_here] = values
