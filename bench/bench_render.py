@@ -13,8 +13,8 @@ One run:
     jitter, for each texture format and style, on an orbit of cameras placed by
     operators.cli.place_orbit_camera (one azimuth per frame, warm-up frames
     first). Each frame is timed twice: the whole render() operator call, and the
-    engine's own work (FrameRenderer.draw + read_texture of every band, which
-    includes the GPU wait because the read synchronises);
+    engine's own work (FrameRenderer.accumulate + read_texture of every band,
+    which includes the GPU wait: using the drawn texture and the read synchronise);
  3. converts the same Blender cameras to vtk_peer.py params (eye, focal point =
     box centre, view up, vertical view angle from the projection matrix, clip
     range) and runs bench/vtk_peer.py in a subprocess (VTK and bpy must not
@@ -28,7 +28,10 @@ white base colour, no brightness compensation and opacity 1, which is exactly
 VTK's transfer function of the peer (opacity and grey ramp 0 -> 1 over
 [lo, hi], nothing above hi), so both images should match; "dvr_shaded" is the
 same with Blinn-Phong shading by the headlight, against VTK's mappers with
-ShadeOn and the same ambient, diffuse, specular and shininess; "mida" is the
+ShadeOn and the same ambient, diffuse, specular and shininess; "dvr_sun" the
+same lit by a sun (SUN_TOWARDS) in both, "dvr_shadowed" that with the sun's
+shadows (the illumination volume) against VTK's GPU mapper with volumetric
+shadows (VTK_SHADOWS; its fixed-point mapper has none); "mida" is the
 add-on's default style (gamma 0, MIDA accumulation) on the same range; the mode
 styles (MODE_STYLES) are the modes with the settings a user would pick. Each
 style is held against the VTK blend mode that does the same work (PEER_OF):
@@ -176,21 +179,26 @@ def write_vdb(path: str, values: np.ndarray, voxel_size=(1.0, 1.0, 1.0)) -> None
 # MIDA side (inside the bpy process)
 
 class EngineTimer:
-    """Times FrameRenderer.draw + read_texture inside MIDA_RenderEngine.render (this process only)."""
+    """Times the engine's work inside MIDA_RenderEngine.render (this process only): each band's
+    FrameRenderer.accumulate (its draws and their running mean, where llvmpipe waits for the draw:
+    binding a drawn texture waits for it) + read_texture; a draw outside an accumulation (the
+    viewport's) is timed on its own."""
 
     def __init__(self):
         from mida_paint.engine import frame, render_engine
         self.frame_mod, self.engine_mod = frame, render_engine
         self.orig_draw = frame.FrameRenderer.draw
+        self.orig_accumulate = getattr(frame.FrameRenderer, "accumulate", None)
         self.orig_read = render_engine.read_texture
         self.seconds = 0.0
         self.bands = 0
         self.gl = None
         self.probe_readback = False
         self.readback_s = 0.0
+        self.accumulating = False
         timer = self
 
-        def draw(renderer, snap, view, report_error):
+        def draw(renderer, snap, view, report_error, *more, **options):
             if timer.gl is None:
                 import gpu
                 timer.gl = {
@@ -199,8 +207,21 @@ class EngineTimer:
                     "version": gpu.platform.version_get(),
                     "backend": gpu.platform.backend_type_get(),
                 }
+            if timer.accumulating:
+                return timer.orig_draw(renderer, snap, view, report_error, *more, **options)
             t0 = time.perf_counter()
-            out = timer.orig_draw(renderer, snap, view, report_error)
+            out = timer.orig_draw(renderer, snap, view, report_error, *more, **options)
+            timer.seconds += time.perf_counter() - t0
+            timer.bands += 1
+            return out
+
+        def accumulate(renderer, *args, **options):
+            t0 = time.perf_counter()
+            timer.accumulating = True
+            try:
+                out = timer.orig_accumulate(renderer, *args, **options)
+            finally:
+                timer.accumulating = False
             timer.seconds += time.perf_counter() - t0
             timer.bands += 1
             return out
@@ -217,6 +238,8 @@ class EngineTimer:
             return out
 
         frame.FrameRenderer.draw = draw
+        if self.orig_accumulate is not None:
+            frame.FrameRenderer.accumulate = accumulate
         render_engine.read_texture = read
         self.last_color = None
         render_engine.CAPTURE_HOOKS.append(self._capture)
@@ -229,6 +252,8 @@ class EngineTimer:
 
     def restore(self):
         self.frame_mod.FrameRenderer.draw = self.orig_draw
+        if self.orig_accumulate is not None:
+            self.frame_mod.FrameRenderer.accumulate = self.orig_accumulate
         self.engine_mod.read_texture = self.orig_read
         self.engine_mod.CAPTURE_HOOKS.remove(self._capture)
 
@@ -247,7 +272,18 @@ MODE_STYLES = {
 # transfer function for dvr and dvr_shaded, the same blend for the others (dvr1d_shaded's ramp differs
 # from VTK's grey ramp: a timing peer only). Styles without one (iso) are timed alone.
 PEER_OF = {"dvr": "", "mida": "", "dvr1d": "", "dvr_shaded": "_shaded", "mida_shaded": "_shaded",
-           "dvr1d_shaded": "_shaded", "mip": "_mip", "minip": "_minip"}
+           "dvr1d_shaded": "_shaded", "mip": "_mip", "minip": "_minip", "dvr_sun": "_sun",
+           "dvr_shadowed": "_shadowed"}
+# The mappers a peer suffix exists for (VTK's fixed-point mapper has no volumetric shadows)
+PEER_MAPPERS = {"_shadowed": ("gpu",)}
+# The sun of the sun-lit styles (dvr_sun, dvr_shadowed: light_source SCENE) and of VTK's *_sun /
+# gpu_shadowed: the world direction towards it, strength 1 (the headlight's)
+SUN_TOWARDS = (0.45, -0.55, 0.70)
+SUN_STRENGTH = 1.0
+# Shadows of dvr_shadowed: full strength, no ambient occlusion (VTK's volumetric shadows have none);
+# VTK's gpu_shadowed: SetVolumetricScatteringBlending 1.0, SetGlobalIlluminationReach 0.5 (issue 19.6)
+SHADOWS = {"shadow_strength": 1.0, "ao_strength": 0.0}
+VTK_SHADOWS = {"scattering_blending": 1.0, "illumination_reach": 0.5}
 # Blinn-Phong coefficients of the shaded styles, handed to VTK (SetAmbient, SetDiffuse, SetSpecular,
 # SetSpecularPower); the add-on's defaults
 SHADING = {"ambient": 0.3, "diffuse": 0.7, "specular": 0.2, "shininess": 24.0}
@@ -255,7 +291,8 @@ SHADING = {"ambient": 0.3, "diffuse": 0.7, "specular": 0.2, "shininess": 24.0}
 
 def peer_variants(styles, mappers=("gpu", "fixed")) -> list:
     """The vtk_peer variants the styles are held against, in order, each once."""
-    return list(dict.fromkeys(m + PEER_OF[s] for s in styles if s in PEER_OF for m in mappers))
+    return list(dict.fromkeys(m + PEER_OF[s] for s in styles if s in PEER_OF for m in mappers
+                              if m in PEER_MAPPERS.get(PEER_OF[s], mappers)))
 
 
 def set_style(volume, style: str, lo: float, hi: float) -> None:
@@ -271,16 +308,22 @@ def set_style(volume, style: str, lo: float, hi: float) -> None:
             region.iso_value = 0.5 * (lo + hi)
             for name, value in MODE_STYLES[style].items():
                 setattr(region, name, value)
-        elif style in ("dvr", "dvr_shaded"):   # VTK's transfer function: a = f, colour = f (grey)
+        elif style in ("dvr", "dvr_shaded", "dvr_sun", "dvr_shadowed"):   # VTK's transfer function: a = f, colour = f (grey)
             region.gamma = -1.0
             region.base_color = (1.0, 1.0, 1.0)
             region.opacity = 1.0
             region.brightness = 0.0
             region.brightness_floor = 1.0
-            if style == "dvr_shaded":
+            for name in SHADOWS:
+                if name in region.bl_rna.properties:
+                    region.property_unset(name)
+            if style != "dvr":
                 region.shade = True
-                region.light_source = 'HEADLIGHT'
+                region.light_source = 'HEADLIGHT' if style == "dvr_shaded" else 'SCENE'
                 for name, value in SHADING.items():
+                    setattr(region, name, value)
+            if style == "dvr_shadowed":
+                for name, value in SHADOWS.items():
                     setattr(region, name, value)
         else:                # the add-on's defaults
             for name in ("gamma", "base_color", "opacity", "brightness", "brightness_floor"):
@@ -351,6 +394,12 @@ class MidaBench:
         scene.render.resolution_percentage = 100
         scene.render.film_transparent = False
         scene.frame_current = 1
+        # the sun of the sun-lit styles (the others take the headlight, whatever the scene's lights)
+        from mathutils import Vector
+        sun = bpy.data.objects.new("BenchSun", bpy.data.lights.new("BenchSun", 'SUN'))
+        sun.data.energy = SUN_STRENGTH
+        sun.rotation_euler = Vector(SUN_TOWARDS).to_track_quat('Z', 'Y').to_euler()   # shines along -Z
+        scene.collection.objects.link(sun)
         if "render_samples" in scene.mida.bl_rna.properties:
             # one jittered pass per pixel, as the VTK peers cast one ray per pixel (the default
             # Render Samples would average 8 frames)
@@ -367,7 +416,7 @@ class MidaBench:
         self.azimuths = [i * 360.0 / args.frames for i in range(args.frames)]
         cams, clips = [], []
         for az in self.azimuths:
-            cam = cli.place_orbit_camera(obj, az, args.elevation)
+            cam = self.place_camera(az)
             p = camera_params(scene, cam, centre)
             p.update(azimuth_deg=round(az, 4), elevation_deg=args.elevation)
             cams.append(p)
@@ -381,6 +430,8 @@ class MidaBench:
             "shading": {"ambient": SHADING["ambient"], "diffuse": SHADING["diffuse"],
                         "specular": SHADING["specular"], "specular_power": SHADING["shininess"]},
             "mip_gain": MIP_GAIN,
+            "sun": {"towards": list(SUN_TOWARDS), "intensity": SUN_STRENGTH},
+            "shadows": dict(VTK_SHADOWS),
             "clipping_range": [float(c) for c in clips[0]],
             "camera": cams,
         }
@@ -394,7 +445,14 @@ class MidaBench:
         assert np.allclose(grid.index_to_object, np.diag([*self.args.spacing, 1.0])), grid.index_to_object
 
     def use_camera(self, i):
-        self.cli.place_orbit_camera(self.obj, self.azimuths[i % len(self.azimuths)], self.args.elevation)
+        self.place_camera(self.azimuths[i % len(self.azimuths)])
+
+    def place_camera(self, azimuth):
+        """The orbit camera at azimuth framing the volume's whole box: the same cameras for every style
+        (framing what a style shows would move them with its range) and for VTK."""
+        grid = self.entry.grid
+        return self.cli.place_orbit_camera(self.obj, azimuth, self.args.elevation,
+                                           box=(grid.index_to_object, grid.shape))
 
     def render(self):
         self.timer.reset()
@@ -668,7 +726,8 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
                  f"| {rm} | - | {BLEND_LABEL.get(suffix, '-')} | {ratio(r['median_s'], gpu_p and gpu_p['median_s'])} "
                  f"| {ratio(r['median_s'], fix_p and fix_p['median_s'])} |")
     L.append("")
-    L.append(f"*Frame*: for MIDA the engine's own work, FrameRenderer.draw + read_texture of each of the "
+    L.append(f"*Frame*: for MIDA the engine's own work, FrameRenderer.accumulate (the draw and the GPU mean of "
+             f"its one sample; llvmpipe finishes the draw there) + read_texture of each of the "
              f"{first['bands_per_frame']} bands of a frame (the read waits for the GPU; the readback copy alone "
              f"is {statistics.median(r['readback_s'] for r in runs.values()) * 1e3:.1f} ms), for VTK "
              "Render() + WaitForCompletion(). `render.render()` is the whole Blender operator call (depsgraph, "
@@ -676,7 +735,12 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
              "brightness compensation: VTK's transfer function exactly; *dvr_shaded* = the same, shaded by the "
              f"headlight (ambient {SHADING['ambient']:g}, diffuse {SHADING['diffuse']:g}, specular "
              f"{SHADING['specular']:g}, shininess {SHADING['shininess']:g}), against VTK's ShadeOn with the same "
-             "coefficients and its headlight; *mida* = the add-on's default style (gamma 0) on the same range; "
+             "coefficients and its headlight; *dvr_sun* = the same shaded by a sun (world direction towards it "
+             f"{', '.join(f'{v:g}' for v in SUN_TOWARDS)}, strength {SUN_STRENGTH:g}; VTK: a directional scene "
+             "light), *dvr_shadowed* = that with the sun's shadows (shadow strength 1, no ambient occlusion: the "
+             "illumination volume, built once, every frame a new camera) against VTK's GPU mapper with "
+             f"SetVolumetricScatteringBlending({VTK_SHADOWS['scattering_blending']:g}) and "
+             f"SetGlobalIlluminationReach({VTK_SHADOWS['illumination_reach']:g}); *mida* = the add-on's default style (gamma 0) on the same range; "
              "*dvr1d*, *mida_shaded*, *dvr1d_shaded*, *mip*, *minip*, *iso* = the modes (`MODE_STYLES` in the "
              "script: the default ramp, absorption 0.05 a voxel); *mip* / *minip* against VTK's "
              "MAXIMUM_INTENSITY / MINIMUM_INTENSITY blend with a grey ramp over the range, opaque inside it. "
@@ -703,7 +767,8 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
 
 
 BLEND_LABEL = {"": "composite", "_shaded": "composite, shaded", "_mip": "MAXIMUM_INTENSITY",
-               "_minip": "MINIMUM_INTENSITY"}
+               "_minip": "MINIMUM_INTENSITY", "_sun": "composite, shaded by the sun",
+               "_shadowed": "composite, shaded by the sun, volumetric shadows"}
 
 
 def peer_results(vtk: dict, style: str):
@@ -730,6 +795,17 @@ def peer_lines(mida: dict, vtk: dict) -> list:
         if style == "dvr_shaded" and gpu_p:
             q = t / gpu_p["median_s"]
             line += (f"; target at most 0.5x VTK GPU shaded: {'met' if q <= 0.5 else 'NOT met'}")
+        if style == "dvr_shaded" and fix_p:
+            q = t / fix_p["median_s"]
+            line += (f"; issue 19.6, at most 1.0x VTK fixed point shaded: **{'met' if q <= 1.0 else 'NOT met'}**")
+        if style == "dvr_shadowed" and gpu_p:
+            q = t / gpu_p["median_s"]
+            line += (f"; issue 19.6, at most 0.5x VTK GPU with volumetric shadows: "
+                     f"**{'met' if q <= 0.5 else 'NOT met'}**")
+        if style == "dvr_shadowed" and ("dvr_sun", fmt) in by:
+            q = t / by[("dvr_sun", fmt)]
+            line += (f"; with the camera moving every frame it takes {q:.2f}x the unshadowed sun-lit frame (dvr_sun) "
+                     f"(issue 19.6, at most 1.5x: **{'met' if q <= 1.5 else 'NOT met'}**)")
         out.append(line + ".")
     for fmt in dict.fromkeys(f for _, f in by):
         if ("dvr_shaded", fmt) in by and ("dvr", fmt) in by:
@@ -843,7 +919,7 @@ def main(argv=None) -> int:
     ap.add_argument("--range", nargs=2, type=float, default=None, metavar=("LO", "HI"),
                     help="default: 1150 3100 on the phantom, the bone window on the real CT")
     ap.add_argument("--formats", default="R32F,R16F")
-    ap.add_argument("--styles", default="dvr,mida,dvr_shaded,dvr1d_shaded,mip,minip", help="comma list of: dvr (VTK's transfer function), dvr_shaded, mida, "
+    ap.add_argument("--styles", default="dvr,mida,dvr_shaded,dvr1d_shaded,mip,minip", help="comma list of: dvr (VTK's transfer function), dvr_shaded, dvr_sun, dvr_shadowed, mida, "
                     "or a mode style: " + ", ".join(MODE_STYLES))
     ap.add_argument("--mida-only", action="store_true", help="no VTK peer: MIDA's frame times alone (a short "
                     "table printed, docs untouched)")

@@ -9,7 +9,10 @@ JSON line with per-mapper frame timings:
 
 Mappers (--mappers, see VARIANTS): gpu / fixed = vtkGPUVolumeRayCastMapper /
 vtkFixedPointVolumeRayCastMapper compositing unshaded; <mapper>_shaded the same
-with ShadeOn (the renderer's headlight, params' shading coefficients);
+with ShadeOn (the renderer's headlight, params' shading coefficients); <mapper>_sun
+shaded by params' sun (a directional scene light) instead; gpu_shadowed that with
+the GPU mapper's volumetric shadows (SetVolumetricScatteringBlending,
+SetGlobalIlluminationReach);
 <mapper>_mip / <mapper>_minip the MAXIMUM_INTENSITY / MINIMUM_INTENSITY blend
 modes. --partitions splits the GPU mapper's volume texture into X*Y*Z blocks
 (vtkGPUVolumeRayCastMapper.SetPartitions), VTK's way to render a volume larger
@@ -21,7 +24,10 @@ params.json (see bench/vtk_params_example.json):
     sample_distance          ray step in world units (auto adjustment disabled)
     range [lo, hi]           opacity 0 at lo -> 1 at hi, 0 above hi; grey ramp
     epsilon (optional)       width of the drop above hi, default 1e-3*(hi-lo)
-    shading (optional)       {ambient, diffuse, specular, specular_power} for *_shaded
+    shading (optional)       {ambient, diffuse, specular, specular_power} for *_shaded, *_sun, *_shadowed
+    sun (optional)           {towards [x, y, z] (world, unit: the direction to the light), intensity}:
+                             the scene light of *_sun and gpu_shadowed (no headlight there)
+    shadows (optional)       {scattering_blending, illumination_reach} of gpu_shadowed (default 1.0, 0.5)
     mip_gain (optional)      grey of the range's top in *_mip and *_minip, default 1
     gpu_partitions (optional) [X, Y, Z] as --partitions (the command line's wins)
     clipping_range [n, f]    camera near/far
@@ -58,6 +64,7 @@ from vtkmodules.vtkIOImage import vtkPNGWriter  # noqa: E402
 from vtkmodules.vtkRenderingCore import (  # noqa: E402
     vtkCamera,
     vtkColorTransferFunction,
+    vtkLight,
     vtkRenderer,
     vtkRenderWindow,
     vtkVolume,
@@ -81,8 +88,15 @@ VARIANTS = {}
 for _kind in MAPPERS:
     VARIANTS[_kind] = (_kind, "composite", False)
     VARIANTS[f"{_kind}_shaded"] = (_kind, "composite", True)
+    VARIANTS[f"{_kind}_sun"] = (_kind, "composite", True)
     VARIANTS[f"{_kind}_mip"] = (_kind, "max", False)
     VARIANTS[f"{_kind}_minip"] = (_kind, "min", False)
+# the GPU mapper's volumetric shadows (vtkGPUVolumeRayCastMapper.SetVolumetricScatteringBlending,
+# SetGlobalIlluminationReach): the fixed-point mapper has none
+VARIANTS["gpu_shadowed"] = ("gpu", "composite", True)
+# the variants lit by params' sun instead of the headlight, and the shadowed one's scattering settings
+SUN_LIT = {"gpu_sun", "fixed_sun", "gpu_shadowed"}
+SHADOWS = {"gpu_shadowed": {"scattering_blending": 1.0, "illumination_reach": 0.5}}
 
 
 def load_image(path: str, spacing) -> vtkImageData:
@@ -160,6 +174,24 @@ def make_mapper(kind: str, sample_distance: float, blend: str = "composite"):
     return m
 
 
+def add_sun(ren: vtkRenderer, params: dict) -> None:
+    """params' sun as a directional scene light (the renderer then makes no headlight), shining from
+    `towards` (a directional light's direction is its position less its focal point), white, with
+    its intensity."""
+    sun = params.get("sun")
+    if not sun:
+        raise SystemExit("the *_sun and *_shadowed variants need a sun in the params JSON")
+    towards = np.asarray(sun["towards"], np.float64)
+    light = vtkLight()
+    light.SetLightTypeToSceneLight()
+    light.PositionalOff()
+    light.SetFocalPoint(0.0, 0.0, 0.0)
+    light.SetPosition(*(towards / np.linalg.norm(towards)))
+    light.SetColor(1.0, 1.0, 1.0)
+    light.SetIntensity(float(sun.get("intensity", 1.0)))
+    ren.AddLight(light)
+
+
 def apply_camera(cam: vtkCamera, frame: dict, clip) -> None:
     cam.SetPosition(*frame["eye"])
     cam.SetFocalPoint(*frame["center"])
@@ -224,6 +256,12 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None)
     volume.SetMapper(mapper)
     volume.SetProperty(make_property(params, blend, shaded))
     ren.AddVolume(volume)
+    if variant in SUN_LIT:
+        add_sun(ren, params)
+    if variant in SHADOWS:
+        shadows = {**SHADOWS[variant], **params.get("shadows", {})}
+        mapper.SetVolumetricScatteringBlending(float(shadows["scattering_blending"]))
+        mapper.SetGlobalIlluminationReach(float(shadows["illumination_reach"]))
 
     cams = params["camera"]
     clip = params["clipping_range"]
@@ -244,6 +282,9 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None)
         "mapper": mapper.GetClassName(),
         "blend": blend,
         "shaded": shaded,
+        "light": "sun" if variant in SUN_LIT else "headlight",
+        **({"shadows": {"scattering_blending": mapper.GetVolumetricScatteringBlending(),
+                        "illumination_reach": mapper.GetGlobalIlluminationReach()}} if variant in SHADOWS else {}),
         "frames": frames,
         "median_s": statistics.median(times),
         "min_s": min(times),

@@ -293,7 +293,6 @@ def cutter_defines(vol):
     return gpu_shaders.cutter_defines(found, any(c.action == "INSIDE" or c.makes_holes or c.caps for c in found))
 
 
-
 def _brick_members(plan, dims):
     if plan is None:        # one texture
         return dict(bricks=[*dims, 0.0], brick_counts=[1.0, 1.0, 1.0, 1.0])
@@ -339,6 +338,13 @@ def march_defines(vol, baked):
                                         bricks=vol.bricks.count if vol.bricks is not None else 1,
                                         opacity_exponent=march_parameters(vol.index_to_world, vol.draw.sample_rate)[1],
                                         with_slices=bool(getattr(vol.draw, "slices", ())))
+
+
+def gradient_per_sample(vol, defines):
+    """Whether a pass reads the gradient at every sample (a shading style, the 2D TF) of one texture
+    (a bricked volume's brick edges would need a gradient texture a brick; it computes the gradient)."""
+    return vol is not None and "BRICKS" not in defines and \
+        ("WITH_SHADING" in defines or any(modes.of_style(s).lut2d for s in (vol.outside, vol.inside)))
 
 
 def _depth_order(resolved, view):
@@ -555,6 +561,9 @@ class FrameRenderer:
             last_pass = number == len(ordered) - 1
             baked = envelope_field(vol) if vol is not None else None
             defines = {**scene_defines, **march_defines(vol, baked)}
+            if gradient_per_sample(vol, defines) and \
+                    volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
+                defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six
             if world_texture.current() is not None and vol is not None and \
                     any(modes.of_style(s).traces_ray for s in (vol.outside, vol.inside)):
                 defines["WITH_WORLD_TEXTURE"] = ""      # the World's environment lights the path tracer
@@ -734,6 +743,8 @@ class FrameRenderer:
             shader.uniform_sampler("label_colours_tex", colours)
         if "WITH_ILLUMINATION" in defines:
             shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
+        if "WITH_GRADIENT_TEXTURE" in defines:
+            shader.uniform_sampler("gradient_tex", volume_cache.cached_gradient(vol.entry))
         if "WITH_WORLD_TEXTURE" in defines:
             shader.uniform_sampler("world_tex", world_texture.texture_of(world_texture.current()))
         shader.uniform_sampler("prev_color", previous[0])

@@ -37,7 +37,7 @@ class CachedVolume:
     error: str = ""
     cells: np.ndarray = None                        # macro-cell [min, max] (volume/macro.py)
     cell_size: tuple = (macro.CELL_SIZE,) * 3       # macro-cell edge in voxels along i, j, k
-    textures: dict = field(default_factory=dict)   # format -> GPUTexture
+    textures: dict = field(default_factory=dict)   # format -> GPUTexture (and ("gradient", format))
     cells_texture: object = None                   # the march's cells (cells_texture)
     cells_texture_key: tuple = ()                  # the visible intervals its reach is for
     visible_boxes: dict = field(default_factory=dict)   # frame.visible_box's, per intervals
@@ -62,7 +62,7 @@ _last_retained = set()
 _final_rendered = set()     # keys a final render has drawn (or was about to) since they were cached
 SEQUENCE_FRAMES_RESIDENT = 2
 # Loads from disk and GPU uploads since start: what tests and the soak check "once per animation" with
-counters = {"loads": 0, "texture_uploads": 0, "cells_uploads": 0}
+counters = {"loads": 0, "texture_uploads": 0, "cells_uploads": 0, "gradient_builds": 0}
 
 _FRAME_DIGITS = re.compile(r"(\d+)(?!.*\d)")
 
@@ -240,6 +240,59 @@ def texture(entry, fmt):
         counters["texture_uploads"] += 1
         tex = entry.textures[fmt] = gpu.types.GPUTexture((nk, nj, ni), format=fmt, data=owner)
     return tex
+
+
+# The gradient at the voxel centres, for shaded styles (march_common.glsl index_gradient): one
+# trilinear fetch a shaded sample instead of six (docs/benchmarks.md bench_gradient).
+GRADIENT_FORMAT = 'RGBA16F'
+GRADIENT_TEXEL_BYTES = 8
+
+
+def gradient_exponent(value_min, value_max):
+    """The power of two the gradient texture holds the gradient times: a central difference is at
+    most the values' span, which it brings to at most 2^14, well inside half floats (65504) and far
+    from their smallest normal numbers. reference/shading.py voxel_gradients is the twin."""
+    span = float(value_max) - float(value_min)
+    if not np.isfinite(span) or span <= 0.0:
+        return 0
+    return int(np.clip(14 - np.ceil(np.log2(span)), -100, 100))
+
+
+def gradient_texture(entry, fmt):
+    """The entry's gradient texture for its fmt voxel texture (GRADIENT_FORMAT, the voxels' shape:
+    gpu_shaders/gradient.comp, computed on the GPU from that texture once per volume and format and
+    freed with it); None where it would exceed the largest texture, or the GPU refuses it (the
+    march then computes the gradient from six fetches). Needs a GPU context."""
+    key = ("gradient", fmt)
+    if key in entry.textures:
+        return entry.textures[key]
+    ni, nj, nk = entry.grid.shape
+    if ni * nj * nk * GRADIENT_TEXEL_BYTES > _limits["texture_bytes"]:
+        return None
+    import gpu
+    from .. import gpu_shaders
+    source = texture(entry, fmt)
+    try:
+        tex = gpu.types.GPUTexture((nk, nj, ni), format=GRADIENT_FORMAT)
+    except Exception:      # the gpu module raises a bare Exception when it cannot allocate
+        entry.textures[key] = None
+        return None
+    shader = gpu_shaders.get("gradient")
+    shader.bind()
+    shader.uniform_sampler("volume_tex", source)
+    shader.image("gradient_img", tex)
+    shader.uniform_int("grid", (ni, nj, nk, gradient_exponent(entry.grid.value_min, entry.grid.value_max)))
+    group = gpu_shaders.ILLUMINATION_GROUP
+    gpu.compute.dispatch(shader, -(-nk // group), -(-nj // group), -(-ni // group))
+    counters["gradient_builds"] += 1
+    entry.textures[key] = tex
+    return tex
+
+
+def cached_gradient(entry):
+    """The gradient texture gradient_texture made for the entry (one format at a time), or None."""
+    return next((tex for key, tex in entry.textures.items() if isinstance(key, tuple) and key[0] == "gradient"),
+                None)
 
 
 def cells_texture(entry, visible_intervals=(), label_cells=None):

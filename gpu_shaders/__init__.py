@@ -299,6 +299,8 @@ def _mida_raymarch(defines):
         info.sampler(9 + 2 * PEEL_LAYERS + brick, "FLOAT_3D", f"brick{brick}_tex")
     if "WITH_ILLUMINATION" in defines:     # shadows and occlusion (engine/illumination.py): RGBA32F
         info.sampler(9 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "illum_tex")
+    if "WITH_GRADIENT_TEXTURE" in defines:     # the gradient at the voxel centres (volume_cache.gradient_texture)
+        info.sampler(12 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "gradient_tex")
     if "WITH_WORLD_TEXTURE" in defines:    # the World's environment map (engine/world_texture.py): RGBA32F lat-long
         info.sampler(10 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "world_tex")
     if "WITH_DENOISE_DATA" in defines:     # the passes behind's albedo and normal (denoise.glsl)
@@ -418,6 +420,17 @@ def _illumination_extinction(defines):
     return _create(info, defines)
 
 
+def _gradient(defines):
+    """The volume's gradient at its voxel centres (gradient.comp), for march_common.glsl index_gradient."""
+    info = _info()
+    info.image(0, "RGBA16F", "FLOAT_3D", "gradient_img", qualifiers={"WRITE"})
+    info.sampler(0, "FLOAT_3D", "volume_tex")
+    info.push_constant("IVEC4", "grid")            # the voxels along i, j, k; the exponent of the scale
+    info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
+    info.compute_source(source("gradient.comp"))
+    return _create(info, defines)
+
+
 def _illumination_sweep(defines):
     """One slice of a light's transmittance (illumination_sweep.comp)."""
     info = _info()
@@ -459,6 +472,7 @@ _SHADERS = {
     "field_add": (_field_add, {"ENTRY_TEXELS": "4"}),
     "field_add_flatten": (_field_add, {"FLATTEN": "", "ENTRY_TEXELS": "6"}),
     "field_planes": (_field_planes, {}), "field_cells": (_field_cells, {}),
+    "gradient": (_gradient, {}),
     "illumination_extinction": (_illumination_extinction, {}), "illumination_sweep": (_illumination_sweep, {}),
     "illumination_ao_first": (_illumination_ao, {"AO_FIRST": ""}), "illumination_ao": (_illumination_ao, {}),
     "illumination_ao_last": (_illumination_ao, {"AO_LAST": ""}),

@@ -286,13 +286,26 @@ vec4 ramp_at(Style s, float f)
   return mix(a, b, x - float(i));
 }
 
-/* The volume's gradient at p: central differences one voxel apart, index space (value per voxel x 2). */
+/* The volume's gradient at p: central differences one voxel apart, index space (value per voxel x 2).
+ * WITH_GRADIENT_TEXTURE: one fetch of the differences at the voxel centres (engine/volume_cache.py
+ * gradient_texture, times 2^alpha), which trilinear interpolation turns into the same differences of
+ * the interpolated volume; in the outer half voxel, where those clamp at the face, the factor
+ * min(p + 1, n - p) makes them equal too (twin: reference/shading.py index_gradient). */
+#ifdef WITH_GRADIENT_TEXTURE
+vec3 index_gradient(vec3 p)
+{
+  vec3 n = frame.dims.xyz;
+  vec4 t = textureLod(gradient_tex, ((clamp(p, vec3(0.0), n - 1.0) + 0.5) / n).zyx, 0.0);
+  return ldexp(t.xyz, ivec3(-int(round(t.w)))) * clamp(min(p + 1.0, n - p), 0.0, 1.0);
+}
+#else
 vec3 index_gradient(vec3 p)
 {
   return vec3(sample_volume(p + vec3(1.0, 0.0, 0.0)) - sample_volume(p - vec3(1.0, 0.0, 0.0)),
               sample_volume(p + vec3(0.0, 1.0, 0.0)) - sample_volume(p - vec3(0.0, 1.0, 0.0)),
               sample_volume(p + vec3(0.0, 0.0, 1.0)) - sample_volume(p - vec3(0.0, 0.0, 1.0)));
 }
+#endif
 
 /* Unit world-space normal of an index-space gradient, zero where it vanishes. */
 vec3 world_normal(vec3 g)
@@ -311,8 +324,9 @@ float gradient_opacity(vec3 g, float weight, float inv_width)
 }
 
 /* Blinn-Phong, two-sided (the normal turned towards the viewer): k = (ambient, diffuse, specular,
- * shininess); lit by the scene's lights (frame.light_*) when scene_lights and the scene has some,
- * else by a white headlight of strength 1. shadow: the first SHADOW_LIGHTS scene lights' factors,
+ * shininess); lit by the scene's lights (frame.light_*) when scene_lights and the scene has some
+ * (and WITH_SCENE_LIGHTS compiles them in: modes/shading.py features), else by a white headlight of
+ * strength 1. shadow: the first SHADOW_LIGHTS scene lights' factors,
  * occlusion: the ambient term's and the headlight's (light_sample; 1 in blinn_phong). */
 vec3 blinn_phong_shadowed(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool scene_lights, vec4 shadow,
                           float occlusion)
@@ -320,11 +334,17 @@ vec3 blinn_phong_shadowed(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool s
   vec3 v = -ray_dir;
   n = dot(n, v) < 0.0 ? -n : n;
   vec3 result = k.x * c * occlusion;
+#ifdef WITH_SCENE_LIGHTS    /* compiled in only where a style is lit by them: with the loop, though no pixel
+                               runs it, a headlit frame took llvmpipe 1.4x as long (docs/benchmarks.md) */
   int count = scene_lights ? int(frame.lights.x) : 0;
+#else
+  int count = 0;
+#endif
   if (count == 0) {
     float nl = max(dot(n, v), 0.0);
     result += occlusion * (k.y * nl * c + (nl > 0.0 ? k.z * pow(nl, k.w) : 0.0));
   }
+#ifdef WITH_SCENE_LIGHTS
   for (int i = 0; i < count; i++) {
     vec4 lp = frame.light_pos[i];
     vec4 lc = frame.light_color[i];
@@ -345,6 +365,7 @@ vec3 blinn_phong_shadowed(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool s
     float nh = max(dot(n, normalize(l + v)), 0.0);
     result += e * (k.y * nl * c + (nl > 0.0 ? k.z * pow(nh, k.w) : 0.0));
   }
+#endif
   return result;
 }
 

@@ -42,10 +42,13 @@ class Shading:
 
     def features(self, style):
         """WITH_SHADING where shade_sample has work: the style shades or modulates its opacity;
-        WITH_ILLUMINATION where its shading reads the illumination volume."""
+        WITH_ILLUMINATION where its shading reads the illumination volume; WITH_SCENE_LIGHTS where it is
+        lit by the scene's lights (march_common.glsl blinn_phong_shadowed's loop over them)."""
         names = set()
         if self.gradient_opacity and (self.shaded(style) or style.gradient_opacity > 0.0):
             names.add("WITH_SHADING")
+        if self.shaded(style) and style.light_source == "SCENE":
+            names.add("WITH_SCENE_LIGHTS")
         if self.illuminated(style):
             names.add("WITH_ILLUMINATION")
         return names

@@ -1,6 +1,6 @@
-"""Gradient shading as the shaders compute it (gpu_shaders/march_common.glsl index_gradient,
-world_normal, gradient_opacity, blinn_phong, shade_sample), on arrays of samples. Written from the
-formulas, not from modes/shading.py's packing: the lights come as reference.style.Light."""
+"""Gradient shading as the shaders compute it (gpu_shaders/gradient.comp; march_common.glsl
+index_gradient, world_normal, gradient_opacity, blinn_phong, shade_sample), on arrays of samples.
+Written from the formulas, not from modes/shading.py's packing: the lights come as reference.style.Light."""
 
 import math
 
@@ -10,9 +10,37 @@ from ..constants import GRADIENT_FULL_OPACITY, MAX_LIGHTS
 from ..volume.sampling import trilinear
 
 
+def voxel_gradients(values):
+    """The gradient texture (engine/volume_cache.py gradient_texture, gpu_shaders/gradient.comp): at
+    every voxel centre the float32 central differences v[i + 1] - v[i - 1] along each axis, the
+    neighbour clamped at the faces, times 2^e and rounded to half floats, where e brings the values'
+    span to at most 2^14; returns (texels (ni, nj, nk, 3) float16, e)."""
+    v = np.asarray(values, np.float32)
+    span = float(v.max()) - float(v.min())
+    exponent = 0 if not span > 0 else int(min(max(14 - math.ceil(math.log2(span)), -100), 100))
+    texels = np.empty(v.shape + (3,), np.float16)
+    for axis, n in enumerate(v.shape):
+        ahead = np.take(v, np.minimum(np.arange(n) + 1, n - 1), axis=axis)
+        behind = np.take(v, np.maximum(np.arange(n) - 1, 0), axis=axis)
+        texels[..., axis] = np.ldexp(ahead - behind, exponent)
+    return texels, exponent
+
+
+_last_gradients = [None, None]      # values, and their voxel_gradients per axis as float64 and exponent
+
+
 def index_gradient(values, p):
-    """Central differences one voxel apart at index positions p (m, 3), index space."""
-    return np.stack([trilinear(values, p + e) - trilinear(values, p - e) for e in np.eye(3)], -1)
+    """The volume's gradient at index positions p (m, 3), index space: central differences one voxel
+    apart of the interpolated volume, f(p + e) - f(p - e), read as the march reads them: the voxel
+    centres' differences (voxel_gradients) interpolated, which equals them in exact arithmetic, times
+    min(p + 1, n - p) in the outer half voxel, where the differences clamp at the face."""
+    if _last_gradients[0] is not values:      # a render samples one volume's, step after step
+        texels, exponent = voxel_gradients(values)
+        _last_gradients[:] = values, ([texels[..., axis].astype(np.float64) for axis in range(3)], exponent)
+    axes, exponent = _last_gradients[1]
+    n = np.array(np.shape(values), np.float64)
+    g = np.stack([trilinear(texels, p) for texels in axes], -1)
+    return np.ldexp(g, -exponent) * np.clip(np.minimum(p + 1.0, n - p), 0.0, 1.0)
 
 
 def world_normal(g, world_to_index):
