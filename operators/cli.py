@@ -15,11 +15,13 @@ import os
 import re
 import signal
 import sys
+import tempfile
 import threading
 
 import bpy
 import numpy as np
 
+from ..constants import MAX_CUTTERS
 from ..engine import framing, snapshot, status, volume_cache
 from ..engine.ranges import set_ranges_from_histogram
 from ..volume import importing, orientation, safe_write, vdb
@@ -31,6 +33,11 @@ FOV_DEG = 30.0
 MAX_IMAGE_SIDE = 16384          # pixels; larger images exceed GPU texture limits and render black
 DEFAULT_ORBIT = (30.0, 15.0)
 SCALE_RANGE = (1e-6, 1e6)       # import --scale, Blender units per millimetre
+CAP_VALUES = {"grey": 'GREY', "ramp": 'RAMP'}      # --cap: a cutter's cap
+# --cut SHAPE NUMBERS: (numbers, the cutter's shape, inverted)
+CUT_SHAPES = {"plane": (("NX", "NY", "NZ", "D"), "PLANE", False),
+              "box": (("X0", "Y0", "Z0", "X1", "Y1", "Z1"), "BOX", False),
+              "crop": (("X0", "Y0", "Z0", "X1", "Y1", "Z1"), "BOX", True)}
 
 # What the output's extension says, as Blender's output settings: (media_type, file_format).
 # A multilayer EXR holds every pass the engine registers (update_render_passes), so passes added
@@ -106,25 +113,34 @@ def _prop_range(owner, name):
     return prop.hard_min, prop.hard_max
 
 
-# The region style options: (option, RegionStyle properties it sets). Each has an --inside- twin
-# for the inside region (the envelope's); the plain option addresses the outside region.
+# The region style options: (option, RegionStyle properties it sets), set in this order (--light is
+# checked with the shading --shade chose). Each has an --inside- twin for the inside region (the
+# envelope's or the labels'); the plain option addresses the outside region. --preset (a window
+# preset, operators/window_presets.py) comes before them all, so that they change what it set.
 STYLE_OPTIONS = (("mode", ("mode",)), ("range", ("range_low", "range_high")), ("gamma", ("gamma",)),
-                 ("base_color", ("base_color",)), ("opacity", ("opacity",)))
+                 ("base_color", ("base_color",)), ("opacity", ("opacity",)), ("shade", ("shade",)),
+                 ("light", ("light_source",)))
+REGION_OPTIONS = ("preset",) + tuple(option for option, _properties in STYLE_OPTIONS)
 # Two values of each option's fields in the plain style (reference/style.py): an option matters to a
 # style when its mode draws the two differently.
 STYLE_PROBES = {"range": ({"low": 0.0, "high": 1.0}, {"low": 0.25, "high": 0.5}),
                 "gamma": ({"gamma": -0.5}, {"gamma": 0.5}),
                 "base_color": ({"base_color": (1.0, 0.0, 0.0)}, {"base_color": (0.0, 0.0, 1.0)}),
-                "opacity": ({"opacity": 0.25}, {"opacity": 0.75})}
+                "opacity": ({"opacity": 0.25}, {"opacity": 0.75}),
+                "shade": ({"shade": False}, {"shade": True}),
+                "light": ({"light_source": "HEADLIGHT"}, {"light_source": "SCENE"})}
+# The command line's words for the properties' values
+SHADE_VALUES = {"on": True, "off": False}
+LIGHT_VALUES = {"headlight": "HEADLIGHT", "scene": "SCENE"}
 
 
 def _add_style_options(render, opacity_max):
-    """--mode, --range, --gamma, --base-color, --opacity for the outside region, and their
-    --inside- twins. A .vdb gets a new scene whose regions start alike: there the plain option
+    """--mode, --range, --gamma, --base-color, --opacity, --preset, --shade, --light for the outside
+    region, and their --inside- twins. A .vdb gets a new scene whose regions start alike: there the plain option
     sets both regions unless its --inside- twin is given."""
     from .. import modes
     for prefix, which, note in (("", "outside region's", " (a .vdb: both regions')"),
-                                ("inside-", "inside region's (the envelope's)", "")):
+                                ("inside-", "inside region's (the envelope's or the labels')", "")):
         render.add_argument(f"--{prefix}mode", choices=modes.NAMES, help=f"the {which} mode{note}")
         render.add_argument(f"--{prefix}range", nargs=2, type=_number(), metavar=("LO", "HI"),
                             help=f"the {which} visible range in data units, LO below HI"
@@ -135,6 +151,27 @@ def _add_style_options(render, opacity_max):
                             help=f"the {which} colour of the top of the range, each at least 0{note}")
         render.add_argument(f"--{prefix}opacity", type=_number(float, 0.0, opacity_max), metavar="OPACITY",
                             help=f"the {which} opacity, 0 to {opacity_max:g}{note}")
+        render.add_argument(f"--{prefix}preset", type=_preset_name, metavar="NAME",
+                            help=f"the {which} window preset, as the presets menu lists it (applied first: the "
+                                 f"other options change it): {', '.join(_preset_names())}{note}")
+        render.add_argument(f"--{prefix}shade", choices=tuple(SHADE_VALUES),
+                            help=f"the {which} shading by the gradient, where its mode has a switch{note}")
+        render.add_argument(f"--{prefix}light", choices=tuple(LIGHT_VALUES),
+                            help=f"what lights the {which} shading: a headlight at the camera or the scene's "
+                                 f"lights{note}")
+
+
+def _preset_names():
+    from .window_presets import preset_names
+    return preset_names()
+
+
+def _preset_name(text):
+    """An argparse type: a window preset's name, as the presets menu lists it (built-in or the user's)."""
+    names = _preset_names()
+    if text not in names:
+        raise argparse.ArgumentTypeError(f"no window preset named {_shown(text)!r}: use one of {', '.join(names)}")
+    return text
 
 
 def _view_transform_name(text):
@@ -147,9 +184,10 @@ def _view_transform_name(text):
 
 
 def _parser():
-    from ..props import MIDA_RegionStyle, MIDA_VolumeSettings
+    from ..props import MIDA_RegionStyle, MIDA_SceneSettings, MIDA_VolumeSettings
     opacity_max = _prop_range(MIDA_RegionStyle, "opacity")[1]
     rate_min, rate_max = _prop_range(MIDA_VolumeSettings, "sample_rate")
+    samples_min, samples_max = (int(v) for v in _prop_range(MIDA_SceneSettings, "render_samples"))
     parser = _Parser(prog="mida_paint", description="MIDA Paint command line")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     render = sub.add_parser(
@@ -185,6 +223,29 @@ def _parser():
                         help="render this frame range of a .blend (inclusive, END not before START)")
     render.add_argument("--samples-per-voxel", type=_number(float, rate_min, rate_max),
                         help=f"ray samples per voxel edge, {rate_min:g} to {rate_max:g}")
+    render.add_argument("--render-samples", type=_number(int, samples_min, samples_max), metavar="N",
+                        help=f"frames averaged per pixel, {samples_min} to {samples_max} (jittered rays or a "
+                             "path-traced style: refused where every sample would be the same frame)")
+    render.add_argument("--cut", nargs="+", action="append", metavar=("SHAPE", "NUMBER"),
+                        help="cut the first volume, in its own coordinates (a .vdb's: the file's, millimetres "
+                             "for an import; the volume object's local space): 'plane NX NY NZ D' hides where "
+                             "NX x + NY y + NZ z < D (the normal points to the side kept), 'box X0 Y0 Z0 X1 Y1 "
+                             "Z1' hides that box, 'crop X0 Y0 Z0 X1 Y1 Z1' keeps only it. Repeatable, up to "
+                             f"{MAX_CUTTERS} cutters a volume; each is an Empty parented to the volume "
+                             "(mida.cutter_add)")
+    render.add_argument("--cap", choices=tuple(CAP_VALUES),
+                        help="draw the --cut faces with the data: greyscale over the visible range, or the "
+                             "region style's colour ramp")
+    render.add_argument("--slices", nargs="*", type=_number(), metavar="X Y Z",
+                        help="add the axial, coronal and sagittal slices (mida.add_orthogonal_slices) through "
+                             "the point X Y Z of the first volume, in its own coordinates as --cut (no numbers: "
+                             "its centre), with the window from its histogram")
+    render.add_argument("--labels", metavar="FILE",
+                        help="show the labels of a label map on the first volume as its inside region, drawn "
+                             "each in its own colour (the inside mode, unless --inside-mode or --inside-preset "
+                             "is given): a map .vdb (`import SEG --labels-for SCAN.vdb`) or a segmentation "
+                             "(NIfTI, NRRD, .seg.nrrd, MetaImage) on the volume's voxels, imported as that does "
+                             "for this run only")
     render.add_argument("--precision", choices=("R16F", "R32F"))
     render.add_argument("--transparent", action="store_true", help="transparent background")
     render.add_argument("--view-transform", type=_view_transform_name, metavar="TRANSFORM",
@@ -255,6 +316,37 @@ def _check_pairs(args):
         raise CliError(f"render: argument --frames: END is before START, got {args.frames[0]} {args.frames[1]}")
     if args.frames is not None and (args.animation or args.turntable):
         raise CliError("render: --frames, -a and --turntable each choose the frames; give one of them")
+    args.cuts = [_parse_cut(words) for words in args.cut or ()]
+    if len(args.cuts) > MAX_CUTTERS:
+        raise CliError(f"render: argument --cut: at most {MAX_CUTTERS} cutters a volume, got {len(args.cuts)}")
+    if args.cap and not args.cuts:
+        raise CliError("render: --cap draws the faces of --cut; give --cut too")
+    if args.slices is not None and len(args.slices) not in (0, 3):
+        raise CliError(f"render: argument --slices: expected no numbers (the volume's centre) or X Y Z, "
+                       f"got {len(args.slices)}")
+
+
+def _parse_cut(words):
+    """(shape, invert, numbers) of one --cut SHAPE NUMBERS; CliError (one line) where they do not make one."""
+    kind, numbers = words[0], words[1:]
+    if kind not in CUT_SHAPES:
+        raise CliError(f"render: argument --cut: unknown shape {_shown(kind)!r}: use one of {', '.join(CUT_SHAPES)}")
+    names, shape, invert = CUT_SHAPES[kind]
+    if len(numbers) != len(names):
+        raise CliError(f"render: argument --cut: {kind} takes {len(names)} numbers ({' '.join(names)}), "
+                       f"got {len(numbers)}")
+    try:
+        values = [_number()(text) for text in numbers]
+    except argparse.ArgumentTypeError as exc:
+        raise CliError(f"render: argument --cut: {exc}") from None
+    if shape == "PLANE":
+        if not np.any(values[:3]) or not np.isfinite(np.linalg.norm(values[:3])):
+            raise CliError(f"render: argument --cut: plane's normal {' '.join(numbers[:3])} has no direction")
+    else:
+        for axis, lo, hi in zip("XYZ", values[:3], values[3:]):
+            if not lo < hi:
+                raise CliError(f"render: argument --cut: {kind}'s {axis}0 must be below {axis}1, got {lo:g} {hi:g}")
+    return shape, invert, np.array(values, np.float64)
 
 
 def _one_line(exc):
@@ -389,13 +481,18 @@ def _flag(option):
     return "--" + option.replace("_", "-")
 
 
-def style_changes(args, fresh):
+def style_changes(args, fresh, labels_mode=None):
     """{'outside': {option: value}, 'inside': {...}}: what the style options ask of each region.
     fresh (a .vdb's new scene, whose regions start alike): a plain option sets both regions
     unless its --inside- twin is given; on a .blend it sets the outside region only, so a
-    painted window keeps its inside style."""
+    painted window keeps its inside style. labels_mode (--labels: the mode that draws labels in
+    their colours): the inside region's mode unless --inside-mode or --inside-preset chooses one;
+    the labels' region then has a style of its own, which the plain options leave alone."""
     changes = {"outside": {}, "inside": {}}
-    for option, _properties in STYLE_OPTIONS:
+    if labels_mode and args.inside_mode is None and args.inside_preset is None:
+        changes["inside"]["mode"] = labels_mode
+        fresh = False
+    for option in REGION_OPTIONS:
         outside, inside = getattr(args, option), getattr(args, "inside_" + option)
         if outside is not None:
             changes["outside"][option] = outside
@@ -407,49 +504,73 @@ def style_changes(args, fresh):
 
 
 def _drawn(style):
-    """What a plain style (reference/style.py) sends to the shader, as its mode packs it."""
+    """What a plain style (reference/style.py) sends to the shader, as its mode and its shading
+    capability pack it."""
     from .. import modes
     mode = modes.of_style(style)
-    parts = [{k: np.asarray(v).tolist() for k, v in mode.pack(style, (0.0, 1.0)).items()}]
+    parts = [{k: np.asarray(v).tolist() for k, v in modes.pack_region("outside", style, (0.0, 1.0)).items()}]
     for table in (mode.lut, mode.lut2d):
         parts.append(None if table is None else np.asarray(table(style)).tobytes())
-    parts.append(sorted(mode.features(style)) if mode.features else None)
+    parts.append(modes.features([style]))
     return parts
 
 
 def uses_option(style, option):
-    """True when the option changes what this region draws: its mode (the registry's pack, ramp
-    and 2D TF) draws two values of the option differently, as the style is set up otherwise
-    (a DVR style draws its colour ramp, not its base colour; MIDA reads gamma, DVR does not)."""
+    """True when the option changes what this region draws: its mode (the registry's pack, ramp,
+    2D TF and shading capability) draws two values of the option differently, as the style is set
+    up otherwise (a DVR style draws its colour ramp, not its base colour; MIDA reads gamma, DVR does
+    not; the isosurface is always shaded)."""
     import dataclasses
     plain = style.to_style()
     first, second = (dataclasses.replace(plain, **probe) for probe in STYLE_PROBES[option])
     return _drawn(first) != _drawn(second)
 
 
+def _option_value(option, value):
+    """A style option's value as its property holds it."""
+    if option == "shade":
+        return SHADE_VALUES[value]
+    if option == "light":
+        return LIGHT_VALUES[value]
+    return value
+
+
 def apply_style_arguments(obj, changes):
-    """Set the regions' style options; CliError for an option that would change nothing in its
-    region, so no option is silently ignored."""
+    """Set the regions' style options: the preset first, then the others in STYLE_OPTIONS' order;
+    CliError for an option that would change nothing in its region, so no option is silently ignored."""
     from .. import modes
+    from .window_presets import apply_window_preset
     settings = obj.data.mida
     properties = dict(STYLE_OPTIONS)
     for region, options in changes.items():
         style = getattr(settings, region)
         prefix = "" if region == "outside" else "inside_"
+        if "preset" in options and not apply_window_preset(style, options["preset"]):
+            raise CliError(f"{_flag(prefix + 'preset')}: no window preset named {options['preset']!r}")
         if "mode" in options:
             style.mode = options["mode"]
-        for option in options:
-            if option != "mode" and not uses_option(style, option):
+        for option, _properties in STYLE_OPTIONS[1:]:
+            if option not in options:
+                continue
+            mode = modes.of_style(style)
+            if not uses_option(style, option):
                 wanted = set(properties[option])
                 readers = ", ".join(m.label for m in modes.MODES.values() if wanted <= set(m.properties))
                 raise CliError(f"{_flag(prefix + option)} changes nothing: the {region} region of {obj.name} "
-                               f"renders in {modes.of_style(style).label} mode, which does not use it as the region "
+                               f"renders in {mode.label} mode, which does not use it as the region "
                                f"is set up (modes that can: {readers}; {_flag(prefix + 'mode')} sets the mode)")
-        for option, value in options.items():
+            if option == "light" and not mode.shading.shaded(style):
+                raise CliError(f"{_flag(prefix + option)} changes nothing: the {region} region of {obj.name} "
+                               f"is not shaded ({_flag(prefix + 'shade')} on shades it)")
+            value = _option_value(option, options[option])
+            if option == "light" and value == 'SCENE' and not any(
+                    o.type == 'LIGHT' and not o.hide_render for o in bpy.context.scene.objects):
+                raise CliError(f"{_flag(prefix + option)} scene changes nothing: the scene has no lights, and the "
+                               "headlight lights a style there")
             if option == "range":
                 style.range_low, style.range_high = value
                 settings.ranges_initialized = True
-            elif option != "mode":
+            else:
                 setattr(style, properties[option][0], value)
 
 
@@ -871,12 +992,17 @@ def render(args):
             raise CliError(f"cannot open {args.input}: {_one_line(exc)}") from None
         volumes = [o for o in bpy.context.scene.objects if o.type == 'VOLUME']
     scene = bpy.context.scene
-    outputs = Outputs([path] + [f for o in volumes for f in volume_inputs(o.data)])
-    try:
-        _render(args, scene, volumes, ext, outputs)
-    except BaseException:
-        outputs.rollback()
-        raise
+    labels = [os.path.abspath(args.labels)] if args.labels else []
+    outputs = Outputs([path] + labels + [f for o in volumes for f in volume_inputs(o.data)])
+    with contextlib.ExitStack() as stack:
+        # a segmentation given to --labels is imported into a folder of this run's, removed after it
+        folder = stack.enter_context(tempfile.TemporaryDirectory(prefix="mida_labels_")) \
+            if labels and not labels[0].lower().endswith(".vdb") else None
+        try:
+            _render(args, scene, volumes, ext, outputs, folder)
+        except BaseException:
+            outputs.rollback()
+            raise
 
 
 def _plan_output(args, scene, ext, outputs):
@@ -928,7 +1054,7 @@ def _image_finals(scene, output, frames):
     return [(f, scene.render.frame_path(frame=f)) for f in range(frames[0], frames[1] + 1)]
 
 
-def _render(args, scene, volumes, ext, outputs):
+def _render(args, scene, volumes, ext, outputs, labels_folder=None):
     if_exists = "ERROR" if args.no_overwrite else "OVERWRITE"
     scene.render.engine = 'MIDA'
     is_video, frames, output = _plan_output(args, scene, ext, outputs)
@@ -952,15 +1078,27 @@ def _render(args, scene, volumes, ext, outputs):
         if args.samples_per_voxel is not None:
             obj.data.mida.sample_rate = args.samples_per_voxel
     _check_volumes(volumes)
-    changes = style_changes(args, fresh=ext == ".vdb")
-    both_ranges = all("range" in changes[region] for region in changes)
+    first = _first_volume(args, volumes)
+    labels_mode = None
+    if args.labels:
+        labels_mode = _add_labels(args, first, labels_folder)
     for obj in volumes:
+        # --labels gives the labels' region of its volume (the first) a mode of its own
+        changes = style_changes(args, fresh=ext == ".vdb", labels_mode=labels_mode if obj == first else None)
+        both_ranges = all("range" in changes[region] for region in changes)
         if not obj.data.mida.ranges_initialized and not both_ranges:
             # before the options, so that a range given for one region leaves the other its default
             error = set_ranges_from_histogram(obj.data)
             if error:
                 raise CliError(f"{obj.name}: {error}")
         apply_style_arguments(obj, changes)
+        _check_label_modes(obj, changes)
+    if args.cuts:
+        _add_cuts(first, args.cuts, args.cap)
+    if args.slices is not None:
+        _add_slices(first, args.slices)
+    if args.render_samples is not None:
+        _set_render_samples(scene, volumes, args.render_samples)
     _apply_view_transform(args, scene)
     if args.size:
         scene.render.resolution_x, scene.render.resolution_y = args.size
@@ -1012,6 +1150,173 @@ def _render(args, scene, volumes, ext, outputs):
         print(f"mida_paint: wrote {finals[0][1]}")
     if blend:
         print(f"mida_paint: saved {blend}")
+
+
+def _first_volume(args, volumes):
+    """The volume --cut, --slices and --labels address: the scene's first; CliError where there is none."""
+    asked = [flag for flag, given in (("--cut", args.cuts), ("--slices", args.slices is not None),
+                                      ("--labels", args.labels)) if given]
+    if asked and not volumes:
+        raise CliError(f"{asked[0]} needs a volume in the scene")
+    return volumes[0] if volumes else None
+
+
+def _labels_drawing_mode():
+    """The registered mode that draws labels in their colours (Mode.draws_labels), or None."""
+    from .. import modes
+    return next((name for name, mode in modes.MODES.items() if mode.draws_labels), None)
+
+
+def _add_labels(args, obj, folder):
+    """--labels FILE: its labels on the volume's list (label_ops.add_map_labels) and the labels as the
+    inside region. A map .vdb is read where it is; a segmentation is imported onto the volume's
+    voxels as `import --labels-for` does (label_io.import_label_map), into folder, which the run
+    removes. Returns the mode to draw the labels' region in (None: the inside style stays)."""
+    from ..segmentation import label_io
+    from . import label_ops
+    path = os.path.abspath(args.labels)
+    if not os.path.isfile(path):
+        raise CliError(f"--labels: {'not a regular file' if os.path.exists(path) else 'file not found'}: "
+                       f"{args.labels}")
+    if path.lower().endswith(".vdb"):
+        try:
+            label_ops.add_label_map_file(obj, path)
+        except label_ops.LabelError as exc:
+            raise CliError(f"--labels: {exc}") from None
+    else:
+        if args.save_blend:
+            raise CliError(f"--labels {os.path.basename(path)} is imported for this run only, and the saved .blend "
+                           "would lose it: import it first (import SEG --labels-for SCAN.vdb) and give --labels "
+                           "MAP.vdb")
+        scan = snapshot.volume_file(obj.data)
+        result = label_io.import_label_map(volume_cache.bundled_openvdb(), path, scan,
+                                           os.path.join(folder, "labels.vdb"), grid_name=obj.data.mida.grid_name,
+                                           if_exists="ERROR")
+        for warning in result.warnings:
+            print(f"mida_paint: warning: {warning}", file=sys.stderr)
+        if not result.labels:
+            raise CliError(f"--labels: {os.path.basename(path)} holds no label")
+        label_ops.add_map_labels(obj, result)
+    obj.data.mida.region_source = 'LABELS'
+    return _labels_drawing_mode()
+
+
+def _check_label_modes(obj, changes):
+    """CliError where an option chose a mode that draws labels for a volume without any."""
+    from .. import modes
+    if obj.hide_render or len(obj.data.mida.labels):
+        return
+    for region, options in changes.items():
+        if "mode" in options and modes.MODES[options["mode"]].draws_labels:
+            prefix = "" if region == "outside" else "inside-"
+            raise CliError(f"--{prefix}mode {options['mode']}: {obj.name} has no labels to draw (give --labels FILE)")
+
+
+def _object_box(obj):
+    """(corners, lo, hi): the 8 corners of the volume's voxel box (voxel edges) in its own coordinates
+    and their bounds."""
+    grid = loaded_volume(obj).grid
+    corners = framing.box_corners(grid.index_to_object, grid.shape)
+    return corners, corners.min(axis=0), corners.max(axis=0)
+
+
+def _add_cuts(obj, cuts, cap):
+    """--cut: an Empty for each, parented to the volume and placed in its own coordinates, cutting it
+    through cutter_ops.add_cutter (the operator's function). CliError for more cutters than the frame
+    holds, or a cut that hides the whole volume (a black image)."""
+    from mathutils import Matrix
+    from .cutter_ops import EMPTY_DISPLAY, add_cutter
+    if len(obj.mida_cut.cutters) + len(cuts) > MAX_CUTTERS:
+        raise CliError(f"--cut: {obj.name} has {len(obj.mida_cut.cutters)} cutters; at most {MAX_CUTTERS} in all")
+    corners, lo, hi = _object_box(obj)
+    for number, (shape, invert, values) in enumerate(cuts, 1):
+        basis, size = _cut_basis(shape, values, hi - lo)
+        if _hides_everything(shape, invert, values, corners, lo, hi):
+            raise CliError(f"--cut {'crop' if invert else shape.lower()} {' '.join(f'{v:g}' for v in values)} "
+                           f"hides the whole of {obj.name} (its box: {_box_text(lo, hi)})")
+        empty = bpy.data.objects.new(f"{obj.name} CLI Cutter {number}", None)
+        empty.empty_display_type = EMPTY_DISPLAY[shape]
+        empty.empty_display_size = size
+        for collection in obj.users_collection or (bpy.context.scene.collection,):
+            collection.objects.link(empty)
+        empty.parent = obj       # placed in the volume's own coordinates, and following it
+        empty.matrix_parent_inverse = Matrix.Identity(4)
+        empty.matrix_basis = Matrix(basis.tolist())
+        try:
+            entry = add_cutter(obj, shape, empty)
+        except ValueError as exc:
+            raise CliError(f"--cut: {exc}") from None
+        entry.invert = invert
+        if cap:
+            entry.cap = CAP_VALUES[cap]
+
+
+def _translation(offset):
+    m = np.eye(4)
+    m[:3, 3] = offset
+    return m
+
+
+def _cut_basis(shape, values, extent):
+    """(the Empty's matrix in the volume's coordinates, its display size) for a --cut: a plane's local Z
+    along its normal through its nearest point to the origin; a box's unit cube scaled onto the box."""
+    if shape == "PLANE":
+        length = np.linalg.norm(values[:3])
+        normal = values[:3] / length
+        # two axes across the normal: the world axis least along it, crossed twice
+        helper = np.eye(3)[int(np.argmin(np.abs(normal)))]
+        x_axis = np.cross(helper, normal)
+        x_axis /= np.linalg.norm(x_axis)
+        m = np.eye(4)
+        m[:3, 0], m[:3, 1], m[:3, 2] = x_axis, np.cross(normal, x_axis), normal
+        m[:3, 3] = normal * (values[3] / length)
+        return m, float(0.5 * np.max(extent))
+    lo, hi = values[:3], values[3:]
+    return _translation(0.5 * (lo + hi)) @ np.diag([*(0.5 * (hi - lo)), 1.0]), 1.0
+
+
+def _hides_everything(shape, invert, values, corners, lo, hi):
+    """Whether the cut hides every voxel of the volume's box (corners: its 8 corners, lo and hi their
+    bounds; each shape is convex, so it holds the box where it holds the corners)."""
+    if shape == "PLANE":
+        return bool(np.all(corners @ values[:3] < values[3]))
+    if invert:      # keeps only the crop box: nothing where it misses the volume's bounds
+        return bool(np.any(values[3:] <= lo) or np.any(values[:3] >= hi))
+    return bool(np.all((corners >= values[:3]) & (corners <= values[3:])))
+
+
+def _box_text(lo, hi):
+    return ", ".join(f"{axis} {a:.4g} to {b:.4g}" for axis, a, b in zip("xyz", lo, hi))
+
+
+def _add_slices(obj, point):
+    """--slices [X Y Z]: the three orthogonal slices through the point of the volume's own coordinates
+    (default: its box's centre) through slice_ops.add_orthogonal_slices (the operator's function).
+    CliError for a point outside the volume's box."""
+    from ..volume import slicing
+    from .slice_ops import add_orthogonal_slices
+    corners, lo, hi = _object_box(obj)
+    local = np.asarray(point, np.float64) if point else corners.mean(axis=0)
+    grid = loaded_volume(obj).grid
+    if not slicing.inside_box(grid.index_to_object, grid.shape, local):
+        raise CliError(f"--slices {' '.join(f'{v:g}' for v in local)} lies outside {obj.name} (its box: "
+                       f"{_box_text(lo, hi)})")
+    world = (np.array(obj.matrix_world, np.float64) @ np.append(local, 1.0))[:3]
+    try:
+        add_orthogonal_slices(bpy.context, obj, world)
+    except slicing.SliceError as exc:
+        raise CliError(f"--slices: {obj.name}: {exc}") from None
+
+
+def _set_render_samples(scene, volumes, samples):
+    """--render-samples; CliError where every sample would be the same frame (no jitter, no Monte Carlo
+    style: the registry's takes_samples, as the engine asks)."""
+    from .. import modes
+    styles = [getattr(o.data.mida, region) for o in volumes if not o.hide_render for region in ("outside", "inside")]
+    if not modes.takes_samples(styles, scene.mida.use_jitter):
+        raise CliError("--render-samples changes nothing: the scene's jitter is off and no style is path-traced, so "
+                       "every sample would be the same frame")
+    scene.mida.render_samples = samples
 
 
 def _apply_view_transform(args, scene):

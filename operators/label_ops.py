@@ -543,6 +543,32 @@ def add_map_labels(obj, result):
     return labels[first]
 
 
+def add_label_map_file(obj, path):
+    """The labels of a label map .vdb that an import wrote (label_io.import_label_map) added to the
+    volume's list, as add_map_labels adds a fresh import's; returns the first. Raises LabelError (one
+    line) for a file that is no label map, or whose map does not line up with the volume's voxels."""
+    from ..volume.importers import labelmap
+    openvdb, (entry, _) = volume_cache.bundled_openvdb(), volume_data(obj)
+    try:
+        table = label_io.read_table(openvdb, path)
+        labels = [labelmap.Label(int(t["index"]), int(t["value"]), str(t["name"]),
+                                 tuple(float(c) for c in t["color"][:3]), float(t["opacity"]), int(t["voxels"]))
+                  for t in table]
+        if any(not 1 <= lb.index <= labelmap.MAX_LABELS or len(lb.color) != 3 for lb in labels):
+            raise ValueError("a label number or colour out of range")
+        if not labels:
+            raise LabelError(f"{os.path.basename(path)} holds no label")
+        placed = label_io.read_placed(openvdb, path, entry.grid.shape, entry.grid.index_to_object,
+                                      label_io.MAP_GRID_NAME)
+    except vdb.VolumeLoadError as exc:
+        raise LabelError(str(exc)) from None
+    except (KeyError, TypeError, ValueError):
+        raise LabelError(f"{os.path.basename(path)}: its label table is damaged") from None
+    if placed is None:
+        raise LabelError(f"{os.path.basename(path)} covers none of {obj.name}'s voxels")
+    return add_map_labels(obj, label_io.LabelMapResult(path, labels, "the map's table", (), ()))
+
+
 LABEL_MAP_GLOB = "*.nii;*.nii.gz;*.nrrd;*.nhdr;*.mha;*.mhd"
 
 

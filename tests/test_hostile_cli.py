@@ -91,6 +91,76 @@ def test_render_numbers_are_checked_by_the_parser(capsys, tmp_path, volume, args
     assert tree(tmp_path) == before
 
 
+PRESETS = "CT Bone, CT Lung, CT Skin, CT Soft Tissue, CT Vessels (Contrast), MR Brain, MR Head"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--preset", "CT Nope"], f"argument --preset: no window preset named 'CT Nope': use one of {PRESETS}"),
+    (["--inside-preset", ""], "argument --inside-preset: no window preset named ''"),
+    (["--render-samples", "0"], "argument --render-samples: must be from 1 to 4096, got 0"),
+    (["--render-samples", "5000"], "argument --render-samples: must be from 1 to 4096, got 5000"),
+    (["--render-samples", "2.5"], "argument --render-samples: expected a whole number, got '2.5'"),
+    (["--shade", "maybe"], "argument --shade: invalid choice: 'maybe' (choose from 'on', 'off')"),
+    (["--light", "sun"], "argument --light: invalid choice: 'sun' (choose from 'headlight', 'scene')"),
+    (["--mode", "iso", "--shade", "on"], "--shade changes nothing: the outside region of in renders in Isosurface "
+     "mode, which does not use it as the region is set up (modes that can: MIDA, DVR (1D TF), DVR (2D TF), "
+     "Label Colours; --mode sets the mode)"),
+    (["--mode", "cinematic", "--inside-shade", "off"], "--inside-shade changes nothing: the inside region of in "
+     "renders in Cinematic mode"),
+    (["--light", "scene"], "--light changes nothing: the outside region of in is not shaded (--shade on shades it)"),
+    (["--shade", "on", "--light", "scene"], "--light scene changes nothing: the scene has no lights"),
+    (["--inside-mode", "labels"], "--inside-mode labels: in has no labels to draw (give --labels FILE)"),
+    (["--cut", "sphere", "1", "2", "3", "4"], "argument --cut: unknown shape 'sphere': use one of plane, box, crop"),
+    (["--cut", "plane", "1", "0", "0"], "argument --cut: plane takes 4 numbers (NX NY NZ D), got 3"),
+    (["--cut", "box", "0", "0", "0", "1", "1"], "argument --cut: box takes 6 numbers (X0 Y0 Z0 X1 Y1 Z1), got 5"),
+    (["--cut", "plane", "0", "0", "0", "1"], "argument --cut: plane's normal 0 0 0 has no direction"),
+    (["--cut", "plane", "1e200", "1e200", "0", "1"], "argument --cut: plane's normal 1e200 1e200 0 has no direction"),
+    (["--cut", "box", "0", "0", "0", "1", "nan", "1"], "argument --cut: expected a finite number, got 'nan'"),
+    (["--cut", "crop", "0", "0", "0", "1", "x", "1"], "argument --cut: expected a number, got 'x'"),
+    (["--cut", "box", "5", "0", "0", "1", "1", "1"], "argument --cut: box's X0 must be below X1, got 5 1"),
+    (["--cut", "plane", "1", "0", "0", "-1e6"], None),      # keeps everything: renders
+    (["--cut", "plane", "1", "0", "0", "11"], "--cut plane 1 0 0 11 hides the whole of in (its box: x -0.35 to "
+     "10.85, y -0.35 to 10.85, z -0.75 to 23.25)"),
+    (["--cut", "box", "-1", "-1", "-1", "11", "11", "24"], "--cut box -1 -1 -1 11 11 24 hides the whole of in"),
+    (["--cut", "crop", "11", "0", "0", "12", "1", "1"], "--cut crop 11 0 0 12 1 1 hides the whole of in"),
+    (["--cut", "plane", "1", "0", "0", "1"] * 9, "argument --cut: at most 8 cutters a volume, got 9"),
+    (["--cap", "grey"], "render: --cap draws the faces of --cut; give --cut too"),
+    (["--cut", "plane", "1", "0", "0", "1", "--cap", "blue"], "argument --cap: invalid choice: 'blue'"),
+    (["--slices", "1", "2"], "argument --slices: expected no numbers (the volume's centre) or X Y Z, got 2"),
+    (["--slices", "1", "inf", "2"], "argument --slices: expected a finite number, got 'inf'"),
+    (["--slices", "11", "0", "0"], "--slices 11 0 0 lies outside in (its box: x -0.35 to 10.85"),
+    (["--labels", "{tmp}/missing.nii"], "--labels: file not found: {tmp}/missing.nii"),
+    (["--labels", "{tmp}"], "--labels: not a regular file: {tmp}"),
+    (["--labels", "{plain}"], "--labels: plain.vdb is not a MIDA label map (no 'labels' grid with its label table)"),
+    (["--labels", "{shifted}"], "shifted.nii.gz does not fit in.vdb: its voxels lie"),
+    (["--labels", "{seg}", "--save-blend", "{tmp}/x.blend"], "--labels seg.nii.gz is imported for this run only"),
+    (["--labels", "{seg}", "-o", "{seg}"], "is an input of this run"),
+])
+def test_render_look_options_are_checked_with_one_line(capsys, tmp_path, volume, args, message):
+    """--preset, --render-samples, --shade, --light, --cut, --cap, --slices, --labels (issue 20.5): one line,
+    exit 1, nothing left behind (the run's own import of a segmentation included)."""
+    import tempfile
+    from test_label_import import write_nifti_labels
+    from mida_paint.operators import cli
+    grid = cli.loaded_volume(cli.new_volume_scene(volume)).grid
+    labels = np.zeros(grid.shape, np.uint8)
+    labels[2:6, 2:6, 2:6] = 4
+    shifted = grid.index_to_object.copy()
+    shifted[0, 3] += 0.3
+    files = {"tmp": str(tmp_path), "seg": write_nifti_labels(tmp_path / "seg.nii.gz", labels, grid.index_to_object),
+             "shifted": write_nifti_labels(tmp_path / "shifted.nii.gz", labels, shifted),
+             "plain": str(helpers.write_vdb(tmp_path / "plain.vdb", np.ones((4, 4, 4), np.float32)))}
+    args = [a.format(**files) for a in args]
+    before, temporary = tree(tmp_path), set(os.listdir(tempfile.gettempdir()))
+    code, out, err = run_main(capsys, "render", volume, "-o", tmp_path / "out.png", "--size", "8", "8", *args)
+    if message is None:
+        assert code == 0, err
+        os.remove(tmp_path / "out.png")
+    else:
+        assert_one_error(code, err, message.format(**files))
+    assert tree(tmp_path) == before and set(os.listdir(tempfile.gettempdir())) == temporary
+
+
 @pytest.mark.parametrize("args, message", [
     (["--scale", "0"], "argument --scale: must be from 1e-06 to 1000000, got 0"),
     (["--scale", "nan"], "argument --scale: expected a finite number, got 'nan'"),
