@@ -8,7 +8,7 @@ Property paths (for scripts and keyframes):
               surface, surface_specular, surface_shininess,
               ramp (a Texture whose color_ramp is the transfer function: ramp.color_ramp.elements[i].color,
               .position, keyframed on the texture)
-  volume.mida.envelope_resolution, envelope_color, envelope_opacity
+  volume.mida.envelope_resolution, envelope_color, envelope_opacity, envelope_consistent_normals
   volume.mida.region_source ('ENVELOPE' or 'LABELS': what the inside style draws)
   volume.mida.labels[i].name / color / filepath / show, volume.mida.active_label
   volume.mida.slices[i].object / show / source / level / window / interpolation / opacity / cut,
@@ -20,7 +20,7 @@ Property paths (for scripts and keyframes):
   scene.mida.show_envelope_edges, scene.mida.screen_color, scene.mida.screen_opacity
   scene.mida.brush.<setting>: the Envelope Brush's (paint/props.py)
   volume_object.mida_cut.cutters[i].object / enabled / shape / invert / action / combine / cap / cap_level /
-      cap_window, volume_object.mida_cut.active: the cutters (on the object: see MIDA_Cutter)
+      cap_window / use_cut_normal, volume_object.mida_cut.active: the cutters (on the object: see MIDA_Cutter)
 """
 
 import bpy
@@ -356,6 +356,11 @@ class MIDA_VolumeSettings(bpy.types.PropertyGroup):
     envelope_opacity: FloatProperty(
         name="Envelope Opacity", description="Opacity of the envelope surface: 0 invisible, 1 opaque",
         default=0.0, min=0.0, max=1.0, subtype='FACTOR', update=_tag_owner)
+    envelope_consistent_normals: BoolProperty(
+        name="Cut Surface Normals", default=True, update=_tag_owner,
+        description="Shade the tissue next to the envelope's surfaces (3D and 2D), where the two styles meet, "
+        "with the surface's own normal instead of the data's gradient: a cut wall reads as a surface, not as noise "
+        "(consistent clipping)")
     source: StringProperty(
         name="Source", description="The scan this volume was imported from", options={'HIDDEN'})
     modality: StringProperty(
@@ -516,6 +521,10 @@ class MIDA_Cutter(bpy.types.PropertyGroup):
                              description="The grey cap's window centre, data units")
     cap_window: FloatProperty(name="Window", default=1000.0, min=1e-6, soft_max=4096.0, update=_tag_owner,
                               description="The grey cap's window width, data units")
+    use_cut_normal: BoolProperty(
+        name="Cut Surface Normal", default=True, update=_tag_owner,
+        description="Shade the tissue next to the cut with the shape's own normal instead of the data's gradient: "
+        "the cut wall reads as a surface, not as noise (consistent clipping)")
 
 
 class MIDA_CutterSettings(bpy.types.PropertyGroup):

@@ -15,6 +15,7 @@ from ..modes import shading as mode_shading
 from ..modes import light_extents
 from ..envelope import field
 from .. import constants
+from ..reference import cut_normals
 from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, MAX_SLICES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
@@ -237,6 +238,7 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         background=background_rgba(snapshot) if last_pass else (0.0, 0.0, 0.0, 0.0),
         world=[*getattr(snapshot, "background", (0.0, 0.0, 0.0))[:3], 1.0],   # a path tracer's environment
         strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ())),
+        cut_normals=cut_normal_member(vol, env is not None and field_shape is not None),
         **light_extents.members(getattr(snapshot, "lights", ())), **_cutter_members(vol),
         **_slice_members(vol, view)))
 
@@ -277,13 +279,40 @@ def _cutter_members(vol):
         matrices[i] = np.asarray(c.world_to_unit).T          # std140 mat4 is column-major
         params[i] = [cut.SHAPES[c.shape], float(c.invert), c.operation, cut.CAPS.index(c.cap) if c.caps else 0]
         width = c.cap_high - c.cap_low
-        caps[i] = [0.0, c.cap_low, 1.0 / width if width > 0 else 0.0, 0.0]
+        caps[i] = [0.0, c.cap_low, 1.0 / width if width > 0 else 0.0, float(cut_normals.cutter_counts(
+            c, region_cut(vol)))]       # w: its surface's normal shades the samples next to it
     ramps = [0.0, 0.0]
     if any(c.caps and c.cap == "RAMP" for c in found):     # a ramp cap reads the style's ramp where it has one
         ramps = [float(modes.of_style(s).lut is not None and modes.of_style(s).lut(s) is not None)
                  for s in (vol.outside, vol.inside)]
     return dict(cutters=[float(len(found)), *ramps, 0.0], cutter_matrix=matrices, cutter_params=params,
                 cutter_cap=caps)
+
+
+def region_cut(vol):
+    """Whether the envelopes' surfaces are cuts whose normals shade (reference/cut_normals.py): the
+    volume's envelope_consistent_normals, and its regions drawn differently."""
+    return bool(getattr(vol.draw, "consistent_normals", True)) and cut_normals.styles_cut(vol.outside, vol.inside)
+
+
+def cut_normal_member(vol, with_envelope):
+    """The frame's cut_normals member (cut_normals.glsl): the layer's width (world units), 1 where the 3D
+    envelope cuts, 1 where the 2D envelope does (where it has strokes), 0."""
+    cut = region_cut(vol)
+    return [cut_normals.layer_width(vol.index_to_world), float(cut and with_envelope), float(cut), 0.0]
+
+
+def cut_normal_defines(vol, defines):
+    """WITH_CUT_NORMALS where a style shades in shade_sample (WITH_SHADING) with the gradient's normal and
+    an envelope or a cutter cuts."""
+    if vol is None:
+        return {}
+    shaded = "WITH_SHADING" in defines and any(
+        modes.of_style(s).shading is not None and modes.of_style(s).shading.shaded(s) for s in (vol.outside, vol.inside))
+    cut = region_cut(vol)
+    cuts = (cut and ("WITH_ENVELOPE" in defines or "WITH_SCREEN" in defines)) or any(
+        cut_normals.cutter_counts(c, cut) for c in tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS])
+    return gpu_shaders.cut_normal_defines(shaded, cuts)
 
 
 def cutter_defines(vol):
@@ -561,6 +590,7 @@ class FrameRenderer:
             last_pass = number == len(ordered) - 1
             baked = envelope_field(vol) if vol is not None else None
             defines = {**scene_defines, **march_defines(vol, baked)}
+            defines.update(cut_normal_defines(vol, defines))     # consistent clipping next to the cuts
             if gradient_per_sample(vol, defines) and \
                     volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
                 defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six

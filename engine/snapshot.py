@@ -30,6 +30,7 @@ class VolumeDraw:
     cutters: tuple = ()                # reference.cutters.Cutter of the volume object's enabled cutters
     label_table: tuple = ()            # segmentation.label_map.LabelEntry of every label, for their colours
     slices: tuple = ()                 # SliceDraw of the volume's shown slice planes
+    consistent_normals: bool = True    # the envelopes' surfaces shade the samples next to them (cut_normals.glsl)
 
 
 @dataclass
@@ -226,6 +227,7 @@ def take(depsgraph, space_view3d=None):
             cutters=volume_cutters(obj, depsgraph),
             label_table=label_entries(volume),
             slices=volume_slices(settings, depsgraph, space_view3d),
+            consistent_normals=settings.envelope_consistent_normals,
         ))
     # a slice's plane mesh places the slice; it is not drawn as a mesh
     placing = slice_objects()
@@ -302,7 +304,7 @@ def volume_cutters(obj, depsgraph):
         half = 0.5 * entry.cap_window
         found.append(cutters.Cutter(shape, world_to_unit, entry.invert, entry.action, entry.combine,
                                     entry.cap if entry.action == 'HIDE' else 'NONE', entry.cap_level - half,
-                                    entry.cap_level + half, target.name))
+                                    entry.cap_level + half, target.name, cut_normal=entry.use_cut_normal))
     return tuple(found)
 
 

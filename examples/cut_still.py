@@ -17,6 +17,7 @@ import tempfile
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 sys.path.insert(0, os.path.join(ROOT, "tools"))
+sys.path.insert(0, os.path.join(ROOT, "examples"))
 
 
 def main():
@@ -26,9 +27,9 @@ def main():
     args = parser.parse_args()
     import bpy
     import numpy as np
-    from mathutils import Vector
     import mida_cli
     import phantom
+    import still_scene
     addon = mida_cli.load_addon()
     addon.register()
     from mida_paint.operators import cutter_ops
@@ -59,21 +60,7 @@ def main():
     sphere.object.matrix_world.identity()
     sphere.object.location, sphere.object.scale = (0.55, -0.1, -0.45), (0.32, 0.32, 0.32)
     sphere.cap, sphere.cap_level, sphere.cap_window = 'GREY', 1060.0, 400.0
-    scene = bpy.context.scene
-    scene.render.engine = 'MIDA'
-    scene.render.resolution_x, scene.render.resolution_y = args.size
-    scene.render.resolution_percentage = 100
-    scene.render.film_transparent = False
-    scene.world = bpy.data.worlds.new("World")
-    scene.world.color = (0.02, 0.02, 0.025)
-    scene.mida.render_samples = 4
-    scene.view_settings.view_transform = 'Standard'
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location = (2.6, -4.2, 2.4)
-    camera.rotation_euler = (Vector((0.0, 0.0, 0.05)) - camera.location).to_track_quat('-Z', 'Y').to_euler()
-    camera.data.lens = 50.0
-    scene.camera = camera
+    scene = still_scene.setup(args.size, (2.6, -4.2, 2.4), (0.0, 0.0, 0.05))
     scene.render.filepath = args.out
     scene.render.image_settings.file_format = 'PNG'
     bpy.ops.render.render(write_still=True)

@@ -17,6 +17,7 @@ import tempfile
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(ROOT, "bench"))
 sys.path.insert(0, os.path.join(ROOT, "tools"))
+sys.path.insert(0, os.path.join(ROOT, "examples"))
 
 
 def main():
@@ -26,9 +27,9 @@ def main():
     args = parser.parse_args()
     import bpy
     import numpy as np
-    from mathutils import Vector
     import mida_cli
     import phantom
+    import still_scene
     addon = mida_cli.load_addon()
     addon.register()
     from mida_paint.operators import slice_ops
@@ -57,20 +58,7 @@ def main():
     axial.object.scale = (0.82, 0.66, 1.0)          # the plane fitted to the body (it covered the box)
     for other in made[1:]:
         other.show = False
-    scene.render.engine = 'MIDA'
-    scene.render.resolution_x, scene.render.resolution_y = args.size
-    scene.render.resolution_percentage = 100
-    scene.render.film_transparent = False
-    scene.world = bpy.data.worlds.new("World")
-    scene.world.color = (0.02, 0.02, 0.025)
-    scene.mida.render_samples = 4
-    scene.view_settings.view_transform = 'Standard'
-    camera = bpy.data.objects.new("Camera", bpy.data.cameras.new("Camera"))
-    scene.collection.objects.link(camera)
-    camera.location = (2.6, -4.8, 2.4)
-    camera.rotation_euler = (Vector((0.0, 0.0, -0.1)) - camera.location).to_track_quat('-Z', 'Y').to_euler()
-    camera.data.lens = 50.0
-    scene.camera = camera
+    scene = still_scene.setup(args.size, (2.6, -4.8, 2.4), (0.0, 0.0, -0.1))
     scene.render.filepath = args.out
     scene.render.image_settings.file_format = 'PNG'
     bpy.ops.render.render(write_still=True)

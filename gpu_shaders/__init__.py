@@ -199,7 +199,7 @@ def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
                       common.replace(STATE_SLOT, members), *(parts[mode][1] for mode in used),
                       region_dispatch(outside_mode, inside_mode), brick_dispatch(bricks),
                       source("envelope.glsl", "labels.glsl", "layers.glsl", "denoise.glsl", "slices.glsl",
-                             "cutters.glsl", "mida_raymarch.frag")])
+                             "cutters.glsl", "cut_normals.glsl", "mida_raymarch.frag")])
 
 
 def brick_dispatch(bricks):
@@ -257,6 +257,14 @@ def cutter_defines(cutters, with_events):
     if not cutters:
         return {}
     return {"WITH_CUTTERS": "", **({"CUTTER_EVENTS": ""} if with_events else {})}
+
+
+def cut_normal_defines(shaded, cut_normals):
+    """WITH_CUT_NORMALS (cut_normals.glsl: the samples next to a cut take its normal) where a style shades
+    with the gradient's normal and some cut counts (cut_normals: the frame's cut_normals member's envelope
+    flags and the cutters' own, engine/frame.py cut_normal_members); none otherwise, so that every other
+    variant stays as it was."""
+    return {"WITH_CUT_NORMALS": ""} if shaded and cut_normals else {}
 
 
 def _create(info, defines):

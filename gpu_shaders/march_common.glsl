@@ -401,6 +401,10 @@ vec3 light_sample(Style s, vec3 c, vec3 n, vec3 pos, vec3 ray_dir)
   return blinn_phong(c, n, pos, ray_dir, s.shading, s.lighting.z > 0.5);
 }
 
+#ifdef WITH_CUT_NORMALS
+vec3 cut_normal_blend(Sample x, vec3 n);     /* cut_normals.glsl: next to a cut, the cut's normal */
+#endif
+
 /* A shading mode's sample colour and opacity factor at x: lighting.x shades, lighting.y modulates
  * the opacity by the gradient's magnitude (a uniform choice of the style, so every pixel takes the same
  * branch; WITH_SHADING compiles it in). */
@@ -411,7 +415,11 @@ vec3 shade_sample(Style s, Sample x, vec3 c, inout float alpha_factor)
     vec3 g = index_gradient(x.p);
     alpha_factor = gradient_opacity(g, s.lighting.y, s.range.z);
     if (s.lighting.x > 0.5) {
+#ifdef WITH_CUT_NORMALS
+      c = light_sample(s, c, cut_normal_blend(x, world_normal(g)), x.origin + x.t * x.dir, x.dir);
+#else
       c = light_sample(s, c, world_normal(g), x.origin + x.t * x.dir, x.dir);
+#endif
     }
   }
 #endif

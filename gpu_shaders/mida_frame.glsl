@@ -60,7 +60,10 @@ struct MidaFrame {
                                         inside style has a colour ramp (a ramp cap reads it) */
   mat4 cutter_matrix[MAX_CUTTERS];   /* world to the unit shape's space */
   vec4 cutter_params[MAX_CUTTERS];   /* shape, invert, operation (CUT_*), cap (0 none, 1 grey, 2 ramp) */
-  vec4 cutter_cap[MAX_CUTTERS];      /* 0, the grey cap's window low, 1 / its width, 0 */
+  vec4 cutter_cap[MAX_CUTTERS];      /* 0, the grey cap's window low, 1 / its width, 1 where its surface's
+                                        normal shades the samples next to it (cut_normals.glsl) */
+  vec4 cut_normals;                  /* consistent clipping (cut_normals.glsl): the layer's width (world units),
+                                        1 where the 3D envelope cuts, 1 where the 2D envelope does, 0 */
   vec4 slices;            /* x: the slice planes drawn (WITH_SLICES, slices.glsl; engine/frame.py slice_members) */
   vec4 slice_x[MAX_SLICES];      /* world -> a slice's rectangle coordinates (x, y in [-1, 1] on it) */
   vec4 slice_y[MAX_SLICES];

@@ -53,6 +53,7 @@ class Cutter:
     cap_low: float = 0.0            # the greyscale cap's window, data units
     cap_high: float = 1.0
     name: str = ""                  # the object's, for messages
+    cut_normal: bool = True         # its surface's normal shades the samples next to it (reference/cut_normals.py)
 
     @property
     def operation(self):
@@ -213,6 +214,43 @@ def normal(cutter, world):
         n = np.where(on_cap[:, None], np.eye(3)[2] * np.sign(q[:, 2:3]), q * [1.0, 1.0, 0.0])
     n = n @ m[:3, :3]             # normals go with the inverse transpose of unit -> world
     return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-30)
+
+
+def surface_distance(cutter, world):
+    """(d, n): the world distance (m,) from world points (m, 3) to the cutter's surface and the surface's
+    unit world normal there (consistent clipping, reference/cut_normals.py). In the unit shape's space q:
+    a plane's |q_z| over the length of q_z's world gradient (exact); a sphere's ||q| - 1| over |grad |q||
+    (exact where it is scaled alike along its axes, to first order where not); a box's nearest face (the
+    largest (|q_a| - 1) / |grad q_a|, exact inside and in front of a face); a cylinder's nearer of its
+    side and its caps alike."""
+    m = np.asarray(cutter.world_to_unit, np.float64)
+    rows = m[:3, :3]                                  # row a: q_a's world gradient
+    q = np.asarray(world, np.float64) @ rows.T + m[:3, 3]
+    lengths = np.linalg.norm(rows, axis=1)
+
+    def radial(v):                                    # |v| - 1 and the world gradient of |v| (v in q's space)
+        size = np.linalg.norm(v, axis=-1)
+        grad = (v / np.maximum(size, 1e-30)[:, None]) @ rows
+        return size - 1.0, grad
+    if cutter.shape == "PLANE":
+        s = q[:, 2] / lengths[2]
+        return np.abs(s), np.broadcast_to(rows[2] / lengths[2], q.shape).copy()
+    if cutter.shape == "SPHERE":
+        s, grad = radial(q)
+        length = np.maximum(np.linalg.norm(grad, axis=-1), 1e-30)
+        return np.abs(s) / length, grad / length[:, None]
+    if cutter.shape == "BOX":
+        faces = (np.abs(q) - 1.0) / lengths
+        axis = np.argmax(faces, axis=-1)
+        pick = np.arange(len(q))
+        return np.abs(faces[pick, axis]), rows[axis] / lengths[axis][:, None]
+    s, grad = radial(q * [1.0, 1.0, 0.0])
+    length = np.maximum(np.linalg.norm(grad, axis=-1), 1e-30)
+    side = s / length
+    cap = (np.abs(q[:, 2]) - 1.0) / lengths[2]
+    on_cap = cap > side
+    n = np.where(on_cap[:, None], rows[2] / lengths[2], grad / length[:, None])
+    return np.abs(np.where(on_cap, cap, side)), n
 
 
 def combine(base_inside, force):

@@ -15,6 +15,7 @@ import numpy as np
 from . import modes
 from . import slices as slice_planes
 from . import cutters as cutter_twin, ramp
+from . import cut_normals
 from .. import modes as registry
 from . import labels as smooth_labels
 from ..modes import finish_order
@@ -231,11 +232,12 @@ class Samples:
     rays: object                      # Rays, and the pixels of the samples
     rows: tuple
     lights: tuple = ()                # the scene's lights (reference.style.Light)
+    cuts: object = None               # cut_normals.CutGeometry whose normals the shading takes near a cut, or None
 
     def take(self, sel):
         return Samples(self.p[sel], self.dp[sel], self.t[sel], self.step, self.exponent, self.direction[sel],
                        self.values, self.world_to_index, self.rays, (self.rows[0][sel], self.rows[1][sel]),
-                       self.lights)
+                       self.lights, self.cuts)
 
     def world_position(self, t=None):
         t = self.t if t is None else t
@@ -472,19 +474,22 @@ def cap_events(cuts, rays, regions, styles, values, data_range):
 
 def render_volume(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None, samples=1, slices=(), cutters=()):
+                  screen=None, meshes=None, lights=(), labels=None, samples=1, slices=(), cutters=(),
+                  consistent_normals=True):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background: the mean
     of samples jittered frames (sample indices 0 .. samples - 1; RGBA averaged, the depth sample
     0's, as engine/progressive.py SampleMean). The arguments are render_sample's."""
     frames = [render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect, step,
                             sample_rate, use_jitter, frame, inside, envelope, screen, meshes, lights, labels,
-                            sample, slices=slices, cutters=cutters) for sample in range(max(1, samples) if use_jitter else 1)]
+                            sample, slices=slices, cutters=cutters, consistent_normals=consistent_normals)
+              for sample in range(max(1, samples) if use_jitter else 1)]
     return np.mean([rgba for rgba, _ in frames], axis=0), frames[0][1]
 
 
 def render_sample(values, index_to_world, style, data_range, view, proj, full_size, rect=None,
                   step=None, sample_rate=1.0, use_jitter=False, frame=0, inside=None, envelope=None,
-                  screen=None, meshes=None, lights=(), labels=None, sample=0, slices=(), cutters=()):
+                  screen=None, meshes=None, lights=(), labels=None, sample=0, slices=(), cutters=(),
+                  consistent_normals=True):
     """Premultiplied RGBA (h, w, 4) and view depth (h, w) of one volume, no background.
 
     style is the outside style, inside the inside style (default: the same); each draws its
@@ -500,6 +505,8 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     volume's (reference.cutters.Cutter): the samples they hide are skipped, the region is reshaped
     where they say, the envelope's surface is not drawn where they hide it, and a ray whose kept part
     begins on a capping cutter's face with a visible value ends in the cap (cap_events).
+    consistent_normals: the envelopes' surfaces shade the samples next to them with their own normals
+    (reference/cut_normals.py), as the cutters' surfaces do where their cut_normal says.
     """
     if labels is not None and envelope is not None:
         raise ValueError("the inside region is the labels or the envelope, not both")
@@ -517,6 +524,10 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     if screen is not None and len(screen.strokes):
         in_screen = screen_values(screen, rays.origin, rays.direction) > 0
     field_at = _field_lookup(envelope, n) if envelope is not None else None
+    cuts_near = cut_normals.geometry(index_to_world, style, inside, consistent_normals, field_at,
+                                     envelope.threshold if envelope is not None else 0.0,
+                                     n / np.array(envelope.field.shape) if envelope is not None else None,
+                                     screen, cutters)
 
     # each region: its mode's name and twin, and the style as that mode reads it
     drawn = [(s.mode, twin, twin.style(s, data_range)) for twin, s in ((modes.get(s.mode), s) for s in (style, inside))]
@@ -551,7 +562,7 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
             is_in = cutter_twin.combine(is_in, cuts.force(rows, ti))
         v = trilinear(values, p)
         samples = Samples(p, step * rays.d_i[rows], ti, step, exponent, rays.direction[rows], values,
-                          rays.world_to_index, rays, rows, tuple(lights))
+                          rays.world_to_index, rays, rows, tuple(lights), cuts_near)
         a = np.zeros(len(ti))
         for region, (name, twin, s) in enumerate(drawn):
             sel = np.flatnonzero(is_in == bool(region))

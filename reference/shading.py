@@ -110,7 +110,10 @@ def shade_sample(style, x, c, inv_width):
     g = index_gradient(x.values, x.p)
     factor = gradient_opacity(g, style.gradient_opacity, inv_width)
     if style.shade:
-        c = blinn_phong(c, world_normal(g, x.world_to_index), x.world_position(), x.direction,
+        normal = world_normal(g, x.world_to_index)
+        if getattr(x, "cuts", None) is not None:      # next to a cut, its normal (reference/cut_normals.py)
+            normal = x.cuts.blend(x.p, x.world_position(), x.direction, normal)
+        c = blinn_phong(c, normal, x.world_position(), x.direction,
                         coefficients(style), x.lights if style.light_source == "SCENE" else ())
     return c, factor
 

@@ -35,6 +35,7 @@ class MIDA_PT_cutters(VolumeSubPanel, bpy.types.Panel):
         layout.prop(entry, "shape")
         layout.prop(entry, "invert")
         layout.prop(entry, "action")
+        layout.prop(entry, "use_cut_normal")
         if entry.action == 'INSIDE':
             layout.prop(entry, "combine")
             return

@@ -152,12 +152,14 @@ class MIDA_PT_envelope(VolumeSubPanel, bpy.types.Panel):
         env = envelope_data.envelope_of(context.object)
         if env is None:
             layout.operator("mida.envelope_add", icon='ADD')
+            layout.prop(settings, "envelope_consistent_normals")     # the 2D envelope's walls too
             return
         layout.label(text=env.name, icon='OUTLINER_OB_META')
         layout.label(text=f"{len(env.data.elements)} elements, threshold {env.data.threshold:.2f}",
                      icon='META_BALL')
         layout.prop(settings, "envelope_color", text="Surface Color")
         layout.prop(settings, "envelope_opacity", text="Surface Opacity", slider=True)
+        layout.prop(settings, "envelope_consistent_normals")
         layout.prop(settings, "envelope_resolution")
         row = layout.row(align=True)
         row.operator("mida.frame_envelope", icon='ZOOM_SELECTED')
