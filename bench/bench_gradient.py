@@ -4,6 +4,7 @@ compiled side by side in one process and interleaved camera by camera (issue 19.
 
     .venv/bin/python bench/bench_gradient.py [--n 256] [--size 400] [--frames 12] [--rounds 2]
         [--variants base,const_normal,...] [--style dvr_shaded]
+    .venv/bin/python bench/bench_gradient.py --build-sizes 256,512
 
 On bench_render.py's phantom and cameras (its MidaBench, style dvr_shaded: the headlight), every
 camera renders one frame of each variant in turn (the order rotated per camera), so that a slow
@@ -28,7 +29,7 @@ import numpy as np
 BENCH = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, BENCH)
 
-from bench_render import MidaBench, exit_process, load_addon, machine_line, write_vdb  # noqa: E402
+from bench_render import MidaBench, exit_process, load_addon, machine_line, set_style, write_vdb  # noqa: E402
 
 COMPUTED_GRADIENT = """vec3 index_gradient(vec3 p)
 {
@@ -129,6 +130,46 @@ def install(variant_of):
                                                             if VARIANTS[variant_of()][2] else None)
 
 
+def build_seconds(sizes, repeats=3):
+    """{n: median seconds} of the gradient texture's build (gradient.comp, to a read-back of one layer: the
+    GPU is done) on the n^3 phantom, inside a render (the GPU context), and its bytes."""
+    import bpy
+    import phantom
+    from mida_paint.engine import render_engine, volume_cache
+    out = {}
+    for n in sizes:
+        folder = tempfile.mkdtemp()
+        path = os.path.join(folder, f"phantom{n}.vdb")
+        write_vdb(path, phantom.make_phantom(n).astype(np.float32))
+        bench_args = types.SimpleNamespace(size=64, frames=1, elevation=20.0, range=(1150.0, 3100.0),
+                                           shape=(n, n, n), spacing=(1.0, 1.0, 1.0), warmup=0)
+        bench = MidaBench(bench_args, path, folder)
+        bench.timer.restore()
+        set_style(bench.obj.data, "dvr_shaded", 1150.0, 3100.0)
+        bench.scene.mida.texture_format = "R32F"
+        times = []
+
+        def measure(color, depth):
+            entry = volume_cache.get(path)
+            entry.textures.pop(("gradient", "R32F"), None)
+            started = time.perf_counter()
+            tex = volume_cache.gradient_texture(entry, "R32F")
+            tex.read()
+            times.append(time.perf_counter() - started)
+        bench.use_camera(0)
+        bpy.ops.render.render()             # the voxels uploaded, the shaders compiled
+        render_engine.CAPTURE_HOOKS.append(measure)
+        try:
+            for _ in range(repeats):
+                bpy.ops.render.render()
+        finally:
+            render_engine.CAPTURE_HOOKS.remove(measure)
+        out[n] = (statistics.median(times), n ** 3 * volume_cache.GRADIENT_TEXEL_BYTES)
+        bpy.ops.wm.read_homefile(use_empty=True)
+        volume_cache.clear()
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=256)
@@ -141,7 +182,17 @@ def main(argv=None):
                     "then each variant of each style is its own configuration, interleaved like the variants "
                     "(e.g. --style dvr_sun,dvr_shadowed --variants texture: what the shadows cost a moving camera)")
     ap.add_argument("--range", nargs=2, type=float, default=(1150.0, 3100.0))
+    ap.add_argument("--build-sizes", default=None, help="instead: time the gradient texture's build on these "
+                    "phantom sizes (comma list, e.g. 256,512)")
     args = ap.parse_args(argv)
+    if args.build_sizes:
+        load_addon()
+        print(machine_line())
+        print(f"load average before {os.getloadavg()}")
+        for n, (seconds, size) in build_seconds([int(v) for v in args.build_sizes.split(",")]).items():
+            print(f"{n}^3: gradient texture built in {seconds:.3f} s, {size / 2**20:.0f} MiB")
+        print(f"load average after {os.getloadavg()}")
+        exit_process(0)
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
     for v in names:
         if v not in VARIANTS:
@@ -156,7 +207,6 @@ def main(argv=None):
                                        shape=vol.shape, spacing=(1.0, 1.0, 1.0), warmup=0)
     del vol
     bench = MidaBench(bench_args, vdb_path, folder)
-    from bench_render import set_style
     bench.scene.mida.texture_format = "R32F"
     styles = [s.strip() for s in args.style.split(",") if s.strip()]
     current = {"name": names[0]}

@@ -191,6 +191,7 @@ class EngineTimer:
         self.orig_accumulate = getattr(frame.FrameRenderer, "accumulate", None)
         self.orig_read = render_engine.read_texture
         self.seconds = 0.0
+        self.cpu_seconds = 0.0       # the process's CPU time over the same spans, all its threads (llvmpipe's)
         self.bands = 0
         self.gl = None
         self.probe_readback = False
@@ -209,27 +210,30 @@ class EngineTimer:
                 }
             if timer.accumulating:
                 return timer.orig_draw(renderer, snap, view, report_error, *more, **options)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = timer.orig_draw(renderer, snap, view, report_error, *more, **options)
             timer.seconds += time.perf_counter() - t0
+            timer.cpu_seconds += time.process_time() - c0
             timer.bands += 1
             return out
 
         def accumulate(renderer, *args, **options):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             timer.accumulating = True
             try:
                 out = timer.orig_accumulate(renderer, *args, **options)
             finally:
                 timer.accumulating = False
             timer.seconds += time.perf_counter() - t0
+            timer.cpu_seconds += time.process_time() - c0
             timer.bands += 1
             return out
 
         def read(texture, channels):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             out = timer.orig_read(texture, channels)
             timer.seconds += time.perf_counter() - t0
+            timer.cpu_seconds += time.process_time() - c0
             if timer.probe_readback:
                 # Second read of an already finished texture: the copy cost alone.
                 t1 = time.perf_counter()
@@ -248,7 +252,7 @@ class EngineTimer:
         self.last_color = color
 
     def reset(self):
-        self.seconds, self.bands, self.readback_s = 0.0, 0, 0.0
+        self.seconds, self.cpu_seconds, self.bands, self.readback_s = 0.0, 0.0, 0, 0.0
 
     def restore(self):
         self.frame_mod.FrameRenderer.draw = self.orig_draw
@@ -470,7 +474,7 @@ class MidaBench:
         fresh = run is None
         if fresh:
             run = self.runs[key] = {"style": style, "format": fmt, "engine_frame_times_s": [],
-                                    "call_frame_times_s": [], "warmup": []}
+                                    "call_frame_times_s": [], "engine_cpu_times_s": [], "warmup": []}
         for i in range(args.warmup):
             self.use_camera(i)
             run["warmup"].append(self.render())
@@ -479,6 +483,7 @@ class MidaBench:
             call, engine = self.render()
             run["call_frame_times_s"].append(call)
             run["engine_frame_times_s"].append(engine)
+            run["engine_cpu_times_s"].append(timer.cpu_seconds)
         run["bands_per_frame"] = timer.bands
         if fresh:
             # Outside the timed frames: the copy cost of the readback alone, and the check image.
@@ -545,6 +550,7 @@ class MidaBench:
                 "style": run["style"], "format": run["format"], "frames": len(e),
                 "engine_median_s": statistics.median(e), "engine_min_s": min(e), "engine_max_s": max(e),
                 "call_median_s": statistics.median(c), "call_min_s": min(c), "call_max_s": max(c),
+                "engine_cpu_median_s": statistics.median(run["engine_cpu_times_s"]),
                 "first_call_s": warm[0][0] if warm else None,
                 "first_engine_s": warm[0][1] if warm else None,
                 "bands_per_frame": run["bands_per_frame"],
@@ -649,6 +655,9 @@ def merge_vtk(rounds: list) -> dict:
         r.update(frames=len(times), frame_times_s=times, median_s=statistics.median(times),
                  min_s=min(times), max_s=max(times),
                  round_medians_s=[rnd["results"][name]["median_s"] for rnd in rounds])
+        cpu = [t for rnd in rounds for t in rnd["results"][name].get("cpu_times_s", [])]
+        if cpu:
+            r.update(cpu_times_s=cpu, cpu_median_s=statistics.median(cpu))
     return out
 
 
@@ -706,8 +715,9 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
              f"(steal {100 * mc.get('steal_frac', 0):.0f}% / {100 * vc.get('steal_frac', 0):.0f}%).")
     L.append("")
     L.append("| renderer | texture | style | frame median ms | min | max | per-round medians ms "
-             "| `render.render()` median ms | VTK peer (same blend) | frame / VTK GPU | frame / VTK fixed |")
-    L.append("|---|---|---|---:|---:|---:|---|---:|---|---:|---:|")
+             "| `render.render()` median ms | VTK peer (same blend) | frame / VTK GPU | frame / VTK fixed "
+             "| CPU ms a frame | CPU / VTK fixed |")
+    L.append("|---|---|---|---:|---:|---:|---|---:|---|---:|---:|---:|---:|")
     for key, r in runs.items():
         rm = "/".join(ms(t) for t in round_medians(r["engine_frame_times_s"], args.frames))
         gpu_p, fix_p = peer_results(vtk, r["style"])
@@ -715,7 +725,9 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
                  f"| {ms(r['engine_max_s'])} | {rm} | {ms(r['call_median_s'])} "
                  f"| {BLEND_LABEL.get(PEER_OF.get(r['style']), '-')} "
                  f"| {ratio(r['engine_median_s'], gpu_p and gpu_p['median_s'])} "
-                 f"| {ratio(r['engine_median_s'], fix_p and fix_p['median_s'])} |")
+                 f"| {ratio(r['engine_median_s'], fix_p and fix_p['median_s'])} "
+                 f"| {ms(r.get('engine_cpu_median_s'))} "
+                 f"| {ratio(r.get('engine_cpu_median_s'), fix_p and fix_p.get('cpu_median_s'))} |")
     for variant, r in vtk["results"].items():
         kind, _, suffix = variant.partition("_")
         name = {"gpu": "VTK GPU ray cast", "fixed": "VTK fixed point (CPU)"}.get(kind, kind)
@@ -724,13 +736,16 @@ def report(args, mida: dict, vtk: dict, images: dict, command: str) -> str:
         rm = "/".join(ms(t) for t in r.get("round_medians_s", []))
         L.append(f"| {name} | uint16 | {variant} | {ms(r['median_s'])} | {ms(r['min_s'])} | {ms(r['max_s'])} "
                  f"| {rm} | - | {BLEND_LABEL.get(suffix, '-')} | {ratio(r['median_s'], gpu_p and gpu_p['median_s'])} "
-                 f"| {ratio(r['median_s'], fix_p and fix_p['median_s'])} |")
+                 f"| {ratio(r['median_s'], fix_p and fix_p['median_s'])} | {ms(r.get('cpu_median_s'))} "
+                 f"| {ratio(r.get('cpu_median_s'), fix_p and fix_p.get('cpu_median_s'))} |")
     L.append("")
     L.append(f"*Frame*: for MIDA the engine's own work, FrameRenderer.accumulate (the draw and the GPU mean of "
              f"its one sample; llvmpipe finishes the draw there) + read_texture of each of the "
              f"{first['bands_per_frame']} bands of a frame (the read waits for the GPU; the readback copy alone "
              f"is {statistics.median(r['readback_s'] for r in runs.values()) * 1e3:.1f} ms), for VTK "
-             "Render() + WaitForCompletion(). `render.render()` is the whole Blender operator call (depsgraph, "
+             "Render() + WaitForCompletion(); *CPU ms a frame*: the process's CPU time over the same span, all its "
+             "threads (llvmpipe's, the fixed-point mapper's), which other work on a shared machine moves far less "
+             "than the wall time. `render.render()` is the whole Blender operator call (depsgraph, "
              "snapshot, render result, colour management). Style *dvr* = MIDA engine with gamma -1, white, no "
              "brightness compensation: VTK's transfer function exactly; *dvr_shaded* = the same, shaded by the "
              f"headlight (ambient {SHADING['ambient']:g}, diffuse {SHADING['diffuse']:g}, specular "
@@ -783,6 +798,7 @@ def peer_lines(mida: dict, vtk: dict) -> list:
     """The shaded, MIP and MinIP comparisons, with the issue's target for shaded DVR."""
     out = []
     by = {(r["style"], r["format"]): r["engine_median_s"] for r in mida["runs"].values()}
+    cpu = {(r["style"], r["format"]): r.get("engine_cpu_median_s") for r in mida["runs"].values()}
     for (style, fmt), t in by.items():
         if PEER_OF.get(style) in (None, ""):
             continue
@@ -798,6 +814,8 @@ def peer_lines(mida: dict, vtk: dict) -> list:
         if style == "dvr_shaded" and fix_p:
             q = t / fix_p["median_s"]
             line += (f"; issue 19.6, at most 1.0x VTK fixed point shaded: **{'met' if q <= 1.0 else 'NOT met'}**")
+            if cpu.get((style, fmt)) and fix_p.get("cpu_median_s"):
+                line += f" (by CPU time a frame {cpu[(style, fmt)] / fix_p['cpu_median_s']:.2f}x)"
         if style == "dvr_shadowed" and gpu_p:
             q = t / gpu_p["median_s"]
             line += (f"; issue 19.6, at most 0.5x VTK GPU with volumetric shadows: "

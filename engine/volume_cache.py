@@ -282,8 +282,8 @@ def gradient_texture(entry, fmt):
     shader.uniform_sampler("volume_tex", source)
     shader.image("gradient_img", tex)
     shader.uniform_int("grid", (ni, nj, nk, gradient_exponent(entry.grid.value_min, entry.grid.value_max)))
-    group = gpu_shaders.ILLUMINATION_GROUP
-    gpu.compute.dispatch(shader, -(-nk // group), -(-nj // group), -(-ni // group))
+    gx, gy, gz = gpu_shaders.GRADIENT_GROUP
+    gpu.compute.dispatch(shader, -(-nk // gx), -(-nj // gy), -(-ni // gz))
     counters["gradient_builds"] += 1
     entry.textures[key] = tex
     return tex

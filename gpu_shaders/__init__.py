@@ -19,6 +19,9 @@ from ..constants import (FIELD_CHUNK, FIELD_GROUP, FIELD_LIST_WIDTH, FIELD_TILE,
                         MAX_SCREEN_STROKES, PEEL_LAYERS)
 from ..volume.bricks import MAX_BRICKS
 
+# local size of gradient.comp (engine/volume_cache.py gradient_texture): 256 invocations built a 256^3
+# volume's gradient in 0.45 s on llvmpipe, 4 x 4 x 4 in 0.69 s
+GRADIENT_GROUP = (8, 8, 4)
 ILLUMINATION_GROUP = 4     # local size of the illumination volume's compute shaders (engine/illumination.py)
 
 _DIR = os.path.dirname(__file__)
@@ -434,7 +437,7 @@ def _gradient(defines):
     info.image(0, "RGBA16F", "FLOAT_3D", "gradient_img", qualifiers={"WRITE"})
     info.sampler(0, "FLOAT_3D", "volume_tex")
     info.push_constant("IVEC4", "grid")            # the voxels along i, j, k; the exponent of the scale
-    info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
+    info.local_group_size(*GRADIENT_GROUP)
     info.compute_source(source("gradient.comp"))
     return _create(info, defines)
 
