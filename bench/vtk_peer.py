@@ -12,7 +12,8 @@ vtkFixedPointVolumeRayCastMapper compositing unshaded; <mapper>_shaded the same
 with ShadeOn (the renderer's headlight, params' shading coefficients); <mapper>_sun
 shaded by params' sun (a directional scene light) instead; gpu_shadowed that with
 the GPU mapper's volumetric shadows (SetVolumetricScatteringBlending,
-SetGlobalIlluminationReach);
+SetGlobalIlluminationReach); gpu_labelmap / gpu_labelmap_dvr the label map of --labels as a
+LabelMap mask, each label in params' colour and opacity (see LABELMAP);
 <mapper>_mip / <mapper>_minip the MAXIMUM_INTENSITY / MINIMUM_INTENSITY blend
 modes. --partitions splits the GPU mapper's volume texture into X*Y*Z blocks
 (vtkGPUVolumeRayCastMapper.SetPartitions), VTK's way to render a volume larger
@@ -29,6 +30,9 @@ params.json (see bench/vtk_params_example.json):
                              the scene light of *_sun and gpu_shadowed (no headlight there)
     shadows (optional)       {scattering_blending, illumination_reach} of gpu_shadowed (default 1.0, 0.5)
     mip_gain (optional)      grey of the range's top in *_mip and *_minip, default 1
+    labels (optional)        [{value, color [r, g, b], opacity}, ...] of the gpu_labelmap* variants
+    labels_volume (optional) the label map .npy, as --labels (the command line's wins)
+    scalar_max (optional)    top of the label functions' scalar range, default 65535
     gpu_partitions (optional) [X, Y, Z] as --partitions (the command line's wins)
     clipping_range [n, f]    camera near/far
     camera [ {eye, center, up, view_angle_deg (vertical)}, ... ]  one per frame
@@ -58,7 +62,7 @@ import numpy as np  # noqa: E402
 import vtkmodules.vtkRenderingOpenGL2  # noqa: E402,F401
 import vtkmodules.vtkRenderingVolumeOpenGL2  # noqa: E402,F401
 from vtkmodules.util import numpy_support  # noqa: E402
-from vtkmodules.vtkCommonCore import VTK_UNSIGNED_SHORT, vtkOutputWindow, vtkVersion  # noqa: E402
+from vtkmodules.vtkCommonCore import VTK_UNSIGNED_CHAR, VTK_UNSIGNED_SHORT, vtkOutputWindow, vtkVersion  # noqa: E402
 from vtkmodules.vtkCommonDataModel import vtkImageData, vtkPiecewiseFunction  # noqa: E402
 from vtkmodules.vtkIOImage import vtkPNGWriter  # noqa: E402
 from vtkmodules.vtkRenderingCore import (  # noqa: E402
@@ -96,14 +100,21 @@ for _kind in MAPPERS:
 VARIANTS["gpu_shadowed"] = ("gpu", "composite", True)
 # the variants lit by params' sun instead of the headlight, and the shadowed one's scattering settings
 SUN_LIT = {"gpu_sun", "fixed_sun", "gpu_shadowed"}
+# label-map rendering (--labels): the GPU mapper with the label map as a LabelMap mask
+# (SetMaskInput + SetMaskTypeToLabelMap), each of params' labels its own colour and constant opacity
+# (vtkVolumeProperty.SetLabelColor / SetLabelScalarOpacity), shaded by the headlight; what label 0 (no
+# label) shows: nothing (gpu_labelmap) or the main composite ramp (gpu_labelmap_dvr)
+VARIANTS["gpu_labelmap"] = ("gpu", "composite", True)
+VARIANTS["gpu_labelmap_dvr"] = ("gpu", "composite", True)
+LABELMAP = {"gpu_labelmap": "hidden", "gpu_labelmap_dvr": "dvr"}
 SHADOWS = {"gpu_shadowed": {"scattering_blending": 1.0, "illumination_reach": 0.5}}
 
 
-def load_image(path: str, spacing) -> vtkImageData:
+def load_image(path: str, spacing, dtype=np.uint16) -> vtkImageData:
     vol = np.load(path)
     if vol.ndim != 3:
         raise SystemExit(f"{path}: expected a 3-D array, got shape {vol.shape}")
-    vol = vol.astype(np.uint16, copy=False)
+    vol = vol.astype(dtype, copy=False)
     nx, ny, nz = vol.shape
     # VTK's x varies fastest; our array is [x, y, z] in C order, so hand VTK the
     # [z, y, x] C-order view (i.e. Fortran order of the original).
@@ -112,11 +123,31 @@ def load_image(path: str, spacing) -> vtkImageData:
     img.SetDimensions(nx, ny, nz)
     img.SetSpacing(*map(float, spacing))
     img.SetOrigin(0.0, 0.0, 0.0)
-    arr = numpy_support.numpy_to_vtk(flat, deep=False, array_type=VTK_UNSIGNED_SHORT)
+    arr = numpy_support.numpy_to_vtk(flat, deep=False,
+                                     array_type=VTK_UNSIGNED_SHORT if dtype == np.uint16 else VTK_UNSIGNED_CHAR)
     arr.SetName("density")
     # deep=False is safe: numpy_support pins `flat` on the VTK buffer.
     img.GetPointData().SetScalars(arr)
     return img
+
+
+def add_label_functions(prop: vtkVolumeProperty, params: dict, unlabelled: str) -> None:
+    """params' labels ([{value, color, opacity}]) as per-label transfer functions: the label's colour
+    and opacity over the whole scalar range; label 0 keeps the main functions, or none ('hidden')."""
+    lo, hi = 0.0, float(params.get("scalar_max", 65535.0))
+    for lb in params["labels"]:
+        color, opacity = vtkColorTransferFunction(), vtkPiecewiseFunction()
+        color.AddRGBPoint(lo, *lb["color"][:3])
+        color.AddRGBPoint(hi, *lb["color"][:3])
+        opacity.AddPoint(lo, float(lb["opacity"]))
+        opacity.AddPoint(hi, float(lb["opacity"]))
+        prop.SetLabelColor(int(lb["value"]), color)
+        prop.SetLabelScalarOpacity(int(lb["value"]), opacity)
+    if unlabelled == "hidden":
+        none = vtkPiecewiseFunction()
+        none.AddPoint(lo, 0.0)
+        none.AddPoint(hi, 0.0)
+        prop.SetScalarOpacity(none)
 
 
 def make_property(params: dict, blend: str = "composite", shaded: bool = False) -> vtkVolumeProperty:
@@ -235,7 +266,7 @@ def grab(rw: vtkRenderWindow, png_path: str | None) -> dict:
     }
 
 
-def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None) -> dict:
+def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None, mask=None) -> dict:
     kind, blend, shaded = VARIANTS[variant]
     rw = vtkRenderWindow()
     rw.SetOffScreenRendering(1)
@@ -256,6 +287,12 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None)
     volume.SetMapper(mapper)
     volume.SetProperty(make_property(params, blend, shaded))
     ren.AddVolume(volume)
+    if variant in LABELMAP:
+        if mask is None or "labels" not in params:
+            raise SystemExit(f"{variant} needs --labels and the params' labels")
+        mapper.SetMaskInput(mask)
+        mapper.SetMaskTypeToLabelMap()
+        add_label_functions(volume.GetProperty(), params, LABELMAP[variant])
     if variant in SUN_LIT:
         add_sun(ren, params)
     if variant in SHADOWS:
@@ -320,6 +357,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--warmup", type=int, default=3)
     ap.add_argument("--mappers", default="gpu,fixed", help="comma list of: " + ",".join(VARIANTS))
     ap.add_argument("--save-png", metavar="DIR", help="write vtk_<mapper>.png of the first camera frame")
+    ap.add_argument("--labels", default=None, metavar="LABELS.npy", help="uint8 label map [x, y, z] on the "
+                    "volume's voxels, the mask of the gpu_labelmap* variants")
     ap.add_argument("--partitions", default=None, metavar="X,Y,Z",
                     help="the GPU mapper's volume as X*Y*Z texture blocks (default: one texture)")
     args = ap.parse_args(argv)
@@ -344,7 +383,10 @@ def main(argv: list[str] | None = None) -> int:
                   params.get("gpu_partitions"))
     if partitions is not None and (len(partitions) != 3 or min(partitions) < 1):
         ap.error("--partitions wants three positive integers, e.g. 1,1,2")
-    results = {k: bench_mapper(k, img, params, args.frames, args.warmup, args.save_png, partitions) for k in kinds}
+    labels = args.labels or params.get("labels_volume")
+    mask = load_image(labels, params["spacing"], np.uint8) if labels else None
+    results = {k: bench_mapper(k, img, params, args.frames, args.warmup, args.save_png, partitions, mask)
+               for k in kinds}
     first = next(iter(results.values()), {})
     out = {
         "peer": "vtk",
