@@ -130,9 +130,27 @@ def install(variant_of):
                                                             if VARIANTS[variant_of()][2] else None)
 
 
+def wait_for(texture):
+    """Return once the GPU has written the 3D texture: one texel copied by a compute shader queued after
+    it, read back (GPUTexture.read() would copy the whole texture, 2 GiB of floats at 512^3)."""
+    import gpu
+    info = gpu.types.GPUShaderCreateInfo()
+    info.image(0, "RGBA16F", "FLOAT_3D", "src", qualifiers={"READ"})
+    info.image(1, "RGBA32F", "FLOAT_2D", "dst", qualifiers={"WRITE"})
+    info.local_group_size(1, 1, 1)
+    info.compute_source("void main() { imageStore(dst, ivec2(0), imageLoad(src, ivec3(0))); }")
+    shader = gpu.shader.create_from_info(info)
+    one = gpu.types.GPUTexture((1, 1), format='RGBA32F')
+    shader.bind()
+    shader.image("src", texture)
+    shader.image("dst", one)
+    gpu.compute.dispatch(shader, 1, 1, 1)
+    one.read()
+
+
 def build_seconds(sizes, repeats=3):
-    """{n: median seconds} of the gradient texture's build (gradient.comp, to a read-back of one layer: the
-    GPU is done) on the n^3 phantom, inside a render (the GPU context), and its bytes."""
+    """{n: (median seconds, bytes)} of the gradient texture's build (its allocation and gradient.comp, until
+    the GPU is done: wait_for) on the n^3 phantom, inside a render (the GPU context)."""
     import bpy
     import phantom
     from mida_paint.engine import render_engine, volume_cache
@@ -154,7 +172,7 @@ def build_seconds(sizes, repeats=3):
             entry.textures.pop(("gradient", "R32F"), None)
             started = time.perf_counter()
             tex = volume_cache.gradient_texture(entry, "R32F")
-            tex.read()
+            wait_for(tex)
             times.append(time.perf_counter() - started)
         bench.use_camera(0)
         bpy.ops.render.render()             # the voxels uploaded, the shaders compiled

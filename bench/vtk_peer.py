@@ -303,15 +303,19 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None,
     cams = params["camera"]
     clip = params["clipping_range"]
 
+    cpu = []
+
     def frame(i: int) -> float:
         apply_camera(cam, cams[i % len(cams)], clip)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rw.Render()
         rw.WaitForCompletion()
+        cpu.append(time.process_time() - c0)      # all the process's threads
         return time.perf_counter() - t0
 
     # The first frame includes shader compilation and the volume upload.
     warm = [frame(i) for i in range(warmup)]
+    del cpu[:]
     times = [frame(i) for i in range(frames)]
 
     info = parse_capabilities(rw.ReportCapabilities())
@@ -328,6 +332,8 @@ def bench_mapper(variant, img, params, frames, warmup, png_dir, partitions=None,
         "max_s": max(times),
         "first_frame_s": warm[0] if warm else None,
         "frame_times_s": [round(t, 6) for t in times],
+        "cpu_times_s": [round(t, 6) for t in cpu],
+        "cpu_median_s": statistics.median(cpu),
         "window": rw.GetClassName(),
         **info,
     }
