@@ -24,6 +24,10 @@ def ct_head():
     return values.astype(np.float32)
 
 
+# the presets that take ambient occlusion (docs/looks.md: judged on a real chest CT): (strength, radius)
+OCCLUDED = {"CT Bone": (1.0, 0.012)}
+
+
 def head_scene(tmp_path):
     path = helpers.write_vdb(tmp_path / "ct.vdb", ct_head(), voxel_size=(0.08,) * 3)
     obj = helpers.add_volume(path, low=-400.0, high=200.0)
@@ -47,6 +51,13 @@ def test_every_builtin_preset_sets_a_whole_style_on_either_region(empty_scene):
                 assert opacity[0] == 0.0 and max(opacity) > 0.5       # transparent at the low end
             if name.startswith("MR"):
                 assert (style.range_low, style.range_high) == (11.0, 22.0)   # MR keeps its range
+            # shadows and occlusion are part of the whole style: what the region had before goes
+            style.shadow_strength = style.ao_strength = 0.77
+            assert window_presets.apply_window_preset(style, name)
+            strength, radius = OCCLUDED.get(name, (0.0, None))
+            assert style.ao_strength == pytest.approx(strength) and style.shadow_strength == 0.0, name
+            if radius is not None:
+                assert style.ao_radius == pytest.approx(radius), name
     assert volume.mida.outside.ramp != volume.mida.inside.ramp     # each region its own ramp
     assert not window_presets.apply_window_preset(volume.mida.outside, "No Such Preset")
 
@@ -56,6 +67,8 @@ def test_presets_render_as_the_reference(empty_scene, tmp_path, outside, inside)
     obj, scene = head_scene(tmp_path)
     assert window_presets.apply_window_preset(obj.data.mida.outside, outside)
     assert window_presets.apply_window_preset(obj.data.mida.inside, inside)
+    for style in (obj.data.mida.outside, obj.data.mida.inside):
+        style.ao_strength = 0.0     # the twin frame has no illumination volume (test_illumination checks it)
     helpers.add_envelope(obj, [((0.5, -0.5, 0.3), 0.6)])
     gpu, _ = helpers.render_frame()
     ref, _ = helpers.reference_frame(obj, scene)
@@ -80,3 +93,22 @@ def test_presets_survive_a_saved_blend(empty_scene, tmp_path):
     assert [tuple(e.color) + (e.position,) for e in inside.ramp.color_ramp.elements] == ramp
     after, _ = helpers.render_frame()
     assert np.abs(after - before).max() < 1e-6
+
+
+def test_a_preset_with_occlusion_darkens_and_only_darkens(empty_scene, tmp_path):
+    """Occlusion scales the ambient and headlight terms by mix(1, AO, strength) <= 1: the preset's
+    frame is nowhere brighter than the same style without it, nor more or less opaque, and darker
+    where the bone shell hides its own inside."""
+    obj, scene = head_scene(tmp_path)
+    for style in (obj.data.mida.outside, obj.data.mida.inside):
+        assert window_presets.apply_window_preset(style, "CT Bone")
+        style.ao_radius = 0.3       # the preset's 12 mm at 0.001 units per mm; this head is 1.9 units across
+    occluded, _ = helpers.render_frame()
+    for style in (obj.data.mida.outside, obj.data.mida.inside):
+        style.ao_strength = 0.0
+    plain, _ = helpers.render_frame()
+    assert np.abs(occluded[..., 3] - plain[..., 3]).max() < 1e-5
+    assert (occluded[..., :3] <= plain[..., :3] + 1e-5).all()
+    covered = plain[..., 3] > 0.5
+    assert covered.sum() > 50
+    assert (plain[..., :3] - occluded[..., :3])[covered].mean() > 0.01

@@ -11,3 +11,5 @@ style.shade = True
 style.light_source = 'HEADLIGHT'
 style.ambient, style.diffuse, style.specular, style.shininess = 0.3, 0.75, 0.35, 32.0
 style.gradient_opacity = 0.0
+# ambient occlusion (12 mm at the importer's 0.001 units per mm): depth between ribs and spine (docs/looks.md)
+style.shadow_strength, style.ao_strength, style.ao_radius = 0.0, 1.0, 0.012

@@ -11,3 +11,4 @@ style.shade = True
 style.light_source = 'HEADLIGHT'
 style.ambient, style.diffuse, style.specular, style.shininess = 0.35, 0.65, 0.15, 16.0
 style.gradient_opacity = 0.5
+style.shadow_strength, style.ao_strength = 0.0, 0.0     # none (docs/looks.md)

@@ -12,3 +12,4 @@ style.shade = True
 style.light_source = 'HEADLIGHT'
 style.ambient, style.diffuse, style.specular, style.shininess = 0.4, 0.6, 0.1, 16.0
 style.gradient_opacity = 0.0
+style.shadow_strength, style.ao_strength = 0.0, 0.0     # none (docs/looks.md)

@@ -11,3 +11,4 @@ style.shade = True
 style.light_source = 'HEADLIGHT'
 style.ambient, style.diffuse, style.specular, style.shininess = 0.3, 0.7, 0.5, 48.0
 style.gradient_opacity = 0.0
+style.shadow_strength, style.ao_strength = 0.0, 0.0     # none (docs/looks.md)
