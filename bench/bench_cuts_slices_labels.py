@@ -120,6 +120,8 @@ class Bench:
         self.mb = br.MidaBench(args, vdb_path, args.out)
         self.obj, self.scene = self.mb.obj, self.mb.scene
         br.set_style(self.obj.data, "dvr", *args.range)
+        # bench_render's dvr style is the MIDA mode with gamma -1 (VTK's transfer function), not the 'dvr' mode
+        self.plain_mode = self.obj.data.mida.outside.mode
         from mida_paint.engine import volume_cache
         from mida_paint.operators import cli, label_ops
         from mida_paint.segmentation import label_io
@@ -162,7 +164,7 @@ class Bench:
         source = 'LABELS' if labels else 'ENVELOPE'
         if m.region_source != source:
             m.region_source = source
-        outside = "hidden" if labels and config != "labels_dvr" else ("iso" if "iso" in spec else "dvr")
+        outside = "hidden" if labels and config != "labels_dvr" else ("iso" if "iso" in spec else self.plain_mode)
         if m.outside.mode != outside:
             m.outside.mode = outside
             low = spec["iso"] if "iso" in spec else self.args.range[0]
@@ -488,9 +490,8 @@ def breakdown_report(args, frames, cpu, source, command):
     f = {c: r["ratio_paired"] for c, r in frames.items()}
     if all(k in f for k in ("cut", "cut_bare", "plane_only", "plane_bare", "box_bare", "labels", "iso_skin")):
         L += br.bullets("Reading", [
-            f"The plane alone, without its cap, costs {f['plane_bare']:.2f}x (it hides a third of the box: its "
-            f"interval is clipped analytically, as the issue asks); with the grey cap {f['plane_only']:.2f}x: "
-            f"the plane's cap is nearly all of its cost.",
+            f"The plane alone, without its cap, costs {f['plane_bare']:.2f}x (it hides a third of the box); "
+            f"with the grey cap {f['plane_only']:.2f}x: the cap is most of the plane's cost.",
             f"The box alone costs {f['box_bare']:.2f}x without a cap: hiding a box leaves a ray two "
             f"intervals (before and after the box), and that path costs about as much as the cap does. The "
             f"cut-geometry normals cost nothing measurable ({f['cut']:.2f}x with, {f['cut_no_normal']:.2f}x "
