@@ -5,8 +5,11 @@ alternating fresh processes, rounds pooled by their medians (the machine's drift
 
 Each tree runs its own bench/bench_render.py with this venv's python, so each measures its own
 engine the way its own code does (both time the engine's frame up to the read-back that waits for
-the GPU, and the whole render() operator). Prints per style the medians of the per-round medians
-and the ratio B / A of each.
+the GPU, and the whole render() operator). Each tree places the orbit with its own
+engine/framing.py: where the framing changed, the silhouettes differ and so do the times (compare
+the saved out/bench/mida_R32F_*.png); bench/ab_fixed_cameras.py fixes the cameras instead. Prints per style the medians of the per-round medians
+and the ratio B / A of each, and the fastest round's (the frame times of this machine's
+processes are bimodal: a round's median is ~13 or ~20 ms for the same code).
 """
 
 import argparse
@@ -48,8 +51,8 @@ def main():
             results[side].append(run_round(tree, args))
             print(f"round {r + 1} {side}: " + ", ".join(f"{s} {e:.1f}/{t:.1f}"
                                                       for s, (e, t) in results[side][-1].items()), flush=True)
-    print(f"\n| style | A engine ms | B engine ms | B/A | A render() ms | B render() ms | B/A |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print(f"\n| style | A engine ms | B engine ms | B/A | fastest rounds A / B ms | B/A | A render() ms | B render() ms | B/A |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     for style in args.styles.split(","):
         a = [r[style] for r in results["A"] if style in r]
         b = [r[style] for r in results["B"] if style in r]
@@ -57,7 +60,10 @@ def main():
             continue
         ae, be = statistics.median(x[0] for x in a), statistics.median(x[0] for x in b)
         at, bt = statistics.median(x[1] for x in a), statistics.median(x[1] for x in b)
-        print(f"| {style} | {ae:.1f} | {be:.1f} | {be / ae:.2f} | {at:.1f} | {bt:.1f} | {bt / at:.2f} |")
+        # the fastest round of each: this machine's frame times are bimodal between processes
+        af, bf = min(x[0] for x in a), min(x[0] for x in b)
+        print(f"| {style} | {ae:.1f} | {be:.1f} | {be / ae:.2f} | {af:.1f} / {bf:.1f} | {bf / af:.2f} | {at:.1f} | "
+              f"{bt:.1f} | {bt / at:.2f} |")
 
 
 if __name__ == "__main__":

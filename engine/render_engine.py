@@ -189,6 +189,14 @@ class MIDA_RenderEngine(bpy.types.RenderEngine):
         (albedo, normal) arrays (engine/passes.py)."""
         renderer = final_renderer()
         frame_view = FrameView(view, proj, full_size, band, proj @ view)
+        if samples <= 1 and not denoise_data:
+            # one sample is its own mean: each slot's draw is read before the next slot draws over the
+            # renderer's targets (copying it into the accumulation targets cost llvmpipe ~2 ms a band)
+            arrays = {}
+            for slot, snap in snaps.items():
+                color_tex, depth_tex = renderer.draw(snap, frame_view, self._report_volume)[:2]
+                arrays[slot] = (read_texture(color_tex, 4), read_texture(depth_tex, 1) if slot is None else None)
+            return arrays
         means = {slot: renderer.accumulate(snap, frame_view, self._report_volume, samples, self.test_break,
                                            slot=("frame", slot), denoise_data=denoise_data and slot is None)[:2]
                  for slot, snap in snaps.items()}

@@ -1,5 +1,4 @@
-from . import panels, animation_panel, labels_panel, slices_panel
-from . import cutters_panel
+from . import panels, animation_panel, labels_panel, slices_panel, cutters_panel
 from ..paint import tool        # the Envelope Brush's tool and panel: the sidebar lists panels in registration order
 
 
