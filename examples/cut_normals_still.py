@@ -11,16 +11,11 @@ deep and 15 cm across, through the skin and fat to the ribs. Left: the wall of t
 within two voxels of it (volume.mida.envelope_consistent_normals, the default).
 """
 
-import argparse
 import math
 import os
-import sys
 import tempfile
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "bench"))
-sys.path.insert(0, os.path.join(ROOT, "tools"))
-sys.path.insert(0, os.path.join(ROOT, "examples"))
+import still_scene
 
 VOXEL = 0.004          # metres
 N = 128
@@ -28,22 +23,11 @@ N = 128
 
 def build_scene(size):
     import bpy
-    import numpy as np
     from mathutils import Vector
-    import phantom
-    import still_scene
     from mida_paint.operators import envelope_ops
-    from mida_paint.volume import vdb
-    bpy.ops.wm.read_homefile(use_empty=True)
-    bpy.utils.expose_bundled_modules()
-    import openvdb
-    path = os.path.join(tempfile.mkdtemp(), "phantom.vdb")
+    obj = still_scene.phantom_object("Chest", N, VOXEL)
+    volume = obj.data
     half = N * VOXEL / 2.0
-    vdb.write_dense(openvdb, path, phantom.make_phantom(N).astype(np.float32), (VOXEL,) * 3, (-half,) * 3)
-    volume = bpy.data.volumes.new("Chest")
-    volume.filepath = path
-    obj = bpy.data.objects.new("Chest", volume)
-    bpy.context.scene.collection.objects.link(obj)
     skin, bone = volume.mida.outside, volume.mida.inside
     for style, low, high, colour, absorption in ((skin, 900.0, 1250.0, (0.95, 0.72, 0.58), 400.0),
                                                   (bone, 1150.0, 3100.0, (1.0, 0.93, 0.82), 600.0)):
@@ -64,13 +48,6 @@ def build_scene(size):
     return obj, scene
 
 
-def render(scene, path):
-    import bpy
-    scene.render.filepath = path
-    scene.render.image_settings.file_format = 'PNG'
-    bpy.ops.render.render(write_still=True)
-
-
 def side_by_side(paths, out):
     """The stills left to right, 4 pixels of the background apart, as one PNG."""
     import bpy
@@ -87,19 +64,15 @@ def side_by_side(paths, out):
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("out", nargs="?", default=os.path.join(ROOT, "docs", "images", "cut_normals.png"))
-    parser.add_argument("--size", nargs=2, type=int, default=(360, 300))
-    args = parser.parse_args()
-    import mida_cli
-    mida_cli.load_addon().register()
+    args = still_scene.parse_args(__doc__, "cut_normals.png", (360, 300))
+    still_scene.load_addon()
     obj, scene = build_scene(args.size)
     folder = tempfile.mkdtemp()
     stills = []
     for on in (False, True):
         obj.data.mida.envelope_consistent_normals = on
         stills.append(os.path.join(folder, f"normals_{'on' if on else 'off'}.png"))
-        render(scene, stills[-1])
+        still_scene.render_still(scene, stills[-1])
     side_by_side(stills, args.out)
     print("wrote", args.out)
 

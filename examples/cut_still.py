@@ -8,43 +8,18 @@ head: the cap draws the cut face with a soft-tissue window (level 1060, width 40
 white, the lungs below the window left open), and a capped sphere at the right hip hides what lies in it.
 """
 
-import argparse
 import math
-import os
-import sys
-import tempfile
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "bench"))
-sys.path.insert(0, os.path.join(ROOT, "tools"))
-sys.path.insert(0, os.path.join(ROOT, "examples"))
+import still_scene
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("out", nargs="?", default=os.path.join(ROOT, "docs", "images", "cutters_cap.png"))
-    parser.add_argument("--size", nargs=2, type=int, default=(480, 360))
-    args = parser.parse_args()
+    args = still_scene.parse_args(__doc__, "cutters_cap.png", (480, 360))
     import bpy
-    import numpy as np
-    import mida_cli
-    import phantom
-    import still_scene
-    addon = mida_cli.load_addon()
-    addon.register()
+    still_scene.load_addon()
     from mida_paint.operators import cutter_ops
-    from mida_paint.volume import vdb
-    bpy.ops.wm.read_homefile(use_empty=True)
-    bpy.utils.expose_bundled_modules()
-    import openvdb
-    folder = tempfile.mkdtemp()
-    path = os.path.join(folder, "phantom.vdb")
-    values = phantom.make_phantom(128).astype(np.float32)
-    vdb.write_dense(openvdb, path, values, (0.02, 0.02, 0.02), (-1.28, -1.28, -1.28))
-    volume = bpy.data.volumes.new("Phantom")
-    volume.filepath = path
-    obj = bpy.data.objects.new("Phantom", volume)
-    bpy.context.scene.collection.objects.link(obj)
+    obj = still_scene.phantom_object("Phantom", 128, 0.02)
+    volume = obj.data
     style = volume.mida.outside
     style.range_low, style.range_high = 1150.0, 3100.0     # bone and contrast, soft tissue hidden
     style.base_color, style.gamma, style.opacity = (1.0, 0.86, 0.72), -0.3, 0.9
@@ -61,10 +36,7 @@ def main():
     sphere.object.location, sphere.object.scale = (0.55, -0.1, -0.45), (0.32, 0.32, 0.32)
     sphere.cap, sphere.cap_level, sphere.cap_window = 'GREY', 1060.0, 400.0
     scene = still_scene.setup(args.size, (2.6, -4.2, 2.4), (0.0, 0.0, 0.05))
-    scene.render.filepath = args.out
-    scene.render.image_settings.file_format = 'PNG'
-    bpy.ops.render.render(write_still=True)
-    print("wrote", args.out)
+    still_scene.render_still(scene, args.out)
 
 
 if __name__ == "__main__":

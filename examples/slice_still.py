@@ -8,43 +8,16 @@ Slices): the axial one opaque with a soft-tissue window (level 1060, width 500) 
 it away, its plane scaled to the body's outline, the coronal and sagittal ones hidden.
 """
 
-import argparse
-import math
-import os
-import sys
-import tempfile
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, os.path.join(ROOT, "bench"))
-sys.path.insert(0, os.path.join(ROOT, "tools"))
-sys.path.insert(0, os.path.join(ROOT, "examples"))
+import still_scene
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("out", nargs="?", default=os.path.join(ROOT, "docs", "images", "slice_axial.png"))
-    parser.add_argument("--size", nargs=2, type=int, default=(480, 360))
-    args = parser.parse_args()
+    args = still_scene.parse_args(__doc__, "slice_axial.png", (480, 360))
     import bpy
-    import numpy as np
-    import mida_cli
-    import phantom
-    import still_scene
-    addon = mida_cli.load_addon()
-    addon.register()
+    still_scene.load_addon()
     from mida_paint.operators import slice_ops
-    from mida_paint.volume import vdb
-    bpy.ops.wm.read_homefile(use_empty=True)
-    bpy.utils.expose_bundled_modules()
-    import openvdb
-    folder = tempfile.mkdtemp()
-    path = os.path.join(folder, "phantom.vdb")
-    values = phantom.make_phantom(128).astype(np.float32)
-    vdb.write_dense(openvdb, path, values, (0.02, 0.02, 0.02), (-1.28, -1.28, -1.28))
-    volume = bpy.data.volumes.new("Phantom")
-    volume.filepath = path
-    obj = bpy.data.objects.new("Phantom", volume)
-    bpy.context.scene.collection.objects.link(obj)
+    obj = still_scene.phantom_object("Phantom", 128, 0.02)
+    volume = obj.data
     for style in (volume.mida.outside, volume.mida.inside):
         style.range_low, style.range_high = 1080.0, 3100.0     # skin, bone and contrast; fat and air hidden
         style.base_color, style.gamma, style.opacity = (1.0, 0.86, 0.72), 0.0, 0.9
@@ -59,10 +32,7 @@ def main():
     for other in made[1:]:
         other.show = False
     scene = still_scene.setup(args.size, (2.6, -4.8, 2.4), (0.0, 0.0, -0.1))
-    scene.render.filepath = args.out
-    scene.render.image_settings.file_format = 'PNG'
-    bpy.ops.render.render(write_still=True)
-    print("wrote", args.out)
+    still_scene.render_still(scene, args.out)
 
 
 if __name__ == "__main__":
