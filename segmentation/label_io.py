@@ -40,8 +40,8 @@ def write_label(openvdb, path, mask, box_lo, box_hi, index_to_object, metadata=N
     """Write the mask's box (inclusive) to a new file at path (or a numbered name beside it);
     returns the path written. Raises safe_write.WriteError."""
     sl = tuple(slice(int(a), int(b) + 1) for a, b in zip(box_lo, box_hi))
-    block = mask[sl].astype(np.float32)
-    return vdb.write_grid(openvdb, path, block, _translated(index_to_object, box_lo), GRID_NAME,
+    # a view: write_grid makes float32 slabs of it (no full-size float copy of the box)
+    return vdb.write_grid(openvdb, path, mask[sl], _translated(index_to_object, box_lo), GRID_NAME,
                           metadata, background=0.0, progress=progress, if_exists="RENAME")
 
 
@@ -139,8 +139,9 @@ def scan_geometry(openvdb, path, grid_name=""):
     making it dense). Raises vdb.VolumeLoadError."""
     if not os.path.isfile(path):
         raise vdb.VolumeLoadError(f"volume file not found: {path}")
-    name = vdb.choose_grid(vdb.grid_names(openvdb, path), grid_name)
-    meta = next(m for m in openvdb.readAllGridMetadata(path) if m.name == name)
+    metas = vdb.grid_metadata(openvdb, path)       # the header once: names, types and metadata
+    name = vdb.choose_grid(vdb.name_types(metas), grid_name)
+    meta = next(m for m in metas if m.name == name)
     index_to_object = vdb.index_to_object_matrix(meta.transform)
     recorded = dict(meta.metadata).get("grid_shape")
     try:
@@ -208,10 +209,7 @@ def import_label_map(openvdb, source, scan_path, out_path, colour_table=None, op
 def read_table(openvdb, path):
     """The labels (dicts: index, value, name, color, opacity, voxels, layer) a label map .vdb
     records. Raises vdb.VolumeLoadError for a file that is not one."""
-    try:
-        meta = next((m for m in openvdb.readAllGridMetadata(path) if m.name == MAP_GRID_NAME), None)
-    except Exception as exc:            # openvdb raises plain RuntimeError/IOError
-        raise vdb.VolumeLoadError(f"cannot read VDB file {path!r}: {exc}") from None
+    meta = next((m for m in vdb.grid_metadata(openvdb, path) if m.name == MAP_GRID_NAME), None)
     try:
         table = json.loads(dict(meta.metadata)[TABLE_KEY]) if meta is not None else None
     except (KeyError, TypeError, ValueError):

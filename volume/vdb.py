@@ -45,13 +45,22 @@ class DenseGrid:
         return np.linalg.norm(self.index_to_object[:3, :3], axis=0)
 
 
-def grid_names(openvdb, path):
-    """(name, value type) of each grid in the file, without loading voxels."""
+def grid_metadata(openvdb, path):
+    """The header of each grid in the file (name, type, transform, metadata), without voxels."""
     try:
-        metas = openvdb.readAllGridMetadata(path)
+        return openvdb.readAllGridMetadata(path)
     except Exception as exc:  # openvdb raises plain RuntimeError/IOError
         raise VolumeLoadError(f"cannot read VDB file {path!r}: {exc}") from None
+
+
+def name_types(metas):
+    """(name, value type) of each grid header."""
     return [(m.name, _value_type(m)) for m in metas]
+
+
+def grid_names(openvdb, path):
+    """(name, value type) of each grid in the file, without loading voxels."""
+    return name_types(grid_metadata(openvdb, path))
 
 
 def _value_type(grid):
@@ -90,7 +99,7 @@ def scan_metadata(openvdb, path, wanted_grid=""):
     elsewhere or one that does not read (the render reports that). Header only, no voxels."""
     try:
         metas = openvdb.readAllGridMetadata(path)
-        name = choose_grid([(m.name, _value_type(m)) for m in metas], wanted_grid)
+        name = choose_grid(name_types(metas), wanted_grid)
         meta = dict(next(m for m in metas if m.name == name).metadata)
     except Exception:       # openvdb raises plain RuntimeError/IOError; VolumeLoadError
         return "", ""

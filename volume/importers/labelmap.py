@@ -35,7 +35,7 @@ import numpy as np
 
 from .. import colour_tables, orientation
 from . import ReadOptions, ScanImportError, no_progress
-from .streams import name_of
+from .streams import memory_chunks, name_of
 
 MAX_LABELS = 255
 MAX_LABEL_VALUE = colour_tables.MAX_VALUE       # 2^24
@@ -82,13 +82,6 @@ class Segment:
     color: tuple = None
 
 
-def _flat_parts(values):
-    flat = np.ravel(values, order="K")
-    if not np.shares_memory(flat, values):
-        return [values]         # a layout no flat view describes (never for the readers' buffers)
-    return [flat[s:s + CHUNK] for s in range(0, flat.size, CHUNK)]
-
-
 def distinct_values(scan, path):
     """(sorted int64 values present, their voxel counts), refusing what is no label map."""
     name = name_of(path)
@@ -105,7 +98,7 @@ def distinct_values(scan, path):
     counts = {}
     small = hi <= (1 << 20)     # bincount over the values' range; else unique per chunk
     total = np.zeros(int(hi) + 1, np.int64) if small else None
-    for part in _flat_parts(scan.values):
+    for part in memory_chunks(scan.values, CHUNK):
         whole = part.astype(np.int64)
         if not np.array_equal(whole, part):
             bad = part[whole != part][0]
@@ -243,7 +236,7 @@ def read(path, options=None, colour_table=None, progress=no_progress, fmt=None):
         for n, value in enumerate(present.tolist()):
             keys[(layer, value)] = Label(len(keys) + 1, value, "", (0.0, 0.0, 0.0), 1.0, 0, layer)
             codes[n] = len(keys)
-        for target, source in zip(_flat_parts(indices), _flat_parts(scan.values)):
+        for target, source in zip(memory_chunks(indices, CHUNK), memory_chunks(scan.values, CHUNK)):
             mapped = _lookup(source.astype(np.int64), present, codes)
             if layer:
                 overlap += int(np.count_nonzero((mapped > 0) & (target > 0)))
@@ -256,7 +249,7 @@ def read(path, options=None, colour_table=None, progress=no_progress, fmt=None):
     if overlap:
         warnings.append(f"{name_of(path)}: segments of different layers overlap in {overlap} voxels; "
                         "each holds the label of the later layer")
-    counts = sum(np.bincount(p.ravel(), minlength=MAX_LABELS + 1) for p in _flat_parts(indices))
+    counts = sum(np.bincount(p.ravel(), minlength=MAX_LABELS + 1) for p in memory_chunks(indices, CHUNK))
     for lb in keys.values():
         lb.voxels = int(counts[lb.index])
     names_from = _name_labels(list(keys.values()), segments, table, path, warnings)

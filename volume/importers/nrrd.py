@@ -42,7 +42,6 @@ refused: one component of them would be a silent wrong result.
 """
 
 import math
-import os
 import re
 
 import numpy as np

@@ -223,24 +223,23 @@ def warn_negative(spacing, field, warnings):
                         f"({_numbers(spacing[:3])}): the volume is mirrored along that axis")
 
 
+def memory_chunks(values, chunk):
+    """Writable views covering the voxels in memory order (a view of the reader's buffer,
+    whatever its layout, so no full-size mask or copy is needed): chunks of `chunk` voxels
+    of the flat view, else (a layout no flat view can describe) the planes along axis 0."""
+    flat = np.ravel(values, order="K")
+    if not np.shares_memory(flat, values):
+        return list(values)
+    return [flat[s:s + chunk] for s in range(0, flat.size, chunk)]
+
+
 def replace_non_finite(scan, chunk=1 << 24):
     """NaN/inf voxels become the smallest finite value; all-NaN data is an error.
-
-    Works in chunks of the voxels in memory order (a view of the reader's buffer,
-    whatever its layout), so it needs no full-size mask or copy."""
-    flat = np.ravel(scan.values, order="K")
-    if not np.shares_memory(flat, scan.values):     # a layout no flat view can describe
-        flat = None
-
-    def parts():
-        """Writable views covering the voxels: chunks of the flat view, else planes."""
-        if flat is None:
-            return iter(scan.values)
-        return (flat[s:s + chunk] for s in range(0, flat.size, chunk))
-
+    Works in chunks (memory_chunks)."""
+    parts = memory_chunks(scan.values, chunk)
     bad = 0
     lowest = np.inf
-    for part in parts():
+    for part in parts:
         finite = np.isfinite(part)
         count = part.size - int(np.count_nonzero(finite))
         bad += count
@@ -250,7 +249,7 @@ def replace_non_finite(scan, chunk=1 << 24):
         return
     if bad == scan.values.size:
         raise ScanImportError("the volume contains no finite values (all voxels are NaN or infinite)")
-    for part in parts():
+    for part in parts:
         part[~np.isfinite(part)] = lowest
     scan.warnings.append(f"{bad} voxels were NaN or infinite; they were set to the lowest value ({lowest:g})")
 
