@@ -132,6 +132,7 @@ STYLE_PROBES = {"range": ({"low": 0.0, "high": 1.0}, {"low": 0.25, "high": 0.5})
 # The command line's words for the properties' values
 SHADE_VALUES = {"on": True, "off": False}
 LIGHT_VALUES = {"headlight": "HEADLIGHT", "scene": "SCENE"}
+OPTION_WORDS = {"shade": SHADE_VALUES, "light": LIGHT_VALUES}
 
 
 def _add_style_options(render, opacity_max):
@@ -349,6 +350,10 @@ def _parse_cut(words):
     return shape, invert, np.array(values, np.float64)
 
 
+def _warn(text):
+    print(f"mida_paint: warning: {text}", file=sys.stderr)
+
+
 def _one_line(exc):
     text = " ".join(str(exc).split())
     return text if len(text) <= 300 else text[:297] + "..."
@@ -481,6 +486,11 @@ def _flag(option):
     return "--" + option.replace("_", "-")
 
 
+def _region_flag(region, option):
+    """The command line option that sets `option` of a region: --OPTION (outside), --inside-OPTION."""
+    return _flag(option if region == "outside" else "inside_" + option)
+
+
 def style_changes(args, fresh, labels_mode=None):
     """{'outside': {option: value}, 'inside': {...}}: what the style options ask of each region.
     fresh (a .vdb's new scene, whose regions start alike): a plain option sets both regions
@@ -528,11 +538,8 @@ def uses_option(style, option):
 
 def _option_value(option, value):
     """A style option's value as its property holds it."""
-    if option == "shade":
-        return SHADE_VALUES[value]
-    if option == "light":
-        return LIGHT_VALUES[value]
-    return value
+    words = OPTION_WORDS.get(option)
+    return words[value] if words else value
 
 
 def apply_style_arguments(obj, changes):
@@ -541,37 +548,34 @@ def apply_style_arguments(obj, changes):
     from .. import modes
     from .window_presets import apply_window_preset
     settings = obj.data.mida
-    properties = dict(STYLE_OPTIONS)
     for region, options in changes.items():
         style = getattr(settings, region)
-        prefix = "" if region == "outside" else "inside_"
         if "preset" in options and not apply_window_preset(style, options["preset"]):
-            raise CliError(f"{_flag(prefix + 'preset')}: no window preset named {options['preset']!r}")
+            raise CliError(f"{_region_flag(region, 'preset')}: no window preset named {options['preset']!r}")
         if "mode" in options:
             style.mode = options["mode"]
-        for option, _properties in STYLE_OPTIONS[1:]:
+        for option, properties in STYLE_OPTIONS[1:]:
             if option not in options:
                 continue
             mode = modes.of_style(style)
             if not uses_option(style, option):
-                wanted = set(properties[option])
-                readers = ", ".join(m.label for m in modes.MODES.values() if wanted <= set(m.properties))
-                raise CliError(f"{_flag(prefix + option)} changes nothing: the {region} region of {obj.name} "
+                readers = ", ".join(m.label for m in modes.MODES.values() if set(properties) <= set(m.properties))
+                raise CliError(f"{_region_flag(region, option)} changes nothing: the {region} region of {obj.name} "
                                f"renders in {mode.label} mode, which does not use it as the region "
-                               f"is set up (modes that can: {readers}; {_flag(prefix + 'mode')} sets the mode)")
+                               f"is set up (modes that can: {readers}; {_region_flag(region, 'mode')} sets the mode)")
             if option == "light" and not mode.shading.shaded(style):
-                raise CliError(f"{_flag(prefix + option)} changes nothing: the {region} region of {obj.name} "
-                               f"is not shaded ({_flag(prefix + 'shade')} on shades it)")
+                raise CliError(f"{_region_flag(region, option)} changes nothing: the {region} region of {obj.name} "
+                               f"is not shaded ({_region_flag(region, 'shade')} on shades it)")
             value = _option_value(option, options[option])
             if option == "light" and value == 'SCENE' and not any(
                     o.type == 'LIGHT' and not o.hide_render for o in bpy.context.scene.objects):
-                raise CliError(f"{_flag(prefix + option)} scene changes nothing: the scene has no lights, and the "
-                               "headlight lights a style there")
+                raise CliError(f"{_region_flag(region, option)} scene changes nothing: the scene has no lights, "
+                               "and the headlight lights a style there")
             if option == "range":
                 style.range_low, style.range_high = value
                 settings.ranges_initialized = True
             else:
-                setattr(style, properties[option][0], value)
+                setattr(style, properties[0], value)
 
 
 def _identity(path):
@@ -930,11 +934,14 @@ def sequence_files(path):
 def volume_inputs(volume):
     """Every file a render of this Volume may read: its file, a sequence's whole family (each frame
     reads its own), and its labels' masks."""
+    return _volume_files(volume) + [bpy.path.abspath(label.filepath, library=volume.library)
+                                    for label in volume.mida.labels if label.filepath]
+
+
+def _volume_files(volume):
+    """The Volume's file, or a sequence's whole family (each frame reads its own)."""
     path = bpy.path.abspath(volume.filepath, library=volume.library)
-    files = sequence_files(path) if volume.is_sequence else [path]
-    files += [bpy.path.abspath(label.filepath, library=volume.library)
-              for label in volume.mida.labels if label.filepath]
-    return files
+    return sequence_files(path) if volume.is_sequence else [path]
 
 
 def refuse_special_volume_files(blend):
@@ -964,8 +971,7 @@ def refuse_special_volume_files(blend):
 
 def _refuse_special_files(volumes):
     for volume in volumes:
-        path = bpy.path.abspath(volume.filepath, library=volume.library)
-        for candidate in sequence_files(path) if volume.is_sequence else [path]:
+        for candidate in _volume_files(volume):
             if os.path.exists(candidate) and not os.path.isfile(candidate):
                 raise CliError(f"{volume.name}: its volume file {candidate} is not a regular file")
 
@@ -1122,8 +1128,7 @@ def _render(args, scene, volumes, ext, outputs, labels_folder=None):
     _place_camera(args, scene, volumes, ext)
     _apply_color_mode(scene)
     if is_video and scene.render.film_transparent:
-        print("mida_paint: warning: H.264 has no alpha; the transparent background is written black",
-              file=sys.stderr)
+        _warn("H.264 has no alpha; the transparent background is written black")
     if blend:
         save_blend(outputs, blend, scene, if_exists)
     _skip_envelope_tessellation(scene)
@@ -1193,7 +1198,7 @@ def _add_labels(args, obj, folder):
                                            os.path.join(folder, "labels.vdb"), grid_name=obj.data.mida.grid_name,
                                            if_exists="ERROR")
         for warning in result.warnings:
-            print(f"mida_paint: warning: {warning}", file=sys.stderr)
+            _warn(warning)
         if not result.labels:
             raise CliError(f"--labels: {os.path.basename(path)} holds no label")
         label_ops.add_map_labels(obj, result)
@@ -1208,8 +1213,8 @@ def _check_label_modes(obj, changes):
         return
     for region, options in changes.items():
         if "mode" in options and modes.MODES[options["mode"]].draws_labels:
-            prefix = "" if region == "outside" else "inside-"
-            raise CliError(f"--{prefix}mode {options['mode']}: {obj.name} has no labels to draw (give --labels FILE)")
+            raise CliError(f"{_region_flag(region, 'mode')} {options['mode']}: {obj.name} has no labels to draw "
+                           "(give --labels FILE)")
 
 
 def _object_box(obj):
@@ -1436,7 +1441,7 @@ def import_scan(args):
         outputs.rollback()
         raise
     for warning in result.warnings:
-        print(f"mida_paint: warning: {warning}", file=sys.stderr)
+        _warn(warning)
     units = f" {result.units}" if result.units else ""
     print(f"mida_paint: wrote {result.vdb_path} ({result.modality or 'unknown modality'}, "
           f"{' x '.join(map(str, result.shape))} voxels, {' x '.join(f'{s:.4g}' for s in result.spacing)} mm, "
@@ -1470,7 +1475,7 @@ def import_label_map(args):
         outputs.rollback()
         raise
     for warning in result.warnings:
-        print(f"mida_paint: warning: {warning}", file=sys.stderr)
+        _warn(warning)
     names = ", ".join(lb.name for lb in result.labels[:5]) + (", ..." if len(result.labels) > 5 else "")
     print(f"mida_paint: wrote {result.vdb_path} (label map for {os.path.basename(scan)}: {len(result.labels)} "
           f"label{'s' if len(result.labels) != 1 else ''} named from {result.names_from}: {names})")
