@@ -273,6 +273,7 @@ def _cutter_members(vol):
     """The volume's cutters in the block (gpu_shaders/cutters.glsl): its first MAX_CUTTERS."""
     from ..reference import cutters as cut
     found = tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS]
+    regions_cut = region_cut(vol)
     matrices = np.zeros((constants.MAX_CUTTERS, 4, 4))
     params, caps = np.zeros((constants.MAX_CUTTERS, 4)), np.zeros((constants.MAX_CUTTERS, 4))
     for i, c in enumerate(found):
@@ -280,7 +281,7 @@ def _cutter_members(vol):
         params[i] = [cut.SHAPES[c.shape], float(c.invert), c.operation, cut.CAPS.index(c.cap) if c.caps else 0]
         width = c.cap_high - c.cap_low
         caps[i] = [0.0, c.cap_low, 1.0 / width if width > 0 else 0.0, float(cut_normals.cutter_counts(
-            c, region_cut(vol)))]       # w: its surface's normal shades the samples next to it
+            c, regions_cut))]       # w: its surface's normal shades the samples next to it
     ramps = [0.0, 0.0]
     if any(c.caps and c.cap == "RAMP" for c in found):     # a ramp cap reads the style's ramp where it has one
         ramps = [float(modes.of_style(s).lut is not None and modes.of_style(s).lut(s) is not None)
@@ -556,7 +557,7 @@ class FrameRenderer:
         import gpu
 
         resolved, boxes, volume_textures = self._resolve(snapshot, report_error)
-        world_texture.use(getattr(snapshot, "world_texture", None))
+        world = getattr(snapshot, "world_texture", None)
         volume_cache.retain({vol.entry.key for vol in resolved}
                             | {volume_cache.cache_key(d.path, d.grid_name) for d in snapshot.volumes})
         envelope_gpu.retain({(vol.entry.key, vol.draw.envelope.name) for vol in resolved if vol.draw.envelope})
@@ -594,7 +595,7 @@ class FrameRenderer:
             if gradient_per_sample(vol, defines) and \
                     volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
                 defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six
-            if world_texture.current() is not None and vol is not None and \
+            if world is not None and vol is not None and \
                     any(modes.of_style(s).traces_ray for s in (vol.outside, vol.inside)):
                 defines["WITH_WORLD_TEXTURE"] = ""      # the World's environment lights the path tracer
             shader = gpu_shaders.get("mida_raymarch", defines)
@@ -646,7 +647,7 @@ class FrameRenderer:
             ubo = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
             framebuffer = gpu.types.GPUFrameBuffer(color_slots=targets[dst])
             inputs = (ubo, brick_textures, cells, defines, vol, field_tex, field_cells, lut, tf2d, targets[src],
-                      mesh_textures)
+                      mesh_textures, world)
             with framebuffer.bind():
                 gpu.state.viewport_set(0, 0, width, height)
                 gpu.state.blend_set('NONE')
@@ -686,10 +687,10 @@ class FrameRenderer:
         denoising data, averaged alike (denoising_means)."""
         from dataclasses import replace
         count = 0
+        extra = {"denoise_data": True} if denoise_data else {}      # else the plain call
         for index in range(max(1, int(samples))):
             if index and should_stop is not None and should_stop():
                 break
-            extra = {"denoise_data": True} if denoise_data else {}      # else the plain call
             drawn = self.draw(snapshot, replace(view, sample=index), report_error, **extra)
             count = self.add_sample(slot, drawn[0], drawn[1], index)
             for which, texture in zip(("albedo", "normal"), drawn[2:]):
@@ -749,8 +750,9 @@ class FrameRenderer:
 
     @staticmethod
     def _bind_inputs(shader, ubo, brick_textures, cells, defines, vol, field_tex, field_cells, lut, tf2d,
-                     previous, mesh_textures):
-        """Bind a march variant and its inputs (previous: the targets of the passes behind)."""
+                     previous, mesh_textures, world):
+        """Bind a march variant and its inputs (previous: the targets of the passes behind; world: the
+        snapshot's World texture, bound where the variant traces with it)."""
         shader.bind()
         shader.uniform_block("frame", ubo)
         shader.uniform_sampler("volume_tex", brick_textures[0])
@@ -776,7 +778,7 @@ class FrameRenderer:
         if "WITH_GRADIENT_TEXTURE" in defines:
             shader.uniform_sampler("gradient_tex", volume_cache.cached_gradient(vol.entry))
         if "WITH_WORLD_TEXTURE" in defines:
-            shader.uniform_sampler("world_tex", world_texture.texture_of(world_texture.current()))
+            shader.uniform_sampler("world_tex", world_texture.texture_of(world))
         shader.uniform_sampler("prev_color", previous[0])
         shader.uniform_sampler("prev_depth", previous[1])
         if len(previous) > 2:     # WITH_DENOISE_DATA

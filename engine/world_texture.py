@@ -104,17 +104,5 @@ def texture_of(world_texture):
     return tex
 
 
-_current = [None]
-
-
-def use(world_texture):
-    """The frame's World texture (None: its plain colour), which the passes that trace bind."""
-    _current[0] = world_texture
-
-
-def current():
-    return _current[0]
-
-
 def release():
     _textures.clear()
