@@ -1230,7 +1230,7 @@ def _add_cuts(obj, cuts, cap):
     through cutter_ops.add_cutter (the operator's function). CliError for more cutters than the frame
     holds, or a cut that hides the whole volume (a black image)."""
     from mathutils import Matrix
-    from .cutter_ops import EMPTY_DISPLAY, add_cutter
+    from .cutter_ops import add_cutter, new_cutter_empty
     if len(obj.mida_cut.cutters) + len(cuts) > MAX_CUTTERS:
         raise CliError(f"--cut: {obj.name} has {len(obj.mida_cut.cutters)} cutters; at most {MAX_CUTTERS} in all")
     corners, lo, hi = _object_box(obj)
@@ -1239,11 +1239,7 @@ def _add_cuts(obj, cuts, cap):
         if _hides_everything(shape, invert, values, corners, lo, hi):
             raise CliError(f"--cut {'crop' if invert else shape.lower()} {' '.join(f'{v:g}' for v in values)} "
                            f"hides the whole of {obj.name} (its box: {_box_text(lo, hi)})")
-        empty = bpy.data.objects.new(f"{obj.name} CLI Cutter {number}", None)
-        empty.empty_display_type = EMPTY_DISPLAY[shape]
-        empty.empty_display_size = size
-        for collection in obj.users_collection or (bpy.context.scene.collection,):
-            collection.objects.link(empty)
+        empty = new_cutter_empty(obj, f"{obj.name} CLI Cutter {number}", shape, size)
         empty.parent = obj       # placed in the volume's own coordinates, and following it
         empty.matrix_parent_inverse = Matrix.Identity(4)
         empty.matrix_basis = Matrix(basis.tolist())

@@ -21,6 +21,16 @@ def visible_range(volume, entry):
     return tuple(entry.default_range)
 
 
+def new_cutter_empty(volume_obj, name, shape, size):
+    """A new Empty whose display stands for the shape (EMPTY_DISPLAY), in the volume's collections."""
+    empty = bpy.data.objects.new(name, None)
+    empty.empty_display_type = EMPTY_DISPLAY[shape]
+    empty.empty_display_size = size
+    for collection in volume_obj.users_collection or (bpy.context.scene.collection,):
+        collection.objects.link(empty)
+    return empty
+
+
 def add_cutter(volume_obj, shape="PLANE", target=None):
     """A cutter on the volume object: target (an existing object), or a new Empty of the shape sized to
     the volume's box, in the volume's collections; the grey cap's window is the visible range. Returns
@@ -33,11 +43,7 @@ def add_cutter(volume_obj, shape="PLANE", target=None):
     if target is None:
         index_to_world = np.array(volume_obj.matrix_world, np.float64) @ entry_data.grid.index_to_object
         matrix, size = cutters.placement(index_to_world, entry_data.grid.shape, shape)
-        target = bpy.data.objects.new(f"{volume_obj.name} {shape.title()} Cutter", None)
-        target.empty_display_type = EMPTY_DISPLAY[shape]
-        target.empty_display_size = size
-        for collection in volume_obj.users_collection or (bpy.context.scene.collection,):
-            collection.objects.link(target)
+        target = new_cutter_empty(volume_obj, f"{volume_obj.name} {shape.title()} Cutter", shape, size)
         from mathutils import Matrix
         target.matrix_world = Matrix(matrix.tolist())
     cut = volume_obj.mida_cut
