@@ -61,11 +61,6 @@ float screen_cut_value(vec3 world, out vec3 grad)
 #endif
 
 #ifdef WITH_CUTTERS
-vec3 cut_row(mat4 m, int a)
-{
-  return vec3(m[0][a], m[1][a], m[2][a]);
-}
-
 /* Cutter i's surface: distance and normal at a world point (reference/cutters.py surface_distance). */
 void cutter_near(inout CutNear c, int i, vec3 world)
 {

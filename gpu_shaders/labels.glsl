@@ -15,21 +15,15 @@ bool label_bit(ivec3 v)
   return ((bits >> uint(v.z % LABEL_BITS)) & 1u) != 0u;
 }
 
-/* The mask's trilinear interpolation at p (clamped to the box, as sample_volume clamps) > 0.5:
- * corner c = 4 di + 2 dj + dk of the voxels around p, in reference/labels.py's order. */
+/* The mask's trilinear interpolation at p (march_common.glsl voxel_cell) > 0.5. */
 bool label_at(vec3 p)
 {
-  vec3 n = frame.dims.xyz;
-  p = clamp(p, vec3(0.0), n - 1.0);
-  vec3 b = floor(p);
-  vec3 f = p - b;
-  ivec3 lo = ivec3(b);
-  ivec3 hi = min(lo + 1, ivec3(n) - 1);
+  ivec3 lo, hi;
+  vec3 f;
+  voxel_cell(p, lo, hi, f);
   float sum = 0.0;
   for (int c = 0; c < 8; c++) {
-    bvec3 upper = bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
-    vec3 t = mix(1.0 - f, f, upper);
-    sum += label_bit(lo + ivec3(upper) * (hi - lo)) ? t.x * t.y * t.z : 0.0;
+    sum += label_bit(corner_voxel(lo, hi, c)) ? corner_weight(f, c) : 0.0;
   }
   return sum > 0.5;
 }

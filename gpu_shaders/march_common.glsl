@@ -108,6 +108,36 @@ float sample_volume(vec3 p)
 }
 #endif
 
+/* The voxels around index position p, clamped to the box as sample_volume clamps (the label maps'
+ * trilinear lookups: labels.glsl, modes/labels.glsl; twin reference/labels.py corners): corner
+ * c = 4 di + 2 dj + dk is voxel corner_voxel(lo, hi, c), held at the top voxel on the box's last
+ * face, of trilinear weight corner_weight(f, c). */
+void voxel_cell(vec3 p, out ivec3 lo, out ivec3 hi, out vec3 f)
+{
+  vec3 n = frame.dims.xyz;
+  p = clamp(p, vec3(0.0), n - 1.0);
+  vec3 b = floor(p);
+  f = p - b;
+  lo = ivec3(b);
+  hi = min(lo + 1, ivec3(n) - 1);
+}
+
+bvec3 corner_upper(int c)
+{
+  return bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
+}
+
+ivec3 corner_voxel(ivec3 lo, ivec3 hi, int c)
+{
+  return lo + ivec3(corner_upper(c)) * (hi - lo);
+}
+
+float corner_weight(vec3 f, int c)
+{
+  vec3 t = mix(1.0 - f, f, corner_upper(c));
+  return t.x * t.y * t.z;
+}
+
 /* Macro cell of a sample position (volume/macro.py): cells of edge B (per axis) cover clamped
  * positions [c B, (c + 1) B); the outermost cells reach to the box faces. */
 ivec3 cell_of(vec3 p)

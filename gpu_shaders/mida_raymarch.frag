@@ -99,14 +99,12 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
           current_cell = cell;
           vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
           cell_reach = cell_reach_of(values);
+#if defined(WITH_LABELS) || defined(PER_SAMPLE_REGIONS)
 #if defined(WITH_LABELS)
           region = label_cell_region(cell, in_screen_envelope);
-#ifdef CUTTER_EVENTS
-          region = cut.force < 0 ? region : cut.force;
-#endif
-          cell_empty = !cell_sees(region, values);
-#elif defined(PER_SAMPLE_REGIONS)
+#else
           region = cell_region(env, cell, in_screen_envelope);
+#endif
 #ifdef CUTTER_EVENTS
           region = cut.force < 0 ? region : cut.force;
 #endif

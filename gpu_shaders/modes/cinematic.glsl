@@ -81,6 +81,21 @@ uint cinematic_seed(vec2 full_px)
   return pcg_hash(uint(full_px.x) + pcg_hash(uint(full_px.y) + pcg_hash(seed ^ 1540483477u)));
 }
 
+/* q.x b1 + q.y b2, where b1, b2 complete the unit vector axis to an orthonormal frame (twin:
+ * reference/modes/cinematic.py _frame). */
+vec3 cinematic_tangent(vec3 axis, vec2 q)
+{
+  vec3 b1 = normalize(cross(axis, abs(axis.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
+  return q.x * b1 + q.y * cross(axis, b1);
+}
+
+/* The unit vector at cosine cos_t from axis and azimuth phi about it. */
+vec3 cinematic_around(vec3 axis, float cos_t, float phi)
+{
+  float sin_t = sqrt(max(0.0, 1.0 - cos_t * cos_t));
+  return normalize(cos_t * axis + sin_t * cinematic_tangent(axis, vec2(cos(phi), sin(phi))));
+}
+
 /* Henyey-Greenstein: the phase function (per steradian) at the cosine between the directions the
  * light travels before and after, and a direction drawn from it. */
 float cinematic_phase(float cos_theta, float g)
@@ -98,11 +113,8 @@ vec3 cinematic_scatter(vec3 dir, float g, inout uint rng)
     cos_t = (1.0 + g * g - q * q) / (2.0 * g);
   }
   cos_t = clamp(cos_t, -1.0, 1.0);
-  float sin_t = sqrt(max(0.0, 1.0 - cos_t * cos_t));
   float phi = 2.0 * CINEMATIC_PI * cinematic_random(rng);
-  vec3 b1 = normalize(cross(dir, abs(dir.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
-  vec3 b2 = cross(dir, b1);
-  return normalize(cos_t * dir + sin_t * (cos(phi) * b1 + sin(phi) * b2));
+  return cinematic_around(dir, cos_t, phi);
 }
 
 /* A style's majorant over a macro cell's [min, max]: the largest of its table over the parts of the
@@ -227,11 +239,8 @@ float cinematic_transmittance(vec3 world, vec3 dir, float distance, inout uint r
 vec3 cinematic_cone(vec3 axis, float cos_max, inout uint rng)
 {
   float cos_t = 1.0 - cinematic_random(rng) * (1.0 - cos_max);
-  float sin_t = sqrt(max(0.0, 1.0 - cos_t * cos_t));
   float phi = 2.0 * CINEMATIC_PI * cinematic_random(rng);
-  vec3 b1 = normalize(cross(axis, abs(axis.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
-  vec3 b2 = cross(axis, b1);
-  return normalize(cos_t * axis + sin_t * (cos(phi) * b1 + sin(phi) * b2));
+  return cinematic_around(axis, cos_t, phi);
 }
 
 /* A point of the unit disk, uniform over its area. */
@@ -267,10 +276,8 @@ void cinematic_light(int i, vec3 world, inout uint rng, out vec3 l, out vec3 e, 
     target += q.x * frame.light_u[i].xyz + q.y * frame.light_v[i].xyz;
   }
   else if (shape.x > 1.5) {
-    vec3 axis = normalize(lp.xyz - world);
-    vec3 b1 = normalize(cross(axis, abs(axis.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
     vec2 q = shape.y * cinematic_disk(rng);
-    target += q.x * b1 + q.y * cross(axis, b1);
+    target += cinematic_tangent(normalize(lp.xyz - world), q);
   }
   vec3 to_light = target - world;
   float d2 = max(dot(to_light, to_light), 1.0e-12);
@@ -328,8 +335,7 @@ vec3 cinematic_brdf(vec3 n, vec3 v, vec3 l, vec3 albedo, vec4 k)
 vec3 cinematic_cosine(vec3 n, inout uint rng)
 {
   vec2 q = cinematic_disk(rng);
-  vec3 b1 = normalize(cross(n, abs(n.x) > 0.9 ? vec3(0.0, 1.0, 0.0) : vec3(1.0, 0.0, 0.0)));
-  return normalize(q.x * b1 + q.y * cross(n, b1) + sqrt(max(0.0, 1.0 - dot(q, q))) * n);
+  return normalize(cinematic_tangent(n, q) + sqrt(max(0.0, 1.0 - dot(q, q))) * n);
 }
 
 /* Kroes' hybrid at a collision: whether it scatters by the surface BRDF (probability 1 - exp(-params.x

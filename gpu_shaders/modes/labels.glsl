@@ -44,18 +44,6 @@ vec4 label_colour(int number)
   return texelFetch(label_colours_tex, ivec2(number, 0), 0);
 }
 
-/* The voxels around index position p (clamped to the box, as sample_volume clamps): corner c =
- * 4 di + 2 dj + dk is lo + (di, dj, dk), held at the top voxel on the box's last face; f its weights'. */
-void label_cell(vec3 p, out ivec3 lo, out ivec3 hi, out vec3 f)
-{
-  vec3 n = frame.dims.xyz;
-  p = clamp(p, vec3(0.0), n - 1.0);
-  vec3 b = floor(p);
-  f = p - b;
-  lo = ivec3(b);
-  hi = min(lo + 1, ivec3(n) - 1);
-}
-
 /* The label drawn at p: of the corners' shown labels, the one of the largest weight (the sum of the
  * trilinear weights of the corners holding it; the first corner's among equals), where their total
  * (the union's indicator) exceeds 0.5; 0 elsewhere. */
@@ -63,15 +51,13 @@ int labels_pick(vec3 p)
 {
   ivec3 lo, hi;
   vec3 f;
-  label_cell(p, lo, hi, f);
+  voxel_cell(p, lo, hi, f);
   int held[8];
   float w[8];
   float total = 0.0;
   for (int c = 0; c < 8; c++) {
-    bvec3 upper = bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
-    vec3 t = mix(1.0 - f, f, upper);
-    held[c] = label_number(lo + ivec3(upper) * (hi - lo));
-    w[c] = held[c] > 0 && label_colour(held[c]).a > 0.0 ? t.x * t.y * t.z : 0.0;
+    held[c] = label_number(corner_voxel(lo, hi, c));
+    w[c] = held[c] > 0 && label_colour(held[c]).a > 0.0 ? corner_weight(f, c) : 0.0;
     total += w[c];
   }
   if (total <= 0.5) {
@@ -97,12 +83,10 @@ float label_indicator(vec3 p, int number)
 {
   ivec3 lo, hi;
   vec3 f;
-  label_cell(p, lo, hi, f);
+  voxel_cell(p, lo, hi, f);
   float sum = 0.0;
   for (int c = 0; c < 8; c++) {
-    bvec3 upper = bvec3((c & 4) != 0, (c & 2) != 0, (c & 1) != 0);
-    vec3 t = mix(1.0 - f, f, upper);
-    sum += label_number(lo + ivec3(upper) * (hi - lo)) == number ? t.x * t.y * t.z : 0.0;
+    sum += label_number(corner_voxel(lo, hi, c)) == number ? corner_weight(f, c) : 0.0;
   }
   return sum;
 }

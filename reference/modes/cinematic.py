@@ -119,6 +119,22 @@ def phase(cos_theta, g):
     return (1.0 - g * g) / (4.0 * math.pi * d * np.sqrt(d))
 
 
+def _frame(axis):
+    """Two unit vectors completing axis (m, 3) to an orthonormal frame, as the shader builds it."""
+    helper = np.where(np.abs(axis[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
+    b1 = np.cross(axis, helper)
+    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
+    return b1, np.cross(axis, b1)
+
+
+def _around(axis, cos_t, phi):
+    """The unit vectors at cosines cos_t from axis (m, 3) and azimuths phi about it."""
+    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
+    b1, b2 = _frame(axis)
+    out = cos_t[:, None] * axis + sin_t[:, None] * (np.cos(phi)[:, None] * b1 + np.sin(phi)[:, None] * b2)
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
 def scatter(direction, g, rng):
     """Directions drawn from Henyey-Greenstein around direction (m, 3)."""
     m = len(direction)
@@ -129,14 +145,7 @@ def scatter(direction, g, rng):
         q = (1.0 - g * g) / (1.0 - g + 2.0 * g * u)
         cos_t = (1.0 + g * g - q * q) / (2.0 * g)
     cos_t = np.clip(cos_t, -1.0, 1.0)
-    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
-    phi = 2.0 * math.pi * rng.random(m)
-    helper = np.where(np.abs(direction[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
-    b1 = np.cross(direction, helper)
-    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
-    b2 = np.cross(direction, b1)
-    out = cos_t[:, None] * direction + sin_t[:, None] * (np.cos(phi)[:, None] * b1 + np.sin(phi)[:, None] * b2)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return _around(direction, cos_t, 2.0 * math.pi * rng.random(m))
 
 
 class Medium:
@@ -192,23 +201,11 @@ class Medium:
         return self._track(origin, direction, rng, t_max, True)[3]
 
 
-def _frame(axis):
-    """Two unit vectors completing axis (m, 3) to an orthonormal frame, as the shader builds it."""
-    helper = np.where(np.abs(axis[:, :1]) > 0.9, [[0.0, 1.0, 0.0]], [[1.0, 0.0, 0.0]])
-    b1 = np.cross(axis, helper)
-    b1 /= np.linalg.norm(b1, axis=1, keepdims=True)
-    return b1, np.cross(axis, b1)
-
-
 def cone(axis, cos_max, rng):
     """Directions within the cone of cosine cos_max about axis (m, 3), uniform over its solid angle."""
     m = len(axis)
     cos_t = 1.0 - rng.random(m) * (1.0 - cos_max)
-    sin_t = np.sqrt(np.maximum(0.0, 1.0 - cos_t ** 2))
-    phi = 2.0 * math.pi * rng.random(m)
-    b1, b2 = _frame(axis)
-    out = cos_t[:, None] * axis + sin_t[:, None] * (np.cos(phi)[:, None] * b1 + np.sin(phi)[:, None] * b2)
-    return out / np.linalg.norm(out, axis=1, keepdims=True)
+    return _around(axis, cos_t, 2.0 * math.pi * rng.random(m))
 
 
 def disk(m, rng):
