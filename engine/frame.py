@@ -360,7 +360,7 @@ def march_defines(vol, baked):
     this volume needs."""
     if vol is None:
         return gpu_shaders.raymarch_defines()
-    return cutter_defines(vol) | gpu_shaders.raymarch_defines(
+    return cutter_defines(vol) | labels_deferred(vol, baked) | gpu_shaders.raymarch_defines(
                                         vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
                                         with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
                                         features=modes.features((vol.outside, vol.inside)),
@@ -368,6 +368,17 @@ def march_defines(vol, baked):
                                         bricks=vol.bricks.count if vol.bricks is not None else 1,
                                         opacity_exponent=march_parameters(vol.index_to_world, vol.draw.sample_rate)[1],
                                         with_slices=bool(getattr(vol.draw, "slices", ())))
+
+
+def labels_deferred(vol, baked):
+    """LABELS_OPAQUE where the inside style draws the labels in their colours, the labels are the inside
+    region and exactly the opaque shown ones (volume_cache.labels_opaque_region), and the outside style
+    stops a ray once it is opaque: a ray's first inside sample then ends it, and the labels mode picks and
+    shades its surface once a ray, in its finish (gpu_shaders/modes/labels.glsl)."""
+    exact = baked is None and vol.labels is not None and vol.label_colours is not None and \
+        modes.of_style(vol.inside).draws_labels and modes.stops_on_opacity(vol.outside) and \
+        volume_cache.labels_opaque_region(vol.labels, vol.label_colours)
+    return {"LABELS_OPAQUE": ""} if exact else {}
 
 
 def gradient_per_sample(vol, defines):

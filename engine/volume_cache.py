@@ -331,8 +331,9 @@ class LabelRegion:
     mask: np.ndarray = None                         # bool, the volume's shape
     cells: np.ndarray = None                        # macro-cell [min, max] of the mask (0 or 1)
     error: str = ""
-    texture: object = None                          # R8 3D texture of the mask
+    texture: object = None                          # R32F 3D texture of the mask (label_bits.pack)
     cells_texture: object = None
+    opaque_tables: dict = field(default_factory=dict)   # (map, colour table) -> labels_opaque_region's answer
 
 
 _label_regions = {}
@@ -445,6 +446,25 @@ def label_colours(entry, entries):
                 found.shown_cells.clear()
             cells = found.shown_cells[table_key] = label_map.shown_cells(found.numbers, table, entry.cell_size)
         return LabelColours(found, table, cells, (key, hash(table_key)))
+
+
+def labels_opaque_region(region, colours):
+    """Whether the labels drawn in their colours are exactly the region's: every shown label opaque
+    and the region's mask (the shown labels' union) exactly the voxels whose number is a shown label's
+    (a hidden label listed later over a shown one's voxels breaks it). Then the first inside sample of a
+    ray is a shown label's entry and ends the ray (gpu_shaders/modes/labels.glsl LABELS_OPAQUE). One
+    comparison of the volume a colour table, remembered."""
+    alphas = colours.table[1:, 3]
+    if not np.all((alphas == 0.0) | (alphas == 1.0)):
+        return False
+    key = (colours.map.key, colours.cells_key[1])       # the map's files and the colour table
+    found = region.opaque_tables.get(key)
+    if found is None:
+        if len(region.opaque_tables) >= 8:
+            region.opaque_tables.clear()
+        shown = colours.table[:, 3] > 0.0
+        found = region.opaque_tables[key] = bool(np.array_equal(shown[colours.numbers], region.mask))
+    return found
 
 
 def label_colour_textures(colours):

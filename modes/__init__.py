@@ -57,6 +57,9 @@ class Mode:
                                  # frame reads the map and binds its textures, and the macro cells it sees are
                                  # those near a shown label, not those of its visible intervals
                                  # (engine/frame.py label_cells)
+    stops_on_opacity: Callable = None   # RegionStyle -> bool: whether an opaque ray may stop on opacity alone, as
+                                        # its GLSL's <name>_stops_on_opacity says (None: always; MIDA only
+                                        # as pure DVR): the frame's choices that hang on it (labels_deferred)
     initial_state: Callable = None   # (MIDA_RegionStyle, (low, high) its visible range) -> {property: value}: what
                                      # a style chosen for this mode gets where it lacks it (props' update of the
                                      # mode; DVR 2D: one rectangle over the range, without which it draws nothing)
@@ -64,6 +67,12 @@ class Mode:
     def __post_init__(self):
         if self.shading is not None:     # its properties include its capability's (once: replace() re-runs this)
             object.__setattr__(self, "properties", tuple(dict.fromkeys(self.properties + self.shading.properties)))
+
+
+def stops_on_opacity(style):
+    """Whether a ray may stop once opaque in a region of this style (Mode.stops_on_opacity)."""
+    rule = of_style(style).stops_on_opacity
+    return True if rule is None else bool(rule(style))
 
 
 def range_intervals(style):

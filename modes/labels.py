@@ -38,4 +38,5 @@ def features(style):
 MODE = Mode(name="labels", label="Label Colours", description="The volume's shown labels, each in its colour and "
             "opacity from the label list: a surface where the ray enters a label, with smooth boundaries",
             properties=(), pack=pack, visible_intervals=visible_intervals, draw=draw, features=features,
-            shading=Shading(gradient_opacity=False), draws_labels=True)
+            shading=Shading(gradient_opacity=False), draws_labels=True,
+            defers_colour=True)

@@ -52,10 +52,15 @@ def draw(layout, style):
     col.prop(style, "brightness_floor", text="Floor")
 
 
+def stops_on_opacity(style):
+    """Only pure DVR (beta always 1) stops a ray on opacity alone (modes/mida.glsl, the twin's)."""
+    return style.gamma <= -1.0
+
+
 MODE = Mode(name="mida", label="MIDA", description="Maximum intensity difference accumulation: gamma -1 is "
             "direct volume rendering, 0 MIDA, +1 maximum intensity projection",
             properties=("range_low", "range_high", "base_color", "gamma", "opacity", "brightness",
                         "brightness_floor", "use_ramp", "ramp"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut,
             features=lambda style: {"WITH_RAMP"} if style.use_ramp else set(), shading=Shading(),
-            ramp_optional=True, extinction=extinction)
+            ramp_optional=True, extinction=extinction, stops_on_opacity=stops_on_opacity)

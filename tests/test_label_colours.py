@@ -299,3 +299,56 @@ def take_snapshot():
     import bpy
     from mida_paint.engine import snapshot
     return snapshot.take(bpy.context.evaluated_depsgraph_get())
+
+
+def _deferred_defines(obj, scene):
+    """The LABELS_OPAQUE part of the march defines of the volume as the next frame draws it."""
+    import bpy
+    from mida_paint.engine import frame, snapshot
+    snap = snapshot.take(bpy.context.evaluated_depsgraph_get())
+    (vol,) = frame.resolve(snap, lambda *a: None, with_gpu=False)
+    return frame.labels_deferred(vol, None)
+
+
+@pytest.mark.parametrize("shade", [False, True])
+def test_opaque_labels_picked_once_a_ray_draw_what_the_loop_draws(empty_scene, tmp_path, monkeypatch, shade):
+    """Region Labels with every shown label opaque: the labels mode keeps the first inside sample and
+    picks and shades it in its finish (LABELS_OPAQUE); the frame is the per-sample variant's to the bit
+    and the twin's, with the scan's DVR outside."""
+    from mida_paint.engine import frame
+    obj, scene = label_scene(tmp_path, gamma=-1.0)
+    obj.data.mida.inside.mode = "labels"
+    obj.data.mida.inside.shade = shade
+    obj.data.mida.region_source = 'LABELS'
+    obj.data.mida.labels[1].show = False            # isolate-like: a hidden label keeps it exact
+    assert _deferred_defines(obj, scene) == {"LABELS_OPAQUE": ""}
+    deferred, _ = helpers.render_frame()
+    assert_close(deferred, reference(obj, scene, labels=np.isin(phantom(entry_of(obj).grid.shape), (1, 3))),
+                 tol=TOL)
+    monkeypatch.setattr(frame, "labels_deferred", lambda vol, baked: {})
+    per_sample, _ = helpers.render_frame()
+    assert np.abs(deferred - per_sample).max() <= 1e-6
+    assert (deferred[..., 3] > 0.999).mean() > 0.2
+
+
+def test_translucent_or_overlapped_labels_keep_the_per_sample_labels(empty_scene, tmp_path):
+    """The finish draws one opaque entry a ray: a translucent label, an outside style that does not stop a
+    ray once opaque (MIDA), or a hidden label listed later over a shown one's voxels (the region's mask
+    then holds voxels of no shown number) keep the loop's."""
+    from test_label_regions import add_label
+    obj, scene = label_scene(tmp_path, opacity=0.6, gamma=-1.0)
+    obj.data.mida.inside.mode = "labels"
+    obj.data.mida.region_source = 'LABELS'
+    assert _deferred_defines(obj, scene) == {}
+    for label in obj.data.mida.labels:
+        label.opacity = 1.0
+    assert _deferred_defines(obj, scene) == {"LABELS_OPAQUE": ""}
+    obj.data.mida.outside.gamma = 0.0               # MIDA outside: its later samples reach the labels' colour
+    assert _deferred_defines(obj, scene) == {}
+    obj.data.mida.outside.gamma = -1.0
+    grown = np.zeros(entry_of(obj).grid.shape, bool)
+    grown[:6, :6, :6] = True                                 # over part of label 1's ball
+    add_label(obj, grown, "Grown").show = False
+    assert _deferred_defines(obj, scene) == {}
+    obj.data.mida.region_source = 'ENVELOPE'                 # labels mode without the labels region
+    assert _deferred_defines(obj, scene) == {}

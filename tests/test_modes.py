@@ -100,6 +100,16 @@ def test_mode_properties_are_style_properties_and_its_panel_draws_them(addon, na
 
 
 @pytest.mark.parametrize("name", modes.NAMES)
+def test_the_entry_stops_on_opacity_where_its_twin_does(name):
+    """modes.stops_on_opacity (the frame's choices that hang on it) answers as the twin's stops_on_opacity,
+    which the GLSL's matches frame for frame."""
+    twin = reference_modes.get(name)
+    for gamma in (-1.0, -0.5, 0.0, 1.0):
+        style = RegionStyle(mode=name, gamma=gamma, low=0.2, high=0.8)
+        assert modes.stops_on_opacity(style) == bool(twin.stops_on_opacity(twin.style(style, (0.0, 1.0)))), gamma
+
+
+@pytest.mark.parametrize("name", modes.NAMES)
 def test_shading_is_a_capability_of_the_entry(name):
     """A mode declares its shading (Mode.shading); the registry packs, draws and lists it, so no
     mode's own file names a shading property or packs a shading member."""
@@ -227,7 +237,7 @@ def test_finishes_and_deferred_colours_follow_the_entries():
     modes without a finish are not called."""
     assert modes.finish_order("mida", "iso") == ["iso", "mida"]
     assert modes.finish_order("mip", "minip") == ["mip", "minip"]
-    assert [m for m in modes.NAMES if modes.MODES[m].defers_colour] == ["iso"]
+    assert [m for m in modes.NAMES if modes.MODES[m].defers_colour] == ["iso", "labels"]
     text = gpu_shaders.region_dispatch("mida", "iso")
     assert text.index("iso_finish(acc);") < text.index("mida_finish(acc);")
     assert "acc.iso.deferred_w *= beta;" in text

@@ -11,15 +11,33 @@
 
 /* The ray's last sample of the mode, acc.labels: its label (0 none) and ray parameter. A sample more
  * than range.x steps after it follows a gap (skipped cells, the other region): its label is entered
- * afresh, as at a cut. */
+ * afresh, as at a cut.
+ * LABELS_OPAQUE (engine/frame.py labels_deferred: the labels are the inside region, every shown label
+ * is opaque and the region's mask is exactly their voxels) defers the surface to the finish, as the
+ * isosurface does its hit: the ray's first inside sample is then a shown label's entry, which ends
+ * the ray, so the loop keeps that sample alone (Mode.defers_colour: deferred_w its weight in C) and
+ * the label's pick and shading run once per ray. Run in the loop, llvmpipe ran them, masked, for
+ * each pixel of its 8 that entered a label: 3.2x a plain DVR frame against 1.2x (docs/benchmarks.md). */
 struct LabelsState {
   float last;
   float last_t;
+  float deferred_w;              /* LABELS_OPAQUE: (1 - A) at the entry, 0 until one */
+#ifdef LABELS_OPAQUE
+  vec3 p;                        /* the entry's sample: index position, step, ray parameter and ray */
+  vec3 dp;
+  float t;
+  vec3 origin;
+  vec3 dir;
+#endif
 };
 
 LabelsState labels_init()
 {
-  return LabelsState(0.0, -1.0e30);
+#ifdef LABELS_OPAQUE
+  return LabelsState(0.0, -1.0e30, 0.0, vec3(0.0), vec3(0.0), 0.0, vec3(0.0), vec3(0.0));
+#else
+  return LabelsState(0.0, -1.0e30, 0.0);
+#endif
 }
 
 bool labels_sees(Style s, vec2 min_max)
@@ -103,21 +121,12 @@ vec3 label_gradient(vec3 p, int number, float reach)
               label_indicator(p + dz, number) - label_indicator(p - dz, number));
 }
 
-/* A label's surface where the ray enters it (from nothing, another label or a gap), of its colour and
- * opacity; shaded where the style shades, by the label's gradient on its boundary (facing the viewer
- * where that vanishes, as on a cut through the label). */
-float labels_accumulate(inout Composite acc, Style s, float v, Sample x)
+/* The colour of a label's surface where the ray enters it at sample x: shaded where the style shades,
+ * by the label's gradient on its boundary (facing the viewer where that vanishes, as on a cut through
+ * the label). */
+vec3 labels_surface(Style s, int label, Sample x)
 {
-  int label = labels_pick(x.p);
-  float number = float(label);
-  bool entering = label > 0 && (acc.labels.last != number || x.t > acc.labels.last_t + s.range.x * x.step);
-  acc.labels.last = number;
-  acc.labels.last_t = x.t;
-  if (!entering) {
-    return 0.0;
-  }
-  vec4 rgba = label_colour(label);
-  vec3 c = rgba.rgb;
+  vec3 c = label_colour(label).rgb;
   if (s.lighting.x > 0.5) {
     /* shaded on the boundary itself, found by bisection towards the sample before (as the isosurface's
      * hit): the gradient at the sample, up to a step inside, would vary from ray to ray (speckle) */
@@ -136,9 +145,57 @@ float labels_accumulate(inout Composite acc, Style s, float v, Sample x)
     vec3 n = world_normal(label_gradient(x.p + hit * x.dp, label, s.range.y));
     c = light_sample(s, c, n == vec3(0.0) ? -x.dir : n, x.origin + (x.t + hit * x.step) * x.dir, x.dir);
   }
-  composite_sample(acc, c, rgba.a);
-  return rgba.a;
+  return c;
 }
+
+#ifdef LABELS_OPAQUE
+/* The first inside sample: an opaque label's entry (an outside sample lies in no shown label). */
+float labels_accumulate(inout Composite acc, Style s, float v, Sample x)
+{
+  if (s.lut_row == 0 || acc.labels.deferred_w > 0.0) {
+    return 0.0;
+  }
+  acc.labels.deferred_w = 1.0 - acc.A;
+  acc.labels.p = x.p;
+  acc.labels.dp = x.dp;
+  acc.labels.t = x.t;
+  acc.labels.origin = x.origin;
+  acc.labels.dir = x.dir;
+  acc.A += 1.0 - acc.A;      /* composite_sample's (1 - A) 1, to the bit */
+  return 1.0;
+}
+
+/* The entry's label, picked and shaded once, added to C as if at the entry. */
+void labels_finish(inout Composite acc)
+{
+  if (acc.labels.deferred_w > 0.0) {
+    Sample x = Sample(acc.labels.p, acc.labels.dp, acc.labels.t, frame.march.x, frame.march.y, acc.labels.origin,
+                      acc.labels.dir);
+    acc.C += acc.labels.deferred_w * labels_surface(region_style(true), labels_pick(x.p), x);
+  }
+}
+#else
+/* A label's surface where the ray enters it (from nothing, another label or a gap), of its colour and
+ * opacity. */
+float labels_accumulate(inout Composite acc, Style s, float v, Sample x)
+{
+  int label = labels_pick(x.p);
+  float number = float(label);
+  bool entering = label > 0 && (acc.labels.last != number || x.t > acc.labels.last_t + s.range.x * x.step);
+  acc.labels.last = number;
+  acc.labels.last_t = x.t;
+  if (!entering) {
+    return 0.0;
+  }
+  float a = label_colour(label).a;
+  composite_sample(acc, labels_surface(s, label, x), a);
+  return a;
+}
+
+void labels_finish(inout Composite acc)
+{
+}
+#endif
 
 bool labels_stops_on_opacity(Style s)
 {
