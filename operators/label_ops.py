@@ -569,11 +569,11 @@ def add_label_map_file(obj, path):
     return add_map_labels(obj, label_io.LabelMapResult(path, labels, "the map's table", (), ()))
 
 
-LABEL_MAP_GLOB = "*.nii;*.nii.gz;*.nrrd;*.nhdr;*.mha;*.mhd"
+LABEL_MAP_GLOB = "*.nii;*.nii.gz;*.nrrd;*.nhdr;*.mha;*.mhd;*.dcm"
 
 
 class MIDA_OT_import_label_map(VolumeOperator, bpy.types.Operator, ImportHelper):
-    """Import a segmentation (NIfTI, NRRD, Slicer .seg.nrrd, MetaImage) as labels of the active volume:
+    """Import a segmentation (NIfTI, NRRD, Slicer .seg.nrrd, MetaImage, DICOM SEG) as labels of the active volume:
     it must lie on the volume's voxels. Names and colours come from the file, a colour table beside it,
     or the palette"""
     bl_idname = "mida.import_label_map"

@@ -1,7 +1,9 @@
 """Label maps (segmentations): a file of whole-number voxels -> at most MAX_LABELS labels with
 names and colours, fitted onto the voxels of the scan they belong to. bpy-free.
 
-Reading goes through the scan pipeline (detect.read_scan: the same readers, checks, memory
+A DICOM SEG file (a Segmentation object: dicom_seg.is_segmentation) is read by dicom_seg.py, its
+segment numbers the values, its names and colours from its SegmentSequence. Everything else goes
+through the scan pipeline (detect.read_scan: the same readers, checks, memory
 limits and orientation override as a scan), which gives float32 voxels; here they are checked to
 be labels: finite whole numbers from 0 (the background) to MAX_LABEL_VALUE (float32 holds every
 whole number up to 2^24 exactly; a file value above it could merge with its neighbour), at most
@@ -202,11 +204,15 @@ def read(path, options=None, colour_table=None, progress=no_progress, fmt=None):
     from . import detect
     options = options or ReadOptions()
     fmt = fmt or detect.detect_format(path)
-    if fmt not in (detect.NIFTI, detect.NRRD, detect.METAIMAGE):
+    seg_object = fmt == detect.DICOM and _is_dicom_seg(path)
+    if fmt not in (detect.NIFTI, detect.NRRD, detect.METAIMAGE) and not seg_object:
         raise ScanImportError(f"{name_of(path)}: label maps are imported from NIfTI, NRRD (including Slicer's "
-                              f".seg.nrrd) and MetaImage files, not {detect.FORMAT_LABELS.get(fmt, fmt)}")
+                              f".seg.nrrd), MetaImage and DICOM SEG files, not "
+                              f"{detect.FORMAT_LABELS.get(fmt, fmt)}{' images' if fmt == detect.DICOM else ''}")
     table = colour_tables.read_table(colour_table) if colour_table else None   # a bad table reads nothing else
     warnings = list(table.warnings) if table else []
+    if seg_object:
+        return _read_dicom_seg(path, options, table, warnings, progress)
     segments, layers = [], 1
     if fmt == detect.NRRD:
         header, count = _header_of(path)
@@ -256,6 +262,23 @@ def read(path, options=None, colour_table=None, progress=no_progress, fmt=None):
     return LabelMap(indices, geometry, list(keys.values()), names_from, path, warnings)
 
 
+def _is_dicom_seg(path):
+    from . import dicom_seg
+    return dicom_seg.is_segmentation(path)
+
+
+def _read_dicom_seg(path, options, table, warnings, progress):
+    """The LabelMap of a DICOM SEG file (dicom_seg.read: its segments already numbered 1..N in
+    segment-number order, the segment numbers their values)."""
+    from . import dicom_seg
+    seg = dicom_seg.read(path, options, progress)
+    warnings += seg.warnings
+    labels = [Label(n + 1, s.value, "", (0.0, 0.0, 0.0), 1.0, count, 0)
+              for n, (s, count) in enumerate(zip(seg.segments, seg.voxels))]
+    names_from = _name_labels(labels, seg.segments, table, path, warnings, "the DICOM SEG header")
+    return LabelMap(seg.indices, np.asarray(seg.index_to_patient, np.float64), labels, names_from, path, warnings)
+
+
 def _lookup(whole, present, codes):
     """The map's number of each voxel value: codes[n] for present[n] (sorted), 0 for 0."""
     if len(present) == 0:
@@ -279,8 +302,9 @@ def segmentation_stem(path):
     return base
 
 
-def _name_labels(labels, segments, table, path, warnings):
-    """Give each label its name and colour; returns where they came from."""
+def _name_labels(labels, segments, table, path, warnings, header="the .seg.nrrd header"):
+    """Give each label its name and colour (segments: those of the file's header, `header`);
+    returns where they came from."""
     by_key = {(s.layer, s.value): s for s in segments}
     if table is None and not segments:
         beside = colour_tables.table_beside(path, segmentation_stem(path))
@@ -305,7 +329,7 @@ def _name_labels(labels, segments, table, path, warnings):
     if table is not None:
         names_from = f"the {table.kind} colour table {os.path.basename(table.path)}"
     elif segments:
-        names_from = "the .seg.nrrd header"
+        names_from = header
     else:
         names_from = "the palette"
     if unnamed and names_from != "the palette":
