@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from pydicom.dataset import Dataset
 from pydicom.pixels import pack_bits
-from pydicom.uid import SegmentationStorage, generate_uid
+from pydicom.uid import DeflatedExplicitVRLittleEndian, RLELossless, SegmentationStorage, generate_uid
 
 from scan_files import dicom_dataset, write_dicom_series
 from test_label_import import (AFFINE, SHAPE, assert_lands, labels_volume, listing, openvdb,  # noqa: F401
@@ -155,6 +155,30 @@ def test_frame_order_does_not_matter_and_fractional_frames_are_thresholded(tmp_p
     assert_lands(openvdb, result, scan_vdb, truth(masks), AFFINE)
 
 
+@pytest.mark.parametrize("syntax", ["RLE Lossless", "Deflated"])
+def test_rle_and_deflated_segs_read_as_the_plain_one(tmp_path, syntax):
+    masks = segment_masks()
+    plain = dicom_seg.read(write_seg(tmp_path / "plain.dcm", seg_dataset(masks)))
+    if syntax == "RLE Lossless":         # pydicom encodes 8-bit frames: a FRACTIONAL SEG
+        ds = seg_dataset(masks, seg_type="FRACTIONAL")
+        ds.compress(RLELossless)
+    else:
+        ds = seg_dataset(masks)
+        ds.file_meta.TransferSyntaxUID = DeflatedExplicitVRLittleEndian
+    packed = dicom_seg.read(write_seg(tmp_path / "packed.dcm", ds))
+    np.testing.assert_array_equal(packed.indices, plain.indices)
+    np.testing.assert_array_equal(packed.index_to_patient, plain.index_to_patient)
+
+
+def test_a_colour_table_given_names_the_segments_instead_of_the_header(tmp_path, openvdb, scan_vdb):
+    (tmp_path / "names.ctbl").write_text("1 hepar 255 0 0 255\n4 ren 0 0 255 128\n")
+    seg = write_seg(tmp_path / "organs.dcm", seg_dataset(segment_masks()))
+    result = label_io.import_label_map(openvdb, seg, scan_vdb, str(tmp_path / "t.vdb"), str(tmp_path / "names.ctbl"))
+    assert [(lb.value, lb.name, lb.color) for lb in result.labels] == [
+        (1, "hepar", (1.0, 0.0, 0.0)), (2, "Label 2", colour_tables.palette_colour(2)), (4, "ren", (0.0, 0.0, 1.0))]
+    assert result.names_from == "the Slicer colour table names.ctbl"
+
+
 def test_the_cielab_conversion_matches_known_colours():
     np.testing.assert_allclose(dicom_seg.dicom_lab_to_rgb(RED_LAB), (1.0, 0.0, 0.0), atol=2e-3)
     np.testing.assert_allclose(dicom_seg.dicom_lab_to_rgb(GREY_LAB), (119 / 255,) * 3, atol=2e-3)
@@ -191,6 +215,19 @@ def test_a_sparse_seg_takes_its_slice_spacing_from_the_header_where_the_gaps_are
     np.testing.assert_allclose(np.linalg.norm(dicom_seg.read(seg).index_to_patient[:3, 2]), 7.5)
     with pytest.raises(ScanImportError, match="^alone.dcm does not fit head.vdb: its voxels are 0.8 x 0.9 x 7.5 mm"):
         import_seg(openvdb, seg, scan_vdb, tmp_path / "alone.vdb")
+
+
+def test_positions_rounded_apart_per_segment_still_share_their_slices(tmp_path, openvdb, scan_vdb):
+    """A writer that rounds each segment's positions on its own: segment 4's frames 0.02 mm higher."""
+    masks = segment_masks()
+    ds = seg_dataset(masks)
+    for item in ds.PerFrameFunctionalGroupsSequence:
+        if item.SegmentIdentificationSequence[0].ReferencedSegmentNumber == 4:
+            position = item.PlanePositionSequence[0]
+            position.ImagePositionPatient = [float(v) + d for v, d in zip(position.ImagePositionPatient, (0, 0, 0.02))]
+    result = import_seg(openvdb, write_seg(tmp_path / "rounded.dcm", ds), scan_vdb, tmp_path / "rounded.vdb")
+    assert sorted(result.shape) == [7, 10, 12]
+    assert_lands(openvdb, result, scan_vdb, truth(masks), AFFINE)
 
 
 def test_a_seg_of_another_grid_is_refused_with_the_geometry_message(tmp_path, openvdb, scan_vdb):

@@ -44,13 +44,13 @@ import numpy as np
 from .. import colour_tables, orientation
 from . import ReadOptions, Scan, ScanImportError, no_progress, references
 from . import dicom
-from .labelmap import MAX_LABELS, Segment
-from .streams import name_of
+from .streams import library_messages, name_of
 
 SEGMENTATION_STORAGE = "1.2.840.10008.5.1.4.1.1.66.4"
 LABEL_MAP_SEGMENTATION_STORAGE = "1.2.840.10008.5.1.4.1.1.66.7"    # SegmentationType LABELMAP (2024)
 SEG_CLASSES = (SEGMENTATION_STORAGE, LABEL_MAP_SEGMENTATION_STORAGE)
-SAME_POSITION_MM = 1e-3     # frames closer than this along the normal lie on one slice
+SAME_POSITION_MM = 0.01     # frames closer than this along the normal lie on one slice (or 5% of
+SAME_POSITION = 0.05        # SpacingBetweenSlices: writers that round positions per segment)
 MULTIPLE_TOLERANCE = 0.1    # of the step: a gap this far from a whole multiple is no lattice
 D65_WHITE = np.array([0.950456, 1.0, 1.088754])        # dcmtk's CIELab white (cielabutil.cc)
 XYZ_TO_LINEAR_SRGB = np.array([[3.2404542, -1.5371385, -0.4985314],
@@ -59,10 +59,18 @@ XYZ_TO_LINEAR_SRGB = np.array([[3.2404542, -1.5371385, -0.4985314],
 
 
 @dataclass
+class SegmentInfo:
+    """One segment of SegmentSequence."""
+    number: int                 # SegmentNumber: the label value
+    name: str
+    color: tuple = None         # sRGB 0 to 1, None where the file recommends none
+
+
+@dataclass
 class Segmentation:
     indices: np.ndarray         # uint8 [i, j, k]: n for segments[n - 1], 0 background
     index_to_patient: np.ndarray
-    segments: list              # labelmap.Segment (value = segment number), in number order
+    segments: list              # SegmentInfo, in number order
     voxels: list                # voxel count of each segment
     warnings: list = field(default_factory=list)
 
@@ -75,7 +83,7 @@ def is_segmentation(path):
     if not kind:
         return False
     try:
-        with dicom.streams.library_messages():
+        with library_messages():
             ds = dicom.pydicom.dcmread(path, stop_before_pixels=True, force=(kind == "raw"),
                                        specific_tags=["SOPClassUID", "Modality"])
             sop = dicom._safe_uid(ds.get("SOPClassUID", ""))
@@ -113,7 +121,7 @@ def _us(value):
 
 
 def _segments(ds, path):
-    """{segment number: Segment} of SegmentSequence, a name and colour each."""
+    """{segment number: SegmentInfo} of SegmentSequence, a name and colour each."""
     out = {}
     for item in ds.get("SegmentSequence") or []:
         number = _us(item.get("SegmentNumber"))
@@ -129,8 +137,8 @@ def _segments(ds, path):
             lab = None
         color = dicom_lab_to_rgb(lab) if lab is not None and len(lab) == 3 and all(
             0 <= v <= 65535 for v in lab) else None
-        out[number] = Segment(number, 0, number, colour_tables.clean_name(item.get("SegmentLabel", "") or "",
-                                                                          fallback), color)
+        out[number] = SegmentInfo(number, colour_tables.clean_name(item.get("SegmentLabel", "") or "", fallback),
+                                  color)
     return out
 
 
@@ -194,13 +202,14 @@ def _lattice(path, frames, seg_label):
     ps = frames[0][3]
     pos = np.stack([fr[1] for fr in frames])
     z = pos @ normal
+    header_step = frames[0][4]
+    same = max(SAME_POSITION_MM, SAME_POSITION * header_step) if header_step is not None else SAME_POSITION_MM
     order = np.argsort(z, kind="stable")
     distinct = [z[order[0]]]
     for value in z[order[1:]]:
-        if value - distinct[-1] > SAME_POSITION_MM:
+        if value - distinct[-1] > same:
             distinct.append(value)
     distinct = np.array(distinct)
-    header_step = frames[0][4]
     if len(distinct) == 1:
         if header_step is None:
             raise _fail(path, "all its frames lie on one slice and it gives no SpacingBetweenSlices or "
@@ -270,7 +279,7 @@ def _pixel_checks(path, h, kind, ts, offset, size, length):
     if (h.us(dicom.T_SAMPLES, 1) or 1) != 1:
         raise _fail(path, "holds colour frames; a segmentation's frames have one sample per pixel")
     nframes = dicom._frame_count(h)
-    if offset >= size:
+    if offset >= size and ts != dicom.TS_DEFLATED:        # deflated: the position is the inflated stream's
         raise _fail(path, "holds no frames (no pixel data)")
     available = size if ts == dicom.TS_DEFLATED else size - offset - 8
     problem = dicom._size_problem(h, kind, ts, rows, cols, nframes, available, length)
@@ -298,9 +307,9 @@ def _threshold(ds, path):
                 f"has SegmentationType {kind}; BINARY and FRACTIONAL segmentations are read")
 
 
-def read(path, options=None, progress=no_progress):
-    """The segments of a DICOM SEG file on one lattice (see the module docstring). Raises
-    ScanImportError with one line."""
+def read(path, options=None, progress=no_progress, max_segments=255):
+    """The segments of a DICOM SEG file on one lattice (see the module docstring), at most
+    max_segments of them with frames (the label map's limit). Raises ScanImportError with one line."""
     options = options or ReadOptions()
     dicom._need_pydicom()
     orientation.parse_override(options.orientation)     # a malformed override reads nothing
@@ -325,8 +334,8 @@ def read(path, options=None, progress=no_progress):
             raise _fail(path, why) from None
     seg_label = types.SimpleNamespace(label=name, syntaxes={ts: path})
     used = sorted({fr[0] for fr in frames})
-    if len(used) > MAX_LABELS:
-        raise _fail(path, f"holds frames of {len(used)} segments; a label map holds at most {MAX_LABELS}")
+    if len(used) > max_segments:
+        raise _fail(path, f"holds frames of {len(used)} segments; a label map holds at most {max_segments}")
     code_of = {number: n + 1 for n, number in enumerate(used)}      # segment number order: later wins
     k, count, mat = _lattice(path, frames, seg_label)
     dicom._check_decoders(seg_label)

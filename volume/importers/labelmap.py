@@ -271,11 +271,12 @@ def _read_dicom_seg(path, options, table, warnings, progress):
     """The LabelMap of a DICOM SEG file (dicom_seg.read: its segments already numbered 1..N in
     segment-number order, the segment numbers their values)."""
     from . import dicom_seg
-    seg = dicom_seg.read(path, options, progress)
+    seg = dicom_seg.read(path, options, progress, MAX_LABELS)
     warnings += seg.warnings
+    segments = [Segment(s.number, 0, s.number, s.name, s.color) for s in seg.segments]
     labels = [Label(n + 1, s.value, "", (0.0, 0.0, 0.0), 1.0, count, 0)
-              for n, (s, count) in enumerate(zip(seg.segments, seg.voxels))]
-    names_from = _name_labels(labels, seg.segments, table, path, warnings, "the DICOM SEG header")
+              for n, (s, count) in enumerate(zip(segments, seg.voxels))]
+    names_from = _name_labels(labels, segments, table, path, warnings, "the DICOM SEG header")
     return LabelMap(seg.indices, np.asarray(seg.index_to_patient, np.float64), labels, names_from, path, warnings)
 
 
