@@ -16,6 +16,7 @@ from ..modes import light_extents
 from ..envelope import field
 from .. import constants
 from ..reference import cut_normals
+from ..reference import cutters as reference_cutters
 from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, MAX_SLICES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
@@ -150,6 +151,28 @@ def _visible_box(entry, dims, intervals, also_seen=None):
         lo.append(-0.5 if first == 0 else first * size - 1e-3)
         hi.append(dims[axis] - 0.5 if last == cells.shape[axis] - 1 else (last + 1) * size + 1e-3)
     return [*lo, 0.0], [*hi, 0.0]
+
+
+def cap_box(vol, dims, cutter):
+    """An index-space box (lo, hi) holding every point a cutter's cap can be drawn at, or None: where its
+    surface crosses the cells holding a value at or above its grey window's low end (a ramp cap draws
+    only where a style sees the value, in the visible box, or greyscale where the style has no ramp)."""
+    key = (("cap", cutter.cap_low), tuple(dims))
+    cells = vol.entry.visible_boxes.get(key)
+    if cells is None:
+        if len(vol.entry.visible_boxes) >= 16:
+            vol.entry.visible_boxes.clear()
+        cells = vol.entry.visible_boxes[key] = _visible_box(vol.entry, dims, ((cutter.cap_low, np.inf),))
+    return reference_cutters.surface_box(cutter, vol.index_to_world, cells[0], cells[1])
+
+
+def _union_box(box, other):
+    """The index-space box holding two (lo > hi: an empty one; other None: none)."""
+    if other is None:
+        return box
+    if np.any(np.asarray(box[0][:3]) > np.asarray(box[1][:3])):
+        return other
+    return np.minimum(box[0][:3], other[0][:3]), np.maximum(box[1][:3], other[1][:3])
 
 
 def march_rect(index_to_world, box_lo, box_hi, view):
@@ -317,10 +340,11 @@ def cut_normal_defines(vol, defines):
 
 
 def cutter_defines(vol):
-    """The ray march defines of the volume's cutters: events where some cutter makes holes, shapes the
-    inside region or caps (planes and inverted shapes that only hide clip the rays' intervals)."""
+    """The ray march defines of the volume's cutters: events where some cutter makes holes or shapes the
+    inside region, caps where some caps (planes and inverted shapes that only hide clip the rays' intervals)."""
     found = tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS]
-    return gpu_shaders.cutter_defines(found, any(c.action == "INSIDE" or c.makes_holes or c.caps for c in found))
+    return gpu_shaders.cutter_defines(found, any(c.action == "INSIDE" or c.makes_holes for c in found),
+                                      any(c.caps for c in found))
 
 
 def _brick_members(plan, dims):
@@ -801,14 +825,16 @@ class FrameRenderer:
     @staticmethod
     def _pass_rect(vol, box, view, defines):
         """The rect (in the band's pixels) whose rays can meet what a pass draws, or None for all of
-        it: the visible box's, or the whole volume's where the envelope's surface is drawn (its
-        crossings are searched along the whole ray)."""
+        it: the visible box's and the caps' (cap_box), or the whole volume's where the envelope's surface
+        (its crossings are searched along the whole ray) or a slice is drawn."""
         if vol is None:
             return None
-        if "WITH_SURFACE" in defines or "WITH_SLICES" in defines or \
-                any(c.caps for c in getattr(vol.draw, "cutters", ())):     # slices, caps: anywhere in the box
-            dims = np.array(vol.entry.grid.shape, float)
+        dims = np.array(vol.entry.grid.shape, float)
+        if "WITH_SURFACE" in defines or "WITH_SLICES" in defines:     # anywhere in the box
             box = ([-0.5, -0.5, -0.5], dims - 0.5)
+        for cutter in getattr(vol.draw, "cutters", ())[:constants.MAX_CUTTERS]:
+            if cutter.caps:
+                box = _union_box(box, cap_box(vol, dims, cutter))
         return march_rect(vol.index_to_world, box[0], box[1], view)
 
     @staticmethod

@@ -6,7 +6,13 @@
  * A ray meets each shape in one interval [a, b) of t, in closed form. The HIDE cutters that keep one
  * interval (planes, inverted shapes) clip the ray's visible interval (visible_interval: every ray the
  * march or a tracing mode follows); with CUTTER_EVENTS the others' holes, the INSIDE cutters' ends and
- * the caps are events of the march, between which the region and the kept part stay as they are. */
+ * the caps are events of the march, between which the region and the kept part stay as they are.
+ * CUTTER_CAPS alone (the caps of cutters that keep one interval, and no other event): the kept part
+ * begins on the cap, so the march draws it before its first sample (cut_start_cap). */
+
+#if defined(CUTTER_CAPS) && (defined(WITH_SURFACE) || defined(WITH_MESHES) || defined(WITH_SLICES))
+#define CUTTER_EVENTS      /* caps among the march's other events: in their order */
+#endif
 
 #ifdef WITH_CUTTERS
 #define CUT_OPEN (0.5 * NO_HIT)     /* an interval end beyond this is open */
@@ -198,117 +204,9 @@ vec3 cutter_normal(int i, vec3 world)
   return normalize(transpose(mat3(m)) * n);
 }
 
-#ifdef CUTTER_EVENTS
-/* The cutters along one camera ray, between the march's events. */
-struct Cuts {
-  float t_end;       /* no hole or INSIDE cutter event after this (the visible interval's end) */
-  float t_at;        /* those events are handled up to here */
-  float t_next;      /* the next event: a hole's start, an INSIDE cutter's end, a cap; NO_HIT: none */
-  float t_cap;       /* the next cap to draw, NO_HIT: none */
-  int cap_cutter;
-  int force;         /* the INSIDE cutters' say on the region until the next event */
-};
-
-/* Past the holes t lies in, one after another: where the kept part resumes. */
-float cut_resume(Ray r, float t)
-{
-  int count = cutter_count();
-  for (int pass = 0; pass < count; pass++) {
-    bool moved = false;
-    for (int i = 0; i < count; i++) {
-      if (cutter_makes_holes(i)) {
-        vec2 s = cutter_span(i, r.origin, r.dir);
-        if (s.x <= t && t < s.y) {
-          t = s.y;
-          moved = true;
-        }
-      }
-    }
-    if (!moved) {
-      break;
-    }
-  }
-  return t;
-}
-
-/* The INSIDE cutters' say on the region just after t on the ray. */
-int cut_force(Ray r, float t)
-{
-  int force = -1;
-  int count = cutter_count();
-  for (int i = 0; i < count; i++) {
-    if (cutter_operation(i) != CUT_HIDE) {
-      vec2 s = cutter_span(i, r.origin, r.dir);
-      force = cut_fold(force, i, s.x <= t && t < s.y);
-    }
-  }
-  return force;
-}
-
-/* The first end of an INSIDE cutter's interval or start of a hole after t, up to t_end; else NO_HIT. */
-float cut_next(Ray r, float t, float t_end)
-{
-  float next = NO_HIT;
-  int count = cutter_count();
-  for (int i = 0; i < count; i++) {
-    bool inside_op = cutter_operation(i) != CUT_HIDE;
-    if (inside_op || cutter_makes_holes(i)) {
-      vec2 s = cutter_span(i, r.origin, r.dir);
-      if (s.x <= s.y) {
-        next = s.x > t ? min(next, s.x) : next;
-        next = inside_op && s.y > t && s.y < CUT_OPEN ? min(next, s.y) : next;
-      }
-    }
-  }
-  return next <= t_end ? next : NO_HIT;
-}
-
 bool cutter_caps(int i)
 {
   return cutter_operation(i) == CUT_HIDE && frame.cutter_params[i].w > 0.5;
-}
-
-/* The first place at or after t (after t where strict) where the kept part of the ray begins on a
- * capping cutter's face, within the box and in front of the opaque meshes (the interval's start, a
- * hole's far end, where no other cutter hides it); NO_HIT: none. cutter: whose face it is. */
-float cut_next_cap(Ray r, float t, bool strict, out int cutter)
-{
-  vec3 kept = cut_interval_of(r.origin, r.dir);
-  float t_last = min(kept.y, r.t_exit);
-  float best = NO_HIT;
-  cutter = -1;
-  int count = cutter_count();
-  for (int i = 0; i < count; i++) {
-    if (!cutter_caps(i)) {
-      continue;
-    }
-    float c = NO_HIT;
-    if (cutter_makes_holes(i)) {
-      vec2 s = cutter_span(i, r.origin, r.dir);
-      c = s.x <= s.y ? s.y : NO_HIT;
-    }
-    else if (int(kept.z) == i) {
-      c = kept.x;
-    }
-    bool ahead = strict ? c > t : c >= t;
-    if (ahead && c >= r.t_enter && c <= t_last && c < best && cut_keeps(r, c)) {
-      best = c;
-      cutter = i;
-    }
-  }
-  return best;
-}
-
-/* The cutters at the march's start (visible: the ray's visible interval, already clipped to what the
- * interval cutters keep): its start moves past the holes it lies in. */
-void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
-{
-  cut.t_end = visible.y;
-  visible.x = cut_resume(r, visible.x);
-  cut.t_at = visible.x;
-  cut.force = cut_force(r, visible.x);
-  cut.t_cap = cut_next_cap(r, r.t_enter, false, cut.cap_cutter);
-  cut.t_next = min(cut.t_cap, cut_next(r, visible.x, cut.t_end));
 }
 
 /* The cut face at t: greyscale over the cutter's window where the value is at or above its low end, or
@@ -333,6 +231,149 @@ bool draw_cap(inout Composite acc, Ray r, float t, int i)
     acc.depth = view_depth(r, t);
   }
   return true;
+}
+
+#if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
+/* The cap where the kept part of the ray begins on a capping cutter's face within the box: drawn there,
+ * true where it was (the ray ends: nothing of the volume lies in front of the kept part). */
+bool cut_start_cap(inout Composite acc, Ray r)
+{
+  vec3 kept = cut_interval_of(r.origin, r.dir);
+  int i = int(kept.z);
+  return i >= 0 && cutter_caps(i) && kept.x >= r.t_enter && kept.x <= min(kept.y, r.t_exit) &&
+         draw_cap(acc, r, kept.x, i);
+}
+#endif
+
+#ifdef CUTTER_EVENTS
+/* The cutters along one camera ray, between the march's events. */
+struct Cuts {
+  float t_end;       /* no hole or INSIDE cutter event after this (the visible interval's end) */
+  float t_at;        /* those events are handled up to here */
+  float t_next;      /* the next event: a hole's start, an INSIDE cutter's end, a cap; NO_HIT: none */
+  float t_cap;       /* the next cap to draw, NO_HIT: none */
+  int cap_cutter;
+  int force;         /* the INSIDE cutters' say on the region until the next event */
+};
+
+/* The camera ray's interval in each cutter's shape, worked out once in cuts_begin: the events ask for
+ * them again and again (each is two matrix products from the block). */
+vec2 ray_spans[MAX_CUTTERS];
+vec3 ray_kept;         /* and cut_interval_of's answer for it */
+
+/* cut_keeps for the camera ray. */
+bool ray_keeps(float t)
+{
+  bool keep = t >= ray_kept.x && t <= ray_kept.y;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (cutter_makes_holes(i)) {
+      vec2 s = ray_spans[i];
+      keep = keep && !(s.x <= t && t < s.y);
+    }
+  }
+  return keep;
+}
+
+/* Past the holes t lies in, one after another: where the kept part resumes. */
+float cut_resume(Ray r, float t)
+{
+  int count = cutter_count();
+  for (int pass = 0; pass < count; pass++) {
+    bool moved = false;
+    for (int i = 0; i < count; i++) {
+      if (cutter_makes_holes(i)) {
+        vec2 s = ray_spans[i];
+        if (s.x <= t && t < s.y) {
+          t = s.y;
+          moved = true;
+        }
+      }
+    }
+    if (!moved) {
+      break;
+    }
+  }
+  return t;
+}
+
+/* The INSIDE cutters' say on the region just after t on the ray. */
+int cut_force(Ray r, float t)
+{
+  int force = -1;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (cutter_operation(i) != CUT_HIDE) {
+      vec2 s = ray_spans[i];
+      force = cut_fold(force, i, s.x <= t && t < s.y);
+    }
+  }
+  return force;
+}
+
+/* The first end of an INSIDE cutter's interval or start of a hole after t, up to t_end; else NO_HIT. */
+float cut_next(Ray r, float t, float t_end)
+{
+  float next = NO_HIT;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    bool inside_op = cutter_operation(i) != CUT_HIDE;
+    if (inside_op || cutter_makes_holes(i)) {
+      vec2 s = ray_spans[i];
+      if (s.x <= s.y) {
+        next = s.x > t ? min(next, s.x) : next;
+        next = inside_op && s.y > t && s.y < CUT_OPEN ? min(next, s.y) : next;
+      }
+    }
+  }
+  return next <= t_end ? next : NO_HIT;
+}
+
+/* The first place at or after t (after t where strict) where the kept part of the ray begins on a
+ * capping cutter's face, within the box and in front of the opaque meshes (the interval's start, a
+ * hole's far end, where no other cutter hides it); NO_HIT: none. cutter: whose face it is. */
+float cut_next_cap(Ray r, float t, bool strict, out int cutter)
+{
+  vec3 kept = ray_kept;
+  float t_last = min(kept.y, r.t_exit);
+  float best = NO_HIT;
+  cutter = -1;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (!cutter_caps(i)) {
+      continue;
+    }
+    float c = NO_HIT;
+    if (cutter_makes_holes(i)) {
+      vec2 s = ray_spans[i];
+      c = s.x <= s.y ? s.y : NO_HIT;
+    }
+    else if (int(kept.z) == i) {
+      c = kept.x;
+    }
+    bool ahead = strict ? c > t : c >= t;
+    if (ahead && c >= r.t_enter && c <= t_last && c < best && ray_keeps(c)) {
+      best = c;
+      cutter = i;
+    }
+  }
+  return best;
+}
+
+/* The cutters at the march's start (visible: the ray's visible interval, already clipped to what the
+ * interval cutters keep): its start moves past the holes it lies in. */
+void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
+{
+  for (int i = 0; i < cutter_count(); i++) {
+    ray_spans[i] = cutter_span(i, r.origin, r.dir);
+  }
+  ray_kept = cut_interval_of(r.origin, r.dir);
+  cut.t_end = visible.y;
+  visible.x = cut_resume(r, visible.x);
+  cut.t_at = visible.x;
+  cut.force = cut_force(r, visible.x);
+  cut.t_cap = cut_next_cap(r, r.t_enter, false, cut.cap_cutter);
+  cut.t_next = min(cut.t_cap, cut_next(r, visible.x, cut.t_end));
 }
 
 /* The march's cutter event at cut.t_next: a cap (true where it was drawn: the ray ends), a hole (k

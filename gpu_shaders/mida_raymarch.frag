@@ -30,6 +30,11 @@
 
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
 {
+#if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
+  if (cut_start_cap(acc, ray)) {
+    return;     /* an opaque cap where the kept part begins */
+  }
+#endif
   vec2 visible = visible_interval(ray);
   float step_len = frame.march.x;
   float exponent = frame.march.y;

@@ -129,6 +129,33 @@ def world_to_unit(matrix_world, unit_to_local):
     return inverse if np.all(np.isfinite(inverse)) else None
 
 
+def surface_box(cutter, index_to_world, lo, hi):
+    """(lo, hi): an index-space box holding the part of a cutter's surface within the index-space box
+    [lo, hi] (where its cap can be drawn), or None where none of it lies there. A plane's: the box of
+    the polygon it cuts from [lo, hi]; another shape's: its unit cube's box, clipped to [lo, hi]."""
+    lo, hi = np.asarray(lo, np.float64)[:3], np.asarray(hi, np.float64)[:3]
+    if np.any(lo > hi):
+        return None
+    index_to_unit = np.asarray(cutter.world_to_unit, np.float64) @ np.asarray(index_to_world, np.float64)
+    corners = np.array([[(lo, hi)[(c >> a) & 1][a] for a in range(3)] for c in range(8)])
+    if cutter.shape == "PLANE":
+        height = corners @ index_to_unit[2, :3] + index_to_unit[2, 3]       # the unit z of each corner
+        points = [corners[c] for c in range(8) if height[c] == 0.0]
+        for a in range(8):
+            for b in range(a + 1, 8):
+                if bin(a ^ b).count("1") == 1 and height[a] * height[b] < 0.0:    # an edge it crosses
+                    f = height[a] / (height[a] - height[b])
+                    points.append(corners[a] + f * (corners[b] - corners[a]))
+        if not points:
+            return None
+        points = np.array(points)
+        return np.maximum(points.min(axis=0), lo), np.minimum(points.max(axis=0), hi)
+    unit = np.array([[(-1.0, 1.0)[(c >> a) & 1] for a in range(3)] + [1.0] for c in range(8)])
+    inside = (unit @ np.linalg.inv(index_to_unit).T)[:, :3]
+    first, last = np.maximum(inside.min(axis=0), lo), np.minimum(inside.max(axis=0), hi)
+    return None if np.any(first > last) else (first, last)
+
+
 def _to_unit(cutter, origin, direction):
     m = np.asarray(cutter.world_to_unit, np.float64)
     return origin @ m[:3, :3].T + m[:3, 3], direction @ m[:3, :3].T

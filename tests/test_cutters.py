@@ -82,6 +82,56 @@ def test_kept_interval_holes_and_force_of_several_cutters():
     assert np.isclose(t_cap[0, 0], 6.5) and by[0, 0] == 2     # the hole's far end, kept by the others
 
 
+def _surface_points(shape, count, rng):
+    """Points on a unit shape's surface (unit space); a plane's over a wide square of it."""
+    if shape == "PLANE":
+        return np.column_stack([rng.uniform(-40.0, 40.0, (count, 2)), np.zeros(count)])
+    if shape == "SPHERE":
+        v = rng.normal(size=(count, 3))
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+    q = rng.uniform(-1.0, 1.0, (count, 3))
+    face = rng.integers(0, 3, count)
+    if shape == "CYLINDER":           # the side or a lid
+        angle = rng.uniform(0.0, 2 * np.pi, count)
+        side = face > 0
+        q[side, 0], q[side, 1] = np.cos(angle[side]), np.sin(angle[side])
+        q[~side, 2] = np.sign(q[~side, 2])
+        return q
+    q[np.arange(count), face] = np.sign(q[np.arange(count), face])
+    return q
+
+
+@pytest.mark.parametrize("shape", ["PLANE", "BOX", "SPHERE", "CYLINDER"])
+def test_the_surface_box_holds_every_point_of_the_surface_in_the_box(shape):
+    """cutters.surface_box (where a cap can be drawn: the march's rect) holds each point of the shape's
+    surface that lies in the index box, and is None where none does."""
+    rng = np.random.default_rng(7)
+    index_to_world = np.diag([0.02, 0.03, 0.025, 1.0])
+    index_to_world[:3, 3] = (-0.4, -0.5, -0.3)
+    lo, hi = np.array([3.0, 5.0, 2.0]), np.array([30.0, 24.0, 28.0])
+    met = 0
+    for trial in range(40):
+        rotation, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        unit_to_world = np.eye(4)
+        unit_to_world[:3, :3] = rotation * rng.uniform(0.1, 0.5, 3)
+        unit_to_world[:3, 3] = rng.uniform(-0.5, 0.5, 3)
+        cutter = cutters.Cutter(shape, np.linalg.inv(unit_to_world))
+        points = np.column_stack([_surface_points(shape, 4000, rng), np.ones(4000)])
+        index = (points @ (np.linalg.inv(index_to_world) @ unit_to_world).T)[:, :3]
+        within = index[np.all((index >= lo) & (index <= hi), axis=1)]
+        box = cutters.surface_box(cutter, index_to_world, lo, hi)
+        if box is None:
+            assert len(within) == 0, trial
+            continue
+        met += 1
+        assert np.all(within >= box[0] - 1e-9) and np.all(within <= box[1] + 1e-9), trial
+        assert np.all(box[0] >= lo) and np.all(box[1] <= hi)
+        if shape == "PLANE" and len(within) > 100:    # a plane's is the polygon's own box
+            assert np.all(box[0] >= within.min(axis=0) - 0.05 * (hi - lo)), trial
+            assert np.all(box[1] <= within.max(axis=0) + 0.05 * (hi - lo)), trial
+    assert met >= 10
+
+
 def test_normals_face_their_shape():
     c = cutters.Cutter("BOX", translate_scale((1, 2, 3), 0.5, rotation_x(30)))
     points = np.array([[1.5, 2.0, 3.0], [1.0, 2.0, 3.0] + rotation_x(30) @ [0.0, 0.0, 0.5]])
@@ -295,7 +345,8 @@ def test_a_keyframed_plane_sweeps_through_the_volume(empty_scene, tmp_path):
 
 def test_no_cutter_adds_no_define_and_an_interval_cutter_adds_no_events(empty_scene, tmp_path):
     """Without cutters the march variant is the one before them (frames stay bit-identical); planes
-    and inverted shapes that only hide compile no events; a hole, an INSIDE cutter or a cap does."""
+    and inverted shapes that only hide compile no events; a hole or an INSIDE cutter does; a cap of
+    theirs is drawn where the kept part begins (CUTTER_CAPS), an event only among others."""
     from types import SimpleNamespace
     from mida_paint.engine import frame
     plane = cutters.Cutter("PLANE", np.eye(4))
@@ -303,10 +354,13 @@ def test_no_cutter_adds_no_define_and_an_interval_cutter_adds_no_events(empty_sc
     assert frame.cutter_defines(vol) == {}
     vol.draw.cutters = (plane, cutters.Cutter("BOX", np.eye(4), invert=True))
     assert frame.cutter_defines(vol) == {"WITH_CUTTERS": ""}
-    for events in (cutters.Cutter("SPHERE", np.eye(4)), cutters.Cutter("PLANE", np.eye(4), cap="GREY"),
-                   cutters.Cutter("BOX", np.eye(4), action="INSIDE")):
+    for events in (cutters.Cutter("SPHERE", np.eye(4)), cutters.Cutter("BOX", np.eye(4), action="INSIDE")):
         vol.draw.cutters = (plane, events)
         assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": ""}
+        vol.draw.cutters = (cutters.Cutter("PLANE", np.eye(4), cap="GREY"), events)
+        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": ""}
+    vol.draw.cutters = (plane, cutters.Cutter("PLANE", np.eye(4), cap="GREY"))
+    assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_CAPS": ""}
 
 
 def test_empty_space_skipping_stays_exact_with_holes_and_caps(empty_scene, tmp_path):
