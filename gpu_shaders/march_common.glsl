@@ -421,14 +421,17 @@ vec4 illumination_at(vec3 pos)
  * and headlight by the occlusion (mix(1, AO, AO strength)): one texture fetch a sample. */
 vec3 light_sample(Style s, vec3 c, vec3 n, vec3 pos, vec3 ray_dir)
 {
+  vec4 shadow = vec4(1.0);
+  float occlusion = 1.0;
 #ifdef WITH_ILLUMINATION    /* compiled in only where a style reads it */
   if (s.illumination.x > 0.0 || s.illumination.y > 0.0) {
     vec4 light = illumination_at(pos);
-    return blinn_phong_shadowed(c, n, pos, ray_dir, s.shading, s.lighting.z > 0.5,
-                                mix(vec4(1.0), light, s.illumination.x), mix(1.0, light.a, s.illumination.y));
+    shadow = mix(vec4(1.0), light, s.illumination.x);
+    occlusion = mix(1.0, light.a, s.illumination.y);
   }
 #endif
-  return blinn_phong(c, n, pos, ray_dir, s.shading, s.lighting.z > 0.5);
+  /* one Blinn-Phong for both (inlined twice, it cost the shadowed frame about a third) */
+  return blinn_phong_shadowed(c, n, pos, ray_dir, s.shading, s.lighting.z > 0.5, shadow, occlusion);
 }
 
 #ifdef WITH_CUT_NORMALS
