@@ -209,28 +209,31 @@ bool cutter_caps(int i)
   return cutter_operation(i) == CUT_HIDE && frame.cutter_params[i].w > 0.5;
 }
 
-/* The cut face at t: greyscale over the cutter's window where the value is at or above its low end, or
- * the region style's colour ramp where the style sees the value; opaque, flat shaded with the cutter's
- * normal. Elsewhere (air below the window) the cut stays open. */
-bool draw_cap(inout Composite acc, Ray r, float t, int i)
+/* Whether the cut face at t shows: greyscale over the cutter's window where the value is at or above
+ * its low end, or the region style's colour ramp where the style sees the value; elsewhere (air below
+ * the window) the cut stays open. inside, v: the point's region and value, for cap_colour. */
+bool cap_shows(Ray r, float t, int i, out bool inside, out float v)
 {
-  vec3 world = r.origin + t * r.dir;
   vec3 p = r.o_i + t * r.d_i;
-  bool inside = region_inside_at(p, world);
+  inside = region_inside_at(p, r.origin + t * r.dir);
+  v = sample_volume(p);
+  bool ramp = frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
+  return ramp ? region_visible(inside, region_style(inside), v) : v >= frame.cutter_cap[i].y;
+}
+
+/* The cap that shows at t, opaque, flat shaded with the cutter's normal. */
+void draw_cap_at(inout Composite acc, Ray r, float t, int i, bool inside, float v)
+{
   Style s = region_style(inside);
-  float v = sample_volume(p);
   vec4 cap = frame.cutter_cap[i];
   bool ramp = frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
-  if (ramp ? !region_visible(inside, s, v) : v < cap.y) {
-    return false;
-  }
+  vec3 world = r.origin + t * r.dir;
   vec3 c = ramp ? ramp_at(s, (v - s.range.x) * s.range.z).rgb : vec3(clamp((v - cap.y) * cap.z, 0.0, 1.0));
   float shade = 0.25 + 0.75 * abs(dot(cutter_normal(i, world), r.dir));
   composite_sample(acc, c * shade, 1.0);
   if (acc.depth == FAR_DEPTH) {
     acc.depth = view_depth(r, t);
   }
-  return true;
 }
 
 #if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
@@ -240,8 +243,14 @@ bool cut_start_cap(inout Composite acc, Ray r)
 {
   vec3 kept = cut_interval_of(r.origin, r.dir);
   int i = int(kept.z);
-  return i >= 0 && cutter_caps(i) && kept.x >= r.t_enter && kept.x <= min(kept.y, r.t_exit) &&
-         draw_cap(acc, r, kept.x, i);
+  bool inside;
+  float v;
+  if (i >= 0 && cutter_caps(i) && kept.x >= r.t_enter && kept.x <= min(kept.y, r.t_exit) &&
+      cap_shows(r, kept.x, i, inside, v)) {
+    draw_cap_at(acc, r, kept.x, i, inside, v);
+    return true;
+  }
+  return false;
 }
 #endif
 
@@ -254,6 +263,8 @@ struct Cuts {
   float t_cap;       /* the next cap to draw, NO_HIT: none */
   int cap_cutter;
   int force;         /* the INSIDE cutters' say on the region until the next event */
+  bool cap_inside;   /* the cap that ends the ray: its region and value (cut_event), drawn after the march */
+  float cap_value;
 };
 
 /* The camera ray's interval in each cutter's shape, worked out once in cuts_begin: the events ask for
@@ -376,13 +387,14 @@ void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
   cut.t_next = min(cut.t_cap, cut_next(r, visible.x, cut.t_end));
 }
 
-/* The march's cutter event at cut.t_next: a cap (true where it was drawn: the ray ends), a hole (k
- * jumps past it) or an INSIDE cutter's end (the region changes). */
-bool cut_event(inout Cuts cut, inout Composite acc, Ray r, inout int k, float jit, float step_len)
+/* The march's cutter event at cut.t_next: a cap (true where it shows: the ray ends there, and the
+ * march draws it after its loop, draw_cap_at, once for the pixels that llvmpipe runs together), a
+ * hole (k jumps past it) or an INSIDE cutter's end (the region changes). */
+bool cut_event(inout Cuts cut, Ray r, inout int k, float jit, float step_len)
 {
   float t = cut.t_next;
   if (t == cut.t_cap) {
-    if (draw_cap(acc, r, t, cut.cap_cutter)) {
+    if (cap_shows(r, t, cut.cap_cutter, cut.cap_inside, cut.cap_value)) {
       return true;
     }
     cut.t_cap = cut_next_cap(r, t, true, cut.cap_cutter);

@@ -59,6 +59,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   Cuts cut;
   cuts_begin(cut, ray, visible);    /* visible.x moves past the holes the ray starts in */
   bool base_inside = inside;        /* the envelopes' region, which the INSIDE cutters reshape */
+  bool capped = false;
 #endif
   int k = max(0, int(ceil((visible.x - ray.t_enter) / step_len - jit - 1.0e-4)));
   int iteration = 0;
@@ -163,8 +164,9 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     cut_first = cut_first && cut.t_next <= slices.t_next;
 #endif
     if (cut_first) {
-      if (cut_event(cut, acc, ray, k, jit, step_len)) {
-        return;     /* an opaque cap: nothing behind it shows */
+      if (cut_event(cut, ray, k, jit, step_len)) {
+        capped = true;      /* an opaque cap: nothing behind it shows */
+        break;
       }
       continue;
     }
@@ -205,6 +207,11 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     break;
 #endif
   }
+#ifdef CUTTER_EVENTS
+  if (capped) {
+    draw_cap_at(acc, ray, cut.t_cap, cut.cap_cutter, cut.cap_inside, cut.cap_value);
+  }
+#endif
 }
 
 /* The region of any point, as the march decides it along a camera ray: inside the 2D envelope (the
