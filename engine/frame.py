@@ -394,6 +394,18 @@ def march_defines(vol, baked):
                                         with_slices=bool(getattr(vol.draw, "slices", ())))
 
 
+def traced_members(vol):
+    """(range, color, majorant) of each region whose mode traces the ray, as the uniform block holds them."""
+    data_range = (vol.entry.grid.value_min, vol.entry.grid.value_max)
+    found = []
+    for region, style in (("outside", vol.outside), ("inside", vol.inside)):
+        if modes.of_style(style).traces_ray:
+            packed = modes.pack_region(region, style, data_range)
+            found.append(tuple(np.asarray(packed[f"{region}_{name}"], np.float32).ravel()
+                               for name in ("range", "color", "majorant")))
+    return tuple(found)
+
+
 def labels_deferred(vol, baked):
     """LABELS_OPAQUE where the inside style draws the labels in their colours, the labels are the inside
     region and exactly the opaque shown ones (volume_cache.labels_opaque_region), and the outside style
@@ -808,6 +820,8 @@ class FrameRenderer:
                                 (_placeholder('R32F', (0.0,)), _placeholder('RGBA32F', (0.0,) * 4, (1, 1))))
             shader.uniform_sampler("label_numbers_tex", numbers)
             shader.uniform_sampler("label_colours_tex", colours)
+        if "WITH_CELL_MAJORANTS" in defines:   # the path tracer's (modes/cinematic.py cell_majorants)
+            shader.uniform_sampler("majorant_cells_tex", volume_cache.majorant_texture(vol.entry, traced_members(vol)))
         if "WITH_ILLUMINATION" in defines:
             shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
         if "WITH_GRADIENT_TEXTURE" in defines:

@@ -40,6 +40,9 @@ class CachedVolume:
     textures: dict = field(default_factory=dict)   # format -> GPUTexture (and ("gradient", format))
     cells_texture: object = None                   # the march's cells (cells_texture)
     cells_texture_key: tuple = ()                  # the visible intervals its reach is for
+    cells_data: np.ndarray = None                  # and what it holds (float32, the cells' shape x 2)
+    majorant_texture: object = None                # the path tracer's majorant of each cell (majorant_texture)
+    majorant_texture_key: tuple = ()
     visible_boxes: dict = field(default_factory=dict)   # frame.visible_box's, per intervals
     note: str = ""                                  # e.g. rendered through a downsampled copy
     _default_range: tuple = None
@@ -321,7 +324,26 @@ def cells_texture(entry, visible_intervals=(), label_cells=None):
         entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
                                                    data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
         entry.cells_texture_key = key
+        entry.cells_data = data
     return entry.cells_texture
+
+
+def majorant_texture(entry, regions):
+    """The path tracer's majorant of each macro cell (modes/cinematic.py cell_majorants of the cells the
+    march reads, cells_texture's: call that first) for the traced regions' packed members, as an R32F 3D
+    texture: the tracking reads one texel a cell, where a loop over the style's majorant table cost
+    llvmpipe two thirds of a path-traced frame. Made again when the cells or the members change."""
+    from ..modes import cinematic
+    key = (entry.cells_texture_key, b"".join(np.asarray(m, np.float32).tobytes() for r in regions for m in r))
+    if entry.majorant_texture is None or entry.majorant_texture_key != key:
+        import gpu
+        data = np.ascontiguousarray(cinematic.cell_majorants(entry.cells_data, regions), np.float32)
+        ci, cj, ck = data.shape
+        entry.majorant_texture = None
+        entry.majorant_texture = gpu.types.GPUTexture((ck, cj, ci), format='R32F',
+                                                      data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
+        entry.majorant_texture_key = key
+    return entry.majorant_texture
 
 
 @dataclass

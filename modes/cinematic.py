@@ -38,6 +38,34 @@ def majorants(table, bins=MAJORANT_BINS):
                      for b in range(bins)])
 
 
+def cell_majorants(cells, regions):
+    """float32 (cells' shape): each macro cell's majorant of the traced regions' media, as the path
+    tracer reads it (gpu_shaders/modes/cinematic.glsl cinematic_track, majorant_cells_tex): of each
+    region, packed as it is for the uniform block (its range, color and majorant members, float32), the
+    largest majorant-table entry over the parts of the range the cell's [min, max] meets (0 where its
+    hull of visible values misses the cell); the largest of the regions'. cells: the march's
+    (volume_cache.cells_data: a cell no style sees holds (+inf, < 0), which meets nothing). The shader's
+    float32 arithmetic, step by step, so that each cell gets the bins the shader's loop gave."""
+    cells = np.asarray(cells, np.float32)
+    lo_values, hi_values = cells[..., 0], cells[..., 1]
+    mu = np.zeros(cells.shape[:-1], np.float32)
+    bins = np.float32(MAJORANT_BINS)
+    with np.errstate(invalid="ignore", over="ignore"):
+        for rng, color, table in regions:
+            rng, color = np.asarray(rng, np.float32), np.asarray(color, np.float32)
+            table = np.asarray(table, np.float32).ravel()[:MAJORANT_BINS]
+            sees = (rng[2] != 0.0) & (hi_values >= color[0]) & (lo_values <= color[1])
+            first = np.floor((np.maximum(lo_values, rng[0]) - rng[0]) * rng[2] * bins)
+            last = np.floor((np.minimum(hi_values, rng[1]) - rng[0]) * rng[2] * bins)
+            first = np.clip(np.where(sees, first, 0.0), 0, MAJORANT_BINS - 1).astype(np.int64)
+            last = np.clip(np.where(sees, last, 0.0), 0, MAJORANT_BINS - 1).astype(np.int64)
+            region = np.zeros_like(mu)
+            for b in range(MAJORANT_BINS):
+                region = np.where((first <= b) & (b <= last), np.maximum(region, table[b]), region)
+            mu = np.maximum(mu, np.where(sees, region, np.float32(0.0)))
+    return mu
+
+
 def pack(style, data_range):
     intervals = _intervals(style)
     hull = [intervals[0][0], intervals[-1][1]] if intervals else [1.0, 0.0]
@@ -74,4 +102,4 @@ MODE = Mode(name="cinematic", label="Cinematic", description="Path-traced volume
             properties=("range_low", "range_high", "ramp", "base_color", "density", "anisotropy", "max_bounces",
                         "surface", "surface_specular", "surface_shininess"),
             pack=pack, visible_intervals=visible_intervals, draw=draw, lut=lut, traces_ray=True,
-            monte_carlo=True)
+            monte_carlo=True, features=lambda style: {"WITH_CELL_MAJORANTS"})

@@ -84,6 +84,39 @@ def test_majorants_bound_the_ramp_everywhere():
     assert np.all(bounds <= table[:, 3].max() * 1.001)     # and not looser than the whole ramp's
 
 
+def test_cell_majorants_bound_the_medium_of_each_cell():
+    """The cells' majorants the tracking reads (modes/cinematic.py cell_majorants) bound the extinction
+    of every value a cell's [min, max] holds, in each traced region's style, are 0 in a cell no style
+    sees (the march's encoding, +inf and a negative reach) and outside the styles' visible values, and
+    are no looser than the styles' largest majorants."""
+    from mida_paint.modes import cinematic
+    rng = np.random.default_rng(11)
+    styles = [RegionStyle(mode="cinematic", low=lo, high=hi, density=d,
+                          ramp=tuple((x, 1.0, 1.0, 1.0, a) for x, a in zip(np.linspace(0, 1, 7), rng.random(7) ** 2)))
+              for lo, hi, d in ((0.2, 0.7, 40.0), (0.5, 0.95, 90.0))]
+    regions = [tuple(np.asarray(modes.pack_region("outside", s, (0.0, 1.0))[f"outside_{m}"], np.float32).ravel()
+                     for m in ("range", "color", "majorant")) for s in styles]
+    lo = rng.uniform(-0.1, 1.1, 600).astype(np.float32)
+    cells = np.stack([lo, lo + rng.uniform(0.0, 0.3, 600).astype(np.float32)], -1).reshape(6, 10, 10, 2)
+    cells[0, 0, :3] = (np.inf, -2.0 ** 100)           # cells no style sees
+    mu = cinematic.cell_majorants(cells, regions)
+    assert mu.shape == (6, 10, 10) and mu.dtype == np.float32 and np.all(mu[0, 0, :3] == 0.0)
+    for c in np.ndindex(mu.shape):
+        low, high = cells[c]
+        if not np.isfinite(low):
+            continue
+        v = np.linspace(low, high, 257)
+        for style in styles:
+            s = twin.style(style, (0.0, 1.0))
+            rows = np.clip((v - style.low) / (style.high - style.low), 0.0, 1.0)
+            sigma = style.density * twin.ramp_table.at(s.table, rows)[:, 3]
+            shown = (v >= style.low) & (v <= style.high)
+            assert np.all(sigma[shown] <= mu[c] * (1 + 1e-6) + 1e-9), (c, style.low)
+    assert mu.max() <= max(float(r[2].max()) for r in regions)
+    outside = (cells[..., 1] < 0.2) | (cells[..., 0] > 0.95)     # below and above both ranges
+    assert np.all(mu[outside] == 0.0) and (mu > 0).mean() > 0.5
+
+
 def pixels_mean_and_error(values):
     """Mean over pixels and its standard error (pixels of one expectation are independent samples)."""
     values = np.asarray(values, np.float64).ravel()

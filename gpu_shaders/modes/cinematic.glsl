@@ -5,7 +5,8 @@
  * colour, Henyey-Greenstein phase of anisotropy g, in the style of the region each point lies in
  * (region_inside_at); a region of another mode holds no medium. Distances are drawn by delta tracking
  * (the camera ray, each bounce) and shadow rays weighed by ratio tracking, both against the majorant of
- * each macro cell (cells_tex's [min, max] through the style's majorant table), so that empty cells cost
+ * each macro cell (majorant_cells_tex: cells_tex's [min, max] through the styles' majorant tables,
+ * modes/cinematic.py cell_majorants), so that empty cells cost
  * one step and dense ones do not shorten the steps elsewhere. At each collision the path scatters by
  * the phase function or, with the probability of Kroes' hybrid (1 - exp(-25 surface^3 m), m the
  * gradient's magnitude, fractions of the range per voxel), by a surface BRDF about the gradient's
@@ -23,7 +24,8 @@
  *   color = (lowest and highest value where the ramp's opacity may be > 0 (hull), anisotropy g,
  *            maximum scattering events of a path)
  *   params = (25 surface^3: 0 phase function only, Lambert weight 1 - s, Blinn-Phong weight s, exponent)
- *   frame.<region>_majorant: density x the ramp's largest opacity over each MAJORANT_BINS-th of the range */
+ *   frame.<region>_majorant: density x the ramp's largest opacity over each MAJORANT_BINS-th of the range
+ *   (read through majorant_cells_tex, the cells' majorants) */
 
 #define CINEMATIC_PI 3.14159265358979
 
@@ -117,32 +119,6 @@ vec3 cinematic_scatter(vec3 dir, float g, inout uint rng)
   return cinematic_around(dir, cos_t, phi);
 }
 
-/* A style's majorant over a macro cell's [min, max]: the largest of its table over the parts of the
- * range the cell's values meet (0 where it sees none). */
-float cinematic_style_majorant(Style s, vec2 values)
-{
-  if (!cinematic_sees(s, values)) {
-    return 0.0;
-  }
-  float bins = float(MAJORANT_BINS);
-  int first = clamp(int(floor((max(values.x, s.range.x) - s.range.x) * s.range.z * bins)), 0, MAJORANT_BINS - 1);
-  int last = clamp(int(floor((min(values.y, s.range.y) - s.range.x) * s.range.z * bins)), 0, MAJORANT_BINS - 1);
-  float mu = 0.0;
-  for (int b = first; b <= last; b++) {
-    vec4 row = s.lut_row == 1 ? frame.inside_majorant[b / 4] : frame.outside_majorant[b / 4];
-    mu = max(mu, row[b % 4]);
-  }
-  return mu;
-}
-
-/* A macro cell's majorant: the largest of the traced regions' styles' (either region may hold a point
- * of the cell). */
-float cinematic_majorant(vec2 values)
-{
-  float mu = region_traced(false) ? cinematic_style_majorant(region_style(false), values) : 0.0;
-  return region_traced(true) ? max(mu, cinematic_style_majorant(region_style(true), values)) : mu;
-}
-
 /* The medium at a point: its extinction (per world unit), albedo, phase anisotropy and bounce limit,
  * in the style of the region the point lies in (nothing in a region of another mode). */
 struct CinematicMedium {
@@ -182,7 +158,7 @@ bool cinematic_track(Ray r, inout float t, float t_end, bool shadow, inout float
   for (int i = 0; i < limit && t < t_end; i++) {
     ivec3 cell = cell_of(r.o_i + (t + nudge) * r.d_i);
     vec2 values = texelFetch(cells_tex, cell.zyx, 0).rg;
-    float mu = cinematic_majorant(values);
+    float mu = texelFetch(majorant_cells_tex, cell.zyx, 0).r;   /* modes/cinematic.py cell_majorants */
     float t_cell = min(block_exit(cell, mu > 0.0 ? 0 : cell_reach_of(values), r), t_end);
     float t_next = mu > 0.0 ? t - log(1.0 - cinematic_random(rng)) / mu : NO_HIT;
     if (t_next >= t_cell) {
@@ -358,26 +334,30 @@ bool cinematic_surface(CinematicMedium m, vec3 world, vec3 dir, inout uint rng, 
 }
 
 /* Next-event estimation at a collision: the scene's lights (irradiance x transmittance x the phase
- * function, or at a surface event the BRDF x the cosine) and the World (one direction drawn from the
- * phase function, its weight phase / pdf = 1, or cosine-distributed about n, weight pi BRDF). */
+ * function, or at a surface event the BRDF x the cosine) and then the World (one direction drawn from
+ * the phase function, its weight phase / pdf = 1, or cosine-distributed about n, weight pi BRDF). One
+ * loop, the World its last turn, so that llvmpipe inlines the shadow ray's tracking once. */
 vec3 cinematic_direct(vec3 world, vec3 dir, bool surface, vec3 n, CinematicMedium m, inout uint rng)
 {
   vec3 L = vec3(0.0);
   int count = int(frame.lights.x);
-  for (int i = 0; i < count; i++) {
-    vec3 l, e;
-    float distance;
-    cinematic_light(i, world, rng, l, e, distance);
-    vec3 f = surface ? cinematic_brdf(n, -dir, l, m.albedo, m.surface) * max(dot(n, l), 0.0)
-                     : vec3(cinematic_phase(dot(dir, l), m.g));
-    if (max(e.r * f.r, max(e.g * f.g, e.b * f.b)) > 0.0) {
+  int turns = cinematic_world_dark() ? count : count + 1;
+  for (int i = 0; i < turns; i++) {
+    vec3 l, e, f;
+    float distance = NO_HIT;
+    if (i < count) {
+      cinematic_light(i, world, rng, l, e, distance);
+      f = surface ? cinematic_brdf(n, -dir, l, m.albedo, m.surface) * max(dot(n, l), 0.0)
+                  : vec3(cinematic_phase(dot(dir, l), m.g));
+    }
+    else {
+      l = surface ? cinematic_cosine(n, rng) : cinematic_scatter(dir, m.g, rng);
+      f = surface ? CINEMATIC_PI * cinematic_brdf(n, -dir, l, m.albedo, m.surface) : vec3(1.0);
+      e = cinematic_world(l);
+    }
+    if (i == count || max(e.r * f.r, max(e.g * f.g, e.b * f.b)) > 0.0) {
       L += e * f * cinematic_transmittance(world, l, distance, rng);
     }
-  }
-  if (!cinematic_world_dark()) {
-    vec3 w = surface ? cinematic_cosine(n, rng) : cinematic_scatter(dir, m.g, rng);
-    vec3 f = surface ? CINEMATIC_PI * cinematic_brdf(n, -dir, w, m.albedo, m.surface) : vec3(1.0);
-    L += cinematic_world(w) * f * cinematic_transmittance(world, w, NO_HIT, rng);
   }
   return L;
 }
@@ -403,11 +383,19 @@ float cinematic_trace(inout Composite acc, Ray ray, vec2 full_px)
   vec3 L = vec3(0.0);
   for (int bounce = 1; bounce <= m.bounces; bounce++) {
     vec3 n;
-    if (cinematic_surface(m, world, dir, rng, n)) {
-      L += beta * cinematic_direct(world, dir, true, n, m, rng);
-      if (bounce == m.bounces) {
+    bool surface = cinematic_surface(m, world, dir, rng, n);
+    if (!surface) {
+      beta *= m.albedo;
+      if (max(beta.r, max(beta.g, beta.b)) <= 0.0) {
         break;
       }
+    }
+    /* one call for both events (each call site inlines the shadow rays' tracking) */
+    L += beta * cinematic_direct(world, dir, surface, n, m, rng);
+    if (bounce == m.bounces) {
+      break;
+    }
+    if (surface) {
       vec3 w = cinematic_cosine(n, rng);
       beta *= CINEMATIC_PI * cinematic_brdf(n, -dir, w, m.albedo, m.surface);
       dir = w;
@@ -416,14 +404,6 @@ float cinematic_trace(inout Composite acc, Ray ray, vec2 full_px)
       }
     }
     else {
-      beta *= m.albedo;
-      if (max(beta.r, max(beta.g, beta.b)) <= 0.0) {
-        break;
-      }
-      L += beta * cinematic_direct(world, dir, false, n, m, rng);
-      if (bounce == m.bounces) {
-        break;
-      }
       dir = cinematic_scatter(dir, m.g, rng);
     }
     Ray r = cinematic_ray(world, dir);
