@@ -25,6 +25,7 @@ import numpy as np
 from .. import gpu_shaders, modes
 from ..constants import ILLUMINATION_SIZE, LUT_SIZE, SHADOW_LIGHTS
 from ..modes import shading as mode_shading
+from . import volume_cache
 
 GROUP = gpu_shaders.ILLUMINATION_GROUP
 
@@ -130,13 +131,16 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     t2w = vol.index_to_world @ texel_to_index(shape, grid)
     voxel_edge = float(np.linalg.norm(vol.index_to_world[:3, :3], axis=0).min())
     tables, params = modes.extinction_rows(vol.outside, vol.inside, voxel_edge)
+    colours = getattr(vol, "label_colours", None) if np.any(params[:, 3] > 0.0) else None
+    if colours is None:
+        params[:, 3] = 0.0          # a label map that cannot be drawn casts nothing
     lights = shadowed_lights(styles, getattr(snapshot, "lights", ()))
     radii = occlusion_radii(styles)
     region = ("envelope", baked.rows.tobytes(), float(vol.draw.envelope.threshold)) if baked is not None else \
         ("labels", vol.labels.key) if label_textures is not None else ()
     key = (vol.entry.key, snapshot.texture_format, grid, tables.tobytes(), params.tobytes(), region,
            tuple((l.kind, tuple(l.position), tuple(l.direction), float(l.size)) for l in lights), radii,
-           np.asarray(vol.index_to_world).tobytes())
+           np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else ())
     slot = (vol.entry.key, vol.draw.name)
     found = _volumes.get(slot)
     if found is not None and found.key == key:
@@ -150,7 +154,7 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     found.key = key
     found.texture.clear(format='FLOAT', value=(1.0, 1.0, 1.0, 1.0))
     region_tex = baked.texture if baked is not None else label_textures[0] if label_textures is not None else None
-    _extinction(found, vol, brick_textures, region_tex, tables, params, baked, label_textures is not None)
+    _extinction(found, vol, brick_textures, region_tex, tables, params, baked, label_textures is not None, colours)
     for channel, light in enumerate(lights):
         _sweep(found, sweep_of(light, t2w, grid), channel, t2w)
     _occlusion(found, radii, t2w)
@@ -187,7 +191,9 @@ def _groups(*counts):
     return tuple(max(1, -(-int(c) // g)) for c, g in counts)
 
 
-def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, labels):
+def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, labels, colours=None):
+    """The medium pass; colours: the volume's volume_cache.LabelColours where a region's medium is the
+    label map (modes/labels.py extinction)."""
     import gpu
     rows = tables.shape[1]
     table = np.ascontiguousarray(tables.reshape(2 * rows, LUT_SIZE), np.float32)
@@ -200,6 +206,9 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
         defines["WITH_LABELS"] = ""
     if rows > 1:
         defines["WITH_GRADIENT"] = ""
+    if colours is not None:
+        defines["WITH_LABEL_COLOURS"] = ""
+        numbers_tex, colours_tex = volume_cache.label_colour_textures(colours)
     plan = vol.bricks if vol.bricks is not None and vol.bricks.count > 1 else None
     if plan is not None:
         defines["BRICKED"] = ""
@@ -214,6 +223,9 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
         shader.uniform_sampler("volume_tex", brick_textures[number])
         shader.uniform_sampler("region_tex", region_tex if region_tex is not None else _placeholder_3d())
         shader.uniform_sampler("table_tex", table_tex)
+        if colours is not None:
+            shader.uniform_sampler("label_numbers_tex", numbers_tex)
+            shader.uniform_sampler("label_colours_tex", colours_tex)
         _uniform(shader, "int", "grid", (*grid, rows))
         _uniform(shader, "float", "dims", (*shape, threshold))
         _uniform(shader, "float", "outside_style", tuple(map(float, params[0])))

@@ -430,6 +430,9 @@ def _illumination_extinction(defines):
     info.push_constant("VEC4", "brick_size")       # the voxels its texture holds,
     info.push_constant("VEC4", "brick_stride")     # the plan's stride; w: the brick's number
     info.push_constant("VEC4", "brick_counts")     # and its bricks along i, j, k
+    if "WITH_LABEL_COLOURS" in defines:            # a region whose medium is the label map (modes/labels.py)
+        info.sampler(3, "FLOAT_3D", "label_numbers_tex")
+        info.sampler(4, "FLOAT_2D", "label_colours_tex")
     info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
     info.compute_source(source("illumination_extinction.comp"))
     return _create(info, defines)

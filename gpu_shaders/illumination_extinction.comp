@@ -6,7 +6,10 @@
  * (LUT_SIZE texels, linear between centres), by the gradient's magnitude (WITH_GRADIENT, rows over
  * 0 .. TF2D_GRADIENT_MAX of the range per voxel); 0 below its range, `above` over it.
  * BRICKED: the volume in bricks, one dispatch a brick, each writing the texels whose sample lies in it
- * (march_common.glsl sample_volume's rule). Invocation (x, y, z) is texel (k, j, i). */
+ * (march_common.glsl sample_volume's rule). WITH_LABEL_COLOURS: a region whose style's w is > 0 (the
+ * Label Colours mode, 1 / voxel edge) holds the label map's medium instead: the shown label of the
+ * voxel nearest the texel centre, its opacity over a voxel edge (modes/shading.py opacity_extinction).
+ * Invocation (x, y, z) is texel (k, j, i). */
 
 vec3 volume_size()
 {
@@ -45,6 +48,18 @@ bool region_inside(vec3 p)
 }
 #endif
 
+#ifdef WITH_LABEL_COLOURS
+/* The label map's extinction per world unit at p (modes/labels.glsl label_number, label_colour). */
+float label_sigma(vec3 p, float inv_edge)
+{
+  ivec3 v = ivec3(floor(clamp(p, vec3(0.0), volume_size() - 1.0) + 0.5));
+  uint texel = uint(texelFetch(label_numbers_tex, ivec3(v.z / LABEL_NUMBERS, v.y, v.x), 0).r);
+  int number = int((texel >> uint(8 * (v.z % LABEL_NUMBERS))) & 255u);
+  float a = texelFetch(label_colours_tex, ivec2(number, 0), 0).a;
+  return -log(max(1.0 - a, OPAQUE_TRANSMITTANCE)) * inv_edge;
+}
+#endif
+
 /* A region's table at (f, gradient), bilinear between texel centres, read by hand (as the twin). */
 float table_at(int region, float f, float gradient)
 {
@@ -77,9 +92,15 @@ void main()
   }
 #endif
   bool inside = region_inside(p);
-  vec4 s = inside ? inside_style : outside_style;    /* low, 1 / width, above, 0 */
+  vec4 s = inside ? inside_style : outside_style;    /* low, 1 / width, above, 1 / voxel edge for labels */
   float f = (volume_at(p) - s.x) * s.y;
   float sigma = 0.0;
+#ifdef WITH_LABEL_COLOURS
+  if (s.w > 0.0) {
+    sigma = label_sigma(p, s.w);
+  }
+  else
+#endif
   if (f > 1.0) {
     sigma = s.z;
   }

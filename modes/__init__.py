@@ -154,7 +154,8 @@ def tf2d_rows(outside, inside):
 def extinction_rows(outside, inside, voxel_edge):
     """The illumination volume's medium (engine/illumination.py): the (2, rows, LUT_SIZE) float32 tables of
     the outside and inside styles (rows TF2D_SIZE where either varies with the gradient, else 1; zeros
-    for a mode that casts nothing) and their (2, 4) float32 (low, 1 / width, above, 0)."""
+    for a mode that casts nothing) and their (2, 4) float32 (low, 1 / width, above, and 1 / voxel_edge
+    where the label map is the medium, Extinction.labels, else 0)."""
     import numpy as np
     from ..constants import LUT_SIZE
     found = [of_style(s).extinction(s, voxel_edge) if of_style(s).extinction else None for s in (outside, inside)]
@@ -164,7 +165,7 @@ def extinction_rows(outside, inside, voxel_edge):
     for region, e in enumerate(found):
         if e is not None:
             tables[region] = np.broadcast_to(np.asarray(e.table, np.float32), (rows, LUT_SIZE))
-            params[region] = e.low, e.inv_w, e.above, 0.0
+            params[region] = e.low, e.inv_w, e.above, 1.0 / voxel_edge if e.labels else 0.0
     return tables, params
 
 

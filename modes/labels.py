@@ -5,8 +5,11 @@ reference/modes/labels.py; the label map: segmentation/label_map.py."""
 
 import math
 
+import numpy as np
+
 from . import Mode
-from .shading import Shading
+from ..constants import LUT_SIZE
+from .shading import Extinction, Shading
 
 # A sample more than this many steps after the ray's last sample of the mode follows a gap (skipped
 # cells, the other region): the label there is entered afresh (its surface drawn, as at a cut).
@@ -31,6 +34,12 @@ def draw(layout, style):
     layout.label(text="Colours and opacities: the Labels list", icon='INFO')
 
 
+def extinction(style, voxel_edge):
+    """The label map's medium: what a shown label absorbs of a light, its opacity over a voxel edge (the
+    surface it draws), read by the illumination volume from the map (engine/illumination.py)."""
+    return Extinction(np.zeros((1, LUT_SIZE), np.float32), 0.0, 0.0, labels=True)
+
+
 def features(style):
     return {"WITH_LABEL_COLOURS"}
 
@@ -39,4 +48,4 @@ MODE = Mode(name="labels", label="Label Colours", description="The volume's show
             "opacity from the label list: a surface where the ray enters a label, with smooth boundaries",
             properties=(), pack=pack, visible_intervals=visible_intervals, draw=draw, features=features,
             shading=Shading(gradient_opacity=False), draws_labels=True,
-            defers_colour=True)
+            defers_colour=True, extinction=extinction)

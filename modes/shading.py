@@ -104,6 +104,8 @@ class Extinction:
     low: float
     inv_w: float
     above: float = 0.0
+    labels: bool = False           # the label map's medium instead (the Label Colours mode): each voxel's
+                                   # shown label's opacity as opacity_extinction (the table is unused)
 
 
 def opacity_extinction(alpha, voxel_edge):

@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from ..constants import ILLUMINATION_SIZE, LUT_SIZE, TF2D_GRADIENT_MAX
+from ..modes.shading import opacity_extinction
 from ..volume.sampling import trilinear
 
 
@@ -45,10 +46,12 @@ def _table_at(table, f, gradient):
     return (1 - wy) * a + wy * b
 
 
-def extinction_volume(values, grid, tables, params, inside_at=None):
+def extinction_volume(values, grid, tables, params, inside_at=None, label_opacity=None):
     """(sigma per world unit, inside) over the grid: each texel centre's sample under its region's
-    table (tables (2, rows, LUT_SIZE), params (2, 4) low, 1 / width, above; modes.extinction_rows);
-    inside_at(p) -> bool array: the inside region (None: all outside)."""
+    table (tables (2, rows, LUT_SIZE), params (2, 4) low, 1 / width, above, 1 / voxel edge where the
+    label map is the region's medium; modes.extinction_rows); inside_at(p) -> bool array: the inside
+    region (None: all outside); label_opacity(p): the opacity of the shown label at the voxel nearest
+    each index position (0 none), for a region whose medium is the label map."""
     values = np.asarray(values, np.float64)
     p = texel_positions(values.shape, grid).reshape(-1, 3)
     inside = np.zeros(len(p), bool) if inside_at is None else np.asarray(inside_at(p), bool)
@@ -66,6 +69,9 @@ def extinction_volume(values, grid, tables, params, inside_at=None):
             g = 0.5 * np.linalg.norm(d, axis=-1) * inv_w
         s = np.where((f >= 0) & (inv_w != 0), _table_at(tables[region], f, g), 0.0)
         sigma[sel] = np.where(f > 1, above, s)
+        if params[region][3] > 0.0:        # the label map's medium
+            opacity = np.zeros(len(sel)) if label_opacity is None else np.asarray(label_opacity(p[sel]), np.float64)
+            sigma[sel] = opacity_extinction(opacity, 1.0 / float(params[region][3]))
     return sigma.reshape(grid), inside.reshape(grid)
 
 
@@ -177,11 +183,11 @@ def occlusion(sigma, inside, radii, t2w):
 
 
 def illumination(values, index_to_world, tables, params, lights=(), radii=(0.0, 0.0), inside_at=None,
-                 size=ILLUMINATION_SIZE):
+                 size=ILLUMINATION_SIZE, label_opacity=None):
     """(m..., 4): the lights' transmittance (at most three; 1 in the channels of none), the occlusion in
     the last channel."""
     grid = grid_shape(np.shape(values), size)
-    sigma, inside = extinction_volume(values, grid, tables, params, inside_at)
+    sigma, inside = extinction_volume(values, grid, tables, params, inside_at, label_opacity)
     t2w = texel_to_world(index_to_world, np.shape(values), grid)
     out = np.ones(tuple(grid) + (4,))
     for channel, light in enumerate(list(lights)[:3]):

@@ -352,3 +352,57 @@ def test_translucent_or_overlapped_labels_keep_the_per_sample_labels(empty_scene
     assert _deferred_defines(obj, scene) == {}
     obj.data.mida.region_source = 'ENVELOPE'                 # labels mode without the labels region
     assert _deferred_defines(obj, scene) == {}
+
+
+@pytest.mark.parametrize("opacity", [1.0, 0.5])
+def test_labels_cast_shadows_by_their_opacity(empty_scene, tmp_path, opacity):
+    """Label Colours lit by a shadowing sun: the illumination volume's medium in the labels' region is the
+    label map, each shown label's opacity over a voxel edge, as the twin says (a hidden label casts
+    nothing), and the labels behind the ball, seen from the sun, are darker than without shadows."""
+    from test_illumination import TOL as LIGHT_TOL, captured_illumination
+    from test_shading import add_light
+    from mida_paint import modes
+    from mida_paint.engine import illumination, snapshot
+    from mida_paint.modes.shading import opacity_extinction
+    from mida_paint.reference import illumination as light_twin, mida
+    import bpy
+    obj, scene = label_scene(tmp_path, opacity=opacity, gamma=-1.0, range_low=5.0, range_high=6.0)
+    settings = obj.data.mida
+    settings.region_source = 'LABELS'
+    settings.labels[2].show = False                 # the small ball: shown in no colour, it casts nothing
+    inside = settings.inside
+    inside.mode, inside.shade, inside.light_source, inside.shadow_strength = "labels", True, 'SCENE', 1.0
+    add_light('SUN', (0, 0, 0), 2.0, target=(1.0, 0.25, -0.2))     # from the ball's side towards the box
+    lit, gpu = captured_illumination(obj)
+    entry = entry_of(obj)
+    numbers = phantom(entry.grid.shape)
+    table = twin_map(obj).table
+    shown = np.isin(numbers, (1, 2))
+    top = np.array(entry.grid.shape) - 1
+
+    def label_opacity(p):
+        v = np.floor(np.clip(p, 0.0, top) + 0.5).astype(np.int64)
+        return table[numbers[v[:, 0], v[:, 1], v[:, 2]], 3]
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    edge = float(np.linalg.norm(index_to_world[:3, :3], axis=0).min())
+    outside_style, inside_style = settings.outside.to_style(), inside.to_style()
+    tables, params = modes.extinction_rows(outside_style, inside_style, edge)
+    assert params[1][3] == pytest.approx(1.0 / edge) and params[0][3] == 0.0
+    lights = illumination.shadowed_lights((outside_style, inside_style),
+                                          snapshot.take(bpy.context.evaluated_depsgraph_get()).lights)
+    expected = light_twin.illumination(entry.grid.values, index_to_world, tables, params, lights,
+                                       (0.0, 0.0), mida.label_lookup(shown), label_opacity=label_opacity)
+    sigma, _ = light_twin.extinction_volume(entry.grid.values, expected.shape[:3], tables, params,
+                                            mida.label_lookup(shown), label_opacity)
+    assert np.allclose(gpu["extinction"][..., 0], sigma, rtol=1e-5, atol=1e-4)
+    assert sigma.max() == pytest.approx(float(opacity_extinction(opacity, edge)), rel=1e-6)
+    assert np.abs(gpu["light"] - expected).max() <= LIGHT_TOL
+    assert expected[..., 0].min() < (0.2 if opacity == 1.0 else 0.8)        # the labels' own shadow
+    inside.shadow_strength = 0.0
+    unshadowed, _ = helpers.render_frame()
+    helpers.save_png_if_asked(f"labels_shadowed_{opacity}", lit)
+    helpers.save_png_if_asked(f"labels_unshadowed_{opacity}", unshadowed)
+    drawn = lit[..., 3] > 0.1
+    assert np.array_equal(lit[..., 3], unshadowed[..., 3])               # light changes no opacity
+    darker = (lit[..., :3].sum(-1) < unshadowed[..., :3].sum(-1) - 0.05) & drawn
+    assert darker.mean() > 0.02 and np.all(lit[..., :3][drawn] <= unshadowed[..., :3][drawn] + 1e-5)
