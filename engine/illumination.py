@@ -136,11 +136,12 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
         params[:, 3] = 0.0          # a label map that cannot be drawn casts nothing
     lights = shadowed_lights(styles, getattr(snapshot, "lights", ()))
     radii = occlusion_radii(styles)
+    meshes_key, meshes_sigma = mesh_medium(getattr(snapshot, "meshes", ()), t2w, grid)
     region = ("envelope", baked.rows.tobytes(), float(vol.draw.envelope.threshold)) if baked is not None else \
         ("labels", vol.labels.key) if label_textures is not None else ()
     key = (vol.entry.key, snapshot.texture_format, grid, tables.tobytes(), params.tobytes(), region,
            tuple((l.kind, tuple(l.position), tuple(l.direction), float(l.size)) for l in lights), radii,
-           np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else ())
+           np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else (), meshes_key)
     slot = (vol.entry.key, vol.draw.name)
     found = _volumes.get(slot)
     if found is not None and found.key == key:
@@ -154,7 +155,8 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     found.key = key
     found.texture.clear(format='FLOAT', value=(1.0, 1.0, 1.0, 1.0))
     region_tex = baked.texture if baked is not None else label_textures[0] if label_textures is not None else None
-    _extinction(found, vol, brick_textures, region_tex, tables, params, baked, label_textures is not None, colours)
+    _extinction(found, vol, brick_textures, region_tex, tables, params, baked, label_textures is not None, colours,
+                meshes_sigma)
     for channel, light in enumerate(lights):
         _sweep(found, sweep_of(light, t2w, grid), channel, t2w)
     _occlusion(found, radii, t2w)
@@ -163,6 +165,43 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     last_build.clear()
     last_build.update(seconds=found.seconds, grid=grid, lights=len(lights), occlusion=any(radii))
     return found.texture
+
+
+def casting_meshes(meshes):
+    """(triangle corners (t, 3, 3), opacity) of the scene's meshes that cast shadows onto the volume:
+    every visible mesh by its display opacity (a holdout as opaque)."""
+    return [(m.positions.reshape(-1, 3, 3), 1.0 if m.holdout else float(m.color[3])) for m in meshes
+            if (m.holdout or m.color[3] > 0.0) and len(m.positions)]
+
+
+_mesh_media = {}
+
+
+def mesh_medium(meshes, t2w, grid):
+    """(content key, float32 grid or None): the extinction per world unit the meshes' surfaces add to
+    the medium (volume/occupancy.py: each texel a surface passes through, its opacity over a texel
+    edge). Keyed by the triangles' bytes, so a camera move, which collects the meshes again, reuses
+    the last build; remembered for the last few keys."""
+    import hashlib
+    from ..modes.shading import opacity_extinction
+    from ..volume import occupancy
+    casting = casting_meshes(meshes)
+    if not casting:
+        return (), None
+    digest = hashlib.blake2b(np.asarray(t2w, np.float64).tobytes() + repr(tuple(grid)).encode(), digest_size=16)
+    for corners, opacity in casting:
+        digest.update(np.ascontiguousarray(corners, np.float32).tobytes())
+        digest.update(repr(opacity).encode())
+    key = ("meshes", digest.hexdigest())
+    found = _mesh_media.get(key)
+    if found is None:
+        edge = float(np.linalg.norm(np.asarray(t2w, np.float64)[:3, :3], axis=0).min())
+        grid_occupancy = occupancy.occupancy(casting, np.linalg.inv(np.asarray(t2w, np.float64)), grid)
+        found = np.ascontiguousarray(opacity_extinction(grid_occupancy, edge), np.float32)
+        if len(_mesh_media) >= 4:
+            _mesh_media.clear()
+        _mesh_media[key] = found
+    return key, found
 
 
 def _uniform(shader, kind, name, value):
@@ -191,9 +230,10 @@ def _groups(*counts):
     return tuple(max(1, -(-int(c) // g)) for c, g in counts)
 
 
-def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, labels, colours=None):
+def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, labels, colours=None,
+                meshes_sigma=None):
     """The medium pass; colours: the volume's volume_cache.LabelColours where a region's medium is the
-    label map (modes/labels.py extinction)."""
+    label map (modes/labels.py extinction); meshes_sigma: what the meshes add (mesh_medium), or None."""
     import gpu
     rows = tables.shape[1]
     table = np.ascontiguousarray(tables.reshape(2 * rows, LUT_SIZE), np.float32)
@@ -209,6 +249,11 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
     if colours is not None:
         defines["WITH_LABEL_COLOURS"] = ""
         numbers_tex, colours_tex = volume_cache.label_colour_textures(colours)
+    if meshes_sigma is not None:
+        defines["WITH_MESHES"] = ""
+        m = meshes_sigma.shape[::-1]
+        meshes_tex = gpu.types.GPUTexture(m, format='R32F', data=gpu.types.Buffer('FLOAT', meshes_sigma.size,
+                                                                                 meshes_sigma.ravel()))
     plan = vol.bricks if vol.bricks is not None and vol.bricks.count > 1 else None
     if plan is not None:
         defines["BRICKED"] = ""
@@ -226,6 +271,8 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
         if colours is not None:
             shader.uniform_sampler("label_numbers_tex", numbers_tex)
             shader.uniform_sampler("label_colours_tex", colours_tex)
+        if meshes_sigma is not None:
+            shader.uniform_sampler("meshes_tex", meshes_tex)
         _uniform(shader, "int", "grid", (*grid, rows))
         _uniform(shader, "float", "dims", (*shape, threshold))
         _uniform(shader, "float", "outside_style", tuple(map(float, params[0])))

@@ -433,6 +433,8 @@ def _illumination_extinction(defines):
     if "WITH_LABEL_COLOURS" in defines:            # a region whose medium is the label map (modes/labels.py)
         info.sampler(3, "FLOAT_3D", "label_numbers_tex")
         info.sampler(4, "FLOAT_2D", "label_colours_tex")
+    if "WITH_MESHES" in defines:                   # R32F over the grid: the meshes' extinction (illumination.mesh_medium)
+        info.sampler(5, "FLOAT_3D", "meshes_tex")
     info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
     info.compute_source(source("illumination_extinction.comp"))
     return _create(info, defines)

@@ -9,6 +9,7 @@
  * (march_common.glsl sample_volume's rule). WITH_LABEL_COLOURS: a region whose style's w is > 0 (the
  * Label Colours mode, 1 / voxel edge) holds the label map's medium instead: the shown label of the
  * voxel nearest the texel centre, its opacity over a voxel edge (modes/shading.py opacity_extinction).
+ * WITH_MESHES: the scene's meshes add their surfaces' extinction (engine/illumination.py mesh_medium).
  * Invocation (x, y, z) is texel (k, j, i). */
 
 vec3 volume_size()
@@ -114,5 +115,8 @@ void main()
 #endif
     sigma = table_at(inside ? 1 : 0, f, gradient);
   }
+#ifdef WITH_MESHES
+  sigma += texelFetch(meshes_tex, texel, 0).r;
+#endif
   imageStore(extinction_img, texel, vec4(sigma, inside ? 1.0 : 0.0, 0.0, 0.0));
 }

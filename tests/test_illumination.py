@@ -274,3 +274,52 @@ def test_a_bricked_volume_builds_the_same_medium_brick_by_brick(empty_scene, tmp
     assert np.allclose(bricked["light"], one["light"], atol=1e-5)
     expected, _ = twin_of(obj)
     assert np.abs(bricked["light"] - expected).max() <= TOL
+
+
+def test_a_mesh_casts_its_shadow_onto_the_volume(empty_scene, tmp_path):
+    """An opaque plane mesh over half the floor, a sun straight down: the meshes' surfaces join the
+    medium (engine/illumination.py mesh_medium, volume/occupancy.py), the GPU volume as the twin says,
+    the floor under the plane in its shadow and the other half lit; a camera move reuses the volume,
+    moving the mesh rebuilds it."""
+    values = np.zeros((24, 24, 24), np.float32)
+    values[:, :, 2:5] = 1.0
+    values[:, :, 23] = 1e-3             # below the iso value: the box reaches up past the plane
+    path = helpers.write_vdb(tmp_path / "floor.vdb", values, voxel_size=(0.1,) * 3, origin=(-1.2, -1.2, -1.2))
+    obj = helpers.add_volume(path, low=0.0, high=1.0, mode="iso", iso_value=0.5, light_source='SCENE',
+                             ambient=0.2, diffuse=0.8, specular=0.0, shadow_strength=1.0)
+    helpers.setup_render(W, H)
+    helpers.add_camera((2.2, 0.0, 0.3), target=(-0.4, 0.0, -0.9))      # under the plane, down at the floor
+    add_light('SUN', (0, 0, 3), 1.0, angle=0.0).rotation_euler = (0.0, 0.0, 0.0)
+    bpy.ops.mesh.primitive_plane_add(size=1.2, location=(-0.6, 0.0, 0.5))
+    plane = bpy.context.active_object
+    frame, gpu = captured_illumination(obj)
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    snap = snapshot.take(depsgraph)
+    entry = volume_cache.get(snapshot.volume_file(obj.data), obj.data.mida.grid_name)
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    grid = illumination.grid_shape(entry.grid.shape)
+    t2w = index_to_world @ illumination.texel_to_index(entry.grid.shape, grid)
+    _, meshes_sigma = illumination.mesh_medium(snap.meshes, t2w, grid)
+    style = obj.data.mida.outside.to_style()
+    tables, params = modes.extinction_rows(style, style, 0.1)
+    expected = twin.illumination(entry.grid.values, index_to_world, tables, params,
+                                 illumination.shadowed_lights((style, style), snap.lights), (0.0, 0.0),
+                                 meshes_sigma=meshes_sigma)
+    assert np.abs(gpu["light"] - expected).max() <= TOL
+    # above the floor's top (k = 5): under the plane (x < 0) the sun is gone, beside it not
+    assert gpu["light"][3, 12, 5, 0] < 0.01 and gpu["light"][20, 12, 5, 0] > 0.99
+    assert gpu["light"][3, 12, 22, 0] > 0.99                       # above the plane: lit
+    plane.hide_render = True
+    plain, _ = helpers.render_frame()
+    helpers.save_png_if_asked("mesh_shadow", frame)
+    helpers.save_png_if_asked("mesh_shadow_hidden", plain)
+    lit, shadowed = plain[..., 0] > 0.9, frame[..., 0] > 0.9
+    assert lit.sum() > 20 and 0.2 * lit.sum() < shadowed.sum() < 0.8 * lit.sum()
+    plane.hide_render = False
+    _, again = captured_illumination(obj)
+    bpy.context.scene.camera.location.y += 0.3
+    _, moved = captured_illumination(obj)
+    assert moved["builds"] == again["builds"] and np.array_equal(moved["light"], gpu["light"])
+    plane.location.x += 0.4
+    _, rebuilt = captured_illumination(obj)
+    assert rebuilt["builds"] == again["builds"] + 1 and rebuilt["light"][3, 12, 5, 0] > 0.99

@@ -1,0 +1,51 @@
+"""Meshes as an occupancy of a grid: which texels a mesh's surface passes through, and how opaque it is
+there (bpy-free). The illumination volume adds it to its medium so that the scene's meshes cast
+shadows and occlusion onto the volume (engine/illumination.py, reference/illumination.py).
+
+A surface, not a solid: every texel the triangles pass through holds their opacity (the largest where
+several meet), so open meshes (a plane) block light as closed ones do, and a closed mesh's inside is
+shadowed by its shell. The triangles are sampled on a barycentric lattice at most half a texel apart
+along each edge, so no texel a triangle crosses is skipped by more than the lattice's reach (a texel
+it only grazes at a corner may be missed: shadows are a texel blurry anyway).
+"""
+
+import numpy as np
+
+SPACING = 0.5          # the lattice's largest step along a triangle's edge, texels
+
+
+def surface_texels(corners, world_to_texel, grid):
+    """(texel indices (m, 3) int64, which triangle each came from (m,)) of the texels the triangles
+    (corners (t, 3, 3), world) pass through, within grid (texel q's centre at q)."""
+    corners = np.asarray(corners, np.float64).reshape(-1, 3, 3)
+    if not len(corners):
+        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    m = np.asarray(world_to_texel, np.float64)
+    q = corners @ m[:3, :3].T + m[:3, 3]                       # texel space
+    edges = np.linalg.norm(q[:, [1, 2, 0]] - q, axis=-1).max(axis=-1)
+    steps = np.maximum(1, np.ceil(edges / SPACING)).astype(np.int64)
+    found, owners = [], []
+    for n in np.unique(steps):
+        pick = np.flatnonzero(steps == n)
+        i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+        keep = i + j <= n
+        u, v = i[keep] / n, j[keep] / n                         # the lattice of barycentric (u, v)
+        a, b, c = q[pick, 0], q[pick, 1], q[pick, 2]
+        points = a[:, None] + u[None, :, None] * (b - a)[:, None] + v[None, :, None] * (c - a)[:, None]
+        texels = np.floor(points + 0.5).astype(np.int64).reshape(-1, 3)
+        inside = np.all((texels >= 0) & (texels < np.asarray(grid)), axis=1)
+        found.append(texels[inside])
+        owners.append(np.repeat(pick, len(u))[inside])
+    return np.concatenate(found), np.concatenate(owners)
+
+
+def occupancy(meshes, world_to_texel, grid):
+    """float32 grid: the largest opacity of the meshes' surfaces in each texel (0 where none passes).
+    meshes: (corners (t, 3, 3) world, opacity) pairs."""
+    out = np.zeros(tuple(grid), np.float32)
+    for corners, opacity in meshes:
+        texels, _ = surface_texels(corners, world_to_texel, grid)
+        if len(texels):
+            at = (texels[:, 0], texels[:, 1], texels[:, 2])
+            out[at] = np.maximum(out[at], np.float32(opacity))
+    return out
