@@ -43,6 +43,7 @@ class ResolvedVolume:
     labels: object = None     # volume_cache.LabelRegion where the shown labels are the inside region
     bricks: object = None     # volume.bricks.BrickPlan: the textures the voxels are uploaded as
     label_colours: object = None   # volume_cache.LabelColours where a style draws the labels in their colours
+    mesh_medium: object = None     # illumination.MeshMedium where a region traces the ray and meshes cast
 
 
 def resolve(snapshot, report_error, with_gpu=True):
@@ -642,9 +643,13 @@ class FrameRenderer:
             if gradient_per_sample(vol, defines) and \
                     volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
                 defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six
-            if world is not None and vol is not None and \
-                    any(modes.of_style(s).traces_ray for s in (vol.outside, vol.inside)):
+            traced = vol is not None and any(modes.of_style(s).traces_ray for s in (vol.outside, vol.inside))
+            if world is not None and traced:
                 defines["WITH_WORLD_TEXTURE"] = ""      # the World's environment lights the path tracer
+            if traced:
+                vol.mesh_medium = illumination.traced_mesh_medium(vol, snapshot.meshes)
+                if vol.mesh_medium is not None:
+                    defines["WITH_MESH_MEDIUM"] = ""    # the meshes block the paths' rays
             shader = gpu_shaders.get("mida_raymarch", defines)
             if batch is None:       # every variant reads the same vertex input
                 batch = _fullscreen_batch(shader)
@@ -821,7 +826,11 @@ class FrameRenderer:
             shader.uniform_sampler("label_numbers_tex", numbers)
             shader.uniform_sampler("label_colours_tex", colours)
         if "WITH_CELL_MAJORANTS" in defines:   # the path tracer's (modes/cinematic.py cell_majorants)
-            shader.uniform_sampler("majorant_cells_tex", volume_cache.majorant_texture(vol.entry, traced_members(vol)))
+            meshes = vol.mesh_medium if "WITH_MESH_MEDIUM" in defines else None
+            shader.uniform_sampler("majorant_cells_tex", volume_cache.majorant_texture(
+                vol.entry, traced_members(vol), (meshes.key, meshes.cells) if meshes is not None else None))
+            if meshes is not None:
+                shader.uniform_sampler("meshes_tex", illumination.mesh_medium_texture(meshes))
         if "WITH_ILLUMINATION" in defines:
             shader.uniform_sampler("illum_tex", illumination.texture_of(vol))
         if "WITH_GRADIENT_TEXTURE" in defines:

@@ -204,6 +204,49 @@ def mesh_medium(meshes, t2w, grid):
     return key, found
 
 
+@dataclass
+class MeshMedium:
+    """The scene's meshes as the path tracer's rays meet them (gpu_shaders/modes/cinematic.glsl
+    WITH_MESH_MEDIUM): mesh_medium's extinction over the volume's illumination grid, and its largest a
+    macro cell (for the cells' majorants)."""
+    key: tuple
+    sigma: np.ndarray
+    cells: np.ndarray
+    texture: object = None
+
+
+_traced_meshes = {}
+
+
+def traced_mesh_medium(vol, meshes):
+    """The MeshMedium of a resolved volume for these meshes (None without a mesh that casts), remembered
+    for the last few keys."""
+    from ..volume import occupancy
+    shape = tuple(vol.entry.grid.shape)
+    grid = grid_shape(shape)
+    key, sigma = mesh_medium(meshes, vol.index_to_world @ texel_to_index(shape, grid), grid)
+    if sigma is None:
+        return None
+    full = key + (tuple(vol.entry.cell_size), vol.entry.cells.shape[:3])
+    found = _traced_meshes.get(full)
+    if found is None:
+        if len(_traced_meshes) >= 4:
+            _traced_meshes.clear()
+        found = _traced_meshes[full] = MeshMedium(full, sigma, occupancy.cell_maxima(
+            sigma, shape, vol.entry.cell_size, vol.entry.cells.shape[:3]))
+    return found
+
+
+def mesh_medium_texture(medium):
+    """The R32F 3D texture of a MeshMedium's extinction (made once); needs the GPU context."""
+    if medium.texture is None:
+        import gpu
+        m = medium.sigma.shape[::-1]
+        medium.texture = gpu.types.GPUTexture(m, format='R32F', data=gpu.types.Buffer(
+            'FLOAT', medium.sigma.size, np.ascontiguousarray(medium.sigma, np.float32).ravel()))
+    return medium.texture
+
+
 def _uniform(shader, kind, name, value):
     """Set a push constant, where the variant uses it (the compiler drops the others: the inside
     region's style without a region, the bricks' without bricks)."""

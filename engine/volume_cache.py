@@ -328,16 +328,19 @@ def cells_texture(entry, visible_intervals=(), label_cells=None):
     return entry.cells_texture
 
 
-def majorant_texture(entry, regions):
+def majorant_texture(entry, regions, extra=None):
     """The path tracer's majorant of each macro cell (modes/cinematic.py cell_majorants of the cells the
     march reads, cells_texture's: call that first) for the traced regions' packed members, as an R32F 3D
     texture: the tracking reads one texel a cell, where a loop over the style's majorant table cost
-    llvmpipe two thirds of a path-traced frame. Made again when the cells or the members change."""
+    llvmpipe two thirds of a path-traced frame. extra: (key, the meshes' majorant a cell) or None. Made
+    again when the cells, the members or the extra change."""
     from ..modes import cinematic
-    key = (entry.cells_texture_key, b"".join(np.asarray(m, np.float32).tobytes() for r in regions for m in r))
+    key = (entry.cells_texture_key, b"".join(np.asarray(m, np.float32).tobytes() for r in regions for m in r),
+           extra[0] if extra is not None else ())
     if entry.majorant_texture is None or entry.majorant_texture_key != key:
         import gpu
-        data = np.ascontiguousarray(cinematic.cell_majorants(entry.cells_data, regions), np.float32)
+        data = np.ascontiguousarray(cinematic.cell_majorants(entry.cells_data, regions,
+                                                             extra[1] if extra is not None else None), np.float32)
         ci, cj, ck = data.shape
         entry.majorant_texture = None
         entry.majorant_texture = gpu.types.GPUTexture((ck, cj, ci), format='R32F',

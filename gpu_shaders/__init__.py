@@ -321,6 +321,8 @@ def _mida_raymarch(defines):
         info.sampler(11 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "prev_normal")
     if "WITH_CELL_MAJORANTS" in defines:   # the path tracer's majorant of each macro cell (volume_cache.majorant_texture)
         info.sampler(15 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "majorant_cells_tex")
+    if "WITH_MESH_MEDIUM" in defines:      # the meshes' extinction over the illumination grid (illumination.MeshMedium)
+        info.sampler(16 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "meshes_tex")
     if "WITH_LABEL_COLOURS" in defines:    # a label map in its colours (modes/labels.py): numbers, colour table
         info.sampler(13 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "label_numbers_tex")
         info.sampler(14 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "label_colours_tex")

@@ -38,14 +38,15 @@ def majorants(table, bins=MAJORANT_BINS):
                      for b in range(bins)])
 
 
-def cell_majorants(cells, regions):
+def cell_majorants(cells, regions, extra=None):
     """float32 (cells' shape): each macro cell's majorant of the traced regions' media, as the path
     tracer reads it (gpu_shaders/modes/cinematic.glsl cinematic_track, majorant_cells_tex): of each
     region, packed as it is for the uniform block (its range, color and majorant members, float32), the
     largest majorant-table entry over the parts of the range the cell's [min, max] meets (0 where its
     hull of visible values misses the cell); the largest of the regions'. cells: the march's
     (volume_cache.cells_data: a cell no style sees holds (+inf, < 0), which meets nothing). The shader's
-    float32 arithmetic, step by step, so that each cell gets the bins the shader's loop gave."""
+    float32 arithmetic, step by step, so that each cell gets the bins the shader's loop gave. extra:
+    a medium's majorant a cell (the scene's meshes, volume/occupancy.py cell_maxima), added."""
     cells = np.asarray(cells, np.float32)
     lo_values, hi_values = cells[..., 0], cells[..., 1]
     mu = np.zeros(cells.shape[:-1], np.float32)
@@ -63,7 +64,7 @@ def cell_majorants(cells, regions):
             for b in range(MAJORANT_BINS):
                 region = np.where((first <= b) & (b <= last), np.maximum(region, table[b]), region)
             mu = np.maximum(mu, np.where(sees, region, np.float32(0.0)))
-    return mu
+    return mu if extra is None else mu + np.asarray(extra, np.float32)
 
 
 def pack(style, data_range):

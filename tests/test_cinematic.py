@@ -5,6 +5,7 @@ intervals, and frames that depend on their frame number alone. Fixed seeds (the 
 a function of pixel, frame and sample), small volumes, no retries."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -121,6 +122,28 @@ def pixels_mean_and_error(values):
     """Mean over pixels and its standard error (pixels of one expectation are independent samples)."""
     values = np.asarray(values, np.float64).ravel()
     return values.mean(), values.std(ddof=1) / math.sqrt(values.size)
+
+
+def two_frame_mean(scene):
+    """The mean of frames 1 and 2 (independent streams), its variance per pixel and channel,
+    E[(A - B)^2] / 4 = var((A + B) / 2), and the two frames."""
+    frames = []
+    for number in (1, 2):
+        scene.frame_set(number)
+        frames.append(helpers.render_frame()[0])
+    return 0.5 * (frames[0] + frames[1]), (frames[0] - frames[1]) ** 2 / 4.0, frames
+
+
+def assert_agrees_with_twin(gpu, gpu_var, ref, ref_error):
+    """The GPU's mean against the twin's: the squared differences sum to their variance (chi-square over
+    all pixels and channels) and each channel's image mean agrees within its confidence interval."""
+    total_var = gpu_var + ref_error ** 2
+    chi = ((gpu - ref) ** 2)[..., :4].sum() / total_var[..., :4].sum()
+    assert 0.7 < chi < 1.35, chi
+    for channel in range(4):
+        mean_diff = (gpu - ref)[..., channel].mean()
+        error = math.sqrt(total_var[..., channel].sum()) / gpu[..., channel].size
+        assert abs(mean_diff) < 4.0 * error, (channel, mean_diff, error)
 
 
 def test_white_furnace(empty_scene, tmp_path):
@@ -243,12 +266,7 @@ def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path):
     sun_direction, sun_energy, world = (-0.4, 0.6, -1.0), 3.0, (0.3, 0.35, 0.4)
     add_sun(sun_direction, sun_energy, color=(1.0, 0.9, 0.8))
     set_world(world)
-    frames = []
-    for number in (1, 2):
-        scene.frame_set(number)
-        frames.append(helpers.render_frame()[0])
-    gpu = 0.5 * (frames[0] + frames[1])
-    gpu_var = (frames[0] - frames[1]) ** 2 / 4.0       # E[(A - B)^2] / 4 = var((A + B) / 2)
+    gpu, gpu_var, frames = two_frame_mean(scene)
 
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view, proj = snapshot.camera_matrices(depsgraph, scene.camera, W, H)
@@ -258,15 +276,8 @@ def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path):
                 (1.0, 0.9, 0.8), sun_energy)
     ref, ref_error = twin.trace(values, index_to_world, style, (0.0, 1.0), view, proj, (W, H), lights=[sun],
                                 world=world, samples=192, seed=11)
-    diff2 = (gpu - ref) ** 2
-    total_var = gpu_var + ref_error ** 2
-    chi = diff2[..., :4].sum() / total_var[..., :4].sum()
-    assert 0.7 < chi < 1.35, chi
+    assert_agrees_with_twin(gpu, gpu_var, ref, ref_error)
     assert ref[..., 3].mean() > 0.3 and ref[..., :3].mean() > 0.05      # the volume covers much of the frame
-    for channel in range(4):
-        mean_diff = (gpu - ref)[..., channel].mean()
-        error = math.sqrt(total_var[..., channel].sum()) / gpu[..., channel].size
-        assert abs(mean_diff) < 4.0 * error, (channel, mean_diff, error)
 
 
 def test_the_region_of_each_collision_decides_its_medium(empty_scene, tmp_path):
@@ -560,12 +571,7 @@ def test_gpu_mean_agrees_with_the_twin_with_the_hybrid_and_soft_lights(empty_sce
     point.data.energy, point.data.shadow_soft_size, point.data.color = 40.0, 0.3, (0.6, 0.8, 1.0)
     bpy.context.scene.collection.objects.link(point)
     point.location = (-1.0, -1.4, 0.2)
-    frames = []
-    for number in (1, 2):
-        scene.frame_set(number)
-        frames.append(helpers.render_frame()[0])
-    gpu = 0.5 * (frames[0] + frames[1])
-    gpu_var = (frames[0] - frames[1]) ** 2 / 4.0
+    gpu, gpu_var, frames = two_frame_mean(scene)
     depsgraph = bpy.context.evaluated_depsgraph_get()
     view, proj = snapshot.camera_matrices(depsgraph, scene.camera, W, H)
     snap = snapshot.take(depsgraph)
@@ -573,15 +579,8 @@ def test_gpu_mean_agrees_with_the_twin_with_the_hybrid_and_soft_lights(empty_sce
     index_to_world = np.array(obj.matrix_world) @ np.diag([0.1, 0.1, 0.1, 1.0])
     ref, ref_error = twin.trace(values, index_to_world, obj.data.mida.outside.to_style(), (0.0, 1.0), view, proj,
                                 (W, H), lights=snap.lights, world=(0.0, 0.0, 0.0), samples=160, seed=12)
-    diff2 = (gpu - ref) ** 2
-    total_var = gpu_var + ref_error ** 2
-    chi = diff2[..., :4].sum() / total_var[..., :4].sum()
-    assert 0.7 < chi < 1.35, chi
+    assert_agrees_with_twin(gpu, gpu_var, ref, ref_error)
     assert ref[..., 3].mean() > 0.3 and ref[..., :3].mean() > 0.05
-    for channel in range(4):
-        mean_diff = (gpu - ref)[..., channel].mean()
-        error = math.sqrt(total_var[..., channel].sum()) / gpu[..., channel].size
-        assert abs(mean_diff) < 4.0 * error, (channel, mean_diff, error)
     # the hybrid changes the picture: the same scene by the phase function alone differs from a frame
     # of it by far more than two frames' noise (each frame's variance is twice the mean's, gpu_var)
     obj.data.mida.outside.surface = 0.0
@@ -589,3 +588,43 @@ def test_gpu_mean_agrees_with_the_twin_with_the_hybrid_and_soft_lights(empty_sce
     phase_only, _ = helpers.render_frame()
     apart = np.sum((phase_only - frames[0])[..., :3] ** 2) / np.sum(4.0 * gpu_var[..., :3])
     assert apart > 2.0, apart           # 3.1 measured; 1 where they agree
+
+
+def test_a_mesh_blocks_the_paths_light(empty_scene, tmp_path):
+    """A slab lit by a sun from above and seen from below, a holdout plane over its half x < 0 inside
+    the volume's box: the scene's meshes absorb the bounces' and shadow rays (WITH_MESH_MEDIUM), so the
+    half under the plane gets next to no light while the other half is lit as without the plane; the
+    GPU's mean agrees with the twin's (its own random numbers, the same mesh medium) pixel by pixel."""
+    import bpy
+    from mida_paint.engine import illumination, snapshot, volume_cache
+    obj, scene = slab_scene(tmp_path, density=3.0, albedo=(0.9, 0.8, 0.7), samples=32, max_bounces=2)
+    helpers.add_camera((0.0, 0.0, -5.0), ortho_scale=0.96)
+    sun_direction, energy = (0.3, 0.1, -1.0), 4.0
+    add_sun(sun_direction, energy)
+    entry = volume_cache.get(snapshot.volume_file(obj.data), obj.data.mida.grid_name)
+    top = (np.array(obj.matrix_world) @ entry.grid.index_to_object @ [0, 0, entry.grid.shape[2] - 0.5, 1])[2]
+    assert top > 0.35                               # the box reaches above the slab (z 0.2): room for the plane
+    bpy.ops.mesh.primitive_plane_add(size=1.6, location=(-0.8, 0.0, 0.3))
+    plane = bpy.context.active_object
+    plane.is_holdout = True                          # opaque, and nothing of it drawn behind the slab
+    gpu, gpu_var, frames = two_frame_mean(scene)
+    plane.hide_render = True
+    open_sky, _ = helpers.render_frame()
+    plane.hide_render = False
+    # pixel x < 0 lies under the plane (the camera looks up: image x is world -x)
+    h, w = gpu.shape[:2]
+    shadowed, lit = gpu[:, w // 2 + 3:, :3], gpu[:, :w // 2 - 3, :3]
+    assert lit.mean() > 0.05 and shadowed.mean() < 0.02 * lit.mean()
+    assert np.abs(lit.mean() - open_sky[:, :w // 2 - 3, :3].mean()) < 0.1 * lit.mean()
+    depsgraph = bpy.context.evaluated_depsgraph_get()
+    view, proj = snapshot.camera_matrices(depsgraph, scene.camera, W, H)
+    index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
+    medium = illumination.traced_mesh_medium(SimpleNamespace(entry=entry, index_to_world=index_to_world),
+                                             snapshot.take(depsgraph).meshes)
+    sun = Light('SUN', (0.0, 0.0, 0.0), tuple(np.asarray(sun_direction) / np.linalg.norm(sun_direction)),
+                (1.0, 1.0, 1.0), energy)
+    ref, ref_error = twin.trace(entry.grid.values, index_to_world, obj.data.mida.outside.to_style(),
+                                (entry.grid.value_min, entry.grid.value_max), view, proj, (W, H), lights=[sun],
+                                samples=96, seed=5, meshes_sigma=medium.sigma)
+    helpers.save_png_if_asked("cinematic_mesh_shadow", gpu)
+    assert_agrees_with_twin(gpu, gpu_var, ref, ref_error)

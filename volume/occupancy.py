@@ -49,3 +49,20 @@ def occupancy(meshes, world_to_texel, grid):
             at = (texels[:, 0], texels[:, 1], texels[:, 2])
             out[at] = np.maximum(out[at], np.float32(opacity))
     return out
+
+
+def cell_maxima(texels, dims, cell_edges, cell_counts):
+    """(cells) float32: the largest value of a grid over the texels nearest the sample positions of each
+    macro cell (volume/macro.py: cell c along an axis holds the clamped positions [c B, (c + 1) B), the
+    outer cells reach to the box faces), where texel q of the grid's m along an axis of n voxels is
+    nearest to the positions p with floor((p + 0.5) m / n) = q (the path tracer's lookup). For a
+    majorant of a grid's medium cell by cell."""
+    out = np.asarray(texels, np.float32)
+    for axis in range(3):
+        m, n, edge, count = out.shape[axis], float(dims[axis]), int(cell_edges[axis]), int(cell_counts[axis])
+        first = np.clip(np.floor((np.arange(count) * edge + 0.5) * m / n), 0, m - 1).astype(np.int64)
+        last = np.clip(np.floor(((np.arange(count) + 1) * edge + 0.5) * m / n), 0, m - 1).astype(np.int64)
+        first[0], last[-1] = 0, m - 1
+        moved = np.moveaxis(out, axis, 0)
+        out = np.moveaxis(np.stack([moved[a:b + 1].max(axis=0) for a, b in zip(first, last)]), 0, axis)
+    return np.ascontiguousarray(out, np.float32)

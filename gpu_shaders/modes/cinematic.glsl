@@ -17,6 +17,8 @@
  * then a bounce drawn the same way, up to the style's maximum. A camera ray whose path collides hides what lies behind the collision (its radiance is
  * composited there, opacity 1, in the finish); one that passes through lets it show, so the mean over
  * samples is the medium's scattered light plus its transmittance times what lies behind.
+ * WITH_MESH_MEDIUM: the scene's meshes absorb the bounces' and shadow rays (cinematic_mesh_sigma); the
+ * camera ray meets them as the march does (their depth layers).
  * Random numbers: a PCG stream per pixel, frame and sample (frame.march.w, frame.sampling.x), so that a
  * frame is the same whoever renders it. The numpy twin is reference/modes/cinematic.py; the style is
  * packed by modes/cinematic.py:
@@ -130,19 +132,37 @@ struct CinematicMedium {
   float inv_w;                   /* 1 / (high - low) of the style's range */
 };
 
-CinematicMedium cinematic_medium(vec3 p, vec3 world)
+#ifdef WITH_MESH_MEDIUM
+/* The scene's meshes' extinction at index position p (engine/illumination.py MeshMedium: their surfaces
+ * over the illumination grid, the texel nearest p): they block the paths' rays as an absorber. */
+float cinematic_mesh_sigma(vec3 p)
+{
+  vec3 m = vec3(textureSize(meshes_tex, 0).zyx);
+  ivec3 q = ivec3(clamp(floor((p + 0.5) * m / frame.dims.xyz), vec3(0.0), m - 1.0));
+  return texelFetch(meshes_tex, q.zyx, 0).r;
+}
+#endif
+
+/* meshes: the scene's meshes absorb there too (not for the camera ray, which meets them rasterised). */
+CinematicMedium cinematic_medium(vec3 p, vec3 world, bool meshes)
 {
   CinematicMedium m = CinematicMedium(0.0, vec3(0.0), 0.0, 0, vec4(0.0), 0.0);
   bool inside = region_inside_at(p, world);
-  if (!region_traced(inside)) {
-    return m;
+  if (region_traced(inside)) {
+    Style s = region_style(inside);
+    float v = sample_volume(p);
+    if (cinematic_visible(s, v)) {
+      vec4 rgba = ramp_at(s, (v - s.range.x) * s.range.z);
+      m = CinematicMedium(s.range.w * rgba.a, rgba.rgb, s.color.z, int(s.color.w), s.params, s.range.z);
+    }
   }
-  Style s = region_style(inside);
-  float v = sample_volume(p);
-  if (cinematic_visible(s, v)) {
-    vec4 rgba = ramp_at(s, (v - s.range.x) * s.range.z);
-    m = CinematicMedium(s.range.w * rgba.a, rgba.rgb, s.color.z, int(s.color.w), s.params, s.range.z);
+#ifdef WITH_MESH_MEDIUM
+  float mesh = meshes ? cinematic_mesh_sigma(p) : 0.0;
+  if (mesh > 0.0) {
+    m.albedo *= m.sigma / (m.sigma + mesh);     /* the scattering share of the collisions there */
+    m.sigma += mesh;
   }
+#endif
   return m;
 }
 
@@ -150,8 +170,8 @@ CinematicMedium cinematic_medium(vec3 p, vec3 world)
  * (empty cells, and the empty block around them, are crossed in one step). Delta tracking (shadow
  * false): stops at the first real collision (true; t and m there). Ratio tracking (shadow true):
  * multiplies T by each tentative collision's null probability (Russian roulette below 0.1). */
-bool cinematic_track(Ray r, inout float t, float t_end, bool shadow, inout float T, out CinematicMedium m,
-                     inout uint rng)
+bool cinematic_track(Ray r, inout float t, float t_end, bool shadow, bool meshes, inout float T,
+                     out CinematicMedium m, inout uint rng)
 {
   int limit = 4 * int(frame.dims.w) + 64;
   float nudge = 1.0e-4 * frame.march.x;     /* into the cell ahead, at a cell boundary */
@@ -166,7 +186,7 @@ bool cinematic_track(Ray r, inout float t, float t_end, bool shadow, inout float
       continue;
     }
     t = t_next;
-    m = cinematic_medium(r.o_i + t * r.d_i, r.origin + t * r.dir);
+    m = cinematic_medium(r.o_i + t * r.d_i, r.origin + t * r.dir, meshes);
     if (shadow) {
       T *= max(1.0 - m.sigma / mu, 0.0);
       if (T < 0.1) {
@@ -207,7 +227,7 @@ float cinematic_transmittance(vec3 world, vec3 dir, float distance, inout uint r
   float t = span.x;
   float T = 1.0;
   CinematicMedium m;
-  cinematic_track(r, t, min(span.y, distance), true, T, m, rng);
+  cinematic_track(r, t, min(span.y, distance), true, true, T, m, rng);
   return T;
 }
 
@@ -371,7 +391,7 @@ float cinematic_trace(inout Composite acc, Ray ray, vec2 full_px)
   float t = span.x;
   float T = 1.0;
   CinematicMedium m;
-  if (!(span.x < span.y) || !cinematic_track(ray, t, span.y, false, T, m, rng)) {
+  if (!(span.x < span.y) || !cinematic_track(ray, t, span.y, false, false, T, m, rng)) {
     return NO_HIT;
   }
   acc.cinematic.hit = true;
@@ -409,7 +429,7 @@ float cinematic_trace(inout Composite acc, Ray ray, vec2 full_px)
     Ray r = cinematic_ray(world, dir);
     span = visible_interval(r);
     t = span.x;
-    if (!cinematic_track(r, t, span.y, false, T, m, rng)) {
+    if (!cinematic_track(r, t, span.y, false, true, T, m, rng)) {
       break;     /* it leaves the medium: the World's light was counted by the estimate above */
     }
     world += t * dir;

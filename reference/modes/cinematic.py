@@ -149,14 +149,24 @@ def scatter(direction, g, rng):
 
 
 class Medium:
-    """The volume in world space, with one majorant for all of it."""
+    """The volume in world space, with one majorant for all of it; meshes_sigma: the scene's meshes'
+    extinction over a grid on the volume's box (engine/illumination.py MeshMedium), which absorbs the
+    bounces' and shadow rays (meshes True), not the camera's: at the texel nearest each point,
+    floor((p + 0.5) m / n) as the shader reads it."""
 
-    def __init__(self, values, index_to_world, s):
+    def __init__(self, values, index_to_world, s, meshes_sigma=None):
         self.values = np.asarray(values, np.float64)
         self.s = s
         self.world_to_index = np.linalg.inv(np.asarray(index_to_world, np.float64))
         self.n = np.array(self.values.shape, np.float64)
         self.mu = s.density * float(s.table[:, 3].max()) if s.inv_w != 0.0 else 0.0
+        self.meshes = None if meshes_sigma is None else np.asarray(meshes_sigma, np.float64)
+        self.mesh_mu = 0.0 if self.meshes is None else float(self.meshes.max())
+
+    def mesh_sigma(self, p):
+        m = np.array(self.meshes.shape)
+        q = np.clip(np.floor((p + 0.5) * m / self.n), 0, m - 1).astype(np.int64)
+        return self.meshes[q[:, 0], q[:, 1], q[:, 2]]
 
     def span(self, origin, direction):
         """(index origin, index direction, t_enter, t_exit) of world rays against the voxel box."""
@@ -165,36 +175,44 @@ class Medium:
         t0, t1 = box_interval(o_i, d_i, -0.5, self.n - 0.5)
         return o_i, d_i, np.maximum(t0, 0.0), t1
 
-    def _track(self, origin, direction, rng, t_max, ratio):
+    def _track(self, origin, direction, rng, t_max, ratio, meshes=True):
         """Tentative collisions at the majorant along world rays up to the box (and t_max): delta
         tracking (ratio False) stops each at its first real collision, ratio tracking weighs each by
         its null probability. (collided, t, albedo, transmittance) per ray."""
         o_i, d_i, t, t1 = self.span(origin, direction)
         if t_max is not None:
             t1 = np.minimum(t1, t_max)
+        meshes = meshes and self.meshes is not None
+        mu = self.mu + (self.mesh_mu if meshes else 0.0)
         m = len(origin)
         hit, albedo, T = np.zeros(m, bool), np.zeros((m, 3)), np.ones(m)
-        active = (t < t1) & (self.mu > 0.0)
+        active = (t < t1) & (mu > 0.0)
         while active.any():
             rows = np.flatnonzero(active)
-            t[rows] -= np.log(1.0 - rng.random(rows.size)) / self.mu
+            t[rows] -= np.log(1.0 - rng.random(rows.size)) / mu
             out = t[rows] >= t1[rows]
             active[rows[out]] = False
             rows = rows[~out]
-            sigma, a = medium(self.s, self.values, o_i[rows] + t[rows, None] * d_i[rows])
+            p = o_i[rows] + t[rows, None] * d_i[rows]
+            sigma, a = medium(self.s, self.values, p)
+            if meshes:
+                mesh = self.mesh_sigma(p)
+                total = sigma + mesh
+                a = a * np.where(total > 0.0, sigma / np.where(total > 0.0, total, 1.0), 0.0)[:, None]
+                sigma = total
             if ratio:
-                T[rows] *= np.maximum(1.0 - sigma / self.mu, 0.0)
+                T[rows] *= np.maximum(1.0 - sigma / mu, 0.0)
                 active[rows[T[rows] <= 1e-6]] = False
                 continue
-            real = rng.random(rows.size) * self.mu < sigma
+            real = rng.random(rows.size) * mu < sigma
             hit[rows[real]] = True
             albedo[rows[real]] = a[real]
             active[rows[real]] = False
         return hit, t, albedo, T
 
-    def collide(self, origin, direction, rng, t_max=None):
+    def collide(self, origin, direction, rng, t_max=None, meshes=True):
         """Delta tracking: (collided, t, albedo) of each ray."""
-        return self._track(origin, direction, rng, t_max, False)[:3]
+        return self._track(origin, direction, rng, t_max, False, meshes)[:3]
 
     def transmittance(self, origin, direction, rng, t_max=None):
         """Ratio tracking."""
@@ -332,7 +350,7 @@ def surface_events(med, world_pos, direction, rng):
 
 
 def trace(values, index_to_world, region_style, data_range, view, proj, full_size, lights=(), world=(0.0, 0.0, 0.0),
-          samples=64, seed=0, rect=None):
+          samples=64, seed=0, rect=None, meshes_sigma=None):
     """Monte Carlo estimate of the premultiplied RGBA of each pixel of rect (default: the whole frame)
     lit by lights (reference.style.Light) and world (a colour, or a reference.environment map (h, w, 3)),
     over `samples` independent paths, without what lies behind (composite it under: C + (1 - A) B),
@@ -340,14 +358,14 @@ def trace(values, index_to_world, region_style, data_range, view, proj, full_siz
     from ..mida import pixel_rays
     rng = np.random.default_rng(seed)
     s = style(region_style, data_range)
-    med = Medium(values, index_to_world, s)
+    med = Medium(values, index_to_world, s, meshes_sigma)
     rect = rect or (0, 0, *full_size)
     ndc_to_world = np.linalg.inv(np.asarray(proj, np.float64) @ np.asarray(view, np.float64))
     origin, direction, seg_len, _, _ = pixel_rays(ndc_to_world, full_size, rect)
     h, w = origin.shape[:2]
     origin = np.repeat(origin.reshape(-1, 3), samples, axis=0)
     direction = np.repeat(direction.reshape(-1, 3), samples, axis=0)
-    hit, t, albedo = med.collide(origin, direction, rng, np.repeat(seg_len.ravel(), samples))
+    hit, t, albedo = med.collide(origin, direction, rng, np.repeat(seg_len.ravel(), samples), meshes=False)
     radiance = np.zeros((len(origin), 3))
     rows = np.flatnonzero(hit)
     pos, d, beta = origin[rows] + t[rows, None] * direction[rows], direction[rows], np.ones((rows.size, 3))
