@@ -49,3 +49,31 @@ def test_no_mesh_and_a_mesh_outside_the_grid_mark_nothing():
     assert not occupancy.occupancy([], np.eye(4), GRID).any()
     far = np.array([[[40.0, 40.0, 40.0], [50.0, 40.0, 40.0], [40.0, 50.0, 40.0]]])
     assert not occupancy.occupancy([(far, 1.0)], np.eye(4), GRID).any()
+
+
+def test_cell_maxima_hold_the_largest_texel_any_position_of_the_cell_reads():
+    """Each macro cell's maximum (the path tracer's mesh majorant) bounds the grid at the texel nearest
+    every position of the cell, floor((p + 0.5) m / n), the outer cells reaching to the box faces; and
+    it is that of some such texel (no looser than the cell's own texels)."""
+    rng = np.random.default_rng(2)
+    dims, edges = np.array([37, 20, 29]), np.array([8, 4, 8])
+    counts = -(-dims // edges)
+    texels = (rng.random((13, 9, 11)) ** 8).astype(np.float32)
+    maxima = occupancy.cell_maxima(texels, dims, edges, counts)
+    assert maxima.shape == tuple(counts)
+    m = np.array(texels.shape)
+    p = rng.uniform(-0.5, dims - 0.5, (20000, 3))
+    cell = np.minimum(np.clip(p, 0, dims - 1) // edges, counts - 1).astype(int)
+    q = np.clip(np.floor((p + 0.5) * m / dims), 0, m - 1).astype(int)
+    read = texels[q[:, 0], q[:, 1], q[:, 2]]
+    assert np.all(read <= maxima[cell[:, 0], cell[:, 1], cell[:, 2]])
+    # and no looser: along each axis the texels a cell's positions read, found on a fine line of them
+    reach = []
+    for axis in range(3):
+        line = np.arange(-0.5, dims[axis] - 0.5, 1e-3)
+        c = np.minimum(np.clip(line, 0, dims[axis] - 1) // edges[axis], counts[axis] - 1).astype(int)
+        t = np.clip(np.floor((line + 0.5) * m[axis] / dims[axis]), 0, m[axis] - 1).astype(int)
+        reach.append([np.unique(t[c == k]) for k in range(counts[axis])])
+    for c in np.ndindex(*counts):
+        block = texels[np.ix_(reach[0][c[0]], reach[1][c[1]], reach[2][c[2]])]
+        assert maxima[c] == block.max(), c
