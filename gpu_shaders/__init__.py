@@ -256,12 +256,12 @@ def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=Fals
 def cutter_defines(cutters, with_events, with_caps=False):
     """The ray march defines of a volume's cutters (cutters.glsl): WITH_CUTTERS where it has any (their
     intervals clip the rays), CUTTER_EVENTS where the march must stop at some (holes, INSIDE cutters),
-    else CUTTER_CAPS where some caps (drawn where the kept part begins, or as events where the march has
-    others); none without cutters, so that variant's code stays as it was."""
+    CUTTER_CAPS where some caps (events among the others, else drawn where the kept part begins); none
+    without cutters, so that variant's code stays as it was."""
     if not cutters:
         return {}
-    more = {"CUTTER_EVENTS": ""} if with_events else ({"CUTTER_CAPS": ""} if with_caps else {})
-    return {"WITH_CUTTERS": "", **more}
+    return {"WITH_CUTTERS": "", **({"CUTTER_EVENTS": ""} if with_events else {}),
+            **({"CUTTER_CAPS": ""} if with_caps else {})}
 
 
 def cut_normal_defines(shaded, cut_normals):

@@ -5,10 +5,11 @@
  * outside style has a ramp, the same inside, 0).
  * A ray meets each shape in one interval [a, b) of t, in closed form. The HIDE cutters that keep one
  * interval (planes, inverted shapes) clip the ray's visible interval (visible_interval: every ray the
- * march or a tracing mode follows); with CUTTER_EVENTS the others' holes, the INSIDE cutters' ends and
- * the caps are events of the march, between which the region and the kept part stay as they are.
- * CUTTER_CAPS alone (the caps of cutters that keep one interval, and no other event): the kept part
- * begins on the cap, so the march draws it before its first sample (cut_start_cap). */
+ * march or a tracing mode follows); with CUTTER_EVENTS the others' holes and the INSIDE cutters' ends
+ * are events of the march, between which the region and the kept part stay as they are, and with
+ * CUTTER_CAPS (some cutter caps) the caps too. CUTTER_CAPS alone (the caps of cutters that keep one
+ * interval, and no other event): the kept part begins on the cap, so the march draws it before its
+ * first sample (cut_start_cap). Each is compiled in only where needed: llvmpipe pays for the code. */
 
 #if defined(CUTTER_CAPS) && (defined(WITH_SURFACE) || defined(WITH_MESHES) || defined(WITH_SLICES))
 #define CUTTER_EVENTS      /* caps among the march's other events: in their order */
@@ -383,7 +384,12 @@ void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
   visible.x = cut_resume(r, visible.x);
   cut.t_at = visible.x;
   cut.force = cut_force(r, visible.x);
+#ifdef CUTTER_CAPS
   cut.t_cap = cut_next_cap(r, r.t_enter, false, cut.cap_cutter);
+#else
+  cut.t_cap = NO_HIT;
+  cut.cap_cutter = -1;
+#endif
   cut.t_next = min(cut.t_cap, cut_next(r, visible.x, cut.t_end));
 }
 
@@ -393,13 +399,16 @@ void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
 bool cut_event(inout Cuts cut, Ray r, inout int k, float jit, float step_len)
 {
   float t = cut.t_next;
+#ifdef CUTTER_CAPS
   if (t == cut.t_cap) {
     if (cap_shows(r, t, cut.cap_cutter, cut.cap_inside, cut.cap_value)) {
       return true;
     }
     cut.t_cap = cut_next_cap(r, t, true, cut.cap_cutter);
   }
-  else {
+  else
+#endif
+  {
     float resume = cut_resume(r, t);
     if (resume > t) {
       k = max(k, int(ceil((resume - r.t_enter) / step_len - jit)));

@@ -207,7 +207,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     break;
 #endif
   }
-#ifdef CUTTER_EVENTS
+#if defined(CUTTER_EVENTS) && defined(CUTTER_CAPS)
   if (capped) {
     draw_cap_at(acc, ray, cut.t_cap, cut.cap_cutter, cut.cap_inside, cut.cap_value);
   }

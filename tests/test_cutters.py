@@ -358,7 +358,7 @@ def test_no_cutter_adds_no_define_and_an_interval_cutter_adds_no_events(empty_sc
         vol.draw.cutters = (plane, events)
         assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": ""}
         vol.draw.cutters = (cutters.Cutter("PLANE", np.eye(4), cap="GREY"), events)
-        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": ""}
+        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": "", "CUTTER_CAPS": ""}
     vol.draw.cutters = (plane, cutters.Cutter("PLANE", np.eye(4), cap="GREY"))
     assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_CAPS": ""}
 
