@@ -122,6 +122,7 @@ class Bench:
         br.set_style(self.obj.data, "dvr", *args.range)
         # bench_render's dvr style is the MIDA mode with gamma -1 (VTK's transfer function), not the 'dvr' mode
         self.plain_mode = self.obj.data.mida.outside.mode
+        self.plain_inside = self.obj.data.mida.inside.mode
         from mida_paint.engine import volume_cache
         from mida_paint.operators import cli, label_ops
         from mida_paint.segmentation import label_io
@@ -171,8 +172,11 @@ class Bench:
             m.outside.range_low, m.outside.range_high = low, self.args.range[1]
             m.outside.iso_value = low
             m.outside.shade = "iso" in spec
-        if labels and m.inside.mode != "labels":
-            m.inside.mode = "labels"
+        # the inside style as the plain frame has it outside the label configurations: a Label Colours
+        # style left inside (though no region holds it) made the cutters' frames 3.5x slower
+        inside = "labels" if labels else self.plain_inside
+        if m.inside.mode != inside:
+            m.inside.mode = inside
         shade = spec.get("shade", True)
         if m.inside.shade != shade:
             m.inside.shade = shade
