@@ -44,11 +44,22 @@ class ResolvedVolume:
     bricks: object = None     # volume.bricks.BrickPlan: the textures the voxels are uploaded as
     label_colours: object = None   # volume_cache.LabelColours where a style draws the labels in their colours
     mesh_medium: object = None     # illumination.MeshMedium where a region traces the ray and meshes cast
+    inside_possible: bool = True   # an inside region can exist (an envelope, the labels, an INSIDE cutter,
+                                   # the 2D envelope): else the march compiles the outside style alone
+
+    @property
+    def march_styles(self):
+        """(outside, inside) as the march draws them: without an inside region the inside style is the
+        outside's, so that nothing of a style no sample can take is compiled in or seen in the cells
+        (llvmpipe pays for the code; a shaded inside style cost a cut frame 0.2x of plain DVR)."""
+        return (self.outside, self.inside if self.inside_possible else self.outside)
 
 
 def resolve(snapshot, report_error, with_gpu=True):
     """Load (or find cached) voxels for each volume; volumes that fail are reported and skipped."""
     resolved = []
+    screen = getattr(snapshot, "screen", None)
+    screen_strokes = screen is not None and len(screen.strokes) > 0
     for draw in snapshot.volumes:
         entry = volume_cache.get(draw.path, draw.grid_name, with_gpu_buffer=with_gpu)
         if entry.error:
@@ -66,8 +77,10 @@ def resolve(snapshot, report_error, with_gpu=True):
             if labels.error:
                 report_error(draw.name, labels.error)      # drawn without the labels' region
                 labels = None
+        possible = draw.envelope is not None or labels is not None or screen_strokes or \
+            any(c.action == "INSIDE" for c in getattr(draw, "cutters", ()))
         colours = None
-        if any(modes.of_style(style).draws_labels for style in (outside, inside)):
+        if any(modes.of_style(style).draws_labels for style in ((outside, inside) if possible else (outside,))):
             colours = volume_cache.label_colours(entry, getattr(draw, "label_table", ()))
             if isinstance(colours, str):
                 report_error(draw.name, colours)      # drawn without the labels' colours
@@ -77,7 +90,8 @@ def resolve(snapshot, report_error, with_gpu=True):
         if notes:
             status.set_note(draw.name, " ".join(notes))
         resolved.append(ResolvedVolume(draw, entry, draw.object_matrix @ entry.grid.index_to_object,
-                                       outside, inside, labels, plan, label_colours=colours))
+                                       outside, inside, labels, plan, label_colours=colours,
+                                       inside_possible=bool(possible)))
     return resolved
 
 
@@ -243,12 +257,12 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
     # samples only where some style sees something; the envelope's crossings (and so its surface)
     # are searched along the whole ray independently of this box
     if box is None:
-        box = visible_box(vol.entry, dims, (vol.outside, vol.inside), label_cells(vol))
+        box = visible_box(vol.entry, dims, vol.march_styles, label_cells(vol))
     world_to_camera, screen, screen_color, screen_flags, strokes = screen_uniforms(
         snapshot.screen, view.camera_view_proj, snapshot.frame_aspect, last_pass)
     x, y, _, _ = view.rect
     return gpu_shaders.pack_block(_LAYOUT, dict(
-        **_region_members("outside", vol.outside, data_range), **_region_members("inside", vol.inside, data_range),
+        **_region_members("outside", vol.outside, data_range), **_region_members("inside", vol.march_styles[1], data_range),
         ndc_to_world=ndc_to_world, world_to_index=world_to_index, world_to_camera=world_to_camera,
         view_z_row=view.view[2], dims=[*dims, max_steps],
         march=[step, exponent, 1.0 if snapshot.use_jitter else 0.0, float(snapshot.frame)],
@@ -317,7 +331,7 @@ def _cutter_members(vol):
 def region_cut(vol):
     """Whether the envelopes' surfaces are cuts whose normals shade (reference/cut_normals.py): the
     volume's envelope_consistent_normals, and its regions drawn differently."""
-    return bool(getattr(vol.draw, "consistent_normals", True)) and cut_normals.styles_cut(vol.outside, vol.inside)
+    return bool(getattr(vol.draw, "consistent_normals", True)) and cut_normals.styles_cut(*vol.march_styles)
 
 
 def cut_normal_member(vol, with_envelope):
@@ -333,7 +347,7 @@ def cut_normal_defines(vol, defines):
     if vol is None:
         return {}
     shaded = "WITH_SHADING" in defines and any(
-        modes.of_style(s).shading is not None and modes.of_style(s).shading.shaded(s) for s in (vol.outside, vol.inside))
+        modes.of_style(s).shading is not None and modes.of_style(s).shading.shaded(s) for s in vol.march_styles)
     cut = region_cut(vol)
     cuts = (cut and ("WITH_ENVELOPE" in defines or "WITH_SCREEN" in defines)) or any(
         cut_normals.cutter_counts(c, cut) for c in tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS])
@@ -386,9 +400,9 @@ def march_defines(vol, baked):
     if vol is None:
         return gpu_shaders.raymarch_defines()
     return cutter_defines(vol) | labels_deferred(vol, baked) | gpu_shaders.raymarch_defines(
-                                        vol.outside.mode, vol.inside.mode, with_envelope=baked is not None,
+                                        vol.march_styles[0].mode, vol.march_styles[1].mode, with_envelope=baked is not None,
                                         with_surface=baked is not None and vol.draw.envelope.opacity > 0.0,
-                                        features=modes.features((vol.outside, vol.inside)),
+                                        features=modes.features(vol.march_styles),
                                         with_labels=baked is None and vol.labels is not None,
                                         bricks=vol.bricks.count if vol.bricks is not None else 1,
                                         opacity_exponent=march_parameters(vol.index_to_world, vol.draw.sample_rate)[1],
@@ -399,7 +413,7 @@ def traced_members(vol):
     """(range, color, majorant) of each region whose mode traces the ray, as the uniform block holds them."""
     data_range = (vol.entry.grid.value_min, vol.entry.grid.value_max)
     found = []
-    for region, style in (("outside", vol.outside), ("inside", vol.inside)):
+    for region, style in zip(("outside", "inside"), vol.march_styles):
         if modes.of_style(style).traces_ray:
             packed = modes.pack_region(region, style, data_range)
             found.append(tuple(np.asarray(packed[f"{region}_{name}"], np.float32).ravel()
@@ -422,7 +436,7 @@ def gradient_per_sample(vol, defines):
     """Whether a pass reads the gradient at every sample (a shading style, the 2D TF) of one texture
     (a bricked volume's brick edges would need a gradient texture a brick; it computes the gradient)."""
     return vol is not None and "BRICKS" not in defines and \
-        ("WITH_SHADING" in defines or any(modes.of_style(s).lut2d for s in (vol.outside, vol.inside)))
+        ("WITH_SHADING" in defines or any(modes.of_style(s).lut2d for s in vol.march_styles))
 
 
 def _depth_order(resolved, view):
@@ -548,7 +562,7 @@ class FrameRenderer:
         for vol in resolve(snapshot, report_error):
             if self._upload(vol, snapshot.texture_format, textures, report_error):
                 resolved.append(vol)
-        boxes = {id(vol): visible_box(vol.entry, np.array(vol.entry.grid.shape, float), (vol.outside, vol.inside),
+        boxes = {id(vol): visible_box(vol.entry, np.array(vol.entry.grid.shape, float), vol.march_styles,
                                       label_cells(vol))
                  for vol in resolved}
         held = [(resolved, boxes, textures)]
@@ -643,7 +657,7 @@ class FrameRenderer:
             if gradient_per_sample(vol, defines) and \
                     volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
                 defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six
-            traced = vol is not None and any(modes.of_style(s).traces_ray for s in (vol.outside, vol.inside))
+            traced = vol is not None and any(modes.of_style(s).traces_ray for s in vol.march_styles)
             if world is not None and traced:
                 defines["WITH_WORLD_TEXTURE"] = ""      # the World's environment lights the path tracer
             if traced:
@@ -656,7 +670,7 @@ class FrameRenderer:
             box = None
             if vol is not None:
                 brick_textures = volume_textures[id(vol)]
-                cells = volume_cache.cells_texture(vol.entry, visible_intervals((vol.outside, vol.inside)),
+                cells = volume_cache.cells_texture(vol.entry, visible_intervals(vol.march_styles),
                                                    label_cells(vol))
                 box = boxes[id(vol)]
             else:

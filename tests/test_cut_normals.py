@@ -263,7 +263,7 @@ def test_the_define_only_where_a_shaded_style_meets_a_cut(empty_scene, tmp_path)
     hide = cutters.Cutter("SPHERE", np.eye(4))
 
     def vol(outside, inside, consistent=True, found=()):
-        return SimpleNamespace(outside=outside, inside=inside,
+        return SimpleNamespace(outside=outside, inside=inside, march_styles=(outside, inside),
                                draw=SimpleNamespace(consistent_normals=consistent, cutters=found))
     envelope = {"WITH_SHADING": "", "WITH_ENVELOPE": ""}
     assert frame.cut_normal_defines(vol(shaded, carved), envelope) == {"WITH_CUT_NORMALS": ""}
