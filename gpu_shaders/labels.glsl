@@ -15,15 +15,26 @@ bool label_bit(ivec3 v)
   return ((bits >> uint(v.z % LABEL_BITS)) & 1u) != 0u;
 }
 
-/* The mask's trilinear interpolation at p (march_common.glsl voxel_cell) > 0.5. */
+/* The mask's trilinear interpolation at p (march_common.glsl voxel_cell) > 0.5: the corners in the
+ * order c = 4 di + 2 dj + dk, their weights summed as corner_weight gives them; the two corners along
+ * k of a column share a texel but where k crosses a texel boundary (one fetch a column, not two). */
 bool label_at(vec3 p)
 {
   ivec3 lo, hi;
   vec3 f;
   voxel_cell(p, lo, hi, f);
+  int t_lo = lo.z / LABEL_BITS;
+  int t_hi = hi.z / LABEL_BITS;
+  uint s_lo = uint(lo.z % LABEL_BITS);
+  uint s_hi = uint(hi.z % LABEL_BITS);
   float sum = 0.0;
-  for (int c = 0; c < 8; c++) {
-    sum += label_bit(corner_voxel(lo, hi, c)) ? corner_weight(f, c) : 0.0;
+  for (int column = 0; column < 4; column++) {
+    int c = 2 * column;                         /* its corners c (k low) and c + 1 (k high) */
+    ivec3 v = corner_voxel(lo, hi, c);
+    uint low = uint(texelFetch(label_tex, ivec3(t_lo, v.y, v.x), 0).r);
+    uint high = t_hi == t_lo ? low : uint(texelFetch(label_tex, ivec3(t_hi, v.y, v.x), 0).r);
+    sum += ((low >> s_lo) & 1u) != 0u ? corner_weight(f, c) : 0.0;
+    sum += ((high >> s_hi) & 1u) != 0u ? corner_weight(f, c + 1) : 0.0;
   }
   return sum > 0.5;
 }
