@@ -50,7 +50,7 @@ bool region_inside(vec3 p)
 #endif
 
 #ifdef WITH_LABEL_COLOURS
-/* The label map's extinction per world unit at p (modes/labels.glsl label_number, label_colour). */
+/* The label map's extinction per world unit at p (as modes/labels.glsl corner_numbers, label_colour read it). */
 float label_sigma(vec3 p, float inv_edge)
 {
   ivec3 v = ivec3(floor(clamp(p, vec3(0.0), volume_size() - 1.0) + 0.5));

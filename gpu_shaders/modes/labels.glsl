@@ -50,11 +50,21 @@ bool labels_visible(Style s, float v)
   return true;
 }
 
-/* The label number of voxel v (0 none). */
-int label_number(ivec3 v)
+/* The label numbers of a cell's 8 corners (march_common.glsl voxel_cell, corner c = 4 di + 2 dj + dk):
+ * one texel a column of two k corners where they share it (the map holds LABEL_NUMBERS along k). */
+void corner_numbers(ivec3 lo, ivec3 hi, out int held[8])
 {
-  uint texel = uint(texelFetch(label_numbers_tex, ivec3(v.z / LABEL_NUMBERS, v.y, v.x), 0).r);
-  return int((texel >> uint(8 * (v.z % LABEL_NUMBERS))) & 255u);
+  int t_lo = lo.z / LABEL_NUMBERS;
+  int t_hi = hi.z / LABEL_NUMBERS;
+  uint s_lo = uint(8 * (lo.z % LABEL_NUMBERS));
+  uint s_hi = uint(8 * (hi.z % LABEL_NUMBERS));
+  for (int column = 0; column < 4; column++) {
+    ivec3 v = corner_voxel(lo, hi, 2 * column);
+    uint low = uint(texelFetch(label_numbers_tex, ivec3(t_lo, v.y, v.x), 0).r);
+    uint high = t_hi == t_lo ? low : uint(texelFetch(label_numbers_tex, ivec3(t_hi, v.y, v.x), 0).r);
+    held[2 * column] = int((low >> s_lo) & 255u);
+    held[2 * column + 1] = int((high >> s_hi) & 255u);
+  }
 }
 
 vec4 label_colour(int number)
@@ -71,10 +81,10 @@ int labels_pick(vec3 p)
   vec3 f;
   voxel_cell(p, lo, hi, f);
   int held[8];
+  corner_numbers(lo, hi, held);
   float w[8];
   float total = 0.0;
   for (int c = 0; c < 8; c++) {
-    held[c] = label_number(corner_voxel(lo, hi, c));
     w[c] = held[c] > 0 && label_colour(held[c]).a > 0.0 ? corner_weight(f, c) : 0.0;
     total += w[c];
   }
@@ -102,9 +112,11 @@ float label_indicator(vec3 p, int number)
   ivec3 lo, hi;
   vec3 f;
   voxel_cell(p, lo, hi, f);
+  int held[8];
+  corner_numbers(lo, hi, held);
   float sum = 0.0;
   for (int c = 0; c < 8; c++) {
-    sum += label_number(corner_voxel(lo, hi, c)) == number ? corner_weight(f, c) : 0.0;
+    sum += held[c] == number ? corner_weight(f, c) : 0.0;
   }
   return sum;
 }
