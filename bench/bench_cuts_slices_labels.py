@@ -492,22 +492,24 @@ def breakdown_report(args, frames, cpu, source, command):
         L.append(f"| {LABEL[config]} | {ms(r['engine_median_s'])} | {r['ratio_paired']:.2f}x "
                  f"({r['paired_quartiles'][0]:.2f}-{r['paired_quartiles'][1]:.2f}) |")
     f = {c: r["ratio_paired"] for c, r in frames.items()}
-    if all(k in f for k in ("cut", "cut_bare", "plane_only", "plane_bare", "box_bare", "labels", "iso_skin")):
+    if all(k in f for k in ("cut", "cut_bare", "cut_no_normal", "plane_only", "plane_bare", "box_only", "box_bare",
+                            "labels", "labels_unshaded", "iso_skin")):
         L += br.bullets("Reading", [
-            f"The plane alone, without its cap, costs {f['plane_bare']:.2f}x (it hides a third of the box); "
-            f"with the grey cap {f['plane_only']:.2f}x: the cap is most of the plane's cost.",
-            f"The box alone costs {f['box_bare']:.2f}x without a cap: hiding a box leaves a ray two "
-            f"intervals (before and after the box), and that path costs about as much as the cap does. The "
-            f"cut-geometry normals cost nothing measurable ({f['cut']:.2f}x with, {f['cut_no_normal']:.2f}x "
-            f"without); without caps the pair is {f['cut_bare']:.2f}x.",
-            f"The labels mode costs {f['labels']:.2f}x ({f['labels_unshaded']:.2f}x unshaded), where an "
-            f"isosurface of the same silhouette (the skin at 500, the rays stopping there too) costs "
-            f"{f['iso_skin']:.2f}x: the time goes to the labels mode's own per-sample work (its macro cells are "
-            "those near a shown label: the whole body and a rim of air, where the DVR's hold only the bone; and "
-            "each sample there picks its label from its 8 voxels' numbers: 8 texel fetches and an 8 x 8 "
-            "weight loop, gpu_shaders/modes/labels.glsl labels_pick), not to the opaque body it draws.",
-            "Shader internals are not profiled here (llvmpipe gives no per-line GPU profile); the renderer is "
-            "left as it is (others own it)."])
+            f"The plane alone costs {f['plane_bare']:.2f}x without its cap (it hides a third of the box), "
+            f"{f['plane_only']:.2f}x with the grey cap (drawn where the kept part begins, before the march's "
+            "first sample).",
+            f"The box alone costs {f['box_bare']:.2f}x without a cap (a ray through it has two intervals: the "
+            f"march's events jump the hole), {f['box_only']:.2f}x with its cap (an event where the hole ends, "
+            f"drawn after the loop). The pair: {f['cut_bare']:.2f}x bare, {f['cut']:.2f}x with caps.",
+            f"The cut-geometry normals: {f['cut']:.2f}x with, {f['cut_no_normal']:.2f}x without; they are "
+            "compiled in only where a style shades (this DVR style does not).",
+            f"The labels mode costs {f['labels']:.2f}x ({f['labels_unshaded']:.2f}x unshaded), an isosurface "
+            f"of the same silhouette (the skin at 500, the rays stopping there too) {f['iso_skin']:.2f}x. With "
+            "every shown label opaque the label is picked and shaded once a ray, after the march "
+            "(LABELS_OPAQUE); what remains is the union mask's lookup (4 to 8 texel fetches) at each sample of "
+            "the cells straddling the labels' boundary, and the surface's bisection and gradient once a ray.",
+            "Shader internals are not profiled here (llvmpipe gives no per-line GPU profile): each of these was "
+            "found by switching a part off in a variant and timing it."])
     return "\n".join(L) + "\n"
 
 
