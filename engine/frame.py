@@ -657,6 +657,10 @@ class FrameRenderer:
             if gradient_per_sample(vol, defines) and \
                     volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
                 defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six
+            if "WITH_LABELS" in defines and "BRICKS" not in defines and \
+                    volume_cache.label_mask_texture(vol.labels) is not None:
+                defines["LABEL_FILTERED"] = ""      # the labels' mask filtered by the texture unit (2 B a voxel:
+                #                                     not for a volume large enough to be bricked)
             traced = vol is not None and any(modes.of_style(s).traces_ray for s in vol.march_styles)
             if world is not None and traced:
                 defines["WITH_WORLD_TEXTURE"] = ""      # the World's environment lights the path tracer
@@ -827,6 +831,8 @@ class FrameRenderer:
         shader.uniform_sampler("cells_tex", cells)
         if "WITH_LABELS" in defines:
             label_tex, label_cells = volume_cache.label_textures(vol.labels)
+            if "LABEL_FILTERED" in defines:
+                label_tex = volume_cache.label_mask_texture(vol.labels)
             shader.uniform_sampler("label_tex", label_tex)
             shader.uniform_sampler("label_cells_tex", label_cells)
         else:

@@ -359,6 +359,7 @@ class LabelRegion:
     texture: object = None                          # R32F 3D texture of the mask (label_bits.pack)
     cells_texture: object = None
     opaque_tables: dict = field(default_factory=dict)   # (map, colour table) -> labels_opaque_region's answer
+    mask_texture: object = None                     # R16F, a voxel a texel (label_mask_texture); False: refused
 
 
 _label_regions = {}
@@ -411,6 +412,36 @@ def label_textures(region):
                                                     data=gpu.types.Buffer('FLOAT', region.cells.size,
                                                                           region.cells.ravel()))
     return region.texture, region.cells_texture
+
+
+LABEL_MASK_TEXEL_BYTES = 2        # label_mask_texture's R16F
+
+
+def label_mask_texture(region):
+    """The region's mask unpacked to 0 or 1 a voxel, an R16F 3D texture the march filters in one fetch a
+    sample (gpu_shaders/label_unpack.comp from label_textures' packed bits: no full-size staging);
+    None where it would exceed the largest texture or the GPU refuses it (the march then interpolates
+    the packed bits by hand). Needs a GPU context."""
+    if region.mask_texture is None:
+        ni, nj, nk = region.mask.shape
+        region.mask_texture = False
+        if ni * nj * nk * LABEL_MASK_TEXEL_BYTES <= _limits["texture_bytes"]:
+            import gpu
+            from .. import gpu_shaders
+            bits, _ = label_textures(region)
+            try:
+                tex = gpu.types.GPUTexture((nk, nj, ni), format='R16F')
+            except Exception:      # the gpu module raises a bare Exception when it cannot allocate
+                return None
+            shader = gpu_shaders.get("label_unpack")
+            shader.bind()
+            shader.uniform_sampler("bits_tex", bits)
+            shader.image("mask_img", tex)
+            shader.uniform_int("grid", (ni, nj, nk, 0))
+            gx, gy, gz = gpu_shaders.GRADIENT_GROUP
+            gpu.compute.dispatch(shader, -(-nk // gx), -(-nj // gy), -(-ni // gz))
+            region.mask_texture = tex
+    return region.mask_texture or None
 
 
 @dataclass

@@ -453,6 +453,17 @@ def _gradient(defines):
     return _create(info, defines)
 
 
+def _label_unpack(defines):
+    """The labels' union mask unpacked to one R16F texel a voxel (label_unpack.comp), for label_at's filter."""
+    info = _info()
+    info.image(0, "R16F", "FLOAT_3D", "mask_img", qualifiers={"WRITE"})
+    info.sampler(0, "FLOAT_3D", "bits_tex")
+    info.push_constant("IVEC4", "grid")            # the voxels along i, j, k
+    info.local_group_size(*GRADIENT_GROUP)
+    info.compute_source(source("label_unpack.comp"))
+    return _create(info, defines)
+
+
 def _illumination_sweep(defines):
     """One slice of a light's transmittance (illumination_sweep.comp)."""
     info = _info()
@@ -494,7 +505,7 @@ _SHADERS = {
     "field_add": (_field_add, {"ENTRY_TEXELS": "4"}),
     "field_add_flatten": (_field_add, {"FLATTEN": "", "ENTRY_TEXELS": "6"}),
     "field_planes": (_field_planes, {}), "field_cells": (_field_cells, {}),
-    "gradient": (_gradient, {}),
+    "gradient": (_gradient, {}), "label_unpack": (_label_unpack, {}),
     "illumination_extinction": (_illumination_extinction, {}), "illumination_sweep": (_illumination_sweep, {}),
     "illumination_ao_first": (_illumination_ao, {"AO_FIRST": ""}), "illumination_ao": (_illumination_ao, {}),
     "illumination_ao_last": (_illumination_ao, {"AO_LAST": ""}),

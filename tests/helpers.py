@@ -96,6 +96,17 @@ def render_frame():
     return cap.frames[-1]
 
 
+def render_frame_with(grab):
+    """render_frame with grab(color, depth) called in the engine's GPU context after the frame (a hook
+    that reads the engine's textures back)."""
+    from mida_paint.engine import render_engine
+    render_engine.CAPTURE_HOOKS.append(grab)
+    try:
+        return render_frame()
+    finally:
+        render_engine.CAPTURE_HOOKS.remove(grab)
+
+
 def reference_frame(obj, scene, frame=None, with_overlay=True, **extra):
     """The numpy reference render of one volume object through the scene camera,
     with its envelope (numpy bake), the scene's 2D envelope and the brush preview; extra: more of

@@ -174,11 +174,7 @@ def test_gpu_bake_equals_numpy_field_and_adds_incrementally(empty_scene, tmp_pat
     # moving an element is not an addition: full rebake
     mb.elements[0].co.x += 0.1
     mb.update_tag()
-    render_engine.CAPTURE_HOOKS.append(grab)
-    try:
-        helpers.render_frame()
-    finally:
-        render_engine.CAPTURE_HOOKS.remove(grab)
+    helpers.render_frame_with(grab)
     assert read["full"] == 1
 
 

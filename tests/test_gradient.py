@@ -15,7 +15,7 @@ from test_envelope_render import read_3d_texture
 from test_gpu_vs_reference import assert_close, smooth_random
 
 from mida_paint import modes
-from mida_paint.engine import render_engine, volume_cache
+from mida_paint.engine import volume_cache
 from mida_paint.reference import shading
 from mida_paint.reference.style import RegionStyle
 from mida_paint.volume.sampling import trilinear
@@ -69,11 +69,7 @@ def captured_gradient():
         read["values"] = entry.grid.values
         read["texels"] = None if tex is None else \
             np.stack([read_3d_texture(tex, entry.grid.shape, "RGBA16F", c) for c in range(4)], -1)
-    render_engine.CAPTURE_HOOKS.append(grab)
-    try:
-        frame, _ = helpers.render_frame()
-    finally:
-        render_engine.CAPTURE_HOOKS.remove(grab)
+    frame, _ = helpers.render_frame_with(grab)
     return frame, read["values"], read["texels"]
 
 

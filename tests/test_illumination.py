@@ -17,7 +17,7 @@ from test_gpu_vs_reference import smooth_random
 from test_shading import add_light
 
 from mida_paint import modes
-from mida_paint.engine import illumination, render_engine, snapshot, volume_cache
+from mida_paint.engine import illumination, snapshot, volume_cache
 from mida_paint.envelope import field
 from mida_paint.reference import illumination as twin, mida
 from mida_paint.reference.style import Light, RegionStyle
@@ -36,11 +36,7 @@ def captured_illumination(obj):
         read["extinction"] = np.stack([read_3d_texture(found.extinction, found.grid, "RG32F", c)
                                        for c in range(2)], -1)
         read["builds"] = found.builds
-    render_engine.CAPTURE_HOOKS.append(grab)
-    try:
-        frame, _ = helpers.render_frame()
-    finally:
-        render_engine.CAPTURE_HOOKS.remove(grab)
+    frame, _ = helpers.render_frame_with(grab)
     return frame, read
 
 

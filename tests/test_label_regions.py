@@ -110,6 +110,28 @@ def test_a_mask_over_several_packed_texels_against_the_reference(empty_scene, tm
     assert redness.max() > 0.3                   # the inside style draws the label
 
 
+def test_the_filtered_mask_holds_the_mask_and_draws_as_the_packed_bits(empty_scene, tmp_path, monkeypatch):
+    """The mask unpacked to a voxel a texel (volume_cache.label_mask_texture, label_unpack.comp) holds the
+    mask exactly; the march reading it with the texture unit's filter (LABEL_FILTERED) draws the frame the
+    hand interpolation of the packed bits draws, on a volume whose mask crosses the packed texels."""
+    from test_envelope_render import read_3d_texture
+    from mida_paint.engine import volume_cache
+    obj, scene, mask = label_scene(tmp_path, shape=(20, 18, 37))
+    tail = sphere_mask(mask.shape, (10.0, 8.0, 33.0), 3.5)
+    add_label(obj, tail, "Tail")
+    read = {}
+
+    def grab(color, depth):
+        region = next(iter(volume_cache._label_regions.values()))
+        read["mask"] = read_3d_texture(region.mask_texture, region.mask.shape, "R16F")
+        read["truth"] = region.mask
+    filtered, _ = helpers.render_frame_with(grab)
+    assert np.array_equal(read["mask"], read["truth"].astype(np.float32)) and read["truth"].any()
+    monkeypatch.setattr(volume_cache, "label_mask_texture", lambda region: None)
+    packed, _ = helpers.render_frame()
+    assert np.abs(filtered - packed).max() <= 1e-6 and (filtered[..., 3] > 0.5).any()
+
+
 def test_switching_back_to_the_envelope_renders_exactly_as_before(empty_scene, tmp_path):
     obj, scene = volume_scene(tmp_path)
     helpers.add_envelope(obj, [((0.0, 0.0, 0.0), 0.7)], opacity=0.3)
