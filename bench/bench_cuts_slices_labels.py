@@ -506,7 +506,7 @@ def breakdown_report(args, frames, cpu, source, command):
             f"The labels mode costs {f['labels']:.2f}x ({f['labels_unshaded']:.2f}x unshaded), an isosurface "
             f"of the same silhouette (the skin at 500, the rays stopping there too) {f['iso_skin']:.2f}x. With "
             "every shown label opaque the label is picked and shaded once a ray, after the march "
-            "(LABELS_OPAQUE); what remains is the union mask's lookup (4 to 8 texel fetches) at each sample of "
+            "(LABELS_OPAQUE); what remains is the union mask's lookup (one filtered fetch, LABEL_FILTERED) at each sample of "
             "the cells straddling the labels' boundary, and the surface's bisection and gradient once a ray.",
             "Shader internals are not profiled here (llvmpipe gives no per-line GPU profile): each of these was "
             "found by switching a part off in a variant and timing it."])
