@@ -169,9 +169,10 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
 
 def casting_meshes(meshes):
     """(triangle corners (t, 3, 3), opacity) of the scene's meshes that cast shadows onto the volume:
-    every visible mesh by its display opacity (a holdout as opaque)."""
+    every visible mesh whose Shadow ray visibility is on (Object > Visibility, as Cycles has it), by its
+    display opacity (a holdout as opaque)."""
     return [(m.positions.reshape(-1, 3, 3), 1.0 if m.holdout else float(m.color[3])) for m in meshes
-            if (m.holdout or m.color[3] > 0.0) and len(m.positions)]
+            if getattr(m, "casts_shadow", True) and (m.holdout or m.color[3] > 0.0) and len(m.positions)]
 
 
 _mesh_media = {}

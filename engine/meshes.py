@@ -23,6 +23,7 @@ class MeshDraw:
     normals: np.ndarray     # (3 t, 3) world-space corner normals
     color: tuple            # viewport display colour RGBA (alpha < 1: semi-transparent)
     holdout: bool = False   # stops the rays, not drawn (opaque whatever its alpha)
+    casts_shadow: bool = True   # Object > Visibility > Ray Visibility > Shadow (the volume's shadows, the path tracer)
 
     @property
     def opaque(self):
@@ -92,7 +93,8 @@ def collect(depsgraph, space_view3d=None):
         if tri is not None:
             original = obj.original
             holdout = all_holdouts or original.is_holdout or original.session_uid in held
-            out.append(MeshDraw(original.name, tri[0], tri[1], display_color(original), holdout))
+            out.append(MeshDraw(original.name, tri[0], tri[1], display_color(original), holdout,
+                                bool(getattr(original, "visible_shadow", True))))
     return out
 
 

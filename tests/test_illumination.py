@@ -312,6 +312,10 @@ def test_a_mesh_casts_its_shadow_onto_the_volume(empty_scene, tmp_path):
     lit, shadowed = plain[..., 0] > 0.9, frame[..., 0] > 0.9
     assert lit.sum() > 20 and 0.2 * lit.sum() < shadowed.sum() < 0.8 * lit.sum()
     plane.hide_render = False
+    plane.visible_shadow = False                    # Object > Visibility > Shadow off: it casts nothing
+    off, _ = captured_illumination(obj)
+    assert np.array_equal(off[..., 3], frame[..., 3]) and (off[..., 0] > 0.9).sum() == lit.sum()
+    plane.visible_shadow = True
     _, again = captured_illumination(obj)
     bpy.context.scene.camera.location.y += 0.3
     _, moved = captured_illumination(obj)
