@@ -77,3 +77,18 @@ def test_cell_maxima_hold_the_largest_texel_any_position_of_the_cell_reads():
     for c in np.ndindex(*counts):
         block = texels[np.ix_(reach[0][c[0]], reach[1][c[1]], reach[2][c[2]])]
         assert maxima[c] == block.max(), c
+
+
+def test_a_floor_far_larger_than_the_grid_and_broken_corners_cost_what_the_grid_does():
+    """A ground plane a thousand grids across through the grid marks exactly its plane's texels (its
+    triangles are clipped to the grid before the lattice, not sampled over their whole size); corners
+    that are not finite are dropped."""
+    big = 16000.0
+    a, b, c, d = (-big, -big, 4.3), (big, -big, 4.3), (big, big, 4.3), (-big, big, 4.3)
+    grid = occupancy.occupancy([(np.array([[a, b, c], [a, c, d]]), 1.0)], np.eye(4), GRID)
+    truth = np.zeros(GRID, np.float32)
+    truth[:, :, 4] = 1.0
+    assert np.array_equal(grid, truth)
+    broken = np.array([[[np.nan, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 1.0, 1.0]],
+                       [[np.inf, 0.0, 0.0], [1.0, 1.0, 1.0], [2.0, 1.0, 1.0]]])
+    assert not occupancy.occupancy([(broken, 1.0)], np.eye(4), GRID).any()

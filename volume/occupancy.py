@@ -14,14 +14,49 @@ import numpy as np
 SPACING = 0.5          # the lattice's largest step along a triangle's edge, texels
 
 
+def _clip_polygon(points, lo, hi):
+    """The convex polygon (k, 3) clipped to the box [lo, hi] (Sutherland-Hodgman), possibly empty."""
+    for axis in range(3):
+        for bound, keep in ((lo[axis], 1.0), (hi[axis], -1.0)):
+            if not len(points):
+                return points
+            out = []
+            for a, b in zip(points, np.roll(points, -1, axis=0)):
+                da, db = keep * (a[axis] - bound), keep * (b[axis] - bound)
+                if da >= 0:
+                    out.append(a)
+                if da * db < 0:
+                    out.append(a + da / (da - db) * (b - a))
+            points = np.array(out).reshape(-1, 3)
+    return points
+
+
+def _within_grid(q, grid):
+    """q (t, 3, 3) texel-space triangles cut to the grid's box: those wholly outside dropped, those much
+    larger than the grid (a floor under the scan) clipped to it and fanned into triangles, so that the
+    lattice stays as fine as the grid needs whatever the triangles' size."""
+    lo, hi = np.full(3, -0.5), np.asarray(grid, np.float64) - 0.5
+    q = q[np.all(np.isfinite(q), axis=(1, 2))]
+    q = q[np.all((q.max(axis=1) >= lo) & (q.min(axis=1) <= hi), axis=1)]
+    big = np.any((q.max(axis=1) - q.min(axis=1)) > 2.0 * (hi - lo), axis=1)
+    pieces = [q[~big]]
+    for tri in q[big]:
+        polygon = _clip_polygon(tri, lo, hi)
+        if len(polygon) >= 3:
+            pieces.append(np.stack([np.repeat(polygon[:1], len(polygon) - 2, axis=0), polygon[1:-1], polygon[2:]], 1))
+    return np.concatenate(pieces)
+
+
 def surface_texels(corners, world_to_texel, grid):
     """(texel indices (m, 3) int64, which triangle each came from (m,)) of the texels the triangles
-    (corners (t, 3, 3), world) pass through, within grid (texel q's centre at q)."""
+    (corners (t, 3, 3), world) pass through, within grid (texel q's centre at q); the triangles are
+    those of _within_grid (the owners index them)."""
     corners = np.asarray(corners, np.float64).reshape(-1, 3, 3)
-    if not len(corners):
-        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
+    corners = corners[np.all(np.isfinite(corners), axis=(1, 2))]     # a broken vertex drops its triangle
     m = np.asarray(world_to_texel, np.float64)
-    q = corners @ m[:3, :3].T + m[:3, 3]                       # texel space
+    q = _within_grid(corners @ m[:3, :3].T + m[:3, 3], grid)   # texel space
+    if not len(q):
+        return np.zeros((0, 3), np.int64), np.zeros(0, np.int64)
     edges = np.linalg.norm(q[:, [1, 2, 0]] - q, axis=-1).max(axis=-1)
     steps = np.maximum(1, np.ceil(edges / SPACING)).astype(np.int64)
     found, owners = [], []
