@@ -362,3 +362,22 @@ def test_cli_refuses_a_hostile_seg_in_one_line(addon, capsys, tmp_path, scan_vdb
     assert lines[0] == ("mida_paint: error: bad.dcm: frame 1 of 14 belongs to segment 9, which its SegmentSequence "
                         "does not define")
     assert listing(tmp_path) == before and listing(os.path.dirname(scan_vdb)) == ["head.vdb"]
+
+
+def test_the_operator_imports_a_seg_onto_the_active_scan(empty_scene, tmp_path, scan_vdb):
+    """File > Import > MIDA Label Map with a DICOM SEG: the segments become the active scan's labels
+    with the header's names and colours, each on its voxels (the map .vdb beside the scan)."""
+    import bpy
+    import helpers
+    masks = segment_masks()
+    seg = write_seg(tmp_path / "organs.dcm", seg_dataset(masks))
+    obj = helpers.add_volume(scan_vdb, "Head")
+    bpy.context.view_layer.objects.active = obj
+    assert bpy.ops.mida.import_label_map(filepath=seg) == {'FINISHED'}
+    labels = obj.data.mida.labels
+    data = truth(masks)
+    assert [(lb.name, lb.map_value, lb.voxel_count) for lb in labels] == [
+        ("liver", 1, int((data == 1).sum())), ("spleen", 2, int((data == 2).sum())),
+        ("left kidney", 3, int((data == 4).sum()))]
+    assert tuple(labels[0].color) == pytest.approx(dicom_seg.dicom_lab_to_rgb(RED_LAB))
+    assert all(os.path.basename(lb.filepath) == "head_labelmap_organs.vdb" for lb in labels)
