@@ -845,6 +845,8 @@ class FrameRenderer:
                                 (_placeholder('R32F', (0.0,)), _placeholder('RGBA32F', (0.0,) * 4, (1, 1))))
             shader.uniform_sampler("label_numbers_tex", numbers)
             shader.uniform_sampler("label_colours_tex", colours)
+            shader.uniform_sampler("label_uniform_tex", volume_cache.label_uniform_texture(vol.label_colours)
+                                   if vol.label_colours else _placeholder('R32F', (-1.0,)))
         if "WITH_CELL_MAJORANTS" in defines:   # the path tracer's (modes/cinematic.py cell_majorants)
             meshes = vol.mesh_medium if "WITH_MESH_MEDIUM" in defines else None
             shader.uniform_sampler("majorant_cells_tex", volume_cache.majorant_texture(

@@ -452,6 +452,8 @@ class LabelMap:
     error: str = ""
     texture: object = None                          # R32F, LABEL_NUMBERS numbers a texel (label_bits)
     shown_cells: dict = field(default_factory=dict)   # colour table bytes -> its shown cells
+    uniform: np.ndarray = None                      # label_map.uniform_cells of the entry's cells
+    uniform_texture: object = None
 
 
 @dataclass
@@ -494,6 +496,8 @@ def label_colours(entry, entries):
             _label_maps[key] = found
         if found.error:
             return found.error
+        if found.uniform is None:
+            found.uniform = label_map.uniform_cells(found.numbers, entry.cell_size)
         table = label_map.colour_table(list(entries))
         table_key = table.tobytes()
         cells = found.shown_cells.get(table_key)
@@ -542,6 +546,17 @@ def label_colour_textures(colours):
             (colours.table.shape[0], 1), format='RGBA32F',
             data=gpu.types.Buffer('FLOAT', colours.table.size, colours.table.ravel()))
     return found.texture, table
+
+
+def label_uniform_texture(colours):
+    """The map's uniform cells (LabelMap.uniform) as an R32F 3D texture, made once a map; GPU context."""
+    found = colours.map
+    if found.uniform_texture is None:
+        import gpu
+        ci, cj, ck = found.uniform.shape
+        found.uniform_texture = gpu.types.GPUTexture((ck, cj, ci), format='R32F', data=gpu.types.Buffer(
+            'FLOAT', found.uniform.size, np.ascontiguousarray(found.uniform).ravel()))
+    return found.uniform_texture
 
 
 def retain(keys):

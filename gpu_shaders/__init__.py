@@ -99,6 +99,12 @@ OPTIONAL_FUNCTIONS = (
     ("vec3", "albedo", "Style s, float v"),   # the albedo of a collision at value v (a Monte Carlo mode's,
     # Mode.monte_carlo): the Denoising Albedo pass (denoise.glsl, engine/passes.py)
 )
+# and the two a mode may define to skip the rest of a cell that its state says adds nothing (the labels
+# inside the label a ray is in): region_idle / region_skipped; not part of the twin (it takes every sample)
+IDLE_FUNCTIONS = (
+    ("bool", "idle", "Composite acc, Style s, ivec3 cell, float t, float step_len", "acc, s, cell, t, step_len"),
+    ("void", "skipped", "inout Composite acc, float t", "acc, t"),   # t: the last sample skipped
+)
 # What the march's functions are for a region whose mode traces the ray (Mode.traces_ray): its samples
 # are its trace's, so the march sees none of its cells (and skips them as empty)
 TRACED_MARCH = {"sees": "false", "visible": "false", "accumulate": "0.0", "stops_on_opacity": "true"}
@@ -184,6 +190,20 @@ def region_dispatch(outside_mode, inside_mode):
     finishes = "".join(f"  {mode}_finish(acc);\n" for mode in modes.finish_order(outside_mode, inside_mode)
                        if mode_defines(mode, "finish"))
     lines.append(f"void regions_finish(inout Composite acc)\n{{\n{finishes}}}")
+    idle = [mode for mode in used if mode_defines(mode, "idle")]
+    if idle:        # REGIONS_IDLE: the march may skip a cell where the region's mode says it adds nothing
+        lines.append("#define REGIONS_IDLE")
+        for kind, name, params, args in IDLE_FUNCTIONS:
+            calls = {m: f"{m}_{name}({args})" if m in idle else ("false" if kind == "bool" else "") for m in
+                     (outside_mode, inside_mode)}
+            if kind == "bool":
+                body = calls[outside_mode] if outside_mode == inside_mode else \
+                    f"inside ? {calls[inside_mode]} : {calls[outside_mode]}"
+                lines.append(f"bool region_{name}(bool inside, {params})\n{{\n  return {body};\n}}")
+            else:
+                body = "".join(f"  if ({cond}) {{\n    {calls[m]};\n  }}\n" for m, cond in
+                               ((inside_mode, "inside"), (outside_mode, "!inside")) if m in idle)
+                lines.append(f"void region_{name}(bool inside, {params})\n{{\n{body}}}")
     return "\n\n".join(lines) + "\n"
 
 
@@ -323,9 +343,10 @@ def _mida_raymarch(defines):
         info.sampler(15 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "majorant_cells_tex")
     if "WITH_MESH_MEDIUM" in defines:      # the meshes' extinction over the illumination grid (illumination.MeshMedium)
         info.sampler(16 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "meshes_tex")
-    if "WITH_LABEL_COLOURS" in defines:    # a label map in its colours (modes/labels.py): numbers, colour table
-        info.sampler(13 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "label_numbers_tex")
+    if "WITH_LABEL_COLOURS" in defines:    # a label map in its colours (modes/labels.py): numbers, colour table,
+        info.sampler(13 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "label_numbers_tex")     # uniform cells
         info.sampler(14 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_2D", "label_colours_tex")
+        info.sampler(17 + 2 * PEEL_LAYERS + MAX_BRICKS, "FLOAT_3D", "label_uniform_tex")
     info.vertex_in(0, "VEC2", "pos")
     info.fragment_out(0, "VEC4", "out_color")
     info.fragment_out(1, "VEC4", "out_depth")

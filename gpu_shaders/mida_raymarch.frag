@@ -119,14 +119,34 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
           cell_empty = !region_sees(inside, style, values);
 #endif
         }
+#ifdef REGIONS_IDLE
+        /* a cell of one region whose mode says its samples would add nothing (the labels inside the
+         * label the ray is in): skipped like an empty one, the mode told its last sample */
+#if defined(WITH_LABELS) || defined(PER_SAMPLE_REGIONS)
+        bool cell_inside = region == INSIDE;
+        bool idle = !cell_empty && region != STRADDLE &&
+                    region_idle(cell_inside, acc, region_style(cell_inside), cell, t, step_len);
+#else
+        bool cell_inside = inside;
+        bool idle = !cell_empty && region_idle(inside, acc, style, cell, t, step_len);
+#endif
+        if (!cell_empty && !idle) {
+#else
         if (!cell_empty) {
+#endif
           found = true;
           break;
         }
         /* every sample left in this cell (up to the event) is invisible, and so is every sample
          * in the block of cells within its reach, which no style sees: jump past them */
-        float t_leave = min(block_exit(cell, cell_reach, ray), t_stop);
-        k = max(k + 1, int(ceil((t_leave - ray.t_enter) / step_len - jit - 1.0e-4)));
+        float t_leave = min(block_exit(cell, cell_empty ? cell_reach : 0, ray), t_stop);
+        int k_next = max(k + 1, int(ceil((t_leave - ray.t_enter) / step_len - jit - 1.0e-4)));
+#ifdef REGIONS_IDLE
+        if (idle) {
+          region_skipped(cell_inside, acc, ray.t_enter + (float(k_next - 1) + jit) * step_len);
+        }
+#endif
+        k = k_next;
       }
       if (!found) {
         break;

@@ -67,6 +67,15 @@ def colour_table(entries):
     return table
 
 
+def uniform_cells(numbers, cell_size):
+    """float32 macro cells (volume/macro.py, its apron included): the label number every voxel a sample
+    of the cell reads holds, where they all hold one (0 for none), else -1. Every sample in such a cell
+    picks that number (shown) or none: a ray already in that label can skip the cell
+    (gpu_shaders/modes/labels.glsl labels_idle)."""
+    mm = macro.min_max_cells(np.asarray(numbers, np.uint8), cell_size)
+    return np.where(mm[..., 0] == mm[..., 1], mm[..., 0], -1.0).astype(np.float32)
+
+
 def shown_cells(numbers, table, cell_size):
     """Bool macro cells (volume/macro.py, its apron included: the voxels a sample of the cell reads)
     holding a voxel of a shown label (opacity > 0): the cells the label colours can draw in."""

@@ -406,3 +406,33 @@ def test_labels_cast_shadows_by_their_opacity(empty_scene, tmp_path, opacity):
     assert np.array_equal(lit[..., 3], unshadowed[..., 3])               # light changes no opacity
     darker = (lit[..., :3].sum(-1) < unshadowed[..., :3].sum(-1) - 0.05) & drawn
     assert darker.mean() > 0.02 and np.all(lit[..., :3][drawn] <= unshadowed[..., :3][drawn] + 1e-5)
+
+
+def test_translucent_labels_skip_the_inside_of_the_label_a_ray_is_in_exactly(empty_scene, tmp_path, monkeypatch):
+    """Translucent labels large enough to hold whole macro cells of one label (uniform_cells): the march
+    skips those cells while the ray is in that label (labels_idle) and draws the frame the sample-by-sample
+    march draws (the path the twin comparisons above hold); a skip that forgot its last sample fails it."""
+    import bpy
+    from mida_paint.engine import volume_cache
+    from mida_paint.segmentation import label_map
+    obj, scene = volume_scene(tmp_path, shape=(40, 36, 34))
+    shape = entry_of(obj).grid.shape
+    i, j, k = np.indices(shape)
+    numbers = np.zeros(shape, np.uint8)
+    numbers[(i - 18.2) ** 2 + (j - 17.1) ** 2 + (k - 16.4) ** 2 <= 14.5 ** 2] = 1
+    numbers[(i >= 22) & (i <= 37) & (j >= 4) & (j <= 30) & (k >= 6) & (k <= 28)] = 2
+    path = write_map(obj, numbers)
+    for value, colour in ((1, COLOURS[1]), (2, COLOURS[2])):
+        label = obj.data.mida.labels.add()
+        label.name, label.filepath, label.map_value = f"Organ {value}", path, value
+        label.color, label.opacity = colour, 0.3
+    obj.data.mida.outside.mode = "labels"
+    assert (label_map.uniform_cells(numbers, entry_of(obj).cell_size) > 0).sum() >= 4
+    skipping, _ = helpers.render_frame()
+    from mida_paint.engine import frame
+    monkeypatch.setattr(volume_cache, "label_uniform_texture",          # no cell of one label: none skipped
+                        lambda colours: frame._placeholder('R32F', (-1.0,)))
+    every, _ = helpers.render_frame()
+    assert np.abs(skipping - every).max() <= 1e-6
+    assert (skipping[..., 3] > 0.3).mean() > 0.1
+

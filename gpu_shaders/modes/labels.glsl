@@ -209,6 +209,26 @@ void labels_finish(inout Composite acc)
 }
 #endif
 
+/* The rest of a cell adds nothing where every voxel its samples read holds the label the ray is in
+ * (label_uniform_tex, segmentation/label_map.py uniform_cells) and its sample at t follows the last
+ * without a gap: each sample there would pick that label and not enter it. The march then skips the
+ * cell and labels_skipped notes its last sample, as the samples would have. (LABELS_OPAQUE: the first
+ * entry ends the ray; nothing to skip.) */
+bool labels_idle(Composite acc, Style s, ivec3 cell, float t, float step_len)
+{
+#ifdef LABELS_OPAQUE
+  return false;
+#else
+  float held = texelFetch(label_uniform_tex, cell.zyx, 0).r;
+  return held > 0.0 && acc.labels.last == held && t <= acc.labels.last_t + s.range.x * step_len;
+#endif
+}
+
+void labels_skipped(inout Composite acc, float t)
+{
+  acc.labels.last_t = max(acc.labels.last_t, t);
+}
+
 bool labels_stops_on_opacity(Style s)
 {
   return true;
