@@ -850,7 +850,8 @@ class FrameRenderer:
         if "WITH_CELL_MAJORANTS" in defines:   # the path tracer's (modes/cinematic.py cell_majorants)
             meshes = vol.mesh_medium if "WITH_MESH_MEDIUM" in defines else None
             shader.uniform_sampler("majorant_cells_tex", volume_cache.majorant_texture(
-                vol.entry, traced_members(vol), (meshes.key, meshes.cells) if meshes is not None else None))
+                vol.entry, traced_members(vol),
+                (meshes.key, illumination.mesh_cell_maxima(meshes, vol.entry)) if meshes is not None else None))
             if meshes is not None:
                 shader.uniform_sampler("meshes_tex", illumination.mesh_medium_texture(meshes))
         if "WITH_ILLUMINATION" in defines:

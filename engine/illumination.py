@@ -16,7 +16,7 @@ is the scene camera's projection, not a place in the volume). bpy-free at import
 the engine's context.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 import time
 
@@ -136,12 +136,13 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
         params[:, 3] = 0.0          # a label map that cannot be drawn casts nothing
     lights = shadowed_lights(styles, getattr(snapshot, "lights", ()))
     radii = occlusion_radii(styles)
-    meshes_key, meshes_sigma = mesh_medium(getattr(snapshot, "meshes", ()), t2w, grid)
+    meshes = mesh_medium(getattr(snapshot, "meshes", ()), t2w, grid)
     region = ("envelope", baked.rows.tobytes(), float(vol.draw.envelope.threshold)) if baked is not None else \
         ("labels", vol.labels.key) if label_textures is not None else ()
     key = (vol.entry.key, snapshot.texture_format, grid, tables.tobytes(), params.tobytes(), region,
            tuple((l.kind, tuple(l.position), tuple(l.direction), float(l.size)) for l in lights), radii,
-           np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else (), meshes_key)
+           np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else (),
+           meshes.key if meshes is not None else ())
     slot = (vol.entry.key, vol.draw.name)
     found = _volumes.get(slot)
     if found is not None and found.key == key:
@@ -156,7 +157,7 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     found.texture.clear(format='FLOAT', value=(1.0, 1.0, 1.0, 1.0))
     region_tex = baked.texture if baked is not None else label_textures[0] if label_textures is not None else None
     _extinction(found, vol, brick_textures, region_tex, tables, params, baked, label_textures is not None, colours,
-                meshes_sigma)
+                meshes)
     for channel, light in enumerate(lights):
         _sweep(found, sweep_of(light, t2w, grid), channel, t2w)
     _occlusion(found, radii, t2w)
@@ -175,20 +176,31 @@ def casting_meshes(meshes):
             if getattr(m, "casts_shadow", True) and (m.holdout or m.color[3] > 0.0) and len(m.positions)]
 
 
+@dataclass
+class MeshMedium:
+    """The extinction per world unit the scene's meshes' surfaces add to a volume's illumination grid
+    (volume/occupancy.py: each texel a surface passes through, its opacity over a texel edge), for the
+    illumination volume's medium and the path tracer's rays (gpu_shaders/modes/cinematic.glsl
+    WITH_MESH_MEDIUM): one texture for both, and its largest a macro cell for the tracking's majorants."""
+    key: tuple
+    sigma: np.ndarray
+    texture: object = None
+    cells: dict = field(default_factory=dict)      # (cell edges, cell counts) -> occupancy.cell_maxima
+
+
 _mesh_media = {}
 
 
 def mesh_medium(meshes, t2w, grid):
-    """(content key, float32 grid or None): the extinction per world unit the meshes' surfaces add to
-    the medium (volume/occupancy.py: each texel a surface passes through, its opacity over a texel
-    edge). Keyed by the triangles' bytes, so a camera move, which collects the meshes again, reuses
+    """The MeshMedium of these meshes over the grid of texel_to_world t2w, or None without a mesh that
+    casts. Keyed by the triangles' bytes, so a camera move, which collects the meshes again, reuses
     the last build; remembered for the last few keys."""
     import hashlib
     from ..modes.shading import opacity_extinction
     from ..volume import occupancy
     casting = casting_meshes(meshes)
     if not casting:
-        return (), None
+        return None
     digest = hashlib.blake2b(np.asarray(t2w, np.float64).tobytes() + repr(tuple(grid)).encode(), digest_size=16)
     for corners, opacity in casting:
         digest.update(np.ascontiguousarray(corners, np.float32).tobytes())
@@ -198,53 +210,33 @@ def mesh_medium(meshes, t2w, grid):
     if found is None:
         edge = float(np.linalg.norm(np.asarray(t2w, np.float64)[:3, :3], axis=0).min())
         grid_occupancy = occupancy.occupancy(casting, np.linalg.inv(np.asarray(t2w, np.float64)), grid)
-        found = np.ascontiguousarray(opacity_extinction(grid_occupancy, edge), np.float32)
         if len(_mesh_media) >= 4:
             _mesh_media.clear()
-        _mesh_media[key] = found
-    return key, found
-
-
-@dataclass
-class MeshMedium:
-    """The scene's meshes as the path tracer's rays meet them (gpu_shaders/modes/cinematic.glsl
-    WITH_MESH_MEDIUM): mesh_medium's extinction over the volume's illumination grid, and its largest a
-    macro cell (for the cells' majorants)."""
-    key: tuple
-    sigma: np.ndarray
-    cells: np.ndarray
-    texture: object = None
-
-
-_traced_meshes = {}
+        found = _mesh_media[key] = MeshMedium(key, np.ascontiguousarray(opacity_extinction(grid_occupancy, edge),
+                                                                        np.float32))
+    return found
 
 
 def traced_mesh_medium(vol, meshes):
-    """The MeshMedium of a resolved volume for these meshes (None without a mesh that casts), remembered
-    for the last few keys."""
-    from ..volume import occupancy
+    """The MeshMedium of a resolved volume's illumination grid for these meshes (None without one)."""
     shape = tuple(vol.entry.grid.shape)
     grid = grid_shape(shape)
-    key, sigma = mesh_medium(meshes, vol.index_to_world @ texel_to_index(shape, grid), grid)
-    if sigma is None:
-        return None
-    full = key + (tuple(vol.entry.cell_size), vol.entry.cells.shape[:3])
-    found = _traced_meshes.get(full)
-    if found is None:
-        if len(_traced_meshes) >= 4:
-            _traced_meshes.clear()
-        found = _traced_meshes[full] = MeshMedium(full, sigma, occupancy.cell_maxima(
-            sigma, shape, vol.entry.cell_size, vol.entry.cells.shape[:3]))
-    return found
+    return mesh_medium(meshes, vol.index_to_world @ texel_to_index(shape, grid), grid)
+
+
+def mesh_cell_maxima(medium, entry):
+    """A MeshMedium's largest extinction over each of the entry's macro cells (occupancy.cell_maxima)."""
+    from ..volume import occupancy
+    key = (tuple(entry.cell_size), entry.cells.shape[:3])
+    if key not in medium.cells:
+        medium.cells[key] = occupancy.cell_maxima(medium.sigma, entry.grid.shape, *key)
+    return medium.cells[key]
 
 
 def mesh_medium_texture(medium):
     """The R32F 3D texture of a MeshMedium's extinction (made once); needs the GPU context."""
     if medium.texture is None:
-        import gpu
-        m = medium.sigma.shape[::-1]
-        medium.texture = gpu.types.GPUTexture(m, format='R32F', data=gpu.types.Buffer(
-            'FLOAT', medium.sigma.size, np.ascontiguousarray(medium.sigma, np.float32).ravel()))
+        medium.texture = volume_cache.array_texture(medium.sigma, 'R32F')
     return medium.texture
 
 
@@ -275,9 +267,9 @@ def _groups(*counts):
 
 
 def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, labels, colours=None,
-                meshes_sigma=None):
+                meshes=None):
     """The medium pass; colours: the volume's volume_cache.LabelColours where a region's medium is the
-    label map (modes/labels.py extinction); meshes_sigma: what the meshes add (mesh_medium), or None."""
+    label map (modes/labels.py extinction); meshes: the MeshMedium the meshes add, or None."""
     import gpu
     rows = tables.shape[1]
     table = np.ascontiguousarray(tables.reshape(2 * rows, LUT_SIZE), np.float32)
@@ -293,11 +285,8 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
     if colours is not None:
         defines["WITH_LABEL_COLOURS"] = ""
         numbers_tex, colours_tex = volume_cache.label_colour_textures(colours)
-    if meshes_sigma is not None:
+    if meshes is not None:
         defines["WITH_MESHES"] = ""
-        m = meshes_sigma.shape[::-1]
-        meshes_tex = gpu.types.GPUTexture(m, format='R32F', data=gpu.types.Buffer('FLOAT', meshes_sigma.size,
-                                                                                 meshes_sigma.ravel()))
     plan = vol.bricks if vol.bricks is not None and vol.bricks.count > 1 else None
     if plan is not None:
         defines["BRICKED"] = ""
@@ -315,8 +304,8 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
         if colours is not None:
             shader.uniform_sampler("label_numbers_tex", numbers_tex)
             shader.uniform_sampler("label_colours_tex", colours_tex)
-        if meshes_sigma is not None:
-            shader.uniform_sampler("meshes_tex", meshes_tex)
+        if meshes is not None:
+            shader.uniform_sampler("meshes_tex", mesh_medium_texture(meshes))
         _uniform(shader, "int", "grid", (*grid, rows))
         _uniform(shader, "float", "dims", (*shape, threshold))
         _uniform(shader, "float", "outside_style", tuple(map(float, params[0])))

@@ -298,6 +298,15 @@ def cached_gradient(entry):
                 None)
 
 
+def array_texture(values, fmt):
+    """A 3D texture of a numpy [i, j, k] array (a trailing axis: fmt's channels), k the texture's x axis,
+    as the shaders read it (.zyx); needs a GPU context."""
+    import gpu
+    data = np.ascontiguousarray(values, np.float32)
+    ni, nj, nk = data.shape[:3]
+    return gpu.types.GPUTexture((nk, nj, ni), format=fmt, data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
+
+
 def cells_texture(entry, visible_intervals=(), label_cells=None):
     """The entry's macro cells as an RG32F 3D texture for the march, for the value intervals
     (low, high) that the pass's styles can see: a cell some style may see holds its [min, max];
@@ -309,8 +318,6 @@ def cells_texture(entry, visible_intervals=(), label_cells=None):
     drawing the labels in their colours sees besides (LabelColours.cells_key, .cells)."""
     key = tuple(visible_intervals) if label_cells is None else (tuple(visible_intervals), label_cells[0])
     if entry.cells_texture is None or entry.cells_texture_key != key:
-        import gpu
-        ci, cj, ck, _ = entry.cells.shape
         data = entry.cells.copy()
         if key:
             seen = macro.visible_cells(entry.cells, visible_intervals, widen=True)
@@ -321,8 +328,7 @@ def cells_texture(entry, visible_intervals=(), label_cells=None):
             data[~seen, 1] = -(reach[~seen] + 1.0) * REACH_UNIT
         counters["cells_uploads"] += 1
         entry.cells_texture = None          # the old texture goes before the new one is made
-        entry.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
-                                                   data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
+        entry.cells_texture = array_texture(data, 'RG32F')
         entry.cells_texture_key = key
         entry.cells_data = data
     return entry.cells_texture
@@ -338,13 +344,9 @@ def majorant_texture(entry, regions, extra=None):
     key = (entry.cells_texture_key, b"".join(np.asarray(m, np.float32).tobytes() for r in regions for m in r),
            extra[0] if extra is not None else ())
     if entry.majorant_texture is None or entry.majorant_texture_key != key:
-        import gpu
-        data = np.ascontiguousarray(cinematic.cell_majorants(entry.cells_data, regions,
-                                                             extra[1] if extra is not None else None), np.float32)
-        ci, cj, ck = data.shape
         entry.majorant_texture = None
-        entry.majorant_texture = gpu.types.GPUTexture((ck, cj, ci), format='R32F',
-                                                      data=gpu.types.Buffer('FLOAT', data.size, data.ravel()))
+        entry.majorant_texture = array_texture(cinematic.cell_majorants(
+            entry.cells_data, regions, extra[1] if extra is not None else None), 'R32F')
         entry.majorant_texture_key = key
     return entry.majorant_texture
 
@@ -402,15 +404,8 @@ def label_textures(region):
     """(mask, cells) 3D textures of a LabelRegion: the mask packed LABEL_BITS voxels a texel
     (volume/label_bits.py) as R32F, the cells as RG32F; needs a GPU context."""
     if region.texture is None:
-        import gpu
-        packed = label_bits.pack(region.mask)
-        ni, nj, nt = packed.shape
-        region.texture = gpu.types.GPUTexture((nt, nj, ni), format='R32F',
-                                              data=gpu.types.Buffer('FLOAT', packed.size, packed.ravel()))
-        ci, cj, ck, _ = region.cells.shape
-        region.cells_texture = gpu.types.GPUTexture((ck, cj, ci), format='RG32F',
-                                                    data=gpu.types.Buffer('FLOAT', region.cells.size,
-                                                                          region.cells.ravel()))
+        region.texture = array_texture(label_bits.pack(region.mask), 'R32F')
+        region.cells_texture = array_texture(region.cells, 'RG32F')
     return region.texture, region.cells_texture
 
 
@@ -533,10 +528,7 @@ def label_colour_textures(colours):
     import gpu
     found = colours.map
     if found.texture is None:
-        packed = label_bits.pack_numbers(found.numbers)
-        ni, nj, nt = packed.shape
-        found.texture = gpu.types.GPUTexture((nt, nj, ni), format='R32F',
-                                             data=gpu.types.Buffer('FLOAT', packed.size, packed.ravel()))
+        found.texture = array_texture(label_bits.pack_numbers(found.numbers), 'R32F')
     table_key = colours.cells_key[1]
     table = _colour_textures.get(table_key)
     if table is None:
@@ -552,10 +544,7 @@ def label_uniform_texture(colours):
     """The map's uniform cells (LabelMap.uniform) as an R32F 3D texture, made once a map; GPU context."""
     found = colours.map
     if found.uniform_texture is None:
-        import gpu
-        ci, cj, ck = found.uniform.shape
-        found.uniform_texture = gpu.types.GPUTexture((ck, cj, ci), format='R32F', data=gpu.types.Buffer(
-            'FLOAT', found.uniform.size, np.ascontiguousarray(found.uniform).ravel()))
+        found.uniform_texture = array_texture(found.uniform, 'R32F')
     return found.uniform_texture
 
 

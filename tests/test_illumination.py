@@ -295,7 +295,7 @@ def test_a_mesh_casts_its_shadow_onto_the_volume(empty_scene, tmp_path):
     index_to_world = np.array(obj.matrix_world) @ entry.grid.index_to_object
     grid = illumination.grid_shape(entry.grid.shape)
     t2w = index_to_world @ illumination.texel_to_index(entry.grid.shape, grid)
-    _, meshes_sigma = illumination.mesh_medium(snap.meshes, t2w, grid)
+    meshes_sigma = illumination.mesh_medium(snap.meshes, t2w, grid).sigma
     style = obj.data.mida.outside.to_style()
     tables, params = modes.extinction_rows(style, style, 0.1)
     expected = twin.illumination(entry.grid.values, index_to_world, tables, params,
