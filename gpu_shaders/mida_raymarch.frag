@@ -87,6 +87,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #if defined(PER_SAMPLE_REGIONS) || defined(WITH_LABELS)
     int region = OUTSIDE;
 #endif
+#ifdef REGIONS_IDLE
+    bool cell_idle = false;     /* the cell's region's mode says its samples would add nothing */
+    bool cell_inside = false;
+#endif
     for (; iteration < max_steps; iteration++) {
       /* the next sample in a cell some style can see: the cells it cannot see are skipped in a
        * loop of their own, so that a ray skipping them does not hold up the others' samples
@@ -118,19 +122,21 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #else
           cell_empty = !region_sees(inside, style, values);
 #endif
+#ifdef REGIONS_IDLE
+          /* a cell of one region whose mode says, at its first sample, that its samples would add
+           * nothing (the labels inside the label the ray is in): skipped like an empty one */
+#if defined(WITH_LABELS) || defined(PER_SAMPLE_REGIONS)
+          cell_inside = region == INSIDE;
+          cell_idle = !cell_empty && region != STRADDLE &&
+                      region_idle(cell_inside, acc, region_style(cell_inside), cell, t, step_len);
+#else
+          cell_inside = inside;
+          cell_idle = !cell_empty && region_idle(inside, acc, style, cell, t, step_len);
+#endif
+#endif
         }
 #ifdef REGIONS_IDLE
-        /* a cell of one region whose mode says its samples would add nothing (the labels inside the
-         * label the ray is in): skipped like an empty one, the mode told its last sample */
-#if defined(WITH_LABELS) || defined(PER_SAMPLE_REGIONS)
-        bool cell_inside = region == INSIDE;
-        bool idle = !cell_empty && region != STRADDLE &&
-                    region_idle(cell_inside, acc, region_style(cell_inside), cell, t, step_len);
-#else
-        bool cell_inside = inside;
-        bool idle = !cell_empty && region_idle(inside, acc, style, cell, t, step_len);
-#endif
-        if (!cell_empty && !idle) {
+        if (!cell_empty && !cell_idle) {
 #else
         if (!cell_empty) {
 #endif
@@ -139,10 +145,10 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
         }
         /* every sample left in this cell (up to the event) is invisible, and so is every sample
          * in the block of cells within its reach, which no style sees: jump past them */
-        float t_leave = min(block_exit(cell, cell_empty ? cell_reach : 0, ray), t_stop);
+        float t_leave = min(block_exit(cell, cell_reach, ray), t_stop);
         int k_next = max(k + 1, int(ceil((t_leave - ray.t_enter) / step_len - jit - 1.0e-4)));
 #ifdef REGIONS_IDLE
-        if (idle) {
+        if (cell_idle) {        /* the mode told the last sample it skipped */
           region_skipped(cell_inside, acc, ray.t_enter + (float(k_next - 1) + jit) * step_len);
         }
 #endif
