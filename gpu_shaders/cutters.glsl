@@ -212,14 +212,18 @@ bool cutter_caps(int i)
 
 /* Whether the cut face at t shows: greyscale over the cutter's window where the value is at or above
  * its low end, or the region style's colour ramp where the style sees the value; elsewhere (air below
- * the window) the cut stays open. inside, v: the point's region and value, for cap_colour. */
+ * the window) the cut stays open. inside, v: the point's region and value, for draw_cap_at. */
+bool cap_ramp(int i, bool inside)      /* a ramp cap where the region's style has a ramp */
+{
+  return frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
+}
+
 bool cap_shows(Ray r, float t, int i, out bool inside, out float v)
 {
   vec3 p = r.o_i + t * r.d_i;
   inside = region_inside_at(p, r.origin + t * r.dir);
   v = sample_volume(p);
-  bool ramp = frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
-  return ramp ? region_visible(inside, region_style(inside), v) : v >= frame.cutter_cap[i].y;
+  return cap_ramp(i, inside) ? region_visible(inside, region_style(inside), v) : v >= frame.cutter_cap[i].y;
 }
 
 /* The cap that shows at t, opaque, flat shaded with the cutter's normal. */
@@ -227,9 +231,9 @@ void draw_cap_at(inout Composite acc, Ray r, float t, int i, bool inside, float 
 {
   Style s = region_style(inside);
   vec4 cap = frame.cutter_cap[i];
-  bool ramp = frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
   vec3 world = r.origin + t * r.dir;
-  vec3 c = ramp ? ramp_at(s, (v - s.range.x) * s.range.z).rgb : vec3(clamp((v - cap.y) * cap.z, 0.0, 1.0));
+  vec3 c = cap_ramp(i, inside) ? ramp_at(s, (v - s.range.x) * s.range.z).rgb
+                               : vec3(clamp((v - cap.y) * cap.z, 0.0, 1.0));
   float shade = 0.25 + 0.75 * abs(dot(cutter_normal(i, world), r.dir));
   composite_sample(acc, c * shade, 1.0);
   if (acc.depth == FAR_DEPTH) {
@@ -238,11 +242,11 @@ void draw_cap_at(inout Composite acc, Ray r, float t, int i, bool inside, float 
 }
 
 #if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
-/* The cap where the kept part of the ray begins on a capping cutter's face within the box: drawn there,
- * true where it was (the ray ends: nothing of the volume lies in front of the kept part). */
-bool cut_start_cap(inout Composite acc, Ray r)
+/* The cap where the kept part of the ray (kept: cut_interval_of's) begins on a capping cutter's face
+ * within the box: drawn there, true where it was (the ray ends: nothing of the volume lies in front of
+ * the kept part). */
+bool cut_start_cap(inout Composite acc, Ray r, vec3 kept)
 {
-  vec3 kept = cut_interval_of(r.origin, r.dir);
   int i = int(kept.z);
   bool inside;
   float v;

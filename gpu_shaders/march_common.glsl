@@ -178,9 +178,9 @@ float cell_exit(ivec3 cell, Ray r)
 vec2 cut_interval(Ray r);      /* cutters.glsl: what the cutters that keep one interval keep of the ray */
 #endif
 
-/* The ray's part inside the box of the macro cells some style can see (x > y: none); with cutters,
- * within what they keep of it (the ray's samples stay on its grid from t_enter). */
-vec2 visible_interval(Ray r)
+/* The ray's part inside the box of the macro cells some style can see (x > y: none), within kept (what
+ * the cutters keep of the ray; the ray's samples stay on its grid from t_enter). */
+vec2 visible_interval_kept(Ray r, vec2 kept)
 {
   vec3 v_a = (frame.visible_lo.xyz - r.o_i) * r.inv_d;
   vec3 v_b = (frame.visible_hi.xyz - r.o_i) * r.inv_d;
@@ -191,12 +191,17 @@ vec2 visible_interval(Ray r)
   if (frame.visible_lo.x > frame.visible_hi.x) {
     t_visible_end = -1.0;   /* no cell is visible */
   }
+  return vec2(max(t_visible, kept.x), min(t_visible_end, kept.y));
+}
+
+/* visible_interval_kept within what the cutters keep of the ray (all of it without cutters). */
+vec2 visible_interval(Ray r)
+{
 #ifdef WITH_CUTTERS
-  vec2 kept = cut_interval(r);
-  t_visible = max(t_visible, kept.x);
-  t_visible_end = min(t_visible_end, kept.y);
+  return visible_interval_kept(r, cut_interval(r));
+#else
+  return visible_interval_kept(r, vec2(-NO_HIT, NO_HIT));
 #endif
-  return vec2(t_visible, t_visible_end);
 }
 
 /* What the ray has gathered, front to back: premultiplied colour, opacity and the first visible

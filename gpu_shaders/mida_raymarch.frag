@@ -31,11 +31,14 @@
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
 {
 #if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
-  if (cut_start_cap(acc, ray)) {
+  vec3 kept = cut_interval_of(ray.origin, ray.dir);     /* once, for the cap and the visible interval */
+  if (cut_start_cap(acc, ray, kept)) {
     return;     /* an opaque cap where the kept part begins */
   }
-#endif
+  vec2 visible = visible_interval_kept(ray, kept.xy);
+#else
   vec2 visible = visible_interval(ray);
+#endif
   float step_len = frame.march.x;
   float exponent = frame.march.y;
   float jit = frame.march.z > 0.5 ? pixel_jitter(uvec2(full_px), uint(frame.march.w)) : 0.0;
