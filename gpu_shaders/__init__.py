@@ -274,13 +274,15 @@ def raymarch_defines(outside_mode="mida", inside_mode="mida", with_envelope=Fals
 
 
 def cutter_defines(cutters, with_events, with_caps=False):
-    """The ray march defines of a volume's cutters (cutters.glsl): WITH_CUTTERS where it has any (their
-    intervals clip the rays), CUTTER_EVENTS where the march must stop at some (holes, INSIDE cutters),
-    CUTTER_CAPS where some caps (events among the others, else drawn where the kept part begins); none
-    without cutters, so that variant's code stays as it was."""
+    """The ray march defines of a volume's cutters (cutters.glsl): WITH_CUTTERS and CUTTER_COUNT where it
+    has any (their intervals clip the rays; a loop over a count the compiler knows is unrolled, and
+    llvmpipe runs the frame with one box cutter 0.85x as long as with the count from the block),
+    CUTTER_EVENTS where the march must stop at some (holes, INSIDE cutters), CUTTER_CAPS where some
+    caps (the ray ends on the first that shows); none without cutters, so that variant's code stays as
+    it was."""
     if not cutters:
         return {}
-    return {"WITH_CUTTERS": "", **({"CUTTER_EVENTS": ""} if with_events else {}),
+    return {"WITH_CUTTERS": "", "CUTTER_COUNT": str(len(cutters)), **({"CUTTER_EVENTS": ""} if with_events else {}),
             **({"CUTTER_CAPS": ""} if with_caps else {})}
 
 

@@ -1,26 +1,23 @@
 /* Cutters (WITH_CUTTERS; reference/cutters.py is the twin and says what each does): unit shapes in
  * their own space, frame.cutter_matrix[i] mapping world points there; frame.cutter_params[i] = (shape,
  * invert, operation: CUT_HIDE or how it makes the inside region, cap: 0 none, 1 grey, 2 ramp),
- * frame.cutter_cap[i] = (0, the grey window's low, 1 / its width, 0), frame.cutters = (count, 1 where the
- * outside style has a ramp, the same inside, 0).
+ * frame.cutter_cap[i] = (0, the grey window's low, 1 / its width, 0), frame.cutters = (count, 1 where
+ * the outside style has a ramp, the same inside, 0); the loops over the cutters run to the
+ * CUTTER_COUNT define, which equals the count.
  * A ray meets each shape in one interval [a, b) of t, in closed form. The HIDE cutters that keep one
  * interval (planes, inverted shapes) clip the ray's visible interval (visible_interval: every ray the
  * march or a tracing mode follows); with CUTTER_EVENTS the others' holes and the INSIDE cutters' ends
- * are events of the march, between which the region and the kept part stay as they are, and with
- * CUTTER_CAPS (some cutter caps) the caps too. CUTTER_CAPS alone (the caps of cutters that keep one
- * interval, and no other event): the kept part begins on the cap, so the march draws it before its
- * first sample (cut_start_cap). Each is compiled in only where needed: llvmpipe pays for the code. */
-
-#if defined(CUTTER_CAPS) && (defined(WITH_SURFACE) || defined(WITH_MESHES) || defined(WITH_SLICES))
-#define CUTTER_EVENTS      /* caps among the march's other events: in their order */
-#endif
+ * are events of the march, between which the region and the kept part stay as they are. With
+ * CUTTER_CAPS (some cutter caps) the camera ray ends on the first cap that shows, found before the
+ * march (cut_ray_begin) and drawn after it, so that the march's loop holds no cap code. Each is
+ * compiled in only where needed: llvmpipe pays for the code. */
 
 #ifdef WITH_CUTTERS
 #define CUT_OPEN (0.5 * NO_HIT)     /* an interval end beyond this is open */
 
 int cutter_count()
 {
-  return int(frame.cutters.x);
+  return CUTTER_COUNT;      /* a define: the loops over the cutters unroll (llvmpipe: 0.85x the frame) */
 }
 
 /* The t interval where |o + t d| <= 1 along one axis. */
@@ -221,7 +218,10 @@ bool cap_ramp(int i, bool inside)      /* a ramp cap where the region's style ha
 bool cap_shows(Ray r, float t, int i, out bool inside, out float v)
 {
   vec3 p = r.o_i + t * r.d_i;
-  inside = region_inside_at(p, r.origin + t * r.dir);
+  inside = false;
+  if (frame.cutters.y > 0.5 || frame.cutters.z > 0.5) {     /* only a ramp cap asks the region */
+    inside = region_inside_at(p, r.origin + t * r.dir);
+  }
   v = sample_volume(p);
   return cap_ramp(i, inside) ? region_visible(inside, region_style(inside), v) : v >= frame.cutter_cap[i].y;
 }
@@ -241,46 +241,20 @@ void draw_cap_at(inout Composite acc, Ray r, float t, int i, bool inside, float 
   }
 }
 
-#if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
-/* The cap where the kept part of the ray (kept: cut_interval_of's) begins on a capping cutter's face
- * within the box: drawn there, true where it was (the ray ends: nothing of the volume lies in front of
- * the kept part). */
-bool cut_start_cap(inout Composite acc, Ray r, vec3 kept)
-{
-  int i = int(kept.z);
-  bool inside;
-  float v;
-  if (i >= 0 && cutter_caps(i) && kept.x >= r.t_enter && kept.x <= min(kept.y, r.t_exit) &&
-      cap_shows(r, kept.x, i, inside, v)) {
-    draw_cap_at(acc, r, kept.x, i, inside, v);
-    return true;
-  }
-  return false;
-}
-#endif
-
+/* The camera ray, worked out once where the march begins (cut_ray_begin): the part the cutters that
+ * keep one interval keep (and the cutting slices, slices_cut: x, y) with in z the cutter where it
+ * begins (-1: none or a slice), and with events its interval in each cutter's shape (the events and
+ * the caps ask for them again and again; each is two matrix products from the block). */
+vec3 ray_kept;
 #ifdef CUTTER_EVENTS
-/* The cutters along one camera ray, between the march's events. */
-struct Cuts {
-  float t_end;       /* no hole or INSIDE cutter event after this (the visible interval's end) */
-  float t_at;        /* those events are handled up to here */
-  float t_next;      /* the next event: a hole's start, an INSIDE cutter's end, a cap; NO_HIT: none */
-  float t_cap;       /* the next cap to draw, NO_HIT: none */
-  int cap_cutter;
-  int force;         /* the INSIDE cutters' say on the region until the next event */
-  bool cap_inside;   /* the cap that ends the ray: its region and value (cut_event), drawn after the march */
-  float cap_value;
-};
-
-/* The camera ray's interval in each cutter's shape, worked out once in cuts_begin: the events ask for
- * them again and again (each is two matrix products from the block). */
 vec2 ray_spans[MAX_CUTTERS];
-vec3 ray_kept;         /* and cut_interval_of's answer for it */
+#endif
 
 /* cut_keeps for the camera ray. */
 bool ray_keeps(float t)
 {
   bool keep = t >= ray_kept.x && t <= ray_kept.y;
+#ifdef CUTTER_EVENTS
   int count = cutter_count();
   for (int i = 0; i < count; i++) {
     if (cutter_makes_holes(i)) {
@@ -288,11 +262,119 @@ bool ray_keeps(float t)
       keep = keep && !(s.x <= t && t < s.y);
     }
   }
+#endif
   return keep;
 }
 
+#ifdef CUTTER_CAPS
+/* The cap the camera ray ends on: where, whose, and the point's region and value (cap_shows). */
+struct EndCap {
+  float t;           /* NO_HIT: none */
+  int cutter;
+  bool inside;
+  float value;
+};
+EndCap ray_cap;
+
+/* The first place at or after t (after t where strict) where the kept part of the camera ray begins
+ * on a capping cutter's face, within the box and in front of the opaque meshes (the kept interval's
+ * start, a hole's far end, where no other cutter hides it); NO_HIT: none. cutter: whose face it is. */
+float cut_next_cap(Ray r, float t, bool strict, out int cutter)
+{
+  float t_last = min(ray_kept.y, r.t_exit);
+  float best = NO_HIT;
+  cutter = -1;
+  int count = cutter_count();
+  for (int i = 0; i < count; i++) {
+    if (!cutter_caps(i)) {
+      continue;
+    }
+    float c = int(ray_kept.z) == i ? ray_kept.x : NO_HIT;
+#ifdef CUTTER_EVENTS
+    if (cutter_makes_holes(i)) {
+      vec2 s = ray_spans[i];
+      c = s.x <= s.y ? s.y : NO_HIT;
+    }
+#endif
+    bool ahead = strict ? c > t : c >= t;
+    if (ahead && c >= r.t_enter && c <= t_last && c < best && ray_keeps(c)) {
+      best = c;
+      cutter = i;
+    }
+  }
+  return best;
+}
+
+/* The first cap along the camera ray that shows. Whether one shows depends on its point alone, so
+ * the march need not reach it to know: the march ends there and draws it after its loop. */
+EndCap cut_end_cap(Ray r)
+{
+  EndCap cap = EndCap(NO_HIT, -1, false, 0.0);
+  int cutter;
+  float t = cut_next_cap(r, r.t_enter, false, cutter);
+  /* a loop, which llvmpipe skips where none of the 8 rays it runs together meets a cap face */
+  for (int n = 0; n < MAX_CUTTERS && is_hit(t); n++) {
+    bool inside;
+    float v;
+    if (cap_shows(r, t, cutter, inside, v)) {
+      cap = EndCap(t, cutter, inside, v);
+      break;
+    }
+    t = cut_next_cap(r, t, true, cutter);
+  }
+  return cap;
+}
+
+/* The visible interval past the start of the kept part (with events, past the holes the ray starts
+ * in): empty where the ray's cap lies there, in front of every sample. */
+vec2 cut_before_cap(vec2 visible)
+{
+  return ray_cap.t <= visible.x ? vec2(visible.x, -NO_HIT) : visible;
+}
+
+/* Draw the cap the march ended on (ray_cap), where it reached it. */
+void draw_end_cap(inout Composite acc, Ray r)
+{
+  RARELY(is_hit(ray_cap.t)) {
+    draw_cap_at(acc, r, ray_cap.t, ray_cap.cutter, ray_cap.inside, ray_cap.value);
+  }
+}
+#endif
+
+/* The camera ray's visible interval within what the cutters keep (ray_kept, ray_spans), and with
+ * caps its end: r.t_exit moves to the cap it ends on (ray_cap), so the march, its events and the
+ * slices it meets stop there. */
+vec2 cut_ray_begin(inout Ray r)
+{
+  ray_kept = cut_interval_of(r.origin, r.dir);
+#ifdef WITH_SLICES
+  vec2 sliced = slices_cut(vec2(-NO_HIT, NO_HIT), r);      /* a cap there is cut away with the volume */
+  ray_kept = sliced.x > ray_kept.x ? vec3(sliced.x, ray_kept.y, -1.0) : ray_kept;
+  ray_kept.y = min(ray_kept.y, sliced.y);
+#endif
+#ifdef CUTTER_EVENTS
+  for (int i = 0; i < cutter_count(); i++) {
+    ray_spans[i] = cutter_span(i, r.origin, r.dir);
+  }
+#endif
+#ifdef CUTTER_CAPS
+  ray_cap = cut_end_cap(r);
+  r.t_exit = min(r.t_exit, ray_cap.t);
+#endif
+  return visible_interval_kept(r, ray_kept.xy);
+}
+
+#ifdef CUTTER_EVENTS
+/* The cutters along one camera ray, between the march's events. */
+struct Cuts {
+  float t_end;       /* no hole or INSIDE cutter event after this (the visible interval's end) */
+  float t_at;        /* those events are handled up to here */
+  float t_next;      /* the next event: a hole's start or an INSIDE cutter's end; NO_HIT: none */
+  int force;         /* the INSIDE cutters' say on the region until the next event */
+};
+
 /* Past the holes t lies in, one after another: where the kept part resumes. */
-float cut_resume(Ray r, float t)
+float cut_resume(float t)
 {
   int count = cutter_count();
   for (int pass = 0; pass < count; pass++) {
@@ -314,7 +396,7 @@ float cut_resume(Ray r, float t)
 }
 
 /* The INSIDE cutters' say on the region just after t on the ray. */
-int cut_force(Ray r, float t)
+int cut_force(float t)
 {
   int force = -1;
   int count = cutter_count();
@@ -328,7 +410,7 @@ int cut_force(Ray r, float t)
 }
 
 /* The first end of an INSIDE cutter's interval or start of a hole after t, up to t_end; else NO_HIT. */
-float cut_next(Ray r, float t, float t_end)
+float cut_next(float t, float t_end)
 {
   float next = NO_HIT;
   int count = cutter_count();
@@ -345,83 +427,29 @@ float cut_next(Ray r, float t, float t_end)
   return next <= t_end ? next : NO_HIT;
 }
 
-/* The first place at or after t (after t where strict) where the kept part of the ray begins on a
- * capping cutter's face, within the box and in front of the opaque meshes (the interval's start, a
- * hole's far end, where no other cutter hides it); NO_HIT: none. cutter: whose face it is. */
-float cut_next_cap(Ray r, float t, bool strict, out int cutter)
+/* The cutters' events at the march's start (visible: cut_ray_begin's interval): its start moves past
+ * the holes it lies in. */
+void cuts_begin(out Cuts cut, inout vec2 visible)
 {
-  vec3 kept = ray_kept;
-  float t_last = min(kept.y, r.t_exit);
-  float best = NO_HIT;
-  cutter = -1;
-  int count = cutter_count();
-  for (int i = 0; i < count; i++) {
-    if (!cutter_caps(i)) {
-      continue;
-    }
-    float c = NO_HIT;
-    if (cutter_makes_holes(i)) {
-      vec2 s = ray_spans[i];
-      c = s.x <= s.y ? s.y : NO_HIT;
-    }
-    else if (int(kept.z) == i) {
-      c = kept.x;
-    }
-    bool ahead = strict ? c > t : c >= t;
-    if (ahead && c >= r.t_enter && c <= t_last && c < best && ray_keeps(c)) {
-      best = c;
-      cutter = i;
-    }
-  }
-  return best;
-}
-
-/* The cutters at the march's start (visible: the ray's visible interval, already clipped to what the
- * interval cutters keep): its start moves past the holes it lies in. */
-void cuts_begin(out Cuts cut, Ray r, inout vec2 visible)
-{
-  for (int i = 0; i < cutter_count(); i++) {
-    ray_spans[i] = cutter_span(i, r.origin, r.dir);
-  }
-  ray_kept = cut_interval_of(r.origin, r.dir);
   cut.t_end = visible.y;
-  visible.x = cut_resume(r, visible.x);
+  visible.x = cut_resume(visible.x);
   cut.t_at = visible.x;
-  cut.force = cut_force(r, visible.x);
-#ifdef CUTTER_CAPS
-  cut.t_cap = cut_next_cap(r, r.t_enter, false, cut.cap_cutter);
-#else
-  cut.t_cap = NO_HIT;
-  cut.cap_cutter = -1;
-#endif
-  cut.t_next = min(cut.t_cap, cut_next(r, visible.x, cut.t_end));
+  cut.force = cut_force(visible.x);
+  cut.t_next = cut_next(visible.x, cut.t_end);
 }
 
-/* The march's cutter event at cut.t_next: a cap (true where it shows: the ray ends there, and the
- * march draws it after its loop, draw_cap_at, once for the pixels that llvmpipe runs together), a
- * hole (k jumps past it) or an INSIDE cutter's end (the region changes). */
-bool cut_event(inout Cuts cut, Ray r, inout int k, float jit, float step_len)
+/* The march's cutter event at cut.t_next: a hole (k jumps past it) or an INSIDE cutter's end (the
+ * region changes). */
+void cut_event(inout Cuts cut, Ray r, inout int k, float jit, float step_len)
 {
   float t = cut.t_next;
-#ifdef CUTTER_CAPS
-  if (t == cut.t_cap) {
-    if (cap_shows(r, t, cut.cap_cutter, cut.cap_inside, cut.cap_value)) {
-      return true;
-    }
-    cut.t_cap = cut_next_cap(r, t, true, cut.cap_cutter);
+  float resume = cut_resume(t);
+  if (resume > t) {
+    k = max(k, int(ceil((resume - r.t_enter) / step_len - jit)));
   }
-  else
-#endif
-  {
-    float resume = cut_resume(r, t);
-    if (resume > t) {
-      k = max(k, int(ceil((resume - r.t_enter) / step_len - jit)));
-    }
-    cut.t_at = resume;
-    cut.force = cut_force(r, resume);
-  }
-  cut.t_next = min(cut.t_cap, cut_next(r, cut.t_at, cut.t_end));
-  return false;
+  cut.t_at = resume;
+  cut.force = cut_force(resume);
+  cut.t_next = cut_next(cut.t_at, cut.t_end);
 }
 #endif
 #endif

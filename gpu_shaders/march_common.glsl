@@ -9,6 +9,18 @@ bool is_hit(float t)
   return t < 1.0e29;
 }
 
+/* RARELY(c) { ... } runs its block once where c holds: for work few pixels need. llvmpipe runs a
+ * branch's code for all 8 pixels it shades together even where none of them takes it, but skips a
+ * loop that none enters; so the block is a loop of at most one pass. It must not break or continue
+ * an outer loop. */
+#define RARELY(c) for (int rarely_pass = (c) ? 0 : 1; rarely_pass < 1; rarely_pass++)
+
+/* RARELY(c) { ... } runs its block once where c holds: for work few pixels need. llvmpipe runs a
+ * branch's code for all 8 pixels it shades together even where none takes it, but it skips a loop
+ * that none enters, so the block is a loop of at most one pass. Its block must not break or continue
+ * an outer loop. */
+#define RARELY(c) for (int rarely_pass = (c) ? 0 : 1; rarely_pass < 1; rarely_pass++)
+
 uint pcg_hash(uint v)
 {
   uint state = v * 747796405u + 2891336453u;

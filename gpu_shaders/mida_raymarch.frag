@@ -25,17 +25,13 @@
 #endif
 
 #if defined(CUTTER_EVENTS) && !defined(MARCH_EVENTS)
-#define MARCH_EVENTS     /* and at the cutters' (cutters.glsl): holes, the INSIDE cutters' ends, caps */
+#define MARCH_EVENTS     /* and at the cutters' (cutters.glsl): holes, the INSIDE cutters' ends */
 #endif
 
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
 {
-#if defined(CUTTER_CAPS) && !defined(CUTTER_EVENTS)
-  vec3 kept = cut_interval_of(ray.origin, ray.dir);     /* once, for the cap and the visible interval */
-  if (cut_start_cap(acc, ray, kept)) {
-    return;     /* an opaque cap where the kept part begins */
-  }
-  vec2 visible = visible_interval_kept(ray, kept.xy);
+#ifdef WITH_CUTTERS
+  vec2 visible = cut_ray_begin(ray);    /* with caps the ray ends on the cap it meets (drawn below) */
 #else
   vec2 visible = visible_interval(ray);
 #endif
@@ -60,16 +56,18 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #endif
 #ifdef CUTTER_EVENTS
   Cuts cut;
-  cuts_begin(cut, ray, visible);    /* visible.x moves past the holes the ray starts in */
+  cuts_begin(cut, visible);         /* visible.x moves past the holes the ray starts in */
   bool base_inside = inside;        /* the envelopes' region, which the INSIDE cutters reshape */
-  bool capped = false;
+#endif
+#ifdef CUTTER_CAPS
+  visible = cut_before_cap(visible);
 #endif
   int k = max(0, int(ceil((visible.x - ray.t_enter) / step_len - jit - 1.0e-4)));
   int iteration = 0;
 #ifdef MARCH_EVENTS
   int max_events = max_steps + int(frame.field_march.y) + 8;
 #ifdef CUTTER_EVENTS
-  max_events += 3 * MAX_CUTTERS;
+  max_events += 2 * MAX_CUTTERS;    /* a hole's start, an INSIDE cutter's ends */
 #endif
   for (int events = 0; events < max_events; events++) {
 #else
@@ -193,10 +191,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     cut_first = cut_first && cut.t_next <= slices.t_next;
 #endif
     if (cut_first) {
-      if (cut_event(cut, ray, k, jit, step_len)) {
-        capped = true;      /* an opaque cap: nothing behind it shows */
-        break;
-      }
+      cut_event(cut, ray, k, jit, step_len);
       continue;
     }
 #endif
@@ -236,10 +231,8 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
     break;
 #endif
   }
-#if defined(CUTTER_EVENTS) && defined(CUTTER_CAPS)
-  if (capped) {
-    draw_cap_at(acc, ray, cut.t_cap, cut.cap_cutter, cut.cap_inside, cut.cap_value);
-  }
+#ifdef CUTTER_CAPS
+  draw_end_cap(acc, ray);   /* where the march reached it (an opaque sample, slice or layer returns) */
 #endif
 }
 

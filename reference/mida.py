@@ -426,12 +426,14 @@ class Events:
                 self.blend_layer(np.nonzero(layer))
 
 
-def cap_events(cuts, rays, regions, styles, values, data_range):
+def cap_events(cuts, rays, regions, styles, values, data_range, cut_lo, cut_hi):
     """Each ray's cap ((h, w) t, inf where none; (h, w, 3) colour): at the first of the cutters' cap
-    candidates (cutters.RayCuts.cap_candidates) where it is drawn: greyscale over the cutter's window
+    candidates (cutters.RayCuts.cap_candidates) in the part of the ray the cutting slices leave
+    (cut_lo, cut_hi: a cap on their camera side is cut away with the volume) where it is drawn:
+    greyscale over the cutter's window
     where the value is at or above its low end, or the region style's ramp where the style sees it (a
     region whose mode traces the ray sees none in the march); shaded 0.25 + 0.75 |n . d|."""
-    cand_t, cand_by = cuts.cap_candidates(rays.t_enter, rays.t_exit)
+    cand_t, cand_by = cuts.cap_candidates(np.maximum(rays.t_enter, cut_lo), np.minimum(rays.t_exit, cut_hi))
     shape = rays.t_enter.shape
     cap_t, cap_rgb = np.full(shape, np.inf), np.zeros(shape + (3,))
     for n in range(cand_t.shape[-1]):
@@ -541,7 +543,8 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     cuts = cutter_twin.RayCuts(cutters, rays.origin, rays.direction) if cutters else None
     if cuts is not None:
         events.cuts = cuts
-        events.cap_t, events.cap_rgb = cap_events(cuts, rays, regions, (style, inside), values, data_range)
+        events.cap_t, events.cap_rgb = cap_events(cuts, rays, regions, (style, inside), values, data_range,
+                                                    cut_lo, cut_hi)
 
     k = 0
     while alive.any():

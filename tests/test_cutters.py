@@ -345,22 +345,26 @@ def test_a_keyframed_plane_sweeps_through_the_volume(empty_scene, tmp_path):
 
 def test_no_cutter_adds_no_define_and_an_interval_cutter_adds_no_events(empty_scene, tmp_path):
     """Without cutters the march variant is the one before them (frames stay bit-identical); planes
-    and inverted shapes that only hide compile no events; a hole or an INSIDE cutter does; a cap of
-    theirs is drawn where the kept part begins (CUTTER_CAPS), an event only among others."""
+    and inverted shapes that only hide compile no events; a hole or an INSIDE cutter does; caps compile
+    CUTTER_CAPS and never events (the ray's cap is found before the march); the count is a define."""
     from types import SimpleNamespace
     from mida_paint.engine import frame
     plane = cutters.Cutter("PLANE", np.eye(4))
     vol = SimpleNamespace(draw=SimpleNamespace(cutters=()))
     assert frame.cutter_defines(vol) == {}
     vol.draw.cutters = (plane, cutters.Cutter("BOX", np.eye(4), invert=True))
-    assert frame.cutter_defines(vol) == {"WITH_CUTTERS": ""}
+    assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_COUNT": "2"}
     for events in (cutters.Cutter("SPHERE", np.eye(4)), cutters.Cutter("BOX", np.eye(4), action="INSIDE")):
         vol.draw.cutters = (plane, events)
-        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": ""}
+        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_COUNT": "2", "CUTTER_EVENTS": ""}
         vol.draw.cutters = (cutters.Cutter("PLANE", np.eye(4), cap="GREY"), events)
-        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_EVENTS": "", "CUTTER_CAPS": ""}
+        assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_COUNT": "2", "CUTTER_EVENTS": "",
+                                             "CUTTER_CAPS": ""}
     vol.draw.cutters = (plane, cutters.Cutter("PLANE", np.eye(4), cap="GREY"))
-    assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_CAPS": ""}
+    assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_COUNT": "2", "CUTTER_CAPS": ""}
+    vol.draw.cutters = (cutters.Cutter("SPHERE", np.eye(4), cap="GREY"),)
+    assert frame.cutter_defines(vol) == {"WITH_CUTTERS": "", "CUTTER_COUNT": "1", "CUTTER_EVENTS": "",
+                                         "CUTTER_CAPS": ""}
 
 
 def test_empty_space_skipping_stays_exact_with_holes_and_caps(empty_scene, tmp_path):

@@ -246,7 +246,7 @@ def slice_inputs(obj):
     return found
 
 
-def reference(obj, scene):
+def reference(obj, scene, cutters=()):
     import bpy
     from mida_paint.engine import snapshot, volume_cache, render_engine
     depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -256,7 +256,8 @@ def reference(obj, scene):
     settings = obj.evaluated_get(depsgraph).data.mida
     return mida.render_volume(entry.grid.values, np.array(obj.matrix_world) @ entry.grid.index_to_object,
                               settings.outside.to_style(), (entry.grid.value_min, entry.grid.value_max), view, proj,
-                              full, rect, inside=settings.inside.to_style(), slices=slice_inputs(obj))
+                              full, rect, inside=settings.inside.to_style(), slices=slice_inputs(obj),
+                              cutters=cutters)
 
 
 def compare(gpu, ref, tol=3 / 255):
@@ -329,6 +330,29 @@ def test_gpu_half_transparent_ramp_slice_and_a_cut(empty_scene, tmp_path):
     cut, _ = helpers.render_frame()
     compare(cut, reference(obj, scene)[0])
     assert np.abs(cut - gpu).max() > 0.1       # the volume above the plane is gone
+
+
+def test_a_cutting_slice_cuts_away_a_cutters_cap_on_its_camera_side(empty_scene, tmp_path):
+    """A sphere's hole above the axial slice, capped grey over every value: the slice cuts the volume
+    above it away, the cap with it (the frame is the one without the cutter), as the twin says."""
+    from test_cutters import add_cutter, frame_cutters
+    obj, scene = scene_with_volume(tmp_path, opacity=0.1)
+    made, _ = add_orthogonal(obj, scene, (0.0, 0.0, 0.1))
+    axial = made[0]
+    made[1].show = made[2].show = False
+    axial.opacity = 0.0         # the slice draws nothing: only its cut counts
+    _, sphere = add_cutter(obj, 'SPHERE', 0.3, location=(0.0, 0.0, 0.42), cap='GREY')
+    sphere.cap_level, sphere.cap_window = 0.3, 0.6          # from 0: the cap shows wherever the ray meets it
+    uncut, _ = helpers.render_frame()
+    sphere.enabled = False
+    no_cutter, _ = helpers.render_frame()
+    assert np.mean(np.abs(uncut - no_cutter).max(-1) > 0.2) > 0.05, "the cap should show without the slice's cut"
+    axial.cut = True
+    cut_no_cutter, _ = helpers.render_frame()
+    sphere.enabled = True
+    cut, _ = helpers.render_frame()
+    compare(cut, reference(obj, scene, frame_cutters(obj))[0])
+    compare(cut, cut_no_cutter)
 
 
 def test_gpu_slice_moves_with_its_keyframes(empty_scene, tmp_path):
