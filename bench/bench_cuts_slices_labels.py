@@ -496,11 +496,15 @@ def breakdown_report(args, frames, cpu, source, command):
                             "labels", "labels_unshaded", "iso_skin")):
         L += br.bullets("Reading", [
             f"The plane alone costs {f['plane_bare']:.2f}x without its cap (it hides a third of the box), "
-            f"{f['plane_only']:.2f}x with the grey cap (drawn where the kept part begins, before the march's "
-            "first sample).",
+            f"{f['plane_only']:.2f}x with the grey cap.",
             f"The box alone costs {f['box_bare']:.2f}x without a cap (a ray through it has two intervals: the "
-            f"march's events jump the hole), {f['box_only']:.2f}x with its cap (an event where the hole ends, "
-            f"drawn after the loop). The pair: {f['cut_bare']:.2f}x bare, {f['cut']:.2f}x with caps.",
+            f"march's events jump the hole), {f['box_only']:.2f}x with its cap. The pair: {f['cut_bare']:.2f}x "
+            f"bare, {f['cut']:.2f}x with caps.",
+            "A cap costs one sample a ray at the point where the kept part begins on it: the first cap that "
+            "shows is found before the march, which ends there, and drawn after it (cutters.glsl "
+            "cut_end_cap), so the march holds no cap code. The loops over the cutters run to a count the "
+            "shader is compiled with (CUTTER_COUNT), which lets the compiler unroll them: with the count read "
+            "from the frame's block the pair cost 1.24x with caps and the box alone 0.98x bare.",
             f"The cut-geometry normals: {f['cut']:.2f}x with, {f['cut_no_normal']:.2f}x without; they are "
             "compiled in only where a style shades (this DVR style does not).",
             f"The labels mode costs {f['labels']:.2f}x ({f['labels_unshaded']:.2f}x unshaded), an isosurface "
