@@ -654,6 +654,8 @@ class FrameRenderer:
             baked = envelope_field(vol) if vol is not None else None
             defines = {**scene_defines, **march_defines(vol, baked)}
             defines.update(cut_normal_defines(vol, defines))     # consistent clipping next to the cuts
+            if "WITH_SCENE_LIGHTS" in defines:
+                defines["SCENE_LIGHT_COUNT"] = str(mode_shading.light_count(getattr(snapshot, "lights", ())))
             if gradient_per_sample(vol, defines) and \
                     volume_cache.gradient_texture(vol.entry, snapshot.texture_format) is not None:
                 defines["WITH_GRADIENT_TEXTURE"] = ""     # one fetch a shaded sample, not six

@@ -10,12 +10,6 @@ bool is_hit(float t)
 }
 
 /* RARELY(c) { ... } runs its block once where c holds: for work few pixels need. llvmpipe runs a
- * branch's code for all 8 pixels it shades together even where none of them takes it, but skips a
- * loop that none enters; so the block is a loop of at most one pass. It must not break or continue
- * an outer loop. */
-#define RARELY(c) for (int rarely_pass = (c) ? 0 : 1; rarely_pass < 1; rarely_pass++)
-
-/* RARELY(c) { ... } runs its block once where c holds: for work few pixels need. llvmpipe runs a
  * branch's code for all 8 pixels it shades together even where none takes it, but it skips a loop
  * that none enters, so the block is a loop of at most one pass. Its block must not break or continue
  * an outer loop. */
@@ -383,7 +377,8 @@ vec3 blinn_phong_shadowed(vec3 c, vec3 n, vec3 pos, vec3 ray_dir, vec4 k, bool s
   vec3 result = k.x * c * occlusion;
 #ifdef WITH_SCENE_LIGHTS    /* compiled in only where a style is lit by them: with the loop, though no pixel
                                runs it, a headlit frame took llvmpipe 1.4x as long (docs/benchmarks.md) */
-  int count = scene_lights ? int(frame.lights.x) : 0;
+  /* their count a define, frame.lights.x's: the loop unrolls (llvmpipe: a sun-lit frame 0.8x as long) */
+  int count = scene_lights ? SCENE_LIGHT_COUNT : 0;
 #else
   int count = 0;
 #endif

@@ -131,10 +131,16 @@ def value_axis():
     return np.linspace(0.0, 1.0, LUT_SIZE)
 
 
+def light_count(lights):
+    """How many of the scene's lights the block holds (its lights member, and the SCENE_LIGHT_COUNT define
+    of a variant with WITH_SCENE_LIGHTS)."""
+    return min(len(lights), MAX_LIGHTS)
+
+
 def light_uniforms(lights):
     """The block's lights, light_pos, light_color, light_dir members for at most MAX_LIGHTS lights."""
     pos, color, direction = (np.zeros((MAX_LIGHTS, 4)) for _ in range(3))
-    used = list(lights)[:MAX_LIGHTS]
+    used = list(lights)[:light_count(lights)]
     for i, light in enumerate(used):
         d = np.asarray(light.direction, np.float64)
         c = np.asarray(light.color, np.float64) * light.energy
