@@ -15,6 +15,12 @@ bool is_hit(float t)
  * an outer loop. */
 #define RARELY(c) for (int rarely_pass = (c) ? 0 : 1; rarely_pass < 1; rarely_pass++)
 
+/* The count n as the compiler cannot know it (frame.dims.w, the march's step limit, is never
+ * negative), so that a loop to it stays a loop: unrolled, a big body (the labels' pick, bisection and
+ * gradient) is compiled once a turn, and on llvmpipe so much more code slows every pixel of the pass,
+ * even those that never run it (the labels' frame 1.24x a plain one unrolled, 1.10x as loops). */
+#define NOT_UNROLLED(n) ((n) + min(0, int(frame.dims.w)))
+
 uint pcg_hash(uint v)
 {
   uint state = v * 747796405u + 2891336453u;

@@ -93,7 +93,7 @@ int labels_pick(vec3 p)
   }
   int best = 0;
   float best_w = 0.0;
-  for (int c = 0; c < 8; c++) {
+  for (int c = 0; c < NOT_UNROLLED(8); c++) {
     float lw = 0.0;
     for (int d = 0; d < 8; d++) {
       lw += held[d] == held[c] ? w[d] : 0.0;
@@ -125,12 +125,13 @@ float label_indicator(vec3 p, int number)
  * (one voxel shows the mask's facets, two smooth them: modes/labels.py GRADIENT_REACH). */
 vec3 label_gradient(vec3 p, int number, float reach)
 {
-  vec3 dx = vec3(reach, 0.0, 0.0);
-  vec3 dy = vec3(0.0, reach, 0.0);
-  vec3 dz = vec3(0.0, 0.0, reach);
-  return vec3(label_indicator(p + dx, number) - label_indicator(p - dx, number),
-              label_indicator(p + dy, number) - label_indicator(p - dy, number),
-              label_indicator(p + dz, number) - label_indicator(p - dz, number));
+  vec3 g = vec3(0.0);
+  for (int i = 0; i < NOT_UNROLLED(6); i++) {     /* +x, -x, +y, -y, +z, -z */
+    vec3 axis = vec3(equal(ivec3(i / 2), ivec3(0, 1, 2)));
+    float side = i % 2 == 0 ? 1.0 : -1.0;
+    g += axis * (side * label_indicator(p + side * reach * axis, number));
+  }
+  return g;
 }
 
 /* The colour of a label's surface where the ray enters it at sample x: shaded where the style shades,
@@ -144,7 +145,7 @@ vec3 labels_surface(Style s, int label, Sample x)
      * hit): the gradient at the sample, up to a step inside, would vary from ray to ray (speckle) */
     float back = -1.0;
     float ahead = 0.0;
-    for (int i = 0; i < BISECTION_STEPS; i++) {
+    for (int i = 0; i < NOT_UNROLLED(BISECTION_STEPS); i++) {
       float mid = 0.5 * (back + ahead);
       if (labels_pick(x.p + mid * x.dp) == label) {
         ahead = mid;
