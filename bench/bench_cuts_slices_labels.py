@@ -511,7 +511,10 @@ def breakdown_report(args, frames, cpu, source, command):
             f"of the same silhouette (the skin at 500, the rays stopping there too) {f['iso_skin']:.2f}x. With "
             "every shown label opaque the label is picked and shaded once a ray, after the march "
             "(LABELS_OPAQUE); what remains is the union mask's lookup (one filtered fetch, LABEL_FILTERED) at each sample of "
-            "the cells straddling the labels' boundary, and the surface's bisection and gradient once a ray.",
+            "the cells straddling the labels' boundary, and the surface's bisection and gradient once a ray. Their "
+            "loops stay loops (march_common.glsl NOT_UNROLLED): unrolled, the pick's 8 x 8 vote in each of the "
+            "bisection's four steps and the six neighbours' indicators made so much code that every pixel of the "
+            "pass marched slower on llvmpipe, those without a label too (1.24x against 1.10x in an A/B probe).",
             "Shader internals are not profiled here (llvmpipe gives no per-line GPU profile): each of these was "
             "found by switching a part off in a variant and timing it."])
     return "\n".join(L) + "\n"
