@@ -37,7 +37,7 @@ def _series_items(self, context):
     Cached by path and modification time (and kept referenced, as Blender requires).
     Never raises and stays quick whatever the folder holds: a huge folder is not listed and
     the listing stops after SERIES_SECONDS (the Series UID field still picks any series)."""
-    path = source_path(self.filepath, self.directory)
+    path = source_path(self.filepath, self.directory, self.files)
     try:
         key = (path, os.stat(path).st_mtime_ns, self.allow_external_files)
     except (OSError, ValueError):
@@ -93,12 +93,37 @@ def _printable(text, limit):
     return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
-def source_path(filepath, directory):
-    """The file or folder to import: a folder chosen in the file browser arrives as `directory`."""
+def chosen_names(files):
+    """The names of the files chosen in the file browser (its `files`), in its order."""
+    return [f.name for f in files if f.name]
+
+
+def source_path(filepath, directory, files=()):
+    """The file or folder to import. The file browser sends the folder as `directory` and the files
+    chosen in it as `files`: one file is that file; several are one stack's slices, so a TIFF stack
+    is their folder and a DICOM series the first one's series (check_chosen refuses other formats);
+    a folder chosen alone is the folder."""
+    names = chosen_names(files)
+    folder = os.path.normpath(bpy.path.abspath(directory)) if directory else ""
+    if names and folder:
+        first = os.path.join(folder, names[0])
+        if len(names) > 1 and os.path.isfile(first) and detect.suffix_format(first) == detect.TIFF:
+            return folder
+        return first
     path = bpy.path.abspath(filepath)
-    if (not filepath or path.endswith(os.sep) or os.path.isdir(path)) and directory:
-        return os.path.normpath(bpy.path.abspath(directory))
+    if (not filepath or path.endswith(os.sep) or os.path.isdir(path)) and folder:
+        return folder
     return os.path.normpath(path)
+
+
+def check_chosen(files, fmt):
+    """ScanImportError where several files are chosen that are not the slices of one DICOM or TIFF
+    series: a scan is one file, or one series, at a time."""
+    names = chosen_names(files)
+    if len(names) > 1 and fmt not in (detect.DICOM, detect.TIFF):
+        raise ScanImportError(f"{len(names)} files are chosen ({names[0]}, {names[1]}{', ...' if len(names) > 2 else ''}): "
+                              "MIDA imports one scan at a time. Choose one file, or the slices of one DICOM or "
+                              "TIFF series")
 
 
 def resolve_output_dir(output_dir, source):
@@ -269,8 +294,9 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         """The ImportJob, or ScanImportError before anything is written."""
         options = self.read_options()
         orientation.parse_override(options.orientation)    # before the VDB folder is made
-        source = source_path(self.filepath, self.directory)
+        source = source_path(self.filepath, self.directory, self.files)
         fmt = detect.detect_format(source)
+        check_chosen(self.files, fmt)
         folder, self._note = resolve_output_dir(self.output_dir, source)
         # a missing folder is made by the job, which removes it again if the import fails
         if os.path.isdir(folder) and not os.access(folder, os.W_OK):

@@ -271,7 +271,7 @@ def test_series_picker_lists_the_folders_series_and_imports_the_chosen_one(saved
     scan_files.write_dicom_series(tmp_path / "study" / "b", small, np.eye(4), seed=2)
 
     class Props:            # what the file browser's sidebar hands the items callback
-        filepath, directory, allow_external_files = str(tmp_path / "study"), "", False
+        filepath, directory, files, allow_external_files = str(tmp_path / "study"), "", (), False
     items = import_ops._series_items(Props(), bpy.context)
     assert [i[0] for i in items][0] == import_ops.DEFAULT_SERIES
     assert [i[1] for i in items[1:]] == ["CT phantom (12 x 10 x 9)", "CT phantom (8 x 8 x 5)"]   # columns x rows x slices
@@ -280,3 +280,36 @@ def test_series_picker_lists_the_folders_series_and_imports_the_chosen_one(saved
     assert import_scan(tmp_path / "study", series=items[2][0]) == {'FINISHED'}
     values, index_to_world = imported_grid(bpy.context.active_object)
     np.testing.assert_allclose(np.linalg.norm(index_to_world[:3, :3], axis=0), 0.001)   # the 1 mm series
+
+
+def test_files_chosen_in_the_file_browser(saved_blend, tmp_path):
+    """The file browser sends `directory` and the chosen `files`, with no `filepath` in a script: one
+    chosen file is that file (not the folder read as DICOM); several slices of a DICOM series are that
+    series; several scans are refused with the reason, changing nothing."""
+    import bpy
+    affine = scan_files.oblique_affine()
+    folder = tmp_path / "scans"
+    folder.mkdir()
+    head = scan_files.phantom()
+    head[10, 2, 6] = 3000
+    scan_files.write_nifti(folder / "head.nii.gz", head, affine)
+    scan_files.write_nifti(folder / "other.nii.gz", scan_files.phantom(seed=5), affine)
+    assert bpy.ops.mida.import_volume(directory=str(folder), files=[{"name": "head.nii.gz"}]) == {'FINISHED'}
+    obj = bpy.context.active_object
+    values, _ = imported_grid(obj)
+    assert values.max() == 3000 and obj.data.mida.source.endswith("head.nii.gz")     # not other.nii.gz
+
+    series = scan_files.write_dicom_series(tmp_path / "dicom" / "series", head, affine)
+    slices = sorted(os.listdir(series))
+    assert len(slices) == head.shape[2]
+    assert bpy.ops.mida.import_volume(directory=str(series), files=[{"name": n} for n in slices[:3]]) == {'FINISHED'}
+    dicom = bpy.context.active_object
+    assert imported_grid(dicom)[0].max() == 3000 and dicom.data.mida.source == str(series / slices[0])   # its series
+    assert np.allclose(world_of_max(dicom), world_of_max(obj), atol=1e-6)      # all its slices, in place
+
+    before = _scene_state()
+    listing = sorted(os.listdir(saved_blend.parent))
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.mida.import_volume(directory=str(folder), files=[{"name": "head.nii.gz"}, {"name": "other.nii.gz"}])
+    assert "2 files are chosen" in str(info.value) and "one scan at a time" in str(info.value)
+    assert _scene_state() == before and sorted(os.listdir(saved_blend.parent)) == listing

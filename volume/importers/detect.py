@@ -30,7 +30,8 @@ FILE_GLOB = "*" + ";*".join(s for s, _ in SUFFIXES) + ";DICOMDIR"
 TIFF_SUFFIXES = (".tif", ".tiff")
 
 
-def _suffix_format(path):
+def suffix_format(path):
+    """The format a file name says (its suffix), or None."""
     lower = path.lower()
     for suffix, fmt in SUFFIXES:
         if lower.endswith(suffix):
@@ -71,7 +72,7 @@ def detect_format(path):
         return _folder_format(path)
     if os.path.basename(path).upper() == "DICOMDIR":
         return DICOM
-    fmt = _suffix_format(path)
+    fmt = suffix_format(path)
     if fmt is not None:
         return fmt
     from . import dicom
