@@ -20,7 +20,7 @@ from ..reference import cutters as reference_cutters
 from ..constants import LUT_SIZE, MAX_SCREEN_STROKES, MAX_SLICES, PEEL_LAYERS
 from ..volume import macro
 from ..volume.sampling import field_search_step
-from . import envelope_gpu, illumination, meshes, status, volume_bricks, volume_cache, world_texture
+from . import drawable, envelope_gpu, illumination, meshes, status, volume_bricks, volume_cache, world_texture
 
 
 @dataclass
@@ -86,12 +86,13 @@ def resolve(snapshot, report_error, with_gpu=True):
                 report_error(draw.name, colours)      # drawn without the labels' colours
                 colours = None
         plan = volume_bricks.plan_for(entry, snapshot.texture_format)
-        notes = [n for n in (entry.note, volume_bricks.note(entry, plan, snapshot.texture_format)) if n]
+        index_to_world = draw.object_matrix @ entry.grid.index_to_object
+        black = drawable.note(entry.grid, (outside, inside), snapshot.texture_format, index_to_world)
+        notes = [n for n in (black, entry.note, volume_bricks.note(entry, plan, snapshot.texture_format)) if n]
         if notes:
             status.set_note(draw.name, " ".join(notes))
-        resolved.append(ResolvedVolume(draw, entry, draw.object_matrix @ entry.grid.index_to_object,
-                                       outside, inside, labels, plan, label_colours=colours,
-                                       inside_possible=bool(possible)))
+        resolved.append(ResolvedVolume(draw, entry, index_to_world, outside, inside, labels, plan,
+                                       label_colours=colours, inside_possible=bool(possible)))
     return resolved
 
 

@@ -754,41 +754,20 @@ def _check_volumes(volumes):
             loaded_volume(obj)
 
 
-HALF_MAX = 65504.0          # the largest R16F value: larger ones become inf in the texture
-FLOAT32_SAFE = 1e37         # beyond it the march's (v - low) / (high - low) overflows or loses its scale
-# Blender keeps positions in 32-bit floats (a step of 2^-23 of the distance): further from the origin
-# than this many times its size, a volume cannot be framed (the camera lands off it).
-FAR_RATIO = 2.0 ** 23 / 100
-
-
 def check_drawable(obj, texture_format):
-    """CliError (one line, why) for a volume the renderer would draw as a black image: voxels that
-    all hold a value neither region draws, values beyond the texture format or the march's 32-bit
-    arithmetic, a volume too far from the origin for Blender's 32-bit positions."""
-    from .. import modes
+    """CliError (one line, why, and the option that helps) for a volume the renderer would draw as a
+    black image (engine/drawable.py)."""
+    from ..engine import drawable
     grid = loaded_volume(obj).grid
-    vmin, vmax = grid.value_min, grid.value_max
-    largest = max(abs(vmin), abs(vmax))
-    if texture_format == 'R16F' and largest > HALF_MAX:
-        raise CliError(f"{obj.name}: values up to {largest:g} do not fit the R16F texture format (at most "
-                       f"{HALF_MAX:g}); use --precision R32F")
     styles = [getattr(obj.data.mida, region).to_style() for region in ("outside", "inside")]
-    ends = [abs(v) for style in styles if "range_low" in modes.of_style(style).properties
-            for v in (style.low, style.high)]
-    if max([largest] + ends) > FLOAT32_SAFE:
-        raise CliError(f"{obj.name}: values or ranges up to {max([largest] + ends):g} are beyond the renderer's "
-                       f"32-bit arithmetic (at most {FLOAT32_SAFE:g}); rescale the data")
-    if vmin == vmax and not any(low < vmin <= high for style in styles
-                                for low, high in modes.of_style(style).visible_intervals(style)):
-        raise CliError(f"{obj.name}: every voxel holds {vmin:g}, which neither region's style draws; give "
-                       f"--range LO HI with LO below {vmin:g} and HI at least {vmin:g}")
-    corners = framing.box_corners(np.array(obj.matrix_world) @ grid.index_to_object, grid.shape)
-    size = float(np.max(np.ptp(corners, axis=0)))
-    far = float(np.max(np.abs(corners)))
-    if not (np.isfinite(size) and np.isfinite(far)) or size <= 0 or far > FAR_RATIO * size:
-        raise CliError(f"{obj.name} lies {far:g} units from the origin, {far / max(size, 1e-300):.3g} times its "
-                       f"size: too far for Blender's 32-bit positions to frame it (at most {FAR_RATIO:g} "
-                       "times); move it nearer the origin")
+    found = drawable.problem(grid, styles, texture_format, np.array(obj.matrix_world) @ grid.index_to_object)
+    if found is None:
+        return
+    kind, fact, value = found
+    remedy = {drawable.HALF_FLOAT: "use --precision R32F", drawable.BEYOND_FLOAT32: "rescale the data",
+              drawable.ONE_VALUE: f"give --range LO HI with LO below {value:g} and HI at least {value:g}",
+              drawable.TOO_FAR: "move it nearer the origin"}[kind]
+    raise CliError(f"{obj.name}: {fact}; {remedy}")
 
 
 def _expected_size(scene):

@@ -210,6 +210,34 @@ def test_bad_volume_is_reported_and_the_rest_still_renders(empty_scene, tmp_path
     assert status.error_for("Good") == ""
 
 
+@pytest.mark.parametrize("case", ["one_value", "half_float"])
+def test_a_volume_that_draws_black_says_why_in_f12(empty_scene, tmp_path, case):
+    """What the command line refuses (engine/drawable.py), F12 draws black and says, with what to do
+    in the panels; a volume that draws has no such note."""
+    from mida_paint.engine import status
+    values = np.full((8, 8, 8), 5.0, np.float32) if case == "one_value" else \
+        np.linspace(0.0, 1.0e5, 512, dtype=np.float32).reshape(8, 8, 8)
+    obj = helpers.add_volume(helpers.write_vdb(tmp_path / "v.vdb", values, voxel_size=(0.1,) * 3), name="Odd",
+                             low=0.0, high=1.0 if case == "one_value" else 1.0e5)
+    scene = helpers.setup_render(W, H)
+    helpers.add_camera((2.2, -1.8, 1.3))
+    if case == "half_float":
+        scene.mida.texture_format = 'R16F'
+    rgba, _ = helpers.render_frame()
+    note = status.note_for("Odd")
+    expected = {"one_value": ("every voxel holds 5, which neither region's style draws",
+                              "set a style's range around that value"),
+                "half_float": ("do not fit the R16F texture format", "set Volume Precision to Float")}[case]
+    assert note.startswith("draws nothing: ") and all(words in note for words in expected), note
+    if case == "one_value":
+        assert rgba[..., :3].max() == 0.0
+    if case == "one_value":                     # now it draws
+        obj.data.mida.outside.range_low, obj.data.mida.outside.range_high = 4.0, 6.0
+    scene.mida.texture_format = 'R32F'
+    rgba, _ = helpers.render_frame()
+    assert status.note_for("Odd") == "" and rgba[..., 3].max() > 0.1
+
+
 def test_cache_frees_volumes_that_left_the_scene(empty_scene, tmp_path):
     import bpy
     from mida_paint.engine import volume_cache
