@@ -117,21 +117,6 @@ vec2 cut_interval(Ray r)
   return cut_interval_of(r.origin, r.dir).xy;
 }
 
-/* Whether the ray's point at t is kept by every HIDE cutter (the envelope's surface is drawn there). */
-bool cut_keeps(Ray r, float t)
-{
-  vec2 kept = cut_interval(r);
-  bool keep = t >= kept.x && t <= kept.y;
-  int count = cutter_count();
-  for (int i = 0; i < count; i++) {
-    if (cutter_makes_holes(i)) {
-      vec2 s = cutter_span(i, r.origin, r.dir);
-      keep = keep && !(s.x <= t && t < s.y);
-    }
-  }
-  return keep;
-}
-
 /* Whether a world point lies in cutter i's shape (before invert). */
 bool cutter_contains(int i, vec3 world)
 {
@@ -250,7 +235,8 @@ vec3 ray_kept;
 vec2 ray_spans[MAX_CUTTERS];
 #endif
 
-/* cut_keeps for the camera ray. */
+/* Whether the camera ray's point at t is kept by every HIDE cutter and cutting slice (the envelope's
+ * surface and a cap are drawn only there). */
 bool ray_keeps(float t)
 {
   bool keep = t >= ray_kept.x && t <= ray_kept.y;
@@ -344,14 +330,12 @@ void draw_end_cap(inout Composite acc, Ray r)
 /* The camera ray's visible interval within what the cutters keep (ray_kept, ray_spans), and with
  * caps its end: r.t_exit moves to the cap it ends on (ray_cap), so the march, its events and the
  * slices it meets stop there. */
-vec2 cut_ray_begin(inout Ray r)
+vec2 cut_ray_begin(inout Ray r, vec2 sliced)
 {
   ray_kept = cut_interval_of(r.origin, r.dir);
-#ifdef WITH_SLICES
-  vec2 sliced = slices_cut(vec2(-NO_HIT, NO_HIT), r);      /* a cap there is cut away with the volume */
+  /* sliced: what the cutting slices leave (slices_cut); a cap or surface beyond it is cut away */
   ray_kept = sliced.x > ray_kept.x ? vec3(sliced.x, ray_kept.y, -1.0) : ray_kept;
   ray_kept.y = min(ray_kept.y, sliced.y);
-#endif
 #ifdef CUTTER_EVENTS
   for (int i = 0; i < cutter_count(); i++) {
     ray_spans[i] = cutter_span(i, r.origin, r.dir);

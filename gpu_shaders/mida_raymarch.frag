@@ -30,8 +30,13 @@
 
 void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_envelope, vec2 full_px)
 {
+#ifdef WITH_SLICES
+  vec2 sliced = slices_cut(vec2(-NO_HIT, NO_HIT), ray);     /* what the cutting slices leave of the ray */
+#else
+  vec2 sliced = vec2(-NO_HIT, NO_HIT);
+#endif
 #ifdef WITH_CUTTERS
-  vec2 visible = cut_ray_begin(ray);    /* with caps the ray ends on the cap it meets (drawn below) */
+  vec2 visible = cut_ray_begin(ray, sliced);    /* with caps the ray ends on the cap it meets (drawn below) */
 #else
   vec2 visible = visible_interval(ray);
 #endif
@@ -48,7 +53,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   float t_cross = NO_HIT;   /* the next envelope crossing */
 #ifdef WITH_SLICES
   Slices slices = slices_on_ray(ray);     /* slices.glsl: the slice planes this ray meets */
-  visible = slices_cut(visible, ray);     /* and the volume they cut away on the camera's side */
+  visible = vec2(max(visible.x, sliced.x), min(visible.y, sliced.y));
 #endif
 #ifdef WITH_ENVELOPE
   Envelope env;
@@ -206,8 +211,11 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
 #endif
 #ifdef WITH_SURFACE
     if (is_hit(t_cross) && (t_cross <= meshes.t_next || meshes.t_next >= ray.t_exit)) {
-#ifdef WITH_CUTTERS
-      if (env.surface_alpha > 0.0 && cut_keeps(ray, t_cross)) {   /* none where a cutter hides the volume */
+      /* none where a cutter or a cutting slice hides the volume (ray_kept holds the slices' cut) */
+#if defined(WITH_CUTTERS)
+      if (env.surface_alpha > 0.0 && ray_keeps(t_cross)) {
+#elif defined(WITH_SLICES)
+      if (env.surface_alpha > 0.0 && t_cross >= sliced.x && t_cross <= sliced.y) {
 #else
       if (env.surface_alpha > 0.0) {
 #endif

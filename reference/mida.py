@@ -316,6 +316,7 @@ class Events:
         self.terminated = np.zeros(shape, bool)     # rays stopped early draw no crossing after it
         self.n = np.array(volume_shape, np.float64)
         self.cuts = None                            # cutters.RayCuts: no surface where they hide the volume
+        self.cut_lo = self.cut_hi = None            # the cutting slices' interval (slices.cut_interval): nor outside it
         self.cap_t = np.full(shape, np.inf)         # a cutter's cap (cap_events), which ends the ray
         self.cap_rgb = np.zeros(shape + (3,))
         self.slices, self.values = list(slices), values
@@ -359,9 +360,12 @@ class Events:
         alpha = env.opacity
         if alpha <= 0.0:
             return
+        keep = np.ones(len(ts), bool)
+        if self.cut_lo is not None:
+            keep &= (ts >= self.cut_lo[rows]) & (ts <= self.cut_hi[rows])
         if self.cuts is not None:
-            keep = self.cuts.kept(rows, ts)
-            rows, ts = (rows[0][keep], rows[1][keep]), ts[keep]
+            keep &= self.cuts.kept(rows, ts)
+        rows, ts = (rows[0][keep], rows[1][keep]), ts[keep]
         ps = rays.o_i[rows] + ts[:, None] * rays.d_i[rows]
         h = self.n / np.array(env.field.shape, np.float64)
         # forward differences over one field texel from the surface point, where the field is
@@ -540,6 +544,7 @@ def render_sample(values, index_to_world, style, data_range, view, proj, full_si
     regions = Regions(rays, alive, in_screen, envelope, field_at, values.shape, step, label_at)
     events = Events(acc, rays, regions, envelope, meshes, values.shape, slices, values)
     cut_lo, cut_hi = slice_planes.cut_interval(slices, rays, view, proj)
+    events.cut_lo, events.cut_hi = np.broadcast_to(cut_lo, shape), np.broadcast_to(cut_hi, shape)
     cuts = cutter_twin.RayCuts(cutters, rays.origin, rays.direction) if cutters else None
     if cuts is not None:
         events.cuts = cuts

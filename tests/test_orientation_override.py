@@ -320,7 +320,7 @@ def series_menu(path):
     from mida_paint.operators import import_ops
     import_ops._series_menu["key"] = None
     folder = str(path) if os.path.isdir(path) else ""
-    return import_ops._series_items(types.SimpleNamespace(filepath=str(path), directory=folder, allow_external_files=False), None)
+    return import_ops._series_items(types.SimpleNamespace(filepath=str(path), directory=folder, files=(), allow_external_files=False), None)
 
 
 def test_series_menu_lists_a_dicom_folder(addon, tmp_path):

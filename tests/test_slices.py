@@ -355,6 +355,35 @@ def test_a_cutting_slice_cuts_away_a_cutters_cap_on_its_camera_side(empty_scene,
     compare(cut, cut_no_cutter)
 
 
+@pytest.mark.parametrize("with_cutter", [False, True], ids=["slice", "slice_and_cutter"])
+def test_a_cutting_slice_cuts_away_the_envelopes_surface_on_its_camera_side(empty_scene, tmp_path, with_cutter):
+    """The envelope's ball above the axial slice, its surface drawn: the slice cuts the volume above it
+    away, the surface with it (the frame is the one without the envelope), as the twin says; the same
+    with a cutter elsewhere in the scene (the march's other variant)."""
+    from test_cutters import add_cutter, frame_cutters
+    obj, scene = scene_with_volume(tmp_path, opacity=0.15)
+    made, _ = add_orthogonal(obj, scene, (0.0, 0.0, 0.1))
+    axial = made[0]
+    made[1].show = made[2].show = False
+    axial.opacity = 0.0
+    if with_cutter:
+        add_cutter(obj, 'SPHERE', 0.15, location=(0.5, 0.5, -0.4))
+    plain, _ = helpers.render_frame()
+    helpers.add_envelope(obj, [((0.0, 0.0, 0.38), 0.25)], opacity=0.8)
+    obj.data.mida.envelope_color = obj.data.mida.inside.base_color = (0.1, 0.4, 1.0)
+    with_surface, _ = helpers.render_frame()
+    assert np.mean(np.abs(with_surface - plain).max(-1) > 0.2) > 0.01, "the surface should show without the cut"
+    axial.cut = True
+    cut, _ = helpers.render_frame()
+    extra = {"cutters": frame_cutters(obj)} if with_cutter else {}
+    ref, _ = helpers.reference_frame(obj, scene, slices=slice_inputs(obj), **extra)
+    compare(cut, ref)
+    obj.data.mida.envelope_opacity = 0.0
+    obj.data.mida.inside.base_color = obj.data.mida.outside.base_color
+    cut_plain, _ = helpers.render_frame()
+    compare(cut, cut_plain)
+
+
 def test_gpu_slice_moves_with_its_keyframes(empty_scene, tmp_path):
     import bpy
     obj, scene = scene_with_volume(tmp_path)
