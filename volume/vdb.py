@@ -132,6 +132,7 @@ def index_to_object_matrix(transform):
 
 
 SLAB = 32     # i-planes per copy; a multiple of the leaf size (8) so whole leaves are freed
+TRANSPOSE_BLOCK = 8     # k-planes per copy of a slab whose k axis is not the fastest in memory
 
 
 def _release_freed_memory():
@@ -250,11 +251,25 @@ def write_dense(openvdb, path, values, voxel_size=(1.0, 1.0, 1.0), origin=(0.0, 
                       if_exists=if_exists)
 
 
+def _float_slab(values, i0):
+    """values[i0:i0 + SLAB] as a C-ordered float32 array. Where k is not the fastest axis in memory (a
+    NIfTI's or a label map's Fortran order) it is copied a few k-planes at a time: numpy's plain copy of
+    such a view strides through the whole slab for every voxel, 6x as long (0.8 s against 0.14 s for
+    a 512 x 512 x 300 uint8 map)."""
+    view = values[i0:i0 + SLAB]
+    if view.strides[-1] == view.itemsize or min(view.shape) == 0:
+        return np.ascontiguousarray(view, dtype=np.float32)
+    slab = np.empty(view.shape, np.float32)
+    for k0 in range(0, view.shape[2], TRANSPOSE_BLOCK):
+        slab[:, :, k0:k0 + TRANSPOSE_BLOCK] = view[:, :, k0:k0 + TRANSPOSE_BLOCK]
+    return slab
+
+
 def _dense_to_grid(openvdb, values, background, progress):
     grid = openvdb.FloatGrid(float(background))
     ni = values.shape[0]
     for i0 in range(0, ni, SLAB):
-        slab = np.ascontiguousarray(values[i0:i0 + SLAB], dtype=np.float32)
+        slab = _float_slab(values, i0)
         grid.copyFromArray(slab, ijk=(i0, 0, 0), tolerance=0.0)
         del slab
         if progress is not None:
