@@ -197,7 +197,7 @@ def mesh_geometry(obj, source='LABEL', label_index=-1, surface_source='DATA', sm
     return vertices, triangles, name, color
 
 
-def new_mesh_object(context, volume_obj, vertices, triangles, name, color, target_faces=0):
+def new_mesh_object(context, volume_obj, vertices, triangles, name, color, target_faces=0, collection=None):
     mesh = bpy.data.meshes.new(f"{volume_obj.name}_{name}")
     mesh.vertices.add(len(vertices))
     mesh.vertices.foreach_set("co", np.asarray(vertices, np.float32).ravel())
@@ -217,7 +217,9 @@ def new_mesh_object(context, volume_obj, vertices, triangles, name, color, targe
     mesh.materials.append(material)
     obj = bpy.data.objects.new(mesh.name, mesh)
     obj.matrix_world = volume_obj.matrix_world
-    (volume_obj.users_collection[0] if volume_obj.users_collection else context.collection).objects.link(obj)
+    if collection is None:
+        collection = volume_obj.users_collection[0] if volume_obj.users_collection else context.collection
+    collection.objects.link(obj)
     if 0 < target_faces < len(mesh.polygons):
         decimate = obj.modifiers.new("Decimate", 'DECIMATE')
         decimate.ratio = target_faces / len(mesh.polygons)
@@ -422,7 +424,19 @@ class MIDA_OT_grow_label_pick(ClickOnce, VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
+class MeshOptions:
+    """The extract operators' surface, smoothing and decimation (mesh_geometry, new_mesh_object)."""
+    surface: EnumProperty(name="Surface", default='DATA', items=[
+        ('DATA', "Data", "The data's isosurface at the range's low value, cut to the region (sub-voxel); "
+                         "an imported label map's labels always take their mask's"),
+        ('MASK', "Mask", "The mask's voxel surface (use smoothing)")])
+    smooth_iterations: IntProperty(name="Smoothing", default=0, min=0, max=200,
+                                   description="Iterations of volume-preserving (Taubin) smoothing")
+    target_faces: IntProperty(name="Target Faces", default=0, min=0,
+                              description="Decimate each mesh to about this many faces (0: keep all)")
+
+
+class MIDA_OT_extract_mesh(MeshOptions, VolumeOperator, bpy.types.Operator):
     """Make a mesh object of a label (or of the envelope's inside region), placed over the volume"""
     bl_idname = "mida.extract_mesh"
     bl_label = "Extract Mesh"
@@ -431,13 +445,6 @@ class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
         ('LABEL', "Label", "The label at Label Index"),
         ('INSIDE', "Inside Region", "The voxels inside the envelope in the inside style's range")])
     label_index: IntProperty(name="Label Index", default=-1, description="-1: the active label")
-    surface: EnumProperty(name="Surface", default='DATA', items=[
-        ('DATA', "Data", "The data's isosurface at the range's low value, cut to the region (sub-voxel)"),
-        ('MASK', "Mask", "The mask's voxel surface (use smoothing)")])
-    smooth_iterations: IntProperty(name="Smoothing", default=0, min=0, max=200,
-                                   description="Iterations of volume-preserving (Taubin) smoothing")
-    target_faces: IntProperty(name="Target Faces", default=0, min=0,
-                              description="Decimate to about this many faces (0: keep all)")
 
     def execute(self, context):
         obj = active_volume(context)
@@ -453,6 +460,79 @@ class MIDA_OT_extract_mesh(VolumeOperator, bpy.types.Operator):
             return {'CANCELLED'}
         mesh_obj = new_mesh_object(context, obj, vertices, triangles, name, color, self.target_faces)
         self.report({'INFO'}, f"{mesh_obj.name}: {len(mesh_obj.data.polygons)} faces")
+        return {'FINISHED'}
+
+
+def shown_labels(volume_obj):
+    """Indices of the labels the Label Colours mode draws: shown (the eye) and not fully transparent."""
+    return [i for i, label in enumerate(volume_obj.data.mida.labels) if label.show and label.opacity > 0.0]
+
+
+def extract_shown_labels(context, volume_obj, surface_source='DATA', smooth_iterations=0, target_faces=0,
+                         progress=None):
+    """A mesh object of each shown label (named and coloured as the label, as mida.extract_mesh makes
+    one), in a new collection "<volume> Labels" beside the volume. Returns (the collection, its
+    objects, the names of the labels left out for having no surface). LabelError where no label is
+    shown or none has a surface; on any error the objects made so far are removed again."""
+    indices = shown_labels(volume_obj)
+    if not indices:
+        raise LabelError("no label is shown (the eye in the list)")
+    parent = volume_obj.users_collection[0] if volume_obj.users_collection else context.scene.collection
+    collection = bpy.data.collections.new(f"{volume_obj.name} Labels")
+    parent.children.link(collection)
+    made, empty = [], []
+    try:
+        for n, index in enumerate(indices):
+            try:
+                vertices, triangles, name, color = mesh_geometry(volume_obj, 'LABEL', index, surface_source,
+                                                                 smooth_iterations)
+            except LabelError:
+                empty.append(volume_obj.data.mida.labels[index].name)
+            else:
+                made.append(new_mesh_object(context, volume_obj, vertices, triangles, name, color, target_faces,
+                                            collection))
+            if progress is not None:
+                progress((n + 1) / len(indices))
+        if not made:
+            raise LabelError(f"no shown label has a surface ({', '.join(empty[:3])}{', ...' if len(empty) > 3 else ''})")
+    except BaseException:
+        for obj in made:
+            mesh, materials = obj.data, list(obj.data.materials)
+            bpy.data.objects.remove(obj)
+            bpy.data.meshes.remove(mesh)
+            for material in materials:
+                if material is not None and material.users == 0:
+                    bpy.data.materials.remove(material)
+        bpy.data.collections.remove(collection)
+        raise
+    return collection, made, empty
+
+
+class MIDA_OT_extract_labels(MeshOptions, VolumeOperator, bpy.types.Operator):
+    """Make a mesh object of each shown label, named and coloured as the label, in a new collection"""
+    bl_idname = "mida.extract_labels"
+    bl_label = "Extract Shown Labels"
+
+    def execute(self, context):
+        obj = active_volume(context)
+        wm, update = _progress(context)
+        wm.progress_begin(0, 100)
+        try:
+            collection, made, empty = extract_shown_labels(context, obj, self.surface, self.smooth_iterations,
+                                                           self.target_faces, update)
+        except LabelError as exc:
+            self.report({'ERROR'}, str(exc))
+            return {'CANCELLED'}
+        except MemoryError:
+            self.report({'ERROR'}, "not enough memory to extract the labels; nothing was made")
+            return {'CANCELLED'}
+        finally:
+            wm.progress_end()
+        if empty:
+            self.report({'WARNING'}, f"{len(empty)} shown label(s) have no surface and were left out: "
+                                     f"{', '.join(empty[:5])}{', ...' if len(empty) > 5 else ''}")
+        faces = sum(len(o.data.polygons) for o in made)
+        self.report({'INFO'}, f"{collection.name}: {len(made)} meshes, {faces} faces")
         return {'FINISHED'}
 
 
@@ -619,6 +699,7 @@ class MIDA_OT_import_label_map(VolumeOperator, bpy.types.Operator, ImportHelper)
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_frame_label, MIDA_OT_remove_label,
+classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_extract_labels,
+           MIDA_OT_frame_label, MIDA_OT_remove_label,
            MIDA_OT_import_label_map)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -326,3 +326,58 @@ def test_the_surface_pick_sees_the_labels_where_they_are_the_inside_region(spher
     assert found == [True, False]                      # the label, not the envelope (now both spheres)
     settings.labels[0].show = False
     assert all(label_ops.seed_in_view(spheres, (32, 32), *v) is None for v in views)
+
+
+def test_extract_shown_labels_makes_one_coloured_mesh_each_in_a_collection(empty_scene, tmp_path):
+    """Extract Shown Labels: one mesh object per shown label of an imported map, named and coloured as
+    the label, over its voxels, in a new collection; a hidden label is left out; with none shown it
+    refuses, changing nothing."""
+    import bpy
+    from test_label_import import write_nifti_labels
+    from mida_paint.operators import cli
+    path = helpers.write_vdb(tmp_path / "scan.vdb", np.random.default_rng(2).random((20, 18, 14)).astype(np.float32),
+                             voxel_size=(0.1, 0.1, 0.2))
+    obj = cli.new_volume_scene(str(path))
+    obj.rotation_euler = (0.3, 0.0, 0.5)
+    bpy.context.view_layer.update()
+    grid = cli.loaded_volume(obj).grid
+    data = np.zeros(grid.shape, np.uint8)
+    boxes = {3: (slice(2, 8), slice(3, 9), slice(2, 7)), 8: (slice(10, 16), slice(8, 14), slice(5, 11)),
+             5: (slice(12, 18), slice(1, 6), slice(1, 5))}
+    for value, box in boxes.items():
+        data[box] = value
+    seg = write_nifti_labels(tmp_path / "organs.nii.gz", data, grid.index_to_object, np.uint8)
+    assert bpy.ops.mida.import_label_map(filepath=seg) == {'FINISHED'}
+    labels = obj.data.mida.labels
+    value_of = {lb.name: int(lb.name.split()[-1]) for lb in labels}        # named "Label <file value>"
+    assert sorted(value_of.values()) == [3, 5, 8]
+    hidden = next(lb for lb in labels if value_of[lb.name] == 8)
+    hidden.show = False
+    objects_before = set(bpy.data.objects)
+    assert bpy.ops.mida.extract_labels(smooth_iterations=2) == {'FINISHED'}
+    made = [o for o in bpy.data.objects if o not in objects_before]
+    assert len(made) == 2 and all(o.type == 'MESH' and len(o.data.polygons) > 0 for o in made)
+    collection = made[0].users_collection[0]
+    assert collection.name == f"{obj.name} Labels" and set(collection.objects) == set(made)
+    assert collection.name in obj.users_collection[0].children
+    index_to_world = np.array(obj.matrix_world) @ grid.index_to_object
+    world_to_index = np.linalg.inv(index_to_world)
+    for label in labels:
+        if label.name == hidden.name:
+            continue
+        mesh_obj = next(o for o in made if o.name.endswith(label.name))
+        assert np.allclose(mesh_obj.data.materials[0].diffuse_color[:3], label.color, atol=1e-6)
+        co = np.array([v.co[:] for v in mesh_obj.data.vertices])
+        world = co @ np.array(mesh_obj.matrix_world)[:3, :3].T + np.array(mesh_obj.matrix_world)[:3, 3]
+        ijk = world @ world_to_index[:3, :3].T + world_to_index[:3, 3]
+        box = boxes[value_of[label.name]]
+        lo = np.array([b.start for b in box]) - 1.0
+        hi = np.array([b.stop - 1 for b in box]) + 1.0
+        assert np.all(ijk >= lo - 1e-4) and np.all(ijk <= hi + 1e-4), label.name      # over its voxels
+        assert np.ptp(ijk, axis=0).min() > 2.0                                         # and all of them
+    for label in labels:
+        label.show = False
+    objects_before, collections_before = set(bpy.data.objects), set(bpy.data.collections)
+    with pytest.raises(RuntimeError, match="no label is shown"):
+        bpy.ops.mida.extract_labels()
+    assert set(bpy.data.objects) == objects_before and set(bpy.data.collections) == collections_before

@@ -65,6 +65,7 @@ class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
         row = layout.row(align=True)
         row.operator("mida.extract_mesh", text="Extract Label", icon='MESH_DATA').source = 'LABEL'
         row.operator("mida.extract_mesh", text="Extract Inside", icon='META_BALL').source = 'INSIDE'
+        layout.operator("mida.extract_labels", text="Extract Shown Labels", icon='OUTLINER_COLLECTION')
 
 
 classes = (MIDA_UL_labels, MIDA_PT_labels)
