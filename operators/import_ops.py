@@ -126,6 +126,15 @@ def check_chosen(files, fmt):
                               "TIFF series")
 
 
+def engine_hint(scene):
+    """What to do where the scene renders with another engine than MIDA (the volume then shows as
+    that engine draws a Blender volume, not as MIDA Paint does), as a list of at most one line."""
+    if scene.render.engine == 'MIDA':
+        return []
+    return [f"the scene renders with {scene.render.engine.replace('BLENDER_', '').title()}: set Properties > "
+            "Render > Render Engine to MIDA to see the volume drawn by MIDA Paint (F12 and Rendered shading)"]
+
+
 def resolve_output_dir(output_dir, source):
     """Folder for the .vdb: output_dir ('//' = the .blend's folder). With an unsaved .blend,
     '//' means next to the source (a folder source: its parent). Returns (folder, note)."""
@@ -330,7 +339,8 @@ class MIDA_OT_import_volume(bpy.types.Operator, ImportHelper):
         obj = add_volume_object(context, result, self.units_per_mm, self.keep_position,
                                 self.outside_preset, self.inside_preset, job.source)
         view_transform.follow_styles(context.scene)       # where MIDA Paint chose the scene's transform
-        for warning in result.warnings + ([self._note] if self._note else []):
+        notes = result.warnings + ([self._note] if self._note else []) + engine_hint(context.scene)
+        for warning in notes:
             self.report({'WARNING'}, warning)
         dims = " x ".join(map(str, result.shape))
         spacing = " x ".join(f"{s:.3g}" for s in result.spacing)

@@ -42,13 +42,15 @@ def write_series(folder, tweak=None, slices=SLICES):
     """An axial CT series, one file per slice, with marker strings in the patient fields;
     tweak(k, ds) corrupts slice k's dataset before it is written. Returns the paths."""
     os.makedirs(folder, exist_ok=True)
-    uid = generate_uid()
+    # UIDs from the folder's name, not random: the files' bytes (where a fuzz test's flips land) repeat
+    name = os.path.basename(os.path.normpath(folder))
+    uid = generate_uid(entropy_srcs=[name])
     rng = np.random.default_rng(7)
     paths = []
     for k in range(slices):
         ds = dicom_dataset(ROWS, COLS, uid)
         ds.PatientName, ds.PatientID = PATIENT_NAME, PATIENT_ID
-        ds.SOPInstanceUID = ds.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+        ds.SOPInstanceUID = ds.file_meta.MediaStorageSOPInstanceUID = generate_uid(entropy_srcs=[name, str(k)])
         ds.SeriesDescription = "hostile"
         ds.InstanceNumber = k + 1
         ds.ImagePositionPatient = [0.0, 0.0, 2.5 * k]
@@ -490,6 +492,28 @@ def test_random_header_bit_flips_never_leak(tmp_path):
         out = tmp_path / f"out{trial}"
         job = run_import(tmp_path / f"scan{trial}", out)
         if job.error:           # either outcome is fine; a leak, a reader bug or a second line is not
+            refused(job, out)
+        else:
+            for w in job.result.warnings:
+                clean(w)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_more_header_bit_flips_never_leak(tmp_path, seed):
+    """As above over more files (seeds 37 and 38 once made a series of a header that failed half-way,
+    which then had no image and broke the series' ordering: "import failed: ValueError: max() arg is an
+    empty sequence"; and a repr holding both quotes leaked bytes into a message)."""
+    rng = np.random.default_rng(100 + seed)
+    for trial in range(4):
+        folder = tmp_path / f"s{seed}_{trial}"
+        for path in write_series(str(folder)):
+            data = bytearray(open(path, "rb").read())
+            for pos in rng.integers(132, len(data) - ROWS * COLS * 2, size=6):
+                data[pos] ^= 1 << int(rng.integers(8))
+            open(path, "wb").write(data)
+        out = tmp_path / f"out{trial}"
+        job = run_import(folder, out)
+        if job.error:
             refused(job, out)
         else:
             for w in job.result.warnings:

@@ -922,6 +922,14 @@ def test_library_notes_lose_quoted_bytes():
     from mida_paint.volume.importers import streams
     note = streams.library_note("/scans/x.tif", f"<tifffile.TiffFile 'x.tif'> header=b'{SECRET}' is odd\nmore")
     assert note == "x.tif: header='...' is odd"
+    # a repr holding both quote characters escapes the one it is quoted with; a fuzzed DICOM header gave
+    # pydicom's "invalid literal for int() with base 10: '\x01\x01US...\'...'" and its bytes leaked
+    value = "\x01\x01US" + SECRET + "'\"(\x00R"
+    note = streams.library_note("IM0001", f"ValueError: invalid literal for int() with base 10: {value!r}")
+    assert note == "IM0001: ValueError: invalid literal for int() with base 10: '...'", note
+    for text in (f"odd {value!r} and {value!r} end", f"cut off: {repr(value)[:12]}", 'a "b\\" c'):
+        note = streams.library_note("f", text)
+        assert SECRET not in note and "\\x" not in note and "US" not in note, note
 
 
 # ---------------------------------------------------------------- progress and cancel inside skips

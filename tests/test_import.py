@@ -313,3 +313,20 @@ def test_files_chosen_in_the_file_browser(saved_blend, tmp_path):
         bpy.ops.mida.import_volume(directory=str(folder), files=[{"name": "head.nii.gz"}, {"name": "other.nii.gz"}])
     assert "2 files are chosen" in str(info.value) and "one scan at a time" in str(info.value)
     assert _scene_state() == before and sorted(os.listdir(saved_blend.parent)) == listing
+
+
+def test_an_import_into_a_scene_of_another_engine_says_how_to_see_it(saved_blend, tmp_path, capfd):
+    """A new user's scene renders with EEVEE: the import says to set the Render Engine to MIDA; with MIDA
+    set it says nothing of it."""
+    import bpy
+    path = scan_files.write_nifti(tmp_path / "head.nii.gz", scan_files.phantom(), scan_files.oblique_affine())
+    bpy.context.scene.render.engine = 'BLENDER_EEVEE'
+    capfd.readouterr()
+    assert import_scan(path) == {'FINISHED'}
+    out = capfd.readouterr()
+    assert "set Properties > Render > Render Engine to MIDA" in out.out + out.err
+    assert "Eevee" in out.out + out.err
+    bpy.context.scene.render.engine = 'MIDA'
+    assert import_scan(path, if_exists='RENAME') == {'FINISHED'}
+    out = capfd.readouterr()
+    assert "Render Engine to MIDA" not in out.out + out.err

@@ -662,8 +662,8 @@ def _encapsulated(ts):
 def _series_of(series, h, ds, path, modality):
     uid = _safe_uid(h.text(T_SERIES)) or f"(no valid series UID: {os.path.dirname(path)})"
     s = series.get(uid)
-    if s is None:
-        s = series[uid] = _Series(uid)
+    if s is None:       # made whole before it joins: a header that fails here leaves no series without images
+        s = _Series(uid)
         s.modality = modality
         desc = _safe_text(ds.get("SeriesDescription", ""))
         if not desc:
@@ -672,6 +672,7 @@ def _series_of(series, h, ds, path, modality):
         s.description = desc
         s.units = _units(ds, modality)
         s.first_header = {"thickness": h.number(T_THICKNESS, 0.0), "between": h.number(T_BETWEEN, 0.0)}
+        series[uid] = s
     return s
 
 

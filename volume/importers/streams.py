@@ -120,13 +120,20 @@ def library_messages():
                     logging.getLogger(logger).removeFilter(_LOG_FILTER)
 
 
+# A quoted part of a library's message: a repr, which may hold escaped quotes ('a\'b"c') that end no quote
+_QUOTED = re.compile(r"b?'(?:[^'\\]|\\.)*'" + r'|b?"(?:[^"\\]|\\.)*"')
+
+
 def library_note(path, text):
     """A library's warning as a line of Scan.warnings: prefixed with the file name, its
     quoted parts (which can hold the file's bytes) left out, one short line."""
     lines = str(text).strip().splitlines()
     line = re.sub(r"^<[^>]*>\s*", "", lines[0] if lines else "")      # tifffile's "<tifffile.TiffFile 'x'>"
-    line = re.sub(r"b?'[^']*'|b?\"[^\"]*\"", "'...'", line)
-    line = "".join(c if c.isprintable() else "?" for c in line)
+    line = _QUOTED.sub("\0", line.replace("\0", "?"))
+    quotes = [i for i in (line.find("'"), line.find('"')) if i >= 0]
+    if quotes:                          # a quote left open (its part cut off): nothing from it on
+        line = line[:min(quotes)] + "\0"
+    line = "".join(c if c.isprintable() else "?" for c in line.replace("\0", "'...'"))
     return f"{name_of(path)}: {line[:160] + ('...' if len(line) > 160 else '')}"
 
 
