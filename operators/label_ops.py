@@ -695,8 +695,21 @@ class MIDA_OT_import_label_map(VolumeOperator, bpy.types.Operator, ImportHelper)
             self.report({'WARNING'}, warning)
         self.report({'INFO'}, f"{len(result.labels)} label{'s' if len(result.labels) != 1 else ''} from "
                               f"{os.path.basename(source)}, named from {result.names_from}, in "
-                              f"{os.path.basename(result.vdb_path)}")
+                              f"{os.path.basename(result.vdb_path)}{labels_hint(obj.data)}")
         return {'FINISHED'}
+
+
+def labels_hint(volume):
+    """How to see a volume's labels in their colours where its styles do not draw them yet ('' where
+    they do), for the import's report."""
+    from .. import modes
+    settings = volume.mida
+    steps = []
+    if settings.region_source != 'LABELS':
+        steps.append("Labels > Inside Region: Labels")
+    if not modes.of_style(settings.inside).draws_labels:
+        steps.append("the inside style's Mode: Label Colours (and Shade)")
+    return f"; to see them in their colours set {' and '.join(steps)}" if steps else ""
 
 
 classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_extract_labels,

@@ -381,3 +381,28 @@ def test_extract_shown_labels_makes_one_coloured_mesh_each_in_a_collection(empty
     with pytest.raises(RuntimeError, match="no label is shown"):
         bpy.ops.mida.extract_labels()
     assert set(bpy.data.objects) == objects_before and set(bpy.data.collections) == collections_before
+
+
+def test_the_label_import_says_how_to_see_the_labels(empty_scene, tmp_path, capfd):
+    """Imported labels are not drawn in their colours until the inside region is the labels and its style
+    Label Colours: the import's report says so, and says nothing of it once they are."""
+    import bpy
+    from test_label_import import write_nifti_labels
+    from mida_paint.operators import cli
+    path = helpers.write_vdb(tmp_path / "scan.vdb", np.random.default_rng(3).random((12, 10, 8)).astype(np.float32))
+    obj = cli.new_volume_scene(str(path))
+    grid = cli.loaded_volume(obj).grid
+    data = np.zeros(grid.shape, np.uint8)
+    data[2:6, 2:6, 2:6] = 4
+    capfd.readouterr()
+    assert bpy.ops.mida.import_label_map(filepath=write_nifti_labels(tmp_path / "a.nii.gz", data,
+                                                                     grid.index_to_object, np.uint8)) == {'FINISHED'}
+    said = "".join(capfd.readouterr())
+    assert "to see them in their colours set Labels > Inside Region: Labels and the inside style's Mode: Label " \
+           "Colours" in said, said
+    obj.data.mida.region_source, obj.data.mida.inside.mode = 'LABELS', 'labels'
+    data[7:10, 6:9, 4:7] = 9
+    assert bpy.ops.mida.import_label_map(filepath=write_nifti_labels(tmp_path / "b.nii.gz", data,
+                                                                     grid.index_to_object, np.uint8)) == {'FINISHED'}
+    said = "".join(capfd.readouterr())
+    assert "labels from b.nii.gz" in said and "to see them" not in said, said
