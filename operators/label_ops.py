@@ -472,29 +472,32 @@ def extract_shown_labels(context, volume_obj, surface_source='DATA', smooth_iter
                          progress=None):
     """A mesh object of each shown label (named and coloured as the label, as mida.extract_mesh makes
     one), in a new collection "<volume> Labels" beside the volume. Returns (the collection, its
-    objects, the names of the labels left out for having no surface). LabelError where no label is
-    shown or none has a surface; on any error the objects made so far are removed again."""
+    objects, why each label left out was: "'name': reason", an empty one or an unreadable file).
+    LabelError where no label is shown or none makes a mesh; on any error the objects made so far are
+    removed again."""
     indices = shown_labels(volume_obj)
     if not indices:
         raise LabelError("no label is shown (the eye in the list)")
     parent = volume_obj.users_collection[0] if volume_obj.users_collection else context.scene.collection
     collection = bpy.data.collections.new(f"{volume_obj.name} Labels")
     parent.children.link(collection)
-    made, empty = [], []
+    made, left_out = [], []
     try:
         for n, index in enumerate(indices):
             try:
                 vertices, triangles, name, color = mesh_geometry(volume_obj, 'LABEL', index, surface_source,
                                                                  smooth_iterations)
-            except LabelError:
-                empty.append(volume_obj.data.mida.labels[index].name)
+            except LabelError as exc:
+                why = str(exc)
+                label = volume_obj.data.mida.labels[index].name
+                left_out.append(why if why.startswith(f"label {label!r}") else f"label {label!r}: {why}")
             else:
                 made.append(new_mesh_object(context, volume_obj, vertices, triangles, name, color, target_faces,
                                             collection))
             if progress is not None:
                 progress((n + 1) / len(indices))
         if not made:
-            raise LabelError(f"no shown label has a surface ({', '.join(empty[:3])}{', ...' if len(empty) > 3 else ''})")
+            raise LabelError(f"no mesh was made: {left_out[0]}{' (and more)' if len(left_out) > 1 else ''}")
     except BaseException:
         for obj in made:
             mesh, materials = obj.data, list(obj.data.materials)
@@ -505,7 +508,7 @@ def extract_shown_labels(context, volume_obj, surface_source='DATA', smooth_iter
                     bpy.data.materials.remove(material)
         bpy.data.collections.remove(collection)
         raise
-    return collection, made, empty
+    return collection, made, left_out
 
 
 class MIDA_OT_extract_labels(MeshOptions, VolumeOperator, bpy.types.Operator):
@@ -518,8 +521,8 @@ class MIDA_OT_extract_labels(MeshOptions, VolumeOperator, bpy.types.Operator):
         wm, update = _progress(context)
         wm.progress_begin(0, 100)
         try:
-            collection, made, empty = extract_shown_labels(context, obj, self.surface, self.smooth_iterations,
-                                                           self.target_faces, update)
+            collection, made, left_out = extract_shown_labels(context, obj, self.surface, self.smooth_iterations,
+                                                              self.target_faces, update)
         except LabelError as exc:
             self.report({'ERROR'}, str(exc))
             return {'CANCELLED'}
@@ -528,9 +531,9 @@ class MIDA_OT_extract_labels(MeshOptions, VolumeOperator, bpy.types.Operator):
             return {'CANCELLED'}
         finally:
             wm.progress_end()
-        if empty:
-            self.report({'WARNING'}, f"{len(empty)} shown label(s) have no surface and were left out: "
-                                     f"{', '.join(empty[:5])}{', ...' if len(empty) > 5 else ''}")
+        if left_out:
+            self.report({'WARNING'}, f"{len(left_out)} shown label(s) left out: {'; '.join(left_out[:3])}"
+                                     f"{'; ...' if len(left_out) > 3 else ''}")
         faces = sum(len(o.data.polygons) for o in made)
         self.report({'INFO'}, f"{collection.name}: {len(made)} meshes, {faces} faces")
         return {'FINISHED'}

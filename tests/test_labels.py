@@ -375,9 +375,15 @@ def test_extract_shown_labels_makes_one_coloured_mesh_each_in_a_collection(empty
         hi = np.array([b.stop - 1 for b in box]) + 1.0
         assert np.all(ijk >= lo - 1e-4) and np.all(ijk <= hi + 1e-4), label.name      # over its voxels
         assert np.ptp(ijk, axis=0).min() > 2.0                                         # and all of them
+    objects_before, collections_before = set(bpy.data.objects), set(bpy.data.collections)
+    map_file = bpy.path.abspath(labels[0].filepath)
+    os.replace(map_file, map_file + ".away")          # the map's file gone: nothing made, and why
+    with pytest.raises(RuntimeError, match="no mesh was made: label 'Label [35]'"):
+        bpy.ops.mida.extract_labels()
+    assert set(bpy.data.objects) == objects_before and set(bpy.data.collections) == collections_before
+    os.replace(map_file + ".away", map_file)
     for label in labels:
         label.show = False
-    objects_before, collections_before = set(bpy.data.objects), set(bpy.data.collections)
     with pytest.raises(RuntimeError, match="no label is shown"):
         bpy.ops.mida.extract_labels()
     assert set(bpy.data.objects) == objects_before and set(bpy.data.collections) == collections_before
