@@ -192,14 +192,15 @@ bool cutter_caps(int i)
   return cutter_operation(i) == CUT_HIDE && frame.cutter_params[i].w > 0.5;
 }
 
-/* Whether the cut face at t shows: greyscale over the cutter's window where the value is at or above
- * its low end, or the region style's colour ramp where the style sees the value; elsewhere (air below
- * the window) the cut stays open. inside, v: the point's region and value, for draw_cap_at. */
-bool cap_ramp(int i, bool inside)      /* a ramp cap where the region's style has a ramp */
+/* Whether cutter i's cap is drawn with the region style's ramp: a ramp cap where that style has one. */
+bool cap_ramp(int i, bool inside)
 {
   return frame.cutter_params[i].w > 1.5 && (inside ? frame.cutters.z : frame.cutters.y) > 0.5;
 }
 
+/* Whether the cut face at t shows: greyscale over the cutter's window where the value is at or above
+ * its low end, or the region style's colour ramp where the style sees the value; elsewhere (air below
+ * the window) the cut stays open. inside, v: the point's region and value, for draw_cap_at. */
 bool cap_shows(Ray r, float t, int i, out bool inside, out float v)
 {
   vec3 p = r.o_i + t * r.d_i;
