@@ -54,6 +54,8 @@ LABEL_BITS = 16
 # (volume/label_bits.py pack_numbers): 8 bits each, the 24 bits a float32 holds exactly.
 LABEL_NUMBERS = 3
 LABEL_COUNT = 255
+# The uniform block's shown flags of the labels, 4 numbers a vec4 (the pick reads them, not the colour table)
+LABEL_SHOWN_ROWS = (LABEL_COUNT + 1) // 4
 
 # The cinematic mode's majorants (modes/cinematic.py): the style's largest extinction over each of
 # MAJORANT_BINS equal parts of its range, MAJORANT_ROWS vec4s a region in the uniform block; a macro
@@ -92,4 +94,5 @@ SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_S
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
           "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS",
           "MAX_CUTTERS", "CUTTER_PLANE", "CUTTER_BOX", "CUTTER_SPHERE", "CUTTER_CYLINDER", "CUT_HIDE", "CUT_UNION",
-          "CUT_INTERSECT", "CUT_DIFFERENCE", "MAX_SLICES", "LABEL_NUMBERS", "LABEL_COUNT", "OPAQUE_TRANSMITTANCE")
+          "CUT_INTERSECT", "CUT_DIFFERENCE", "MAX_SLICES", "LABEL_NUMBERS", "LABEL_COUNT", "LABEL_SHOWN_ROWS",
+          "OPAQUE_TRANSMITTANCE")

@@ -279,7 +279,17 @@ def pack_uniforms(vol, view, snapshot, last_pass=False, field_shape=None, mesh_l
         strokes=strokes, **mode_shading.light_uniforms(getattr(snapshot, "lights", ())),
         cut_normals=cut_normal_member(vol, env is not None and field_shape is not None),
         **light_extents.members(getattr(snapshot, "lights", ())), **_cutter_members(vol),
-        **_slice_members(vol, view)))
+        **_slice_members(vol, view), label_shown=label_shown_member(vol)))
+
+
+def label_shown_member(vol):
+    """The block's label_shown flags (gpu_shaders/modes/labels.glsl label_shown): the colour table's
+    labels whose opacity is above 0, by number; none without the Label Colours mode's map."""
+    shown = np.zeros(constants.LABEL_SHOWN_ROWS * 4)
+    if vol.label_colours is not None:
+        opacity = np.asarray(vol.label_colours.table)[:, 3]
+        shown[:len(opacity)] = opacity > 0.0         # row 0 (no label) is zero
+    return shown
 
 
 _LAYOUT = gpu_shaders.frame_layout()

@@ -70,4 +70,6 @@ struct MidaFrame {
   vec4 slice_z[MAX_SLICES];      /* and the signed world distance from its plane */
   vec4 slice_style[MAX_SLICES];  /* window low, 1 / width; opacity; source: 0 grey, 1 outside ramp, 2 inside ramp */
   vec4 slice_flags[MAX_SLICES];  /* nearest voxel (1/0), cut (1/0), the camera's side of the plane (+1, -1, 0 on it) */
+  vec4 label_shown[LABEL_SHOWN_ROWS];    /* the Label Colours mode: 1 where label number 4 row + column is
+                                            drawn (its opacity above 0), 0 for none and the hidden ones */
 };

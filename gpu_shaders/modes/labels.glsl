@@ -72,6 +72,13 @@ vec4 label_colour(int number)
   return texelFetch(label_colours_tex, ivec2(number, 0), 0);
 }
 
+/* Whether a label number is drawn (shown, opacity above 0; 0 none): from the block, where the colour
+ * table's fetch at each of a pick's 8 corners made translucent labels' frames 1.25x as long. */
+bool label_shown(int number)
+{
+  return frame.label_shown[number >> 2][number & 3] > 0.5;
+}
+
 /* The label drawn at p: of the corners' shown labels, the one of the largest weight (the sum of the
  * trilinear weights of the corners holding it; the first corner's among equals), where their total
  * (the union's indicator) exceeds 0.5; 0 elsewhere. */
@@ -85,7 +92,7 @@ int labels_pick(vec3 p)
   float w[8];
   float total = 0.0;
   for (int c = 0; c < 8; c++) {
-    w[c] = held[c] > 0 && label_colour(held[c]).a > 0.0 ? corner_weight(f, c) : 0.0;
+    w[c] = label_shown(held[c]) ? corner_weight(f, c) : 0.0;
     total += w[c];
   }
   if (total <= 0.5) {
