@@ -64,15 +64,18 @@ BREAKDOWN = {
     "plane_bare": dict(cutters=(0,), cap=False, cut_normal=False),
     "box_bare": dict(cutters=(1,), cap=False, cut_normal=False),
     "labels_unshaded": dict(shade=False),
+    # every label at opacity 0.6: the labels mode's per-sample pick (no LABELS_OPAQUE)
+    "labels_translucent": dict(label_opacity=0.6),
     # an isosurface of the body's skin (the labels' silhouette, a ray stopping there too), no labels
     "iso_skin": dict(iso=500.0),
 }
 BREAKDOWN_CONFIGS = ("plain", "cut") + tuple(k for k in BREAKDOWN if k.startswith(("cut", "plane", "box"))) + (
-    "labels", "labels_unshaded", "iso_skin")
+    "labels", "labels_unshaded", "labels_translucent", "iso_skin")
 LABEL.update({"cut_no_normal": "two cutters + caps, cut-geometry normals off",
               "cut_no_cap": "two cutters, no cap", "cut_bare": "two cutters, no cap, cut-geometry normals off",
               "plane_only": "the plane cutter + cap alone", "box_only": "the box cutter + cap alone",
               "labels_unshaded": "label map, labels mode unshaded (outside hidden)",
+              "labels_translucent": "label map, labels mode, every label at opacity 0.6 (outside hidden)",
               "plane_bare": "the plane cutter alone, no cap, normals off",
               "box_bare": "the box cutter alone, no cap, normals off",
               "iso_skin": "no labels: an isosurface at 500 (the skin, the labels' silhouette), shaded"})
@@ -180,6 +183,10 @@ class Bench:
         shade = spec.get("shade", True)
         if m.inside.shade != shade:
             m.inside.shade = shade
+        opacity = spec.get("label_opacity", 1.0)
+        for label in m.labels:
+            if label.opacity != opacity:
+                label.opacity = opacity
 
     def record(self, config, key):
         call, engine = self.mb.render()
@@ -515,6 +522,11 @@ def breakdown_report(args, frames, cpu, source, command):
             "loops stay loops (march_common.glsl NOT_UNROLLED): unrolled, the pick's 8 x 8 vote in each of the "
             "bisection's four steps and the six neighbours' indicators made so much code that every pixel of the "
             "pass marched slower on llvmpipe, those without a label too (1.24x against 1.10x in an A/B probe).",
+            *([f"With every label at opacity 0.6 the frame costs {f['labels_translucent']:.1f}x: each sample of a "
+               "cell that holds more than one label picks its label (8 corners' numbers, a weighted vote), and each "
+               "entry into a label is shaded; cells wholly inside the label the ray is in are skipped "
+               "(labels_idle), and which labels are shown comes from the uniform block, not the colour table "
+               "(8 fetches a sample fewer: 0.8x)."] if "labels_translucent" in f else []),
             "Shader internals are not profiled here (llvmpipe gives no per-line GPU profile): each of these was "
             "found by switching a part off in a variant and timing it."])
     return "\n".join(L) + "\n"
