@@ -89,10 +89,13 @@ CUT_DIFFERENCE = 3             # the envelope's but not it
 # ones are ignored).
 MAX_SLICES = 6
 
+# A sample's or a macro cell's region in the shaders (a cell may straddle the envelope's or labels' boundary)
+OUTSIDE, INSIDE, STRADDLE = 0, 1, 2
+
 # What every shader is compiled with (the field bake's sizes are defined where they are used).
 SHARED = ("FAR_DEPTH", "OPAQUE_ENOUGH", "BISECTION_STEPS", "PEEL_LAYERS", "MAX_SCREEN_STROKES", "LUT_SIZE",
           "MAX_LIGHTS", "GRADIENT_FULL_OPACITY", "REACH_UNIT", "LABEL_BITS",
           "TF2D_SIZE", "TF2D_GRADIENT_MAX", "MAJORANT_BINS", "MAJORANT_ROWS", "SHADOW_LIGHTS",
           "MAX_CUTTERS", "CUTTER_PLANE", "CUTTER_BOX", "CUTTER_SPHERE", "CUTTER_CYLINDER", "CUT_HIDE", "CUT_UNION",
           "CUT_INTERSECT", "CUT_DIFFERENCE", "MAX_SLICES", "LABEL_NUMBERS", "LABEL_COUNT", "LABEL_SHOWN_ROWS",
-          "OPAQUE_TRANSMITTANCE")
+          "OPAQUE_TRANSMITTANCE", "OUTSIDE", "INSIDE", "STRADDLE")

@@ -327,7 +327,7 @@ def _cutter_members(vol):
     params, caps = np.zeros((constants.MAX_CUTTERS, 4)), np.zeros((constants.MAX_CUTTERS, 4))
     for i, c in enumerate(found):
         matrices[i] = np.asarray(c.world_to_unit).T          # std140 mat4 is column-major
-        params[i] = [cut.SHAPES[c.shape], float(c.invert), c.operation, cut.CAPS.index(c.cap) if c.caps else 0]
+        params[i] = cut.block_params(c)
         width = c.cap_high - c.cap_low
         caps[i] = [0.0, c.cap_low, 1.0 / width if width > 0 else 0.0, float(cut_normals.cutter_counts(
             c, regions_cut))]       # w: its surface's normal shades the samples next to it

@@ -23,7 +23,8 @@ import time
 import numpy as np
 
 from .. import gpu_shaders, modes
-from ..constants import ILLUMINATION_SIZE, LUT_SIZE, SHADOW_LIGHTS
+from ..constants import ILLUMINATION_SIZE, LUT_SIZE, MAX_CUTTERS, SHADOW_LIGHTS
+from ..reference import cutters as reference_cutters
 from ..modes import shading as mode_shading
 from . import volume_cache
 
@@ -137,12 +138,14 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     lights = shadowed_lights(styles, getattr(snapshot, "lights", ()))
     radii = occlusion_radii(styles)
     meshes = mesh_medium(getattr(snapshot, "meshes", ()), t2w, grid)
+    cutters = tuple(getattr(vol.draw, "cutters", ()))[:MAX_CUTTERS]
     region = ("envelope", baked.rows.tobytes(), float(vol.draw.envelope.threshold)) if baked is not None else \
         ("labels", vol.labels.key) if label_textures is not None else ()
     key = (vol.entry.key, snapshot.texture_format, grid, tables.tobytes(), params.tobytes(), region,
            tuple((l.kind, tuple(l.position), tuple(l.direction), float(l.size)) for l in lights), radii,
            np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else (),
-           meshes.key if meshes is not None else ())
+           meshes.key if meshes is not None else (),
+           tuple((tuple(reference_cutters.block_params(c)), np.asarray(c.world_to_unit).tobytes()) for c in cutters))
     slot = (vol.entry.key, vol.draw.name)
     found = _volumes.get(slot)
     if found is not None and found.key == key:
@@ -157,7 +160,7 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
     found.texture.clear(format='FLOAT', value=(1.0, 1.0, 1.0, 1.0))
     region_tex = baked.texture if baked is not None else label_textures[0] if label_textures is not None else None
     _extinction(found, vol, brick_textures, region_tex, tables, params, baked, label_textures is not None, colours,
-                meshes)
+                meshes, cutters)
     for channel, light in enumerate(lights):
         _sweep(found, sweep_of(light, t2w, grid), channel, t2w)
     _occlusion(found, radii, t2w)
@@ -266,10 +269,28 @@ def _groups(*counts):
     return tuple(max(1, -(-int(c) // g)) for c, g in counts)
 
 
+def cutter_block(cutters, index_to_world):
+    """The frame block (gpu_shaders/mida_frame.glsl) the medium pass reads its cutters from: their
+    rows (reference/cutters.py block_params) and matrices from the volume's index space to each unit
+    shape (the pass works in index space), every other member zero."""
+    values = {name: np.zeros(size) for name, size in _FRAME_LAYOUT}
+    matrices = np.zeros((MAX_CUTTERS, 4, 4))
+    params = np.zeros((MAX_CUTTERS, 4))
+    for i, c in enumerate(cutters):
+        matrices[i] = (np.asarray(c.world_to_unit, np.float64) @ index_to_world).T     # std140: column-major
+        params[i] = reference_cutters.block_params(c)
+    values.update(cutters=[float(len(cutters)), 0.0, 0.0, 0.0], cutter_matrix=matrices, cutter_params=params)
+    return gpu_shaders.pack_block(_FRAME_LAYOUT, values)
+
+
+_FRAME_LAYOUT = gpu_shaders.frame_layout()
+
+
 def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, labels, colours=None,
-                meshes=None):
+                meshes=None, cutters=()):
     """The medium pass; colours: the volume's volume_cache.LabelColours where a region's medium is the
-    label map (modes/labels.py extinction); meshes: the MeshMedium the meshes add, or None."""
+    label map (modes/labels.py extinction); meshes: the MeshMedium the meshes add, or None; cutters:
+    the volume's (snapshot Cutter), which cut its medium away and reshape its region."""
     import gpu
     rows = tables.shape[1]
     table = np.ascontiguousarray(tables.reshape(2 * rows, LUT_SIZE), np.float32)
@@ -287,6 +308,11 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
         numbers_tex, colours_tex = volume_cache.label_colour_textures(colours)
     if meshes is not None:
         defines["WITH_MESHES"] = ""
+    block = None
+    if cutters:
+        defines.update(WITH_CUTTERS="", CUTTER_COUNT=str(len(cutters)))
+        values = cutter_block(cutters, np.asarray(vol.index_to_world, np.float64))
+        block = gpu.types.GPUUniformBuf(gpu.types.Buffer('FLOAT', values.size, values))
     plan = vol.bricks if vol.bricks is not None and vol.bricks.count > 1 else None
     if plan is not None:
         defines["BRICKED"] = ""
@@ -306,6 +332,8 @@ def _extinction(found, vol, brick_textures, region_tex, tables, params, baked, l
             shader.uniform_sampler("label_colours_tex", colours_tex)
         if meshes is not None:
             shader.uniform_sampler("meshes_tex", mesh_medium_texture(meshes))
+        if block is not None:
+            shader.uniform_block("frame", block)
         _uniform(shader, "int", "grid", (*grid, rows))
         _uniform(shader, "float", "dims", (*shape, threshold))
         _uniform(shader, "float", "outside_style", tuple(map(float, params[0])))

@@ -222,7 +222,7 @@ def raymarch_source(outside_mode="mida", inside_mode="mida", bricks=1):
                       common.replace(STATE_SLOT, members), *(parts[mode][1] for mode in used),
                       region_dispatch(outside_mode, inside_mode), brick_dispatch(bricks),
                       source("envelope.glsl", "labels.glsl", "layers.glsl", "denoise.glsl", "slices.glsl",
-                             "cutters.glsl", "cut_normals.glsl", "mida_raymarch.frag")])
+                             "cutter_shapes.glsl", "cutters.glsl", "cut_normals.glsl", "mida_raymarch.frag")])
 
 
 def brick_dispatch(bricks):
@@ -460,8 +460,11 @@ def _illumination_extinction(defines):
         info.sampler(4, "FLOAT_2D", "label_colours_tex")
     if "WITH_MESHES" in defines:                   # R32F over the grid: the meshes' extinction (illumination.mesh_medium)
         info.sampler(5, "FLOAT_3D", "meshes_tex")
+    if "WITH_CUTTERS" in defines:                  # the frame's block, holding the cutters alone
+        info.typedef_source(source("mida_frame.glsl"))
+        info.uniform_buf(0, "MidaFrame", "frame")
     info.local_group_size(ILLUMINATION_GROUP, ILLUMINATION_GROUP, ILLUMINATION_GROUP)
-    info.compute_source(source("illumination_extinction.comp"))
+    info.compute_source(source("cutter_shapes.glsl", "illumination_extinction.comp"))
     return _create(info, defines)
 
 

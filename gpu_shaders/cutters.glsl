@@ -15,11 +15,6 @@
 #ifdef WITH_CUTTERS
 #define CUT_OPEN (0.5 * NO_HIT)     /* an interval end beyond this is open */
 
-int cutter_count()
-{
-  return CUTTER_COUNT;      /* a define: the loops over the cutters unroll (llvmpipe: 0.85x the frame) */
-}
-
 /* The t interval where |o + t d| <= 1 along one axis. */
 vec2 cut_slab(float o, float d)
 {
@@ -72,22 +67,6 @@ vec2 cutter_span(int i, vec3 origin, vec3 dir)
   return vec2(max(max(x.x, y.x), z.x), min(min(x.y, y.y), z.y));
 }
 
-bool cutter_inverted(int i)
-{
-  return frame.cutter_params[i].y > 0.5;
-}
-
-int cutter_operation(int i)
-{
-  return int(frame.cutter_params[i].z);
-}
-
-/* A HIDE cutter whose kept part of a ray may be two pieces (a shape the ray passes through). */
-bool cutter_makes_holes(int i)
-{
-  return cutter_operation(i) == CUT_HIDE && !cutter_inverted(i) && int(frame.cutter_params[i].x) != CUTTER_PLANE;
-}
-
 /* The interval every HIDE cutter that keeps one interval keeps of the ray (x > y: none), and in z the
  * cutter where it starts (-1: none). */
 vec3 cut_interval_of(vec3 origin, vec3 dir)
@@ -115,81 +94,6 @@ vec3 cut_interval_of(vec3 origin, vec3 dir)
 vec2 cut_interval(Ray r)
 {
   return cut_interval_of(r.origin, r.dir).xy;
-}
-
-/* Whether a world point lies in cutter i's shape (before invert). */
-bool cutter_contains(int i, vec3 world)
-{
-  vec3 q = (frame.cutter_matrix[i] * vec4(world, 1.0)).xyz;
-  int shape = int(frame.cutter_params[i].x);
-  if (shape == CUTTER_PLANE) {
-    return q.z < 0.0;
-  }
-  if (shape == CUTTER_SPHERE) {
-    return dot(q, q) <= 1.0;
-  }
-  if (shape == CUTTER_CYLINDER) {
-    return dot(q.xy, q.xy) <= 1.0 && abs(q.z) <= 1.0;
-  }
-  return all(lessThanEqual(abs(q), vec3(1.0)));
-}
-
-/* The INSIDE cutters' say on the region of a point (each one's membership given): -1 none, OUTSIDE
- * or INSIDE; the last that decides wins (the operations applied in order). */
-int cut_fold(int force, int i, bool within)
-{
-  within = within != cutter_inverted(i);
-  int op = cutter_operation(i);
-  if (op == CUT_UNION) {
-    return within ? INSIDE : force;
-  }
-  if (op == CUT_INTERSECT) {
-    return within ? force : OUTSIDE;
-  }
-  return op == CUT_DIFFERENCE && within ? OUTSIDE : force;
-}
-
-int cut_force_at(vec3 world)
-{
-  int force = -1;
-  int count = cutter_count();
-  for (int i = 0; i < count; i++) {
-    if (cutter_operation(i) != CUT_HIDE) {
-      force = cut_fold(force, i, cutter_contains(i, world));
-    }
-  }
-  return force;
-}
-
-bool cut_combine(bool inside, int force)
-{
-  return force < 0 ? inside : force == INSIDE;
-}
-
-/* Unit world normal of cutter i's surface at a world point on it. */
-vec3 cutter_normal(int i, vec3 world)
-{
-  mat4 m = frame.cutter_matrix[i];
-  vec3 q = (m * vec4(world, 1.0)).xyz;
-  int shape = int(frame.cutter_params[i].x);
-  vec3 n = vec3(0.0, 0.0, 1.0);
-  if (shape == CUTTER_SPHERE) {
-    n = q;
-  }
-  else if (shape == CUTTER_CYLINDER) {
-    n = abs(q.z) > length(q.xy) ? vec3(0.0, 0.0, sign(q.z)) : vec3(q.xy, 0.0);
-  }
-  else if (shape == CUTTER_BOX) {
-    vec3 a = abs(q);
-    n = a.x >= a.y && a.x >= a.z ? vec3(sign(q.x), 0.0, 0.0) :
-        (a.y >= a.z ? vec3(0.0, sign(q.y), 0.0) : vec3(0.0, 0.0, sign(q.z)));
-  }
-  return normalize(transpose(mat3(m)) * n);
-}
-
-bool cutter_caps(int i)
-{
-  return cutter_operation(i) == CUT_HIDE && frame.cutter_params[i].w > 0.5;
 }
 
 /* Whether cutter i's cap is drawn with the region style's ramp: a ramp cap where that style has one. */

@@ -6,9 +6,6 @@
  * reference/mida.py envelope_crossings is the spec. Without the surface, samples in straddling
  * cells look the field up one by one (PER_SAMPLE_REGIONS). */
 
-#define OUTSIDE 0
-#define INSIDE 1
-#define STRADDLE 2
 #if defined(WITH_ENVELOPE) && !defined(WITH_SURFACE)
 /* Without the surface, each sample in a macro cell that straddles the threshold is classified by
  * its own field lookup (cheaper than searching the crossings: only samples that are drawn pay). */

@@ -10,6 +10,9 @@
  * Label Colours mode, 1 / voxel edge) holds the label map's medium instead: the shown label of the
  * voxel nearest the texel centre, its opacity over a voxel edge (modes/shading.py opacity_extinction).
  * WITH_MESHES: the scene's meshes add their surfaces' extinction (engine/illumination.py mesh_medium).
+ * WITH_CUTTERS (cutter_shapes.glsl, the block holding the cutters alone, their matrices from index
+ * space): a texel a HIDE cutter cuts away holds no medium of the volume, and the INSIDE cutters reshape
+ * the region, as the march draws them (the meshes are not cut).
  * Invocation (x, y, z) is texel (k, j, i). */
 
 vec3 volume_size()
@@ -93,6 +96,11 @@ void main()
   }
 #endif
   bool inside = region_inside(p);
+  bool cut_away = false;
+#ifdef WITH_CUTTERS
+  inside = cut_combine(inside, cut_force_at(p));
+  cut_away = cut_hides(p);
+#endif
   vec4 s = inside ? inside_style : outside_style;    /* low, 1 / width, above, 1 / voxel edge for labels */
   float f = (volume_at(p) - s.x) * s.y;
   float sigma = 0.0;
@@ -115,6 +123,7 @@ void main()
 #endif
     sigma = table_at(inside ? 1 : 0, f, gradient);
   }
+  sigma = cut_away ? 0.0 : sigma;
 #ifdef WITH_MESHES
   sigma += texelFetch(meshes_tex, texel, 0).r;
 #endif

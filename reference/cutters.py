@@ -280,6 +280,42 @@ def surface_distance(cutter, world):
     return np.abs(np.where(on_cap, cap, side)), n
 
 
+def block_params(cutter):
+    """The cutter's row in the shaders' block (frame.cutter_params: gpu_shaders/cutter_shapes.glsl):
+    shape, invert, operation (CUT_HIDE or how it makes the inside region), cap (0 none, 1 grey, 2 ramp)."""
+    return [SHAPES[cutter.shape], float(cutter.invert), cutter.operation,
+            CAPS.index(cutter.cap) if cutter.caps else 0]
+
+
+def _fold(force, cutter, within):
+    """The INSIDE cutter's say on the region (force: -1 none, 0 outside, 1 inside) where `within` is its
+    membership (invert applied); a HIDE cutter says nothing. The operations apply in list order."""
+    if cutter.action != "INSIDE":
+        return force
+    if cutter.combine == "UNION":
+        return np.where(within, 1, force)
+    if cutter.combine == "INTERSECT":
+        return np.where(within, force, 0)
+    return np.where(within, 0, force)
+
+
+def hidden(cutters, world):
+    """Whether world points (m, 3) are cut away: in a HIDE cutter's shape, or outside it where inverted."""
+    out = np.zeros(len(world), bool)
+    for c in tuple(cutters)[:MAX_CUTTERS]:
+        if c.action == "HIDE":
+            out |= contains(c, world) != c.invert
+    return out
+
+
+def force_at(cutters, world):
+    """The INSIDE cutters' say on the region of world points (m, 3): -1 none, 0 outside, 1 inside."""
+    force = np.full(len(world), -1)
+    for c in tuple(cutters)[:MAX_CUTTERS]:
+        force = _fold(force, c, contains(c, world) != c.invert)
+    return force
+
+
 def combine(base_inside, force):
     """The inside region where the INSIDE cutters force it (force 0 outside, 1 inside), else the
     envelope's (-1)."""
@@ -320,15 +356,7 @@ class RayCuts:
         (the last cutter in order that decides wins: the operations applied one after the other)."""
         force = np.full(np.shape(t), -1)
         for c, (a, b) in zip(self.cutters, self.spans):
-            if c.action != "INSIDE":
-                continue
-            within = ((a[rows] <= t) & (t < b[rows])) != c.invert
-            if c.combine == "UNION":
-                force = np.where(within, 1, force)
-            elif c.combine == "INTERSECT":
-                force = np.where(within, force, 0)
-            else:
-                force = np.where(within, 0, force)
+            force = _fold(force, c, ((a[rows] <= t) & (t < b[rows])) != c.invert)
         return force
 
     def cap_candidates(self, t_enter, t_exit):

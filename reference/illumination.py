@@ -10,6 +10,7 @@ import numpy as np
 
 from ..constants import ILLUMINATION_SIZE, LUT_SIZE, TF2D_GRADIENT_MAX
 from ..modes.shading import opacity_extinction
+from . import cutters as cutter_twin
 from ..volume.sampling import trilinear
 
 
@@ -46,16 +47,25 @@ def _table_at(table, f, gradient):
     return (1 - wy) * a + wy * b
 
 
-def extinction_volume(values, grid, tables, params, inside_at=None, label_opacity=None, meshes_sigma=None):
+def extinction_volume(values, grid, tables, params, inside_at=None, label_opacity=None, meshes_sigma=None,
+                      cutters=(), index_to_world=None):
     """(sigma per world unit, inside) over the grid: each texel centre's sample under its region's
     table (tables (2, rows, LUT_SIZE), params (2, 4) low, 1 / width, above, 1 / voxel edge where the
     label map is the region's medium; modes.extinction_rows); inside_at(p) -> bool array: the inside
     region (None: all outside); label_opacity(p): the opacity of the shown label at the voxel nearest
     each index position (0 none), for a region whose medium is the label map; meshes_sigma: the grid's
-    extinction of the scene's meshes, added (engine/illumination.py mesh_medium)."""
+    extinction of the scene's meshes, added (engine/illumination.py mesh_medium); cutters
+    (reference/cutters.py Cutter, with the volume's index_to_world): a texel they cut away holds no
+    medium of the volume, and the INSIDE ones reshape the region."""
     values = np.asarray(values, np.float64)
     p = texel_positions(values.shape, grid).reshape(-1, 3)
     inside = np.zeros(len(p), bool) if inside_at is None else np.asarray(inside_at(p), bool)
+    cut_away = np.zeros(len(p), bool)
+    if cutters:
+        m = np.asarray(index_to_world, np.float64)
+        world = p @ m[:3, :3].T + m[:3, 3]
+        inside = cutter_twin.combine(inside, cutter_twin.force_at(cutters, world))
+        cut_away = cutter_twin.hidden(cutters, world)
     v = trilinear(values, p)
     tables = np.asarray(tables, np.float64)
     sigma = np.zeros(len(p))
@@ -73,6 +83,7 @@ def extinction_volume(values, grid, tables, params, inside_at=None, label_opacit
         if params[region][3] > 0.0:        # the label map's medium
             opacity = np.zeros(len(sel)) if label_opacity is None else np.asarray(label_opacity(p[sel]), np.float64)
             sigma[sel] = opacity_extinction(opacity, 1.0 / float(params[region][3]))
+    sigma[cut_away] = 0.0
     sigma = sigma.reshape(grid)
     if meshes_sigma is not None:
         sigma = sigma + np.asarray(meshes_sigma, np.float64)
@@ -187,11 +198,12 @@ def occlusion(sigma, inside, radii, t2w):
 
 
 def illumination(values, index_to_world, tables, params, lights=(), radii=(0.0, 0.0), inside_at=None,
-                 size=ILLUMINATION_SIZE, label_opacity=None, meshes_sigma=None):
+                 size=ILLUMINATION_SIZE, label_opacity=None, meshes_sigma=None, cutters=()):
     """(m..., 4): the lights' transmittance (at most three; 1 in the channels of none), the occlusion in
     the last channel."""
     grid = grid_shape(np.shape(values), size)
-    sigma, inside = extinction_volume(values, grid, tables, params, inside_at, label_opacity, meshes_sigma)
+    sigma, inside = extinction_volume(values, grid, tables, params, inside_at, label_opacity, meshes_sigma,
+                                      cutters, index_to_world)
     t2w = texel_to_world(index_to_world, np.shape(values), grid)
     out = np.ones(tuple(grid) + (4,))
     for channel, light in enumerate(list(lights)[:3]):

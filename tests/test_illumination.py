@@ -40,7 +40,7 @@ def captured_illumination(obj):
     return frame, read
 
 
-def twin_of(obj, labels=None):
+def twin_of(obj, labels=None, cutters=()):
     """The twin's illumination volume from what the engine was given: the voxels, the styles' media,
     the regions (the envelope's numpy bake, or a label mask), the lights, the AO radii."""
     depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -61,7 +61,8 @@ def twin_of(obj, labels=None):
         inside_at = mida.label_lookup(labels)
     lights = illumination.shadowed_lights((outside, inside), snapshot.take(depsgraph).lights)
     return twin.illumination(entry.grid.values, index_to_world, tables, params, lights,
-                             illumination.occlusion_radii((outside, inside)), inside_at), (outside, inside)
+                             illumination.occlusion_radii((outside, inside)), inside_at,
+                             cutters=cutters), (outside, inside)
 
 
 def scene(tmp_path, shape=(24, 16, 16), seed=4, **style):
@@ -118,6 +119,33 @@ def test_a_window_in_the_envelope_lets_light_through_and_hidden_casts_nothing(em
     # straight down the window's axis, below it, more light than beside it at the same depth
     column, beside = gpu["light"][10, 8, :, 0], gpu["light"][2, 2, :, 0]
     assert column[0] > beside[0] + 0.2
+
+
+@pytest.mark.parametrize("kind", ["hiding_plane", "inside_box"])
+def test_cutters_cut_the_medium_away_and_reshape_its_regions(empty_scene, tmp_path, kind):
+    """A plane hiding the volume's upper part casts no shadow: the light below the cut is what a volume
+    without that part lets through, as the twin says; an INSIDE box whose style is hidden lets the light
+    through it (its medium is the hidden style's: none)."""
+    import math
+    from test_cutters import add_cutter, frame_cutters
+    obj = scene(tmp_path, **LIT)
+    add_light('SUN', (0, 0, 3), 2.0, target=(0.0, 0.0, -1.0))          # straight down the volume's k axis
+    _, uncut = captured_illumination(obj)
+    if kind == "hiding_plane":      # the arrow (the side kept) points down: z above 0.3 is cut away
+        add_cutter(obj, 'SINGLE_ARROW', 1.0, location=(0.0, 0.0, 0.3), rotation=(math.pi, 0.0, 0.0))
+    else:
+        obj.data.mida.inside.mode = "hidden"
+        add_cutter(obj, 'CUBE', 0.35, location=(0.0, 0.0, 0.5), action='INSIDE')
+    _, gpu = captured_illumination(obj)
+    expected, _ = twin_of(obj, cutters=frame_cutters(obj))
+    err = np.abs(gpu["light"] - expected).max()
+    assert err <= TOL, f"max error {err:.2e}"
+    below = gpu["light"][..., :4, 0]          # the lowest slices, under the cut part
+    assert below.mean() > 1.2 * uncut["light"][..., :4, 0].mean(), "less in the way: more light below"
+    if kind == "hiding_plane":
+        # texels above the plane hold no medium, and light reaches the cut face undimmed
+        top = gpu["extinction"][..., -3:, 0]
+        assert np.all(top == 0.0) and uncut["extinction"][..., -3:, 0].max() > 0.0
 
 
 def test_labels_as_the_inside_region(empty_scene, tmp_path):
