@@ -188,6 +188,7 @@ float cell_exit(ivec3 cell, Ray r)
 
 #ifdef WITH_CUTTERS
 vec2 cut_interval(Ray r);      /* cutters.glsl: what the cutters that keep one interval keep of the ray */
+bool cut_hides(vec3 world);    /* cutter_shapes.glsl: whether a HIDE cutter cuts the point away */
 #endif
 
 /* The ray's part inside the box of the macro cells some style can see (x > y: none), within kept (what

@@ -628,3 +628,23 @@ def test_a_mesh_blocks_the_paths_light(empty_scene, tmp_path):
                                 samples=96, seed=5, meshes_sigma=medium.sigma)
     helpers.save_png_if_asked("cinematic_mesh_shadow", gpu)
     assert_agrees_with_twin(gpu, gpu_var, ref, ref_error)
+
+
+def test_a_hole_holds_no_medium(empty_scene, tmp_path):
+    """A box cutter (a hole: it hides what is in it) through the whole slab: the rays through it meet no
+    medium, for the path tracer as for the march (the tracking's medium is cut, so a bounce or shadow
+    ray crossing the hole passes too); beside it the slab keeps its transmittance."""
+    from test_cutters import add_cutter
+    obj, scene = slab_scene(tmp_path, density=2.0, samples=16)
+    empty, _ = add_cutter(obj, 'CUBE', 0.2)
+    empty.scale = (1.0, 1.0, 5.0)               # through the slab's depth, half 0.2 wide
+    color, _ = helpers.render_frame()
+    alpha = color[..., 3]
+    xs = (np.arange(W) + 0.5) / W * 0.96 - 0.48        # the orthographic camera's 0.96 units across
+    ys = (np.arange(H) + 0.5) / H * 0.96 * H / W - 0.48 * H / W
+    in_hole = (np.abs(xs)[None, :] < 0.18) & (np.abs(ys)[:, None] < 0.18)
+    beside = (np.abs(xs)[None, :] > 0.24) | (np.abs(ys)[:, None] > 0.24)
+    assert in_hole.sum() > 20 and beside.sum() > 20
+    assert alpha[in_hole].max() == 0.0, alpha[in_hole].max()
+    mean, error = pixels_mean_and_error(alpha[beside])
+    assert abs(mean - (1.0 - math.exp(-2.0 * 0.4))) < 4.0 * error + 0.01, mean

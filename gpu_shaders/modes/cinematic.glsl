@@ -148,7 +148,11 @@ CinematicMedium cinematic_medium(vec3 p, vec3 world, bool meshes)
 {
   CinematicMedium m = CinematicMedium(0.0, vec3(0.0), 0.0, 0, vec4(0.0), 0.0);
   bool inside = region_inside_at(p, world);
-  if (region_traced(inside)) {
+  bool cut_away = false;
+#ifdef WITH_CUTTERS
+  cut_away = cut_hides(world);     /* a hole's medium too, which no ray's interval leaves out */
+#endif
+  if (region_traced(inside) && !cut_away) {
     Style s = region_style(inside);
     float v = sample_volume(p);
     if (cinematic_visible(s, v)) {
