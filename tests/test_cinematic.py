@@ -247,13 +247,16 @@ def test_frames_depend_on_their_frame_number_alone(empty_scene, tmp_path):
     assert chunk.shape[:2] == (h, w) and np.array_equal(chunk, first[y:y + h, x:x + w])
 
 
-def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path):
+@pytest.mark.parametrize("cut", [False, True], ids=["whole", "cut"])
+def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path, cut):
     """A 16^3 smooth random volume, a colour ramp, a sun and the World, three bounces, anisotropic:
     the GPU's mean (two frames: independent streams) against the twin's (its own random numbers and
     one majorant for the whole volume): the squared differences sum to their variance (chi-square over
-    all pixels and channels) and the image means agree within their confidence interval."""
+    all pixels and channels) and the image means agree within their confidence interval. Cut: a plane
+    takes a slice off and a sphere makes a hole, which the camera, bounce and shadow rays all cross."""
     import bpy
     from mida_paint.engine import snapshot
+    from test_cutters import add_cutter, frame_cutters
     values = smooth_random((16, 16, 16), 7)
     path = helpers.write_vdb(tmp_path / "v.vdb", values, voxel_size=(0.1,) * 3)
     obj = helpers.add_volume(path, low=0.3, high=1.0, mode="cinematic", density=3.0, anisotropy=0.3,
@@ -266,6 +269,9 @@ def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path):
     sun_direction, sun_energy, world = (-0.4, 0.6, -1.0), 3.0, (0.3, 0.35, 0.4)
     add_sun(sun_direction, sun_energy, color=(1.0, 0.9, 0.8))
     set_world(world)
+    if cut:
+        add_cutter(obj, 'SINGLE_ARROW', 1.0, location=(0.0, 0.0, 0.45), rotation=(math.pi, 0.0, 0.0))
+        add_cutter(obj, 'SPHERE', 0.55, location=(0.05, 0.05, 0.05))
     gpu, gpu_var, frames = two_frame_mean(scene)
 
     depsgraph = bpy.context.evaluated_depsgraph_get()
@@ -275,9 +281,13 @@ def test_gpu_mean_agrees_with_the_numpy_monte_carlo_twin(empty_scene, tmp_path):
     sun = Light('SUN', (0.0, 0.0, 0.0), tuple(np.asarray(sun_direction) / np.linalg.norm(sun_direction)),
                 (1.0, 0.9, 0.8), sun_energy)
     ref, ref_error = twin.trace(values, index_to_world, style, (0.0, 1.0), view, proj, (W, H), lights=[sun],
-                                world=world, samples=192, seed=11)
+                                world=world, samples=192, seed=11, cutters=frame_cutters(obj) if cut else ())
     assert_agrees_with_twin(gpu, gpu_var, ref, ref_error)
-    assert ref[..., 3].mean() > 0.3 and ref[..., :3].mean() > 0.05      # the volume covers much of the frame
+    assert ref[..., 3].mean() > (0.15 if cut else 0.3) and ref[..., :3].mean() > 0.05   # much of the frame
+    if cut:         # and the cut shows: the uncut volume's twin is far from the GPU's frame
+        whole, _ = twin.trace(values, index_to_world, style, (0.0, 1.0), view, proj, (W, H), lights=[sun],
+                              world=world, samples=64, seed=12)
+        assert whole[..., 3].mean() > gpu[..., 3].mean() + 0.05
 
 
 def test_the_region_of_each_collision_decides_its_medium(empty_scene, tmp_path):

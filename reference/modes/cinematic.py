@@ -15,6 +15,7 @@ import math
 import numpy as np
 
 from ...volume.sampling import box_interval, trilinear
+from .. import cutters as cutter_twin
 from .. import environment
 from .. import ramp as ramp_table
 
@@ -154,10 +155,12 @@ class Medium:
     bounces' and shadow rays (meshes True), not the camera's: at the texel nearest each point,
     floor((p + 0.5) m / n) as the shader reads it."""
 
-    def __init__(self, values, index_to_world, s, meshes_sigma=None):
+    def __init__(self, values, index_to_world, s, meshes_sigma=None, cutters=()):
         self.values = np.asarray(values, np.float64)
         self.s = s
-        self.world_to_index = np.linalg.inv(np.asarray(index_to_world, np.float64))
+        self.index_to_world = np.asarray(index_to_world, np.float64)
+        self.world_to_index = np.linalg.inv(self.index_to_world)
+        self.cutters = tuple(cutters)       # reference/cutters.py: where a HIDE cutter cuts it, no medium
         self.n = np.array(self.values.shape, np.float64)
         self.mu = s.density * float(s.table[:, 3].max()) if s.inv_w != 0.0 else 0.0
         self.meshes = None if meshes_sigma is None else np.asarray(meshes_sigma, np.float64)
@@ -195,6 +198,9 @@ class Medium:
             rows = rows[~out]
             p = o_i[rows] + t[rows, None] * d_i[rows]
             sigma, a = medium(self.s, self.values, p)
+            if self.cutters:
+                world = p @ self.index_to_world[:3, :3].T + self.index_to_world[:3, 3]
+                sigma = np.where(cutter_twin.hidden(self.cutters, world), 0.0, sigma)
             if meshes:
                 mesh = self.mesh_sigma(p)
                 total = sigma + mesh
@@ -350,7 +356,7 @@ def surface_events(med, world_pos, direction, rng):
 
 
 def trace(values, index_to_world, region_style, data_range, view, proj, full_size, lights=(), world=(0.0, 0.0, 0.0),
-          samples=64, seed=0, rect=None, meshes_sigma=None):
+          samples=64, seed=0, rect=None, meshes_sigma=None, cutters=()):
     """Monte Carlo estimate of the premultiplied RGBA of each pixel of rect (default: the whole frame)
     lit by lights (reference.style.Light) and world (a colour, or a reference.environment map (h, w, 3)),
     over `samples` independent paths, without what lies behind (composite it under: C + (1 - A) B),
@@ -358,7 +364,7 @@ def trace(values, index_to_world, region_style, data_range, view, proj, full_siz
     from ..mida import pixel_rays
     rng = np.random.default_rng(seed)
     s = style(region_style, data_range)
-    med = Medium(values, index_to_world, s, meshes_sigma)
+    med = Medium(values, index_to_world, s, meshes_sigma, cutters)
     rect = rect or (0, 0, *full_size)
     ndc_to_world = np.linalg.inv(np.asarray(proj, np.float64) @ np.asarray(view, np.float64))
     origin, direction, seg_len, _, _ = pixel_rays(ndc_to_world, full_size, rect)
