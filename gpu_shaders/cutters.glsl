@@ -1,9 +1,7 @@
-/* Cutters (WITH_CUTTERS; reference/cutters.py is the twin and says what each does): unit shapes in
- * their own space, frame.cutter_matrix[i] mapping world points there; frame.cutter_params[i] = (shape,
- * invert, operation: CUT_HIDE or how it makes the inside region, cap: 0 none, 1 grey, 2 ramp),
- * frame.cutter_cap[i] = (0, the grey window's low, 1 / its width, 0), frame.cutters = (count, 1 where
- * the outside style has a ramp, the same inside, 0); the loops over the cutters run to the
- * CUTTER_COUNT define, which equals the count.
+/* Cutters along the march's rays (WITH_CUTTERS; reference/cutters.py is the twin and says what each
+ * does; cutter_shapes.glsl has the shapes and their tests at a point): frame.cutter_cap[i] = (0, the
+ * grey window's low, 1 / its width, 0), frame.cutters = (count, 1 where the outside style has a ramp,
+ * the same inside, 0).
  * A ray meets each shape in one interval [a, b) of t, in closed form. The HIDE cutters that keep one
  * interval (planes, inverted shapes) clip the ray's visible interval (visible_interval: every ray the
  * march or a tracing mode follows); with CUTTER_EVENTS the others' holes and the INSIDE cutters' ends
