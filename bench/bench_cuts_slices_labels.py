@@ -79,7 +79,8 @@ LABEL.update({"cut_no_normal": "two cutters + caps, cut-geometry normals off",
               "plane_bare": "the plane cutter alone, no cap, normals off",
               "box_bare": "the box cutter alone, no cap, normals off",
               "iso_skin": "no labels: an isosurface at 500 (the skin, the labels' silhouette), shaded"})
-TARGETS = {"cut": 1.05, "slices": 1.1, "labels": 1.3, "labels_dvr": 1.3}
+# issue 20.7's targets (labels_dvr, the labels with a style outside too, has none: it is timed to be seen)
+TARGETS = {"cut": 1.05, "slices": 1.1, "labels": 1.3}
 VTK_OF = {"plain": "gpu", "labels": "gpu_labelmap"}
 CUTS = [("PLANE", False, np.array([-1.0, 0.0, 0.0, -170.0])),            # keeps x <= 170
         ("BOX", False, np.array([128.0, 128.0, 128.0, 256.0, 256.0, 256.0]))]
@@ -441,7 +442,7 @@ def report(args, frames, vtk, images, imp, cpu, vtk_cpu, imp_cpu, gl, source, co
             f"{c} mean {images[c]['mean_255']}/255, {100 * images[c]['nonblack_frac']:.0f}% lit" for c in CONFIGS)
             + ". VTK's: `out/bench/vtk_gpu*.png`.")
         notes = []
-        for config in ("cut", "slices", "labels", "labels_dvr"):
+        for config in ("cut", "slices", "labels"):
             r, t = frames[config], TARGETS[config]
             if r["ratio_paired"] > t:
                 notes.append(f"{LABEL[config]}: {r['ratio_paired']:.2f}x, the {t:g}x target missed by "
@@ -450,6 +451,11 @@ def report(args, frames, vtk, images, imp, cpu, vtk_cpu, imp_cpu, gl, source, co
                 notes.append(f"{LABEL[config]}: {r['ratio_paired']:.2f}x, within {t:g}x"
                              + (" (opaque slices hide part of what is behind them, so a frame can cost less)"
                                 if config == "slices" else "") + ".")
+        if "labels_dvr" in frames:
+            notes.append(f"{LABEL['labels_dvr']}: {frames['labels_dvr']['ratio_paired']:.2f}x (no target): both "
+                         "regions' modes run at every sample, the labels' mask decides between them in the cells "
+                         "that straddle the labels' boundary, and the rays that miss the labels march on through "
+                         "the outside style.")
         res = (vtk or {}).get("results", {})
         if "gpu_labelmap" in res and "gpu" in res:
             notes.append(f"VTK's label-map rendering costs {res['gpu_labelmap']['median_s'] / res['gpu']['median_s']:.1f}x "
