@@ -1,5 +1,5 @@
-"""Labels in the render: isolate one (show it alone, or all again). The shown flags and colours are
-the labels' own properties (props.MIDA_Label: show, color, opacity), keyframable and undoable; the
+"""Labels in the render: isolate one (show it alone, or all again), and show them in their colours in
+one click. The shown flags and colours are the labels' own properties (props.MIDA_Label: show, color, opacity), keyframable and undoable; the
 Label Colours mode (modes/labels.py) draws them."""
 
 import bpy
@@ -37,5 +37,32 @@ class MIDA_OT_isolate_label(VolumeOperator, bpy.types.Operator):
         return {'FINISHED'}
 
 
-classes = (MIDA_OT_isolate_label,)
+def show_in_colours(volume):
+    """The volume's labels as its inside region, drawn by the Label Colours mode, shaded (its light
+    source, shadows and the outside style as they were)."""
+    settings = volume.mida
+    settings.region_source = 'LABELS'
+    settings.inside.mode = 'labels'
+    settings.inside.shade = True
+    volume.update_tag()
+
+
+class MIDA_OT_labels_in_colours(VolumeOperator, bpy.types.Operator):
+    """Draw the labels in their own colours: the labels become the inside region, drawn by the Label
+    Colours mode, shaded"""
+    bl_idname = "mida.labels_in_colours"
+    bl_label = "Show Labels in Colours"
+
+    def execute(self, context):
+        volume = active_volume(context).data
+        if not len(volume.mida.labels):
+            self.report({'ERROR'}, "the volume has no labels (grow one, or import a label map)")
+            return {'CANCELLED'}
+        show_in_colours(volume)
+        self.report({'INFO'}, f"{len(volume.mida.labels)} label(s) in their colours (the inside style: Label "
+                              "Colours)")
+        return {'FINISHED'}
+
+
+classes = (MIDA_OT_isolate_label, MIDA_OT_labels_in_colours)
 register, unregister = bpy.utils.register_classes_factory(classes)

@@ -712,7 +712,8 @@ def labels_hint(volume):
         steps.append("Labels > Inside Region: Labels")
     if not modes.of_style(settings.inside).draws_labels:
         steps.append("the inside style's Mode: Label Colours (and Shade)")
-    return f"; to see them in their colours set {' and '.join(steps)}" if steps else ""
+    return (f"; to see them in their colours: Labels > Show Labels in Colours (it sets {' and '.join(steps)})"
+            if steps else "")
 
 
 classes = (MIDA_OT_grow_label, MIDA_OT_grow_label_pick, MIDA_OT_extract_mesh, MIDA_OT_extract_labels,

@@ -389,6 +389,10 @@ def test_extract_shown_labels_makes_one_coloured_mesh_each_in_a_collection(empty
     assert set(bpy.data.objects) == objects_before and set(bpy.data.collections) == collections_before
 
 
+def labels_colour(obj, name):
+    return next(tuple(lb.color) for lb in obj.data.mida.labels if lb.name == name)
+
+
 def test_the_label_import_says_how_to_see_the_labels(empty_scene, tmp_path, capfd):
     """Imported labels are not drawn in their colours until the inside region is the labels and its style
     Label Colours: the import's report says so, and says nothing of it once they are."""
@@ -400,13 +404,31 @@ def test_the_label_import_says_how_to_see_the_labels(empty_scene, tmp_path, capf
     grid = cli.loaded_volume(obj).grid
     data = np.zeros(grid.shape, np.uint8)
     data[2:6, 2:6, 2:6] = 4
+    with pytest.raises(RuntimeError, match="the volume has no labels"):
+        bpy.ops.mida.labels_in_colours()
+    assert obj.data.mida.region_source != 'LABELS'          # nothing changed
     capfd.readouterr()
     assert bpy.ops.mida.import_label_map(filepath=write_nifti_labels(tmp_path / "a.nii.gz", data,
                                                                      grid.index_to_object, np.uint8)) == {'FINISHED'}
     said = "".join(capfd.readouterr())
-    assert "to see them in their colours set Labels > Inside Region: Labels and the inside style's Mode: Label " \
-           "Colours" in said, said
-    obj.data.mida.region_source, obj.data.mida.inside.mode = 'LABELS', 'labels'
+    assert "to see them in their colours: Labels > Show Labels in Colours (it sets Labels > Inside Region: " \
+           "Labels and the inside style's Mode: Label Colours" in said, said
+    helpers.setup_render(48, 40)
+    helpers.add_camera((30.0, -24.0, 20.0))
+    obj.data.mida.outside.mode = 'hidden'       # the scan's noise out of the way: the labels alone
+    before = helpers.render_frame()[0]
+    assert before[..., 3].max() == 0.0
+    assert bpy.ops.mida.labels_in_colours() == {'FINISHED'}         # the one click it names
+    settings = obj.data.mida
+    assert (settings.region_source, settings.inside.mode, settings.inside.shade) == ('LABELS', 'labels', True)
+    after = helpers.render_frame()[0]
+    colour = np.array(labels_colour(obj, "Label 4"))
+    lit = after[..., 3] > 0.99
+    assert lit.mean() > 0.01
+    # the label's own hue where it is drawn, shaded (darker or lighter, the same direction in colour)
+    drawn = after[lit][:, :3]
+    cosines = drawn @ colour / np.maximum(np.linalg.norm(drawn, axis=1) * np.linalg.norm(colour), 1e-9)
+    assert np.median(cosines) > 0.97, np.median(cosines)
     data[7:10, 6:9, 4:7] = 9
     assert bpy.ops.mida.import_label_map(filepath=write_nifti_labels(tmp_path / "b.nii.gz", data,
                                                                      grid.index_to_object, np.uint8)) == {'FINISHED'}

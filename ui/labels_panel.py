@@ -61,7 +61,7 @@ class MIDA_PT_labels(VolumeSubPanel, bpy.types.Panel):
                 layout.label(text=f"Range {label.range_low:g} to {label.range_high:g}", icon='INFO')
             layout.prop(label, "filepath", text="File")
         if not any(modes.of_style(style).draws_labels for style in (volume.mida.outside, volume.mida.inside)):
-            layout.label(text="Colours: a region's Mode > Label Colours", icon='INFO')
+            layout.operator("mida.labels_in_colours", icon='COLOR')
         row = layout.row(align=True)
         row.operator("mida.extract_mesh", text="Extract Label", icon='MESH_DATA').source = 'LABEL'
         row.operator("mida.extract_mesh", text="Extract Inside", icon='META_BALL').source = 'INSIDE'
