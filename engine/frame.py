@@ -320,14 +320,11 @@ def _slice_members(vol, view):
 
 def _cutter_members(vol):
     """The volume's cutters in the block (gpu_shaders/cutters.glsl): its first MAX_CUTTERS."""
-    from ..reference import cutters as cut
     found = tuple(getattr(vol.draw, "cutters", ()))[:constants.MAX_CUTTERS]
     regions_cut = region_cut(vol)
-    matrices = np.zeros((constants.MAX_CUTTERS, 4, 4))
-    params, caps = np.zeros((constants.MAX_CUTTERS, 4)), np.zeros((constants.MAX_CUTTERS, 4))
+    matrices, params = reference_cutters.block_rows(found)
+    caps = np.zeros((constants.MAX_CUTTERS, 4))
     for i, c in enumerate(found):
-        matrices[i] = np.asarray(c.world_to_unit).T          # std140 mat4 is column-major
-        params[i] = cut.block_params(c)
         width = c.cap_high - c.cap_low
         caps[i] = [0.0, c.cap_low, 1.0 / width if width > 0 else 0.0, float(cut_normals.cutter_counts(
             c, regions_cut))]       # w: its surface's normal shades the samples next to it

@@ -145,7 +145,9 @@ def volume_texture(vol, baked, brick_textures, snapshot, label_textures=None):
            tuple((l.kind, tuple(l.position), tuple(l.direction), float(l.size)) for l in lights), radii,
            np.asarray(vol.index_to_world).tobytes(), colours.cells_key if colours is not None else (),
            meshes.key if meshes is not None else (),
-           tuple((tuple(reference_cutters.block_params(c)), np.asarray(c.world_to_unit).tobytes()) for c in cutters))
+           # the cutters' shapes and what they do (not their caps, which the medium does not see)
+           tuple((tuple(reference_cutters.block_params(c)[:3]), np.asarray(c.world_to_unit).tobytes())
+                 for c in cutters))
     slot = (vol.entry.key, vol.draw.name)
     found = _volumes.get(slot)
     if found is not None and found.key == key:
@@ -274,11 +276,7 @@ def cutter_block(cutters, index_to_world):
     rows (reference/cutters.py block_params) and matrices from the volume's index space to each unit
     shape (the pass works in index space), every other member zero."""
     values = {name: np.zeros(size) for name, size in _FRAME_LAYOUT}
-    matrices = np.zeros((MAX_CUTTERS, 4, 4))
-    params = np.zeros((MAX_CUTTERS, 4))
-    for i, c in enumerate(cutters):
-        matrices[i] = (np.asarray(c.world_to_unit, np.float64) @ index_to_world).T     # std140: column-major
-        params[i] = reference_cutters.block_params(c)
+    matrices, params = reference_cutters.block_rows(cutters, index_to_world)
     values.update(cutters=[float(len(cutters)), 0.0, 0.0, 0.0], cutter_matrix=matrices, cutter_params=params)
     return gpu_shaders.pack_block(_FRAME_LAYOUT, values)
 

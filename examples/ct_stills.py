@@ -15,9 +15,9 @@ Slice: Add Orthogonal Slices through a point in the chest, the axial one shown i
 -600 HU, width 1500) and cutting the body above it away, the coronal and sagittal ones hidden.
 """
 
+import argparse
 import math
 import os
-import sys
 import tempfile
 
 import still_scene
@@ -44,13 +44,11 @@ def import_ct(work):
 
 
 def main():
-    parser_args = sys.argv[1:]
-    out_dir = parser_args[0] if parser_args and not parser_args[0].startswith("--") else \
-        os.path.join(still_scene.ROOT, "docs", "images")
-    size = (480, 360)
-    if "--size" in parser_args:
-        i = parser_args.index("--size")
-        size = (int(parser_args[i + 1]), int(parser_args[i + 2]))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("out_dir", nargs="?", default=os.path.join(still_scene.ROOT, "docs", "images"))
+    parser.add_argument("--size", nargs=2, type=int, default=(480, 360))
+    args = parser.parse_args()
+    out_dir, size = args.out_dir, tuple(args.size)
     import bpy
     still_scene.load_addon()
     from mida_paint.operators import cutter_ops, slice_ops

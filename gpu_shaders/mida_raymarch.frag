@@ -39,6 +39,7 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   vec2 visible = cut_ray_begin(ray, sliced);    /* with caps the ray ends on the cap it meets (drawn below) */
 #else
   vec2 visible = visible_interval(ray);
+  visible = vec2(max(visible.x, sliced.x), min(visible.y, sliced.y));
 #endif
   float step_len = frame.march.x;
   float exponent = frame.march.y;
@@ -53,7 +54,6 @@ void march(inout Composite acc, Ray ray, inout Meshes meshes, bool in_screen_env
   float t_cross = NO_HIT;   /* the next envelope crossing */
 #ifdef WITH_SLICES
   Slices slices = slices_on_ray(ray);     /* slices.glsl: the slice planes this ray meets */
-  visible = vec2(max(visible.x, sliced.x), min(visible.y, sliced.y));
 #endif
 #ifdef WITH_ENVELOPE
   Envelope env;

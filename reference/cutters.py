@@ -287,6 +287,19 @@ def block_params(cutter):
             CAPS.index(cutter.cap) if cutter.caps else 0]
 
 
+def block_rows(cutters, from_space=None):
+    """The shaders' block members cutter_matrix (MAX_CUTTERS, 4, 4; each mat4 transposed, std140's
+    column-major) and cutter_params of the first MAX_CUTTERS cutters: their matrices map world points
+    to the unit shape, or points of from_space (a 4x4 to world: the illumination pass's index space)."""
+    matrices = np.zeros((MAX_CUTTERS, 4, 4))
+    params = np.zeros((MAX_CUTTERS, 4))
+    for i, c in enumerate(tuple(cutters)[:MAX_CUTTERS]):
+        to_unit = np.asarray(c.world_to_unit, np.float64)
+        matrices[i] = (to_unit if from_space is None else to_unit @ np.asarray(from_space, np.float64)).T
+        params[i] = block_params(c)
+    return matrices, params
+
+
 def _fold(force, cutter, within):
     """The INSIDE cutter's say on the region (force: -1 none, 0 outside, 1 inside) where `within` is its
     membership (invert applied); a HIDE cutter says nothing. The operations apply in list order."""

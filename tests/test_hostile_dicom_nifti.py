@@ -477,25 +477,37 @@ def test_description_length_flipped_swallows_patient_fields(tmp_path, flipped):
         assert job.result.shape == (COLS, ROWS, SLICES - 1)
 
 
+def flip_bits(path, rng, count, lo, hi):
+    """Flip one random bit at each of `count` random bytes of the file in [lo, hi)."""
+    data = bytearray(open(path, "rb").read())
+    for pos in rng.integers(lo, hi, size=count):
+        data[pos] ^= 1 << int(rng.integers(8))
+    open(path, "wb").write(data)
+
+
+def refused_or_clean(source, out):
+    """Import source: either outcome is fine; a leak, a reader bug or a second line is not."""
+    job = run_import(source, out)
+    if job.error:
+        refused(job, out)
+    else:
+        for w in job.result.warnings:
+            clean(w)
+
+
+def flip_dicom_headers(folders, rng):
+    """A series in each folder, 6 bits flipped in each file's header (after the preamble, before the
+    pixels), each imported and judged."""
+    for n, folder in enumerate(folders):
+        for path in write_series(str(folder)):
+            flip_bits(path, rng, 6, 132, os.path.getsize(path) - ROWS * COLS * 2)
+        refused_or_clean(folder, folder.parent / f"out{n}")
+
+
 def test_random_header_bit_flips_never_leak(tmp_path):
     """Bit flips anywhere in the header of every file: refused or imported, whichever
     it is, with one-line messages and no patient data."""
-    rng = np.random.default_rng(11)
-    for trial in range(8):
-        paths = write_series(str(tmp_path / f"scan{trial}"))
-        for path in paths:
-            data = bytearray(open(path, "rb").read())
-            header = len(data) - ROWS * COLS * 2
-            for pos in rng.integers(132, header, size=6):
-                data[pos] ^= 1 << int(rng.integers(8))
-            open(path, "wb").write(data)
-        out = tmp_path / f"out{trial}"
-        job = run_import(tmp_path / f"scan{trial}", out)
-        if job.error:           # either outcome is fine; a leak, a reader bug or a second line is not
-            refused(job, out)
-        else:
-            for w in job.result.warnings:
-                clean(w)
+    flip_dicom_headers([tmp_path / f"scan{trial}" for trial in range(8)], np.random.default_rng(11))
 
 
 @pytest.mark.parametrize("seed", range(40))
@@ -503,21 +515,7 @@ def test_more_header_bit_flips_never_leak(tmp_path, seed):
     """As above over more files (seeds 37 and 38 once made a series of a header that failed half-way,
     which then had no image and broke the series' ordering: "import failed: ValueError: max() arg is an
     empty sequence"; and a repr holding both quotes leaked bytes into a message)."""
-    rng = np.random.default_rng(100 + seed)
-    for trial in range(4):
-        folder = tmp_path / f"s{seed}_{trial}"
-        for path in write_series(str(folder)):
-            data = bytearray(open(path, "rb").read())
-            for pos in rng.integers(132, len(data) - ROWS * COLS * 2, size=6):
-                data[pos] ^= 1 << int(rng.integers(8))
-            open(path, "wb").write(data)
-        out = tmp_path / f"out{trial}"
-        job = run_import(folder, out)
-        if job.error:
-            refused(job, out)
-        else:
-            for w in job.result.warnings:
-                clean(w)
+    flip_dicom_headers([tmp_path / f"s{seed}_{trial}" for trial in range(4)], np.random.default_rng(100 + seed))
 
 
 def test_pydicom_warnings_become_the_scans_own(tmp_path, capfd):
@@ -718,14 +716,5 @@ def test_nifti_header_bit_flips_never_leak(tmp_path):
     rng = np.random.default_rng(5)
     for trial in range(12):
         path = _nifti(tmp_path, f"f{trial}.nii")
-        data = bytearray(open(path, "rb").read())
-        for pos in rng.integers(0, 348, size=4):
-            data[pos] ^= 1 << int(rng.integers(8))
-        open(path, "wb").write(data)
-        out = tmp_path / f"out{trial}"
-        job = run_import(path, out)
-        if job.error:
-            refused(job, out)
-        else:
-            for w in job.result.warnings:
-                clean(w)
+        flip_bits(path, rng, 4, 0, 348)
+        refused_or_clean(path, tmp_path / f"out{trial}")
